@@ -1,0 +1,1 @@
+"""One module per ``teleop`` verb (see ``teleop/__init__.py`` for the contract)."""
