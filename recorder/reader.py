@@ -1,0 +1,278 @@
+"""Reading recordings: messages, metadata, and a description of a file (``teleop info``).
+
+Everything downstream (the learner, replay, ``teleop stream``) reads MCAP through
+:func:`read_messages` and :func:`read_metadata`, so a bad file is reported here, once, as
+``RecorderError("<path>: <problem>")``: missing, empty, not MCAP, truncated (no footer: a
+crashed recorder; ``teleop recover`` salvages it) or corrupt.
+
+:func:`info` reads a whole file and describes it as a :class:`FileInfo`: per-topic counts,
+rates and drops (from ``seq`` gaps), invalid and unknown messages, episodes (from the
+``episode_start``/``episode_end`` events, else the ``teleop.session`` metadata) and the scenes
+(from the SceneInfo messages).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap.records import Metadata
+
+from recorder.errors import RecorderError
+from recorder.schemas import parse_json, schema_name_for_key
+from recorder.writer import INVALID_PREFIX, SESSION_METADATA, WriterStats, _SeqTracker, lenient_json, stamp_ns
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """One recorded message; ``schema_name`` is None on schemaless channels."""
+
+    topic: str
+    schema_name: str | None
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+    def json(self):
+        """The payload parsed as strict JSON (no NaN/Infinity)."""
+        obj, reason = parse_json(self.data)
+        if reason is not None:
+            raise RecorderError(f"{self.topic} at {self.log_time_ns} ns: {reason}")
+        return obj
+
+
+def check_mcap(path: str | Path) -> Path:
+    """Fail with ``RecorderError("<path>: <problem>")`` unless ``path`` is a complete MCAP file."""
+    path = Path(path)
+    if not path.exists():
+        raise RecorderError(f"{path}: no such file")
+    if path.is_dir():
+        raise RecorderError(f"{path}: is a directory, expected an .mcap file")
+    size = path.stat().st_size
+    if size == 0:
+        raise RecorderError(f"{path}: empty file")
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            raise RecorderError(f"{path}: not an MCAP file (bad magic)")
+        f.seek(max(0, size - len(MCAP_MAGIC)))
+        tail = f.read()
+    if size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC:
+        raise RecorderError(f"{path}: truncated MCAP file (no footer); salvage it with `teleop recover {path}`")
+    return path
+
+
+def read_messages(path: str | Path) -> Iterator[Message]:
+    """All messages of a complete recording, in log-time order.
+
+    Raises
+    ------
+    RecorderError
+        At the call for a missing/empty/non-MCAP/truncated file, during iteration for corrupt data.
+    """
+    path = check_mcap(path)
+    return _iter_messages(path)
+
+
+def _iter_messages(path: Path) -> Iterator[Message]:
+    with open(path, "rb") as f:
+        try:
+            for schema, channel, msg in make_reader(f).iter_messages(log_time_order=True):
+                yield Message(
+                    channel.topic,
+                    schema.name if schema is not None else None,
+                    msg.log_time,
+                    msg.publish_time,
+                    msg.sequence,
+                    msg.data,
+                )
+        except RecorderError:
+            raise
+        except Exception as exc:  # a damaged file can fail anywhere in the mcap/zstd stack
+            raise RecorderError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from exc
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """Metadata records by name (a later record of the same name wins)."""
+    path = check_mcap(path)
+    with open(path, "rb") as f:
+        try:
+            records: list[Metadata] = list(make_reader(f).iter_metadata())
+        except Exception as exc:  # see _iter_messages
+            raise RecorderError(f"{path}: corrupt MCAP metadata ({type(exc).__name__}: {exc})") from exc
+    return {r.name: dict(r.metadata) for r in records}
+
+
+@dataclass
+class TopicInfo:
+    """One topic of a file. ``rate_hz`` = (count - 1) / span of its log times."""
+
+    topic: str
+    schema_name: str | None
+    count: int
+    rate_hz: float
+    first_log_time_ns: int
+    last_log_time_ns: int
+    drops: int = 0
+    restarts: int = 0
+
+
+@dataclass
+class EpisodeInfo:
+    """An episode: its number and the log times of its start/end events (None if absent)."""
+
+    episode: int
+    start_ns: int | None = None
+    end_ns: int | None = None
+
+    @property
+    def duration_s(self) -> float | None:
+        if self.start_ns is None or self.end_ns is None:
+            return None
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+@dataclass
+class FileInfo:
+    """What ``teleop info`` says about one recording."""
+
+    path: Path
+    size_bytes: int
+    messages: int
+    start_ns: int | None
+    end_ns: int | None
+    topics: list[TopicInfo]
+    invalid: dict[str, int]  # key -> messages kept on _invalid/<key>
+    unknown: list[str]  # keys recorded without a schema
+    episodes: list[EpisodeInfo]
+    scenes: list[dict]  # distinct SceneInfo summaries, in order of appearance
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) / 1e9
+
+    @property
+    def drops(self) -> int:
+        return sum(t.drops for t in self.topics)
+
+    @property
+    def total_invalid(self) -> int:
+        return sum(self.invalid.values())
+
+    def to_json(self) -> dict:
+        """A JSON-ready dict (what ``teleop info --json`` prints)."""
+        out = asdict(self)
+        out["path"] = str(self.path)
+        out["duration_s"] = self.duration_s
+        out["drops"] = self.drops
+        out["total_invalid"] = self.total_invalid
+        for ep, src in zip(out["episodes"], self.episodes):
+            ep["duration_s"] = src.duration_s
+        return out
+
+
+def scene_summary(obj: dict) -> dict:
+    """The SceneInfo fields ``teleop info`` shows."""
+    garment = obj.get("garment") or {}
+    return {
+        "scene": obj.get("scene"),
+        "physics": obj.get("physics"),
+        "interaction": obj.get("interaction"),
+        "alpha": obj.get("alpha"),
+        "beta": obj.get("beta"),
+        "garment": garment.get("type"),
+        "subject": obj.get("subject"),
+        "rig": obj.get("rig"),
+    }
+
+
+class _InfoBuilder:
+    """Accumulates a FileInfo from messages in log-time order (also used by ``recover``)."""
+
+    def __init__(self):
+        self.stats = WriterStats(path=Path())
+        self._seq = _SeqTracker(self.stats)
+        self.topics: dict[str, TopicInfo] = {}
+        self.episodes: dict[int, EpisodeInfo] = {}
+        self.scenes: list[dict] = []
+
+    def add(self, m: Message) -> None:
+        t = self.topics.get(m.topic)
+        if t is None:
+            t = self.topics[m.topic] = TopicInfo(m.topic, m.schema_name, 0, 0.0, m.log_time_ns, m.log_time_ns)
+        t.count += 1
+        t.first_log_time_ns = min(t.first_log_time_ns, m.log_time_ns)
+        t.last_log_time_ns = max(t.last_log_time_ns, m.log_time_ns)
+        if m.topic.startswith(INVALID_PREFIX):
+            self._seq.see(m.topic[len(INVALID_PREFIX):], lenient_json(m.data))
+            return
+        obj, _ = parse_json(m.data)
+        self._seq.see(m.topic, obj)
+        if m.schema_name == "teleop.Event" and isinstance(obj, dict):
+            self._event(obj, m.log_time_ns)
+        elif m.schema_name == "teleop.SceneInfo" and isinstance(obj, dict):
+            summary = scene_summary(obj)
+            if summary not in self.scenes:
+                self.scenes.append(summary)
+
+    def _event(self, obj: dict, log_time_ns: int) -> None:
+        kind, episode = obj.get("kind"), obj.get("episode")
+        if kind not in ("episode_start", "episode_end") or type(episode) is not int:
+            return
+        ep = self.episodes.setdefault(episode, EpisodeInfo(episode))
+        when = stamp_ns(obj) or log_time_ns
+        if kind == "episode_start":
+            ep.start_ns = when
+        else:
+            ep.end_ns = when
+
+    def build(self, path: Path, metadata: dict[str, dict[str, str]]) -> FileInfo:
+        for key, t in self.topics.items():
+            span = (t.last_log_time_ns - t.first_log_time_ns) / 1e9
+            t.rate_hz = (t.count - 1) / span if span > 0 else 0.0
+            t.drops = self.stats.drops.get(key, 0)
+            t.restarts = self.stats.restarts.get(key, 0)
+        topics = sorted(self.topics.values(), key=lambda t: t.topic)
+        episodes = sorted(self.episodes.values(), key=lambda e: e.episode)
+        session = metadata.get(SESSION_METADATA, {})
+        if not episodes and session.get("episode", "").isdigit():
+            episodes = [EpisodeInfo(int(session["episode"]))]
+        starts = [t.first_log_time_ns for t in topics]
+        ends = [t.last_log_time_ns for t in topics]
+        return FileInfo(
+            path=path,
+            size_bytes=path.stat().st_size if path.exists() else 0,
+            messages=sum(t.count for t in topics),
+            start_ns=min(starts) if starts else None,
+            end_ns=max(ends) if ends else None,
+            topics=[t for t in topics if not t.topic.startswith(INVALID_PREFIX)],
+            invalid={t.topic[len(INVALID_PREFIX):]: t.count for t in topics if t.topic.startswith(INVALID_PREFIX)},
+            unknown=[t.topic for t in topics if t.schema_name is None and not t.topic.startswith(INVALID_PREFIX)
+                     and schema_name_for_key(t.topic) is None],
+            episodes=episodes,
+            scenes=self.scenes,
+            metadata=metadata,
+        )
+
+
+def info(path: str | Path) -> FileInfo:
+    """Describe a complete recording (reads every message once)."""
+    path = check_mcap(path)
+    builder = _InfoBuilder()
+    for m in read_messages(path):
+        builder.add(m)
+    return builder.build(path, read_metadata(path))
+
+
+def dumps_info(infos: list[FileInfo]) -> str:
+    """JSON text for one or more FileInfos (``teleop info --json``)."""
+    return json.dumps([i.to_json() for i in infos], indent=2)

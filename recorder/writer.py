@@ -1,0 +1,287 @@
+"""Writing one recording: payloads in, an indexed zstd-chunked MCAP file out.
+
+:class:`EpisodeWriter` is what ``teleop record`` and the synthetic demonstrator write through
+(docs/ARCHITECTURE.md "recorder/ (files)"). For each ``write(key, payload, log_time_ns)`` it
+
+- validates the payload against the key's schema (:mod:`recorder.schemas`); a valid message
+  goes to topic ``key`` (schema registered once per file, channel once per key, message
+  encoding ``json``); an invalid one is counted and kept verbatim on the schemaless channel
+  ``_invalid/<key>``; a key with no schema is recorded schemaless and counted as unknown;
+- writes the payload bytes unchanged, with ``log_time`` = the arrival time given,
+  ``publish_time`` = the message's own ``timestamp`` (else the arrival time) and MCAP
+  ``sequence`` = a per-channel counter from 0;
+- counts drops from gaps in the messages' ``seq`` per key; a ``seq`` that goes backwards is a
+  restarted publisher (counted as a restart, not as negative drops).
+
+Crash bound: mcap's ``Writer.flush()`` closes the chunk in progress and writes it out; a
+background thread calls it every ``flush_interval_s`` (0.5 s) when there is something new, so
+after a SIGKILL nothing older than ~0.5 s was only in memory (``teleop recover`` salvages the
+rest). The file object is flushed to the OS, not fsynced: a killed process loses nothing the
+OS has; a power cut is not covered.
+
+Threads: call ``write`` and ``close`` from one thread (the recorder's writer thread); an
+internal lock serialises them against the flush thread only.
+
+On close the file gets a ``teleop.session`` metadata record (rig, scene, subject, episode,
+tool version, start time; values the caller did not give are taken from the first
+SceneInfo), then the summary and index.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from recorder.errors import RecorderError
+from recorder.schemas import (
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    parse_json,
+    schema_bytes,
+    schema_name_for_key,
+    validate,
+)
+
+INVALID_PREFIX = "_invalid/"
+SESSION_METADATA = "teleop.session"
+#: Session fields filled from the first SceneInfo when the caller left them out.
+SCENE_FIELDS = ("rig", "scene", "subject", "episode")
+
+
+@dataclass(frozen=True)
+class WriterConfig:
+    """How an :class:`EpisodeWriter` chunks and flushes.
+
+    Parameters
+    ----------
+    chunk_size : int
+        Bytes of uncompressed records after which a chunk is closed early (mcap's own bound).
+    flush_interval_s : float
+        Seconds between time-bound flushes of the chunk in progress (the crash bound).
+        0 disables the flush thread (files written offline in one go).
+    """
+
+    chunk_size: int = 512 * 1024
+    flush_interval_s: float = 0.5
+
+
+@dataclass
+class WriterStats:
+    """What one writer wrote. Counts are per MCAP topic (``_invalid/<key>`` is a topic too);
+    ``drops``, ``restarts``, ``invalid`` and ``unknown`` are per key."""
+
+    path: Path
+    counts: dict[str, int] = field(default_factory=dict)
+    drops: dict[str, int] = field(default_factory=dict)
+    restarts: dict[str, int] = field(default_factory=dict)
+    invalid: dict[str, int] = field(default_factory=dict)
+    invalid_reasons: dict[str, str] = field(default_factory=dict)  # the first reason per key
+    unknown: dict[str, int] = field(default_factory=dict)
+    first_log_time_ns: int | None = None
+    last_log_time_ns: int | None = None
+    flushes: int = 0
+
+    @property
+    def messages(self) -> int:
+        return sum(self.counts.values())
+
+    @property
+    def total_drops(self) -> int:
+        return sum(self.drops.values())
+
+    @property
+    def total_invalid(self) -> int:
+        return sum(self.invalid.values())
+
+
+def tool_version() -> str:
+    try:
+        return version("teleop-aog")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def stamp_ns(obj: object) -> int | None:
+    """``obj["timestamp"]`` (``{sec, nsec}``) as integer ns, or None when absent or malformed."""
+    if not isinstance(obj, dict):
+        return None
+    ts = obj.get("timestamp")
+    if not isinstance(ts, dict):
+        return None
+    sec, nsec = ts.get("sec"), ts.get("nsec")
+    if type(sec) is not int or type(nsec) is not int:
+        return None
+    return sec * 1_000_000_000 + nsec
+
+
+def lenient_json(data: bytes) -> object | None:
+    """Parse as Python's json does (NaN allowed), for reading ``seq`` off a rejected payload."""
+    try:
+        return json.loads(data)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return None
+
+
+class _SeqTracker:
+    """Per-key ``seq`` bookkeeping: gaps are drops, a step backwards is a restart."""
+
+    def __init__(self, stats: WriterStats):
+        self._last: dict[str, int] = {}
+        self._stats = stats
+
+    def see(self, key: str, obj: object) -> None:
+        seq = obj.get("seq") if isinstance(obj, dict) else None
+        if type(seq) is not int:
+            return
+        last = self._last.get(key)
+        if last is not None:
+            if seq > last + 1:
+                self._stats.drops[key] = self._stats.drops.get(key, 0) + seq - last - 1
+            elif seq <= last:
+                self._stats.restarts[key] = self._stats.restarts.get(key, 0) + 1
+        self._last[key] = seq
+
+
+class EpisodeWriter:
+    """Write one MCAP recording; see the module docstring for what ``write`` does.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to create (parent folders are created).
+    metadata : dict
+        ``teleop.session`` fields known up front (rig, scene, subject, episode, ...);
+        values are stored as strings.
+    config : WriterConfig
+        Chunking and flushing.
+    """
+
+    def __init__(self, path: str | Path, *, metadata: dict, config: WriterConfig = WriterConfig()):
+        self.path = Path(path)
+        self._metadata = {str(k): str(v) for k, v in metadata.items() if v is not None}
+        self._config = config
+        self.stats = WriterStats(path=self.path)
+        self._seq = _SeqTracker(self.stats)
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, list[int]]] = {}  # topic -> (id, [next sequence])
+        self._scene: dict | None = None
+        self._start_time_ns = time.time_ns()
+        self._lock = threading.Lock()
+        self._dirty = False
+        self._closed = False
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise RecorderError(f"{self.path}: cannot create ({exc.strerror})") from exc
+        self._mcap = Writer(self._file, chunk_size=config.chunk_size, compression=CompressionType.ZSTD)
+        self._mcap.start(profile="", library=f"teleop-aog/{tool_version()}")
+        self._stop = threading.Event()
+        self._flusher = None
+        if config.flush_interval_s > 0:
+            self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+            self._flusher.start()
+
+    # -- public -------------------------------------------------------------------------
+    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Record one payload received on ``key`` at ``log_time_ns`` (bytes kept unchanged)."""
+        if self._closed:
+            raise RecorderError(f"{self.path}: write after close")
+        data = payload if isinstance(payload, bytes) else bytes(payload)
+        name = schema_name_for_key(key)
+        if name is None:
+            obj, _ = parse_json(data)
+            topic = key
+            self.stats.unknown[key] = self.stats.unknown.get(key, 0) + 1
+        else:
+            obj, reason = validate(name, data)
+            if reason is None:
+                topic = key
+                if self._scene is None and name == "teleop.SceneInfo":
+                    self._scene = obj
+            else:
+                topic, name = INVALID_PREFIX + key, None
+                self.stats.invalid[key] = self.stats.invalid.get(key, 0) + 1
+                self.stats.invalid_reasons.setdefault(key, reason)
+                obj = lenient_json(data)  # a rejected message may still carry its seq
+        self._seq.see(key, obj)
+        if publish_time_ns is None:
+            publish_time_ns = stamp_ns(obj)
+            if publish_time_ns is None:
+                publish_time_ns = log_time_ns
+        with self._lock:
+            channel_id, sequence = self._channel(topic, name, key)
+            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence[0])
+            sequence[0] += 1
+            self._dirty = True
+        self._count(topic, log_time_ns)
+
+    def close(self) -> WriterStats:
+        """Finish the file (metadata, summary, index) and return what was written."""
+        if self._closed:
+            return self.stats
+        self._closed = True
+        self._stop.set()
+        if self._flusher is not None:
+            self._flusher.join()
+        with self._lock:
+            self._mcap.add_metadata(SESSION_METADATA, self.session_metadata())
+            self._mcap.finish()
+            self._file.close()
+        return self.stats
+
+    def session_metadata(self) -> dict[str, str]:
+        """The ``teleop.session`` record: caller's fields, then the first SceneInfo's."""
+        meta = dict(self._metadata)
+        for name in SCENE_FIELDS:
+            if not meta.get(name) and self._scene is not None and name in self._scene:
+                meta[name] = str(self._scene[name])
+        meta.setdefault("tool_version", tool_version())
+        meta.setdefault("start_time_ns", str(self._start_time_ns))
+        return meta
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals ----------------------------------------------------------------------
+    def _channel(self, topic: str, name: str | None, key: str) -> tuple[int, list[int]]:
+        entry = self._channels.get(topic)
+        if entry is None:
+            if name is None:
+                schema_id, encoding = 0, ("" if topic.startswith(INVALID_PREFIX) else MESSAGE_ENCODING)
+            else:
+                schema_id, encoding = self._schema_id(name), MESSAGE_ENCODING
+            meta = {"key": key} if topic != key else {}
+            entry = (self._mcap.register_channel(topic, encoding, schema_id, meta), [0])
+            self._channels[topic] = entry
+        return entry
+
+    def _schema_id(self, name: str) -> int:
+        if name not in self._schema_ids:
+            self._schema_ids[name] = self._mcap.register_schema(name, SCHEMA_ENCODING, schema_bytes(name))
+        return self._schema_ids[name]
+
+    def _count(self, topic: str, log_time_ns: int) -> None:
+        stats = self.stats
+        stats.counts[topic] = stats.counts.get(topic, 0) + 1
+        if stats.first_log_time_ns is None or log_time_ns < stats.first_log_time_ns:
+            stats.first_log_time_ns = log_time_ns
+        if stats.last_log_time_ns is None or log_time_ns > stats.last_log_time_ns:
+            stats.last_log_time_ns = log_time_ns
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self._config.flush_interval_s):
+            with self._lock:
+                if self._dirty and not self._closed:
+                    self._mcap.flush()
+                    self._dirty = False
+                    self.stats.flushes += 1

@@ -1,0 +1,168 @@
+"""EpisodeWriter and the reader on real files: round trip, invalid payloads, drops, metadata."""
+
+import json
+
+import pytest
+from helpers_mcap import RIG, T0_NS, encode, input_payload, pose_payload, small_episode, write_recording
+from mcap.reader import make_reader
+
+from recorder import reader
+from recorder.errors import RecorderError
+from recorder.writer import EpisodeWriter, WriterConfig
+
+
+def _summary(path):
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary()
+
+
+def test_round_trip_keeps_bytes_times_and_counts(tmp_path):
+    path = tmp_path / "ep.mcap"
+    msgs = small_episode(seconds=1.0)
+    stats = write_recording(path, msgs, metadata={"rig": RIG, "subject": "s01"})
+    got = list(reader.read_messages(path))
+    assert [(m.topic, m.data, m.log_time_ns) for m in got] == [(k, p, t) for k, p, t in msgs]
+    assert stats.messages == len(msgs) and stats.total_invalid == 0 and stats.total_drops == 0
+    assert stats.first_log_time_ns == msgs[0][2] and stats.last_log_time_ns == msgs[-1][2]
+    for m in got:  # publish time = the message's own timestamp
+        ts = json.loads(m.data)["timestamp"]
+        assert m.publish_time_ns == ts["sec"] * 1_000_000_000 + ts["nsec"]
+    head = [m for m in got if m.topic == f"teleop/{RIG}/head/pose"]
+    assert [m.sequence for m in head] == list(range(len(head)))
+    assert {m.schema_name for m in head} == {"foxglove.PoseInFrame"}
+    assert got[0].json()["scene"] == "F"
+
+
+def test_schemas_and_channels_registered_once(tmp_path):
+    path = tmp_path / "ep.mcap"
+    write_recording(path, small_episode(seconds=0.5))
+    summary = _summary(path)
+    names = sorted(s.name for s in summary.schemas.values())
+    assert names == ["foxglove.FrameTransform", "foxglove.PoseInFrame", "teleop.ControllerInput",
+                     "teleop.Event", "teleop.SceneInfo"]
+    assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+    topics = [c.topic for c in summary.channels.values()]
+    assert len(topics) == len(set(topics)) == 8
+    assert all(c.message_encoding == "json" for c in summary.channels.values())
+    assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
+
+
+def test_session_metadata_merges_caller_fields_and_scene(tmp_path):
+    path = tmp_path / "ep.mcap"
+    write_recording(path, small_episode(seconds=0.2, episode=4, scene="C"), metadata={"rig": RIG, "operator": "kim"})
+    meta = reader.read_metadata(path)["teleop.session"]
+    assert meta["rig"] == RIG and meta["operator"] == "kim"
+    assert meta["scene"] == "C" and meta["episode"] == "4" and meta["subject"] == "s01"
+    assert meta["tool_version"] and int(meta["start_time_ns"]) > 0
+
+
+def test_explicit_publish_time_wins(tmp_path):
+    path = tmp_path / "ep.mcap"
+    with EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0)) as w:
+        w.write("teleop/r/head/pose", pose_payload(0, T0_NS), T0_NS + 5, publish_time_ns=42)
+        w.write("misc/blob", b"\x00\x01 not json", T0_NS + 6)
+    a, b = reader.read_messages(path)
+    assert a.publish_time_ns == 42
+    assert b.publish_time_ns == T0_NS + 6 and b.schema_name is None and b.data == b"\x00\x01 not json"
+
+
+BAD = {
+    "bad json": b'{"timestamp": ',
+    "nan": b'{"timestamp": {"sec": 1, "nsec": 0}, "frame_id": "vr_world", "pose": {"position": {"x": NaN, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}, "seq": 2}',
+    "wrong type": pose_payload(2, T0_NS).replace(b'"frame_id":"vr_world"', b'"frame_id":7'),
+    "missing field": encode({"timestamp": {"sec": 1, "nsec": 0}, "frame_id": "vr_world", "seq": 2}),
+    "1 MB junk": b"\x8f" * 1_000_000,
+}
+
+
+@pytest.mark.parametrize("kind", list(BAD))
+def test_invalid_payload_is_counted_and_kept_beside_intact_neighbours(tmp_path, kind):
+    path = tmp_path / "ep.mcap"
+    key = "teleop/r/left/pose"
+    msgs = [(key, pose_payload(0, T0_NS), T0_NS), (key, pose_payload(1, T0_NS + 10), T0_NS + 10),
+            (key, BAD[kind], T0_NS + 20), (key, pose_payload(3, T0_NS + 30), T0_NS + 30)]
+    stats = write_recording(path, msgs)
+    assert stats.invalid == {key: 1} and key in stats.invalid_reasons
+    got = list(reader.read_messages(path))
+    assert [(m.topic, m.data) for m in got] == [
+        (key, msgs[0][1]), (key, msgs[1][1]), (f"_invalid/{key}", BAD[kind]), (key, msgs[3][1])]
+    assert got[2].schema_name is None
+    # the invalid message was received, so it is not a drop, whether or not it carried seq 2
+    expected_drops = 0 if kind in ("nan", "wrong type", "missing field") else 1
+    assert stats.total_drops == expected_drops
+    fi = reader.info(path)
+    assert fi.invalid == {key: 1} and fi.drops == expected_drops
+
+
+def test_seq_gaps_are_drops_and_a_reset_is_a_restart(tmp_path):
+    path = tmp_path / "ep.mcap"
+    key = "teleop/r/right/input"
+    seqs = [0, 1, 2, 5, 6, 10, 0, 1, 2]  # 2 + 3 lost, then the publisher restarted
+    msgs = [(key, input_payload(s, T0_NS + i), T0_NS + i) for i, s in enumerate(seqs)]
+    stats = write_recording(path, msgs)
+    assert stats.drops == {key: 5} and stats.restarts == {key: 1}
+    (topic,) = reader.info(path).topics
+    assert (topic.drops, topic.restarts, topic.count) == (5, 1, len(seqs))
+
+
+def test_unknown_keys_are_recorded_schemaless_and_reported(tmp_path):
+    path = tmp_path / "ep.mcap"
+    stats = write_recording(path, [("robot/status", b'{"ok": true, "seq": 0}', T0_NS),
+                                   ("robot/status", b'{"ok": true, "seq": 3}', T0_NS + 1)])
+    assert stats.unknown == {"robot/status": 2} and stats.drops == {"robot/status": 2}
+    fi = reader.info(path)
+    assert fi.unknown == ["robot/status"] and fi.topics[0].schema_name is None
+
+
+def test_time_bound_flush_puts_chunks_on_disk_while_open(tmp_path):
+    path = tmp_path / "ep.mcap"
+    import time
+
+    w = EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0.05))
+    w.write("teleop/r/head/pose", pose_payload(0, T0_NS), T0_NS)
+    size0 = path.stat().st_size
+    deadline = time.monotonic() + 5
+    while path.stat().st_size == size0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert path.stat().st_size > size0 and w.stats.flushes >= 1
+    stats = w.close()
+    assert w.close() is stats
+    assert len(list(reader.read_messages(path))) == 1
+    with pytest.raises(RecorderError, match="write after close"):
+        w.write("teleop/r/head/pose", pose_payload(1, T0_NS), T0_NS)
+
+
+def test_unwritable_path_is_a_recorder_error(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(RecorderError, match="cannot create"):
+        EpisodeWriter(tmp_path / "file" / "ep.mcap", metadata={})
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [(b"", "empty file"), (b"hello world, not mcap", "not an MCAP file"), (None, "truncated")],
+)
+def test_reader_rejects_bad_files_naming_them(tmp_path, content, problem):
+    path = tmp_path / "bad.mcap"
+    if content is None:
+        write_recording(tmp_path / "good.mcap", small_episode(seconds=0.2))
+        content = (tmp_path / "good.mcap").read_bytes()[:-100]
+    path.write_bytes(content)
+    for call in (reader.read_messages, reader.read_metadata, reader.info):
+        with pytest.raises(RecorderError, match=problem) as err:
+            call(path)
+        assert str(err.value).startswith(f"{path}: ")
+    with pytest.raises(RecorderError, match="no such file"):
+        reader.read_messages(tmp_path / "missing.mcap")
+
+
+def test_corrupt_chunk_is_a_recorder_error(tmp_path):
+    path = tmp_path / "ep.mcap"
+    write_recording(path, small_episode(seconds=0.5))
+    data = bytearray(path.read_bytes())
+    chunk = _summary(path).chunk_indexes[0]
+    mid = chunk.chunk_start_offset + chunk.chunk_length // 2
+    data[mid:mid + 64] = b"\x00" * 64
+    path.write_bytes(bytes(data))
+    with pytest.raises(RecorderError, match="corrupt MCAP data"):
+        list(reader.read_messages(path))
