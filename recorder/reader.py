@@ -274,5 +274,65 @@ def info(path: str | Path) -> FileInfo:
 
 
 def dumps_info(infos: list[FileInfo]) -> str:
-    """JSON text for one or more FileInfos (``teleop info --json``)."""
-    return json.dumps([i.to_json() for i in infos], indent=2)
+    """``teleop info --json``: ``{"files": [FileInfo...], "total": {...}}``, for a file or a dir."""
+    total = {
+        "files": len(infos),
+        "messages": sum(i.messages for i in infos),
+        "duration_s": sum(i.duration_s for i in infos),
+        "episodes": sum(len(i.episodes) for i in infos),
+        "drops": sum(i.drops for i in infos),
+        "invalid": sum(i.total_invalid for i in infos),
+    }
+    return json.dumps({"files": [i.to_json() for i in infos], "total": total}, indent=2)
+
+
+def find_recordings(path: str | Path) -> list[Path]:
+    """``path`` itself if it is a file, else every ``*.mcap`` below it, sorted."""
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(p for p in path.rglob("*.mcap") if p.is_file())
+        if not files:
+            raise RecorderError(f"{path}: no .mcap files in this directory")
+        return files
+    if not path.exists():
+        raise RecorderError(f"{path}: no such file or directory")
+    return [path]
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return str(n)
+
+
+def format_info(fi: FileInfo) -> str:
+    """A readable block for one file: header line, scene/episode lines, one row per topic."""
+    lines = [f"{fi.path}: {fi.messages} messages, {fi.duration_s:.2f} s, {_size(fi.size_bytes)}"]
+    for s in fi.scenes:
+        fid = f"alpha {s['alpha']}, beta {s['beta']}" if s["alpha"] is not None else ""
+        lines.append(f"  scene {s['scene']} ({s['physics']} physics, {s['interaction']} interaction; {fid}), "
+                     f"garment {s['garment']}, subject {s['subject']}, rig {s['rig']}")
+    for ep in fi.episodes:
+        dur = f"{ep.duration_s:.2f} s" if ep.duration_s is not None else "incomplete (start or end event missing)"
+        lines.append(f"  episode {ep.episode}: {dur}")
+    width = max([len(t.topic) for t in fi.topics] + [5])
+    lines.append(f"  {'topic':<{width}}  {'schema':<24} {'count':>8} {'rate Hz':>8} {'drops':>6}")
+    for t in fi.topics:
+        restart = f"  ({t.restarts} publisher restart{'s' * (t.restarts != 1)})" if t.restarts else ""
+        lines.append(f"  {t.topic:<{width}}  {t.schema_name or '(no schema)':<24} {t.count:>8} "
+                     f"{t.rate_hz:>8.1f} {t.drops:>6}{restart}")
+    for key, n in fi.invalid.items():
+        lines.append(f"  invalid: {n} on {key} (kept on _invalid/{key})")
+    if fi.unknown:
+        lines.append(f"  unknown keys (no schema): {', '.join(fi.unknown)}")
+    lines.append(f"  drops {fi.drops}, invalid {fi.total_invalid}")
+    return "\n".join(lines)
+
+
+def format_total(infos: list[FileInfo]) -> str:
+    """One line totalling several files."""
+    t = json.loads(dumps_info(infos))["total"]
+    return (f"total: {t['files']} files, {t['messages']} messages, {t['duration_s']:.2f} s, "
+            f"{t['episodes']} episodes, drops {t['drops']}, invalid {t['invalid']}")
