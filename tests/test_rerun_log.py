@@ -1,0 +1,270 @@
+"""replay.meshes and replay.rerun_log: real conversions, real .rrd files read back."""
+
+from __future__ import annotations
+
+import io
+import re
+import subprocess
+import sys
+import urllib.request
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+import trimesh
+
+from replay import meshes
+from replay.errors import ReplayError
+from replay.rerun_log import LogConfig, ReplayLog, ellipsoids_from_gaussians, vertex_normals
+
+ARM = [f"{side}_{j}" for side in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]
+
+
+def read_rrd(path: Path) -> dict[str, dict[str, list]]:
+    """``{entity: {column: [values of every row, all chunks]}}``, static and temporal;
+    durations and timestamps as integer nanoseconds."""
+    import pyarrow as pa
+
+    out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for chunk in rr.chunk.RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            column = batch.column(name)
+            if pa.types.is_duration(column.type) or pa.types.is_timestamp(column.type):
+                column = column.cast(pa.int64())
+            if name != "rerun.controls.RowId":
+                out[str(chunk.entity_path)][name].extend(column.to_pylist())
+    return out
+
+
+@pytest.fixture(scope="module")
+def urdf(tmp_path_factory) -> Path:
+    return meshes.rerun_urdf(tmp_path_factory.mktemp("cache"))
+
+
+# ---- meshes ------------------------------------------------------------------------------
+
+
+def test_description_dir_is_the_installed_package():
+    d = meshes.baxter_description_dir()
+    assert (d / "urdf" / "baxter.urdf").is_file()
+    assert (d / "meshes" / "torso" / "base_link.DAE").is_file()
+
+
+def test_rerun_urdf_points_at_glb_meshes_and_drops_collisions(urdf):
+    text = urdf.read_text()
+    assert "<collision" not in text and "package://" not in text and ".DAE" not in text
+    files = [Path(f) for f in re.findall(r'filename="([^"]+)"', text)]
+    assert len(files) >= 15 and all(f.suffix == ".glb" and f.is_file() for f in files)
+    torso = trimesh.load(urdf.parent / "meshes" / "torso" / "base_link.glb", force="mesh")
+    extent = torso.bounds[1] - torso.bounds[0]
+    assert len(torso.vertices) > 1000 and extent[2] > 0.8 > extent[0]  # +z up, ~0.94 m tall
+
+
+def test_rerun_urdf_is_cached(urdf):
+    stamp = urdf.stat().st_mtime_ns
+    assert meshes.rerun_urdf(urdf.parent.parent) == urdf
+    assert urdf.stat().st_mtime_ns == stamp
+    assert not [p for p in urdf.parent.parent.iterdir() if p != urdf.parent]  # no temp dirs left
+
+
+def test_convert_mesh_merges_vertices_and_keeps_colour(tmp_path):
+    src = meshes.baxter_description_dir() / "meshes" / "head" / "H0.DAE"
+    n = meshes.convert_mesh(src, tmp_path / "h0.glb")
+    mesh = trimesh.load(tmp_path / "h0.glb", force="mesh")
+    assert n == len(mesh.vertices) > 100
+    assert mesh.visual.kind == "vertex"
+
+
+def test_convert_mesh_rejects_a_non_mesh(tmp_path):
+    bad = tmp_path / "bad.dae"
+    bad.write_text("not collada")
+    with pytest.raises(ReplayError, match="bad.dae"):
+        meshes.convert_mesh(bad, tmp_path / "bad.glb")
+
+
+def test_rewrite_urdf_rejects_bad_xml(tmp_path):
+    with pytest.raises(ReplayError, match="not valid XML"):
+        meshes.rewrite_urdf("<robot", tmp_path)
+
+
+# ---- ReplayLog: robot ---------------------------------------------------------------------
+
+
+def test_robot_meshes_and_joint_motion(tmp_path, urdf):
+    t = np.arange(480) / 240.0
+    q = np.tile(np.linspace(-0.5, 0.5, 14), (len(t), 1)) * np.sin(t)[:, None]
+    gripper = np.linspace(0.0, 0.02, len(t))[:, None]
+    path = tmp_path / "robot.rrd"
+    with ReplayLog(path, app_id="test") as log:
+        log.log_robot_model(urdf)
+        log.log_joint_positions(t, ARM + ["l_gripper_l_finger_joint"], np.hstack([q, gripper]))
+    data = read_rrd(path)
+
+    blobs = data["/world/robot/baxter/visual_geometries/left_upper_elbow/visual_0"]["Asset3D:blob"]
+    mesh = trimesh.load(io.BytesIO(bytes(blobs[0][0])), file_type="glb", force="mesh")
+    assert len(mesh.vertices) > 1000
+    assert sum(1 for e in data if "/visual_geometries/" in e and "Asset3D:blob" in data[e]) >= 20
+    assert not any("collision_geometries" in e for e in data)
+    assert data["/world/robot"]["Transform3D:child_frame"] == [["base"]]
+
+    for j, name in enumerate(ARM):
+        joint = data[f"/world/robot/joints/{name}"]
+        assert len(joint["step"]) == len(t) and joint["step"][:3] == [0, 1, 2]
+        assert len(data[f"/plots/joints/position/{name}"]["Scalars:scalars"]) == len(t)
+        assert len(data[f"/plots/joints/velocity/{name}"]["Scalars:scalars"]) == len(t)
+    s0 = data["/world/robot/joints/left_s0"]
+    assert s0["Transform3D:child_frame"][0] == ["left_upper_shoulder"]
+    assert s0["Transform3D:parent_frame"][0] == ["left_arm_mount"]
+    quat = np.array([row[0] for row in s0["Transform3D:quaternion"]])
+    angle = 2 * np.arctan2(quat[:, 2], quat[:, 3])  # s0 turns about its z axis
+    np.testing.assert_allclose(angle, q[:, 0], atol=1e-5)
+    velocity = np.array(data["/plots/joints/velocity/left_s0"]["Scalars:scalars"]).ravel()
+    np.testing.assert_allclose(velocity[1:-1], (-0.5 * np.cos(t))[1:-1], atol=1e-3)
+    # the mimic finger follows its driver, mirrored
+    mimic = data["/world/robot/joints/l_gripper_r_finger_joint"]
+    assert len(mimic["step"]) == len(t)
+    finger_y = np.array([row[0][1] for row in mimic["Transform3D:translation"]])
+    driver_y = np.array([row[0][1] for row in data["/world/robot/joints/l_gripper_l_finger_joint"]["Transform3D:translation"]])
+    np.testing.assert_allclose(finger_y - finger_y[0], -(driver_y - driver_y[0]), atol=1e-6)
+
+
+def test_rrd_verifies_with_the_rerun_cli(tmp_path, urdf):
+    path = tmp_path / "v.rrd"
+    with ReplayLog(path) as log:
+        log.log_robot_model(urdf)
+        log.log_joint_positions([0.0, 0.1], ["left_e1"], [[0.1], [0.2]])
+    cli = Path(sys.executable).parent / "rerun"
+    done = subprocess.run([str(cli), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "verified without error" in done.stdout + done.stderr
+
+
+def test_joint_errors(tmp_path, urdf):
+    with ReplayLog(tmp_path / "e.rrd") as log:
+        with pytest.raises(ReplayError, match="log_robot_model"):
+            log.log_joint_positions([0.0], ["left_s0"], [[0.0]])
+        log.log_robot_model(urdf)
+        with pytest.raises(ReplayError, match="'left_s9' is not in"):
+            log.log_joint_positions([0.0], ["left_s9"], [[0.0]])
+        with pytest.raises(ReplayError, match=r"expected shape \(2, 1\)"):
+            log.log_joint_positions([0.0, 0.1], ["left_s0"], [[0.0]])
+        with pytest.raises(ReplayError, match="must not decrease"):
+            log.log_joint_positions([0.1, 0.0], ["left_s0"], [[0.0], [0.0]])
+
+
+def test_needs_a_sink():
+    with pytest.raises(ReplayError, match="nowhere"):
+        ReplayLog(None)
+
+
+# ---- ReplayLog: scene ---------------------------------------------------------------------
+
+
+def grid(nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    xs, ys = np.meshgrid(np.linspace(0, 0.6, nx), np.linspace(0, 0.4, ny))
+    verts = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    tris = []
+    for r in range(ny - 1):
+        for c in range(nx - 1):
+            i = r * nx + c
+            tris += [(i, i + 1, i + nx), (i + 1, i + nx + 1, i + nx)]
+    return verts, np.array(tris)
+
+
+def test_cloth_mesh_over_time(tmp_path):
+    verts, tris = grid(20, 30)
+    t = np.arange(45) / 30.0
+    frames = verts[None] + np.array([0.0, 0.0, 0.01])[None, None] * np.arange(len(t))[:, None, None]
+    path = tmp_path / "cloth.rrd"
+    with ReplayLog(path, config=LogConfig(step_hz=240.0)) as log:
+        log.log_cloth(t, frames, tris)
+    cloth = read_rrd(path)["/world/cloth"]
+    assert len(cloth["Mesh3D:vertex_positions"]) == len(t)
+    assert {len(v) for v in cloth["Mesh3D:vertex_positions"]} == {600}
+    assert len(cloth["Mesh3D:triangle_indices"][0]) == len(tris)
+    assert cloth["step"][:3] == [0, 8, 16]  # 30 Hz frames on the 240 Hz step timeline
+    np.testing.assert_allclose(cloth["Mesh3D:vertex_positions"][-1][0], [0, 0, 0.44], atol=1e-6)
+    np.testing.assert_allclose(np.array(cloth["Mesh3D:vertex_normals"][0]), [[0, 0, 1]] * 600, atol=1e-6)
+
+
+def test_cloth_errors(tmp_path):
+    verts, tris = grid(3, 3)
+    with ReplayLog(tmp_path / "c.rrd") as log:
+        with pytest.raises(ReplayError, match="cloth vertices"):
+            log.log_cloth([0.0, 1.0], verts[None], tris)
+        with pytest.raises(ReplayError, match="cloth triangles"):
+            log.log_cloth([0.0], verts[None], tris + 9)
+
+
+def test_paths_poses_series_text_graph_gaussians(tmp_path):
+    t = np.linspace(0, 2, 50)
+    pts = np.stack([t, np.sin(t), np.zeros_like(t)], axis=1)
+    path = tmp_path / "scene.rrd"
+    with ReplayLog(path) as log:
+        log.log_path("world/paths/left", t, pts, color=(255, 0, 0))
+        log.log_poses("world/table/head", t, pts, np.tile([0, 0, 0, 1.0], (len(t), 1)))
+        log.log_scalars("metrics/size_reduction", t, np.linspace(0, 0.5, len(t)))
+        log.log_action(0.5, "fold bottom_left")
+        log.log_aog({"S": "S", "a": "bottom_left", "b": "top"}, [("S", "a"), ("S", "b")],
+                    kinds={"S": "and", "a": "terminal", "b": "terminal"}, current="a", time_s=0.5)
+        log.log_gaussians("world/gaussians", [[0.1, 0.2], [0.3, 0.4]], [np.eye(2) * 1e-4, np.eye(2) * 4e-4],
+                          labels=["start", "end"])
+        log.log_points("world/keypoints", [[0, 0, 0], [1, 0, 0]], labels=["a", "b"])
+        log.log_document("scene", "# Scene F")
+        with pytest.raises(ReplayError, match="unknown nodes"):
+            log.log_aog({"S": "S"}, [("S", "x")])
+        with pytest.raises(ReplayError, match="expected 50 values"):
+            log.log_scalars("x", t, [1.0])
+    data = read_rrd(path)
+    assert len(data["/world/paths/left/line"]["LineStrips3D:strips"][0][0]) == len(t)
+    assert len(data["/world/paths/left/now"]["Points3D:positions"]) == len(t)
+    assert len(data["/world/table/head"]["Transform3D:translation"]) == len(t)
+    assert len(data["/plots/metrics/size_reduction"]["Scalars:scalars"]) == len(t)
+    assert data["/actions"]["TextLog:text"] == [["fold bottom_left"]]
+    aog = data["/aog"]
+    assert aog["GraphNodes:node_ids"] == [["S", "a", "b"]] and len(aog["GraphEdges:edges"][0]) == 2
+    radii = aog["GraphNodes:radii"][0]
+    assert radii[1] > radii[0] == radii[2]  # the current node stands out
+    np.testing.assert_allclose(data["/world/gaussians"]["Ellipsoids3D:half_sizes"][0][1], [0.001, 0.04, 0.04], atol=1e-6)
+    assert data["/scene"]["TextDocument:text"] == [["# Scene F"]]
+
+
+def test_ellipsoids_reproduce_the_covariance():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    for d in (2, 3):
+        a = rng.normal(size=(5, d, d))
+        covs = a @ np.swapaxes(a, 1, 2) + 1e-3 * np.eye(d)
+        centres, half, quats = ellipsoids_from_gaussians(rng.normal(size=(5, d)), covs, n_sigma=2.0)
+        for k in range(5):
+            r = Rotation.from_quat(quats[k]).as_matrix()
+            back = r @ np.diag((half[k] / 2.0) ** 2) @ r.T
+            np.testing.assert_allclose(back[:d, :d], covs[k], atol=1e-6)
+    with pytest.raises(ReplayError, match="dimension 4"):
+        ellipsoids_from_gaussians(np.zeros((1, 4)), np.eye(4)[None])
+
+
+def test_vertex_normals_of_a_tilted_plane():
+    verts, tris = grid(4, 4)
+    tilt = verts.copy()
+    tilt[:, 2] = tilt[:, 0]  # z = x: normal (-1, 0, 1)/sqrt(2)
+    normals = vertex_normals(tilt[None].astype(np.float32), tris)
+    np.testing.assert_allclose(normals[0], np.tile([-(0.5**0.5), 0, 0.5**0.5], (16, 1)), atol=1e-5)
+
+
+def test_served_web_viewer_is_loopback_and_answers(tmp_path):
+    log = ReplayLog(tmp_path / "s.rrd", serve=True)
+    try:
+        assert log.url.startswith("http://127.0.0.1:")
+        log.log_action(0.0, "hello")
+        log.close()
+        with urllib.request.urlopen(log.url, timeout=10) as response:
+            assert response.status == 200
+    finally:
+        log.stop_viewer()
+    assert log.viewer._process.poll() is not None
+    assert read_rrd(tmp_path / "s.rrd")["/actions"]["TextLog:text"] == [["hello"]]
