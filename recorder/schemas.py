@@ -74,10 +74,14 @@ def _refuse_constant(token: str):
     raise ValueError(f"{token} is not valid JSON")
 
 
+# One decoder for the process: json.loads(..., parse_constant=...) builds a new one per call.
+_STRICT = json.JSONDecoder(parse_constant=_refuse_constant)
+
+
 def parse_json(payload: bytes) -> tuple[object | None, str | None]:
-    """Parse strict JSON (no NaN/Infinity): ``(value, None)`` or ``(None, reason)``."""
+    """Parse strict UTF-8 JSON (no NaN/Infinity): ``(value, None)`` or ``(None, reason)``."""
     try:
-        return json.loads(payload, parse_constant=_refuse_constant), None
+        return _STRICT.decode(payload.decode("utf-8")), None
     except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
         return None, _shorten(f"not JSON: {exc}")
     except RecursionError:
