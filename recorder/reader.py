@@ -23,7 +23,7 @@ from mcap.records import Metadata
 
 from recorder.errors import RecorderError
 from recorder.schemas import parse_json, schema_name_for_key
-from recorder.writer import INVALID_PREFIX, SESSION_METADATA, WriterStats, _SeqTracker, lenient_json, stamp_ns
+from recorder.writer import INVALID_PREFIX, SESSION_METADATA, SeqTracker, WriterStats, lenient_json, stamp_ns
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -200,7 +200,7 @@ class _InfoBuilder:
 
     def __init__(self):
         self.stats = WriterStats(path=Path())
-        self._seq = _SeqTracker(self.stats)
+        self._seq = SeqTracker(self.stats)
         self.topics: dict[str, TopicInfo] = {}
         self.episodes: dict[int, EpisodeInfo] = {}
         self.scenes: list[dict] = []

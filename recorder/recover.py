@@ -82,7 +82,11 @@ def recover(source: str | Path, output: str | Path | None = None) -> RecoverRepo
             return report
         f.seek(0)
         report.readable = True
-        with open(output, "wb") as out:
+        try:
+            out = open(output, "wb")
+        except OSError as exc:
+            raise RecorderError(f"{output}: cannot create ({exc.strerror})") from exc
+        with out:
             _Copier(out, report).copy(StreamReader(f, validate_crcs=True).records, f)
     return report
 

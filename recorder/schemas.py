@@ -88,8 +88,12 @@ def parse_json(payload: bytes) -> tuple[object | None, str | None]:
         return None, "not JSON: nested too deeply"
 
 
-def validate(name: str, payload: bytes) -> tuple[dict | None, str | None]:
+def validate(name: str, payload: bytes, *, explain: bool = True) -> tuple[dict | None, str | None]:
     """Parse and validate one payload against schema ``name``.
+
+    ``explain=False`` skips the (slow, ~0.1 ms) search for the clearest reason and returns
+    fastjsonschema's own words: for a flood of invalid messages of which only the first
+    reason is kept.
 
     Returns
     -------
@@ -103,7 +107,7 @@ def validate(name: str, payload: bytes) -> tuple[dict | None, str | None]:
         _fast_validator(name)(obj)
         return obj, None
     except fastjsonschema.JsonSchemaValueException as exc:
-        return None, _explain(name, obj, exc.message)
+        return None, _explain(name, obj, exc.message) if explain else _shorten(exc.message)
 
 
 def _explain(name: str, obj: object, fallback: str) -> str:

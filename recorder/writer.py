@@ -128,7 +128,7 @@ def lenient_json(data: bytes) -> object | None:
         return None
 
 
-class _SeqTracker:
+class SeqTracker:
     """Per-key ``seq`` bookkeeping: gaps are drops, a step backwards is a restart."""
 
     def __init__(self, stats: WriterStats):
@@ -167,7 +167,7 @@ class EpisodeWriter:
         self._metadata = {str(k): str(v) for k, v in metadata.items() if v is not None}
         self._config = config
         self.stats = WriterStats(path=self.path)
-        self._seq = _SeqTracker(self.stats)
+        self._seq = SeqTracker(self.stats)
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, tuple[int, list[int]]] = {}  # topic -> (id, [next sequence])
         self._scene: dict | None = None
@@ -200,7 +200,7 @@ class EpisodeWriter:
             topic = key
             self.stats.unknown[key] = self.stats.unknown.get(key, 0) + 1
         else:
-            obj, reason = validate(name, data)
+            obj, reason = validate(name, data, explain=key not in self.stats.invalid_reasons)
             if reason is None:
                 topic = key
                 if self._scene is None and name == "teleop.SceneInfo":

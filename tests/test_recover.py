@@ -113,3 +113,10 @@ def test_sigkill_loses_nothing_older_than_one_second(tmp_path):
     old = {seq for seq, t in written if t < kill_ns - 1_000_000_000}
     assert old and old <= kept, f"lost {len(old - kept)} messages older than 1 s"
     print(f"written {len(written)}, kept {len(kept)}, lost {len(written) - len(kept)} (all younger than 1 s)")
+
+
+def test_unwritable_output_is_a_recorder_error(tmp_path):
+    src = tmp_path / "ep.mcap"
+    write_recording(src, small_episode(seconds=0.1))
+    with pytest.raises(RecorderError, match="cannot create"):
+        recover(src, tmp_path / "no" / "such" / "dir" / "out.mcap")

@@ -115,3 +115,8 @@ def test_controller_input_ranges_and_event_kinds_are_enforced():
     assert "features.trajectory" in schemas.validate("teleop.SceneInfo", json.dumps(scene).encode())[1]
     del scene["garment"]
     assert "garment" in schemas.validate("teleop.SceneInfo", json.dumps(scene).encode())[1]
+
+
+def test_explain_false_gives_the_fast_validators_reason():
+    obj, reason = schemas.validate("teleop.Event", b'{"kind": 3}', explain=False)
+    assert obj is None and "must contain" in reason and "timestamp" in reason

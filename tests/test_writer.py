@@ -166,3 +166,11 @@ def test_corrupt_chunk_is_a_recorder_error(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(RecorderError, match="corrupt MCAP data"):
         list(reader.read_messages(path))
+
+
+def test_first_invalid_reason_per_key_is_kept(tmp_path):
+    key = "teleop/r/head/pose"
+    bad_type = pose_payload(0, T0_NS).replace(b'"frame_id":"vr_world"', b'"frame_id":7')
+    stats = write_recording(tmp_path / "ep.mcap", [(key, bad_type, T0_NS), (key, b"{}", T0_NS + 1)])
+    assert stats.invalid == {key: 2}
+    assert stats.invalid_reasons[key] == "frame_id: 7 is not of type 'string'"
