@@ -95,6 +95,11 @@ class WebViewer:
             self.close()
             raise
 
+    @property
+    def running(self) -> bool:
+        """Whether the server process is still up."""
+        return self._process.poll() is None
+
     def close(self) -> None:
         """Stop the server (idempotent)."""
         if self._process.poll() is None:

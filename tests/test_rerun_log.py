@@ -266,5 +266,5 @@ def test_served_web_viewer_is_loopback_and_answers(tmp_path):
             assert response.status == 200
     finally:
         log.stop_viewer()
-    assert log.viewer._process.poll() is not None
+    assert not log.viewer.running
     assert read_rrd(tmp_path / "s.rrd")["/actions"]["TextLog:text"] == [["hello"]]

@@ -1,0 +1,303 @@
+"""``teleop inspect``: a recording (or a model) turned into a rerun recording.
+
+A recording becomes, in the ``table`` frame (+z up; the rerun ``world`` entity):
+
+- ``world/<rig>/<part>``: head and hand poses as moving frames (axes), ``<part>`` = head,
+  left, right; ``world/<rig>/paths/<part>``: their paths;
+- ``world/<rig>/grasps``: grasp / release points of the events; ``world/garment``: the
+  garment's outline and keypoints from the SceneInfo;
+- ``plots/input/<rig>/<hand>/{trigger,grip}``: controller inputs as time series;
+- ``events``: every event as a text line (and scene changes, invalid messages);
+- ``scene``: the first SceneInfo and the file's metadata as a document.
+
+Poses arrive in ``vr_world`` (OpenXR: +y up, -z forward). A point goes vr_world -> table by the
+inverse of ``SceneInfo.calibration.table_in_vr_world`` (ARCHITECTURE.md); without a SceneInfo,
+the ``vr_world -> table`` FrameTransform is used, and without either the poses are shown in
+vr_world, rotated so +y is up, and the ``events`` log says so.
+
+Time: ``sim_time`` is seconds since the recording's first message, taken from each message's
+own ``timestamp`` when it has one (the sample time at the headset) and from the log time
+otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from replay.errors import ReplayError
+from replay.rerun_log import ReplayLog
+
+POSE_PARTS = ("head", "left", "right")
+INPUT_AXES = ("trigger", "grip")
+
+#: vr_world (+y up, -z forward) shown +z up, -y forward, when there is no calibration.
+_Z_UP_FROM_Y_UP = Rotation.from_euler("x", 90, degrees=True)
+
+
+@dataclass(frozen=True)
+class InspectOptions:
+    """What ``teleop inspect`` was asked to do.
+
+    Attributes
+    ----------
+    source
+        A recording (``.mcap``) or a model (``.json``).
+    out
+        ``.rrd`` to write; None = no file (only with ``serve`` or ``connect``).
+    serve
+        Start the loopback web viewer and stream to it.
+    connect
+        gRPC URL of a running viewer.
+    """
+
+    source: Path
+    out: Path | None
+    serve: bool = False
+    connect: str | None = None
+
+
+@dataclass
+class InspectSummary:
+    """What went into the rerun recording."""
+
+    source: Path
+    kind: str  # "recording" | "model"
+    duration_s: float = 0.0
+    counts: dict[str, int] = field(default_factory=dict)
+    calibrated: bool = False
+
+    def lines(self) -> list[str]:
+        parts = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
+        frame = "table frame" if self.calibrated else "vr_world (no calibration found)"
+        return [f"{self.source}: {self.kind}, {self.duration_s:.1f} s, {parts}; poses in {frame}"]
+
+
+def default_out(source: Path) -> Path:
+    """``out/inspect/<stem>.rrd``."""
+    return Path("out") / "inspect" / f"{Path(source).stem}.rrd"
+
+
+def open_log(options: InspectOptions) -> ReplayLog:
+    """The :class:`ReplayLog` the options ask for."""
+    return ReplayLog(options.out, app_id="teleop-inspect", serve=options.serve, connect=options.connect)
+
+
+def source_kind(source: Path) -> str:
+    """``"recording"`` for a complete MCAP file; raises ReplayError/RecorderError naming the
+    file otherwise. Called before any output is created."""
+    source = Path(source)
+    if not source.is_file():
+        raise ReplayError(f"{source}: no such file")
+    with open(source, "rb") as f:
+        head = f.read(8)
+    if head.startswith(b"\x89MCAP"):
+        from recorder.reader import check_mcap
+
+        check_mcap(source)
+        return "recording"
+    raise ReplayError(f"{source}: not an MCAP recording (bad magic)")
+
+
+def inspect_file(source: Path, log: ReplayLog) -> InspectSummary:
+    """Log a recording, chosen by the file's content (:func:`source_kind`)."""
+    source_kind(source)
+    return inspect_recording(Path(source), log)
+
+
+# ---- recordings ---------------------------------------------------------------------------
+
+
+@dataclass
+class _Streams:
+    """A recording's messages sorted into what gets logged (times in ns, absolute)."""
+
+    poses: dict[tuple[str, str], list[tuple[int, list[float], list[float]]]] = field(default_factory=lambda: defaultdict(list))
+    inputs: dict[tuple[str, str], list[tuple[int, float, float]]] = field(default_factory=lambda: defaultdict(list))
+    events: list[tuple[int, str, dict]] = field(default_factory=list)
+    scenes: list[tuple[int, dict]] = field(default_factory=list)
+    tfs: list[dict] = field(default_factory=list)
+    invalid: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    first_ns: int | None = None
+    last_ns: int | None = None
+
+    def stamp(self, t_ns: int) -> int:
+        self.first_ns = t_ns if self.first_ns is None else min(self.first_ns, t_ns)
+        self.last_ns = t_ns if self.last_ns is None else max(self.last_ns, t_ns)
+        return t_ns
+
+
+def read_streams(path: Path) -> _Streams:
+    """Sort every message of a recording by what it is (topic's last segments)."""
+    from recorder.reader import read_messages
+    from recorder.writer import INVALID_PREFIX, stamp_ns
+
+    streams = _Streams()
+    for m in read_messages(path):
+        if m.topic.startswith(INVALID_PREFIX):
+            streams.invalid[m.topic[len(INVALID_PREFIX):]] += 1
+            continue
+        segments = m.topic.split("/")
+        if len(segments) < 3 or segments[0] != "teleop":
+            continue
+        rig, tail = segments[1], segments[2:]
+        obj = m.json()
+        t_ns = streams.stamp(stamp_ns(obj) or m.log_time_ns)
+        _sort_message(streams, rig, tail, obj, t_ns, f"{path}: {m.topic}")
+    return streams
+
+
+def _sort_message(streams: _Streams, rig: str, tail: list[str], obj: dict, t_ns: int, where: str) -> None:
+    try:
+        if len(tail) == 2 and tail[0] in POSE_PARTS and tail[1] == "pose":
+            p, q = obj["pose"]["position"], obj["pose"]["orientation"]
+            streams.poses[(rig, tail[0])].append((t_ns, [p["x"], p["y"], p["z"]], [q["x"], q["y"], q["z"], q["w"]]))
+        elif len(tail) == 2 and tail[1] == "input":
+            streams.inputs[(rig, tail[0])].append((t_ns, float(obj["trigger"]), float(obj["grip"])))
+        elif tail == ["events"]:
+            streams.events.append((t_ns, rig, obj))
+        elif tail == ["scene"]:
+            streams.scenes.append((t_ns, obj))
+        elif tail == ["tf"]:
+            streams.tfs.append(obj)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ReplayError(f"{where}: malformed message ({type(exc).__name__}: {exc})") from exc
+
+
+def _pose_matrix(position: dict, orientation: dict) -> tuple[np.ndarray, Rotation]:
+    return (np.array([position["x"], position["y"], position["z"]], dtype=np.float64),
+            Rotation.from_quat([orientation["x"], orientation["y"], orientation["z"], orientation["w"]]))
+
+
+def table_from_vr(streams: _Streams) -> tuple[np.ndarray, Rotation, bool]:
+    """The transform taking vr_world coordinates to table coordinates, and whether it came
+    from the recording's calibration.
+
+    Returns
+    -------
+    tuple
+        ``(t, R, calibrated)`` with ``p_table = R.apply(p_vr) + t``.
+    """
+    pose = None
+    for _, scene in streams.scenes:
+        pose = (scene.get("calibration") or {}).get("table_in_vr_world")
+        if pose:
+            pose = (pose["position"], pose["orientation"])
+            break
+    if pose is None:
+        for tf in streams.tfs:
+            if tf.get("parent_frame_id") == "vr_world" and tf.get("child_frame_id") == "table":
+                pose = (tf["translation"], tf["rotation"])
+                break
+    if pose is None:
+        return np.zeros(3), _Z_UP_FROM_Y_UP, False
+    t_vr_table, r_vr_table = _pose_matrix(*pose)  # the table's pose in vr_world
+    r = r_vr_table.inv()
+    return -r.apply(t_vr_table), r, True
+
+
+def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
+    """Log a recording (see the module docstring for what goes where)."""
+    streams = read_streams(path)
+    summary = InspectSummary(Path(path), "recording")
+    if streams.first_ns is None:
+        log.log_document("scene", f"# {Path(path).name}\n\nNo messages.")
+        return summary
+    t0 = streams.first_ns
+    summary.duration_s = (streams.last_ns - t0) / 1e9
+    offset, rotation, summary.calibrated = table_from_vr(streams)
+    if not summary.calibrated:
+        log.log_action(0.0, "no calibration (SceneInfo or vr_world->table tf): poses shown in vr_world, +y up "
+                            "turned to +z up", level="WARN", entity="events")
+    for (rig, part), samples in sorted(streams.poses.items()):
+        samples.sort(key=lambda s: s[0])
+        times = (np.array([s[0] for s in samples], dtype=np.int64) - t0) / 1e9
+        positions = rotation.apply(np.array([s[1] for s in samples]).reshape(-1, 3)) + offset
+        quats = (rotation * Rotation.from_quat(np.array([s[2] for s in samples]))).as_quat()
+        log.log_poses(f"world/{rig}/{part}", times, positions, quats)
+        log.log_path(f"world/{rig}/paths/{part}", times, positions, color=_PART_COLORS[part])
+    for (rig, hand), samples in sorted(streams.inputs.items()):
+        samples.sort(key=lambda s: s[0])
+        times = (np.array([s[0] for s in samples], dtype=np.int64) - t0) / 1e9
+        values = np.array([s[1:] for s in samples], dtype=np.float64)
+        for k, axis in enumerate(INPUT_AXES):
+            log.log_scalars(f"input/{rig}/{hand}/{axis}", times, values[:, k])
+    _log_events(streams, log, t0, offset, rotation)
+    _log_scene(path, streams, log)
+    summary.counts = {
+        "poses": sum(len(v) for v in streams.poses.values()),
+        "inputs": sum(len(v) for v in streams.inputs.values()),
+        "events": len(streams.events),
+        "scene": len(streams.scenes),
+        "invalid": sum(streams.invalid.values()),
+    }
+    return summary
+
+
+_PART_COLORS = {"head": (200, 200, 200, 255), "left": (66, 133, 244, 255), "right": (234, 67, 53, 255)}
+
+
+def _log_events(streams: _Streams, log: ReplayLog, t0: int, offset: np.ndarray, rotation: Rotation) -> None:
+    grasps: dict[str, list[tuple[list[float], str]]] = defaultdict(list)
+    for t_ns, rig, event in sorted(streams.events, key=lambda e: e[0]):
+        kind, hand, data = event.get("kind"), event.get("hand"), event.get("data") or {}
+        words = [str(kind)] + ([str(hand)] if hand else []) + ([json.dumps(data, sort_keys=True)] if data else [])
+        log.log_action((t_ns - t0) / 1e9, " ".join(words), entity="events")
+        point = data.get("point") if isinstance(data, dict) else None
+        if kind in ("grasp", "release") and isinstance(point, list) and len(point) == 3:
+            grasps[rig].append((point, f"{kind} {hand or ''}".strip()))
+    for rig, points in grasps.items():
+        xyz = rotation.apply(np.array([p for p, _ in points], dtype=np.float64)) + offset
+        log.log_points(f"world/{rig}/grasps", xyz, labels=[label for _, label in points], color=(255, 200, 0))
+    for topic, n in sorted(streams.invalid.items()):
+        log.log_action(0.0, f"{n} invalid messages on {topic} (kept verbatim on _invalid/{topic})",
+                       level="WARN", entity="events")
+    seen = set()
+    for t_ns, scene in streams.scenes:
+        key = (scene.get("scene"), scene.get("episode"), scene.get("subject"))
+        if key not in seen:
+            seen.add(key)
+            log.log_action((t_ns - t0) / 1e9, f"scene {key[0]} episode {key[1]} subject {key[2]}", entity="events")
+
+
+def _log_scene(path: Path, streams: _Streams, log: ReplayLog) -> None:
+    from recorder.reader import read_metadata
+
+    lines = [f"# {Path(path).name}", ""]
+    for name, record in sorted(read_metadata(path).items()):
+        lines += [f"## metadata `{name}`", ""] + [f"- **{k}**: {v}" for k, v in sorted(record.items())] + [""]
+    if streams.scenes:
+        scene = streams.scenes[0][1]
+        lines += ["## SceneInfo (first)", "", "```json", json.dumps(scene, indent=2, sort_keys=True), "```"]
+        _log_garment(scene, log)
+    log.log_document("scene", "\n".join(lines))
+
+
+def _log_garment(scene: dict, log: ReplayLog) -> None:
+    """The garment's outline and keypoints, garment frame -> table by ``garment.pose``."""
+    garment = scene.get("garment") or {}
+    pose = garment.get("pose")
+    if not pose:
+        return
+    t, r = _pose_matrix(pose["position"], pose["orientation"])
+
+    def to_table(xy) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        return r.apply(np.hstack([xy, np.zeros((len(xy), 1))])) + t
+
+    import rerun as rr
+
+    outline = garment.get("outline") or []
+    if len(outline) >= 2:
+        ring = to_table(list(outline) + [outline[0]])
+        log.recording.log("world/garment/outline", rr.LineStrips3D([ring], colors=(120, 120, 120)), static=True)
+    keypoints = garment.get("keypoints") or {}
+    if keypoints:
+        names = sorted(keypoints)
+        log.log_points("world/garment/keypoints", to_table([keypoints[n] for n in names]), labels=names,
+                       color=(52, 168, 83), radius=0.008)

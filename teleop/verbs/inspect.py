@@ -1,0 +1,65 @@
+"""Turn a recording into a rerun recording: poses, paths, inputs, events, scene info.
+
+    teleop inspect sessions/20260101-120000/F_000.mcap          # -> out/inspect/F_000.rrd
+    rerun out/inspect/F_000.rrd                                  # look at it (desktop)
+    teleop inspect F_000.mcap --out /tmp/f.rrd
+    teleop inspect F_000.mcap --serve                            # web viewer on 127.0.0.1, Ctrl-C stops
+    teleop inspect F_000.mcap --connect rerun+http://127.0.0.1:9876/proxy   # a running viewer
+
+Head and hand poses are shown in the table frame (+z up) using the recording's calibration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+HELP = "MCAP recording -> rerun recording (.rrd file, web viewer or running viewer)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("source", metavar="FILE.mcap", type=Path, help="a recording")
+    parser.add_argument("--out", type=Path, default=None, metavar="PATH.rrd",
+                        help="rerun file to write (default: out/inspect/<stem>.rrd; none with --serve/--connect "
+                             "unless given)")
+    parser.add_argument("--serve", action="store_true",
+                        help="start the rerun web viewer on 127.0.0.1, print its URL, stay up until Ctrl-C")
+    parser.add_argument("--connect", metavar="ADDR", default=None,
+                        help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors (and the --serve URL)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from replay.inspect import InspectOptions, default_out, inspect_file, open_log, source_kind
+
+    source_kind(args.source)  # a bad file fails here, before any output exists
+
+    out = args.out
+    if out is None and not args.serve and args.connect is None:
+        out = default_out(args.source)
+    options = InspectOptions(source=args.source, out=out, serve=args.serve, connect=args.connect)
+    log = open_log(options)
+    try:
+        summary = inspect_file(options.source, log)
+        log.close()
+        if not args.quiet:
+            for line in summary.lines():
+                print(line)
+            if out is not None:
+                print(f"wrote {out}")
+        if args.serve:
+            print(f"web viewer: {log.url}  (Ctrl-C to stop)", flush=True)
+            _wait_for_interrupt(log)
+    finally:
+        log.close()
+        log.stop_viewer()
+    return 0
+
+
+def _wait_for_interrupt(log) -> None:
+    try:
+        while log.viewer.running:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass

@@ -1,0 +1,177 @@
+"""replay.inspect and ``teleop inspect``: real recordings in, real .rrd files read back."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers_mcap import T0_NS, event_payload, pose_payload, small_episode, write_recording
+from test_rerun_log import read_rrd
+
+from replay.errors import ReplayError
+from replay.inspect import InspectOptions, inspect_file, open_log, source_kind
+
+SECONDS = 2.0
+N = int(SECONDS * 90)
+
+
+def teleop(*args: str, cwd: Path | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "teleop", "inspect", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=timeout)
+
+
+def inspect_to(tmp_path: Path, messages, name: str = "ep") -> tuple[dict, object]:
+    mcap = tmp_path / f"{name}.mcap"
+    write_recording(mcap, messages)
+    out = tmp_path / f"{name}.rrd"
+    log = open_log(InspectOptions(source=mcap, out=out))
+    with log:
+        summary = inspect_file(mcap, log)
+    return read_rrd(out), summary
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory) -> tuple[dict, object]:
+    return inspect_to(tmp_path_factory.mktemp("ep"), small_episode(seconds=SECONDS))
+
+
+def test_poses_are_in_the_table_frame(episode):
+    data, summary = episode
+    assert summary.calibrated and summary.counts["poses"] == 3 * N
+    for part in ("head", "left", "right"):
+        pose = data[f"/world/rig0/{part}"]
+        assert len(pose["Transform3D:translation"]) == N
+        xyz = np.array([row[0] for row in pose["Transform3D:translation"]])
+        # vr_world (0.01 i, 1.0, -0.4), table at (0, 0.8, -0.5) turned -90 deg about x:
+        # the hand is 0.2 m above the table, 0.1 m towards the person
+        np.testing.assert_allclose(xyz[:, 1:], np.tile([-0.1, 0.2], (N, 1)), atol=1e-6)
+        np.testing.assert_allclose(xyz[:, 0], 0.01 * np.arange(N), atol=1e-6)
+        quat = np.array([row[0] for row in pose["Transform3D:quaternion"]])
+        np.testing.assert_allclose(np.abs(quat[0]), [0.7071068, 0, 0, 0.7071068], atol=1e-6)
+        path = data[f"/world/rig0/paths/{part}/line"]["LineStrips3D:strips"][0][0]
+        assert len(path) == N
+    times = np.array(data["/world/rig0/head"]["sim_time"]) / 1e9
+    np.testing.assert_allclose(times[:3], [0.0, 1 / 90, 2 / 90], atol=1e-6)
+
+
+def test_inputs_events_scene(episode):
+    data, summary = episode
+    for hand in ("left", "right"):
+        grip = np.array(data[f"/plots/input/rig0/{hand}/grip"]["Scalars:scalars"]).ravel()
+        trigger = data[f"/plots/input/rig0/{hand}/trigger"]["Scalars:scalars"]
+        assert len(grip) == len(trigger) == N
+        assert grip.max() == 1.0 and grip[0] == 0.0
+    lines = [t[0] for t in data["/events"]["TextLog:text"]]
+    assert lines[0] == "episode_start"
+    assert any(line.startswith("grasp left") for line in lines)
+    assert "scene F episode 0 subject s01" in lines
+    assert summary.counts["events"] == 4
+    grasps = data["/world/rig0/grasps"]
+    assert grasps["Points3D:labels"][0] == ["grasp left", "release left"]
+    np.testing.assert_allclose(grasps["Points3D:positions"][0][1], [0.1, -0.3, 0.0], atol=1e-6)
+    doc = data["/scene"]["TextDocument:text"][0][0]
+    assert "SceneInfo" in doc and '"scene": "F"' in doc and "teleop.session" in doc
+    assert data["/world/garment/keypoints"]["Points3D:labels"][0] == ["bottom_left", "bottom_right"]
+    np.testing.assert_allclose(data["/world/garment/keypoints"]["Points3D:positions"][0][0], [0.0, 0.0, 0.0], atol=1e-6)
+    assert len(data["/world/garment/outline"]["LineStrips3D:strips"][0][0]) == 5
+
+
+def _strip(messages, *suffixes):
+    return [m for m in messages if not m[0].endswith(suffixes)]
+
+
+def test_tf_is_the_fallback_calibration(tmp_path):
+    data, summary = inspect_to(tmp_path, _strip(small_episode(seconds=1.0), "/scene"))
+    assert summary.calibrated
+    xyz = data["/world/rig0/head"]["Transform3D:translation"][0][0]
+    np.testing.assert_allclose(xyz, [0.0, -0.1, 0.2], atol=1e-6)
+
+
+def test_without_calibration_vr_world_is_turned_z_up(tmp_path):
+    data, summary = inspect_to(tmp_path, _strip(small_episode(seconds=1.0), "/scene", "/tf"))
+    assert not summary.calibrated
+    np.testing.assert_allclose(data["/world/rig0/head"]["Transform3D:translation"][0][0], [0.0, 0.4, 1.0], atol=1e-6)
+    assert data["/events"]["TextLog:level"][0] == ["WARN"]
+    assert "no calibration" in data["/events"]["TextLog:text"][0][0]
+
+
+def test_invalid_messages_are_reported(tmp_path):
+    messages = small_episode(seconds=0.5)
+    messages.append(("teleop/rig0/head/pose", b'{"pose": 3}', T0_NS + 10))
+    data, summary = inspect_to(tmp_path, messages)
+    assert summary.counts["invalid"] == 1
+    assert any("1 invalid messages on teleop/rig0/head/pose" in t[0] for t in data["/events"]["TextLog:text"])
+
+
+def test_malformed_message_names_the_topic(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "raw.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        channel = w.register_channel("teleop/rig0/left/input", "json", 0)
+        w.add_message(channel, log_time=T0_NS, publish_time=T0_NS, data=json.dumps({"hand": "left"}).encode())
+        w.finish()
+    log = open_log(InspectOptions(source=path, out=tmp_path / "raw.rrd"))
+    with log, pytest.raises(ReplayError, match="teleop/rig0/left/input: malformed message"):
+        inspect_file(path, log)
+
+
+def test_source_errors(tmp_path):
+    with pytest.raises(ReplayError, match="no such file"):
+        source_kind(tmp_path / "missing.mcap")
+    text = tmp_path / "notes.txt"
+    text.write_text("hello")
+    with pytest.raises(ReplayError, match="not an MCAP recording"):
+        source_kind(text)
+
+
+def test_cli_writes_the_default_file(tmp_path):
+    write_recording(tmp_path / "F_000.mcap", small_episode(seconds=1.0))
+    done = teleop("F_000.mcap", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "out" / "inspect" / "F_000.rrd"
+    assert f"wrote {Path('out/inspect/F_000.rrd')}" in done.stdout and "table frame" in done.stdout
+    assert len(read_rrd(out)["/world/rig0/left"]["Transform3D:translation"]) == 90
+
+
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\nno footer")
+    done = teleop(str(bad), "--out", str(tmp_path / "x.rrd"))
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "bad.mcap" in done.stderr and "truncated" in done.stderr
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_cli_serve_prints_a_loopback_url_until_interrupted(tmp_path):
+    write_recording(tmp_path / "s.mcap", small_episode(seconds=0.5))
+    proc = subprocess.Popen([sys.executable, "-m", "teleop", "inspect", str(tmp_path / "s.mcap"), "--serve"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        deadline = time.monotonic() + 60
+        while url is None and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith("web viewer: "):
+                url = line.split()[2]
+        assert url is not None and url.startswith("http://127.0.0.1:"), proc.stderr.read() if proc.poll() else url
+        with urllib.request.urlopen(url, timeout=10) as response:
+            assert response.status == 200
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert not (tmp_path / "out").exists()
