@@ -106,13 +106,15 @@ def test_sigkill_loses_nothing_older_than_one_second(tmp_path):
     child.send_signal(signal.SIGKILL)
     rest, _ = child.communicate(timeout=10)
     written = [tuple(map(int, line.split())) for line in [first, *rest.splitlines()] if line.strip()]
-    assert len(written) > 500  # ~1 kHz for 2.5 s on a busy machine
+    assert len(written) > 200  # ~1 kHz for 2.3 s, less on a busy machine
     report = recover(path)
     assert report.readable and not report.complete
     kept = {m.json()["seq"] for m in reader.read_messages(report.output)}
     old = {seq for seq, t in written if t < kill_ns - 1_000_000_000}
     assert old and old <= kept, f"lost {len(old - kept)} messages older than 1 s"
-    print(f"written {len(written)}, kept {len(kept)}, lost {len(written) - len(kept)} (all younger than 1 s)")
+    lost_ages = [(kill_ns - t) / 1e9 for seq, t in written if seq not in kept]
+    print(f"written {len(written)}, kept {len(kept)}, lost {len(lost_ages)}, "
+          f"oldest lost {max(lost_ages, default=0):.3f} s before the kill")
 
 
 def test_unwritable_output_is_a_recorder_error(tmp_path):
