@@ -17,7 +17,7 @@ HELP = "describe recordings: topics, counts, rates, drops, episodes, scene (--js
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", metavar="FILE|DIR", help="a recording, or a directory searched for *.mcap")
-    parser.add_argument("--json", action="store_true", help="print a JSON list with one object per file")
+    parser.add_argument("--json", action="store_true", help='print JSON: {"files": [one object per file], "total": {...}}')
 
 
 def run(args: argparse.Namespace) -> int:
