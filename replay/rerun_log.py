@@ -163,6 +163,8 @@ class ReplayLog:
         self.recording.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._urdf: rr.urdf.UrdfTree | None = None
         self._closed = False
+        self._roots: set[str] = set()  # top-level entities logged, for the layout
+        self._series: set[str] = set()  # parents of scalar series, one plot each
 
     def _sinks(self, connect: str | None) -> list:
         sinks = []
@@ -187,6 +189,7 @@ class ReplayLog:
         if self._closed:
             return
         self._closed = True
+        self.recording.send_blueprint(self.layout())
         self.recording.flush()
         if self.viewer is None:
             self.recording.disconnect()
@@ -196,6 +199,31 @@ class ReplayLog:
         if self.viewer is not None:
             self.recording.disconnect()
             self.viewer.close()
+
+    def layout(self):
+        """A viewer layout for what was logged: the 3D world large, plots, graph and text
+        beside it (sent on :meth:`close`)."""
+        import rerun.blueprint as rrb
+
+        side = [rrb.TimeSeriesView(origin=f"/{parent}", name=parent.removeprefix("plots/"))
+                for parent in sorted(self._series)]
+        side = [rrb.Tabs(*side)] if side else []
+        if "aog" in self._roots:
+            side.append(rrb.GraphView(origin="/aog", name="AOG"))
+        texts = [rrb.TextLogView(origin=f"/{root}", name=root) for root in ("actions", "events") if root in self._roots]
+        if "scene" in self._roots:
+            texts.append(rrb.TextDocumentView(origin="/scene", name="scene"))
+        side += [rrb.Tabs(*texts)] if texts else []
+        views = [rrb.Spatial3DView(origin="/world", name="world")] if "world" in self._roots else []
+        if side:
+            views.append(rrb.Vertical(*side))
+        return rrb.Blueprint(rrb.Horizontal(*views, column_shares=[2, 1][: len(views)]), collapse_panels=True)
+
+    def _note(self, entity: str) -> None:
+        path = entity.strip("/")
+        self._roots.add(path.split("/")[0])
+        if path.startswith("plots/"):
+            self._series.add(path.rsplit("/", 1)[0])
 
     # ---- time -----------------------------------------------------------------------------
 
@@ -208,6 +236,7 @@ class ReplayLog:
         self.recording.set_time(STEP, sequence=int(round(time_s * self.config.step_hz)))
 
     def _send(self, entity: str, times_s, columns) -> None:
+        self._note(entity)
         self.recording.send_columns(entity, indexes=self._indexes(times_s), columns=columns)
 
     # ---- robot ----------------------------------------------------------------------------
@@ -224,6 +253,7 @@ class ReplayLog:
             from replay.meshes import rerun_urdf
 
             urdf = rerun_urdf()
+        self._note(ROBOT_PREFIX)
         self.recording.log_file_from_path(Path(urdf), entity_path_prefix=ROBOT_PREFIX, static=True)
         self._urdf = rr.urdf.UrdfTree.from_file_path(Path(urdf), ROBOT_PREFIX)
         root = self._urdf.root_link().name
@@ -406,6 +436,7 @@ class ReplayLog:
 
     def log_document(self, entity: str, text: str, *, media_type: str = "text/markdown") -> None:
         """A static text document (scene info, a model summary)."""
+        self._note(entity)
         self.recording.log(entity, rr.TextDocument(text, media_type=media_type), static=True)
 
     def log_scalars(self, name: str, times_s, values) -> None:
@@ -425,6 +456,7 @@ class ReplayLog:
         self._send(f"plots/{name}", times_s, rr.Scalars.columns(scalars=values))
 
     def _static_or_at(self, entity: str, archetypes, time_s: float | None) -> None:
+        self._note(entity)
         if time_s is None:
             self.recording.log(entity, *_as_list(archetypes), static=True)
             return

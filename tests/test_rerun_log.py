@@ -39,6 +39,17 @@ def read_rrd(path: Path) -> dict[str, dict[str, list]]:
     return out
 
 
+def blueprint_views(path: Path) -> list[str]:
+    """Sorted view classes of the layout stored in the file."""
+    reader = rr.chunk.RrdReader(path)
+    views = []
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:class_identifier" in batch.schema.names:
+            views += [row[0] for row in batch.column("ViewBlueprint:class_identifier").to_pylist()]
+    return sorted(views)
+
+
 @pytest.fixture(scope="module")
 def urdf(tmp_path_factory) -> Path:
     return meshes.rerun_urdf(tmp_path_factory.mktemp("cache"))
@@ -102,6 +113,7 @@ def test_robot_meshes_and_joint_motion(tmp_path, urdf):
         log.log_robot_model(urdf)
         log.log_joint_positions(t, ARM + ["l_gripper_l_finger_joint"], np.hstack([q, gripper]))
     data = read_rrd(path)
+    assert blueprint_views(path) == ["3D", "TimeSeries", "TimeSeries"]  # world; joint positions, velocities
 
     blobs = data["/world/robot/baxter/visual_geometries/left_upper_elbow/visual_0"]["Asset3D:blob"]
     mesh = trimesh.load(io.BytesIO(bytes(blobs[0][0])), file_type="glb", force="mesh")
@@ -219,6 +231,7 @@ def test_paths_poses_series_text_graph_gaussians(tmp_path):
         with pytest.raises(ReplayError, match="expected 50 values"):
             log.log_scalars("x", t, [1.0])
     data = read_rrd(path)
+    assert blueprint_views(path) == ["3D", "Graph", "TextDocument", "TextLog", "TimeSeries"]
     assert len(data["/world/paths/left/line"]["LineStrips3D:strips"][0][0]) == len(t)
     assert len(data["/world/paths/left/now"]["Points3D:positions"]) == len(t)
     assert len(data["/world/table/head"]["Transform3D:translation"]) == len(t)
