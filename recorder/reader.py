@@ -182,7 +182,8 @@ class FileInfo:
 
 def scene_summary(obj: dict) -> dict:
     """The SceneInfo fields ``teleop info`` shows."""
-    garment = obj.get("garment") or {}
+    garment = obj.get("garment")
+    garment = garment if isinstance(garment, dict) else {}
     return {
         "scene": obj.get("scene"),
         "physics": obj.get("physics"),

@@ -87,6 +87,11 @@ def test_invalid_payload_is_counted_and_kept_beside_intact_neighbours(tmp_path, 
     assert [(m.topic, m.data) for m in got] == [
         (key, msgs[0][1]), (key, msgs[1][1]), (f"_invalid/{key}", BAD[kind]), (key, msgs[3][1])]
     assert got[2].schema_name is None
+    if kind in ("wrong type", "missing field"):  # still JSON, only not the schema
+        assert got[2].json()["seq"] == 2
+    else:
+        with pytest.raises(RecorderError, match=f"_invalid/{key} at {T0_NS + 20} ns: not JSON"):
+            got[2].json()
     # the invalid message was received, so it is not a drop, whether or not it carried seq 2
     expected_drops = 0 if kind in ("nan", "wrong type", "missing field") else 1
     assert stats.total_drops == expected_drops
