@@ -7,8 +7,8 @@ first damaged record, and writes what it got (schemas, channels, messages with t
 and sequence numbers, metadata, attachments) into a new file with summary and index.
 
 If the source had no ``teleop.session`` metadata (it is written at close, so a crashed
-recording has none), one is rebuilt from the first SceneInfo message, marked
-``recovered: true``. A ``teleop.recovery`` record says where the file came from.
+recording has none), one is rebuilt from the first SceneInfo message (and the rig from the
+``teleop/<rig>/...`` topics), marked ``recovered: true``. A ``teleop.recovery`` record says where the file came from.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from mcap.writer import CompressionType, Writer
 from recorder.errors import RecorderError
 from recorder.reader import MCAP_MAGIC
 from recorder.schemas import parse_json
-from recorder.writer import SCENE_FIELDS, SESSION_METADATA, tool_version
+from recorder.writer import SCENE_FIELDS, SESSION_METADATA, rig_of_key, tool_version
 
 RECOVERY_METADATA = "teleop.recovery"
 
@@ -155,11 +155,15 @@ class _Copier:
                 self.scene = obj
 
     def _finish(self) -> None:
-        if not self.session_seen and self.scene is not None:
-            meta = {k: str(self.scene[k]) for k in SCENE_FIELDS if k in self.scene}
-            meta["recovered"] = "true"
-            self.writer.add_metadata(SESSION_METADATA, meta)
-            self.report.metadata.append(SESSION_METADATA)
+        if not self.session_seen:
+            meta = {k: str(self.scene[k]) for k in SCENE_FIELDS if k in self.scene} if self.scene else {}
+            rigs = [r for r in map(rig_of_key, self.topics.values()) if r]
+            if "rig" not in meta and rigs:
+                meta["rig"] = rigs[0]
+            if meta:
+                meta["recovered"] = "true"
+                self.writer.add_metadata(SESSION_METADATA, meta)
+                self.report.metadata.append(SESSION_METADATA)
         r = self.report
         self.writer.add_metadata(RECOVERY_METADATA, {
             "source": r.source.name,

@@ -107,6 +107,12 @@ def tool_version() -> str:
         return "unknown"
 
 
+def rig_of_key(key: str) -> str | None:
+    """``<rig>`` of a ``teleop/<rig>/...`` key, else None."""
+    parts = key.split("/")
+    return parts[1] if len(parts) > 2 and parts[0] == "teleop" and parts[1] else None
+
+
 def stamp_ns(obj: object) -> int | None:
     """``obj["timestamp"]`` (``{sec, nsec}``) as integer ns, or None when absent or malformed."""
     if not isinstance(obj, dict):
@@ -171,6 +177,7 @@ class EpisodeWriter:
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, tuple[int, list[int]]] = {}  # topic -> (id, [next sequence])
         self._scene: dict | None = None
+        self._rig: str | None = None  # from the first teleop/<rig>/... key, if no SceneInfo says
         self._start_time_ns = time.time_ns()
         self._lock = threading.Lock()
         self._dirty = False
@@ -237,11 +244,14 @@ class EpisodeWriter:
         return self.stats
 
     def session_metadata(self) -> dict[str, str]:
-        """The ``teleop.session`` record: caller's fields, then the first SceneInfo's."""
+        """The ``teleop.session`` record: caller's fields, then the first SceneInfo's, then the
+        rig named by the keys."""
         meta = dict(self._metadata)
         for name in SCENE_FIELDS:
             if not meta.get(name) and self._scene is not None and name in self._scene:
                 meta[name] = str(self._scene[name])
+        if not meta.get("rig") and self._rig is not None:
+            meta["rig"] = self._rig
         meta.setdefault("tool_version", tool_version())
         meta.setdefault("start_time_ns", str(self._start_time_ns))
         return meta
@@ -261,6 +271,8 @@ class EpisodeWriter:
             else:
                 schema_id, encoding = self._schema_id(name), MESSAGE_ENCODING
             meta = {"key": key} if topic != key else {}
+            if self._rig is None:
+                self._rig = rig_of_key(key)
             entry = (self._mcap.register_channel(topic, encoding, schema_id, meta), [0])
             self._channels[topic] = entry
         return entry

@@ -109,6 +109,7 @@ def test_sigkill_loses_nothing_older_than_one_second(tmp_path):
     assert len(written) > 200  # ~1 kHz for 2.3 s, less on a busy machine
     report = recover(path)
     assert report.readable and not report.complete
+    assert reader.read_metadata(report.output)["teleop.session"] == {"rig": "crash", "recovered": "true"}
     kept = {m.json()["seq"] for m in reader.read_messages(report.output)}
     old = {seq for seq, t in written if t < kill_ns - 1_000_000_000}
     assert old and old <= kept, f"lost {len(old - kept)} messages older than 1 s"

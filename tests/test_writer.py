@@ -56,6 +56,12 @@ def test_session_metadata_merges_caller_fields_and_scene(tmp_path):
     assert meta["tool_version"] and int(meta["start_time_ns"]) > 0
 
 
+def test_session_rig_falls_back_to_the_keys(tmp_path):
+    path = tmp_path / "ep.mcap"
+    write_recording(path, [("teleop/benchrig/head/pose", pose_payload(0, T0_NS), T0_NS)], metadata={})
+    assert reader.read_metadata(path)["teleop.session"]["rig"] == "benchrig"
+
+
 def test_explicit_publish_time_wins(tmp_path):
     path = tmp_path / "ep.mcap"
     with EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0)) as w:
