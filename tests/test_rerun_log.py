@@ -281,3 +281,61 @@ def test_served_web_viewer_is_loopback_and_answers(tmp_path):
         log.stop_viewer()
     assert not log.viewer.running
     assert read_rrd(tmp_path / "s.rrd")["/actions"]["TextLog:text"] == [["hello"]]
+
+
+def _chain(frames: dict[str, tuple[str, np.ndarray, np.ndarray]], child: str, root: str = "base") -> np.ndarray:
+    """World position of ``child``'s origin by composing parent <- child transforms up to ``root``."""
+    from scipy.spatial.transform import Rotation
+
+    p = np.zeros(3)
+    while child != root:
+        parent, t, q = frames[child]
+        p = Rotation.from_quat(q).apply(p) + t
+        child = parent
+    return p
+
+
+def test_logged_transforms_agree_with_pybullet_forward_kinematics(tmp_path, urdf):
+    """The frames rerun composes (static URDF joints + logged joint transforms) put the gripper
+    where pybullet's own forward kinematics puts it, for random arm configurations."""
+    import pybullet as p
+
+    rng = np.random.default_rng(7)
+    q = rng.uniform(-0.8, 0.8, size=(3, len(ARM)))
+    path = tmp_path / "fk.rrd"
+    with ReplayLog(path) as log:
+        log.log_robot_model(urdf)
+        log.log_joint_positions([0.0, 1.0, 2.0], ARM, q)
+    data = read_rrd(path)
+    static = data["/tf_static"]
+    frames = {c[0]: (pa[0], np.array(t[0]), np.array(r[0])) for c, pa, t, r in zip(
+        static["Transform3D:child_frame"], static["Transform3D:parent_frame"],
+        static["Transform3D:translation"], static["Transform3D:quaternion"])}
+
+    import xml.etree.ElementTree as ET
+
+    tree = ET.parse(urdf)  # kinematics only: pybullet reads neither GLB nor the link colours
+    for element in tree.getroot().iter("link"):
+        for visual in element.findall("visual"):
+            element.remove(visual)
+    bare = tmp_path / "bare.urdf"
+    tree.write(bare)
+    client = p.connect(p.DIRECT)
+    try:
+        body = p.loadURDF(str(bare), useFixedBase=True, physicsClientId=client)
+        index = {p.getJointInfo(body, i, physicsClientId=client)[1].decode(): i
+                 for i in range(p.getNumJoints(body, physicsClientId=client))}
+        link = {p.getJointInfo(body, i, physicsClientId=client)[12].decode(): i for i in index.values()}
+        for k in range(len(q)):
+            for j, name in enumerate(ARM):
+                p.resetJointState(body, index[name], q[k, j], physicsClientId=client)
+                row = data[f"/world/robot/joints/{name}"]
+                child = row["Transform3D:child_frame"][k][0]
+                frames[child] = (row["Transform3D:parent_frame"][k][0], np.array(row["Transform3D:translation"][k][0]),
+                                 np.array(row["Transform3D:quaternion"][k][0]))
+            for side in ("left", "right"):
+                expected = p.getLinkState(body, link[f"{side}_gripper"], computeForwardKinematics=True,
+                                          physicsClientId=client)[4]
+                np.testing.assert_allclose(_chain(frames, f"{side}_gripper"), expected, atol=1e-4)
+    finally:
+        p.disconnect(client)
