@@ -201,22 +201,7 @@ class EpisodeWriter:
         if self._closed:
             raise RecorderError(f"{self.path}: write after close")
         data = payload if isinstance(payload, bytes) else bytes(payload)
-        name = schema_name_for_key(key)
-        if name is None:
-            obj, _ = parse_json(data)
-            topic = key
-            self.stats.unknown[key] = self.stats.unknown.get(key, 0) + 1
-        else:
-            obj, reason = validate(name, data, explain=key not in self.stats.invalid_reasons)
-            if reason is None:
-                topic = key
-                if self._scene is None and name == "teleop.SceneInfo":
-                    self._scene = obj
-            else:
-                topic, name = INVALID_PREFIX + key, None
-                self.stats.invalid[key] = self.stats.invalid.get(key, 0) + 1
-                self.stats.invalid_reasons.setdefault(key, reason)
-                obj = lenient_json(data)  # a rejected message may still carry its seq
+        topic, name, obj = self._route(key, data)
         self._seq.see(key, obj)
         if publish_time_ns is None:
             publish_time_ns = stamp_ns(obj)
@@ -263,6 +248,22 @@ class EpisodeWriter:
         self.close()
 
     # -- internals ----------------------------------------------------------------------
+    def _route(self, key: str, data: bytes) -> tuple[str, str | None, object]:
+        """(topic, schema name or None, parsed payload or None) for one payload; counts
+        unknown and invalid messages."""
+        name = schema_name_for_key(key)
+        if name is None:
+            self.stats.unknown[key] = self.stats.unknown.get(key, 0) + 1
+            return key, None, parse_json(data)[0]
+        obj, reason = validate(name, data, explain=key not in self.stats.invalid_reasons)
+        if reason is None:
+            if self._scene is None and name == "teleop.SceneInfo":
+                self._scene = obj
+            return key, name, obj
+        self.stats.invalid[key] = self.stats.invalid.get(key, 0) + 1
+        self.stats.invalid_reasons.setdefault(key, reason)
+        return INVALID_PREFIX + key, None, lenient_json(data)  # it may still carry its seq
+
     def _channel(self, topic: str, name: str | None, key: str) -> tuple[int, list[int]]:
         entry = self._channels.get(topic)
         if entry is None:
