@@ -1,6 +1,7 @@
 """EpisodeWriter and the reader on real files: round trip, invalid payloads, drops, metadata."""
 
 import json
+import time
 
 import pytest
 from helpers_mcap import RIG, T0_NS, encode, input_payload, pose_payload, small_episode, write_recording
@@ -127,8 +128,6 @@ def test_unknown_keys_are_recorded_schemaless_and_reported(tmp_path):
 
 def test_time_bound_flush_puts_chunks_on_disk_while_open(tmp_path):
     path = tmp_path / "ep.mcap"
-    import time
-
     w = EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0.05))
     w.write("teleop/r/head/pose", pose_payload(0, T0_NS), T0_NS)
     size0 = path.stat().st_size
