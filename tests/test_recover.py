@@ -123,3 +123,25 @@ def test_unwritable_output_is_a_recorder_error(tmp_path):
     write_recording(src, small_episode(seconds=0.1))
     with pytest.raises(RecorderError, match="cannot create"):
         recover(src, tmp_path / "no" / "such" / "dir" / "out.mcap")
+
+
+def test_damaged_chunk_stops_the_salvage_there(tmp_path):
+    from mcap.reader import make_reader
+
+    from recorder.writer import WriterConfig
+
+    src = tmp_path / "ep.mcap"
+    msgs = small_episode(seconds=3.0)
+    write_recording(src, msgs, config=WriterConfig(chunk_size=8 * 1024, flush_interval_s=0))
+    with open(src, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    data = bytearray(src.read_bytes())
+    second = chunks[1]
+    mid = second.chunk_start_offset + second.chunk_length // 2
+    data[mid:mid + 32] = bytes(32)
+    src.write_bytes(bytes(data))
+    report = recover(src)
+    assert not report.complete and report.problem.startswith("damaged")
+    got = list(reader.read_messages(report.output))
+    assert 0 < len(got) < len(msgs)
+    assert [m.data for m in got] == [p for _, p, _ in msgs[: len(got)]]
