@@ -175,3 +175,52 @@ def test_cli_serve_prints_a_loopback_url_until_interrupted(tmp_path):
             proc.kill()
             proc.wait()
     assert not (tmp_path / "out").exists()
+
+
+def _rows_saved(path: Path, entity: str, column: str) -> int:
+    """Rows of ``entity`` in a file still being written (no footer yet), 0 if unreadable."""
+    import warnings
+
+    if not path.exists():
+        return 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer": the server has not closed it
+        try:
+            return len(read_rrd(path)[entity][column])
+        except Exception:  # a partly written last chunk
+            return 0
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_cli_connect_streams_to_a_running_server(tmp_path):
+    """A rerun server on loopback that saves what it receives stands in for a running viewer."""
+    import socket
+
+    import rerun_cli
+
+    write_recording(tmp_path / "c.mcap", small_episode(seconds=0.5))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    received = tmp_path / "received.rrd"
+    server = subprocess.Popen([str(Path(rerun_cli.__file__).parent / "rerun"), "--bind", "127.0.0.1", "--port",
+                               str(port), "--save", str(received)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.05)
+        done = teleop(str(tmp_path / "c.mcap"), "--connect", f"rerun+http://127.0.0.1:{port}/proxy", cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        rows, deadline = 0, time.monotonic() + 20
+        while rows < 45 and time.monotonic() < deadline:  # the server writes as it receives
+            time.sleep(0.2)
+            rows = _rows_saved(received, "/world/rig0/head", "Transform3D:translation")
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+    assert rows == 45
+    assert not (tmp_path / "out").exists()  # --connect alone writes no file
