@@ -1,0 +1,510 @@
+"""Recording zenoh streams into MCAP files: the engine behind ``teleop record``.
+
+Data path: zenoh's callback only stamps the arrival time and appends ``(key, bytes,
+arrival_ns)`` to a queue (REFERENCE.md: a raising callback drops the sample silently, so it
+does nothing that can fail); one thread, the caller's, takes batches off the queue and hands
+each payload to :class:`recorder.writer.EpisodeWriter` (validation, ``_invalid/<key>``, seq
+drops, the 1 s crash bound all live there). The queue is bounded in time, not in count: when
+its oldest sample is older than ``RecordOptions.max_queue_age_s`` the callback blocks until
+the writer catches up, which pushes back through zenoh to the BLOCK publishers instead of
+losing data or holding more than the crash bound allows in memory.
+
+Files: ``<out_dir>/<scene>_<episode:03d>.mcap`` (scene from SceneInfo, ``X`` while unknown).
+A file's name is settled when it is closed (the scene or the episode number may arrive after
+the first message); a crashed file keeps the name it was opened under. Split modes:
+
+- ``episode`` (default): a new file at each ``episode_start`` event, unless the current file
+  holds no episode yet. What arrives before the first episode, or between an ``episode_end``
+  and the next ``episode_start``, stays in the file of the episode around it: nothing
+  received is dropped.
+- ``none``: one file; ``size:MB`` / ``duration:S``: a new file when the current one passes
+  that size on disk or that span of log time.
+
+Episodes can also be marked by hand (``toggle_episode``, the space key of ``teleop record``):
+the recorder then writes ``teleop.Event`` messages of its own on ``teleop/_recorder/events``,
+so the rig's own streams stay byte-identical. ``restart_episode`` (key ``r``) deletes the
+current file and records the episode again.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from recorder.bridge import ZenohOptions, open_session
+from recorder.errors import RecorderError
+from recorder.schemas import validate
+from recorder.writer import EpisodeWriter, WriterConfig, WriterStats
+
+RECORDER_EVENTS_KEY = "teleop/_recorder/events"
+UNKNOWN_SCENE = "X"
+#: Samples a writer batch takes at most (keeps the status and the keys responsive).
+BATCH = 2048
+
+Sample = tuple[str, bytes, int]  # (key, payload, arrival_ns)
+
+
+@dataclass(frozen=True)
+class SplitPolicy:
+    """When to start a new file: ``mode`` in none|episode|size|duration, ``limit`` in bytes or s."""
+
+    mode: str = "episode"
+    limit: float = 0.0
+
+    @classmethod
+    def parse(cls, text: str) -> SplitPolicy:
+        """``none``, ``episode``, ``size:MB`` or ``duration:S``; RecorderError naming the flag."""
+        mode, _, value = text.partition(":")
+        if mode in ("none", "episode") and not value:
+            return cls(mode)
+        if mode in ("size", "duration") and value:
+            try:
+                limit = float(value)
+            except ValueError:
+                limit = -1.0
+            if limit > 0:
+                return cls(mode, limit * 1e6 if mode == "size" else limit)
+        raise RecorderError(f"--split {text}: expected none, episode, size:MB or duration:S (a number > 0)")
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """What to subscribe to, where to write, when to stop.
+
+    ``duration_s`` / ``episodes``: stop after that much wall time / that many ``episode_end``
+    events (None: until stopped). ``max_queue_age_s``: the oldest sample the queue may hold
+    before zenoh's thread is made to wait (the in-memory part of the crash bound).
+    """
+
+    out_dir: Path
+    keys: tuple[str, ...] = ("teleop/**",)
+    split: SplitPolicy = field(default_factory=SplitPolicy)
+    duration_s: float | None = None
+    episodes: int | None = None
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    writer: WriterConfig = field(default_factory=WriterConfig)
+    max_queue_age_s: float = 0.25
+
+
+def validate_options(options: RecordOptions) -> None:
+    """Refuse options that cannot work, naming the flag (pure, no I/O)."""
+    if options.duration_s is not None and options.duration_s <= 0:
+        raise RecorderError(f"--duration {options.duration_s:g}: must be > 0 seconds")
+    if options.episodes is not None and options.episodes <= 0:
+        raise RecorderError(f"--episodes {options.episodes}: must be >= 1")
+    if not options.keys:
+        raise RecorderError("--keys: at least one key expression is needed")
+    if options.out_dir.exists() and not options.out_dir.is_dir():
+        raise RecorderError(f"{options.out_dir}: exists and is not a directory (--out)")
+
+
+# -- the zenoh side ----------------------------------------------------------------------
+class Intake:
+    """The queue between zenoh's callback threads and the writer thread.
+
+    ``callback`` is cheap and cannot raise on any payload; ``take`` is for one consumer.
+    """
+
+    def __init__(self, max_age_s: float):
+        self._queue: collections.deque[Sample] = collections.deque()
+        self._max_age_ns = int(max_age_s * 1e9)
+        self._wake = threading.Event()
+        self._drained = threading.Event()
+        self._idle = False
+        self._closed = False
+        self.waits = 0  # times zenoh's thread was held back (the writer was behind)
+
+    def callback(self, sample) -> None:
+        """Called by zenoh for every sample."""
+        queue = self._queue
+        queue.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        if self._idle:
+            self._wake.set()
+        if len(queue) > 256:
+            self._hold_back()
+
+    def _hold_back(self) -> None:
+        queue = self._queue
+        while not self._closed:
+            try:
+                oldest = queue[0][2]
+            except IndexError:
+                return
+            if time.time_ns() - oldest <= self._max_age_ns:
+                return
+            self.waits += 1
+            self._drained.clear()
+            self._drained.wait(0.005)
+
+    def take(self, timeout_s: float) -> list[Sample]:
+        """Up to BATCH samples, waiting up to ``timeout_s`` for the first."""
+        queue = self._queue
+        if not queue:
+            self._idle = True
+            if not queue:  # re-check after raising the flag: no wake-up can be missed
+                self._wake.wait(timeout_s)
+            self._idle = False
+            self._wake.clear()
+        n = min(len(queue), BATCH)
+        batch = [queue.popleft() for _ in range(n)]
+        self._drained.set()
+        return batch
+
+    def close(self) -> list[Sample]:
+        """Release any held-back callback; return everything still queued."""
+        self._closed = True
+        self._drained.set()
+        rest = list(self._queue)
+        self._queue.clear()
+        return rest
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def oldest_age_s(self) -> float:
+        try:
+            return (time.time_ns() - self._queue[0][2]) / 1e9
+        except IndexError:
+            return 0.0
+
+
+# -- files and episodes -----------------------------------------------------------------
+@dataclass
+class _OpenFile:
+    writer: EpisodeWriter
+    scene: str | None = None  # from the first SceneInfo written into it
+    episode: int | None = None  # from the first episode_start written into it
+    provisional_episode: int = 0
+
+
+@dataclass
+class RecordResult:
+    """What a recording session wrote: one WriterStats per file kept, and totals."""
+
+    out_dir: Path
+    files: list[WriterStats] = field(default_factory=list)
+    discarded: list[Path] = field(default_factory=list)
+    received: dict[str, int] = field(default_factory=dict)
+    episodes_done: int = 0
+    elapsed_s: float = 0.0
+    held_back: int = 0
+    stopped_by: str = ""
+
+    def _sum(self, attr: str) -> dict[str, int]:
+        total: dict[str, int] = {}
+        for stats in self.files:
+            for key, n in getattr(stats, attr).items():
+                total[key] = total.get(key, 0) + n
+        return total
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self._sum("counts")
+
+    @property
+    def drops(self) -> dict[str, int]:
+        return self._sum("drops")
+
+    @property
+    def invalid(self) -> dict[str, int]:
+        return self._sum("invalid")
+
+    @property
+    def unknown(self) -> dict[str, int]:
+        return self._sum("unknown")
+
+    @property
+    def invalid_reasons(self) -> dict[str, str]:
+        reasons: dict[str, str] = {}
+        for stats in self.files:
+            for key, why in stats.invalid_reasons.items():
+                reasons.setdefault(key, why)
+        return reasons
+
+    @property
+    def messages(self) -> int:
+        return sum(s.messages for s in self.files)
+
+
+class Recorder:
+    """Routes received samples into episode files (one thread; see the module docstring)."""
+
+    def __init__(self, options: RecordOptions, *, on_written: Callable[[list[Sample], int], None] | None = None):
+        self.options = options
+        self.result = RecordResult(out_dir=options.out_dir)
+        self.received: dict[str, int] = self.result.received
+        self._on_written = on_written
+        self._file: _OpenFile | None = None
+        self._scene: str | None = None
+        self.in_episode = False
+        self.episode: int | None = None  # the episode in progress or last seen
+        self._next_episode = 0
+        self._own_seq = 0
+        self.started = time.monotonic()
+
+    # -- data ---------------------------------------------------------------------------
+    def write_batch(self, batch: list[Sample]) -> None:
+        received = self.received
+        for key, data, arrival_ns in batch:
+            received[key] = received.get(key, 0) + 1
+            if key.endswith("/events"):
+                self._event(key, data, arrival_ns)
+            else:
+                if key.endswith("/scene"):
+                    self._note_scene(data)
+                self._writer(arrival_ns).write(key, data, arrival_ns)
+        if batch:
+            self._maybe_split_by_limit(batch[-1][2])
+            if self._on_written is not None:
+                self._on_written(batch, time.time_ns())
+
+    def _event(self, key: str, data: bytes, arrival_ns: int) -> None:
+        obj, reason = validate("teleop.Event", data)
+        kind = obj.get("kind") if reason is None else None
+        if kind == "episode_start":
+            self._start_episode(obj["episode"], arrival_ns)
+        self._writer(arrival_ns).write(key, data, arrival_ns)
+        if kind == "episode_end":
+            self._end_episode(obj["episode"])
+
+    def _note_scene(self, data: bytes) -> None:
+        obj, reason = validate("teleop.SceneInfo", data)
+        if reason is None:
+            self._scene = str(obj["scene"])
+            if self._file is not None and self._file.scene is None:
+                self._file.scene = self._scene
+
+    # -- episodes -----------------------------------------------------------------------
+    def _start_episode(self, episode: int, now_ns: int) -> None:
+        current = self._file
+        if current is not None and self.options.split.mode == "episode" and current.episode is not None:
+            self._close_file()
+        self._writer(now_ns, provisional_episode=episode)
+        if self._file.episode is None:
+            self._file.episode = episode
+        self.in_episode, self.episode = True, episode
+        self._next_episode = max(self._next_episode, episode + 1)
+
+    def _end_episode(self, episode: int) -> None:
+        if self.in_episode:
+            self.result.episodes_done += 1
+        self.in_episode, self.episode = False, episode
+
+    def toggle_episode(self) -> None:
+        """Start an episode by hand, or end the one in progress (recorder's own events)."""
+        now_ns = time.time_ns()
+        if self.in_episode:
+            episode = self.episode
+            self._write_own_event("episode_end", episode, now_ns)
+            self._end_episode(episode)
+        else:
+            episode = self._next_episode
+            self._start_episode(episode, now_ns)
+            self._write_own_event("episode_start", episode, now_ns)
+
+    def restart_episode(self) -> bool:
+        """Discard the file of the episode in progress and record that episode again from now.
+
+        Outside an episode it does nothing and returns False (a finished episode is kept).
+        """
+        if not self.in_episode or self._file is None:
+            return False
+        path = self._file.writer.path
+        self._file.writer.close()
+        path.unlink(missing_ok=True)
+        self.result.discarded.append(path)
+        self._file = None
+        now_ns = time.time_ns()
+        self._writer(now_ns, provisional_episode=self.episode, path=path)
+        self._file.episode = self.episode
+        self._write_own_event("episode_start", self.episode, now_ns)
+        return True
+
+    def _write_own_event(self, kind: str, episode: int, now_ns: int) -> None:
+        payload = json.dumps({
+            "timestamp": {"sec": now_ns // 1_000_000_000, "nsec": now_ns % 1_000_000_000},
+            "kind": kind, "episode": episode, "hand": None,
+            "data": {"source": "recorder"}, "seq": self._own_seq,
+        }, separators=(",", ":")).encode()
+        self._own_seq += 1
+        self._writer(now_ns).write(RECORDER_EVENTS_KEY, payload, now_ns)
+
+    # -- files --------------------------------------------------------------------------
+    def _writer(self, now_ns: int, *, provisional_episode: int | None = None, path: Path | None = None) -> EpisodeWriter:
+        if self._file is None:
+            episode = self._next_episode if provisional_episode is None else provisional_episode
+            path = path or _unique(self.options.out_dir / _file_name(self._scene, episode))
+            writer = EpisodeWriter(path, metadata={}, config=self.options.writer)
+            self._file = _OpenFile(writer, scene=self._scene, provisional_episode=episode)
+        return self._file.writer
+
+    def _maybe_split_by_limit(self, now_ns: int) -> None:
+        split, current = self.options.split, self._file
+        if current is None or split.mode not in ("size", "duration"):
+            return
+        if split.mode == "size":
+            full = _size_on_disk(current.writer.path) >= split.limit
+        else:
+            first = current.writer.stats.first_log_time_ns
+            full = first is not None and (now_ns - first) / 1e9 >= split.limit
+        if full:
+            episode = current.episode if current.episode is not None else current.provisional_episode
+            self._close_file()
+            self._writer(now_ns, provisional_episode=episode)
+            if self.in_episode:
+                self._file.episode = episode
+
+    def _close_file(self) -> None:
+        current, self._file = self._file, None
+        stats = current.writer.close()
+        episode = current.episode if current.episode is not None else current.provisional_episode
+        wanted = self.options.out_dir / _file_name(current.scene, episode)
+        if wanted.name != stats.path.name:
+            target = _unique(wanted)
+            os.replace(stats.path, target)
+            stats.path = target
+        self.result.files.append(stats)
+
+    def close(self) -> RecordResult:
+        """Close the open file (finished, indexed, named) and return the session's result."""
+        if self._file is not None:
+            self._close_file()
+        self.result.elapsed_s = time.monotonic() - self.started
+        return self.result
+
+    # -- status -------------------------------------------------------------------------
+    def live_stats(self) -> list[WriterStats]:
+        """Stats of the files closed so far plus the open one (for the live status)."""
+        live = list(self.result.files)
+        if self._file is not None:
+            live.append(self._file.writer.stats)
+        return live
+
+    @property
+    def current_path(self) -> Path | None:
+        return self._file.writer.path if self._file is not None else None
+
+    def done(self) -> str:
+        """Why the session should stop by itself now, or '' to go on."""
+        o = self.options
+        if o.episodes is not None and self.result.episodes_done >= o.episodes:
+            return f"{o.episodes} episode(s) recorded"
+        if o.duration_s is not None and time.monotonic() - self.started >= o.duration_s:
+            return f"--duration {o.duration_s:g} s reached"
+        return ""
+
+
+def _file_name(scene: str | None, episode: int) -> str:
+    return f"{scene or UNKNOWN_SCENE}_{episode:03d}.mcap"
+
+
+def _unique(path: Path) -> Path:
+    """``path``, or ``<stem>-2<suffix>``, ``-3``... if a file of that name exists."""
+    candidate, n = path, 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+    return candidate
+
+
+def _size_on_disk(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+# -- the session loop -------------------------------------------------------------------
+class Controls:
+    """What drives a session besides the data: the UI's keys and periodic status.
+
+    The default does nothing; :mod:`recorder.status` provides the terminal and log versions.
+    ``tick`` is called between batches and returns the commands typed since the last call
+    (``"episode"``, ``"restart"``, ``"quit"``).
+    """
+
+    def start(self, recorder: Recorder, intake: Intake) -> None:
+        pass
+
+    def tick(self, recorder: Recorder, intake: Intake) -> Iterable[str]:
+        return ()
+
+    def stop(self, recorder: Recorder, intake: Intake) -> None:
+        """Always called at the end, also on errors (restore the terminal here)."""
+
+
+def record(
+    options: RecordOptions,
+    *,
+    stop: threading.Event | None = None,
+    controls: Controls | None = None,
+    session=None,
+    on_written: Callable[[list[Sample], int], None] | None = None,
+) -> RecordResult:
+    """Subscribe to ``options.keys`` and record until ``stop`` is set or a limit is reached.
+
+    ``session``: an open zenoh session to subscribe on (default: one opened per
+    ``options.zenoh``, listening side). ``on_written(batch, written_ns)``: called after each
+    batch reached the writer (the bench measures latency with it).
+    """
+    validate_options(options)
+    stop = stop or threading.Event()
+    controls = controls or Controls()
+    options.out_dir.mkdir(parents=True, exist_ok=True)
+    own_session = session is None
+    if own_session:
+        session = open_session(options.zenoh, listen_default=True)
+    intake = Intake(options.max_queue_age_s)
+    recorder = Recorder(options, on_written=on_written)
+    subscribers = []
+    try:
+        for key in options.keys:
+            subscribers.append(_subscribe(session, key, intake.callback))
+        controls.start(recorder, intake)
+        recorder.result.stopped_by = _loop(recorder, intake, controls, stop)
+    finally:
+        try:
+            rest = intake.close()  # first: a callback held back by a full queue returns
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            rest += intake.close()  # what arrived while undeclaring
+            recorder.write_batch(rest)
+            result = recorder.close()
+            result.held_back = intake.waits
+        finally:
+            controls.stop(recorder, intake)
+            if own_session:
+                session.close()
+    return result
+
+
+def _subscribe(session, key: str, callback):
+    import zenoh
+
+    try:
+        return session.declare_subscriber(key, callback)
+    except zenoh.ZError as exc:
+        raise RecorderError(f"--keys {key}: not a valid key expression ({exc})") from None
+
+
+def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threading.Event) -> str:
+    while True:
+        if stop.is_set():
+            return "signal"
+        reason = recorder.done()
+        if reason:
+            return reason
+        recorder.write_batch(intake.take(0.05))
+        for command in controls.tick(recorder, intake):
+            if command == "quit":
+                return "q pressed"
+            if command == "episode":
+                recorder.toggle_episode()
+            elif command == "restart":
+                recorder.restart_episode()

@@ -1,0 +1,263 @@
+"""Streaming a recording over zenoh: the engine behind ``teleop stream``.
+
+Every message of the recording is published on its key (the MCAP topic is the key, DESIGN.md)
+with its payload bytes unchanged, at its original timing: the gaps between log times, divided
+by ``rate`` (``rate=0`` sends as fast as the link takes them). Topics under ``_invalid/`` (what
+the recorder kept of malformed messages) and ``teleop/_recorder/`` (the recorder's own episode
+marks) are not the rig's streams and are never published. A directory plays its ``.mcap``
+files in name order, back to back (the pause between two files is not replayed).
+
+Publishers are BLOCK + RELIABLE (REFERENCE.md: no loss on loopback). Nothing is sent before a
+subscriber matches: the engine waits on zenoh's matching listeners, with a timeout, and then
+gives the other keys a moment to match too (a subscriber on ``teleop/**`` matches them all at
+once; one on a few keys never matches the others).
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from recorder.bridge import ZenohOptions, open_session
+from recorder.errors import RecorderError
+
+#: Topics a stream never publishes (recorder annotations, not rig streams).
+SKIPPED_PREFIXES = ("_invalid/", "teleop/_recorder/")
+#: Once one key matched, how long the others may take to match before streaming starts anyway.
+MATCH_GRACE_S = 1.0
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    """What to stream and how.
+
+    ``rate`` scales time (2.0 = twice as fast, 0 = no pacing); ``start_offset_s`` skips that
+    many seconds from the start of each file; ``topics`` is a regular expression a topic must
+    match (``re.search``); ``match_timeout_s`` bounds the wait for a subscriber.
+    """
+
+    paths: tuple[Path, ...]
+    rate: float = 1.0
+    loop: bool = False
+    topics: str | None = None
+    start_offset_s: float = 0.0
+    match_timeout_s: float = 10.0
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+
+
+@dataclass
+class StreamResult:
+    """What was sent: per-topic message counts, wall time spent sending, passes over the input."""
+
+    sent: dict[str, int] = field(default_factory=dict)
+    duration_s: float = 0.0
+    passes: int = 0
+    interrupted: bool = False
+    unmatched: tuple[str, ...] = ()
+
+    @property
+    def total(self) -> int:
+        return sum(self.sent.values())
+
+
+def resolve_inputs(path: Path) -> tuple[Path, ...]:
+    """A file, or a directory's ``*.mcap`` files in name order; ``RecorderError`` if none."""
+    if path.is_dir():
+        files = tuple(sorted(p for p in path.iterdir() if p.suffix == ".mcap" and p.is_file()))
+        if not files:
+            raise RecorderError(f"{path}: no .mcap files in this directory")
+        return files
+    if not path.exists():
+        raise RecorderError(f"{path}: no such file or directory")
+    return (path,)
+
+
+def compile_topic_filter(pattern: str | None) -> re.Pattern | None:
+    if pattern is None:
+        return None
+    try:
+        return re.compile(pattern)
+    except re.error as exc:
+        raise RecorderError(f"--topics {pattern!r}: not a regular expression: {exc}") from None
+
+
+def validate_options(options: StreamOptions) -> None:
+    """Refuse options that cannot work, naming the flag (pure, no I/O)."""
+    if options.rate < 0:
+        raise RecorderError(f"--rate {options.rate}: must be >= 0 (0 = as fast as possible)")
+    if options.start_offset_s < 0:
+        raise RecorderError(f"--start-offset {options.start_offset_s}: must be >= 0")
+    if options.match_timeout_s <= 0:
+        raise RecorderError(f"--wait {options.match_timeout_s}: must be > 0")
+    compile_topic_filter(options.topics)
+
+
+def stream(options: StreamOptions, *, session=None, stop: threading.Event | None = None) -> StreamResult:
+    """Publish the recording(s) in ``options.paths``; return what was sent.
+
+    ``session``: an open zenoh session to publish on (the pytest plugin passes its loopback
+    session); by default one is opened per ``options.zenoh`` on the publisher side and closed
+    at the end. ``stop``: set it to end the stream early (``result.interrupted``).
+    """
+    validate_options(options)
+    stop = stop or threading.Event()
+    topic_filter = compile_topic_filter(options.topics)
+    topics = _topics(options.paths, topic_filter)
+    own_session = session is None
+    if own_session:
+        session = open_session(options.zenoh, listen_default=False)
+    try:
+        with _Publishers(session, topics) as publishers:
+            result = StreamResult(sent=dict.fromkeys(topics, 0))
+            result.unmatched = publishers.wait_matched(options.match_timeout_s, stop)
+            started = time.monotonic()
+            try:
+                _send_passes(options, topic_filter, publishers, result, stop)
+            finally:
+                result.duration_s = time.monotonic() - started
+                result.interrupted = stop.is_set()
+            return result
+    finally:
+        if own_session:
+            session.close()
+
+
+def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: threading.Event) -> None:
+    while not stop.is_set():
+        for path in options.paths:
+            _send_file(path, options, topic_filter, publishers, result.sent, stop)
+            if stop.is_set():
+                return
+        result.passes += 1
+        if not options.loop:
+            return
+
+
+def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sent: dict, stop) -> None:
+    """One file at its original timing: message i goes out at t0 + (log_i - log_0 - offset) / rate,
+    log_0 being the file's first message."""
+    offset_ns = int(options.start_offset_s * 1e9)
+    first_ns = None
+    wall0 = 0.0
+    from recorder.reader import read_messages
+
+    for message in read_messages(path):
+        if first_ns is None:  # the file's start, whatever the topic filter keeps
+            first_ns = message.log_time_ns
+            wall0 = time.monotonic()
+        elapsed_ns = message.log_time_ns - first_ns
+        if elapsed_ns < offset_ns or not _wanted(message.topic, topic_filter):
+            continue
+        if options.rate > 0:
+            due = wall0 + (elapsed_ns - offset_ns) / 1e9 / options.rate
+            delay = due - time.monotonic()
+            if delay > 0 and stop.wait(delay):
+                return
+        elif stop.is_set():
+            return
+        publishers.put(message.topic, message.data)
+        sent[message.topic] += 1
+
+
+def _messages(path: Path, topic_filter) -> Iterator:
+    from recorder.reader import read_messages
+
+    for message in read_messages(path):
+        if _wanted(message.topic, topic_filter):
+            yield message
+
+
+def _wanted(topic: str, topic_filter: re.Pattern | None) -> bool:
+    if topic.startswith(SKIPPED_PREFIXES):
+        return False
+    return topic_filter is None or topic_filter.search(topic) is not None
+
+
+def _topics(paths: tuple[Path, ...], topic_filter) -> list[str]:
+    """Every topic to publish, in first-seen order (publishers are declared before sending)."""
+    seen: dict[str, None] = {}
+    for path in paths:
+        for message in _messages(path, topic_filter):
+            seen.setdefault(message.topic, None)
+    if not seen:
+        where = ", ".join(str(p) for p in paths)
+        what = f" matching --topics {topic_filter.pattern!r}" if topic_filter else ""
+        raise RecorderError(f"{where}: no messages to stream{what}")
+    return list(seen)
+
+
+class _Publishers:
+    """One BLOCK + RELIABLE publisher per key, with a matching listener on each."""
+
+    def __init__(self, session, keys: list[str]) -> None:
+        self._session = session
+        self._keys = keys
+        self._publishers: dict = {}
+        self._listeners: list = []
+        self._matched: set[str] = set()
+        self._changed = threading.Condition()
+
+    def __enter__(self) -> _Publishers:
+        import zenoh
+
+        for key in self._keys:
+            try:
+                publisher = self._session.declare_publisher(
+                    key,
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE,
+                )
+            except zenoh.ZError as exc:
+                raise RecorderError(f"{key}: cannot publish on this key: {exc}") from None
+            self._publishers[key] = publisher
+            self._listeners.append(publisher.declare_matching_listener(self._on_matching(key)))
+            if publisher.matching_status.matching:
+                self._set_matched(key, True)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for listener in self._listeners:
+            listener.undeclare()
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+
+    def _on_matching(self, key: str):
+        def callback(status) -> None:
+            self._set_matched(key, status.matching)
+        return callback
+
+    def _set_matched(self, key: str, matching: bool) -> None:
+        with self._changed:
+            (self._matched.add if matching else self._matched.discard)(key)
+            self._changed.notify_all()
+
+    def wait_matched(self, timeout_s: float, stop: threading.Event) -> tuple[str, ...]:
+        """Block until a subscriber matches (then up to MATCH_GRACE_S for the other keys).
+
+        Returns the keys still unmatched; raises ``RecorderError`` if none matched in time.
+        """
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while not self._matched and not stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RecorderError(
+                        f"{self._keys[0]}: no subscriber matched within {timeout_s:g} s "
+                        "(is `teleop record` running, and are --connect/--listen right?)"
+                    )
+                self._changed.wait(min(left, 0.2))
+            grace_end = time.monotonic() + MATCH_GRACE_S
+            while len(self._matched) < len(self._keys) and not stop.is_set():
+                left = grace_end - time.monotonic()
+                if left <= 0:
+                    break
+                self._changed.wait(left)
+            return tuple(k for k in self._keys if k not in self._matched)
+
+    def put(self, key: str, payload: bytes) -> None:
+        self._publishers[key].put(payload)

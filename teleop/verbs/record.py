@@ -1,0 +1,72 @@
+"""Record zenoh streams (``teleop/**`` by default) into MCAP files, one per episode.
+
+    teleop record                                   # sessions/<YYYYmmdd-HHMMSS>/, until Ctrl-C or q
+    teleop record --out /tmp/s --duration 30        # stop by itself after 30 s
+    teleop record --episodes 3 --split episode      # three episodes, one file each
+    teleop record --keys 'teleop/rig0/**' --split size:200 --quiet
+    teleop stream fixtures/recordings/demo.mcap     # (in another terminal) something to record
+
+Files are ``<scene>_<episode:03d>.mcap`` (scene from SceneInfo, X if unknown). In a terminal:
+a live status and keys -- space starts/stops an episode by hand, r re-records the episode in
+progress, q quits. Ctrl-C / SIGTERM also finish the file cleanly and print a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "record zenoh streams into MCAP files (live status, episode keys)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from recorder.bridge import add_zenoh_arguments
+
+    parser.add_argument("--out", metavar="DIR", help="output directory (default sessions/<YYYYmmdd-HHMMSS>/)")
+    parser.add_argument("--keys", action="append", metavar="KEYEXPR",
+                        help="key expression to subscribe to, repeatable (default teleop/**)")
+    parser.add_argument("--split", default="episode", metavar="MODE",
+                        help="none | episode | size:MB | duration:S (default episode)")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--episodes", type=int, metavar="N", help="stop after N episodes have ended")
+    parser.add_argument("--quiet", action="store_true", help="no status or log lines; only the summary")
+    add_zenoh_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+    import sys
+    import threading
+    import time
+    from pathlib import Path
+
+    from recorder.bridge import DEFAULT_ENDPOINT, ZenohOptions
+    from recorder.record import Controls, RecordOptions, SplitPolicy, record
+    from recorder.status import LogControls, TerminalControls, format_summary
+
+    out = Path(args.out) if args.out else Path("sessions") / time.strftime("%Y%m%d-%H%M%S")
+    options = RecordOptions(
+        out_dir=out,
+        keys=tuple(args.keys or ("teleop/**",)),
+        split=SplitPolicy.parse(args.split),
+        duration_s=args.duration,
+        episodes=args.episodes,
+        zenoh=ZenohOptions.from_args(args),
+    )
+    interactive = sys.stdin.isatty() and sys.stdout.isatty()
+    if args.quiet:
+        controls = Controls()
+    elif interactive:
+        controls = TerminalControls()
+    else:
+        controls = LogControls()
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    if not args.quiet:
+        where = ", ".join(args.listen or args.connect or [] ) or (
+            str(args.zenoh_config) if args.zenoh_config else DEFAULT_ENDPOINT)
+        print(f"recording {' '.join(options.keys)} ({where}) into {out}/ -- "
+              f"{'q or ' if interactive else ''}Ctrl-C to stop", file=sys.stderr, flush=True)
+    result = record(options, stop=stop, controls=controls)
+    print(format_summary(result), flush=True)
+    return 0
