@@ -290,12 +290,9 @@ def _log_garment(scene: dict, log: ReplayLog) -> None:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         return r.apply(np.hstack([xy, np.zeros((len(xy), 1))])) + t
 
-    import rerun as rr
-
     outline = garment.get("outline") or []
     if len(outline) >= 2:
-        ring = to_table(list(outline) + [outline[0]])
-        log.recording.log("world/garment/outline", rr.LineStrips3D([ring], colors=(120, 120, 120)), static=True)
+        log.log_line("world/garment/outline", to_table(list(outline) + [outline[0]]), color=(120, 120, 120))
     keypoints = garment.get("keypoints") or {}
     if keypoints:
         names = sorted(keypoints)

@@ -241,13 +241,15 @@ class ReplayLog:
 
     # ---- robot ----------------------------------------------------------------------------
 
-    def log_robot_model(self, urdf: str | Path | None = None) -> rr.urdf.UrdfTree:
-        """Log Baxter's links with their meshes (static), placed at the world origin.
+    def log_robot_model(self, urdf: str | Path | None = None, *, base_position=(0.0, 0.0, 0.0)) -> rr.urdf.UrdfTree:
+        """Log Baxter's links with their meshes (static).
 
         Parameters
         ----------
         urdf
             A URDF whose meshes rerun reads; default :func:`replay.meshes.rerun_urdf`.
+        base_position
+            (3,) where the URDF's root link sits in ``world``, m (pybullet's base position).
         """
         if urdf is None:
             from replay.meshes import rerun_urdf
@@ -258,8 +260,8 @@ class ReplayLog:
         self._urdf = rr.urdf.UrdfTree.from_file_path(Path(urdf), ROBOT_PREFIX)
         root = self._urdf.root_link().name
         # The URDF's frames are named after its links; hang its root on the world entity.
-        self.recording.log(ROBOT_PREFIX, rr.Transform3D(parent_frame="tf#/world", child_frame=root),
-                           static=True)
+        self.recording.log(ROBOT_PREFIX, rr.Transform3D(translation=base_position, parent_frame="tf#/world",
+                                                        child_frame=root), static=True)
         return self._urdf
 
     def log_joint_positions(self, times_s, names: Sequence[str], positions) -> None:
@@ -374,6 +376,24 @@ class ReplayLog:
                               f"got {positions.shape} and {quaternions_xyzw.shape}")
         self.recording.log(entity, rr.TransformAxes3D(axis_length), static=True)
         self._send(entity, times_s, rr.Transform3D.columns(translation=positions, quaternion=quaternions_xyzw))
+
+    def log_line(self, entity: str, points, *, color=None, radius: float | None = None,
+                 time_s: float | None = None) -> None:
+        """One polyline (an outline, a mean trajectory), static unless ``time_s`` is given.
+
+        Parameters
+        ----------
+        points
+            (n, 3) vertices, m.
+        """
+        points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        strip = rr.LineStrips3D([points], colors=color, radii=radius or self.config.path_radius)
+        self._static_or_at(entity, strip, time_s)
+
+    def log_box(self, entity: str, center, half_size, *, color=(180, 160, 130, 255)) -> None:
+        """A static solid box (the table), centre and half extents in m."""
+        self._static_or_at(entity, rr.Boxes3D(centers=[center], half_sizes=[half_size], colors=[color],
+                                              fill_mode=rr.components.FillMode.Solid), None)
 
     def log_points(self, entity: str, points, *, labels: Sequence[str] | None = None, color=None,
                    radius: float = 0.01, time_s: float | None = None) -> None:

@@ -110,7 +110,7 @@ def test_robot_meshes_and_joint_motion(tmp_path, urdf):
     gripper = np.linspace(0.0, 0.02, len(t))[:, None]
     path = tmp_path / "robot.rrd"
     with ReplayLog(path, app_id="test") as log:
-        log.log_robot_model(urdf)
+        log.log_robot_model(urdf, base_position=(0.0, 0.0, 0.1))
         log.log_joint_positions(t, ARM + ["l_gripper_l_finger_joint"], np.hstack([q, gripper]))
     data = read_rrd(path)
     assert blueprint_views(path) == ["3D", "TimeSeries", "TimeSeries"]  # world; joint positions, velocities
@@ -121,6 +121,7 @@ def test_robot_meshes_and_joint_motion(tmp_path, urdf):
     assert sum(1 for e in data if "/visual_geometries/" in e and "Asset3D:blob" in data[e]) >= 20
     assert not any("collision_geometries" in e for e in data)
     assert data["/world/robot"]["Transform3D:child_frame"] == [["base"]]
+    np.testing.assert_allclose(data["/world/robot"]["Transform3D:translation"][0][0], [0.0, 0.0, 0.1], atol=1e-7)
 
     for j, name in enumerate(ARM):
         joint = data[f"/world/robot/joints/{name}"]
@@ -225,6 +226,8 @@ def test_paths_poses_series_text_graph_gaussians(tmp_path):
         log.log_gaussians("world/gaussians", [[0.1, 0.2], [0.3, 0.4]], [np.eye(2) * 1e-4, np.eye(2) * 4e-4],
                           labels=["start", "end"])
         log.log_points("world/keypoints", [[0, 0, 0], [1, 0, 0]], labels=["a", "b"])
+        log.log_line("world/outline", [[0, 0, 0], [1, 0, 0], [1, 1, 0]], color=(0, 0, 0))
+        log.log_box("world/table", [0.6, 0, -0.2], [0.4, 0.6, 0.05])
         log.log_document("scene", "# Scene F")
         with pytest.raises(ReplayError, match="unknown nodes"):
             log.log_aog({"S": "S"}, [("S", "x")])
@@ -243,6 +246,8 @@ def test_paths_poses_series_text_graph_gaussians(tmp_path):
     assert radii[1] > radii[0] == radii[2]  # the current node stands out
     np.testing.assert_allclose(data["/world/gaussians"]["Ellipsoids3D:half_sizes"][0][1], [0.001, 0.04, 0.04], atol=1e-6)
     assert data["/scene"]["TextDocument:text"] == [["# Scene F"]]
+    assert len(data["/world/outline"]["LineStrips3D:strips"][0][0]) == 3
+    np.testing.assert_allclose(data["/world/table"]["Boxes3D:half_sizes"][0][0], [0.4, 0.6, 0.05])
 
 
 def test_ellipsoids_reproduce_the_covariance():
