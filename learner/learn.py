@@ -1,0 +1,224 @@
+"""The learning pipeline: episodes -> segmentation -> T-AOG, C-AOG -> atomic knowledge -> Model.
+
+:func:`learn` is what ``teleop learn`` calls; :func:`load_episodes` (reading) and
+:func:`learn_from_episodes` (learning) are its two halves, separated so tests and the bench
+can build episodes in memory and time each half.
+
+Each scene uses only the features its recording has (SceneInfo.features, DESIGN.md): scene A
+gives the procedure only; B and C the grasp and landing Gaussians and a default carry; D and
+E a straight line between the Gaussian means; F the Eq. 15 weighted mean of the recorded
+hand paths.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from learner import atomic
+from learner.causal import induce_caog, parts_of
+from learner.episode import Episode, load_episode
+from learner.errors import LearnerError
+from learner.grammar import InductionConfig, induce
+from learner.ketf import action_ketf, physical_from_dict, total_ketf
+from learner.knowledge import TRAJECTORY_KINDS, ActionKnowledge, Model, PartKnowledge
+from learner.pcfg import to_pcfg_text
+from learner.segment import Action, SegmentConfig, segment
+
+
+@dataclass(frozen=True)
+class LearnOptions:
+    """Options of :func:`learn`. ``physical``: the plain-data physical garment (learner.ketf)."""
+
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    induction: InductionConfig = field(default_factory=InductionConfig)
+    physical: dict | None = None
+    physical_source: str = ""
+    carry_points: int = 21
+
+
+def episode_files(paths: list[str | Path]) -> list[Path]:
+    """Expand files and directories (``*.mcap`` below them, sorted) into MCAP paths."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.rglob("*.mcap"))
+            if not found:
+                raise LearnerError(f"{p}: no .mcap files in this directory")
+            out.extend(found)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise LearnerError(f"{p}: no such file or directory")
+    if not out:
+        raise LearnerError("no input episodes given")
+    return out
+
+
+def load_episodes(paths: list[str | Path]) -> list[Episode]:
+    """Read every episode under ``paths`` (files or directories)."""
+    return [load_episode(p) for p in episode_files(paths)]
+
+
+def segment_all(episodes: list[Episode], config: SegmentConfig) -> list[list[Action]]:
+    """Segment every episode; an episode without actions is bad input."""
+    out = []
+    for ep in episodes:
+        actions = segment(ep, config)
+        if not actions:
+            raise LearnerError(f"{ep.source}: no atomic actions found (no grasps, releases or action events)")
+        out.append(actions)
+    return out
+
+
+def _part_knowledge(keypoint: str, role: str | None, parts: list, kind: str, options: LearnOptions) -> PartKnowledge:
+    hands = Counter(p.hand for p in parts if p.hand)
+    with_points = [p for p in parts if p.start is not None and p.end is not None]
+    pk = PartKnowledge(keypoint=keypoint, role=role, hands=dict(hands))
+    if not with_points:
+        return pk
+    starts = np.array([p.start for p in with_points])
+    ends = np.array([p.end for p in with_points])
+    pk.start, pk.end = atomic.fit_gaussian(starts), atomic.fit_gaussian(ends)
+    s3 = np.append(pk.start.mean, 0.0)  # on the table plane
+    e3 = np.append(pk.end.mean, 0.0)
+    pk.virtual_scale = e3 - s3
+    pk.trajectory_kind = kind
+    if kind == "weighted_mean":
+        paths = [(p, p.path) for p in with_points if p.path is not None and len(p.path) >= 2]
+        if paths:
+            w = atomic.trajectory_weights(
+                np.array([p.start for p, _ in paths]), np.array([p.end for p, _ in paths]), pk.start, pk.end
+            )
+            pk.trajectory = atomic.weighted_mean_trajectory([t for _, t in paths], w)
+            pk.n_trajectories = len(paths)
+            return pk
+        pk.trajectory_kind = "straight"
+    if pk.trajectory_kind == "straight":
+        pk.trajectory = atomic.straight_trajectory(s3, e3, options.carry_points)
+    else:
+        pk.trajectory = atomic.default_carry(s3, e3, options.carry_points)
+    return pk
+
+
+def _features_used(features: dict) -> list[str]:
+    used = ["procedure"]
+    if features.get("grasp_point"):
+        used.append("grasp_point")
+    if features.get("trajectory", "none") != "none" and features.get("grasp_point"):
+        used.append(f"trajectory:{features['trajectory']}")
+    return used
+
+
+def _check_one(episodes: list[Episode], what: str, get) -> str:
+    values = sorted({get(ep) for ep in episodes})
+    if len(values) > 1:
+        raise LearnerError(f"{episodes[0].source}: episodes mix {what}s {', '.join(values)}; learn one {what} at a time (teleop learn --per-scene splits by scene)")
+    return values[0]
+
+
+def learn_from_episodes(episodes: list[Episode], options: LearnOptions = LearnOptions()) -> Model:
+    """Learn one scene's :class:`Model` from decoded episodes (module docstring)."""
+    if not episodes:
+        raise LearnerError("no episodes to learn from")
+    scene = _check_one(episodes, "scene", lambda ep: ep.scene.scene)
+    _check_one(episodes, "garment", lambda ep: ep.scene.garment.type)
+    first = episodes[0].scene
+    features = {"procedure": first.features.procedure, "grasp_point": first.features.grasp_point, "trajectory": first.features.trajectory}
+    segmented = segment_all(episodes, options.segment)
+    sequences = [[a.label for a in acts] for acts in segmented]
+    aog = induce(sequences, options.induction)
+    garment = first.garment
+    counts = Counter(label for seq in sequences for label in seq)
+    kind = TRAJECTORY_KINDS.get(features["trajectory"], "default_carry") if features["grasp_point"] else "none"
+    actions: dict[str, ActionKnowledge] = {}
+    for label in sorted(counts):
+        by_kp: dict[str, list] = {kp: [] for kp in parts_of(label)}
+        for acts in segmented:
+            for a in acts:
+                if a.label == label:
+                    for p in a.parts:
+                        by_kp.setdefault(p.keypoint, []).append(p)
+        parts = {kp: _part_knowledge(kp, garment.roles.get(kp), ps, kind, options) for kp, ps in by_kp.items()}
+        actions[label] = ActionKnowledge(label, counts[label], counts[label] / len(sequences), parts, _features_used(features))
+    model = Model(
+        scene=scene,
+        scene_info={
+            "physics": first.physics,
+            "interaction": first.interaction,
+            "alpha": first.alpha,
+            "beta": first.beta,
+            "features": features,
+        },
+        garment={
+            "type": garment.type,
+            "size": list(garment.size),
+            "keypoints": {k: v.tolist() for k, v in garment.keypoints.items()},
+            "roles": dict(garment.roles),
+            "outline": garment.outline.tolist() if garment.outline is not None else None,
+        },
+        aog=aog,
+        pcfg=to_pcfg_text(aog),
+        caog=induce_caog(sequences),
+        actions=actions,
+        created_by=_tool_version(),
+        demos=[
+            {"file": ep.source, "subject": ep.scene.subject, "episode": ep.scene.episode, "actions": seq}
+            for ep, seq in zip(episodes, sequences)
+        ],
+    )
+    model.extra["segmented"] = segmented  # raw actions for figures; not written to model.json
+    if options.physical is not None:
+        model.ketf = compute_ketf(model, options.physical, options.physical_source)
+    return model
+
+
+def _tool_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"teleop-aog {version('teleop-aog')}"
+    except PackageNotFoundError:
+        return "teleop-aog"
+
+
+def compute_ketf(model: Model, physical: dict, source: str = "physical garment") -> dict:
+    """KETF of ``model`` against a plain-data physical garment (learner.ketf), as JSON data."""
+    garment = physical_from_dict(physical, source or "physical garment")
+    size = tuple(model.garment["size"])
+    per_action = {}
+    for label, ak in model.actions.items():
+        parts = {
+            kp: {
+                "start": None if pk.start is None else {"mean": pk.start.mean, "cov": pk.start.cov},
+                "end": None if pk.end is None else {"mean": pk.end.mean, "cov": pk.end.cov},
+            }
+            for kp, pk in ak.parts.items()
+        }
+        per_action[label] = action_ketf(label, parts, model.garment["roles"], size, garment)
+    values = {a: r.value for a, r in per_action.items()}
+    return {
+        "physical": garment.name,
+        "source": source,
+        "sigma_m": garment.sigma_m,
+        "per_action": values,
+        "terms": {a: r.terms for a, r in per_action.items()},
+        "unmatched": {a: list(r.unmatched) for a, r in per_action.items() if r.unmatched},
+        "total": total_ketf(values, {a: ak.mean_count for a, ak in model.actions.items()}),
+    }
+
+
+def learn(paths: list[str | Path], options: LearnOptions = LearnOptions()) -> Model:
+    """Read the episodes under ``paths`` and learn one scene's model."""
+    return learn_from_episodes(load_episodes(paths), options)
+
+
+def learn_per_scene(paths: list[str | Path], options: LearnOptions = LearnOptions()) -> dict[str, Model]:
+    """One model per scene found under ``paths``."""
+    by_scene: dict[str, list[Episode]] = {}
+    for ep in load_episodes(paths):
+        by_scene.setdefault(ep.scene.scene, []).append(ep)
+    return {scene: learn_from_episodes(eps, options) for scene, eps in sorted(by_scene.items())}

@@ -1,0 +1,233 @@
+"""The T-AOG as a stochastic grammar: ``nltk.PCFG`` export, sequence probability, prediction.
+
+Export (:func:`to_pcfg`). An And-node ``A -> c1 .. ck`` is one production with probability 1,
+an Or-node one production per branch with its MLE probability, terminals are the quoted
+action labels plus ``'<end>'``. NLTK's parsers do not handle empty productions, so optional
+steps (Or-branches to the empty And-node) are eliminated the standard way: with ``z(X)`` the
+probability that ``X`` yields nothing, each nonterminal ``X`` is replaced by its non-empty
+version, conditioned on being non-empty, and every And production is expanded over which of
+its nullable children are empty, weighted by ``z`` and ``1 - z``. The exported grammar gives
+every action sequence the same probability as the AOG (the root always yields ``'<end>'``, so
+it is never empty).
+
+Sequence probability (:func:`sequence_probability`): ``nltk.ViterbiParser`` on the sequence
+plus ``'<end>'``; the induced graphs are unambiguous, so the Viterbi parse's probability is the
+sequence's probability.
+
+Prediction (:func:`predict_next`), as in the paper (IV-A-3): the candidate next actions are
+found by an Earley chart (NLTK's incremental chart parser with the plain top-down predictor:
+stock ``EarleyChartParser`` drops predictions that start with a terminal at the end of the
+input, REFERENCE.md), and each candidate's probability is the exact conditional
+
+    P(next = x | w) = P_prefix(w x) / P_prefix(w)
+
+where ``P_prefix(w)`` is the total probability of all complete sequences that start with
+``w`` (Jelinek and Lafferty 1991; Stolcke 1995). It is computed on the acyclic AOG by
+memoised inside/prefix recursions over the prefix's spans (``_PrefixProbability``). Because
+every sentence ends with ``'<end>'`` exactly once, ``sum_x P(x | w) + P(<end> | w) = 1``
+exactly: P(end) is the probability that the task is complete.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+from learner.errors import LearnerError
+from learner.grammar import AOG, END
+
+
+def _nullable(aog: AOG) -> dict[str, float]:
+    """``z(X)``: probability that node X yields the empty sequence (acyclic, memoised)."""
+    z: dict[str, float] = {}
+
+    def visit(nid: str) -> float:
+        if nid in z:
+            return z[nid]
+        node = aog.nodes[nid]
+        if node.kind == "terminal":
+            value = 0.0
+        elif node.kind == "and":
+            value = math.prod(visit(c) for c in node.children)
+        else:
+            value = sum(p * visit(c) for c, p in zip(node.children, node.probabilities))
+        z[nid] = value
+        return value
+
+    for nid in aog.nodes:
+        visit(nid)
+    return z
+
+
+def _sym(aog: AOG, nid: str) -> str:
+    node = aog.nodes[nid]
+    return repr(node.label) if node.kind == "terminal" else nid
+
+
+def to_pcfg_text(aog: AOG) -> str:
+    """The AOG as PCFG text for ``nltk.PCFG.fromstring`` (module docstring: empty-free)."""
+    z = _nullable(aog)
+    lines: list[str] = []
+    order = [aog.root] + sorted(n for n in aog.nodes if n != aog.root)
+    for nid in order:
+        node = aog.nodes[nid]
+        if node.kind == "terminal" or z[nid] >= 1.0 - 1e-12:
+            continue
+        rules: dict[tuple[str, ...], float] = {}
+        if node.kind == "or":
+            for c, p in zip(node.children, node.probabilities):
+                if z[c] < 1.0 - 1e-12:
+                    rhs = (_sym(aog, c),)
+                    rules[rhs] = rules.get(rhs, 0.0) + p * (1 - z[c]) / (1 - z[nid])
+        else:
+            kids = [c for c in node.children if z[c] < 1.0 - 1e-12]  # always-empty ones vanish
+            nullable = [i for i, c in enumerate(kids) if z[c] > 0.0]
+            for empties in itertools.product((False, True), repeat=len(nullable)):
+                empty = {i for i, e in zip(nullable, empties) if e}
+                rhs = tuple(_sym(aog, c) for i, c in enumerate(kids) if i not in empty)
+                if not rhs:
+                    continue
+                p = math.prod(z[kids[i]] if i in empty else 1 - z[kids[i]] for i in nullable) / (1 - z[nid])
+                rules[rhs] = rules.get(rhs, 0.0) + p
+        total = sum(rules.values())  # 1 up to rounding; renormalised so NLTK's checks pass
+        for rhs, p in rules.items():
+            lines.append(f"{nid} -> {' '.join(rhs)} [{min(1.0, p / total)!r}]")
+    return "\n".join(lines)
+
+
+def to_pcfg(aog: AOG):
+    """The AOG as an ``nltk.PCFG`` (start symbol = the root)."""
+    from nltk import PCFG
+
+    return PCFG.fromstring(to_pcfg_text(aog))
+
+
+def _check_known(aog: AOG, actions: list[str]) -> None:
+    known = set(aog.terminals()) - {END}
+    unknown = [a for a in actions if a not in known]
+    if unknown:
+        raise LearnerError(
+            f"unknown action {unknown[0]!r}: the model has only seen {', '.join(sorted(known))}"
+        )
+
+
+def sequence_probability(aog: AOG, actions: list[str], grammar=None) -> float:
+    """P(actions, then end) under the T-AOG: the Viterbi parse's probability (nltk).
+
+    ``grammar`` is the exported ``nltk.PCFG`` (built if not given). 0 if no parse exists.
+    Raises LearnerError for an action the model never saw.
+    """
+    from nltk import ViterbiParser
+
+    _check_known(aog, actions)
+    parser = ViterbiParser(grammar if grammar is not None else to_pcfg(aog))
+    trees = list(parser.parse(list(actions) + [END]))
+    return float(trees[0].prob()) if trees else 0.0
+
+
+class _PrefixProbability:
+    """Exact inside and prefix probabilities of one token list on an acyclic AOG.
+
+    ``full(X, i, j)`` = P(X yields tokens[i:j]); ``pre(X, i)`` = P(tokens[i:] is a prefix of
+    X's yield). For an And-node the recursion runs over its children ``k..``: the first child
+    either covers the rest of the tokens (its yield starts with them) or yields a proper part
+    of them and the remaining children continue; the two cases are disjoint.
+    """
+
+    def __init__(self, aog: AOG, tokens: tuple[str, ...]) -> None:
+        self.nodes = aog.nodes
+        self.t = tokens
+        self.n = len(tokens)
+        self.full = lru_cache(maxsize=None)(self._full)
+        self.full_seq = lru_cache(maxsize=None)(self._full_seq)
+        self.pre = lru_cache(maxsize=None)(self._pre)
+        self.pre_seq = lru_cache(maxsize=None)(self._pre_seq)
+
+    def _full(self, nid: str, i: int, j: int) -> float:
+        node = self.nodes[nid]
+        if node.kind == "terminal":
+            return 1.0 if j == i + 1 and self.t[i] == node.label else 0.0
+        if node.kind == "or":
+            return sum(p * self.full(c, i, j) for c, p in zip(node.children, node.probabilities))
+        return self.full_seq(nid, 0, i, j)
+
+    def _full_seq(self, nid: str, k: int, i: int, j: int) -> float:
+        kids = self.nodes[nid].children
+        if k == len(kids):
+            return 1.0 if i == j else 0.0
+        return sum(self.full(kids[k], i, m) * self.full_seq(nid, k + 1, m, j) for m in range(i, j + 1))
+
+    def _pre(self, nid: str, i: int) -> float:
+        if i == self.n:
+            return 1.0
+        node = self.nodes[nid]
+        if node.kind == "terminal":
+            return 1.0 if i + 1 == self.n and self.t[i] == node.label else 0.0
+        if node.kind == "or":
+            return sum(p * self.pre(c, i) for c, p in zip(node.children, node.probabilities))
+        return self.pre_seq(nid, 0, i)
+
+    def _pre_seq(self, nid: str, k: int, i: int) -> float:
+        if i == self.n:
+            return 1.0
+        kids = self.nodes[nid].children
+        if k == len(kids):
+            return 0.0
+        covered = self.pre(kids[k], i)
+        partial = sum(self.full(kids[k], i, m) * self.pre_seq(nid, k + 1, m) for m in range(i, self.n))
+        return covered + partial
+
+
+def prefix_probability(aog: AOG, prefix: list[str]) -> float:
+    """P(a complete sequence starts with ``prefix``), exact (class ``_PrefixProbability``)."""
+    return _PrefixProbability(aog, tuple(prefix)).pre(aog.root, 0)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Next-action distribution after a prefix: ``next`` {label: p} and ``end`` = P(complete)."""
+
+    next: dict[str, float]
+    end: float
+    prefix_probability: float
+
+
+def earley_candidates(grammar, prefix: list[str]) -> set[str]:
+    """Terminals an Earley chart predicts after ``prefix`` (may include ``'<end>'``).
+
+    NLTK's incremental chart parser with ``TopDownPredictRule`` (not the stock Earley
+    strategy, whose predictor drops rules starting with a terminal at the input's end).
+    """
+    from nltk.parse.chart import LeafInitRule, TopDownInitRule, TopDownPredictRule
+    from nltk.parse.earleychart import CompleteFundamentalRule, IncrementalChartParser
+
+    strategy = [LeafInitRule(), TopDownInitRule(), TopDownPredictRule(), CompleteFundamentalRule()]
+    parser = IncrementalChartParser(grammar, strategy=strategy, max_time=None)
+    chart = parser.chart_parse(list(prefix))
+    n = len(prefix)
+    out = set()
+    for edge in chart.select(end=n):
+        if edge.is_incomplete() and isinstance(edge.nextsym(), str):
+            out.add(edge.nextsym())
+    return out
+
+
+def predict_next(aog: AOG, prefix: list[str], grammar=None) -> Prediction:
+    """The next-action distribution and P(task complete) after ``prefix`` (module docstring).
+
+    Raises
+    ------
+    LearnerError
+        An action the model never saw, or a prefix the model gives probability 0.
+    """
+    prefix = list(prefix)
+    _check_known(aog, prefix)
+    p_prefix = prefix_probability(aog, prefix)
+    if p_prefix <= 0.0:
+        raise LearnerError(f"the sequence {' '.join(prefix)!r} is impossible under the model (probability 0)")
+    candidates = earley_candidates(grammar if grammar is not None else to_pcfg(aog), prefix)
+    probs = {x: prefix_probability(aog, prefix + [x]) / p_prefix for x in sorted(candidates)}
+    end = probs.pop(END, 0.0)
+    return Prediction(next={k: v for k, v in probs.items() if v > 0.0}, end=end, prefix_probability=p_prefix)

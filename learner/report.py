@@ -1,0 +1,93 @@
+"""Text renderings of a :class:`~learner.knowledge.Model` for a terminal.
+
+:func:`aog_tree` draws the T-AOG as an indented tree with Or-branch probabilities;
+:func:`knowledge_lines` lists the per-action knowledge (Gaussians, trajectory, theta inputs,
+preconditions, KETF); :func:`summary` is what ``teleop learn`` prints.
+"""
+
+from __future__ import annotations
+
+from learner.grammar import AOG
+from learner.knowledge import Model
+
+
+def aog_tree(aog: AOG) -> list[str]:
+    """The AOG as indented lines: ``AND``/``OR`` nodes, ``p=`` on Or-branches, shared nodes once."""
+    lines: list[str] = []
+    expanded: set[str] = set()
+
+    def walk(nid: str, depth: int, prob: float | None) -> None:
+        node = aog.nodes[nid]
+        pre = "  " * depth + (f"[p={prob:.3f}] " if prob is not None else "")
+        if node.kind == "terminal":
+            lines.append(f"{pre}{node.label}")
+            return
+        if node.kind == "and" and not node.children:
+            lines.append(f"{pre}(skip)")
+            return
+        kind = "AND" if node.kind == "and" else "OR"
+        if nid in expanded and node.children:
+            lines.append(f"{pre}{kind} {nid} (as above)")
+            return
+        expanded.add(nid)
+        lines.append(f"{pre}{kind} {nid}")
+        probs = node.probabilities if node.kind == "or" else [None] * len(node.children)
+        for c, p in zip(node.children, probs):
+            walk(c, depth + 1, p)
+
+    walk(aog.root, 0, None)
+    return lines
+
+
+def _fmt(v) -> str:
+    return "[" + ", ".join(f"{x:+.3f}" for x in v) + "]"
+
+
+def knowledge_lines(model: Model) -> list[str]:
+    """Per-action knowledge, one block per action."""
+    lines = []
+    for label, ak in sorted(model.actions.items()):
+        lines.append(f"{label}: seen {ak.count}x ({ak.mean_count:.2f} per demo), features {', '.join(ak.features_used)}")
+        c = model.caog.get(label)
+        if c is not None:
+            lines.append(f"  preconditions: {', '.join(c.preconditions) or '(none)'}; folds: {', '.join(c.effect)}")
+        for kp, pk in ak.parts.items():
+            hands = ", ".join(f"{h} {n}" for h, n in sorted(pk.hands.items())) or "-"
+            lines.append(f"  part {kp} (role {pk.role}, hands: {hands})")
+            if pk.start is None:
+                lines.append("    no grasp points (procedure only)")
+                continue
+            sd_s = pk.start.cov.diagonal() ** 0.5
+            sd_e = pk.end.cov.diagonal() ** 0.5
+            lines.append(f"    start mean {_fmt(pk.start.mean)} m, sd {_fmt(sd_s)} m (n={pk.start.n})")
+            lines.append(f"    end   mean {_fmt(pk.end.mean)} m, sd {_fmt(sd_e)} m")
+            n_pts = 0 if pk.trajectory is None else len(pk.trajectory)
+            lines.append(f"    trajectory {pk.trajectory_kind}, {n_pts} points (garment frame)")
+            if pk.virtual_scale is not None:
+                lines.append(f"    theta input q^V,scale {_fmt(pk.virtual_scale)} m")
+    return lines
+
+
+def ketf_lines(model: Model) -> list[str]:
+    """KETF per action and total, or why there is none."""
+    if not model.ketf:
+        return ["KETF: not computed (give the physical garment: teleop learn --physical GARMENT.json)"]
+    k = model.ketf
+    lines = [f"KETF against {k.get('physical') or k.get('source')} (sigma {k['sigma_m']} m): total {k['total']:.3f} nats"]
+    for a, v in sorted(k["per_action"].items()):
+        lines.append(f"  {a}: {v:.3f}")
+    for a, missing in sorted((k.get("unmatched") or {}).items()):
+        lines.append(f"  {a}: no physical counterpart for {', '.join(missing)}")
+    return lines
+
+
+def summary(model: Model, path: str) -> str:
+    """What ``teleop learn`` prints for one model."""
+    f = model.scene_info.get("features", {})
+    head = [
+        f"scene {model.scene}: {len(model.demos)} demos of a {model.garment['type']}, "
+        f"features: grasp_point={f.get('grasp_point')}, trajectory={f.get('trajectory')} -> {path}",
+        "actions found: " + ", ".join(f"{a} ({ak.count})" for a, ak in sorted(model.actions.items())),
+        "T-AOG:",
+    ]
+    return "\n".join(head + ["  " + l for l in aog_tree(model.aog)] + knowledge_lines(model) + ketf_lines(model))
