@@ -378,3 +378,31 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, args, needle):
     assert len(lines) == 1 and needle in lines[0], res.stderr
     if "TASKFILE" in args or str(bad) in args:
         assert str(bad) in lines[0]
+
+
+def test_published_session_recorded_by_teleop_record_equals_the_written_one(tmp_path):
+    from recorder.bridge import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    start = seeded_start_ns(2)
+    common = ["--scene", "F", "--garment", "towel", "--demos", "2", "--seed", "2", "--rig", "rig7"]
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "teleop", "record", "--out", str(tmp_path / "rec"), "--episodes", "2", "--quiet", "--listen", endpoint],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        pub = _teleop("synth", *common, "--publish", "--rate", "4", "--start-ns", str(start), "--connect", endpoint, timeout=90)
+        assert pub.returncode == 0, pub.stderr
+        _, err = recorder.communicate(timeout=60)
+        assert recorder.returncode == 0, err
+    finally:
+        recorder.kill()
+    direct = write_episodes(SynthConfig(scenes=("F",), demos=2, garment="towel", seed=2, rig="rig7", out=tmp_path / "direct", start_ns=start, quiet=True))
+    recorded = sorted((tmp_path / "rec").glob("*.mcap"))
+    assert [p.name for p in recorded] == [p.name for p in direct] == ["F_000.mcap", "F_001.mcap"]
+    for rec, dir_ in zip(recorded, direct):
+        got = [(m.topic, m.schema_name, m.publish_time_ns, m.sequence, m.data) for m in read_messages(rec)]
+        want = [(m.topic, m.schema_name, m.publish_time_ns, m.sequence, m.data) for m in read_messages(dir_)]
+        assert len(got) == len(want) and got == want
+        meta_rec, meta_dir = read_metadata(rec)["teleop.session"], read_metadata(dir_)["teleop.session"]
+        assert {k: v for k, v in meta_rec.items() if k != "start_time_ns"} == {k: v for k, v in meta_dir.items() if k != "start_time_ns"}
