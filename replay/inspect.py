@@ -1,4 +1,4 @@
-"""``teleop inspect``: a recording (or a model) turned into a rerun recording.
+"""``teleop inspect``: a recording or a model turned into a rerun recording.
 
 A recording becomes, in the ``table`` frame (+z up; the rerun ``world`` entity):
 
@@ -18,6 +18,12 @@ vr_world, rotated so +y is up, and the ``events`` log says so.
 Time: ``sim_time`` is seconds since the recording's first message, taken from each message's
 own ``timestamp`` when it has one (the sample time at the headset) and from the log time
 otherwise.
+
+A model (``model.json``, read with ``learner.model.load_model``) becomes, static, in the
+``garment`` frame (the ``world`` entity): ``aog``, the T-AOG (Or-nodes labelled with their
+branch probabilities); ``world/actions/<label>/<keypoint>/{start,end}``, the grasp-point
+Gaussians (Eq. 13) as 2-sigma ellipsoids; ``.../trajectory``, the mean trajectory (Eq. 14-15);
+``world/garment``, the demonstrated garment; ``scene``, a summary with the PCFG and KETF.
 """
 
 from __future__ import annotations
@@ -74,6 +80,8 @@ class InspectSummary:
 
     def lines(self) -> list[str]:
         parts = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
+        if self.kind == "model":
+            return [f"{self.source}: model, {parts}; points and trajectories in the garment frame"]
         frame = "table frame" if self.calibrated else "vr_world (no calibration found)"
         return [f"{self.source}: {self.kind}, {self.duration_s:.1f} s, {parts}; poses in {frame}"]
 
@@ -89,8 +97,9 @@ def open_log(options: InspectOptions) -> ReplayLog:
 
 
 def source_kind(source: Path) -> str:
-    """``"recording"`` for a complete MCAP file; raises ReplayError/RecorderError naming the
-    file otherwise. Called before any output is created."""
+    """``"recording"`` for a complete MCAP file, ``"model"`` for a valid model.json; raises
+    ReplayError/RecorderError/LearnerError naming the file otherwise. Called before any output
+    is created."""
     source = Path(source)
     if not source.is_file():
         raise ReplayError(f"{source}: no such file")
@@ -101,12 +110,18 @@ def source_kind(source: Path) -> str:
 
         check_mcap(source)
         return "recording"
-    raise ReplayError(f"{source}: not an MCAP recording (bad magic)")
+    if head.lstrip()[:1] == b"{":
+        from learner.model import load_model
+
+        load_model(source)
+        return "model"
+    raise ReplayError(f"{source}: neither an MCAP recording nor a model.json")
 
 
 def inspect_file(source: Path, log: ReplayLog) -> InspectSummary:
-    """Log a recording, chosen by the file's content (:func:`source_kind`)."""
-    source_kind(source)
+    """Log a recording or a model, chosen by the file's content (:func:`source_kind`)."""
+    if source_kind(source) == "model":
+        return inspect_model(Path(source), log)
     return inspect_recording(Path(source), log)
 
 
@@ -298,3 +313,86 @@ def _log_garment(scene: dict, log: ReplayLog) -> None:
         names = sorted(keypoints)
         log.log_points("world/garment/keypoints", to_table([keypoints[n] for n in names]), labels=names,
                        color=(52, 168, 83), radius=0.008)
+
+
+# ---- models -------------------------------------------------------------------------------
+
+_START_COLOR, _END_COLOR, _TRAJ_COLOR = (66, 133, 244, 255), (234, 67, 53, 255), (251, 188, 5, 255)
+
+
+def aog_graph(aog) -> tuple[dict[str, str], list[tuple[str, str]], dict[str, str]]:
+    """Nodes ``{id: label}``, edges and kinds of a T-AOG, for :meth:`ReplayLog.log_aog`.
+
+    A terminal shows its action label; an Or-node its branch probabilities (Section IV-A-4),
+    in the order of its children.
+    """
+    nodes, edges, kinds = {}, [], {}
+    for nid, node in aog.nodes.items():
+        kinds[nid] = node.kind
+        if node.kind == "terminal":
+            nodes[nid] = node.label
+        elif node.kind == "or":
+            nodes[nid] = f"OR {nid} (" + " / ".join(f"{p:.2f}" for p in node.probabilities) + ")"
+        else:
+            nodes[nid] = f"AND {nid}"
+        edges += [(nid, child) for child in node.children]
+    return nodes, edges, kinds
+
+
+def _entity_name(text: str) -> str:
+    """An entity path part for an action label (``a+b`` joins two keypoints)."""
+    return "".join(c if c.isalnum() or c in "_-" else "_" for c in text)
+
+
+def _xyz(points) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    points = points.reshape(len(points), -1)
+    return points if points.shape[1] == 3 else np.hstack([points[:, :2], np.zeros((len(points), 1))])
+
+
+def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
+    """Log a model: the T-AOG as a graph; per action and grasped keypoint the start and end
+    grasp-point Gaussians (Eq. 13) as ellipsoids and the mean trajectory (Eq. 14-15) as a line,
+    all in the garment frame (the ``world`` entity); the garment; the PCFG and KETF as text."""
+    from learner.model import load_model
+
+    model = load_model(path)
+    nodes, edges, kinds = aog_graph(model.aog)
+    log.log_aog(nodes, edges, kinds=kinds)
+    counts = {"actions": len(model.actions), "gaussians": 0, "trajectories": 0, "aog nodes": len(nodes)}
+    for label, action in sorted(model.actions.items()):
+        for keypoint, part in sorted(action.parts.items()):
+            base = f"world/actions/{_entity_name(label)}/{_entity_name(keypoint)}"
+            for name, gaussian, color in (("start", part.start, _START_COLOR), ("end", part.end, _END_COLOR)):
+                if gaussian is not None:
+                    log.log_gaussians(f"{base}/{name}", [gaussian.mean], [gaussian.cov], color=color,
+                                      labels=[f"{label}: {keypoint} {name}"])
+                    counts["gaussians"] += 1
+            if part.trajectory is not None and len(part.trajectory) >= 2:
+                log.log_line(f"{base}/trajectory", _xyz(part.trajectory), color=_TRAJ_COLOR)
+                counts["trajectories"] += 1
+    _log_model_garment(model.garment, log)
+    log.log_document("scene", _model_document(Path(path), model))
+    return InspectSummary(Path(path), "model", counts=counts, calibrated=True)
+
+
+def _log_model_garment(garment: dict, log: ReplayLog) -> None:
+    outline = garment.get("outline") or []
+    if len(outline) >= 2:
+        log.log_line("world/garment/outline", _xyz(list(outline) + [outline[0]]), color=(120, 120, 120))
+    keypoints = garment.get("keypoints") or {}
+    if keypoints:
+        names = sorted(keypoints)
+        log.log_points("world/garment/keypoints", _xyz([keypoints[n] for n in names]), labels=names,
+                       color=(52, 168, 83), radius=0.008)
+
+
+def _model_document(path: Path, model) -> str:
+    lines = [f"# {path.name}", "", f"- **scene**: {model.scene}", f"- **garment**: {model.garment.get('type')}",
+             f"- **created by**: {model.created_by}", f"- **demonstrations**: {len(model.demos)}", ""]
+    for label, action in sorted(model.actions.items()):
+        lines.append(f"- action **{label}**: seen {action.count} times, features {', '.join(action.features_used)}")
+    lines += ["", "## PCFG", "", "```", model.pcfg.strip(), "```"]
+    if model.ketf:
+        lines += ["", "## KETF", "", "```json", json.dumps(model.ketf, indent=2, sort_keys=True), "```"]
+    return "\n".join(lines)

@@ -130,7 +130,7 @@ def test_source_errors(tmp_path):
         source_kind(tmp_path / "missing.mcap")
     text = tmp_path / "notes.txt"
     text.write_text("hello")
-    with pytest.raises(ReplayError, match="not an MCAP recording"):
+    with pytest.raises(ReplayError, match="neither an MCAP recording nor a model.json"):
         source_kind(text)
 
 
@@ -169,7 +169,8 @@ def test_cli_serve_prints_a_loopback_url_until_interrupted(tmp_path):
         with urllib.request.urlopen(url, timeout=10) as response:
             assert response.status == 200
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
+        code = proc.wait(timeout=20)
+        assert code == 0, proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -224,3 +225,99 @@ def test_cli_connect_streams_to_a_running_server(tmp_path):
         server.wait(timeout=10)
     assert rows == 45
     assert not (tmp_path / "out").exists()  # --connect alone writes no file
+
+
+# ---- models ---------------------------------------------------------------------------------
+
+
+def _part(start, end, trajectory=None) -> dict:
+    cov = [[4e-4, 1e-4], [1e-4, 2e-4]]
+    return {"role": None, "hands": {"left": 1},
+            "start": {"mean": start, "cov": cov, "n": 3}, "end": {"mean": end, "cov": cov, "n": 3},
+            "trajectory": {"kind": "full" if trajectory else "none", "frame": "garment",
+                           "n_demos": 3 if trajectory else 0, "points": trajectory},
+            "theta": {"virtual_scale": None, "normal": [0.0, 0.0, 1.0]}}
+
+
+def model_json() -> dict:
+    """A small model in docs/model.md's format: an Or-node over two orders of two actions."""
+    from learner.grammar import END
+
+    nodes = [{"id": "S", "kind": "and", "children": ["O", "t_end"]},
+             {"id": "O", "kind": "or", "children": ["ab", "ba"], "counts": [2, 1]},
+             {"id": "ab", "kind": "and", "children": ["t_a", "t_b"]},
+             {"id": "ba", "kind": "and", "children": ["t_b", "t_a"]},
+             {"id": "t_a", "kind": "terminal", "label": "bottom_left"},
+             {"id": "t_b", "kind": "terminal", "label": "bottom_right+top_right"},
+             {"id": "t_end", "kind": "terminal", "label": END}]
+    arc = [[-0.3, -0.2], [-0.2, -0.05], [-0.1, 0.05], [0.0, 0.1]]
+    return {
+        "format": "teleop-aog.model", "version": 1, "created_by": "test", "scene": "F",
+        "scene_info": {"physics": "high", "interaction": "high"},
+        "garment": {"type": "towel", "size": [0.6, 0.4], "keypoints": {"bottom_left": [-0.3, -0.2]},
+                    "roles": {}, "outline": [[-0.3, -0.2], [0.3, -0.2], [0.3, 0.2], [-0.3, 0.2]]},
+        "taog": {"root": "S", "end_symbol": END, "nodes": nodes},
+        "pcfg": "S -> O '<end>' [1.0]",
+        "caog": {},
+        "actions": {
+            "bottom_left": {"count": 3, "mean_count": 1.0, "features_used": ["grasp_point", "trajectory"],
+                            "parts": {"bottom_left": _part([-0.3, -0.2], [0.0, 0.1], arc)}},
+            "bottom_right+top_right": {"count": 3, "mean_count": 1.0, "features_used": ["grasp_point"],
+                                       "parts": {"bottom_right": _part([0.3, -0.2], [0.3, 0.0]),
+                                                 "top_right": _part([0.3, 0.2], [0.3, 0.0])}},
+        },
+        "ketf": None, "demos": [{"file": "F_000.mcap"}],
+    }
+
+
+def test_model_becomes_graph_ellipsoids_and_trajectories(tmp_path):
+    model = tmp_path / "model.json"
+    model.write_text(json.dumps(model_json()))
+    done = teleop(str(model), "--out", str(tmp_path / "m.rrd"))
+    assert done.returncode == 0, done.stderr
+    assert "model" in done.stdout and "gaussians 6" in done.stdout
+    data = read_rrd(tmp_path / "m.rrd")
+    aog = data["/aog"]
+    assert sorted(aog["GraphNodes:node_ids"][0]) == ["O", "S", "ab", "ba", "t_a", "t_b", "t_end"]
+    labels = dict(zip(aog["GraphNodes:node_ids"][0], aog["GraphNodes:labels"][0]))
+    assert labels["t_a"] == "bottom_left" and labels["O"] == "OR O (0.67 / 0.33)"
+    assert len(aog["GraphEdges:edges"][0]) == 8
+    start = data["/world/actions/bottom_left/bottom_left/start"]
+    np.testing.assert_allclose(start["Ellipsoids3D:centers"][0][0], [-0.3, -0.2, 0.0], atol=1e-6)
+    assert start["Ellipsoids3D:labels"][0] == ["bottom_left: bottom_left start"]
+    assert "/world/actions/bottom_right_top_right/top_right/end" in data
+    assert len(data["/world/actions/bottom_left/bottom_left/trajectory"]["LineStrips3D:strips"][0][0]) == 4
+    assert not any(e.endswith("bottom_right/trajectory") for e in data)  # no trajectory learned there
+    assert "## PCFG" in data["/scene"]["TextDocument:text"][0][0]
+
+
+def test_bad_model_is_one_line_and_exit_2(tmp_path):
+    bad = model_json()
+    bad["version"] = 99
+    model = tmp_path / "model.json"
+    model.write_text(json.dumps(bad))
+    done = teleop(str(model), "--out", str(tmp_path / "m.rrd"))
+    assert done.returncode == 2 and "model.json" in done.stderr and "version" in done.stderr
+    assert not (tmp_path / "m.rrd").exists()
+
+
+def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
+    """The real chain: the synthetic demonstrator's episodes -> teleop learn -> inspect."""
+    for cmd in (["synth", "--scene", "F", "--demos", "3", "--seed", "2", "--out", str(tmp_path), "--quiet"],
+                ["learn", str(tmp_path), "--out", str(tmp_path / "model.json"), "--quiet"]):
+        done = subprocess.run([sys.executable, "-m", "teleop", *cmd], capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+    from learner.model import load_model
+
+    model = load_model(tmp_path / "model.json")
+    log = open_log(InspectOptions(source=tmp_path / "model.json", out=tmp_path / "m.rrd"))
+    with log:
+        summary = inspect_file(tmp_path / "model.json", log)
+    data = read_rrd(tmp_path / "m.rrd")
+    assert summary.kind == "model" and summary.counts["actions"] == len(model.actions)
+    assert len(data["/aog"]["GraphNodes:node_ids"][0]) == len(model.aog.nodes)
+    for label, action in model.actions.items():
+        for keypoint, part in action.parts.items():
+            if part.start is not None:
+                entity = f"/world/actions/{label.replace('+', '_')}/{keypoint}/start"
+                np.testing.assert_allclose(data[entity]["Ellipsoids3D:centers"][0][0][:2], part.start.mean, atol=1e-6)

@@ -1,12 +1,15 @@
-"""Turn a recording into a rerun recording: poses, paths, inputs, events, scene info.
+"""Turn a recording (poses, paths, inputs, events, scene) or a model (AOG, Gaussians, mean
+trajectories) into a rerun recording.
 
     teleop inspect sessions/20260101-120000/F_000.mcap          # -> out/inspect/F_000.rrd
     rerun out/inspect/F_000.rrd                                  # look at it (desktop)
     teleop inspect F_000.mcap --out /tmp/f.rrd
     teleop inspect F_000.mcap --serve                            # web viewer on 127.0.0.1, Ctrl-C stops
     teleop inspect F_000.mcap --connect rerun+http://127.0.0.1:9876/proxy   # a running viewer
+    teleop inspect model.json                                    # -> out/inspect/model.rrd
 
-Head and hand poses are shown in the table frame (+z up) using the recording's calibration.
+Head and hand poses are shown in the table frame (+z up) using the recording's calibration;
+a model's points and trajectories in the garment frame.
 """
 
 from __future__ import annotations
@@ -15,11 +18,11 @@ import argparse
 import time
 from pathlib import Path
 
-HELP = "MCAP recording -> rerun recording (.rrd file, web viewer or running viewer)"
+HELP = "recording or model.json -> rerun recording (.rrd file, web viewer or running viewer)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("source", metavar="FILE.mcap", type=Path, help="a recording")
+    parser.add_argument("source", metavar="FILE.mcap|model.json", type=Path, help="a recording or a learned model")
     parser.add_argument("--out", type=Path, default=None, metavar="PATH.rrd",
                         help="rerun file to write (default: out/inspect/<stem>.rrd; none with --serve/--connect "
                              "unless given)")
@@ -49,17 +52,17 @@ def run(args: argparse.Namespace) -> int:
             if out is not None:
                 print(f"wrote {out}")
         if args.serve:
-            print(f"web viewer: {log.url}  (Ctrl-C to stop)", flush=True)
-            _wait_for_interrupt(log)
+            _serve_until_interrupted(log)
     finally:
         log.close()
         log.stop_viewer()
     return 0
 
 
-def _wait_for_interrupt(log) -> None:
-    try:
+def _serve_until_interrupted(log) -> None:
+    try:  # from before the URL is printed: Ctrl-C right after it is still a clean stop
+        print(f"web viewer: {log.url}  (Ctrl-C to stop)", flush=True)
         while log.viewer.running:
-            time.sleep(0.5)
+            time.sleep(0.2)
     except KeyboardInterrupt:
         pass
