@@ -365,7 +365,7 @@ class Recorder:
         stats = current.writer.close()
         episode = current.episode if current.episode is not None else current.provisional_episode
         wanted = self.options.out_dir / _file_name(current.scene, episode)
-        if wanted.name != stats.path.name:
+        if not _is_variant(stats.path, wanted):
             target = _unique(wanted)
             os.replace(stats.path, target)
             stats.path = target
@@ -411,6 +411,14 @@ def _unique(path: Path) -> Path:
         n += 1
         candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
     return candidate
+
+
+def _is_variant(path: Path, wanted: Path) -> bool:
+    """Whether ``path`` is ``wanted`` or one of its ``_unique`` variants (``<stem>-N``)."""
+    if path.name == wanted.name:
+        return True
+    stem, _, n = path.stem.rpartition("-")
+    return stem == wanted.stem and n.isdigit() and path.suffix == wanted.suffix
 
 
 def _size_on_disk(path: Path) -> int:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import os
 import select
+import shutil
 import sys
 import time
 from typing import TextIO
@@ -69,9 +70,10 @@ def status_lines(recorder: Recorder, intake: Intake, rates: dict[str, float], no
     current = recorder.current_path.name if recorder.current_path else "-"
     drops, invalid = _totals(recorder, "drops"), _totals(recorder, "invalid")
     lines = [
-        f"teleop record  {recorder.options.out_dir}  elapsed {_clock(elapsed)}  {_episode_text(recorder)}",
-        f"  file {current}  ({len(recorder.result.files)} closed, {len(recorder.result.discarded)} discarded)"
+        f"teleop record  {_episode_text(recorder)}  elapsed {_clock(elapsed)}"
         f"  queue {len(intake)} ({intake.oldest_age_s() * 1e3:.0f} ms)",
+        f"  file {current}  ({len(recorder.result.files)} closed, {len(recorder.result.discarded)} discarded)"
+        f"  in {recorder.options.out_dir}",
     ]
     keys = sorted(recorder.received)
     width = max([len(k) for k in keys] + [6])
@@ -146,7 +148,8 @@ class TerminalControls(Controls):
     def _draw(self, recorder: Recorder, intake: Intake) -> None:
         now = time.monotonic()
         rates = self._rates.update(now, recorder.received)
-        lines = status_lines(recorder, intake, rates, self._note)
+        width = shutil.get_terminal_size((120, 40)).columns - 1
+        lines = [line[:width] for line in status_lines(recorder, intake, rates, self._note)]  # no wrapping
         up = f"\x1b[{self._drawn}F" if self._drawn else ""
         self._out.write(up + "\x1b[J" + "\n".join(lines) + "\n")
         self._out.flush()

@@ -376,3 +376,38 @@ def test_record_duration_stops_by_itself_and_default_out_dir(tmp_path):
     assert "recorded 0 messages in 0 file(s)" in res.stdout
     (session,) = (tmp_path / "sessions").iterdir()
     assert len(session.name) == len("20260101-120000") and session.name[8] == "-"
+
+
+def test_repeated_episode_numbers_get_distinct_names(tmp_path):
+    """A rig that restarts its numbering (or a looped stream): F_000, F_000-2, F_000-3."""
+    rec = Recorder(RecordOptions(out_dir=tmp_path))
+    for n in range(3):
+        for key, payload, t in small_episode(0.1, t0_ns=T0_NS + n * 10**9):
+            rec.write_batch([(key, payload, t)])
+    done = rec.close()
+    assert [s.path.name for s in done.files] == ["F_000.mcap", "F_000-2.mcap", "F_000-3.mcap"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["F_000-2.mcap", "F_000-3.mcap", "F_000.mcap"]
+
+
+def test_pytest_plugin_fixture_stream_into_own_subscriber(tmp_path, zenoh_session, fixture_stream):
+    """The plugin's documented use: a user's own subscriber on ``zenoh_session``."""
+    src = tmp_path / "demo.mcap"
+    write_recording(src, small_episode(0.5))
+    poses = []
+    sub = zenoh_session.declare_subscriber(
+        "teleop/*/right/pose", lambda s: poses.append(json.loads(s.payload.to_bytes())))
+    handle = fixture_stream(src, rate=0, topics="right/pose")
+    result = handle.wait()
+    assert handle.done and handle.sent == result.sent == {"teleop/rig0/right/pose": 45}
+    deadline = time.monotonic() + TIMEOUT
+    while len(poses) < 45 and time.monotonic() < deadline:
+        time.sleep(0.01)  # local delivery is asynchronous: poll the condition
+    sub.undeclare()
+    assert [p["seq"] for p in poses] == list(range(45))
+
+
+def test_pytest_plugin_fixture_stream_times_out_without_subscriber(tmp_path, fixture_stream):
+    src = tmp_path / "demo.mcap"
+    write_recording(src, small_episode(0.1))
+    with pytest.raises(RecorderError, match="no subscriber matched within 0.3 s"):
+        fixture_stream(src, timeout=0.3).wait()

@@ -63,10 +63,16 @@ def run(args: argparse.Namespace) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     if not args.quiet:
-        where = ", ".join(args.listen or args.connect or [] ) or (
-            str(args.zenoh_config) if args.zenoh_config else DEFAULT_ENDPOINT)
-        print(f"recording {' '.join(options.keys)} ({where}) into {out}/ -- "
+        print(f"recording {' '.join(options.keys)} ({_where(args, DEFAULT_ENDPOINT)}) into {out}/ -- "
               f"{'q or ' if interactive else ''}Ctrl-C to stop", file=sys.stderr, flush=True)
     result = record(options, stop=stop, controls=controls)
     print(format_summary(result), flush=True)
     return 0
+
+
+def _where(args: argparse.Namespace, default: str) -> str:
+    parts = [f"zenoh config {args.zenoh_config}"] if args.zenoh_config else []
+    listen = args.listen or ([] if args.zenoh_config or args.connect else [default])
+    parts += [f"listening on {' '.join(listen)}"] if listen else []
+    parts += [f"connecting to {' '.join(args.connect)}"] if args.connect else []
+    return ", ".join(parts)
