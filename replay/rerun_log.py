@@ -24,6 +24,7 @@ Entity layout (``world`` is the pybullet world, +z up, the robot's base at its o
 
 from __future__ import annotations
 
+import atexit
 import socket
 import subprocess
 import time
@@ -86,6 +87,7 @@ class WebViewer:
         cmd = [str(binary), "--serve-web", "--bind", bind, "--port", str(grpc_port),
                "--web-viewer-port", str(web_port), "--hide-welcome-screen"]
         self._process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        atexit.register(self.close)  # never leave a server behind the process
         self.grpc_url = f"rerun+http://{bind}:{grpc_port}/proxy"
         self.url = f"http://{bind}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{bind}%3A{grpc_port}%2Fproxy"
         try:
@@ -141,13 +143,18 @@ class ReplayLog:
         Rerun application id (groups recordings in the viewer).
     serve
         Start a loopback web viewer (:class:`WebViewer`) and stream to it; its URL is
-        :attr:`url`. It stops on :meth:`close`.
+        :attr:`url`. It keeps running after :meth:`close` (so the user can look) until
+        :meth:`stop_viewer` or the end of the process; with a ``path`` too, the file is
+        finished by :meth:`stop_viewer`.
     connect
         gRPC URL of a running viewer to stream to (``rerun+http://127.0.0.1:9876/proxy``).
     config
         Timeline and drawing settings.
 
     Use as a context manager, or call :meth:`close`: the file is complete only after it.
+    Every method takes its times explicitly and leaves the stream's sticky time cleared
+    (``reset_time``); log an entity either static (a model) or timed (a replay), not both:
+    rerun lets static data win.
     """
 
     def __init__(self, path: str | Path | None, *, app_id: str = "teleop-aog", serve: bool = False,
@@ -159,7 +166,11 @@ class ReplayLog:
         self.viewer = WebViewer() if serve else None
         self.url = self.viewer.url if self.viewer else None
         self.recording = rr.RecordingStream(app_id)
-        self.recording.set_sinks(*self._sinks(connect))
+        try:
+            self.recording.set_sinks(*self._sinks(connect))
+        except BaseException:
+            self.stop_viewer()
+            raise
         self.recording.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._urdf: rr.urdf.UrdfTree | None = None
         self._closed = False

@@ -344,3 +344,13 @@ def test_logged_transforms_agree_with_pybullet_forward_kinematics(tmp_path, urdf
                 np.testing.assert_allclose(_chain(frames, f"{side}_gripper"), expected, atol=1e-4)
     finally:
         p.disconnect(client)
+
+
+def test_a_forgotten_viewer_stops_with_the_process():
+    script = ("from replay.rerun_log import ReplayLog\n"
+              "log = ReplayLog(None, serve=True)\n"
+              "print(log.viewer._process.pid, flush=True)\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    pid = int(done.stdout.split()[0])
+    assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
