@@ -7,9 +7,12 @@ GLB files and whose ``<collision>`` elements are dropped (rerun would draw them 
 visuals), and caches both under the user cache directory, keyed by the description's package
 version and this converter's version. Later calls return the cached URDF at once.
 
-Each mesh is flattened (scene-graph transforms applied), coloured by its material's base
-colour per vertex (the description has no textures, only colours) and its duplicated vertices
-merged, which shrinks e.g. the pedestal from 155k to a few tens of thousands of vertices.
+Each mesh is flattened (scene-graph transforms applied), coloured per vertex by its
+sub-meshes' authored material colours (the description has no textures, only colours;
+channels floored at :data:`MIN_CHANNEL`), and its duplicated vertices merged, which shrinks
+e.g. the pedestal from 155k to ~41k vertices. The URDF's flat ``<material>`` of a mesh visual
+is dropped (rerun would multiply it into those colours, darkening everything); primitive
+visuals keep theirs.
 The COLLADA ``up_axis`` is ignored, as pybullet and trimesh do: the geometry is already +z up
 in link coordinates (the torso is ~0.94 m tall along z).
 """
@@ -26,7 +29,10 @@ from pathlib import Path
 from replay.errors import ReplayError
 
 #: Bump when the conversion changes, so stale caches are rebuilt.
-CONVERTER_VERSION = 1
+CONVERTER_VERSION = 2
+#: Darkest channel value written (0-255): the authored near-black (4, 4, 4) parts would be
+#: invisible against rerun's dark background; 40 keeps them dark grey.
+MIN_CHANNEL = 40
 
 _DISTRIBUTION = "example-robot-data"
 _DESCRIPTION = "cmeel.prefix/share/example-robot-data/robots/baxter_description"
@@ -122,7 +128,7 @@ def convert_mesh(src: Path, dst: Path) -> int:
     for geom in scene.dump():
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             continue
-        color = np.asarray(_main_color(geom), dtype=np.uint8)
+        color = np.maximum(np.asarray(_main_color(geom), dtype=np.uint8), MIN_CHANNEL)
         part = trimesh.Trimesh(vertices=geom.vertices, faces=geom.faces, process=True)
         part.visual = trimesh.visual.ColorVisuals(part, vertex_colors=np.tile(color, (len(part.vertices), 1)))
         parts.append(part)
@@ -145,7 +151,8 @@ def _main_color(geom) -> tuple[int, int, int, int]:
 
 
 def rewrite_urdf(text: str, mesh_dir: Path) -> tuple[str, list[str]]:
-    """The URDF with mesh paths pointing at ``mesh_dir``'s GLB files and no ``<collision>``.
+    """The URDF with mesh paths pointing at ``mesh_dir``'s GLB files, no ``<collision>`` and no
+    ``<material>`` on mesh visuals.
 
     Parameters
     ----------
@@ -166,6 +173,10 @@ def rewrite_urdf(text: str, mesh_dir: Path) -> tuple[str, list[str]]:
     for link in root.iter("link"):
         for collision in link.findall("collision"):
             link.remove(collision)
+        for visual in link.findall("visual"):
+            material = visual.find("material")
+            if visual.find("geometry/mesh") is not None and material is not None:
+                visual.remove(material)
     used = set()
     for mesh in root.iter("mesh"):
         name = mesh.get("filename", "")

@@ -69,6 +69,11 @@ def test_rerun_urdf_points_at_glb_meshes_and_drops_collisions(urdf):
     assert "<collision" not in text and "package://" not in text and ".DAE" not in text
     files = [Path(f) for f in re.findall(r'filename="([^"]+)"', text)]
     assert len(files) >= 15 and all(f.suffix == ".glb" and f.is_file() for f in files)
+    import xml.etree.ElementTree as ET
+
+    visuals = list(ET.parse(urdf).getroot().iter("visual"))
+    assert all(v.find("material") is None for v in visuals if v.find("geometry/mesh") is not None)
+    assert any(v.find("material") is not None for v in visuals if v.find("geometry/sphere") is not None)
     torso = trimesh.load(urdf.parent / "meshes" / "torso" / "base_link.glb", force="mesh")
     extent = torso.bounds[1] - torso.bounds[0]
     assert len(torso.vertices) > 1000 and extent[2] > 0.8 > extent[0]  # +z up, ~0.94 m tall
@@ -115,9 +120,12 @@ def test_robot_meshes_and_joint_motion(tmp_path, urdf):
     data = read_rrd(path)
     assert blueprint_views(path) == ["3D", "TimeSeries", "TimeSeries"]  # world; joint positions, velocities
 
-    blobs = data["/world/robot/baxter/visual_geometries/left_upper_elbow/visual_0"]["Asset3D:blob"]
-    mesh = trimesh.load(io.BytesIO(bytes(blobs[0][0])), file_type="glb", force="mesh")
+    elbow = data["/world/robot/baxter/visual_geometries/left_upper_elbow/visual_0"]
+    mesh = trimesh.load(io.BytesIO(bytes(elbow["Asset3D:blob"][0][0])), file_type="glb", force="mesh")
     assert len(mesh.vertices) > 1000
+    colors = {tuple(c) for c in mesh.visual.vertex_colors[:, :3]}
+    assert (131, 40, 40) in colors and (40, 40, 40) in colors  # authored red and (floored) black
+    assert "Asset3D:albedo_factor" not in elbow  # the URDF's flat colour would darken them
     assert sum(1 for e in data if "/visual_geometries/" in e and "Asset3D:blob" in data[e]) >= 20
     assert not any("collision_geometries" in e for e in data)
     assert data["/world/robot"]["Transform3D:child_frame"] == [["base"]]
