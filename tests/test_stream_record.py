@@ -4,7 +4,9 @@ Two subprocesses for the end-to-end path; the engines in-process (two sessions, 
 a test needs to see inside (options, split modes, episode bookkeeping).
 """
 
+import io
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -17,7 +19,7 @@ from recorder.bridge import ZenohOptions, free_port, loopback_endpoint
 from recorder.errors import RecorderError
 from recorder.reader import info, read_messages
 from recorder.record import RECORDER_EVENTS_KEY, RecordOptions, Recorder, SplitPolicy, record
-from recorder.status import format_summary
+from recorder.status import LogControls, format_summary
 from recorder.stream import StreamOptions, resolve_inputs, stream
 from recorder.writer import WriterConfig
 
@@ -69,7 +71,8 @@ def _renumber_streams(msgs):
 class InProcess:
     """The record engine in a thread on a free loopback port; counts what reached the writer."""
 
-    def __init__(self, options_kw, endpoint=None):
+    def __init__(self, options_kw, endpoint=None, controls=None):
+        self.controls = controls
         self.endpoint = endpoint or loopback_endpoint(free_port())
         self.options = RecordOptions(zenoh=ZenohOptions(listen=(self.endpoint,)), **options_kw)
         self.stop = threading.Event()
@@ -86,7 +89,7 @@ class InProcess:
 
     def _run(self):
         try:
-            self.result = record(self.options, stop=self.stop, on_written=self._on_written)
+            self.result = record(self.options, stop=self.stop, on_written=self._on_written, controls=self.controls)
         except BaseException as exc:
             self.error = exc
 
@@ -411,3 +414,21 @@ def test_pytest_plugin_fixture_stream_times_out_without_subscriber(tmp_path, fix
     write_recording(src, small_episode(0.1))
     with pytest.raises(RecorderError, match="no subscriber matched within 0.3 s"):
         fixture_stream(src, timeout=0.3).wait()
+
+
+def test_writer_behind_holds_zenoh_back_and_loses_nothing(tmp_path):
+    """A queue bound of 5 ms at full speed: zenoh is made to wait, BLOCK publishers slow down,
+    every message still arrives; without a terminal the log line reports progress."""
+    src = tmp_path / "src.mcap"
+    msgs = small_episode(4.0)
+    write_recording(src, msgs)
+    log = io.StringIO()
+    controls = LogControls(stream=log, interval_s=0.05)
+    with InProcess({"out_dir": tmp_path / "out", "max_queue_age_s": 0.005}, controls=controls) as rec:
+        rec.stream([src], rate=0)
+        rec.wait_written(len(msgs))
+        done = rec.finish()
+    assert done.messages == len(msgs) and done.drops == {}
+    assert [m.data for m in read_messages(done.files[0].path)] == [m.data for m in read_messages(src)]
+    lines = log.getvalue().splitlines()
+    assert lines and all(re.match(r"\[record\] \d\d:\d\d\.\d  \d+ messages \(\d+/s\) on \d+ keys, ", x) for x in lines)

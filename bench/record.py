@@ -1,0 +1,212 @@
+"""Recorder throughput and latency over zenoh on loopback, against a counting-only ceiling.
+
+    /work/venv/bin/python bench/record.py                 # 10 s per phase, ~40 s in all
+    /work/venv/bin/python bench/record.py --seconds 3     # a quick look
+
+Three phases, each a publisher process and a subscriber process on a free 127.0.0.1 port:
+
+1. full speed -> recorder: the publisher puts ~200-byte ``foxglove.PoseInFrame`` JSON as fast
+   as zenoh takes it (BLOCK + RELIABLE) for ``--seconds``; the subscriber is the recorder
+   engine (``recorder.record.record``, what ``teleop record`` runs), writing one MCAP file.
+   Recorded msg/s = messages in the file / the span of their log (arrival) times; loss =
+   sent - recorded.
+2. full speed -> null subscriber: the same publisher; a subscriber whose callback only counts.
+   Its msg/s is the ceiling of Python + zenoh on this machine.
+3. Oculus rates -> recorder: 5 streams at 90 Hz; each payload carries its send time, and the
+   recorder's ``on_written`` hook gives publish-to-written latency (the message is in the MCAP
+   writer's chunk; the writer flushes it to the file within its 0.5 s flush interval).
+
+Targets on 2 cores (issue 2): zero loss, >= 100k msg/s, >= 0.6 x ceiling, p99 < 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+HEAD = "teleop/bench/head/pose"
+EVENTS = "teleop/bench/events"
+OCULUS_KEYS = [f"teleop/bench/{p}/pose" for p in ("head", "left", "right")] + [
+    f"teleop/bench/{p}/input" for p in ("left", "right")]
+# ~200 bytes: a pose with 7 significant digits
+POSE = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"vr_world","pose":{"position":'
+        '{"x":0.1234567,"y":1.2345678,"z":-0.3456789},"orientation":'
+        '{"x":0.0123456,"y":0.7071067,"z":0.0123456,"w":0.7071067}},"seq":%d}')
+INPUT = ('{"timestamp":{"sec":%d,"nsec":%d},"hand":"%s","seq":%d,"trigger":0.25,"grip":0.75,'
+         '"buttons":{"a":false,"b":false,"x":false,"y":false,"thumbstick":false,"menu":false},'
+         '"thumbstick":{"x":0.0,"y":0.0}}')
+EVENT = '{"timestamp":{"sec":%d,"nsec":%d},"kind":"%s","episode":0,"hand":null,"data":{},"seq":%d}'
+STAMP = re.compile(rb'"sec":(\d+),"nsec":(\d+)')
+
+
+def _session(endpoint: str, listen: bool):
+    from recorder.bridge import ZenohOptions, open_session
+
+    options = ZenohOptions(listen=(endpoint,)) if listen else ZenohOptions(connect=(endpoint,))
+    return open_session(options, listen_default=listen)
+
+
+def _publishers(session, keys):
+    import zenoh
+
+    pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
+                                         reliability=zenoh.Reliability.RELIABLE) for k in keys}
+    deadline = time.monotonic() + 30
+    while not all(p.matching_status.matching for p in pubs.values()):
+        if time.monotonic() > deadline:
+            raise SystemExit("bench publisher: no subscriber matched within 30 s")
+        time.sleep(0.001)  # bench only: poll the matching status
+    return pubs
+
+
+def _event(pub, kind: str, seq: int) -> None:
+    now = time.time_ns()
+    pub.put((EVENT % (now // 10**9, now % 10**9, kind, seq)).encode())
+
+
+def publish(endpoint: str, seconds: float, mode: str) -> None:
+    """The publisher process: prints {"sent": n, "seconds": s} on stdout."""
+    session = _session(endpoint, listen=False)
+    keys = [HEAD] if mode == "full" else OCULUS_KEYS
+    pubs = _publishers(session, keys + [EVENTS])
+    _event(pubs[EVENTS], "episode_start", 0)
+    sent, start = 0, time.monotonic()
+    if mode == "full":
+        head = pubs[HEAD].put
+        base = time.time_ns()
+        while time.monotonic() - start < seconds:
+            for _ in range(1000):
+                t = base + sent
+                head((POSE % (t // 10**9, t % 10**9, sent)).encode())
+                sent += 1
+    else:
+        tick = 0
+        while time.monotonic() - start < seconds:
+            for key, pub in zip(keys, pubs.values()):
+                now = time.time_ns()
+                sec, nsec = now // 10**9, now % 10**9
+                if key.endswith("input"):
+                    pub.put((INPUT % (sec, nsec, key.split("/")[2], tick)).encode())
+                else:
+                    pub.put((POSE % (sec, nsec, tick)).encode())
+                sent += 1
+            tick += 1
+            delay = start + tick / 90 - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    elapsed = time.monotonic() - start
+    _event(pubs[EVENTS], "episode_end", 1)  # the subscriber stops when it has handled this
+    print(json.dumps({"sent": sent, "seconds": elapsed}), flush=True)
+    session.close()
+
+
+def null_subscriber(endpoint: str) -> None:
+    """Counts samples until the episode_end event; prints {"received", "seconds"}."""
+    session = _session(endpoint, listen=True)
+    count, first, done = [0], [0.0], threading.Event()
+
+    def on_sample(sample):
+        if count[0] == 0:
+            first[0] = time.monotonic()
+        count[0] += 1
+        if str(sample.key_expr) == EVENTS and b"episode_end" in sample.payload.to_bytes():
+            done.set()
+
+    sub = session.declare_subscriber("teleop/**", on_sample)
+    print("ready", flush=True)
+    done.wait()
+    elapsed = time.monotonic() - first[0]
+    sub.undeclare()
+    print(json.dumps({"received": count[0] - 2, "seconds": elapsed}), flush=True)
+    session.close()
+
+
+def recorder(endpoint: str, out_dir: str, latency: bool) -> None:
+    """The recorder engine until one episode ended; prints its figures as JSON."""
+    from recorder.bridge import ZenohOptions
+    from recorder.record import RecordOptions, SplitPolicy, record
+
+    lat_ns: list[int] = []
+
+    def on_written(batch, written_ns):
+        for key, data, _arrival in batch:
+            m = STAMP.search(data)
+            if m and key != EVENTS:
+                lat_ns.append(written_ns - (int(m.group(1)) * 10**9 + int(m.group(2))))
+
+    options = RecordOptions(out_dir=Path(out_dir), split=SplitPolicy("none"), episodes=1,
+                            zenoh=ZenohOptions(listen=(endpoint,)))
+    print("ready", flush=True)
+    result = record(options, on_written=on_written if latency else None)
+    (stats,) = result.files
+    span_s = (stats.last_log_time_ns - stats.first_log_time_ns) / 1e9
+    recorded = sum(n for k, n in stats.counts.items() if k != EVENTS)
+    lat_ns.sort()
+    pick = (lambda q: lat_ns[min(len(lat_ns) - 1, int(q * len(lat_ns)))] / 1e6) if lat_ns else (lambda q: None)
+    print(json.dumps({"recorded": recorded, "span_s": span_s, "drops": stats.total_drops,
+                      "invalid": stats.total_invalid, "held_back": result.held_back,
+                      "p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0),
+                      "bytes": stats.path.stat().st_size}), flush=True)
+
+
+def _spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, __file__, *args], stdout=subprocess.PIPE, text=True)
+
+
+def _phase(subscriber_args: list[str], seconds: float, mode: str) -> tuple[dict, dict]:
+    from recorder.bridge import free_port, loopback_endpoint
+
+    endpoint = loopback_endpoint(free_port())
+    sub = _spawn(*subscriber_args[:1], endpoint, *subscriber_args[1:])
+    assert sub.stdout.readline().strip() == "ready"
+    pub = _spawn("_publish", endpoint, str(seconds), mode)
+    pub_out, _ = pub.communicate(timeout=seconds + 120)
+    sub_out, _ = sub.communicate(timeout=seconds + 300)
+    if pub.returncode or sub.returncode:
+        raise SystemExit(f"bench: a process failed (publisher {pub.returncode}, subscriber {sub.returncode})")
+    return json.loads(pub_out.strip().splitlines()[-1]), json.loads(sub_out.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0, help="publishing time per phase (default 10)")
+    args = parser.parse_args()
+    print(f"machine: {os.cpu_count()} cores, load {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
+          f"python {sys.version.split()[0]}")
+    with tempfile.TemporaryDirectory() as tmp:
+        pub, rec = _phase(["_recorder", f"{tmp}/full", "0"], args.seconds, "full")
+        rate = rec["recorded"] / rec["span_s"]
+        print(f"full speed -> recorder: sent {pub['sent']} ({pub['sent'] / pub['seconds']:,.0f}/s), "
+              f"recorded {rec['recorded']} in {rec['span_s']:.2f} s = {rate:,.0f} msg/s, "
+              f"loss {pub['sent'] - rec['recorded']}, drops {rec['drops']}, invalid {rec['invalid']}, "
+              f"queue held zenoh back {rec['held_back']} times, file {rec['bytes'] / 1e6:.1f} MB")
+        pub2, null = _phase(["_null"], args.seconds, "full")
+        ceiling = null["received"] / null["seconds"]
+        print(f"full speed -> null subscriber (ceiling): sent {pub2['sent']}, received {null['received']} "
+              f"= {ceiling:,.0f} msg/s, loss {pub2['sent'] - null['received']}")
+        print(f"recorded / ceiling = {rate / ceiling:.2f}")
+        pub3, lat = _phase(["_recorder", f"{tmp}/oculus", "1"], args.seconds, "oculus")
+        print(f"oculus rates (5 x 90 Hz) -> recorder: sent {pub3['sent']}, recorded {lat['recorded']}, "
+              f"loss {pub3['sent'] - lat['recorded']}; publish-to-written latency p50 {lat['p50_ms']:.2f} ms, "
+              f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms")
+    print(f"load after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    role = sys.argv[1] if len(sys.argv) > 1 else ""
+    if role == "_publish":
+        publish(sys.argv[2], float(sys.argv[3]), sys.argv[4])
+    elif role == "_null":
+        null_subscriber(sys.argv[2])
+    elif role == "_recorder":
+        recorder(sys.argv[2], sys.argv[3], sys.argv[4] == "1")
+    else:
+        main()
