@@ -178,16 +178,39 @@ def _wanted(topic: str, topic_filter: re.Pattern | None) -> bool:
 
 
 def _topics(paths: tuple[Path, ...], topic_filter) -> list[str]:
-    """Every topic to publish, in first-seen order (publishers are declared before sending)."""
+    """Every topic to publish (publishers are declared before sending): from each file's
+    summary when it has message counts, else from a pass over its messages."""
     seen: dict[str, None] = {}
     for path in paths:
-        for message in _messages(path, topic_filter):
-            seen.setdefault(message.topic, None)
+        counted = _summary_topics(path)
+        if counted is None:
+            counted = [m.topic for m in _messages(path, None)]
+        for topic in counted:
+            if _wanted(topic, topic_filter):
+                seen.setdefault(topic, None)
     if not seen:
         where = ", ".join(str(p) for p in paths)
         what = f" matching --topics {topic_filter.pattern!r}" if topic_filter else ""
         raise RecorderError(f"{where}: no messages to stream{what}")
     return list(seen)
+
+
+def _summary_topics(path: Path) -> list[str] | None:
+    """Topics with at least one message, by channel id, from the MCAP summary (None if absent)."""
+    from mcap.reader import make_reader
+
+    from recorder.reader import check_mcap
+
+    check_mcap(path)
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # a damaged summary: the message pass reports the file properly
+        return None
+    if summary is None or summary.statistics is None:
+        return None
+    counts = summary.statistics.channel_message_counts
+    return [summary.channels[cid].topic for cid in sorted(summary.channels) if counts.get(cid, 0) > 0]
 
 
 class _Publishers:

@@ -192,3 +192,26 @@ def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_pat
     missing = [x for x in old if x not in back]
     print(f"sent {len(sent)}, salvaged {len(back)}, older than 1 s {len(old)}")
     assert not missing, f"{len(missing)} of {len(old)} messages older than 1 s were lost"
+
+
+def test_looping_stream_stops_on_sigint_and_says_what_it_sent(tmp_path, zenoh_session, zenoh_endpoint):
+    src = tmp_path / "src.mcap"
+    msgs = small_episode(0.5)
+    write_recording(src, msgs)
+    got = []
+    sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(s.payload.to_bytes()))
+    st = subprocess.Popen([sys.executable, "-m", "teleop", "stream", str(src), "--loop", "--rate", "4",
+                           "--connect", zenoh_endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_until(lambda: len(got) > 2 * len(msgs), TIMEOUT, "two passes")
+        st.send_signal(signal.SIGINT)
+        stdout, stderr = st.communicate(timeout=TIMEOUT)
+    finally:
+        st.kill()
+    assert st.returncode == 0, stderr
+    first = stdout.splitlines()[0]
+    assert first.startswith(f"{src}: interrupted after ") and "full passes)" in first
+    total = int(first.split("interrupted after ")[1].split()[0])
+    _wait_until(lambda: len(got) >= total, TIMEOUT, "the last messages")
+    sub.undeclare()
+    assert len(got) == total and total > 2 * len(msgs)
