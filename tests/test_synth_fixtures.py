@@ -36,3 +36,13 @@ def test_whole_committed_set_regenerates_byte_for_byte(tmp_path):
         _synth("--scene", "F", "--demos", "1", "--garment", g, "--seed", "0", "--out", str(tmp_path / g))
     for path in RECORDINGS.rglob("*.mcap"):
         assert (tmp_path / path.relative_to(RECORDINGS)).read_bytes() == path.read_bytes(), path
+
+
+def test_recordings_accessor():
+    from fixtures import recordings
+    from fixtures.errors import FixturesError
+
+    assert [p.name for p in recordings()][:3] == ["A_000.mcap", "A_001.mcap", "A_002.mcap"]
+    assert [p.name for p in recordings("dress")] == ["F_000.mcap"]
+    with pytest.raises(FixturesError, match="no committed recordings; expected one of dress, shorts"):
+        recordings("sock")
