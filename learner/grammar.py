@@ -435,3 +435,54 @@ def induce(sequences: list[list[str]] | list[Sentence], config: InductionConfig 
     nodes = {k: _replace_child(v, root, "S") for k, v in nodes.items()}
     nodes["S"] = Node("S", root_node.kind, root_node.children, root_node.counts, root_node.label)
     return AOG(root="S", nodes=nodes)
+
+
+def most_probable_parse(aog: AOG) -> tuple[list[str], float]:
+    """The most probable parse graph's actions (without END) and its probability.
+
+    Every Or-node occurrence chooses independently and the parse graph's probability is the
+    product of the choices, so the best branch at each occurrence gives the best parse graph.
+    """
+    prob = 1.0
+    out: list[str] = []
+
+    def walk(nid: str) -> None:
+        nonlocal prob
+        node = aog.nodes[nid]
+        if node.kind == "terminal":
+            out.append(node.label)
+        elif node.kind == "and":
+            for c in node.children:
+                walk(c)
+        else:
+            i = max(range(len(node.children)), key=lambda k: node.counts[k])
+            prob *= node.probabilities[i]
+            walk(node.children[i])
+
+    walk(aog.root)
+    return [a for a in out if a != END], prob
+
+
+def sample_parse(aog: AOG, rng) -> list[str]:
+    """A parse graph sampled by the Or-branch probabilities (``rng``: ``random.Random`` or
+    ``numpy.random.Generator``); its actions without END."""
+    out: list[str] = []
+
+    def walk(nid: str) -> None:
+        node = aog.nodes[nid]
+        if node.kind == "terminal":
+            out.append(node.label)
+        elif node.kind == "and":
+            for c in node.children:
+                walk(c)
+        else:
+            u, acc = rng.random(), 0.0
+            for c, p in zip(node.children, node.probabilities):
+                acc += p
+                if u < acc:
+                    walk(c)
+                    return
+            walk(node.children[-1])
+
+    walk(aog.root)
+    return [a for a in out if a != END]

@@ -12,6 +12,7 @@ hand paths.
 
 from __future__ import annotations
 
+import os
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,9 +59,24 @@ def episode_files(paths: list[str | Path]) -> list[Path]:
     return out
 
 
-def load_episodes(paths: list[str | Path]) -> list[Episode]:
-    """Read every episode under ``paths`` (files or directories)."""
-    return [load_episode(p) for p in episode_files(paths)]
+def load_episodes(paths: list[str | Path], workers: int | None = None) -> list[Episode]:
+    """Read every episode under ``paths`` (files or directories), in order.
+
+    Reading (MCAP decompression and JSON decoding) dominates learning, so with more than a few
+    files it runs in ``workers`` processes (default: the CPUs available, at most 4); the
+    episodes come back as plain data, in the files' order.
+    """
+    files = episode_files(paths)
+    if workers is None:
+        workers = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    if workers <= 1 or len(files) < 8:
+        return [load_episode(p) for p in files]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    context = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        return list(pool.map(load_episode, files, chunksize=max(1, len(files) // (4 * workers))))
 
 
 def segment_all(episodes: list[Episode], config: SegmentConfig) -> list[list[Action]]:

@@ -191,3 +191,17 @@ def test_induce_rejects_empty_input_and_the_end_symbol():
         induce([])
     with pytest.raises(ValueError):
         induce([["a", END]])
+
+
+def test_most_probable_and_sampled_parse_graphs():
+    from learner.grammar import most_probable_parse, sample_parse
+
+    aog = induce(sample(tshirt_truth(), 300, 7))
+    best, p = most_probable_parse(aog)
+    assert best == ["LS", "RS", "H"]
+    assert p == pytest.approx(sequence_probability(aog, best))
+    rng = random.Random(0)
+    draws = [tuple(sample_parse(aog, rng)) for _ in range(2000)]
+    assert all(prefix_probability(aog, list(d) + [END]) > 0 for d in set(draws))
+    freq = sum(d[0] == "LS" for d in draws) / len(draws)
+    assert freq == pytest.approx(branch_of(aog, next(n for n in or_nodes(aog) if "EMPTY" not in n.children), "LS"), abs=0.04)

@@ -1,0 +1,138 @@
+"""``teleop learn``, ``teleop predict`` and ``teleop show`` as real subprocesses.
+
+End to end on the synthetic demonstrator's files (``teleop synth``), and the bad-input cases:
+exit 2, one line on stderr, nothing written.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from recorder.writer import EpisodeWriter
+from test_learner_episodes import episode_messages
+
+
+def teleop(*args, check=None):
+    proc = subprocess.run([sys.executable, "-m", "teleop", *map(str, args)], capture_output=True, text=True, timeout=300)
+    if check is not None:
+        assert proc.returncode == check, proc.stderr + proc.stdout
+    return proc
+
+
+def write_episode(path: Path, msgs) -> Path:
+    with EpisodeWriter(path, metadata={"rig": "rig", "scene": "F"}) as w:
+        for m in msgs:
+            w.write(m.topic, m.data, m.log_time_ns)
+    return path
+
+
+@pytest.fixture(scope="module")
+def synth_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    teleop("synth", "--scene", "B,F", "--demos", "6", "--seed", "3", "--out", out, "--quiet", check=0)
+    return out
+
+
+def test_synth_learn_predict_show(synth_dir, tmp_path):
+    model = tmp_path / "model.json"
+    figs = tmp_path / "figs"
+    done = teleop("learn", *sorted(synth_dir.glob("F_*.mcap")), "--out", model, "--figures", figs, check=0)
+    assert "actions found:" in done.stdout and "T-AOG:" in done.stdout and "OR" in done.stdout
+    assert sorted(p.name for p in figs.iterdir()) == ["F_aog.png", "F_grasp_points.png", "F_trajectories.png"]
+    obj = json.loads(model.read_text())
+    assert obj["format"] == "teleop-aog.model" and obj["scene"] == "F" and len(obj["demos"]) == 6
+    first = json.loads(teleop("predict", model, "--json", check=0).stdout)
+    assert set(first) == {"next", "end"}
+    assert sum(first["next"].values()) + first["end"] == pytest.approx(1.0)
+    assert set(first["next"]) <= {"left_sleeve", "right_sleeve"}  # the task starts with a sleeve
+    # follow the most likely action to the end: P(end) reaches 1 along a demonstrated path
+    prefix = []
+    for _ in range(10):
+        p = json.loads(teleop("predict", model, *prefix, "--json", check=0).stdout)
+        if p["end"] == pytest.approx(1.0):
+            break
+        prefix.append(max(p["next"], key=p["next"].get))
+    assert p["end"] == pytest.approx(1.0) and "left_hem+right_hem" in prefix
+    human = teleop("predict", model, prefix[0], check=0).stdout
+    assert "<task complete>" in human
+    shown = teleop("show", model, check=0).stdout
+    assert "AND S" in shown and "start mean" in shown and "weighted_mean" in shown
+
+
+def test_per_scene_and_physical(synth_dir, tmp_path):
+    garment = tmp_path / "tshirt.json"
+    from robot.garments import TSHIRT
+
+    garment.write_text(json.dumps({
+        "name": TSHIRT.name, "keypoints": TSHIRT.keypoints, "roles": TSHIRT.roles,
+        "folds": [{"grasp": list(f.grasp), "line": f.line} for f in TSHIRT.folds],
+    }))
+    out = tmp_path / "m" / "model.json"
+    done = teleop("learn", synth_dir, "--per-scene", "--out", out, "--physical", garment, check=0)
+    assert "KETF against t-shirt" in done.stdout
+    for scene in "BF":
+        obj = json.loads((tmp_path / "m" / f"model_{scene}.json").read_text())
+        assert obj["scene"] == scene and obj["ketf"]["total"] > 0
+
+
+def test_mixed_scenes_without_per_scene_is_exit_2(synth_dir, tmp_path):
+    out = tmp_path / "model.json"
+    proc = teleop("learn", synth_dir, "--out", out, check=2)
+    assert "mix scenes B, F" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "not_mcap", "no_actions", "empty_dir"])
+def test_bad_inputs_exit_2_and_write_nothing(tmp_path, kind):
+    if kind == "missing":
+        bad = tmp_path / "nope.mcap"
+    elif kind == "empty":
+        bad = tmp_path / "empty.mcap"
+        bad.write_bytes(b"")
+    elif kind == "not_mcap":
+        bad = tmp_path / "junk.mcap"
+        bad.write_bytes(b"hello world, not an mcap file at all")
+    elif kind == "no_actions":
+        bad = write_episode(tmp_path / "idle.mcap", episode_messages([], scene="F"))
+    else:
+        bad = tmp_path / "nothing_here"
+        bad.mkdir()
+    out = tmp_path / "model.json"
+    proc = teleop("learn", bad, "--out", out, check=2)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(bad.name) in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_predict_bad_input_exit_2(tmp_path):
+    good = write_episode(tmp_path / "F_000.mcap", episode_messages(["left_sleeve", "right_sleeve"], scene="F"))
+    model = tmp_path / "model.json"
+    teleop("learn", good, "--out", model, "--quiet", check=0)
+    proc = teleop("predict", model, "left_sleeve", "fold_in_three", check=2)
+    assert "unknown action 'fold_in_three'" in proc.stderr and str(model) in proc.stderr
+    proc = teleop("predict", model, "right_sleeve", check=2)
+    assert "impossible" in proc.stderr
+    junk = tmp_path / "junk.json"
+    junk.write_text("[]")
+    proc = teleop("predict", junk, check=2)
+    assert "not a teleop-aog model" in proc.stderr
+    assert teleop("show", tmp_path / "missing.json", check=2).stderr.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_learned_probabilities_match_the_demonstrators_task(tmp_path):
+    """300 scene-A demos of fixtures/task.json: orders 0.7/0.3, the optional step 0.4."""
+    teleop("synth", "--scene", "A", "--demos", "300", "--seed", "9", "--out", tmp_path / "a", "--quiet", check=0)
+    model = tmp_path / "a.json"
+    teleop("learn", tmp_path / "a", "--out", model, "--quiet", check=0)
+    first = json.loads(teleop("predict", model, "--json", check=0).stdout)
+    assert first["next"]["left_sleeve"] == pytest.approx(0.7, abs=0.05)
+    after = json.loads(teleop("predict", model, "right_sleeve", "left_sleeve", "left_hem+right_hem", "--json", check=0).stdout)
+    assert after["next"]["left_chest"] == pytest.approx(0.4, abs=0.05)
+    assert after["end"] == pytest.approx(0.6, abs=0.05)

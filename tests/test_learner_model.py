@@ -1,0 +1,128 @@
+"""The learning pipeline on built episodes, and model.json round trip and validation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from learner.errors import LearnerError
+from learner.learn import LearnOptions, learn_from_episodes
+from learner.model import load_model, model_to_json, save_model
+from learner.pcfg import predict_next
+from robot.garments import TSHIRT
+from test_learner_episodes import SEQ, build_episode, landing
+
+PHYSICAL = {
+    "name": TSHIRT.name,
+    "keypoints": {k: list(v) for k, v in TSHIRT.keypoints.items()},
+    "roles": dict(TSHIRT.roles),
+    "folds": [{"grasp": list(f.grasp), "line": [list(f.line[0]), list(f.line[1])]} for f in TSHIRT.folds],
+}
+
+
+def _episodes(scene, n=8):
+    orders = [SEQ, [SEQ[1], SEQ[0], SEQ[2]]]
+    return [build_episode(orders[i % 2], scene=scene, seed=i, episode=i) for i in range(n)]
+
+
+@pytest.fixture(scope="module")
+def model_f():
+    return learn_from_episodes(_episodes("F"), LearnOptions(physical=PHYSICAL, physical_source="tshirt.json"))
+
+
+def test_scene_f_knowledge(model_f):
+    m = model_f
+    assert m.scene == "F" and sorted(m.actions) == sorted(set(SEQ))
+    sleeve = m.actions["left_sleeve"].parts["left_sleeve"]
+    np.testing.assert_allclose(sleeve.start.mean, TSHIRT.keypoints["left_sleeve"], atol=0.01)
+    np.testing.assert_allclose(sleeve.end.mean, landing("left_sleeve", "left_sleeve"), atol=0.01)
+    assert sleeve.trajectory_kind == "weighted_mean" and sleeve.n_trajectories == 8
+    assert sleeve.trajectory[:, 2].max() == pytest.approx(0.1, abs=0.005)  # the demos' lift
+    assert m.actions["left_hem+right_hem"].parts.keys() == {"left_hem", "right_hem"}
+    assert m.caog["left_hem+right_hem"].preconditions == ("left_sleeve", "right_sleeve")
+    p = predict_next(m.aog, [])
+    assert p.next == {"left_sleeve": pytest.approx(0.5), "right_sleeve": pytest.approx(0.5)}
+    # the demos grasp the physical keypoints within 1 cm: a small KETF, one term per point
+    assert set(m.ketf["terms"]["left_sleeve"]) == {"left_sleeve.start", "left_sleeve.end"}
+    assert 0 < m.ketf["total"] < 200
+
+
+@pytest.mark.parametrize("scene,kind", [("A", "none"), ("B", "default_carry"), ("D", "straight"), ("E", "straight")])
+def test_each_scene_uses_only_its_features(scene, kind):
+    m = learn_from_episodes(_episodes(scene, n=4), LearnOptions(physical=PHYSICAL))
+    part = m.actions["left_sleeve"].parts["left_sleeve"]
+    assert part.trajectory_kind == kind
+    if scene == "A":
+        assert part.start is None and part.trajectory is None
+        assert m.actions["left_sleeve"].features_used == ["procedure"]
+    else:
+        assert part.n_trajectories == 0 and len(part.trajectory) == 21
+        np.testing.assert_allclose(part.trajectory[0, :2], part.start.mean)
+        np.testing.assert_allclose(part.trajectory[-1, :2], part.end.mean)
+
+
+def test_scene_a_ketf_is_larger_than_scene_f(model_f):
+    a = learn_from_episodes(_episodes("A"), LearnOptions(physical=PHYSICAL))
+    assert a.ketf["total"] > model_f.ketf["total"]
+
+
+def test_round_trip(model_f, tmp_path):
+    path = save_model(model_f, tmp_path / "m.json")
+    back = load_model(path)
+    assert model_to_json(back) == json.loads(path.read_text())
+    assert back.aog == model_f.aog
+    assert predict_next(back.aog, ["left_sleeve"]).next == predict_next(model_f.aog, ["left_sleeve"]).next
+    g0, g1 = model_f.actions["left_sleeve"].parts["left_sleeve"].start, back.actions["left_sleeve"].parts["left_sleeve"].start
+    np.testing.assert_allclose(g0.cov, g1.cov)
+
+
+def test_mixed_scenes_are_refused():
+    with pytest.raises(LearnerError, match="mix scenes A, F"):
+        learn_from_episodes(_episodes("F", 2) + _episodes("A", 2))
+
+
+def _corrupt(tmp_path, model_f, edit):
+    obj = model_to_json(model_f)
+    edit(obj)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(obj))
+    return path
+
+
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda o: o.update(version=99), "version 99 is not supported"),
+        (lambda o: o.update(format="x"), "not a teleop-aog model"),
+        (lambda o: o["taog"]["nodes"][0]["children"].append("NOPE"), "unknown child 'NOPE'"),
+        (lambda o: o["taog"].update(root="ZZ"), "root 'ZZ' is not a node"),
+        (lambda o: o["actions"].pop("left_chest"), "differ from the knowledge"),
+        (lambda o: o["actions"]["left_sleeve"]["parts"]["left_sleeve"]["start"].update(cov=[[1, 0], [0, -1]]), "not positive definite"),
+    ],
+)
+def test_bad_models_are_refused(tmp_path, model_f, edit, message):
+    with pytest.raises(LearnerError, match=message):
+        load_model(_corrupt(tmp_path, model_f, edit))
+
+
+def test_cyclic_graph_is_refused(tmp_path, model_f):
+    def cycle(o):
+        child = next(n for n in o["taog"]["nodes"] if n["kind"] == "or")
+        child["children"].append("S")
+        child["counts"].append(1)
+
+    with pytest.raises(LearnerError, match="cycle"):
+        load_model(_corrupt(tmp_path, model_f, cycle))
+
+
+def test_unreadable_model_files(tmp_path):
+    with pytest.raises(LearnerError, match="no such file"):
+        load_model(tmp_path / "missing.json")
+    (tmp_path / "empty.json").write_text("")
+    with pytest.raises(LearnerError, match="empty file"):
+        load_model(tmp_path / "empty.json")
+    (tmp_path / "junk.json").write_text("{not json")
+    with pytest.raises(LearnerError, match="not JSON"):
+        load_model(tmp_path / "junk.json")
