@@ -244,18 +244,21 @@ def decode_messages(messages: Iterable, source: str) -> Episode:
     LearnerError
         No SceneInfo, malformed SceneInfo, or undecodable JSON on a stream the learner reads.
     """
-    scene_obj = None
+    scene_obj, scene_t = None, 0
     pos_t: dict[str, list[int]] = {h: [] for h in HANDS}
     pos_v: dict[str, list[list[float]]] = {h: [] for h in HANDS}
     grip_t: dict[str, list[int]] = {h: [] for h in HANDS}
     grip_v: dict[str, list[float]] = {h: [] for h in HANDS}
     raw_events: list[tuple[int, dict]] = []
+    kinds: dict[str, tuple[str | None, str | None]] = {}
+    loads = json.loads
     for msg in messages:
-        kind, hand = _stream_kind(msg.topic)
+        topic = msg.topic
+        kind, hand = kinds.get(topic) or kinds.setdefault(topic, _stream_kind(topic))
         if kind is None:
             continue
         try:
-            obj = json.loads(msg.data)
+            obj = loads(msg.data)
         except (ValueError, UnicodeDecodeError):
             raise LearnerError(f"{source}: {msg.topic}: payload is not JSON") from None
         t = _stamp_ns(obj, msg.log_time_ns)
@@ -269,8 +272,8 @@ def decode_messages(messages: Iterable, source: str) -> Episode:
                 grip_v[hand].append(float(obj["grip"]))
             elif kind == "events":
                 raw_events.append((t, obj))
-            elif kind == "scene" and scene_obj is None:
-                scene_obj = obj
+            elif kind == "scene" and (scene_obj is None or t < scene_t):
+                scene_obj, scene_t = obj, t  # the episode's first SceneInfo, in any read order
         except (KeyError, TypeError, ValueError) as exc:
             raise LearnerError(f"{source}: {msg.topic}: malformed payload ({exc!r})") from None
     if scene_obj is None:
@@ -307,10 +310,16 @@ def load_episode(path: str | Path) -> Episode:
     Raises LearnerError for any unreadable file (the recorder's error is re-raised as the
     learner's, message unchanged, so the CLI reports "<path>: <problem>").
     """
+    import inspect
+
     from recorder.errors import RecorderError
     from recorder.reader import read_messages
 
+    # The decoder sorts each stream by time itself, so when the reader can skip its global
+    # log-time merge (about half the reading cost) it is asked to.
+    unordered = "log_time_order" in inspect.signature(read_messages).parameters
     try:
-        return decode_messages(read_messages(path), str(path))
+        messages = read_messages(path, log_time_order=False) if unordered else read_messages(path)
+        return decode_messages(messages, str(path))
     except RecorderError as exc:
         raise LearnerError(str(exc)) from None

@@ -59,24 +59,33 @@ def episode_files(paths: list[str | Path]) -> list[Path]:
     return out
 
 
-def load_episodes(paths: list[str | Path], workers: int | None = None) -> list[Episode]:
+def load_episodes(paths: list[str | Path], workers: int | None = None, progress=None) -> list[Episode]:
     """Read every episode under ``paths`` (files or directories), in order.
 
     Reading (MCAP decompression and JSON decoding) dominates learning, so with more than a few
     files it runs in ``workers`` processes (default: the CPUs available, at most 4); the
-    episodes come back as plain data, in the files' order.
+    episodes come back as plain data, in the files' order. ``progress(done, total)`` is
+    called after each file, if given.
     """
     files = episode_files(paths)
     if workers is None:
         workers = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    report = progress or (lambda done, total: None)
+    out: list[Episode] = []
     if workers <= 1 or len(files) < 8:
-        return [load_episode(p) for p in files]
+        for p in files:
+            out.append(load_episode(p))
+            report(len(out), len(files))
+        return out
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     context = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        return list(pool.map(load_episode, files, chunksize=max(1, len(files) // (4 * workers))))
+        for episode in pool.map(load_episode, files, chunksize=max(1, len(files) // (8 * workers))):
+            out.append(episode)
+            report(len(out), len(files))
+    return out
 
 
 def segment_all(episodes: list[Episode], config: SegmentConfig) -> list[list[Action]]:

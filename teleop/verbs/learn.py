@@ -45,13 +45,27 @@ def _physical(path: str | None) -> dict | None:
         raise LearnerError(f"{path}: not a readable JSON garment description ({exc})") from None
 
 
+def _progress():
+    """A one-line reading progress on a terminal's stderr (nothing when redirected)."""
+    import sys
+
+    if not sys.stderr.isatty():
+        return None
+
+    def show(done: int, total: int) -> None:
+        end = "\n" if done == total else ""
+        print(f"\rreading episodes {done}/{total}", end=end, file=sys.stderr, flush=True)
+
+    return show
+
+
 def run(args: argparse.Namespace) -> int:
     from learner.learn import LearnOptions, learn_from_episodes, load_episodes
     from learner.model import save_model
     from learner.report import summary
 
     options = LearnOptions(physical=_physical(args.physical), physical_source=args.physical or "")
-    episodes = load_episodes(args.inputs)
+    episodes = load_episodes(args.inputs, progress=None if args.quiet else _progress())
     out = Path(args.out)
     if args.per_scene:
         by_scene: dict = {}
