@@ -104,6 +104,7 @@ def test_unreadable_and_non_json_task_files(tmp_path):
         ({"subjects": 0}, "--demos and --subjects must be at least 1"),
         ({"seed": -1}, "--seed must be >= 0"),
         ({"rate": 0.0}, "--rate must be > 0"),
+        ({"start_ns": -5}, "--start-ns must be >= 0"),
         ({"rig": "a/b"}, "--rig 'a/b'"),
         ({"rig": ""}, "--rig ''"),
         ({"task": Path("/nonexistent/task.json")}, "/nonexistent/task.json: cannot read task file"),
