@@ -178,6 +178,7 @@ class Intake:
 @dataclass
 class _OpenFile:
     writer: EpisodeWriter
+    scene_guess: str | None = None  # the session's scene when it was opened
     scene: str | None = None  # from the first SceneInfo written into it
     episode: int | None = None  # from the first episode_start written into it
     provisional_episode: int = 0
@@ -255,9 +256,13 @@ class Recorder:
             received[key] = received.get(key, 0) + 1
             if key.endswith("/events"):
                 self._event(key, data, arrival_ns)
+            elif key.endswith("/scene"):
+                scene = self._note_scene(data)
+                writer = self._writer(arrival_ns)
+                if scene is not None and self._file.scene is None:
+                    self._file.scene = scene  # the file is named after the first SceneInfo it holds
+                writer.write(key, data, arrival_ns)
             else:
-                if key.endswith("/scene"):
-                    self._note_scene(data)
                 self._writer(arrival_ns).write(key, data, arrival_ns)
         if batch:
             self._maybe_split_by_limit(batch[-1][2])
@@ -273,12 +278,13 @@ class Recorder:
         if kind == "episode_end":
             self._end_episode(obj["episode"])
 
-    def _note_scene(self, data: bytes) -> None:
+    def _note_scene(self, data: bytes) -> str | None:
+        """The scene of a valid SceneInfo (also the session's scene from now on), else None."""
         obj, reason = validate("teleop.SceneInfo", data)
-        if reason is None:
-            self._scene = str(obj["scene"])
-            if self._file is not None and self._file.scene is None:
-                self._file.scene = self._scene
+        if reason is not None:
+            return None
+        self._scene = str(obj["scene"])
+        return self._scene
 
     # -- episodes -----------------------------------------------------------------------
     def _start_episode(self, episode: int, now_ns: int) -> None:
@@ -341,7 +347,7 @@ class Recorder:
             episode = self._next_episode if provisional_episode is None else provisional_episode
             path = path or _unique(self.options.out_dir / _file_name(self._scene, episode))
             writer = EpisodeWriter(path, metadata={}, config=self.options.writer)
-            self._file = _OpenFile(writer, scene=self._scene, provisional_episode=episode)
+            self._file = _OpenFile(writer, scene_guess=self._scene, provisional_episode=episode)
         return self._file.writer
 
     def _maybe_split_by_limit(self, now_ns: int) -> None:
@@ -364,7 +370,7 @@ class Recorder:
         current, self._file = self._file, None
         stats = current.writer.close()
         episode = current.episode if current.episode is not None else current.provisional_episode
-        wanted = self.options.out_dir / _file_name(current.scene, episode)
+        wanted = self.options.out_dir / _file_name(current.scene or current.scene_guess, episode)
         if not _is_variant(stats.path, wanted):
             target = _unique(wanted)
             os.replace(stats.path, target)

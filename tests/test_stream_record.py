@@ -432,3 +432,16 @@ def test_writer_behind_holds_zenoh_back_and_loses_nothing(tmp_path):
     assert [m.data for m in read_messages(done.files[0].path)] == [m.data for m in read_messages(src)]
     lines = log.getvalue().splitlines()
     assert lines and all(re.match(r"\[record\] \d\d:\d\d\.\d  \d+ messages \(\d+/s\) on \d+ keys, ", x) for x in lines)
+
+
+@pytest.mark.parametrize("scene_first", [True, False])
+def test_files_are_named_after_their_own_scene(tmp_path, scene_first):
+    """Scene A then scene B: B's episode file is B_001 whether its SceneInfo comes before the
+    episode_start (it lands in A's file) or after it."""
+    msgs = small_episode(0.2, scene="A", episode=0) + small_episode(0.2, scene="B", episode=1, t0_ns=T0_NS + 10**9)
+    if not scene_first:  # the demonstrator's order: episode_start, then scene
+        msgs = sorted(msgs, key=lambda m: (m[2], not m[0].endswith("/events")))
+    rec = Recorder(RecordOptions(out_dir=tmp_path))
+    rec.write_batch(_renumber_streams(msgs))
+    done = rec.close()
+    assert [s.path.name for s in done.files] == ["A_000.mcap", "B_001.mcap"]
