@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from recorder.bridge import ZenohOptions, open_session
+from recorder.bridge import ZenohOptions, open_session, zenoh_reason
 from recorder.errors import RecorderError
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
@@ -236,7 +236,8 @@ class _Publishers:
                     reliability=zenoh.Reliability.RELIABLE,
                 )
             except zenoh.ZError as exc:
-                raise RecorderError(f"{key}: cannot publish on this key: {exc}") from None
+                raise RecorderError(f"{key}: not a zenoh key expression ({zenoh_reason(exc)}); "
+                                    "leave it out with --topics") from None
             self._publishers[key] = publisher
             self._listeners.append(publisher.declare_matching_listener(self._on_matching(key)))
             if publisher.matching_status.matching:

@@ -248,12 +248,15 @@ def test_bad_stream_input_is_exit_2(tmp_path):
     junk.write_bytes(b"hello")
     src = tmp_path / "src.mcap"
     write_recording(src, small_episode(0.1))
+    slash = tmp_path / "ros-style.mcap"
+    write_recording(slash, [("/tf", b"{}", T0_NS)])
     cases = [
         ([str(empty_dir)], f"{empty_dir}: no .mcap files in this directory"),
         ([str(junk)], f"{junk}: not an MCAP file (bad magic)"),
         ([str(src), "--topics", "("], "--topics '(': not a regular expression"),
         ([str(src), "--topics", "nothing-matches"], "no messages to stream matching --topics 'nothing-matches'"),
         ([str(src), "--rate", "-1"], "--rate -1.0: must be >= 0"),
+        ([str(slash)], "/tf: not a zenoh key expression (Invalid Key Expr `/tf`: empty chunks are forbidden"),
     ]
     for args, message in cases:
         res = subprocess.run(_teleop("stream", *args, "--quiet"), capture_output=True, text=True, timeout=TIMEOUT)
