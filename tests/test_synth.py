@@ -142,7 +142,10 @@ def test_pose_streams_are_90_hz_y_up_with_head_above_hands(many_e):
             drops += int(seq[-1] - seq[0] + 1 - len(seq))
             samples += len(seq)
             assert all(o["timestamp"] == {"sec": t // 10**9, "nsec": t % 10**9} for t, o in s)
-        hands = {h: dict((t, p) for (t, _), p in zip(stream(msgs, f"{h}/pose"), positions(stream(msgs, f"{h}/pose")))) for h in ("left", "right")}
+        hands = {}
+        for h in ("left", "right"):
+            s = stream(msgs, f"{h}/pose")
+            hands[h] = {t: p for (t, _), p in zip(s, positions(s))}
         table_y = info["calibration"]["table_in_vr_world"]["position"]["y"]
         up_axis = rigid(info["calibration"]["table_in_vr_world"])[0][:, 2]
         assert up_axis @ [0, 1, 0] > 0.99  # the table's +z is vr_world's +y
@@ -164,7 +167,8 @@ def test_head_looks_at_the_hand_in_use():
         msgs = decoded(m)
         head = dict(stream(msgs, "head/pose"))
         for hand, grasp, release in actions_of(msgs):
-            if sum(1 for a in demo.actions if ns(grasp) in a.grasp_ns) != 1 or len(next(a for a in demo.actions if ns(grasp) in a.grasp_ns).hands) != 1:
+            action = next(a for a in demo.actions if ns(grasp) in a.grasp_ns)
+            if len(action.hands) != 1:
                 continue  # one-hand actions only (with both, the head looks between them)
             hpose = dict(stream(msgs, f"{hand}/pose"))
             t_mid = (ns(grasp) + ns(release)) // 2
