@@ -317,9 +317,11 @@ class Recorder:
     def restart_episode(self) -> bool:
         """Discard the file of the episode in progress and record that episode again from now.
 
-        Outside an episode it does nothing and returns False (a finished episode is kept).
+        Outside an episode it does nothing and returns False (a finished episode is kept); so
+        it does with a split mode other than ``episode``, where the file holds more than the
+        episode.
         """
-        if not self.in_episode or self._file is None:
+        if not self.can_restart:
             return False
         path = self._file.writer.path
         self._file.writer.close()
@@ -331,6 +333,10 @@ class Recorder:
         self._file.episode = self.episode
         self._write_own_event("episode_start", self.episode, now_ns)
         return True
+
+    @property
+    def can_restart(self) -> bool:
+        return self.in_episode and self._file is not None and self.options.split.mode == "episode"
 
     def _write_own_event(self, kind: str, episode: int, now_ns: int) -> None:
         payload = json.dumps({

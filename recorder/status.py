@@ -131,8 +131,11 @@ class TerminalControls(Controls):
         if command == "episode":
             return f"episode {recorder.episode} stopped by hand" if recorder.in_episode else "episode started by hand"
         if command == "restart":
-            return (f"episode {recorder.episode}: discarded, recording it again" if recorder.in_episode
-                    else "r: no episode in progress (a finished episode is kept)")
+            if recorder.can_restart:
+                return f"episode {recorder.episode}: discarded, recording it again"
+            if recorder.options.split.mode != "episode":
+                return "r: only with --split episode (this file holds more than the episode)"
+            return "r: no episode in progress (a finished episode is kept)"
         return "quitting"
 
     def _read_keys(self) -> str:

@@ -356,6 +356,16 @@ def test_manual_episodes_and_restart_without_zenoh(tmp_path):
     assert {m.schema_name for m in first if m.topic == RECORDER_EVENTS_KEY} == {"teleop.Event"}
 
 
+def test_restart_only_discards_a_file_that_holds_just_the_episode(tmp_path):
+    rec = Recorder(RecordOptions(out_dir=tmp_path, split=SplitPolicy("none")))
+    now = time.time_ns()
+    rec.write_batch([("teleop/rig0/head/pose", pose_payload(0, now), now)])
+    rec.toggle_episode()
+    assert not rec.can_restart and not rec.restart_episode()
+    done = rec.close()
+    assert done.discarded == [] and done.messages == 2
+
+
 def test_record_option_errors(tmp_path):
     not_dir = tmp_path / "file"
     not_dir.write_text("x")
