@@ -88,7 +88,6 @@ class InductionConfig:
     """Knobs of :func:`induce`. ``penalty`` scales the BIC parameter cost (1 = plain BIC)."""
 
     penalty: float = 1.0
-    max_slots: int = 10  # slot partitions are enumerated: 2^(slots-1) of them
 
 
 class _Builder:
@@ -164,16 +163,22 @@ def _bic_of_groups(rows: list[tuple[Sentence, ...]], weights: list[int], groups:
     return ll - penalty * 0.5 * k * math.log(max(n, 2))
 
 
-def _contiguous_partitions(n_slots: int):
-    """All partitions of slots 0..n-1 into contiguous groups, as lists of (first, last)."""
-    for cuts in itertools.product((False, True), repeat=n_slots - 1):
-        groups, start = [], 0
-        for i, cut in enumerate(cuts):
-            if cut:
-                groups.append((start, i))
-                start = i + 1
-        groups.append((start, n_slots - 1))
-        yield groups
+def best_partition(rows: list[tuple[Sentence, ...]], weights: list[int], penalty: float) -> list[tuple[int, int]]:
+    """The contiguous grouping of slots with the best BIC (ties: more groups).
+
+    The score is a sum over groups, so dynamic programming over the last group's start finds
+    the best of all ``2^(slots-1)`` groupings in O(slots^2) group evaluations.
+    """
+    n_slots = len(rows[0])
+    best: list[tuple[float, int, list[tuple[int, int]]]] = [(0.0, 0, [])]
+    for end in range(1, n_slots + 1):
+        candidates = []
+        for start in range(end):
+            score0, count0, groups0 = best[start]
+            score = score0 + _bic_of_groups(rows, weights, [(start, end - 1)], penalty)
+            candidates.append((round(score, 9), count0 + 1, groups0 + [(start, end - 1)]))
+        best.append(max(candidates, key=lambda c: (c[0], c[1])))
+    return best[n_slots][2]
 
 
 # --------------------------------------------------------------------------------------
@@ -225,17 +230,12 @@ class _Inducer:
     def _by_anchors(self, data: Counter) -> str | None:
         sentences = sorted(data)
         anchors = find_anchors(sentences)
-        if not anchors or len(anchors) + 1 > self.config.max_slots:
+        if not anchors:
             return None
         rows = [_split_at_anchors(s, anchors) for s in sentences]
         weights = [data[s] for s in sentences]
         n_slots = len(anchors) + 1
-        best, best_score = None, -math.inf
-        for groups in _contiguous_partitions(n_slots):
-            score = _bic_of_groups(rows, weights, groups, self.config.penalty)
-            # ties go to the finer partition (more structure for the same fit)
-            if score > best_score + 1e-9 or (abs(score - best_score) <= 1e-9 and len(groups) > len(best)):
-                best, best_score = groups, score
+        best = best_partition(rows, weights, self.config.penalty)
         if len(best) == 1:
             return None
         children: list[str] = []

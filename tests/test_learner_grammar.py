@@ -158,16 +158,17 @@ def test_pcfg_is_a_distribution_and_viterbi_matches_the_aog(name):
     dist = TRUTHS[name]()
     aog = induce(sample(dist, 400, 12))
     grammar = to_pcfg(aog)
-    # all sequences over the alphabet up to the longest length: the probabilities sum to 1
+    # every sequence with a positive prefix probability, grown symbol by symbol: the complete
+    # ones' probabilities sum to 1 and each equals its Viterbi parse's probability
     alphabet = sorted(set(aog.terminals()) - {END})
-    longest = max(len(s) for s in dist)
-    total, exact = 0.0, 0.0
-    for n in range(longest + 1):
-        for seq in itertools.product(alphabet, repeat=n):
-            p = prefix_probability(aog, list(seq) + [END])
+    total, frontier = 0.0, [[]]
+    while frontier:
+        prefix = frontier.pop()
+        p = prefix_probability(aog, prefix + [END])
+        if p > 0:
             total += p
-            if p > 0:
-                assert sequence_probability(aog, list(seq), grammar) == pytest.approx(p, rel=1e-9)
+            assert sequence_probability(aog, prefix, grammar) == pytest.approx(p, rel=1e-9)
+        frontier.extend(prefix + [a] for a in alphabet if prefix_probability(aog, prefix + [a]) > 0)
     assert total == pytest.approx(1.0, abs=1e-9)
 
 
@@ -205,3 +206,22 @@ def test_most_probable_and_sampled_parse_graphs():
     assert all(prefix_probability(aog, list(d) + [END]) > 0 for d in set(draws))
     freq = sum(d[0] == "LS" for d in draws) / len(draws)
     assert freq == pytest.approx(branch_of(aog, next(n for n in or_nodes(aog) if "EMPTY" not in n.children), "LS"), abs=0.04)
+
+
+def test_long_task_keeps_its_backbone():
+    # 14 fixed steps with two independent optional ones: And over the backbone, two skip Or-nodes
+    rng = random.Random(8)
+    data = []
+    for _ in range(300):
+        seq = [f"s{i}" for i in range(14)]
+        if rng.random() < 0.2:
+            seq.insert(10, "opt_b")  # between s9 and s10
+        if rng.random() < 0.5:
+            seq.insert(3, "opt_a")  # between s2 and s3
+        data.append(seq)
+    aog = induce(data)
+    root = aog.nodes[aog.root]
+    assert [c for c in root.children if c.startswith("s")] == [f"s{i}" for i in range(14)]
+    probs = {next(c for c in n.children if c != "EMPTY"): dict(zip(n.children, n.probabilities)) for n in or_nodes(aog)}
+    assert probs["opt_a"]["opt_a"] == pytest.approx(0.5, abs=0.06)
+    assert probs["opt_b"]["opt_b"] == pytest.approx(0.2, abs=0.05)
