@@ -301,8 +301,8 @@ DRESS = Garment(
         ]
     ),
     keypoints={
-        "left_skirt": (-0.19, -0.10),
-        "right_skirt": (0.19, -0.10),
+        "left_skirt": (-0.18, -0.10),
+        "right_skirt": (0.18, -0.10),
         "left_hem": (-0.23, -0.26),
         "right_hem": (0.23, -0.26),
         "left_strap": (-0.09, 0.26),

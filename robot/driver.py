@@ -1,0 +1,160 @@
+"""The seam between "what to do" (scripted folds, replay of learned knowledge) and a robot:
+move an arm (or both together) along a Cartesian path, grasp, release, wait, read the state.
+
+:class:`robot.sim.PybulletBaxter` implements it on the simulated Baxter; a real-robot driver
+would implement the same calls. Positions are in the robot's world frame (m); use
+``driver.scene.garment_to_world`` to bring garment-frame points there.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot.errors import RobotError
+
+ARMS = ("left", "right")
+
+
+@dataclass(frozen=True)
+class CartesianPath:
+    """A fingertip path for one arm: ``points`` (N, 3) world positions, m, gripper down.
+
+    ``speed`` caps the fingertip speed, m/s. When the arm is not already at ``points[0]`` the
+    driver first moves it there in joint space.
+    """
+
+    points: np.ndarray
+    speed: float = 0.25
+
+    def __post_init__(self) -> None:
+        pts = np.atleast_2d(np.asarray(self.points, dtype=float))
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 1:
+            raise RobotError(f"CartesianPath: expected points of shape (N, 3), got {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise RobotError("CartesianPath: non-finite point")
+        if not self.speed > 0:
+            raise RobotError(f"CartesianPath: speed must be positive, got {self.speed}")
+        object.__setattr__(self, "points", pts)
+
+
+@dataclass
+class ArmMotion:
+    """What one arm did during a move: the requested points and, per control cycle, the
+    commanded joint samples (t s, q rad, dq rad/s, ddq rad/s^2) and the fingertip positions."""
+
+    requested: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    tip: np.ndarray
+
+    def deviation(self) -> float:
+        """Largest distance of a fingertip sample to the requested polyline, m."""
+        return float(polyline_distance(self.tip, self.requested).max()) if len(self.tip) else 0.0
+
+
+@dataclass
+class MoveReport:
+    """Per-arm motion of one :meth:`Driver.move`."""
+
+    arms: dict[str, ArmMotion] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """A snapshot in plain numpy, for logging (e.g. rerun) and for metrics.
+
+    ``joint_names`` / ``joint_positions`` (rad) / ``joint_velocities`` (rad/s) cover every
+    movable joint; ``link_names`` and ``link_poses`` (L, 7: x, y, z, qx, qy, qz, qw) every link
+    in the world; ``tips`` the fingertip positions per arm; ``cloth_vertices`` (N, 3) and
+    ``cloth_triangles`` (M, 3); ``grasped`` the cloth nodes each arm holds; ``time_s`` the
+    driver's clock.
+    """
+
+    time_s: float
+    joint_names: tuple[str, ...]
+    joint_positions: np.ndarray
+    joint_velocities: np.ndarray
+    link_names: tuple[str, ...]
+    link_poses: np.ndarray
+    tips: dict[str, np.ndarray]
+    cloth_vertices: np.ndarray
+    cloth_triangles: np.ndarray
+    grasped: dict[str, tuple[int, ...]]
+
+
+def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Distance (N,) of each of ``points`` (N, 3) to the polyline (K, 3), m."""
+    pts = np.asarray(points, dtype=float)
+    line = np.asarray(polyline, dtype=float)
+    if len(line) == 1:
+        return np.linalg.norm(pts - line[0], axis=1)
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    denom = np.maximum((ab * ab).sum(-1), 1e-18)
+    out = np.empty(len(pts))
+    for start in range(0, len(pts), 512):  # chunks bound the (N, K, 3) temporary
+        p = pts[start : start + 512, None, :]
+        t = np.clip(((p - a) * ab).sum(-1) / denom, 0.0, 1.0)
+        out[start : start + 512] = np.linalg.norm(p - (a + t[..., None] * ab), axis=-1).min(axis=1)
+    return out
+
+
+class Driver(ABC):
+    """A two-armed robot that can fold cloth. Use as a context manager, or call
+    :meth:`connect` first and :meth:`disconnect` at the end."""
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Bring the robot (and its world) up."""
+
+    @abstractmethod
+    def disconnect(self) -> None:
+        """Shut it down; safe to call twice."""
+
+    @property
+    @abstractmethod
+    def connected(self) -> bool: ...
+
+    @abstractmethod
+    def move(self, paths: Mapping[str, CartesianPath]) -> MoveReport:
+        """Move the given arms along their paths together (each ends at rest at its last point).
+
+        Raises RobotError, before anything moves, if a point is out of reach.
+        """
+
+    @abstractmethod
+    def home(self, arms=ARMS) -> None:
+        """Move ``arms`` to their rest pose, clear of the table."""
+
+    @abstractmethod
+    def grasp(self, arm: str) -> tuple[int, ...]:
+        """Close ``arm``'s gripper; returns the cloth nodes it now holds (may be empty)."""
+
+    @abstractmethod
+    def release(self, arm: str) -> tuple[int, ...]:
+        """Open ``arm``'s gripper; returns the nodes it let go."""
+
+    @abstractmethod
+    def wait(self, seconds: float) -> None:
+        """Hold still while the world runs for ``seconds``."""
+
+    @abstractmethod
+    def state(self) -> RobotState:
+        """The current state (see :class:`RobotState`)."""
+
+    def _require(self) -> None:
+        if not self.connected:
+            raise RobotError(f"{type(self).__name__}: not connected; call connect() first or use it in a with block")
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.disconnect()

@@ -1,0 +1,258 @@
+"""Jerk-limited joint motion with ruckig (community edition: state-to-state only, no offline
+waypoints; ``max_waypoints`` / intermediate positions are never used).
+
+A Cartesian path becomes a joint path by IK (:mod:`robot.ik`); :func:`time_path` gives it a
+smooth time law slow enough for Baxter's joint speeds; :func:`sample_path` samples it at the
+control rate; :class:`JointStreamer` then streams it through ruckig one control cycle at a
+time, each cycle aiming ``lookahead`` samples ahead with that much ``minimum_duration``
+(REFERENCE.md: aiming at the next sample lags ~0.14 rad, ~20 samples ahead tracks ~0.01 rad;
+aiming 10 samples ahead at the reference's position, velocity and acceleration tracks a
+feasible reference within 0.1 mrad, measured in docs/robot.md).
+Every commanded sample is ruckig's output, so it respects the limits below by construction.
+
+Limits (per arm, joints s0, s1, e0, e1, w0, w1, w2):
+
+- velocity: Baxter's rated 1.5 rad/s (shoulder, elbow) and 4.0 rad/s (wrist), from the URDF;
+- acceleration: 4 rad/s^2 shoulder/elbow, 8 rad/s^2 wrist: full speed in ~0.4-0.5 s, gentle
+  enough that a grasped cloth is not whipped, fast enough that a fold takes a few seconds;
+- jerk: 40 rad/s^3 shoulder/elbow, 80 rad/s^3 wrist: the acceleration ramps in 0.1 s
+  (REFERENCE.md's 4 / 40 kept every joint within limits on a fold path).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot.baxter import VELOCITY_LIMITS
+from robot.errors import RobotError
+
+
+def _default_acceleration() -> np.ndarray:
+    return np.array([4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0])
+
+
+def _default_jerk() -> np.ndarray:
+    return np.array([40.0, 40.0, 40.0, 40.0, 80.0, 80.0, 80.0])
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Per-joint limits (7,) of one arm: rad/s, rad/s^2, rad/s^3."""
+
+    velocity: np.ndarray = field(default_factory=lambda: VELOCITY_LIMITS.copy())
+    acceleration: np.ndarray = field(default_factory=_default_acceleration)
+    jerk: np.ndarray = field(default_factory=_default_jerk)
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Streaming settings.
+
+    ``dt`` control period, s (= the simulation step); ``lookahead`` samples ruckig aims ahead;
+    ``speed_fraction`` of the velocity and acceleration limits the reference time law may use
+    (the rest is ruckig's margin); ``cartesian_speed`` peak fingertip speed, m/s.
+    """
+
+    dt: float = 1.0 / 240.0
+    lookahead: int = 10
+    speed_fraction: float = 0.6
+    cartesian_speed: float = 0.25
+    limits: MotionLimits = field(default_factory=MotionLimits)
+
+
+# Smoothstep s(u) = 10u^3 - 15u^4 + 6u^5 (zero speed and acceleration at both ends).
+_PEAK_SPEED = 1.875  # max ds/du
+_PEAK_ACCEL = 5.7735  # max |d2s/du2|
+
+
+def _smoothstep(u: np.ndarray) -> np.ndarray:
+    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+def time_path(q: np.ndarray, points: np.ndarray | None, config: MotionConfig) -> float:
+    """Duration T (s) of a smoothstep time law along a joint path within the limits' fraction.
+
+    Parameters
+    ----------
+    q : ndarray, shape (N, 7)
+        Joint path, rad, parametrised uniformly by its index.
+    points : ndarray, shape (N, 3) or None
+        The Cartesian points the path goes through, m (for the fingertip speed bound).
+
+    With s = smoothstep(t / T) and the path index u = s (N - 1), joint speed is
+    |dq/du| ds/dt <= |dq/du| 1.875 / T: the first guess is the smallest T keeping every joint
+    below ``speed_fraction`` x its velocity and acceleration limits and the fingertip below
+    ``cartesian_speed``; T then grows until the sampled reference's finite-difference
+    velocity, acceleration and jerk all fit the same fraction of the limits.
+    """
+    if len(q) < 2:
+        return 0.0
+    lim, frac = config.limits, config.speed_fraction
+    n = len(q) - 1
+    d1 = np.abs(np.gradient(q, axis=0)).max(axis=0) * n  # max |dq/ds| per joint, s in [0, 1]
+    d2 = np.abs(np.gradient(np.gradient(q, axis=0), axis=0)).max(axis=0) * n * n if n > 1 else 0 * d1
+    t_vel = _PEAK_SPEED * (d1 / (frac * lim.velocity)).max()
+    # |q''| (ds/dt)^2 + |q'| |d2s/dt2| <= fraction x acceleration limit
+    need = d2 * _PEAK_SPEED**2 + d1 * _PEAK_ACCEL
+    t_acc = np.sqrt((need / (frac * lim.acceleration)).max())
+    t_cart = 0.0
+    if points is not None:
+        length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+        t_cart = _PEAK_SPEED * length / config.cartesian_speed
+    duration = max(t_vel, t_acc, t_cart, 2 * config.dt)
+    for _ in range(20):
+        ratio = _limit_ratio(sample_path(q, duration, config.dt), config.dt, lim) / frac
+        if ratio <= 1.0:
+            break
+        duration *= min(max(ratio ** (1.0 / 3.0), 1.05), 2.0)  # jerk scales as 1 / T^3
+    return duration
+
+
+def _limit_ratio(reference: np.ndarray, dt: float, lim: MotionLimits) -> float:
+    """Largest |derivative| / limit over velocity, acceleration and jerk of a sampled path."""
+    if len(reference) < 4:
+        return 0.0
+    v = np.diff(reference, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    j = np.diff(a, axis=0) / dt
+    return float(max((np.abs(v) / lim.velocity).max(), (np.abs(a) / lim.acceleration).max(),
+                     (np.abs(j) / lim.jerk).max()))
+
+
+def sample_path(q: np.ndarray, duration: float, dt: float) -> np.ndarray:
+    """Positions (K, 7) of the timed joint path at every control cycle (K >= 2), rad.
+
+    Between path points the joints follow a cubic spline through them (C2: no acceleration
+    steps at the points, so the reference stays within the jerk limits).
+    """
+    from scipy.interpolate import CubicSpline
+
+    k = max(2, int(np.ceil(duration / dt)) + 1)
+    s = _smoothstep(np.linspace(0.0, 1.0, k)) * (len(q) - 1)
+    if len(q) < 3:
+        w = s[:, None] / max(len(q) - 1, 1)
+        return q[0] * (1.0 - w) + q[-1] * w
+    return CubicSpline(np.arange(len(q)), q, axis=0, bc_type="natural")(s)
+
+
+@dataclass
+class Commanded:
+    """The samples ruckig commanded, one row per control cycle (t s, q rad, dq rad/s, ddq rad/s^2)."""
+
+    t: list[float] = field(default_factory=list)
+    q: list[np.ndarray] = field(default_factory=list)
+    dq: list[np.ndarray] = field(default_factory=list)
+    ddq: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return np.array(self.t), np.array(self.q), np.array(self.dq), np.array(self.ddq)
+
+
+def _derivatives(reference: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Finite-difference velocity and acceleration of a sampled path, zero at the end (rest)."""
+    if len(reference) < 3:
+        z = np.zeros_like(reference)
+        return z, z.copy()
+    vel = np.gradient(reference, dt, axis=0)
+    vel[-1] = 0.0
+    acc = np.gradient(vel, dt, axis=0)
+    acc[-2:] = 0.0
+    return vel, acc
+
+
+class JointStreamer:
+    """ruckig streaming for one 7-joint arm: keeps the commanded state between moves."""
+
+    def __init__(self, q0: np.ndarray, config: MotionConfig = MotionConfig()):
+        from ruckig import InputParameter, OutputParameter, Ruckig
+
+        self.config = config
+        self._otg = Ruckig(7, config.dt)
+        self._inp = InputParameter(7)
+        self._out = OutputParameter(7)
+        lim = config.limits
+        self._inp.max_velocity = lim.velocity.tolist()
+        self._inp.max_acceleration = lim.acceleration.tolist()
+        self._inp.max_jerk = lim.jerk.tolist()
+        self.reset(q0)
+        self.update_seconds = 0.0
+        self.updates = 0
+
+    def reset(self, q: np.ndarray) -> None:
+        """Set the commanded state to rest at ``q`` (7,) rad."""
+        self._inp.current_position = [float(v) for v in q]
+        self._inp.current_velocity = [0.0] * 7
+        self._inp.current_acceleration = [0.0] * 7
+
+    @property
+    def position(self) -> np.ndarray:
+        return np.array(self._inp.current_position)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return np.array(self._inp.current_velocity)
+
+    def _update(self):
+        """One ruckig cycle; on the numerical corners community ruckig raises for, fall back
+        to easier targets (time-optimal, then without the target acceleration, then at rest)."""
+        from ruckig import RuckigError
+
+        try:
+            return self._otg.update(self._inp, self._out)
+        except RuckigError:
+            pass
+        self._inp.minimum_duration = None
+        try:
+            return self._otg.update(self._inp, self._out)
+        except RuckigError:
+            pass
+        # An infeasible reference (faster than the limits): aim at it with reduced speed.
+        self._inp.target_acceleration = [0.0] * 7
+        self._inp.target_velocity = (0.8 * np.array(self._inp.target_velocity)).tolist()
+        try:
+            return self._otg.update(self._inp, self._out)
+        except RuckigError:
+            self._inp.target_velocity = [0.0] * 7
+            return self._otg.update(self._inp, self._out)
+
+    def follow(self, reference: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Stream ``reference`` (K, 7) rad sampled at ``dt``; yield ``(q, dq, ddq)`` each cycle.
+
+        Each cycle aims at the reference ``lookahead`` samples ahead - its position and its
+        finite-difference velocity and acceleration - and asks ruckig to take at least that
+        long; it ends once ruckig reports the last sample reached at rest. Aiming at the full
+        state matters: with a zero target acceleration the profile cannot always be stretched
+        to the minimum duration near a velocity reversal, and the arm fell 0.13 rad behind.
+        """
+        import time
+
+        from ruckig import Result
+
+        dt, ahead = self.config.dt, self.config.lookahead
+        vel, acc = _derivatives(reference, dt)
+        vmax, amax = self.config.limits.velocity, self.config.limits.acceleration
+        last = len(reference) - 1
+        k = 0
+        while True:
+            j = min(k + ahead, last)
+            self._inp.target_position = reference[j].tolist()
+            self._inp.target_velocity = np.clip(vel[j], -vmax, vmax).tolist()
+            self._inp.target_acceleration = np.clip(acc[j], -amax, amax).tolist()
+            self._inp.minimum_duration = (j - k) * dt if j > k else None
+            t0 = time.perf_counter()
+            result = self._update()
+            self.update_seconds += time.perf_counter() - t0
+            self.updates += 1
+            if result not in (Result.Working, Result.Finished):
+                raise RobotError(f"ruckig failed ({result}) streaming a joint path at sample {k}")
+            self._out.pass_to_input(self._inp)
+            yield (np.array(self._out.new_position), np.array(self._out.new_velocity),
+                   np.array(self._out.new_acceleration))
+            k += 1
+            if result == Result.Finished and j == last:
+                return
+            if k > last + int(10.0 / dt):
+                raise RobotError("ruckig did not reach the end of a joint path within 10 s")

@@ -1,0 +1,428 @@
+"""The simulated Baxter behind :class:`robot.driver.Driver`: one pybullet client (DIRECT by
+default) holding the table, Baxter and the garment's soft body.
+
+The arms are position-controlled kinematically: every control cycle (= simulation step) each
+arm's joints are set to ruckig's commanded sample, so the robot is exactly where the commanded
+trajectory says and the cloth reacts to it. A grasp pins the cloth nodes under the fingertip
+(within ``grasp_radius`` in xy) to a body that follows the fingertip: in the legacy soft-body
+world (the default, ~6x faster) a collision-free maximal-coordinates proxy sphere moved to the
+fingertip each step, in the deformable world the gripper link itself.
+
+Every pybullet call passes ``physicsClientId``: several drivers can live in one process.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from robot import baxter as baxter_mod
+from robot._quiet import quiet_stdout
+from robot.cloth import Cloth, ClothConfig
+from robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
+from robot.errors import RobotError
+from robot.garments import garment as garment_by_name
+from robot.ik import ArmIk, IkConfig, orientations_for
+from robot.mesh import DEFAULT_SPACING, cached_obj, triangulate
+from robot.motion import JointStreamer, MotionConfig, sample_path, time_path
+from robot.scene import Scene, SceneConfig
+
+_FINGER_OPEN = 0.020833
+#: Mass of a grasp proxy, kg (~20 cloth nodes: heavy enough that the node follows it).
+_PROXY_MASS = 0.01
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything the simulated robot needs; the defaults are the measured stable ones.
+
+    ``world`` is ``"legacy"`` or ``"deformable"`` (see :mod:`robot.cloth`); ``dt`` the
+    simulation step = control period, s; ``grasp_radius`` xy radius of the nodes a closed
+    gripper holds, m; ``grasp_height`` fingertip height above the table top at a grasp, m;
+    ``check_every`` steps between blow-up checks; ``path_spacing`` the Cartesian resampling
+    step before IK, m.
+    """
+
+    garment: str = "towel"
+    spacing: float = DEFAULT_SPACING
+    world: str = "legacy"
+    dt: float = 1.0 / 240.0
+    gui: bool = False
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    cloth: ClothConfig = field(default_factory=ClothConfig)
+    ik: IkConfig = field(default_factory=IkConfig)
+    lookahead: int = 10
+    grasp_radius: float = 0.04
+    grasp_height: float = 0.012
+    check_every: int = 24
+    path_spacing: float = 0.01
+    settle_s: float = 0.3
+    release_s: float = 0.5
+    rebuild_every_s: float = 0.1
+    plastic_every_s: float = 0.0
+    table_friction: float = 1.0
+
+
+class PybulletBaxter(Driver):
+    """Baxter folding a garment in pybullet. See :class:`SimConfig`."""
+
+    def __init__(self, config: SimConfig = SimConfig()):
+        if config.world not in ("legacy", "deformable"):
+            raise RobotError(f"SimConfig.world: expected 'legacy' or 'deformable', got {config.world!r}")
+        self.config = config
+        self.garment = garment_by_name(config.garment) if config.garment in _names() else _unknown(config.garment)
+        self.scene = Scene(config.scene)
+        self.motion = MotionConfig(dt=config.dt, lookahead=config.lookahead)
+        self.client: int | None = None
+        self.steps = 0
+        self.wall_seconds = 0.0
+
+    # -- lifecycle -----------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self.client is not None
+
+    def connect(self) -> None:
+        import pybullet as p
+
+        if self.connected:
+            return
+        with quiet_stdout():
+            self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
+        try:
+            self._build()
+        except BaseException:
+            self.disconnect()
+            raise
+
+    def disconnect(self) -> None:
+        import pybullet as p
+
+        if self.client is not None:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            finally:
+                self.client = None
+
+    def _build(self) -> None:
+        import pybullet as p
+
+        c, cfg = self.client, self.config
+        if cfg.world == "deformable":
+            p.resetSimulation(p.RESET_USE_DEFORMABLE_WORLD, physicsClientId=c)
+        else:
+            p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(cfg.dt, physicsClientId=c)
+        centre, half = self.scene.table_box()
+        self.table = p.createMultiBody(
+            0, p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c),
+            p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.6, 0.45, 0.3, 1], physicsClientId=c),
+            basePosition=centre.tolist(), physicsClientId=c,
+        )
+        p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
+        self.robot = baxter_mod.load(c)
+        self.ik = {arm: ArmIk(self.robot, arm, cfg.ik) for arm in ARMS}
+        self._q = {arm: self.ik[arm].neutral() for arm in ARMS}
+        self._dq = {arm: np.zeros(7) for arm in ARMS}
+        self._orientation = {arm: orientations_for(arm)[0] for arm in ARMS}
+        self.streamers = {arm: JointStreamer(self._q[arm], self.motion) for arm in ARMS}
+        self._closed = {arm: False for arm in ARMS}
+        self._grasp_nodes: dict[str, tuple[int, ...]] = {arm: () for arm in ARMS}
+        self._anchors: dict[str, list[int]] = {arm: [] for arm in ARMS}
+        self._apply()
+        self.mesh = triangulate(self.garment, cfg.spacing)
+        obj = cached_obj(self.mesh, baxter_mod.cache_dir(), self.garment.name)
+        self.cloth = Cloth(c, self.mesh, obj, self.scene.world_from_garment,
+                           cfg.cloth.collision_margin + 0.002, cfg.cloth)
+        self._proxies: dict[str, list[tuple[int, np.ndarray]]] = {arm: [] for arm in ARMS}
+        self._tip_prev = {arm: self.tip(arm) for arm in ARMS}
+        self.wait(cfg.settle_s)
+
+    def _proxy(self, position: np.ndarray) -> int:
+        """A tiny collision-free sphere that carries one grasp anchor (legacy world)."""
+        import pybullet as p
+
+        c = self.client
+        body = p.createMultiBody(
+            _PROXY_MASS, p.createCollisionShape(p.GEOM_SPHERE, radius=0.002, physicsClientId=c),
+            basePosition=position.tolist(), useMaximalCoordinates=True, physicsClientId=c,
+        )
+        p.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
+        return body
+
+    # -- low level -----------------------------------------------------------------------
+    def _apply(self) -> None:
+        """Put every arm joint and finger at its commanded value (kinematic control)."""
+        import pybullet as p
+
+        c, rb = self.client, self.robot.body
+        for arm in ARMS:
+            for joint, q, dq in zip(self.robot.arm_joints[arm], self._q[arm], self._dq[arm]):
+                p.resetJointState(rb, joint.index, float(q), float(dq), physicsClientId=c)
+            opening = 0.0 if self._closed[arm] else _FINGER_OPEN
+            left, right = self.robot.finger_joints[arm]
+            p.resetJointState(rb, left.index, opening, physicsClientId=c)
+            p.resetJointState(rb, right.index, -opening, physicsClientId=c)
+
+    def tip(self, arm: str) -> np.ndarray:
+        """The fingertip position (3,) of ``arm`` in the world now, m."""
+        import pybullet as p
+
+        s = p.getLinkState(self.robot.body, self.robot.ee_link[arm], computeForwardKinematics=True,
+                           physicsClientId=self.client)
+        return np.array(s[4])
+
+    def _step(self) -> None:
+        import pybullet as p
+
+        self._apply()
+        tips = {arm: self.tip(arm) for arm in ARMS}
+        for arm, held in self._proxies.items():
+            if not held:
+                continue
+            vel = ((tips[arm] - self._tip_prev[arm]) / self.config.dt).tolist()
+            for body, offset in held:
+                p.resetBasePositionAndOrientation(body, (tips[arm] + offset).tolist(), [0, 0, 0, 1],
+                                                  physicsClientId=self.client)
+                p.resetBaseVelocity(body, vel, [0, 0, 0], physicsClientId=self.client)
+        self._tip_prev = tips
+        p.stepSimulation(physicsClientId=self.client)
+        self.steps += 1
+        every = self.config.plastic_every_s
+        if every and self.config.world == "legacy" and self.steps % max(1, int(round(every / self.config.dt))) == 0:
+            if any(self._grasp_nodes.values()):
+                self.cloth.rebuild(baxter_mod.cache_dir())
+                v = self.cloth.vertices()
+                for other in ARMS:
+                    if self._grasp_nodes[other]:
+                        self._anchor(other, v)
+        if self.steps % self.config.check_every == 0:
+            self.cloth.check()
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since connect, s."""
+        return self.steps * self.config.dt
+
+    # -- Driver --------------------------------------------------------------------------
+    def wait(self, seconds: float) -> None:
+        self._require()
+        import time
+
+        t0 = time.perf_counter()
+        for arm in ARMS:
+            self._dq[arm] = np.zeros(7)
+        for _ in range(int(round(seconds / self.config.dt))):
+            self._step()
+        self.wall_seconds += time.perf_counter() - t0
+
+    def move(self, paths: Mapping[str, CartesianPath]) -> MoveReport:
+        self._require()
+        for arm in paths:
+            if arm not in ARMS:
+                raise RobotError(f"unknown arm {arm!r}; expected one of {ARMS}")
+        plans = {arm: self._plan(arm, path) for arm, path in paths.items()}
+        transfer = {arm: np.array([self._q[arm], plan[1][0]]) for arm, plan in plans.items()
+                    if np.abs(plan[1][0] - self._q[arm]).max() > 1e-3}
+        report = MoveReport()
+        if transfer:
+            self._stream({arm: (None, q) for arm, q in transfer.items()}, speed=min(p.speed for p in paths.values()))
+        motions = self._stream(plans, speed=min(p.speed for p in paths.values()))
+        for arm, m in motions.items():
+            report.arms[arm] = m
+        return report
+
+    def _plan(self, arm: str, path: CartesianPath) -> tuple[np.ndarray, np.ndarray]:
+        """Dense Cartesian points (K, 3) and their IK joint path (K, 7) for ``path``."""
+        points = resample(path.points, self.config.path_spacing)
+        options = orientations_for(arm)
+        current = self._orientation[arm]
+        options = (current,) + tuple(o for o in options if o != current)
+        sol = self.ik[arm].solve_path(points, seed=self._q[arm], orientations=options)
+        self._orientation[arm] = (sol.yaw, sol.tilt)
+        return points, sol.q
+
+    def _stream(self, plans, speed: float) -> dict[str, ArmMotion]:
+        """Stream joint paths of several arms through ruckig together; one shared duration."""
+        import time
+
+        t0 = time.perf_counter()
+        cfg = self.motion
+        durations = {}
+        for arm, (points, q) in plans.items():
+            c = MotionConfig(dt=cfg.dt, lookahead=cfg.lookahead, cartesian_speed=speed)
+            durations[arm] = time_path(q, points, c)
+        duration = max(durations.values())
+        gens = {}
+        for arm, (_, q) in plans.items():
+            self.streamers[arm].reset(self._q[arm])
+            gens[arm] = self.streamers[arm].follow(sample_path(q, duration, cfg.dt))
+        logs = {arm: ([], [], [], [], []) for arm in plans}
+        while gens:
+            for arm in list(gens):
+                try:
+                    q, dq, ddq = next(gens[arm])
+                except StopIteration:
+                    del gens[arm]
+                    self._dq[arm] = np.zeros(7)
+                    continue
+                self._q[arm], self._dq[arm] = q, dq
+                log = logs[arm]
+                log[0].append(self.time_s + cfg.dt)
+                log[1].append(q)
+                log[2].append(dq)
+                log[3].append(ddq)
+            if not gens:
+                break
+            self._step()
+            for arm in plans:
+                if len(logs[arm][4]) < len(logs[arm][0]):
+                    logs[arm][4].append(self._tip_prev[arm])
+        self.wall_seconds += time.perf_counter() - t0
+        out = {}
+        for arm, (points, _) in plans.items():
+            t, q, dq, ddq, tip = (np.array(x) for x in logs[arm])
+            requested = points if points is not None else np.array([self._tip_prev[arm]])
+            out[arm] = ArmMotion(requested, t, q, dq, ddq, tip)
+        return out
+
+    def home(self, arms=ARMS) -> None:
+        self._require()
+        plans = {arm: (None, np.array([self._q[arm], self.ik[arm].neutral()])) for arm in arms
+                 if np.abs(self._q[arm] - self.ik[arm].neutral()).max() > 1e-3}
+        if plans:
+            self._stream(plans, speed=0.5)
+
+    def grasp(self, arm: str) -> tuple[int, ...]:
+        self._require()
+        if self._closed[arm]:
+            raise RobotError(f"{arm} gripper is already closed; release first")
+        tip = self.tip(arm)
+        v = self.cloth.vertices()
+        near = np.linalg.norm(v[:, :2] - tip[:2], axis=1) <= self.config.grasp_radius
+        near &= v[:, 2] <= tip[2] + 0.02
+        nodes = tuple(int(i) for i in np.flatnonzero(near))
+        self._closed[arm] = True
+        self._grasp_nodes[arm] = nodes
+        if nodes:
+            self._anchor(arm, v)
+        return nodes
+
+    def _anchor(self, arm: str, vertices: np.ndarray) -> None:
+        nodes, tip = self._grasp_nodes[arm], self.tip(arm)
+        if self.config.world == "deformable":
+            self._anchors[arm] = self.cloth.anchor(nodes, self.robot.body, self.robot.ee_link[arm])
+            return
+        if not self._proxies[arm]:  # one proxy per node: nodes stay free to move relative to each other
+            self._proxies[arm] = [(self._proxy(vertices[n]), vertices[n] - tip) for n in nodes]
+        self._anchors[arm] = [self.cloth.anchor([n], body)[0] for n, (body, _) in zip(nodes, self._proxies[arm])]
+
+    def release(self, arm: str) -> tuple[int, ...]:
+        import pybullet as p
+
+        self._require()
+        nodes = self._grasp_nodes[arm]
+        self.cloth.release(self._anchors[arm])
+        self._anchors[arm], self._grasp_nodes[arm] = [], ()
+        self._closed[arm] = False
+        if self.config.world == "legacy" and nodes:
+            self._release_legacy(arm)
+        return nodes
+
+    def _release_legacy(self, arm: str) -> None:
+        """Let go in the legacy world, where anchors cannot be removed (pybullet's
+        removeConstraint only drops deformable-world anchors).
+
+        The proxies stop following the gripper and become weightless riders (mass 1e-6 kg,
+        no collision), so the nodes fall free; while the cloth settles for ``release_s`` it is
+        rebuilt every ``rebuild_every_s`` where it lies (:meth:`Cloth.rebuild`: the rest shape
+        becomes the current one, which drops every anchor). That makes the legacy cloth
+        plastic while it settles - without it the cloth's stiff bending links unfold the fold
+        again (docs/robot.md) - and leaves the fold as the new rest shape.
+        """
+        import pybullet as p
+
+        c = self.client
+        held, self._proxies[arm] = self._proxies[arm], []
+        for body, _ in held:
+            p.changeDynamics(body, -1, mass=1e-6, physicsClientId=c)
+        every = max(1, int(round(self.config.rebuild_every_s / self.config.dt)))
+        total = max(every, int(round(self.config.release_s / self.config.dt)))
+        for k in range(1, total + 1):
+            self._step()
+            if k % every == 0 or k == total:
+                self.cloth.rebuild(baxter_mod.cache_dir())
+                if k == every or k == total:
+                    for body, _ in held:  # their anchors went with the old body
+                        p.removeBody(body, physicsClientId=c)
+                    held = []
+                v = self.cloth.vertices()
+                for other in ARMS:
+                    if self._grasp_nodes[other]:
+                        self._anchor(other, v)
+
+    def anchors(self, arm: str) -> tuple[int, ...]:
+        """pybullet constraint ids of ``arm``'s grasp anchors (empty when open)."""
+        return tuple(self._anchors[arm])
+
+    def state(self, links: bool = True) -> RobotState:
+        import pybullet as p
+
+        self._require()
+        c, rb = self.client, self.robot.body
+        joints = self.robot.joints
+        js = p.getJointStates(rb, [j.index for j in joints], physicsClientId=c)
+        names = tuple(self.robot.links)
+        poses = np.zeros((0, 7))
+        if links:
+            ls = p.getLinkStates(rb, list(self.robot.links.values()), computeForwardKinematics=True, physicsClientId=c)
+            poses = np.array([list(s[4]) + list(s[5]) for s in ls])
+        return RobotState(
+            time_s=self.time_s,
+            joint_names=tuple(j.name for j in joints),
+            joint_positions=np.array([s[0] for s in js]),
+            joint_velocities=np.array([s[1] for s in js]),
+            link_names=names if links else (),
+            link_poses=poses,
+            tips={arm: self.tip(arm) for arm in ARMS},
+            cloth_vertices=self.cloth.vertices(),
+            cloth_triangles=self.cloth.triangles.copy(),
+            grasped=dict(self._grasp_nodes),
+        )
+
+    # -- files for loggers ------------------------------------------------------------
+    @staticmethod
+    def urdf_path() -> Path:
+        """The patched Baxter URDF (absolute mesh paths) this driver loads."""
+        return baxter_mod.urdf_path()
+
+    @staticmethod
+    def mesh_dir() -> Path:
+        """Directory of Baxter's COLLADA meshes."""
+        return baxter_mod.mesh_dir()
+
+
+def resample(points: np.ndarray, spacing: float) -> np.ndarray:
+    """The polyline ``points`` (N, 3) with extra points so no segment is longer than ``spacing``."""
+    pts = np.asarray(points, dtype=float)
+    out = [pts[0]]
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
+    return np.array(out)
+
+
+def _names():
+    from robot.garments import GARMENTS
+
+    return GARMENTS
+
+
+def _unknown(name: str):
+    from robot.garments import GARMENTS
+
+    raise RobotError(f"unknown garment {name!r}; expected one of {sorted(GARMENTS)}")

@@ -1,0 +1,115 @@
+"""Baxter description, IK and ruckig streaming on a real pybullet DIRECT client."""
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from robot import baxter
+from robot.errors import RobotError
+from robot.ik import ArmIk
+from robot.motion import JointStreamer, MotionConfig, sample_path, time_path
+
+
+@pytest.fixture(scope="module")
+def robot():
+    client = p.connect(p.DIRECT)
+    try:
+        yield baxter.load(client)
+    finally:
+        p.disconnect(physicsClientId=client)
+
+
+def _tip(robot, arm, q):
+    for joint, angle in zip(robot.arm_joints[arm], q):
+        p.resetJointState(robot.body, joint.index, float(angle), physicsClientId=robot.client)
+    return np.array(p.getLinkState(robot.body, robot.ee_link[arm], computeForwardKinematics=True,
+                                   physicsClientId=robot.client)[4])
+
+
+def test_patched_urdf_and_joint_table(robot):
+    text = baxter.urdf_path().read_text()
+    assert "package://" not in text
+    meshes = [m.get("filename") for m in ET.fromstring(text).iter("mesh")]
+    assert meshes and all(baxter.Path(f).is_file() for f in meshes)
+    limits = {j.get("name"): j.find("limit") for j in ET.fromstring(text).iter("joint") if j.find("limit") is not None}
+    for arm in baxter.ARMS:
+        joints = robot.arm_joints[arm]
+        assert [j.name for j in joints] == [f"{arm}_{n}" for n in baxter.ARM_JOINTS]
+        for j in joints:
+            assert j.lower == pytest.approx(float(limits[j.name].get("lower")))
+            assert j.upper == pytest.approx(float(limits[j.name].get("upper")))
+        assert [j.velocity for j in joints] == list(baxter.VELOCITY_LIMITS)
+    assert len(robot.joints) == 19  # head pan, 14 arm joints, 4 fingers
+
+
+def test_missing_description_names_the_package(tmp_path, monkeypatch):
+    monkeypatch.setenv("TELEOP_ROBOT_DESCRIPTION", str(tmp_path))
+    with pytest.raises(RobotError, match="example-robot-data"):
+        baxter.urdf_path()
+
+
+@pytest.mark.parametrize("arm", baxter.ARMS)
+def test_ik_reaches_table_targets_within_limits(robot, arm):
+    solver = ArmIk(robot, arm)
+    sign = 1.0 if arm == "left" else -1.0
+    rng = np.random.default_rng(3)
+    targets = np.column_stack([rng.uniform(0.35, 0.78, 12), sign * rng.uniform(0.05, 0.40, 12),
+                               rng.uniform(-0.14, -0.05, 12)])
+    for target in targets:
+        sol = solver.solve_path(target[None])
+        q = sol.q[0]
+        assert (q >= solver.lower - 1e-9).all() and (q <= solver.upper + 1e-9).all()
+        assert np.linalg.norm(_tip(robot, arm, q) - target) < 0.002
+
+
+def test_unreachable_target_is_reported(robot):
+    solver = ArmIk(robot, "left")
+    with pytest.raises(RobotError, match=r"unreachable: best \d+\.\d cm off"):
+        solver.solve_path(np.array([[1.40, 0.30, -0.10]]))
+
+
+def _fold_arc_joint_path(robot, arm="left"):
+    """IK of a half-ellipse fold arc over the towel (world frame), 1 cm apart."""
+    theta = np.linspace(0.0, np.pi, 60)
+    start, end = np.array([0.36, 0.24]), np.array([0.74, 0.24])
+    xy = (start + end) / 2 - np.outer(np.cos(theta), (end - start) / 2)
+    points = np.column_stack([xy, -0.138 + 0.095 * np.sin(theta)])
+    return points, ArmIk(robot, arm).solve_path(points).q
+
+
+def test_streamed_fold_arc_respects_limits_and_tracks_the_path(robot):
+    cfg = MotionConfig()
+    points, q = _fold_arc_joint_path(robot)
+    reference = sample_path(q, time_path(q, points, cfg), cfg.dt)
+    streamer = JointStreamer(q[0], cfg)
+    out = list(streamer.follow(reference))
+    qs, dqs, ddqs = (np.array([o[k] for o in out]) for k in range(3))
+    lim = cfg.limits
+    assert (np.abs(dqs) <= lim.velocity + 1e-9).all()
+    assert (np.abs(ddqs) <= lim.acceleration + 1e-9).all()
+    jerk = np.diff(np.vstack([np.zeros(7), ddqs]), axis=0) / cfg.dt
+    assert (np.abs(jerk) <= lim.jerk * (1 + 1e-6)).all()
+    # joint tracking within 1 mrad, fingertip within 3 mm of the requested arc
+    assert np.abs(qs[: len(reference) - 1] - reference[1:]).max() < 1e-3
+    assert np.allclose(qs[-1], q[-1], atol=1e-6)
+    tips = np.array([_tip(robot, "left", row) for row in qs[::4]])
+    from robot.driver import polyline_distance
+
+    assert polyline_distance(tips, points).max() < 0.003
+
+
+def test_too_fast_reference_is_slowed_to_the_limits(robot):
+    """Raw IK timing beyond Baxter's limits: ruckig lags instead of exceeding them."""
+    cfg = MotionConfig()
+    points, q = _fold_arc_joint_path(robot)
+    reference = sample_path(q, 0.3 * time_path(q, points, cfg), cfg.dt)
+    raw_speed = np.abs(np.diff(reference, axis=0)).max(axis=0) / cfg.dt
+    assert (raw_speed > cfg.limits.velocity).any()
+    out = list(JointStreamer(q[0], cfg).follow(reference))
+    dqs = np.array([o[1] for o in out])
+    ddqs = np.array([o[2] for o in out])
+    assert (np.abs(dqs) <= cfg.limits.velocity + 1e-9).all()
+    assert (np.abs(ddqs) <= cfg.limits.acceleration + 1e-9).all()
+    assert np.allclose(out[-1][0], q[-1], atol=1e-6)
