@@ -136,3 +136,16 @@ def test_learned_probabilities_match_the_demonstrators_task(tmp_path):
     after = json.loads(teleop("predict", model, "right_sleeve", "left_sleeve", "left_hem+right_hem", "--json", check=0).stdout)
     assert after["next"]["left_chest"] == pytest.approx(0.4, abs=0.05)
     assert after["end"] == pytest.approx(0.6, abs=0.05)
+
+
+def test_grip_alone_segments_synth_episodes_like_their_events(synth_dir):
+    """A live rig sends no grasp/release events: grip + hand poses must give the same actions."""
+    from learner.episode import decode_messages
+    from learner.segment import segment
+    from recorder.reader import read_messages
+
+    for path in sorted(synth_dir.glob("F_*.mcap")):
+        msgs = list(read_messages(path))
+        with_events = [a.label for a in segment(decode_messages(msgs, str(path)))]
+        grip_only = [a.label for a in segment(decode_messages([m for m in msgs if not m.topic.endswith("/events")], str(path)))]
+        assert grip_only == with_events and len(with_events) >= 3
