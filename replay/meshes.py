@@ -13,7 +13,8 @@ channels floored at :data:`MIN_CHANNEL`), and its duplicated vertices merged, wh
 e.g. the pedestal from 155k to ~41k vertices. The URDF's flat ``<material>`` of a mesh visual
 is dropped (rerun would multiply it into those colours, darkening everything); primitive
 visuals keep theirs.
-The COLLADA ``up_axis`` is ignored, as pybullet and trimesh do: the geometry is already +z up
+The description is located by :func:`robot.baxter.description_dir` (the same files pybullet
+loads). The COLLADA ``up_axis`` is ignored, as pybullet and trimesh do: the geometry is already +z up
 in link coordinates (the torso is ~0.94 m tall along z).
 """
 
@@ -35,30 +36,22 @@ CONVERTER_VERSION = 2
 MIN_CHANNEL = 40
 
 _DISTRIBUTION = "example-robot-data"
-_DESCRIPTION = "cmeel.prefix/share/example-robot-data/robots/baxter_description"
 _PACKAGE_PREFIX = "package://example-robot-data/robots/baxter_description/"
 
 
 def baxter_description_dir() -> Path:
-    """The installed ``baxter_description`` directory of the example-robot-data package.
+    """The installed ``baxter_description`` directory: :func:`robot.baxter.description_dir`
+    (``$TELEOP_ROBOT_DESCRIPTION`` overrides it; a missing package raises RobotError)."""
+    from robot.baxter import description_dir
 
-    Raises
-    ------
-    ReplayError
-        If the package is not installed or the directory is missing.
-    """
-    try:
-        dist = importlib.metadata.distribution(_DISTRIBUTION)
-    except importlib.metadata.PackageNotFoundError as exc:
-        raise ReplayError(f"{_DISTRIBUTION}: not installed (pip install {_DISTRIBUTION})") from exc
-    path = Path(str(dist.locate_file(_DESCRIPTION)))
-    if not (path / "urdf" / "baxter.urdf").is_file():
-        raise ReplayError(f"{path}: no urdf/baxter.urdf in the {_DISTRIBUTION} package")
-    return path
+    return description_dir()
 
 
 def cache_root() -> Path:
-    """``$XDG_CACHE_HOME/teleop-aog`` (``~/.cache/teleop-aog`` when the variable is unset)."""
+    """``$TELEOP_CACHE``, else ``$XDG_CACHE_HOME/teleop-aog``, else ``~/.cache/teleop-aog``
+    (the rule :func:`robot.baxter.cache_dir` follows)."""
+    if os.environ.get("TELEOP_CACHE"):
+        return Path(os.environ["TELEOP_CACHE"])
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "teleop-aog"
 
@@ -69,7 +62,7 @@ def rerun_urdf(cache_dir: Path | None = None) -> Path:
     Parameters
     ----------
     cache_dir
-        Where to keep the converted description; default :func:`cache_root`.
+        Where to keep the converted description; default ``cache_root() / "rerun"``.
 
     Returns
     -------
@@ -77,7 +70,7 @@ def rerun_urdf(cache_dir: Path | None = None) -> Path:
         ``<cache>/baxter-<package version>-c<converter version>/baxter.urdf``.
     """
     version = importlib.metadata.version(_DISTRIBUTION)
-    target = (cache_dir or cache_root()) / f"baxter-{version}-c{CONVERTER_VERSION}"
+    target = (cache_dir or cache_root() / "rerun") / f"baxter-{version}-c{CONVERTER_VERSION}"
     urdf = target / "baxter.urdf"
     if urdf.is_file():
         return urdf

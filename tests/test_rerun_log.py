@@ -362,3 +362,12 @@ def test_a_forgotten_viewer_stops_with_the_process():
     assert done.returncode == 0, done.stderr
     pid = int(done.stdout.split()[0])
     assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+
+
+def test_a_missing_description_is_reported(tmp_path, monkeypatch):
+    from robot.errors import RobotError
+
+    monkeypatch.setenv("TELEOP_ROBOT_DESCRIPTION", str(tmp_path))
+    with pytest.raises(RobotError, match="baxter.urdf"):
+        meshes.rerun_urdf(tmp_path / "cache")
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())
