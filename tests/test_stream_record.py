@@ -458,3 +458,21 @@ def test_files_are_named_after_their_own_scene(tmp_path, scene_first):
     rec.write_batch(_renumber_streams(msgs))
     done = rec.close()
     assert [s.path.name for s in done.files] == ["A_000.mcap", "B_001.mcap"]
+
+
+def test_keys_subset_and_unmatched_topics(tmp_path):
+    """A recorder on two key expressions: only those are recorded; the stream still sends the
+    rest (nobody listens) and says which keys never matched."""
+    msgs = small_episode(0.5)
+    src = tmp_path / "src.mcap"
+    write_recording(src, msgs)
+    keys = ("teleop/rig0/head/pose", "teleop/*/events")
+    want = [m for m in msgs if m[0] in ("teleop/rig0/head/pose", "teleop/rig0/events")]
+    with InProcess({"out_dir": tmp_path / "out", "keys": keys, "episodes": 1}) as rec:
+        result = rec.stream([src], rate=0)
+        rec.thread.join(TIMEOUT)
+    assert set(result.unmatched) == {k for k, _, _ in msgs} - {"teleop/rig0/head/pose", "teleop/rig0/events"}
+    assert result.total == len(msgs)
+    assert rec.result.counts == {"teleop/rig0/head/pose": 45, "teleop/rig0/events": 4}
+    got = [(m.topic, m.data) for m in read_messages(rec.result.files[0].path)]
+    assert sorted(got) == sorted((k, p) for k, p, _ in want)
