@@ -275,7 +275,7 @@ class ReplayLog:
                                                         child_frame=root), static=True)
         return self._urdf
 
-    def log_joint_positions(self, times_s, names: Sequence[str], positions) -> None:
+    def log_joint_positions(self, times_s, names: Sequence[str], positions, velocities=None) -> None:
         """Joint motion: link transforms that move the meshes, plus angle and velocity series.
 
         Parameters
@@ -287,6 +287,9 @@ class ReplayLog:
             gripper's second finger) follow it.
         positions
             (T, J) joint positions, rad (revolute) or m (prismatic).
+        velocities
+            (T, J) joint velocities (e.g. ruckig's), rad/s; default: finite differences of
+            ``positions``.
         """
         if self._urdf is None:
             raise ReplayError("rerun log: call log_robot_model() before log_joint_positions()")
@@ -295,7 +298,11 @@ class ReplayLog:
         if positions.shape != (len(times_s), len(names)):
             raise ReplayError(f"rerun log: joint positions: expected shape ({len(times_s)}, {len(names)}), "
                               f"got {positions.shape}")
-        velocities = _velocities(times_s, positions)
+        if velocities is None:
+            velocities = _velocities(times_s, positions)
+        velocities = np.asarray(velocities, dtype=np.float64)
+        if velocities.shape != positions.shape:
+            raise ReplayError(f"rerun log: joint velocities: expected shape {positions.shape}, got {velocities.shape}")
         for j, name in enumerate(names):
             joint = self._urdf.get_joint_by_name(name)
             if joint is None:

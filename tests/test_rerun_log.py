@@ -163,7 +163,7 @@ def test_rrd_verifies_with_the_rerun_cli(tmp_path, urdf):
     assert "verified without error" in done.stdout + done.stderr
 
 
-def test_joint_errors(tmp_path, urdf):
+def test_joint_errors_and_given_velocities(tmp_path, urdf):
     with ReplayLog(tmp_path / "e.rrd") as log:
         with pytest.raises(ReplayError, match="log_robot_model"):
             log.log_joint_positions([0.0], ["left_s0"], [[0.0]])
@@ -174,6 +174,11 @@ def test_joint_errors(tmp_path, urdf):
             log.log_joint_positions([0.0, 0.1], ["left_s0"], [[0.0]])
         with pytest.raises(ReplayError, match="must not decrease"):
             log.log_joint_positions([0.1, 0.0], ["left_s0"], [[0.0], [0.0]])
+        with pytest.raises(ReplayError, match="joint velocities"):
+            log.log_joint_positions([0.0, 0.1], ["left_s0"], [[0.0], [0.1]], velocities=[[1.0]])
+        log.log_joint_positions([0.0, 0.1], ["left_w0"], [[0.0], [0.1]], velocities=[[0.5], [0.7]])
+    data = read_rrd(tmp_path / "e.rrd")
+    assert np.ravel(data["/plots/joints/velocity/left_w0"]["Scalars:scalars"]).tolist() == [0.5, 0.7]
 
 
 def test_needs_a_sink():
