@@ -18,7 +18,6 @@ from __future__ import annotations
 import re
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -140,11 +139,11 @@ def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: 
 def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sent: dict, stop) -> None:
     """One file at its original timing: message i goes out at t0 + (log_i - log_0 - offset) / rate,
     log_0 being the file's first message."""
+    from recorder.reader import read_messages
+
     offset_ns = int(options.start_offset_s * 1e9)
     first_ns = None
     wall0 = 0.0
-    from recorder.reader import read_messages
-
     for message in read_messages(path):
         if first_ns is None:  # the file's start, whatever the topic filter keeps
             first_ns = message.log_time_ns
@@ -163,14 +162,6 @@ def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sen
         sent[message.topic] += 1
 
 
-def _messages(path: Path, topic_filter) -> Iterator:
-    from recorder.reader import read_messages
-
-    for message in read_messages(path):
-        if _wanted(message.topic, topic_filter):
-            yield message
-
-
 def _wanted(topic: str, topic_filter: re.Pattern | None) -> bool:
     if topic.startswith(SKIPPED_PREFIXES):
         return False
@@ -184,7 +175,9 @@ def _topics(paths: tuple[Path, ...], topic_filter) -> list[str]:
     for path in paths:
         counted = _summary_topics(path)
         if counted is None:
-            counted = [m.topic for m in _messages(path, None)]
+            from recorder.reader import read_messages
+
+            counted = [m.topic for m in read_messages(path)]
         for topic in counted:
             if _wanted(topic, topic_filter):
                 seen.setdefault(topic, None)

@@ -9,7 +9,6 @@ import subprocess
 import sys
 import termios
 import threading
-import time
 
 from helpers_mcap import T0_NS, pose_payload, scene_payload, write_recording
 

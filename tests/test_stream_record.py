@@ -13,7 +13,7 @@ import threading
 import time
 
 import pytest
-from helpers_mcap import T0_NS, event_payload, pose_payload, scene_payload, small_episode, write_recording
+from helpers_mcap import T0_NS, pose_payload, scene_payload, small_episode, write_recording
 
 from recorder.bridge import ZenohOptions, free_port, loopback_endpoint
 from recorder.errors import RecorderError
@@ -38,23 +38,13 @@ def _by_topic(messages):
 
 
 def _episodes(n, seconds=0.5, gap_ns=200_000_000):
-    """n consecutive small episodes (numbers 0..n-1), with a pose between each end and next start."""
+    """n consecutive small episodes (numbers 0..n-1), each stream's seq continuous across them."""
     msgs, t0 = [], T0_NS
     for ep in range(n):
         part = small_episode(seconds, t0_ns=t0, episode=ep)
-        for i, (key, payload, t) in enumerate(part):  # one events stream: renumber its seq
-            msgs.append((key, payload, t))
+        msgs += part
         t0 = part[-1][2] + gap_ns
-    seq = 0
-    renumbered = []
-    for key, payload, t in msgs:
-        if key.endswith("/events"):
-            obj = json.loads(payload)
-            obj["seq"] = seq
-            seq += 1
-            payload = json.dumps(obj, separators=(",", ":")).encode()
-        renumbered.append((key, payload, t))
-    return _renumber_streams(renumbered)
+    return _renumber_streams(msgs)
 
 
 def _renumber_streams(msgs):
