@@ -176,6 +176,7 @@ class ReplayLog:
         self._closed = False
         self._roots: set[str] = set()  # top-level entities logged, for the layout
         self._series: set[str] = set()  # parents of scalar series, one plot each
+        self._texts: dict[str, set[str]] = {"log": set(), "document": set()}  # text entities by view kind
 
     def _sinks(self, connect: str | None) -> list:
         sinks = []
@@ -221,9 +222,8 @@ class ReplayLog:
         side = [rrb.Tabs(*side)] if side else []
         if "aog" in self._roots:
             side.append(rrb.GraphView(origin="/aog", name="AOG"))
-        texts = [rrb.TextLogView(origin=f"/{root}", name=root) for root in ("actions", "events") if root in self._roots]
-        if "scene" in self._roots:
-            texts.append(rrb.TextDocumentView(origin="/scene", name="scene"))
+        texts = [rrb.TextLogView(origin=f"/{e}", name=e) for e in sorted(self._texts["log"])]
+        texts += [rrb.TextDocumentView(origin=f"/{e}", name=e) for e in sorted(self._texts["document"])]
         side += [rrb.Tabs(*texts)] if texts else []
         views = [rrb.Spatial3DView(origin="/world", name="world")] if "world" in self._roots else []
         if side:
@@ -470,10 +470,12 @@ class ReplayLog:
 
     def log_action(self, time_s: float, text: str, *, level: str = "INFO", entity: str = "actions") -> None:
         """One line of text at ``time_s`` (the action starting, a skip, a failure)."""
+        self._texts["log"].add(entity.strip("/"))
         self._static_or_at(entity, rr.TextLog(text, level=level), time_s)
 
     def log_document(self, entity: str, text: str, *, media_type: str = "text/markdown") -> None:
         """A static text document (scene info, a model summary)."""
+        self._texts["document"].add(entity.strip("/"))
         self._note(entity)
         self.recording.log(entity, rr.TextDocument(text, media_type=media_type), static=True)
 

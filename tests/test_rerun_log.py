@@ -242,12 +242,13 @@ def test_paths_poses_series_text_graph_gaussians(tmp_path):
         log.log_line("world/outline", [[0, 0, 0], [1, 0, 0], [1, 1, 0]], color=(0, 0, 0))
         log.log_box("world/table", [0.6, 0, -0.2], [0.4, 0.6, 0.05])
         log.log_document("scene", "# Scene F")
+        log.log_document("report", "R = 0.5")
         with pytest.raises(ReplayError, match="unknown nodes"):
             log.log_aog({"S": "S"}, [("S", "x")])
         with pytest.raises(ReplayError, match="expected 50 values"):
             log.log_scalars("x", t, [1.0])
     data = read_rrd(path)
-    assert blueprint_views(path) == ["3D", "Graph", "TextDocument", "TextLog", "TimeSeries"]
+    assert blueprint_views(path) == ["3D", "Graph", "TextDocument", "TextDocument", "TextLog", "TimeSeries"]
     assert len(data["/world/paths/left/line"]["LineStrips3D:strips"][0][0]) == len(t)
     assert len(data["/world/paths/left/now"]["Points3D:positions"]) == len(t)
     assert len(data["/world/table/head"]["Transform3D:translation"]) == len(t)
