@@ -17,16 +17,20 @@ same environment gets:
 
 Example (a test a user would write)::
 
-    import json, threading
+    import json, time
 
     def test_my_node_sees_every_right_hand_pose(zenoh_session, fixture_stream):
         poses = []
         sub = zenoh_session.declare_subscriber(
             "teleop/*/right/pose", lambda s: poses.append(json.loads(s.payload.to_bytes())))
-        handle = fixture_stream("fixtures/recordings/demo.mcap", rate=0, topics="right/pose")
+        handle = fixture_stream("fixtures/recordings/towel/F_000.mcap", rate=0, topics="right/pose")
         result = handle.wait()
+        # delivery is asynchronous: wait for the condition, then compare
+        deadline = time.monotonic() + 10
+        while len(poses) < result.total and time.monotonic() < deadline:
+            time.sleep(0.01)
         sub.undeclare()
-        assert len(poses) == result.sent["teleop/rig0/right/pose"]
+        assert len(poses) == result.sent["teleop/synth/right/pose"]
 """
 
 from __future__ import annotations

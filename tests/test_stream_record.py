@@ -466,3 +466,22 @@ def test_keys_subset_and_unmatched_topics(tmp_path):
     assert rec.result.counts == {"teleop/rig0/head/pose": 45, "teleop/rig0/events": 4}
     got = [(m.topic, m.data) for m in read_messages(rec.result.files[0].path)]
     assert sorted(got) == sorted((k, p) for k, p, _ in want)
+
+
+def test_committed_fixture_streams_through_the_recorder_unchanged(tmp_path):
+    """The demonstrator's committed recordings (real scene/event/pose content), flat out."""
+    from pathlib import Path
+
+    committed = sorted((Path(__file__).parents[1] / "fixtures" / "recordings").glob("*/*.mcap"))
+    assert committed, "fixtures/recordings/*/*.mcap: no committed recordings"
+    src = committed[0]
+    original = list(read_messages(src))
+    with InProcess({"out_dir": tmp_path / "out", "split": SplitPolicy("none")}) as rec:
+        result = rec.stream([src], rate=0)
+        rec.wait_written(result.total)
+        done = rec.finish()
+    drops_in_source = {t.topic: t.drops for t in info(src).topics if t.drops}  # the demonstrator simulates some
+    assert result.total == len(original) and done.drops == drops_in_source and done.invalid == {}
+    got = _by_topic(read_messages(done.files[0].path))
+    for topic, sent in _by_topic(original).items():
+        assert [m.data for m in got[topic]] == [m.data for m in sent], topic

@@ -4,7 +4,7 @@
     teleop record --out /tmp/s --duration 30        # stop by itself after 30 s
     teleop record --episodes 3 --split episode      # three episodes, one file each
     teleop record --keys 'teleop/rig0/**' --split size:200 --quiet
-    teleop stream fixtures/recordings/demo.mcap     # (in another terminal) something to record
+    teleop stream fixtures/recordings/towel         # (in another terminal) something to record
 
 Files are ``<scene>_<episode:03d>.mcap`` (scene from SceneInfo, X if unknown). In a terminal:
 a live status and keys -- space starts/stops an episode by hand, r re-records the episode in

@@ -1,9 +1,9 @@
 """Publish a recording over zenoh at its original timing.
 
     teleop record --out /tmp/session &                 # a subscriber (listens on 127.0.0.1:7447)
-    teleop stream fixtures/recordings/demo.mcap        # waits for it, then plays the file
+    teleop stream fixtures/recordings/towel/F_000.mcap # waits for it, then plays the file
     teleop stream sessions/20260101-120000/ --rate 0   # a directory, as fast as possible
-    teleop stream demo.mcap --loop --topics 'head|right' --start-offset 2.5
+    teleop stream fixtures/recordings/t-shirt --loop --topics 'head|right' --start-offset 2.5
 
 Each message goes out on its MCAP topic (the zenoh key), payload bytes unchanged. Nothing is
 sent until a subscriber matches (``--wait`` seconds at most). Ctrl-C stops a ``--loop``.
