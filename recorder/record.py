@@ -402,6 +402,16 @@ class Recorder:
     def current_path(self) -> Path | None:
         return self._file.writer.path if self._file is not None else None
 
+    @property
+    def current_name(self) -> str | None:
+        """The name the open file gets when it is closed (it is written under ``current_path``)."""
+        current = self._file
+        if current is None:
+            return None
+        episode = current.episode if current.episode is not None else current.provisional_episode
+        wanted = self.options.out_dir / _file_name(current.scene or current.scene_guess, episode)
+        return current.writer.path.name if _is_variant(current.writer.path, wanted) else wanted.name
+
     def done(self) -> str:
         """Why the session should stop by itself now, or '' to go on."""
         o = self.options

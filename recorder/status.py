@@ -67,7 +67,7 @@ def _clock(seconds: float) -> str:
 def status_lines(recorder: Recorder, intake: Intake, rates: dict[str, float], note: str = "") -> list[str]:
     """The live status block (pure text; TerminalControls draws it)."""
     elapsed = time.monotonic() - recorder.started
-    current = recorder.current_path.name if recorder.current_path else "-"
+    current = recorder.current_name or "-"
     drops, invalid = _totals(recorder, "drops"), _totals(recorder, "invalid")
     lines = [
         f"teleop record  {_episode_text(recorder)}  elapsed {_clock(elapsed)}"

@@ -445,7 +445,10 @@ def test_files_are_named_after_their_own_scene(tmp_path, scene_first):
     if not scene_first:  # the demonstrator's order: episode_start, then scene
         msgs = sorted(msgs, key=lambda m: (m[2], not m[0].endswith("/events")))
     rec = Recorder(RecordOptions(out_dir=tmp_path))
-    rec.write_batch(_renumber_streams(msgs))
+    msgs = _renumber_streams(msgs)
+    rec.write_batch(msgs[:3])
+    assert rec.current_name == "A_000.mcap"  # what the status shows, before the file is renamed
+    rec.write_batch(msgs[3:])
     done = rec.close()
     assert [s.path.name for s in done.files] == ["A_000.mcap", "B_001.mcap"]
 
