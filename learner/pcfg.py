@@ -127,6 +127,28 @@ def sequence_probability(aog: AOG, actions: list[str], grammar=None) -> float:
     return float(trees[0].prob()) if trees else 0.0
 
 
+def _yield_lengths(aog: AOG) -> dict[str, tuple[int, int]]:
+    """``(shortest, longest)`` yield length of every node (the graph is acyclic)."""
+    span: dict[str, tuple[int, int]] = {}
+
+    def visit(nid: str) -> tuple[int, int]:
+        if nid not in span:
+            node = aog.nodes[nid]
+            if node.kind == "terminal":
+                span[nid] = (1, 1)
+            elif node.kind == "and":
+                kids = [visit(c) for c in node.children]
+                span[nid] = (sum(k[0] for k in kids), sum(k[1] for k in kids))
+            else:
+                kids = [visit(c) for c in node.children]
+                span[nid] = (min(k[0] for k in kids), max(k[1] for k in kids))
+        return span[nid]
+
+    for nid in aog.nodes:
+        visit(nid)
+    return span
+
+
 class _PrefixProbability:
     """Exact inside and prefix probabilities of one token list on an acyclic AOG.
 
@@ -142,10 +164,16 @@ class _PrefixProbability:
         self.n = len(tokens)
         self.full = lru_cache(maxsize=None)(self._full)
         self.full_seq = lru_cache(maxsize=None)(self._full_seq)
+        self.span = _yield_lengths(aog)  # skip splits no child can fill
         self.pre = lru_cache(maxsize=None)(self._pre)
         self.pre_seq = lru_cache(maxsize=None)(self._pre_seq)
+        self._next = lru_cache(maxsize=None)(self._next_impl)
+        self._next_seq = lru_cache(maxsize=None)(self._next_seq_impl)
 
     def _full(self, nid: str, i: int, j: int) -> float:
+        lo, hi = self.span[nid]
+        if not lo <= j - i <= hi:
+            return 0.0
         node = self.nodes[nid]
         if node.kind == "terminal":
             return 1.0 if j == i + 1 and self.t[i] == node.label else 0.0
@@ -157,7 +185,8 @@ class _PrefixProbability:
         kids = self.nodes[nid].children
         if k == len(kids):
             return 1.0 if i == j else 0.0
-        return sum(self.full(kids[k], i, m) * self.full_seq(nid, k + 1, m, j) for m in range(i, j + 1))
+        lo, hi = self.span[kids[k]]
+        return sum(self.full(kids[k], i, m) * self.full_seq(nid, k + 1, m, j) for m in range(i + lo, min(j, i + hi) + 1))
 
     def _pre(self, nid: str, i: int) -> float:
         if i == self.n:
@@ -176,8 +205,40 @@ class _PrefixProbability:
         if k == len(kids):
             return 0.0
         covered = self.pre(kids[k], i)
-        partial = sum(self.full(kids[k], i, m) * self.pre_seq(nid, k + 1, m) for m in range(i, self.n))
+        lo, hi = self.span[kids[k]]
+        partial = sum(self.full(kids[k], i, m) * self.pre_seq(nid, k + 1, m) for m in range(i + lo, min(self.n - 1, i + hi) + 1))
         return covered + partial
+
+
+    def next_symbols(self, nid: str, i: int) -> dict[str, float]:
+        """``{x: P(tokens[i:] + [x] is a prefix of X's yield)}`` for every terminal x at once."""
+        return self._next(nid, i)
+
+    def _next_impl(self, nid: str, i: int) -> dict[str, float]:
+        node = self.nodes[nid]
+        if node.kind == "terminal":
+            return {node.label: 1.0} if i == self.n else {}
+        if node.kind == "or":
+            out: dict[str, float] = {}
+            for c, p in zip(node.children, node.probabilities):
+                for x, q in self._next(c, i).items():
+                    out[x] = out.get(x, 0.0) + p * q
+            return out
+        return self._next_seq(nid, 0, i)
+
+    def _next_seq_impl(self, nid: str, k: int, i: int) -> dict[str, float]:
+        kids = self.nodes[nid].children
+        if k == len(kids):
+            return {}  # the extended string is never empty
+        out = dict(self._next(kids[k], i))
+        # the first child yields tokens[i:m] (m up to n: all of them) and the rest continues
+        lo, hi = self.span[kids[k]]
+        for m in range(i + lo, min(self.n, i + hi) + 1):
+            f = self.full(kids[k], i, m)
+            if f > 0.0:
+                for x, q in self._next_seq(nid, k + 1, m).items():
+                    out[x] = out.get(x, 0.0) + f * q
+        return out
 
 
 def prefix_probability(aog: AOG, prefix: list[str]) -> float:
@@ -224,10 +285,14 @@ def predict_next(aog: AOG, prefix: list[str], grammar=None) -> Prediction:
     """
     prefix = list(prefix)
     _check_known(aog, prefix)
-    p_prefix = prefix_probability(aog, prefix)
+    chart = _PrefixProbability(aog, tuple(prefix))
+    p_prefix = chart.pre(aog.root, 0)
     if p_prefix <= 0.0:
         raise LearnerError(f"the sequence {' '.join(prefix)!r} is impossible under the model (probability 0)")
     candidates = earley_candidates(grammar if grammar is not None else to_pcfg(aog), prefix)
-    probs = {x: prefix_probability(aog, prefix + [x]) / p_prefix for x in sorted(candidates)}
+    joint = chart.next_symbols(aog.root, 0)  # P(prefix x) for every x, in one pass
+    if not set(x for x, q in joint.items() if q > 0.0) <= candidates:  # pragma: no cover - a bug guard
+        raise RuntimeError(f"prefix probabilities and the Earley chart disagree after {prefix}")
+    probs = {x: joint.get(x, 0.0) / p_prefix for x in sorted(candidates)}
     end = probs.pop(END, 0.0)
     return Prediction(next={k: v for k, v in probs.items() if v > 0.0}, end=end, prefix_probability=p_prefix)
