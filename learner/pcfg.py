@@ -23,7 +23,9 @@ input, REFERENCE.md), and each candidate's probability is the exact conditional
 
 where ``P_prefix(w)`` is the total probability of all complete sequences that start with
 ``w`` (Jelinek and Lafferty 1991; Stolcke 1995). It is computed on the acyclic AOG by
-memoised inside/prefix recursions over the prefix's spans (``_PrefixProbability``). Because
+memoised inside/prefix recursions over the prefix's spans (``_PrefixProbability``), for all
+next symbols ``x`` in one pass; every symbol with a positive probability must be among the
+Earley chart's candidates (checked on every call). Because
 every sentence ends with ``'<end>'`` exactly once, ``sum_x P(x | w) + P(<end> | w) = 1``
 exactly: P(end) is the probability that the task is complete.
 """
