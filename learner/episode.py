@@ -310,16 +310,13 @@ def load_episode(path: str | Path) -> Episode:
     Raises LearnerError for any unreadable file (the recorder's error is re-raised as the
     learner's, message unchanged, so the CLI reports "<path>: <problem>").
     """
-    import inspect
-
     from recorder.errors import RecorderError
     from recorder.reader import read_messages
 
-    # The decoder sorts each stream by time itself, so when the reader can skip its global
-    # log-time merge (about half the reading cost) it is asked to.
-    unordered = "log_time_order" in inspect.signature(read_messages).parameters
     try:
-        messages = read_messages(path, log_time_order=False) if unordered else read_messages(path)
+        # The decoder sorts each stream by time itself: skip the reader's global log-time
+        # merge, about half the reading cost.
+        messages = read_messages(path, log_time_order=False)
         return decode_messages(messages, str(path))
     except RecorderError as exc:
         raise LearnerError(str(exc)) from None

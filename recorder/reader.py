@@ -68,8 +68,10 @@ def check_mcap(path: str | Path) -> Path:
     return path
 
 
-def read_messages(path: str | Path) -> Iterator[Message]:
-    """All messages of a complete recording, in log-time order.
+def read_messages(path: str | Path, *, log_time_order: bool = True) -> Iterator[Message]:
+    """All messages of a complete recording, in log-time order (or, with
+    ``log_time_order=False``, in file order: chunk by chunk, about twice as fast, for readers
+    that sort per stream themselves).
 
     Raises
     ------
@@ -77,13 +79,13 @@ def read_messages(path: str | Path) -> Iterator[Message]:
         At the call for a missing/empty/non-MCAP/truncated file, during iteration for corrupt data.
     """
     path = check_mcap(path)
-    return _iter_messages(path)
+    return _iter_messages(path, log_time_order)
 
 
-def _iter_messages(path: Path) -> Iterator[Message]:
+def _iter_messages(path: Path, log_time_order: bool) -> Iterator[Message]:
     with open(path, "rb") as f:
         try:
-            for schema, channel, msg in make_reader(f).iter_messages(log_time_order=True):
+            for schema, channel, msg in make_reader(f).iter_messages(log_time_order=log_time_order):
                 yield Message(
                     channel.topic,
                     schema.name if schema is not None else None,
