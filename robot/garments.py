@@ -334,3 +334,22 @@ def garment(name: str) -> Garment:
         return GARMENTS[name]
     except KeyError:
         raise KeyError(f"unknown garment {name!r}; expected one of {sorted(GARMENTS)}") from None
+
+
+def scaled(g: Garment, factor: float) -> Garment:
+    """``g`` uniformly scaled about its centre by ``factor`` (a physical garment of another
+    size: the study perturbs sizes between trials). The name stays the same."""
+    if not factor > 0:
+        raise ValueError(f"scaled: factor must be positive, got {factor}")
+
+    def s(p: Point) -> Point:
+        return (p[0] * factor, p[1] * factor)
+
+    return Garment(
+        name=g.name,
+        outline=tuple(s(p) for p in g.outline),
+        keypoints={k: s(p) for k, p in g.keypoints.items()},
+        roles=dict(g.roles),
+        folds=tuple(Fold(f.grasp, (s(f.line[0]), s(f.line[1]))) for f in g.folds),
+        thickness=g.thickness,
+    )
