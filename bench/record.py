@@ -104,6 +104,11 @@ def publish(endpoint: str, seconds: float, mode: str) -> None:
                 time.sleep(delay)
     elapsed = time.monotonic() - start
     _event(pubs[EVENTS], "episode_end", 1)  # the subscriber stops when it has handled this
+    # close only once the subscriber has gone (it got everything): closing with data still
+    # queued for sending may drop that tail
+    deadline = time.monotonic() + 120
+    while pubs[EVENTS].matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.01)  # bench only: poll the matching status
     print(json.dumps({"sent": sent, "seconds": elapsed}), flush=True)
     session.close()
 
@@ -114,18 +119,20 @@ def null_subscriber(endpoint: str) -> None:
     count, first, done = [0], [0.0], threading.Event()
 
     def on_sample(sample):
+        if str(sample.key_expr) == EVENTS:
+            if b"episode_end" in sample.payload.to_bytes():
+                done.set()
+            return
         if count[0] == 0:
             first[0] = time.monotonic()
         count[0] += 1
-        if str(sample.key_expr) == EVENTS and b"episode_end" in sample.payload.to_bytes():
-            done.set()
 
     sub = session.declare_subscriber("teleop/**", on_sample)
     print("ready", flush=True)
-    done.wait()
+    finished = done.wait(600)
     elapsed = time.monotonic() - first[0]
     sub.undeclare()
-    print(json.dumps({"received": count[0] - 2, "seconds": elapsed}), flush=True)
+    print(json.dumps({"received": count[0], "seconds": elapsed, "timed_out": not finished}), flush=True)
     session.close()
 
 
@@ -168,8 +175,14 @@ def _phase(subscriber_args: list[str], seconds: float, mode: str) -> tuple[dict,
     sub = _spawn(*subscriber_args[:1], endpoint, *subscriber_args[1:])
     assert sub.stdout.readline().strip() == "ready"
     pub = _spawn("_publish", endpoint, str(seconds), mode)
-    pub_out, _ = pub.communicate(timeout=seconds + 120)
-    sub_out, _ = sub.communicate(timeout=seconds + 300)
+    try:
+        sub_out, _ = sub.communicate(timeout=seconds + 600)
+        pub_out, _ = pub.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        raise SystemExit("bench: a phase did not finish in time") from None
+    finally:
+        for proc in (sub, pub):
+            proc.kill()
     if pub.returncode or sub.returncode:
         raise SystemExit(f"bench: a process failed (publisher {pub.returncode}, subscriber {sub.returncode})")
     return json.loads(pub_out.strip().splitlines()[-1]), json.loads(sub_out.strip().splitlines()[-1])
@@ -192,6 +205,8 @@ def main() -> None:
         ceiling = null["received"] / null["seconds"]
         print(f"full speed -> null subscriber (ceiling): sent {pub2['sent']}, received {null['received']} "
               f"= {ceiling:,.0f} msg/s, loss {pub2['sent'] - null['received']}")
+        if null["timed_out"]:
+            print("  (the null subscriber never saw the end marker: the tail was lost)")
         print(f"recorded / ceiling = {rate / ceiling:.2f}")
         pub3, lat = _phase(["_recorder", f"{tmp}/oculus", "1"], args.seconds, "oculus")
         print(f"oculus rates (5 x 90 Hz) -> recorder: sent {pub3['sent']}, recorded {lat['recorded']}, "
