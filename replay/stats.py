@@ -1,0 +1,227 @@
+"""The study's statistics, run as the paper's Section V-D-2 ran them: pure functions on per-trial
+utility scores (numpy + scipy.stats, no pybullet).
+
+- :func:`wilcoxon_signed_rank`: paired two-sided Wilcoxon signed-rank test with the normal
+  approximation, written out so Z is the one the paper quotes (SPSS-style):
+  ``d_i = y_i - x_i``; zero differences are dropped (Wilcoxon's method, ``n`` = the non-zero
+  pairs); ranks of ``|d_i|`` with ties averaged; ``W+`` = sum of the ranks of positive ``d_i``;
+
+  .. math:: Z = \\frac{W^+ - n(n+1)/4}{\\sqrt{n(n+1)(2n+1)/24 - \\sum_t (t^3 - t)/48}}
+
+  (``t`` = the size of each group of tied ``|d_i|``), no continuity correction,
+  ``p = 2 (1 - \\Phi(|Z|))``. The paper prints ``|Z|``; the sign here says which group is
+  larger (positive: the second). Equals ``scipy.stats.wilcoxon(x, y, method="approx",
+  zero_method="wilcox", correction=False)``.
+- :func:`friedman`: Friedman's test over k related groups (blocks = trials), ranks within each
+  block with ties averaged,
+
+  .. math:: \\chi^2 = \\frac{12}{n k (k+1)} \\sum_j R_j^2 - 3 n (k+1)
+
+  divided by the tie correction ``1 - \\sum (t^3 - t) / (n (k^3 - k))``, ``df = k - 1``,
+  ``p`` from the chi-square distribution. Equals ``scipy.stats.friedmanchisquare``.
+- :func:`paper_tests`: the paper's eight tests on a ``{scene: utilities}`` table.
+- :func:`fit_landscape`: the Fig. 8a surface, ``U = c0 + c1 alpha + c2 beta + c3 alpha beta``
+  by least squares over the scene means.
+
+Degenerate inputs (every pair equal, every block tied) give ``statistic 0, p = 1`` and a note,
+not NaN: "no difference observed" is a result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats as st
+
+#: The paper's numbers (Section V-D-2), to print beside ours. ``(Z or chi2, p as printed)``.
+PAPER = {
+    ("wilcoxon", ("A", "D")): "Z = 3.359, p < .001",
+    ("wilcoxon", ("B", "E")): "Z = 3.336, p < .05",
+    ("wilcoxon", ("C", "F")): "Z = 3.556, p < .05",
+    ("friedman", ("A", "B", "C")): "χ²(2, N = 14) = .571, p = .751",
+    ("friedman", ("D", "E", "F")): "χ²(2, N = 14) = 24.571, p < .001",
+    ("wilcoxon", ("D", "E")): "Z = 2.673, p < 0.01",
+    ("wilcoxon", ("E", "F")): "Z = 3.557, p < 0.001",
+    ("wilcoxon", ("D", "F")): "Z = 3.557, p < 0.001",
+}
+
+#: The paper's analysis plan: (test, groups, what it asks).
+PLAN = (
+    ("wilcoxon", ("A", "D"), "beta at alpha_1 (low physics)"),
+    ("wilcoxon", ("B", "E"), "beta at alpha_2 (median physics)"),
+    ("wilcoxon", ("C", "F"), "beta at alpha_3 (high physics)"),
+    ("friedman", ("A", "B", "C"), "alpha at beta_1 (low interaction)"),
+    ("friedman", ("D", "E", "F"), "alpha at beta_2 (high interaction)"),
+    ("wilcoxon", ("D", "E"), "alpha_1 vs alpha_2 at beta_2"),
+    ("wilcoxon", ("E", "F"), "alpha_2 vs alpha_3 at beta_2"),
+    ("wilcoxon", ("D", "F"), "alpha_1 vs alpha_3 at beta_2"),
+)
+
+
+@dataclass(frozen=True)
+class StatResult:
+    """One test's outcome.
+
+    ``n`` the blocks (trials, the paper's N); ``n_used`` the non-zero pairs (Wilcoxon) or
+    ``n``; ``statistic`` ``W+`` (Wilcoxon) or chi-square; ``z`` signed Z (Wilcoxon only);
+    ``df`` degrees of freedom (Friedman only); ``p`` two-sided; ``means`` per group.
+    """
+
+    test: str
+    groups: tuple[str, ...]
+    n: int
+    n_used: int
+    statistic: float
+    z: float | None
+    df: int | None
+    p: float
+    means: tuple[float, ...]
+    note: str = ""
+
+    def text(self) -> str:
+        """The result as the paper prints it, e.g. ``Z = 3.359, p < .001, N = 14``."""
+        if self.test == "wilcoxon":
+            return f"Z = {abs(self.z):.3f}, {format_p(self.p)}, N = {self.n}"
+        return f"χ²({self.df}, N = {self.n}) = {_no_zero(self.statistic, 3)}, {format_p(self.p)}"
+
+    def to_json(self) -> dict:
+        return {
+            "test": self.test, "groups": list(self.groups), "n": self.n, "n_used": self.n_used,
+            "statistic": _r(self.statistic), "z": None if self.z is None else _r(self.z), "df": self.df,
+            "p": _r(self.p, 8), "means": [_r(m) for m in self.means], "note": self.note, "text": self.text(),
+        }
+
+
+def _r(v: float, digits: int = 6) -> float:
+    return round(float(v), digits)
+
+
+def _no_zero(v: float, digits: int) -> str:
+    """APA style: no leading zero for values below 1 (``.571``)."""
+    s = f"{v:.{digits}f}"
+    return s[1:] if s.startswith("0.") else s
+
+
+def format_p(p: float) -> str:
+    """``p < .001`` below a thousandth, else ``p = .xxx`` (APA style, as the paper prints)."""
+    if p < 0.001:
+        return "p < .001"
+    return f"p = {_no_zero(p, 3)}"
+
+
+def _paired(x, y) -> tuple[np.ndarray, np.ndarray]:
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.ndim != 1 or x.shape != y.shape or len(x) == 0:
+        raise ValueError(f"paired samples: expected two 1-D arrays of the same non-zero length, got {x.shape} and {y.shape}")
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise ValueError("paired samples: values must be finite")
+    return x, y
+
+
+def tie_sum(values: np.ndarray) -> float:
+    """``sum over groups of tied values of (t^3 - t)`` (0 without ties)."""
+    _, counts = np.unique(np.asarray(values), return_counts=True)
+    return float(np.sum(counts.astype(float) ** 3 - counts))
+
+
+def wilcoxon_signed_rank(x, y, groups: tuple[str, str] = ("x", "y")) -> StatResult:
+    """Paired two-sided Wilcoxon signed-rank test, normal approximation (module docstring).
+
+    Parameters
+    ----------
+    x, y : array_like, shape (N,)
+        Paired scores (trial i of each group under the same conditions).
+    groups : (str, str)
+        Names of the groups, for the report.
+    """
+    x, y = _paired(x, y)
+    d = y - x
+    d = d[d != 0.0]
+    n = len(d)
+    means = (float(x.mean()), float(y.mean()))
+    if n == 0:
+        return StatResult("wilcoxon", tuple(groups), len(x), 0, 0.0, 0.0, None, 1.0, means,
+                          note="every pair equal: no difference observed")
+    ranks = st.rankdata(np.abs(d))
+    w_plus = float(ranks[d > 0].sum())
+    mean = n * (n + 1) / 4.0
+    var = n * (n + 1) * (2 * n + 1) / 24.0 - tie_sum(np.abs(d)) / 48.0
+    z = (w_plus - mean) / np.sqrt(var)
+    p = float(2.0 * st.norm.sf(abs(z)))
+    note = "" if n >= 10 else f"only {n} non-zero pairs: the normal approximation is rough"
+    return StatResult("wilcoxon", tuple(groups), len(x), n, w_plus, float(z), None, min(1.0, p), means, note)
+
+
+def friedman(samples: dict[str, np.ndarray] | list, groups: tuple[str, ...] | None = None) -> StatResult:
+    """Friedman test of k >= 3 related groups (module docstring).
+
+    Parameters
+    ----------
+    samples : dict name -> array (N,), or a list of arrays (N,)
+        Scores of each group; element i of every group is block (trial) i.
+    """
+    if isinstance(samples, dict):
+        groups = tuple(samples) if groups is None else groups
+        arrays = [samples[g] for g in groups]
+    else:
+        arrays = list(samples)
+        groups = groups or tuple(f"g{i}" for i in range(len(arrays)))
+    data = np.column_stack([np.asarray(a, dtype=float) for a in arrays]) if arrays else np.zeros((0, 0))
+    k = data.shape[1] if data.ndim == 2 else 0
+    if k < 3 or data.shape[0] == 0:
+        raise ValueError(f"friedman: expected at least 3 groups of equal non-zero length, got shape {data.shape}")
+    if not np.isfinite(data).all():
+        raise ValueError("friedman: values must be finite")
+    n = data.shape[0]
+    means = tuple(float(m) for m in data.mean(axis=0))
+    ranks = np.apply_along_axis(st.rankdata, 1, data)
+    r_sum = ranks.sum(axis=0)
+    chi2 = 12.0 / (n * k * (k + 1)) * float(np.sum(r_sum**2)) - 3.0 * n * (k + 1)
+    correction = 1.0 - sum(tie_sum(row) for row in data) / (n * (k**3 - k))
+    if correction <= 1e-12:
+        return StatResult("friedman", tuple(groups), n, n, 0.0, None, k - 1, 1.0, means,
+                          note="every trial tied across the groups: no difference observed")
+    chi2 /= correction
+    p = float(st.chi2.sf(chi2, k - 1))
+    return StatResult("friedman", tuple(groups), n, n, float(chi2), None, k - 1, p, means)
+
+
+def paper_tests(utilities: dict[str, list[float]]) -> list[tuple[StatResult, str]]:
+    """The paper's eight tests (:data:`PLAN`) on ``{scene: per-trial utilities}``, each with
+    what it asks; a test whose scenes are not all present is left out."""
+    out = []
+    for test, groups, question in PLAN:
+        if not all(g in utilities for g in groups):
+            continue
+        if test == "wilcoxon":
+            res = wilcoxon_signed_rank(utilities[groups[0]], utilities[groups[1]], groups)
+        else:
+            res = friedman({g: utilities[g] for g in groups})
+        out.append((res, question))
+    return out
+
+
+def fit_landscape(alpha, beta, utility) -> np.ndarray:
+    """Least-squares bilinear surface ``U = c0 + c1 alpha + c2 beta + c3 alpha beta`` (Fig. 8a).
+
+    Parameters
+    ----------
+    alpha, beta, utility : array_like, shape (M,)
+        One point per scene (its fidelities and mean utility); M >= 1.
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        ``(c0, c1, c2, c3)``; with fewer than 4 distinct points the minimum-norm solution.
+    """
+    a, b, u = (np.asarray(v, dtype=float) for v in (alpha, beta, utility))
+    design = np.column_stack([np.ones_like(a), a, b, a * b])
+    coef, *_ = np.linalg.lstsq(design, u, rcond=None)
+    return coef
+
+
+def landscape(coef: np.ndarray, alpha, beta) -> np.ndarray:
+    """Evaluate :func:`fit_landscape`'s surface at ``alpha``, ``beta`` (broadcast)."""
+    a, b = np.asarray(alpha, dtype=float), np.asarray(beta, dtype=float)
+    return coef[0] + coef[1] * a + coef[2] * b + coef[3] * a * b
