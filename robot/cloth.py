@@ -25,10 +25,10 @@ class ClothConfig:
     """Soft-body settings (SI). The defaults are the ones measured stable in docs/robot.md."""
 
     mass: float = 0.2
-    elastic_stiffness: float = 40.0
-    damping_stiffness: float = 0.1
-    bending_stiffness: float = 2.0
-    friction: float = 1.0
+    elastic_stiffness: float = 100.0
+    damping_stiffness: float = 0.5
+    bending_stiffness: float = 0.05
+    friction: float = 1.5
     collision_margin: float = 0.006
     self_collision: bool = False
     #: A node farther than this from where the cloth started is a blow-up, m.

@@ -148,6 +148,39 @@ class Driver(ABC):
     def state(self) -> RobotState:
         """The current state (see :class:`RobotState`)."""
 
+    # -- observers: sampled state while the robot runs (for logging, e.g. rerun) --------
+    @property
+    def _observers(self) -> list:
+        if "_observer_list" not in self.__dict__:
+            self._observer_list = []  # [callback, period_s, last time_s]
+        return self._observer_list
+
+    def add_observer(self, callback, period_s: float) -> None:
+        """Call ``callback(state)`` (a :class:`RobotState` without link poses) now and then
+        every ``period_s`` of robot time while the robot runs (moves and waits)."""
+        if not period_s > 0:
+            raise RobotError(f"add_observer: period_s must be positive, got {period_s}")
+        state = self.state(links=False)
+        self._observers.append([callback, period_s, state.time_s])
+        callback(state)
+
+    def remove_observer(self, callback) -> None:
+        """Stop calling ``callback``, after one last state."""
+        for entry in list(self._observers):
+            if entry[0] == callback:
+                self._observers.remove(entry)
+                callback(self.state(links=False))
+
+    def _notify(self, time_s: float) -> None:
+        """Implementations call this after every control cycle with their clock, s."""
+        due = [e for e in self._observers if time_s - e[2] >= e[1] - 1e-9]
+        if not due:
+            return
+        state = self.state(links=False)
+        for entry in due:
+            entry[2] = time_s
+            entry[0](state)
+
     def _require(self) -> None:
         if not self.connected:
             raise RobotError(f"{type(self).__name__}: not connected; call connect() first or use it in a with block")

@@ -40,8 +40,14 @@ class FoldConfig:
     arc_height_ratio: float = 0.5
     arc_points: int = 40
     speed: float = 0.25
-    settle_s: float = 0.6
+    settle_s: float = 1.5
     home_after: bool = True
+    #: After laying down, slide on past the landing point by this much (m) before releasing:
+    #: it pulls the slack out of the top layer, which otherwise bunches up (docs/robot.md).
+    pull_through: float = 0.0
+    #: Scripted folds lay the grasped point down this far past (+) or short of (-) its mirror
+    #: image, along the carry: a negative value leaves room for the crease loop (docs/robot.md).
+    landing_offset: float = -0.02
 
 
 @dataclass(frozen=True)
@@ -112,17 +118,18 @@ class FoldResult:
         }
 
 
-def carry_arc(grasp, landing, height_ratio: float, n: int) -> np.ndarray:
+def carry_arc(grasp, landing, height_ratio: float, n: int, base: float = 0.0) -> np.ndarray:
     """Waypoints (n, 3) of a half-ellipse from ``grasp`` to ``landing`` (garment plane, m).
 
     Horizontal semi-axis r = |landing - grasp| / 2 (the fold radius), vertical semi-axis
-    ``height_ratio`` x r; the end points themselves are excluded.
+    ``height_ratio`` x r, on top of ``base`` (the fingertip height at grasp, m); the end
+    points themselves are excluded.
     """
     g, l = np.asarray(grasp, dtype=float), np.asarray(landing, dtype=float)
     r = np.linalg.norm(l - g) / 2.0
     theta = np.linspace(0.0, np.pi, n + 2)[1:-1]
     xy = (g + l) / 2.0 - np.outer(np.cos(theta), (l - g) / 2.0)
-    return np.column_stack([xy, height_ratio * r * np.sin(theta)])
+    return np.column_stack([xy, base + height_ratio * r * np.sin(theta)])
 
 
 def arm_for(driver: Driver, point) -> str:
@@ -135,12 +142,21 @@ def scripted_action(driver: Driver, garment: Garment, fold: Fold, config: FoldCo
     strokes = []
     for name in fold.grasp:
         g = garment.keypoints[name]
-        l = fold.landing(g)
-        strokes.append(ArmStroke(arm_for(driver, g), g, carry_arc(g, l, config.arc_height_ratio, config.arc_points), l))
+        l = np.asarray(fold.landing(g))
+        u = (l - np.asarray(g)) / max(float(np.linalg.norm(l - np.asarray(g))), 1e-9)
+        l = tuple(l + config.landing_offset * u)
+        strokes.append(ArmStroke(arm_for(driver, g), g, carry_arc(g, l, config.arc_height_ratio, config.arc_points, config.grasp_height), l))
     arms = [s.arm for s in strokes]
     if len(set(arms)) != len(arms):
         raise RobotError(f"{garment.name}: fold {fold.label} needs one arm twice ({arms})")
     return FoldAction(fold.label, tuple(strokes), fold)
+
+
+def _beyond(stroke: ArmStroke, distance: float) -> tuple[float, float]:
+    """The release point moved ``distance`` further along the grasp -> release direction."""
+    g, r = np.asarray(stroke.grasp, dtype=float), np.asarray(stroke.release, dtype=float)
+    u = (r - g) / max(np.linalg.norm(r - g), 1e-9)
+    return tuple(r + distance * u)
 
 
 def _snap(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius: float) -> ArmStroke:
@@ -178,9 +194,13 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     grasped = {s.arm: len(driver.grasp(s.arm)) for s in strokes}
     move({s.arm: [at(s.grasp, h0)] + list(to_world(np.asarray(s.waypoints).reshape(-1, 3))) + [at(s.release, h0)]
           for s in strokes})
+    ends = {s.arm: s.release for s in strokes}
+    if config.pull_through > 0:
+        ends = {s.arm: _beyond(s, config.pull_through) for s in strokes}
+        move({s.arm: [at(s.release, h0), at(ends[s.arm], h0)] for s in strokes})
     for s in strokes:
         driver.release(s.arm)
-    move({s.arm: [at(s.release, h0), at(s.release, h1)] for s in strokes})
+    move({s.arm: [at(ends[s.arm], h0), at(ends[s.arm], h1)] for s in strokes})
     driver.wait(config.settle_s)
     if config.home_after:
         driver.home([s.arm for s in strokes])

@@ -47,6 +47,12 @@ class ClothMesh:
         return float(0.5 * np.abs(_cross(b - a, c - a)).sum())
 
 
+def spacing_for(garment: Garment, nodes: int) -> float:
+    """Node spacing (m) giving about ``nodes`` nodes on ``garment``: a triangular grid of
+    spacing h holds 2 / (sqrt(3) h^2) nodes per m^2, plus ~8% on the outline."""
+    return float(np.clip(np.sqrt(2.0 * 1.08 * garment.area() / (np.sqrt(3.0) * nodes)), 0.01, 0.1))
+
+
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 

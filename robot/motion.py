@@ -58,7 +58,10 @@ class MotionConfig:
 
     dt: float = 1.0 / 240.0
     lookahead: int = 10
-    speed_fraction: float = 0.6
+    speed_fraction: float = 0.7
+    #: fraction of the jerk limit the reference may use: jerk peaks where the arc turns over,
+    #: and ruckig absorbs an excess with a few ms of lag, so this one can be the whole limit
+    jerk_fraction: float = 1.0
     cartesian_speed: float = 0.25
     limits: MotionLimits = field(default_factory=MotionLimits)
 
@@ -70,6 +73,26 @@ _PEAK_ACCEL = 5.7735  # max |d2s/du2|
 
 def _smoothstep(u: np.ndarray) -> np.ndarray:
     return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+def equalize(q: np.ndarray, points: np.ndarray | None, config: MotionConfig) -> np.ndarray:
+    """Resample a joint path (N, 7) so every segment costs the same time at full speed.
+
+    A segment's cost is max(max_j |dq_j| / v_max_j, |dx| / cartesian_speed): IK paths are far
+    from uniform in the joints (a lift can move the elbow ten times faster than the carry),
+    and the smoothstep time law of :func:`time_path` is uniform in the path index, so without
+    this the slowest segment would set the pace of the whole path.
+    """
+    if len(q) < 3:
+        return q
+    cost = (np.abs(np.diff(q, axis=0)) / config.limits.velocity).max(axis=1)
+    if points is not None and len(points) == len(q):
+        cost = np.maximum(cost, np.linalg.norm(np.diff(points, axis=0), axis=1) / config.cartesian_speed)
+    s = np.concatenate([[0.0], np.cumsum(cost + 1e-9)])
+    from scipy.interpolate import CubicSpline
+
+    uniform = np.linspace(0.0, s[-1], len(q))
+    return CubicSpline(s, q, axis=0, bc_type="natural")(uniform)
 
 
 def time_path(q: np.ndarray, points: np.ndarray | None, config: MotionConfig) -> float:
@@ -104,22 +127,22 @@ def time_path(q: np.ndarray, points: np.ndarray | None, config: MotionConfig) ->
         t_cart = _PEAK_SPEED * length / config.cartesian_speed
     duration = max(t_vel, t_acc, t_cart, 2 * config.dt)
     for _ in range(20):
-        ratio = _limit_ratio(sample_path(q, duration, config.dt), config.dt, lim) / frac
+        ratio = _limit_ratio(sample_path(q, duration, config.dt), config.dt, lim, frac, config.jerk_fraction)
         if ratio <= 1.0:
             break
         duration *= min(max(ratio ** (1.0 / 3.0), 1.05), 2.0)  # jerk scales as 1 / T^3
     return duration
 
 
-def _limit_ratio(reference: np.ndarray, dt: float, lim: MotionLimits) -> float:
-    """Largest |derivative| / limit over velocity, acceleration and jerk of a sampled path."""
+def _limit_ratio(reference: np.ndarray, dt: float, lim: MotionLimits, frac: float, jerk_frac: float) -> float:
+    """Largest |derivative| / (fraction x limit) over velocity, acceleration and jerk."""
     if len(reference) < 4:
         return 0.0
     v = np.diff(reference, axis=0) / dt
     a = np.diff(v, axis=0) / dt
     j = np.diff(a, axis=0) / dt
-    return float(max((np.abs(v) / lim.velocity).max(), (np.abs(a) / lim.acceleration).max(),
-                     (np.abs(j) / lim.jerk).max()))
+    return float(max((np.abs(v) / lim.velocity).max() / frac, (np.abs(a) / lim.acceleration).max() / frac,
+                     (np.abs(j) / lim.jerk).max() / jerk_frac))
 
 
 def sample_path(q: np.ndarray, duration: float, dt: float) -> np.ndarray:

@@ -26,10 +26,13 @@ from robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, Rob
 from robot.errors import RobotError
 from robot.garments import garment as garment_by_name
 from robot.ik import ArmIk, IkConfig, orientations_for
-from robot.mesh import DEFAULT_SPACING, cached_obj, triangulate
-from robot.motion import JointStreamer, MotionConfig, sample_path, time_path
+from robot.mesh import cached_obj, spacing_for, triangulate
+from robot.motion import JointStreamer, MotionConfig, equalize, sample_path, time_path
 from robot.scene import Scene, SceneConfig
 
+#: Default cloth size in simulation, nodes (the mesh spacing follows from the garment's area):
+#: the deformable world's cost grows faster than linearly with nodes (docs/robot.md).
+SIM_NODES = 240
 _FINGER_OPEN = 0.020833
 #: Mass of a grasp proxy, kg (~20 cloth nodes: heavy enough that the node follows it).
 _PROXY_MASS = 0.01
@@ -39,6 +42,7 @@ _PROXY_MASS = 0.01
 class SimConfig:
     """Everything the simulated robot needs; the defaults are the measured stable ones.
 
+    ``spacing`` cloth node spacing, m (default: from ``nodes``, the target node count);
     ``world`` is ``"legacy"`` or ``"deformable"`` (see :mod:`robot.cloth`); ``dt`` the
     simulation step = control period, s; ``grasp_radius`` xy radius of the nodes a closed
     gripper holds, m; ``grasp_height`` fingertip height above the table top at a grasp, m;
@@ -47,13 +51,14 @@ class SimConfig:
     """
 
     garment: str = "towel"
-    spacing: float = DEFAULT_SPACING
-    world: str = "legacy"
+    spacing: float | None = None
+    nodes: int = SIM_NODES
+    world: str = "deformable"
     dt: float = 1.0 / 240.0
     gui: bool = False
     scene: SceneConfig = field(default_factory=SceneConfig)
     cloth: ClothConfig = field(default_factory=ClothConfig)
-    ik: IkConfig = field(default_factory=IkConfig)
+    ik: IkConfig = field(default_factory=lambda: IkConfig(tolerance=2e-4))
     lookahead: int = 10
     grasp_radius: float = 0.04
     grasp_height: float = 0.012
@@ -63,7 +68,8 @@ class SimConfig:
     release_s: float = 0.5
     rebuild_every_s: float = 0.1
     plastic_every_s: float = 0.0
-    table_friction: float = 1.0
+    robot_collides: bool = False
+    table_friction: float = 1.5
 
 
 class PybulletBaxter(Driver):
@@ -125,6 +131,11 @@ class PybulletBaxter(Driver):
         )
         p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
         self.robot = baxter_mod.load(c)
+        if not cfg.robot_collides:
+            # The arms are placed kinematically: a link teleported into the cloth would inject
+            # energy (a 0.1 N m/s^2 spring at 1/240 s cannot absorb it); the grasp uses anchors.
+            for link in [-1] + list(self.robot.links.values()):
+                p.setCollisionFilterGroupMask(self.robot.body, link, 0, 0, physicsClientId=c)
         self.ik = {arm: ArmIk(self.robot, arm, cfg.ik) for arm in ARMS}
         self._q = {arm: self.ik[arm].neutral() for arm in ARMS}
         self._dq = {arm: np.zeros(7) for arm in ARMS}
@@ -134,7 +145,7 @@ class PybulletBaxter(Driver):
         self._grasp_nodes: dict[str, tuple[int, ...]] = {arm: () for arm in ARMS}
         self._anchors: dict[str, list[int]] = {arm: [] for arm in ARMS}
         self._apply()
-        self.mesh = triangulate(self.garment, cfg.spacing)
+        self.mesh = triangulate(self.garment, cfg.spacing or spacing_for(self.garment, cfg.nodes))
         obj = cached_obj(self.mesh, baxter_mod.cache_dir(), self.garment.name)
         self.cloth = Cloth(c, self.mesh, obj, self.scene.world_from_garment,
                            cfg.cloth.collision_margin + 0.002, cfg.cloth)
@@ -192,6 +203,7 @@ class PybulletBaxter(Driver):
         self._tip_prev = tips
         p.stepSimulation(physicsClientId=self.client)
         self.steps += 1
+        self._notify(self.time_s)
         every = self.config.plastic_every_s
         if every and self.config.world == "legacy" and self.steps % max(1, int(round(every / self.config.dt))) == 0:
             if any(self._grasp_nodes.values()):
@@ -253,12 +265,14 @@ class PybulletBaxter(Driver):
         t0 = time.perf_counter()
         cfg = self.motion
         durations = {}
+        c = MotionConfig(dt=cfg.dt, lookahead=cfg.lookahead, cartesian_speed=speed)
+        paths = {}
         for arm, (points, q) in plans.items():
-            c = MotionConfig(dt=cfg.dt, lookahead=cfg.lookahead, cartesian_speed=speed)
-            durations[arm] = time_path(q, points, c)
+            paths[arm] = equalize(q, points, c)
+            durations[arm] = time_path(paths[arm], None, c)
         duration = max(durations.values())
         gens = {}
-        for arm, (_, q) in plans.items():
+        for arm, q in paths.items():
             self.streamers[arm].reset(self._q[arm])
             gens[arm] = self.streamers[arm].follow(sample_path(q, duration, cfg.dt))
         logs = {arm: ([], [], [], [], []) for arm in plans}

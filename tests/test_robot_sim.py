@@ -1,0 +1,100 @@
+"""The simulated Baxter behind the Driver seam: lifecycle, grasp/release anchors, state,
+the garment frame, and motion limits on a real pybullet client with the cloth loaded."""
+
+import numpy as np
+import pytest
+
+from robot.driver import CartesianPath
+from robot.errors import RobotError
+from robot.motion import MotionLimits
+from robot.sim import PybulletBaxter, SimConfig
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with PybulletBaxter(SimConfig(garment="towel")) as driver:
+        yield driver
+
+
+def test_not_connected_and_bad_config_are_robot_errors():
+    with pytest.raises(RobotError, match="connect"):
+        PybulletBaxter().state()
+    with pytest.raises(RobotError, match="unknown garment"):
+        PybulletBaxter(SimConfig(garment="sock"))
+    with pytest.raises(RobotError, match="world"):
+        PybulletBaxter(SimConfig(world="fluid"))
+
+
+def test_garment_frame_maps_onto_the_cloth(sim):
+    v = sim.state(links=False).cloth_vertices
+    assert np.isfinite(v).all()
+    for name, index in sim.mesh.keypoints.items():
+        world = sim.scene.garment_to_world(np.array([sim.garment.keypoints[name]]))[0]
+        assert np.linalg.norm(v[index, :2] - world[:2]) < 0.01, name
+        # garment +x is the robot's right (world -y): the garment's left is the left arm's side
+    left = sim.scene.garment_to_world(np.array([[-0.2, 0.0]]))[0]
+    assert left[1] > 0 and np.allclose(sim.scene.world_to_garment(left[None])[0, :2], [-0.2, 0.0])
+
+
+def test_state_is_plain_numpy(sim):
+    s = sim.state()
+    assert len(s.joint_names) == len(s.joint_positions) == len(s.joint_velocities) == 19
+    assert s.link_poses.shape == (len(s.link_names), 7)
+    assert s.cloth_triangles.shape[1] == 3 and s.cloth_triangles.max() < len(s.cloth_vertices)
+    assert sim.urdf_path().is_file() and sim.mesh_dir().is_dir()
+
+
+def test_grasp_anchors_the_nodes_under_the_gripper_and_release_frees_exactly_them(sim):
+    kp = sim.mesh.keypoints["bottom_left"]
+    p0 = sim.cloth.vertices()[kp]
+    above, low = p0 + [0, 0, 0.08], p0 + [0, 0, 0.012]
+    sim.move({"left": CartesianPath(np.array([above, low]))})
+    v = sim.cloth.vertices()
+    nodes = sim.grasp("left")
+    tip = sim.tip("left")
+    expected = np.flatnonzero(np.linalg.norm(v[:, :2] - tip[:2], axis=1) <= sim.config.grasp_radius)
+    assert kp in nodes and sorted(nodes) == sorted(expected.tolist())
+    assert len(sim.anchors("left")) == len(nodes)
+    with pytest.raises(RobotError, match="already closed"):
+        sim.grasp("left")
+    sim.move({"left": CartesianPath(np.array([low, low + [0, 0, 0.10]]))})
+    lifted = sim.cloth.vertices()
+    assert lifted[kp, 2] > p0[2] + 0.07  # the grasped corner came up with the gripper
+    assert sim.state(links=False).grasped["left"] == nodes
+    released = sim.release("left")
+    assert released == nodes and sim.anchors("left") == () and sim.state(links=False).grasped["left"] == ()
+    sim.move({"left": CartesianPath(np.array([sim.tip("left"), sim.tip("left") + [0, 0, 0.15]]))})
+    sim.wait(0.5)
+    after = sim.cloth.vertices()
+    assert after[kp, 2] < lifted[kp, 2] - 0.05  # it fell: nothing holds it any more
+    assert sim.tip("left")[2] - after[kp, 2] > 0.15
+    sim.home(["left"])
+
+
+def test_grasp_over_bare_table_holds_nothing(sim):
+    spot = sim.scene.garment_to_world(np.array([[-0.30, 0.30, 0.012]]))[0]  # beside the towel
+    sim.move({"left": CartesianPath(np.array([spot + [0, 0, 0.05], spot]))})
+    assert sim.grasp("left") == ()
+    assert sim.release("left") == ()
+    sim.home(["left"])
+
+
+def test_move_report_respects_limits_and_tracks_the_requested_path(sim):
+    start = sim.scene.garment_to_world(np.array([[0.15, -0.10, 0.10]]))[0]
+    end = sim.scene.garment_to_world(np.array([[0.15, 0.15, 0.05]]))[0]
+    mid = (start + end) / 2 + [0, 0, 0.08]
+    report = sim.move({"right": CartesianPath(np.array([start, mid, end]), speed=0.3)})
+    motion = report.arms["right"]
+    lim = MotionLimits()
+    assert (np.abs(motion.dq) <= lim.velocity + 1e-9).all()
+    assert (np.abs(motion.ddq) <= lim.acceleration + 1e-9).all()
+    assert motion.deviation() < 0.005
+    assert np.linalg.norm(sim.tip("right") - end) < 0.002
+    sim.home(["right"])
+
+
+def test_unreachable_path_is_refused_before_moving(sim):
+    before = sim.state(links=False).joint_positions
+    with pytest.raises(RobotError, match="unreachable"):
+        sim.move({"left": CartesianPath(np.array([[1.5, 0.3, -0.1]]))})
+    assert np.allclose(sim.state(links=False).joint_positions, before)
