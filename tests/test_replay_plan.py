@@ -1,0 +1,141 @@
+"""Replay planning: parse-graph choice and the mapping of learned knowledge onto a physical
+garment (Eq. 12, 16; role mapping for generalization). Pure: no pybullet."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from learner.atomic import Gaussian2, straight_trajectory
+from learner.grammar import induce
+from learner.knowledge import ActionKnowledge, Model, PartKnowledge
+from replay.errors import ReplayError
+from replay.plan import (
+    choose_parse_graph,
+    counterpart,
+    default_landing,
+    physical_description,
+    plan,
+    plan_action,
+)
+from robot.garments import TSHIRT, TROUSERS, scaled
+
+
+def _arm(xy) -> str:
+    return "left" if xy[0] < 0 else "right"
+
+
+def _part(keypoint: str, role: str, start, end, hand: str) -> PartKnowledge:
+    cov = np.eye(2) * 1e-4
+    traj = straight_trajectory(np.array([*start, 0.0]), np.array([*end, 0.0]))
+    traj[:, 2] = 0.05 * np.sin(np.linspace(0, np.pi, len(traj)))
+    return PartKnowledge(
+        keypoint=keypoint, role=role, hands={hand: 10},
+        start=Gaussian2(np.array(start), cov, 10), end=Gaussian2(np.array(end), cov, 10),
+        trajectory=traj, trajectory_kind="weighted_mean", n_trajectories=10,
+        virtual_scale=np.array([end[0] - start[0], end[1] - start[1], 0.0]),
+    )
+
+
+def _model(sequences, parts: dict[str, ActionKnowledge], garment_type="t-shirt") -> Model:
+    return Model(
+        scene="F", scene_info={}, garment={"type": garment_type}, aog=induce(sequences), pcfg="",
+        caog={}, actions=parts, demos=[],
+    )
+
+
+def _sleeve_model(virtual_factor: float = 1.0) -> Model:
+    """Knowledge of a t-shirt folded by the sleeves, demonstrated on a garment
+    ``virtual_factor`` times the physical size (a physics-fidelity distortion)."""
+    v = scaled(TSHIRT, virtual_factor)
+    actions = {}
+    for name in ("left_sleeve", "right_sleeve"):
+        kp = v.keypoints[name]
+        end = v.fold_for(name).landing(kp)
+        actions[name] = ActionKnowledge(name, 10, 1.0, {name: _part(name, TSHIRT.roles[name], kp, end, _arm(kp))}, [])
+    seqs = [["left_sleeve", "right_sleeve"]] * 7 + [["right_sleeve", "left_sleeve"]] * 3
+    return _model(seqs, actions)
+
+
+def test_most_probable_parse_graph_and_sampling_follow_the_branch_probabilities():
+    model = _sleeve_model()
+    assert choose_parse_graph(model.aog) == ["left_sleeve", "right_sleeve"]
+    firsts = Counter(choose_parse_graph(model.aog, sample=True, seed=s)[0] for s in range(2000))
+    assert abs(firsts["left_sleeve"] / 2000 - 0.7) < 0.04
+    assert choose_parse_graph(model.aog, sample=True, seed=5) == choose_parse_graph(model.aog, sample=True, seed=5)
+
+
+def test_same_garment_maps_by_eq16_and_theta_undoes_a_virtual_scale_error():
+    # Demonstrated on a garment 20 % too large: theta = L^P / L^V = 1 / 1.2 brings the learned
+    # grasp and landing points back onto the physical keypoint and its fold landing.
+    model = _sleeve_model(virtual_factor=1.2)
+    step = plan_action(model, model.actions["left_sleeve"], TSHIRT, _arm)
+    assert step.skipped is None and step.mapping == {"left_sleeve": "left_sleeve"}
+    assert step.theta["left_sleeve"] == pytest.approx(1 / 1.2)
+    stroke = step.action.strokes[0]
+    kp = TSHIRT.keypoints["left_sleeve"]
+    np.testing.assert_allclose(stroke.grasp, kp, atol=1e-9)
+    np.testing.assert_allclose(stroke.release, TSHIRT.fold_for("left_sleeve").landing(kp), atol=1e-9)
+    assert stroke.arm == "left"
+    assert step.action.fold is TSHIRT.fold_for("left_sleeve")
+    # the carry keeps its lift, scaled by theta, and never dips under the grasp height
+    assert stroke.waypoints[:, 2].max() == pytest.approx(0.05 / 1.2, rel=0.02)
+    assert stroke.waypoints[:, 2].min() >= 0.012
+
+
+def test_another_garment_acts_on_the_keypoint_with_the_same_role():
+    model = _sleeve_model()
+    step = plan_action(model, model.actions["left_sleeve"], TROUSERS, _arm)
+    assert step.mapping == {"left_sleeve": "left_leg"}
+    kp = TROUSERS.keypoints["left_leg"]
+    landing = TROUSERS.fold_for("left_leg").landing(kp)
+    stroke = step.action.strokes[0]
+    np.testing.assert_allclose(stroke.grasp, kp, atol=1e-9)
+    # theta scales the t-shirt's sleeve fold to the trousers' (shorter) leg fold
+    expected = abs(landing[0] - kp[0]) / abs(TSHIRT.fold_for("left_sleeve").landing(TSHIRT.keypoints["left_sleeve"])[0]
+                                             - TSHIRT.keypoints["left_sleeve"][0])
+    assert step.theta["left_sleeve"] == pytest.approx(expected)
+    np.testing.assert_allclose(stroke.release, landing, atol=1e-9)
+
+
+def test_an_action_without_counterpart_is_skipped_with_the_reason():
+    knowledge = ActionKnowledge("left_chest", 4, 0.4, {"left_chest": _part("left_chest", "middle_left", (-0.09, 0.12), (0.09, 0.12), "left")}, [])
+    model = _model([["left_chest"]], {"left_chest": knowledge})
+    step = plan_action(model, knowledge, TROUSERS, _arm)
+    assert step.action is None and "middle_left" in step.skipped
+
+
+def test_scene_a_knowledge_without_grasp_points_uses_the_default_fold():
+    knowledge = ActionKnowledge("left_sleeve", 10, 1.0, {"left_sleeve": PartKnowledge("left_sleeve", "left_side", {"left": 10})}, [])
+    model = _model([["left_sleeve"]], {"left_sleeve": knowledge})
+    step = plan_action(model, knowledge, TSHIRT, _arm)
+    stroke = step.action.strokes[0]
+    assert step.source == {"left_sleeve": "default"}
+    np.testing.assert_allclose(stroke.grasp, TSHIRT.keypoints["left_sleeve"])
+    np.testing.assert_allclose(stroke.release, default_landing(np.array(TSHIRT.keypoints["left_sleeve"])))
+    np.testing.assert_allclose(default_landing(np.array([-0.19, -0.24])), [-0.19, 0.24])  # a hem corner goes up
+
+
+def test_two_hands_on_one_side_cannot_be_planned():
+    parts = {name: _part(name, TSHIRT.roles[name], TSHIRT.keypoints[name], (0.0, 0.2), "left")
+             for name in ("left_hem", "right_hem")}
+    knowledge = ActionKnowledge("left_hem+right_hem", 5, 1.0, parts, [])
+    model = _model([["left_hem+right_hem"]], {"left_hem+right_hem": knowledge})
+    step = plan_action(model, knowledge, TSHIRT, lambda xy: "left")
+    assert step.action is None and "left arm" in step.skipped
+
+
+def test_plan_rejects_a_label_the_model_has_no_knowledge_of():
+    with pytest.raises(ReplayError, match="no knowledge"):
+        plan(_sleeve_model(), ["collar"], TSHIRT, _arm)
+
+
+def test_counterpart_and_physical_description():
+    model = _sleeve_model()
+    assert counterpart(model, TSHIRT, "left_sleeve", "left_side") == ("left_sleeve", True)
+    assert counterpart(model, TROUSERS, "left_sleeve", "left_side") == ("left_leg", False)
+    d = physical_description(TSHIRT)
+    assert d["name"] == "t-shirt" and d["keypoints"]["left_sleeve"] == list(TSHIRT.keypoints["left_sleeve"])
+    assert d["folds"][0] == {"grasp": ["left_sleeve"], "line": [[-0.10, -1.0], [-0.10, 1.0]]}
