@@ -107,7 +107,15 @@ def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
 
 class Driver(ABC):
     """A two-armed robot that can fold cloth. Use as a context manager, or call
-    :meth:`connect` first and :meth:`disconnect` at the end."""
+    :meth:`connect` first and :meth:`disconnect` at the end.
+
+    Implementations set ``scene`` (:class:`robot.scene.Scene`: the table and garment frames)
+    and ``garment`` (:class:`robot.garments.Garment`: what lies on the table), and call
+    :meth:`_notify` after every control cycle so observers (loggers) see the motion.
+    """
+
+    scene = None
+    garment = None
 
     @abstractmethod
     def connect(self) -> None:
@@ -145,8 +153,8 @@ class Driver(ABC):
         """Hold still while the world runs for ``seconds``."""
 
     @abstractmethod
-    def state(self) -> RobotState:
-        """The current state (see :class:`RobotState`)."""
+    def state(self, links: bool = True) -> RobotState:
+        """The current state (see :class:`RobotState`); ``links=False`` skips the link poses."""
 
     # -- observers: sampled state while the robot runs (for logging, e.g. rerun) --------
     @property

@@ -42,9 +42,6 @@ class FoldConfig:
     speed: float = 0.25
     settle_s: float = 1.5
     home_after: bool = True
-    #: After laying down, slide on past the landing point by this much (m) before releasing:
-    #: it pulls the slack out of the top layer, which otherwise bunches up (docs/robot.md).
-    pull_through: float = 0.0
     #: Scripted folds lay the grasped point down this far past (+) or short of (-) its mirror
     #: image, along the carry: a negative value leaves room for the crease loop (docs/robot.md).
     landing_offset: float = -0.02
@@ -152,13 +149,6 @@ def scripted_action(driver: Driver, garment: Garment, fold: Fold, config: FoldCo
     return FoldAction(fold.label, tuple(strokes), fold)
 
 
-def _beyond(stroke: ArmStroke, distance: float) -> tuple[float, float]:
-    """The release point moved ``distance`` further along the grasp -> release direction."""
-    g, r = np.asarray(stroke.grasp, dtype=float), np.asarray(stroke.release, dtype=float)
-    u = (r - g) / max(np.linalg.norm(r - g), 1e-9)
-    return tuple(r + distance * u)
-
-
 def _snap(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius: float) -> ArmStroke:
     """Move the stroke onto the cloth when no node lies within ``radius`` of its grasp point
     (the keypoint was folded away): shift it to the nearest node, garment frame."""
@@ -194,13 +184,9 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     grasped = {s.arm: len(driver.grasp(s.arm)) for s in strokes}
     move({s.arm: [at(s.grasp, h0)] + list(to_world(np.asarray(s.waypoints).reshape(-1, 3))) + [at(s.release, h0)]
           for s in strokes})
-    ends = {s.arm: s.release for s in strokes}
-    if config.pull_through > 0:
-        ends = {s.arm: _beyond(s, config.pull_through) for s in strokes}
-        move({s.arm: [at(s.release, h0), at(ends[s.arm], h0)] for s in strokes})
     for s in strokes:
         driver.release(s.arm)
-    move({s.arm: [at(ends[s.arm], h0), at(ends[s.arm], h1)] for s in strokes})
+    move({s.arm: [at(s.release, h0), at(s.release, h1)] for s in strokes})
     driver.wait(config.settle_s)
     if config.home_after:
         driver.home([s.arm for s in strokes])

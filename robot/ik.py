@@ -152,7 +152,7 @@ class ArmIk:
             for yaw, tilt in orientations or orientations_for(self.arm):
                 q, failure = self._path(points, yaw, tilt, first)
                 if failure is None:
-                    return PathSolution(q, yaw, tilt)
+                    return PathSolution(q, *self._last_orientation)
                 if worst is None or failure[1] < worst[1]:
                     worst = failure
         finally:
@@ -165,6 +165,8 @@ class ArmIk:
         )
 
     def _path(self, points, yaw, tilt, first):
+        """Solve along ``points``; when a warm-started point fails, let the gripper's yaw and
+        tilt drift a little (a cloth gripper's yaw does not matter) before giving up."""
         out = np.empty((len(points), 7))
         seeds = [first, self.neutral()] + self._random_seeds()
         q = None
@@ -178,13 +180,25 @@ class ArmIk:
                     if sol.error <= self.config.tolerance:
                         break
             else:
-                sol = self._solve(point, yaw, q, tilt)
-                if np.abs(sol.q - q).max() > self.config.max_jump:  # a branch flip, not a path
-                    return None, (i, max(sol.error, self.config.report_limit + 1e-3))
+                sol = self._continue(point, yaw, tilt, q)
+                for dyaw, dtilt in _DRIFT:
+                    if sol.error <= self.config.report_limit:
+                        break
+                    cand = self._continue(point, yaw + dyaw, tilt + dtilt, q)
+                    if cand.error < sol.error:
+                        sol = cand
+                        yaw, tilt = yaw + dyaw, tilt + dtilt
             if sol.error > self.config.report_limit:
                 return None, (i, sol.error)
             q = out[i] = sol.q
+        self._last_orientation = (yaw, tilt)
         return out, None
+
+    def _continue(self, point, yaw, tilt, q) -> IkSolution:
+        sol = self._solve(point, yaw, q, tilt)
+        if np.abs(sol.q - q).max() > self.config.max_jump:  # a branch flip, not a path
+            return IkSolution(sol.q, max(sol.error, 1.0), sol.passes)
+        return sol
 
     def neutral(self) -> np.ndarray:
         """Baxter's standard "untucked" neutral pose for this arm (7,), rad."""
@@ -195,6 +209,9 @@ class ArmIk:
         rng = np.random.default_rng(7)  # fixed: the same target gives the same answer
         return [rng.uniform(self.lower, self.upper) for _ in range(self.config.random_seeds)]
 
+
+#: Orientation changes (yaw, tilt) rad tried, in order, when a path point is out of reach.
+_DRIFT = ((0.3, 0.0), (-0.3, 0.0), (0.0, 0.15), (0.0, -0.15), (0.6, 0.0), (-0.6, 0.0), (0.3, 0.15), (-0.3, -0.15))
 
 #: Sign flips that mirror a left-arm pose into the right arm's (s0, e0, w0, w2 change sign).
 _MIRROR = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])

@@ -238,8 +238,16 @@ class JointStreamer:
         try:
             return self._otg.update(self._inp, self._out)
         except RuckigError:
-            self._inp.target_velocity = [0.0] * 7
+            pass
+        self._inp.target_velocity = [0.0] * 7
+        try:
             return self._otg.update(self._inp, self._out)
+        except RuckigError:
+            # Degenerate zero-length profile (at the target already, ~1e-19 rad/s): hold still.
+            gap = np.abs(np.subtract(self._inp.target_position, self._inp.current_position)).max()
+            if gap > 1e-6:
+                raise RobotError(f"ruckig failed {gap:.2e} rad from its target") from None
+            return None
 
     def follow(self, reference: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Stream ``reference`` (K, 7) rad sampled at ``dt``; yield ``(q, dq, ddq)`` each cycle.
@@ -269,11 +277,18 @@ class JointStreamer:
             result = self._update()
             self.update_seconds += time.perf_counter() - t0
             self.updates += 1
-            if result not in (Result.Working, Result.Finished):
+            if result is None:  # held at the target
+                self._inp.current_position = list(self._inp.target_position)
+                self._inp.current_velocity = [0.0] * 7
+                self._inp.current_acceleration = [0.0] * 7
+                result = Result.Finished if j == last else Result.Working
+                yield self.position, np.zeros(7), np.zeros(7)
+            elif result not in (Result.Working, Result.Finished):
                 raise RobotError(f"ruckig failed ({result}) streaming a joint path at sample {k}")
-            self._out.pass_to_input(self._inp)
-            yield (np.array(self._out.new_position), np.array(self._out.new_velocity),
-                   np.array(self._out.new_acceleration))
+            else:
+                self._out.pass_to_input(self._inp)
+                yield (np.array(self._out.new_position), np.array(self._out.new_velocity),
+                       np.array(self._out.new_acceleration))
             k += 1
             if result == Result.Finished and j == last:
                 return

@@ -11,7 +11,8 @@ Frames (DESIGN.md), all right-handed, +z up, metres:
 - ``garment``: origin at the garment's centre on the table top, +x along its width, +y from
   hem to collar. The garment lies collar away from the robot: garment +y = world +x, garment
   +x = world -y, so the garment's left (-x) is on the robot's left arm's side. Its centre is at
-  world (0.55, 0): the t-shirt then spans x 0.30-0.80, y +-0.32, inside both arms' reach.
+  world (0.52, 0): the t-shirt then spans x 0.27-0.77, y +-0.32, inside both arms' reach (a
+  sleeve laid across the centre line at x 0.715 was 3 mm out of the left arm's reach at 0.55).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class SceneConfig:
     table_size: tuple[float, float] = (0.80, 1.20)
     table_top_z: float = -0.15
     table_thickness: float = 0.05
-    garment_xy: tuple[float, float] = (0.35, 0.60)
+    garment_xy: tuple[float, float] = (0.32, 0.60)
     garment_yaw: float = -np.pi / 2
 
 

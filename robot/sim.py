@@ -54,7 +54,7 @@ class SimConfig:
     spacing: float | None = None
     nodes: int = SIM_NODES
     world: str = "deformable"
-    dt: float = 1.0 / 240.0
+    dt: float = 1.0 / 160.0
     gui: bool = False
     scene: SceneConfig = field(default_factory=SceneConfig)
     cloth: ClothConfig = field(default_factory=ClothConfig)
@@ -67,7 +67,6 @@ class SimConfig:
     settle_s: float = 0.3
     release_s: float = 0.5
     rebuild_every_s: float = 0.1
-    plastic_every_s: float = 0.0
     robot_collides: bool = False
     table_friction: float = 1.5
 
@@ -203,17 +202,9 @@ class PybulletBaxter(Driver):
         self._tip_prev = tips
         p.stepSimulation(physicsClientId=self.client)
         self.steps += 1
-        self._notify(self.time_s)
-        every = self.config.plastic_every_s
-        if every and self.config.world == "legacy" and self.steps % max(1, int(round(every / self.config.dt))) == 0:
-            if any(self._grasp_nodes.values()):
-                self.cloth.rebuild(baxter_mod.cache_dir())
-                v = self.cloth.vertices()
-                for other in ARMS:
-                    if self._grasp_nodes[other]:
-                        self._anchor(other, v)
         if self.steps % self.config.check_every == 0:
             self.cloth.check()
+        self._notify(self.time_s)
 
     @property
     def time_s(self) -> float:

@@ -98,3 +98,33 @@ def test_unreachable_path_is_refused_before_moving(sim):
     with pytest.raises(RobotError, match="unreachable"):
         sim.move({"left": CartesianPath(np.array([[1.5, 0.3, -0.1]]))})
     assert np.allclose(sim.state(links=False).joint_positions, before)
+
+
+def test_observers_see_the_motion_at_their_period(sim):
+    seen = []
+    sim.add_observer(seen.append, 0.1)  # one state now, then every 0.1 s, one more at removal
+    sim.wait(0.5)
+    sim.remove_observer(seen.append)
+    sim.wait(0.2)
+    times = [s.time_s for s in seen]
+    assert len(times) == 7 and np.allclose(np.diff(times[:-1]), 0.1, atol=sim.config.dt)
+    assert seen[0].cloth_vertices.shape == (len(sim.mesh.vertices), 3)
+    with pytest.raises(RobotError, match="period"):
+        sim.add_observer(seen.append, 0.0)
+
+
+def test_legacy_world_grasps_through_proxies_and_releases_by_rebuilding():
+    with PybulletBaxter(SimConfig(garment="towel", world="legacy")) as legacy:
+        kp = legacy.mesh.keypoints["bottom_right"]
+        p0 = legacy.cloth.vertices()[kp]
+        legacy.move({"right": CartesianPath(np.array([p0 + [0, 0, 0.08], p0 + [0, 0, 0.012]]))})
+        nodes = legacy.grasp("right")
+        assert kp in nodes and len(legacy.anchors("right")) == len(nodes)
+        legacy.move({"right": CartesianPath(np.array([legacy.tip("right"), legacy.tip("right") + [0, 0, 0.1]]))})
+        assert legacy.cloth.vertices()[kp, 2] > p0[2] + 0.07
+        reloads = legacy.cloth.reloads
+        assert legacy.release("right") == nodes and legacy.anchors("right") == ()
+        assert legacy.cloth.reloads > reloads  # rebuilt where it lay: the old anchors went with it
+        legacy.move({"right": CartesianPath(np.array([legacy.tip("right"), legacy.tip("right") + [0, 0, 0.15]]))})
+        legacy.wait(0.3)
+        assert legacy.tip("right")[2] - legacy.cloth.vertices()[kp, 2] > 0.15
