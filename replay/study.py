@@ -60,6 +60,17 @@ class UtilityConfig:
 
 
 @dataclass(frozen=True)
+class SimSettings:
+    """The simulated cloth of every trial: ``nodes`` target mesh nodes, ``hz`` simulation
+    (= control) rate. The study's defaults (120 nodes at 120 Hz) run a t-shirt trial ~3x faster
+    than ``robot.sim.SimConfig``'s (~240 nodes at 160 Hz) for a similar fold (scene F, one trial:
+    R 0.81 vs 0.83, fold error 3.7 cm); None keeps the robot's default."""
+
+    nodes: int | None = 120
+    hz: float | None = 120.0
+
+
+@dataclass(frozen=True)
 class StudyConfig:
     """Options of one study run (see ``teleop study --help``)."""
 
@@ -74,6 +85,7 @@ class StudyConfig:
     garments: tuple[str, ...] = UNSEEN_GARMENTS
     perturb: PerturbationConfig = field(default_factory=PerturbationConfig)
     utility: UtilityConfig = field(default_factory=UtilityConfig)
+    sim: SimSettings = field(default_factory=SimSettings)
     quiet: bool = False
 
 
@@ -90,6 +102,13 @@ def check_config(cfg: StudyConfig) -> None:
         raise ReplayError(f"--workers must be at least 1, got {cfg.workers}")
     if cfg.seed < 0:
         raise ReplayError(f"--seed must be >= 0, got {cfg.seed}")
+    if (cfg.sim.nodes is not None and cfg.sim.nodes < 20) or (cfg.sim.hz is not None and cfg.sim.hz < 60):
+        raise ReplayError(f"--nodes must be >= 20 and --sim-hz >= 60, got {cfg.sim.nodes} and {cfg.sim.hz}")
+    from robot.garments import GARMENTS
+
+    bad = [g for g in cfg.garments if g not in GARMENTS]
+    if bad:
+        raise ReplayError(f"--garments: unknown garment {','.join(bad)}; expected some of {', '.join(sorted(GARMENTS))}")
     if cfg.from_dir is not None and not Path(cfg.from_dir).is_dir():
         raise ReplayError(f"{cfg.from_dir}: --from is not a directory")
 
@@ -245,6 +264,7 @@ class TrialSpec:
     model_path: str
     perturbation: Perturbation
     utility: UtilityConfig = UtilityConfig()
+    sim: SimSettings = SimSettings()
 
 
 _MODELS: dict[str, object] = {}
@@ -258,7 +278,7 @@ def _model(path: str):
     return _MODELS[path]
 
 
-def sim_config(garment: str, p: Perturbation):
+def sim_config(garment: str, p: Perturbation, sim: SimSettings = SimSettings()):
     """The simulator configuration of a garment under perturbation ``p``."""
     from robot.scene import SceneConfig
     from robot.sim import SimConfig
@@ -267,6 +287,10 @@ def sim_config(garment: str, p: Perturbation):
     scene = dataclasses.replace(base, garment_xy=(base.garment_xy[0] + p.dx_m, base.garment_xy[1] + p.dy_m),
                                 garment_yaw=base.garment_yaw + p.yaw_rad)
     extra = {"garment_scale": p.scale} if size_perturbation_supported() else {}
+    if sim.nodes is not None:
+        extra["nodes"] = sim.nodes
+    if sim.hz is not None:
+        extra["dt"] = 1.0 / sim.hz
     return SimConfig(garment=garment, scene=scene, **extra)
 
 
@@ -294,7 +318,7 @@ def run_trial(spec: TrialSpec) -> dict:
            "perturbation": spec.perturbation.to_json()}
     try:
         model = _model(spec.model_path)
-        with PybulletBaxter(sim_config(spec.garment, spec.perturbation)) as driver:
+        with PybulletBaxter(sim_config(spec.garment, spec.perturbation, spec.sim)) as driver:
             report = replay_model(model, driver, ReplayOptions())
         row.update(score(report.to_json(), task_sequences(spec.garment), spec.utility))
     except (RobotError, ReplayError, LearnerError) as exc:
@@ -315,12 +339,12 @@ def _failed(status: str, message: str) -> dict:
 def trial_specs(cfg: StudyConfig, model_paths: dict[str, Path]) -> list[TrialSpec]:
     """Every execution of the study: scenes x trials, then the generalization runs."""
     perturbs = perturbations(cfg.seed, cfg.trials, cfg.perturb)
-    specs = [TrialSpec("scene", s, i, TRAINING_GARMENT, str(model_paths[s]), perturbs[i], cfg.utility)
+    specs = [TrialSpec("scene", s, i, TRAINING_GARMENT, str(model_paths[s]), perturbs[i], cfg.utility, cfg.sim)
              for i in range(cfg.trials) for s in cfg.scenes]
     if cfg.generalize_scene in model_paths:
         path = str(model_paths[cfg.generalize_scene])
         for g in (TRAINING_GARMENT, *cfg.garments):
-            specs.append(TrialSpec("generalization", cfg.generalize_scene, 0, g, path, Perturbation(), cfg.utility))
+            specs.append(TrialSpec("generalization", cfg.generalize_scene, 0, g, path, Perturbation(), cfg.utility, cfg.sim))
     return specs
 
 
@@ -348,6 +372,14 @@ def _mmss(seconds: float) -> str:
     return f"{int(seconds // 60)}:{int(seconds % 60):02d}"
 
 
+def _init_worker() -> None:
+    """Import pybullet with stdout silenced: its build banner would land in the study's output."""
+    from robot._quiet import quiet_stdout
+
+    with quiet_stdout():
+        import pybullet  # noqa: F401
+
+
 def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[dict]:
     """Run ``specs`` over ``workers`` spawned processes (in-process for 1); rows in spec order."""
     progress = Progress(len(specs), quiet)
@@ -366,7 +398,8 @@ def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> lis
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     rows: list[dict | None] = [None] * len(specs)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker) as pool:
         futures = {pool.submit(run_trial, spec): i for i, spec in enumerate(specs)}
         for fut in as_completed(futures):
             rows[futures[fut]] = fut.result()
@@ -427,6 +460,21 @@ def scene_summary(model) -> dict:
     }
 
 
+def load_results(path: Path) -> dict:
+    """Read a study's ``results.json``; ReplayError naming the file if it is not one."""
+    import json
+
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ReplayError(f"{path}: no such file (run the study first)") from None
+    except (OSError, ValueError) as exc:
+        raise ReplayError(f"{path}: not a readable JSON results file ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != "teleop-aog.study":
+        raise ReplayError(f"{path}: not a teleop study results file (format {doc.get('format') if isinstance(doc, dict) else None!r})")
+    return doc
+
+
 def run_study(cfg: StudyConfig) -> dict:
     """The whole study: demonstrations, knowledge, trials, statistics, ``report.md``.
 
@@ -456,6 +504,7 @@ def run_study(cfg: StudyConfig) -> dict:
                    "from": None if cfg.from_dir is None else str(cfg.from_dir), "workers": cfg.workers,
                    "generalize_scene": cfg.generalize_scene, "garments": list(cfg.garments),
                    "perturbation": dataclasses.asdict(cfg.perturb), "utility": dataclasses.asdict(cfg.utility),
+                   "sim": dataclasses.asdict(cfg.sim),
                    "size_perturbed": size_perturbation_supported()},
         "scenes": {s: {**scene_summary(m), "figures": model_figures[s]} for s, m in models.items()},
         "trials": [r for r in rows if r["kind"] == "scene"],
