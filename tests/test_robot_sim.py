@@ -128,3 +128,16 @@ def test_legacy_world_grasps_through_proxies_and_releases_by_rebuilding():
         legacy.move({"right": CartesianPath(np.array([legacy.tip("right"), legacy.tip("right") + [0, 0, 0.15]]))})
         legacy.wait(0.3)
         assert legacy.tip("right")[2] - legacy.cloth.vertices()[kp, 2] > 0.15
+
+
+def test_blow_up_guard_names_the_problem(sim):
+    v = sim.cloth.vertices()
+    assert sim.cloth.check(v) is v
+    bad = v.copy()
+    bad[3] = np.nan
+    with pytest.raises(RobotError, match="NaN"):
+        sim.cloth.check(bad)
+    bad = v.copy()
+    bad[5] += [0.0, 0.0, 5.0]
+    with pytest.raises(RobotError, match="ran 5.0. m away"):
+        sim.cloth.check(bad)
