@@ -1,0 +1,74 @@
+"""The front of replay for the CLI and the demo: open the right input (model or recording),
+bring up the simulated Baxter with the right garment, run, return the report."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from replay.errors import ReplayError
+
+
+@dataclass(frozen=True)
+class ReplayRequest:
+    """A replay as the user asked for it (see ``teleop replay --help``)."""
+
+    source: Path
+    garment: str | None = None
+    sample: bool = False
+    seed: int | None = None
+    rate: float = 1.0
+    start_offset_s: float = 0.0
+    rrd: Path | None = None
+
+
+def _check(request: ReplayRequest) -> str:
+    """Validate the request (pure); returns the source kind, ``model`` or ``recording``."""
+    if not request.source.exists():
+        raise ReplayError(f"{request.source}: no such file")
+    if not request.rate > 0:
+        raise ReplayError(f"--rate must be positive, got {request.rate}")
+    if request.start_offset_s < 0:
+        raise ReplayError(f"--start-offset must be >= 0, got {request.start_offset_s}")
+    suffix = request.source.suffix.lower()
+    if suffix == ".json":
+        return "model"
+    if suffix == ".mcap":
+        if request.sample or request.seed is not None:
+            raise ReplayError("--sample/--seed choose a parse graph: they go with a model.json, not a recording")
+        return "recording"
+    raise ReplayError(f"{request.source}: expected a model.json or a .mcap recording")
+
+
+def _garment_name(name: str | None, fallback: str) -> str:
+    from robot.garments import GARMENTS
+
+    chosen = name or fallback
+    if chosen not in GARMENTS:
+        raise ReplayError(f"unknown garment {chosen!r}; expected one of {', '.join(sorted(GARMENTS))}")
+    return chosen
+
+
+def replay_source(request: ReplayRequest):
+    """Run ``request``; returns a :class:`replay.execute.ReplayReport` (model) or a
+    :class:`replay.teleop_replay.TeleopReplayReport` (recording)."""
+    from robot.sim import PybulletBaxter, SimConfig
+
+    kind = _check(request)
+    if kind == "model":
+        from learner.model import load_model
+        from replay.execute import ReplayOptions, replay_model
+
+        model = load_model(request.source)
+        garment = _garment_name(request.garment, model.garment.get("type", ""))
+        options = ReplayOptions(sample=request.sample, seed=request.seed, rrd=request.rrd)
+        with PybulletBaxter(SimConfig(garment=garment)) as driver:
+            return replay_model(model, driver, options)
+    from learner.episode import load_episode
+    from replay.teleop_replay import TeleopReplayOptions, replay_recording
+
+    episode = load_episode(request.source)
+    garment = _garment_name(request.garment, episode.scene.garment.type)
+    options = TeleopReplayOptions(rate=request.rate, start_offset_s=request.start_offset_s, rrd=request.rrd)
+    with PybulletBaxter(SimConfig(garment=garment)) as driver:
+        return replay_recording(episode, driver, options)
