@@ -29,6 +29,9 @@ if TYPE_CHECKING:  # zenoh is imported where a session is opened
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+#: Every recorder answers queries here; a publisher's round trip to it is an end-of-data
+#: barrier (``recorder.stream.sync_with_recorders``).
+RECORDER_SYNC_KEY = "teleop/_recorder/sync"
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from recorder.bridge import ZenohOptions, open_session
+from recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session
 from recorder.errors import RecorderError
 from recorder.schemas import validate
 from recorder.writer import EpisodeWriter, WriterConfig, WriterStats
@@ -492,17 +492,18 @@ def record(
         session = open_session(options.zenoh, listen_default=True)
     intake = Intake(options.max_queue_age_s)
     recorder = Recorder(options, on_written=on_written)
-    subscribers = []
+    declared = []  # subscribers and the sync queryable
     try:
         for key in options.keys:
-            subscribers.append(_subscribe(session, key, intake.callback))
+            declared.append(_subscribe(session, key, intake.callback))
+        declared.append(session.declare_queryable(RECORDER_SYNC_KEY, _answer_sync))
         controls.start(recorder, intake)
         recorder.result.stopped_by = _loop(recorder, intake, controls, stop)
     finally:
         try:
             rest = intake.close()  # first: a callback held back by a full queue returns
-            for subscriber in subscribers:
-                subscriber.undeclare()
+            for entity in declared:
+                entity.undeclare()
             rest += intake.close()  # what arrived while undeclaring
             recorder.write_batch(rest)
             result = recorder.close()
@@ -512,6 +513,15 @@ def record(
             if own_session:
                 session.close()
     return result
+
+
+def _answer_sync(query) -> None:
+    """A stream's end-of-data barrier (``recorder.stream.sync_with_recorders``): answered from
+    zenoh's delivery thread, so every sample that came before the query is in the Intake."""
+    try:
+        query.reply(RECORDER_SYNC_KEY, b"")
+    except Exception:  # a raising zenoh callback is only printed; the stream times out instead
+        pass
 
 
 def _subscribe(session, key: str, callback):

@@ -21,13 +21,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from recorder.bridge import ZenohOptions, open_session, zenoh_reason
+from recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
 from recorder.errors import RecorderError
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
 SKIPPED_PREFIXES = ("_invalid/", "teleop/_recorder/")
 #: Once one key matched, how long the others may take to match before streaming starts anyway.
 MATCH_GRACE_S = 1.0
+SYNC_TIMEOUT_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,7 @@ class StreamResult:
     passes: int = 0
     interrupted: bool = False
     unmatched: tuple[str, ...] = ()
+    synced: int = 0  # recorders that confirmed they had everything before the session closed
 
     @property
     def total(self) -> int:
@@ -119,10 +121,33 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
             finally:
                 result.duration_s = time.monotonic() - started
                 result.interrupted = stop.is_set()
+                result.synced = sync_with_recorders(session)
             return result
     finally:
         if own_session:
             session.close()
+
+
+def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> int:
+    """Wait until every recorder listening has received what this session published.
+
+    Closing a session right after the last put can drop what is still queued for the link (seen
+    once: the last 279 of 200k messages). The query goes through the same reliable, blocking,
+    DATA-priority queue as the puts, behind them, and a recorder answers it from the thread that
+    delivers its samples, so each reply means everything before it has arrived. Returns the
+    number of recorders that answered (0 at once when none listens, e.g. a plain subscriber).
+    """
+    import zenoh
+
+    replies = session.get(
+        RECORDER_SYNC_KEY,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.DATA,
+        timeout=timeout_s,
+    )
+    return sum(1 for reply in replies if reply.ok is not None)
 
 
 def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: threading.Event) -> None:
@@ -227,6 +252,7 @@ class _Publishers:
                     encoding=zenoh.Encoding.APPLICATION_JSON,
                     congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE,
+                    priority=zenoh.Priority.DATA,  # the queue sync_with_recorders goes through
                 )
             except zenoh.ZError as exc:
                 raise RecorderError(f"{key}: not a zenoh key expression ({zenoh_reason(exc)}); "

@@ -121,6 +121,7 @@ def test_stream_to_record_in_two_processes_is_byte_identical(tmp_path, zenoh_end
                             capture_output=True, text=True, timeout=TIMEOUT)
         assert st.returncode == 0, st.stderr
         assert f"sent {len(msgs)} messages on 8 topics" in st.stdout
+        assert "(1 full pass), all received by 1 recorder(s)" in st.stdout  # the end-of-data barrier
         assert "teleop/rig0/head/pose" in st.stdout
         stdout, stderr = rec.communicate(timeout=TIMEOUT)
     finally:
@@ -198,7 +199,7 @@ def test_stream_options_topics_offset_rate_dir(tmp_path):
         assert time.monotonic() - started < 5  # rate 0: no pacing (1 s of data twice)
         rec.wait_written(len(want))
         done = rec.finish()
-    assert result.total == len(want) and result.passes == 1 and not result.interrupted
+    assert result.total == len(want) and result.passes == 1 and not result.interrupted and result.synced == 1
     assert set(result.sent) == {"teleop/rig0/head/pose", "teleop/rig0/left/input", "teleop/rig0/right/input"}
     (only,) = done.files
     got = [(m.topic, m.data) for m in sorted(read_messages(only.path), key=lambda m: m.log_time_ns)]
@@ -405,6 +406,7 @@ def test_pytest_plugin_fixture_stream_into_own_subscriber(tmp_path, zenoh_sessio
     handle = fixture_stream(src, rate=0, topics="right/pose")
     result = handle.wait()
     assert handle.done and handle.sent == result.sent == {"teleop/rig0/right/pose": 45}
+    assert result.synced == 0  # a plain subscriber: no recorder to confirm, no wait
     deadline = time.monotonic() + TIMEOUT
     while len(poses) < 45 and time.monotonic() < deadline:
         time.sleep(0.01)  # local delivery is asynchronous: poll the condition

@@ -63,8 +63,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _report(path: str, result) -> None:
     how = "interrupted after" if result.interrupted else "sent"
+    confirmed = f", all received by {result.synced} recorder(s)" if result.synced else ""
     print(f"{path}: {how} {result.total} messages on {len(result.sent)} topics "
-          f"in {result.duration_s:.2f} s ({result.passes} full pass{'es' if result.passes != 1 else ''})")
+          f"in {result.duration_s:.2f} s ({result.passes} full pass{'es' if result.passes != 1 else ''}){confirmed}")
     width = max(len(t) for t in result.sent)
     for topic, count in result.sent.items():
         note = "  (no subscriber matched)" if topic in result.unmatched else ""
