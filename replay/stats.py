@@ -202,6 +202,21 @@ def paper_tests(utilities: dict[str, list[float]]) -> list[tuple[StatResult, str
     return out
 
 
+def wilcoxon_min_p(n: int) -> float:
+    """The smallest two-sided p :func:`wilcoxon_signed_rank` can give with ``n`` non-zero pairs
+    (every difference of one sign, no ties): below ``n = 5`` it never reaches .05."""
+    if n < 1:
+        return 1.0
+    z = (n * (n + 1) / 2 - n * (n + 1) / 4) / np.sqrt(n * (n + 1) * (2 * n + 1) / 24)
+    return float(2.0 * st.norm.sf(z))
+
+
+def friedman_min_p(n: int, k: int) -> float:
+    """The smallest p :func:`friedman` can give with ``n`` blocks and ``k`` groups (the same
+    strict ranking in every block: chi-square ``n (k - 1)``)."""
+    return float(st.chi2.sf(n * (k - 1), k - 1))
+
+
 def fit_landscape(alpha, beta, utility) -> np.ndarray:
     """Least-squares bilinear surface ``U = c0 + c1 alpha + c2 beta + c3 alpha beta`` (Fig. 8a).
 

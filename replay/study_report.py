@@ -178,6 +178,16 @@ def findings(tests: list[tuple[stats.StatResult, str]]) -> list[str]:
     return lines
 
 
+def _power_line(n: int) -> str:
+    """What N allows: the smallest p each test can reach with this many trials."""
+    w, f = stats.wilcoxon_min_p(n), stats.friedman_min_p(n, 3)
+    line = (f"With N = {n} trials the smallest p a Wilcoxon test can reach is {w:.3f} and a 3-group Friedman test "
+            f"{f:.4f} (every trial ranking the groups the same way).")
+    if w >= SIGNIFICANCE:
+        line += f" **The Wilcoxon tests cannot reach p < .05 at this N: read their Z as effect sizes, not as significance.**"
+    return line
+
+
 def _ketf_line(rows: list[dict]) -> str:
     pts = [(r["ketf"], np.mean(r["utility"])) for r in rows if r["ketf"] is not None]
     if len(pts) < 3:
@@ -256,6 +266,7 @@ def write_report(results: dict, out: str | Path) -> Path:
     lines += _table(["test", "question", "ours", "paper", "means", "ours: verdict", "note"],
                     [[f"{r.test} {'-'.join(r.groups)}", q, r.text(), stats.PAPER[(r.test, r.groups)],
                       ", ".join(f"{g} {m:.2f}" for g, m in zip(r.groups, r.means)), _verdict(r), r.note or ""] for r, q in tests])
+    lines += [_power_line(cfg["trials"]), ""]
     lines += ["### The paper's claims, checked", "", *findings(tests), "", _ketf_line(rows), ""]
     if coef is not None:
         lines += ["## Utility landscape (Fig. 8)", "",

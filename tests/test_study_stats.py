@@ -14,8 +14,10 @@ from replay.stats import (
     fit_landscape,
     format_p,
     friedman,
+    friedman_min_p,
     landscape,
     paper_tests,
+    wilcoxon_min_p,
     wilcoxon_signed_rank,
 )
 
@@ -109,3 +111,11 @@ def test_landscape_recovers_a_bilinear_surface():
     true = np.array([1.0, -0.5, 2.0, 3.0])
     coef = fit_landscape(a, b, landscape(true, a, b))
     assert coef == pytest.approx(true)
+
+
+def test_smallest_reachable_p():
+    for n in (3, 5, 6, 14):
+        assert wilcoxon_min_p(n) == pytest.approx(wilcoxon_signed_rank(np.zeros(n), np.arange(1.0, n + 1)).p)
+    assert wilcoxon_min_p(4) > 0.05 > wilcoxon_min_p(5)
+    data = {"A": [1, 1, 1], "B": [2, 2, 2], "C": [3, 3, 3]}
+    assert friedman_min_p(3, 3) == pytest.approx(friedman(data).p)
