@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session
+from recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
 from recorder.errors import RecorderError
 from recorder.schemas import validate
 from recorder.writer import EpisodeWriter, WriterConfig, WriterStats
@@ -530,7 +530,7 @@ def _subscribe(session, key: str, callback):
     try:
         return session.declare_subscriber(key, callback)
     except zenoh.ZError as exc:
-        raise RecorderError(f"--keys {key}: not a valid key expression ({exc})") from None
+        raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
 
 
 def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threading.Event) -> str:
