@@ -41,10 +41,6 @@ class IkSolution:
     error: float
     passes: int
 
-    @property
-    def ok(self) -> bool:
-        return self.error <= IkConfig.report_limit
-
 
 def down_orientation(yaw: float, tilt: float = 0.0) -> tuple[float, float, float, float]:
     """Quaternion (x, y, z, w) of a gripper pointing down, rotated ``yaw`` about world z.

@@ -24,7 +24,7 @@ from robot._quiet import quiet_stdout
 from robot.cloth import Cloth, ClothConfig
 from robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
 from robot.errors import RobotError
-from robot.garments import garment as garment_by_name
+from robot.garments import GARMENTS
 from robot.ik import ArmIk, IkConfig, orientations_for
 from robot.mesh import cached_obj, spacing_for, triangulate
 from robot.motion import JointStreamer, MotionConfig, equalize, sample_path, time_path
@@ -78,7 +78,9 @@ class PybulletBaxter(Driver):
         if config.world not in ("legacy", "deformable"):
             raise RobotError(f"SimConfig.world: expected 'legacy' or 'deformable', got {config.world!r}")
         self.config = config
-        self.garment = garment_by_name(config.garment) if config.garment in _names() else _unknown(config.garment)
+        if config.garment not in GARMENTS:
+            raise RobotError(f"unknown garment {config.garment!r}; expected one of {sorted(GARMENTS)}")
+        self.garment = GARMENTS[config.garment]
         self.scene = Scene(config.scene)
         self.motion = MotionConfig(dt=config.dt, lookahead=config.lookahead)
         self.client: int | None = None
@@ -419,15 +421,3 @@ def resample(points: np.ndarray, spacing: float) -> np.ndarray:
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
         out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
     return np.array(out)
-
-
-def _names():
-    from robot.garments import GARMENTS
-
-    return GARMENTS
-
-
-def _unknown(name: str):
-    from robot.garments import GARMENTS
-
-    raise RobotError(f"unknown garment {name!r}; expected one of {sorted(GARMENTS)}")
