@@ -24,7 +24,7 @@ from robot._quiet import quiet_stdout
 from robot.cloth import Cloth, ClothConfig
 from robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
 from robot.errors import RobotError
-from robot.garments import GARMENTS
+from robot.garments import GARMENTS, Fold, Garment
 from robot.ik import ArmIk, IkConfig, orientations_for
 from robot.mesh import cached_obj, spacing_for, triangulate
 from robot.motion import JointStreamer, MotionConfig, equalize, sample_path, time_path
@@ -42,6 +42,8 @@ _PROXY_MASS = 0.01
 class SimConfig:
     """Everything the simulated robot needs; the defaults are the measured stable ones.
 
+    ``garment_scale`` scales the garment uniformly (outline, keypoints, fold lines; 0.5-1.5:
+    a physical garment of another size than the demonstrated one, the paper's theta);
     ``spacing`` cloth node spacing, m (default: from ``nodes``, the target node count);
     ``world`` is ``"legacy"`` or ``"deformable"`` (see :mod:`robot.cloth`); ``dt`` the
     simulation step = control period, s; ``grasp_radius`` xy radius of the nodes a closed
@@ -51,6 +53,7 @@ class SimConfig:
     """
 
     garment: str = "towel"
+    garment_scale: float = 1.0
     spacing: float | None = None
     nodes: int = SIM_NODES
     world: str = "deformable"
@@ -80,7 +83,9 @@ class PybulletBaxter(Driver):
         self.config = config
         if config.garment not in GARMENTS:
             raise RobotError(f"unknown garment {config.garment!r}; expected one of {sorted(GARMENTS)}")
-        self.garment = GARMENTS[config.garment]
+        if not 0.5 <= config.garment_scale <= 1.5:
+            raise RobotError(f"SimConfig.garment_scale: expected 0.5..1.5, got {config.garment_scale}")
+        self.garment = scaled_garment(GARMENTS[config.garment], config.garment_scale)
         self.scene = Scene(config.scene)
         self.motion = MotionConfig(dt=config.dt, lookahead=config.lookahead)
         self.client: int | None = None
@@ -421,3 +426,21 @@ def resample(points: np.ndarray, spacing: float) -> np.ndarray:
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
         out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
     return np.array(out)
+
+
+def scaled_garment(garment: Garment, factor: float) -> Garment:
+    """``garment`` scaled by ``factor`` about its centre (outline, keypoints and fold lines)."""
+    if factor == 1.0:
+        return garment
+
+    def sc(p):
+        return (p[0] * factor, p[1] * factor)
+
+    return Garment(
+        name=garment.name,
+        outline=tuple(sc(p) for p in garment.outline),
+        keypoints={k: sc(p) for k, p in garment.keypoints.items()},
+        roles=dict(garment.roles),
+        folds=tuple(Fold(f.grasp, (sc(f.line[0]), sc(f.line[1]))) for f in garment.folds),
+        thickness=garment.thickness,
+    )

@@ -23,6 +23,20 @@ def test_not_connected_and_bad_config_are_robot_errors():
         PybulletBaxter(SimConfig(garment="sock"))
     with pytest.raises(RobotError, match="world"):
         PybulletBaxter(SimConfig(world="fluid"))
+    with pytest.raises(RobotError, match="garment_scale"):
+        PybulletBaxter(SimConfig(garment_scale=3.0))
+
+
+def test_garment_scale_resizes_the_physical_garment():
+    from robot.garments import GARMENTS
+    from robot.metrics import projected_area
+
+    with PybulletBaxter(SimConfig(garment="towel", garment_scale=0.9, settle_s=0.05)) as small:
+        base = GARMENTS["towel"]
+        assert small.garment.size == pytest.approx((0.9 * base.size[0], 0.9 * base.size[1]))
+        assert small.garment.folds[0].landing(small.garment.keypoints["bottom_left"]) == pytest.approx((-0.216, 0.171))
+        s = small.state(links=False)
+        assert projected_area(s.cloth_vertices, s.cloth_triangles) == pytest.approx(0.81 * base.area(), rel=0.03)
 
 
 def test_garment_frame_maps_onto_the_cloth(sim):
