@@ -161,19 +161,6 @@ def sample_path(q: np.ndarray, duration: float, dt: float) -> np.ndarray:
     return CubicSpline(np.arange(len(q)), q, axis=0, bc_type="natural")(s)
 
 
-@dataclass
-class Commanded:
-    """The samples ruckig commanded, one row per control cycle (t s, q rad, dq rad/s, ddq rad/s^2)."""
-
-    t: list[float] = field(default_factory=list)
-    q: list[np.ndarray] = field(default_factory=list)
-    dq: list[np.ndarray] = field(default_factory=list)
-    ddq: list[np.ndarray] = field(default_factory=list)
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        return np.array(self.t), np.array(self.q), np.array(self.dq), np.array(self.ddq)
-
-
 def _derivatives(reference: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Finite-difference velocity and acceleration of a sampled path, zero at the end (rest)."""
     if len(reference) < 3:
