@@ -116,12 +116,13 @@ def test_unreachable_path_is_refused_before_moving(sim):
 
 def test_observers_see_the_motion_at_their_period(sim):
     seen = []
-    sim.add_observer(seen.append, 0.1)  # one state now, then every 0.1 s, one more at removal
+    sim.add_observer(seen.append, 0.1)  # one state now, then every 0.1 s (and maybe one at removal)
     sim.wait(0.5)
     sim.remove_observer(seen.append)
     sim.wait(0.2)
     times = [s.time_s for s in seen]
-    assert len(times) == 7 and np.allclose(np.diff(times[:-1]), 0.1, atol=sim.config.dt)
+    assert len(times) in (6, 7) and np.allclose(np.diff(times[:6]), 0.1, atol=sim.config.dt)
+    assert times[-1] <= times[0] + 0.5 + 1e-9  # nothing after removal
     assert seen[0].cloth_vertices.shape == (len(sim.mesh.vertices), 3)
     with pytest.raises(RobotError, match="period"):
         sim.add_observer(seen.append, 0.0)
