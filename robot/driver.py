@@ -173,11 +173,13 @@ class Driver(ABC):
         callback(state)
 
     def remove_observer(self, callback) -> None:
-        """Stop calling ``callback``, after one last state."""
+        """Stop calling ``callback``, after one last state if time went on since its last."""
         for entry in list(self._observers):
             if entry[0] == callback:
                 self._observers.remove(entry)
-                callback(self.state(links=False))
+                state = self.state(links=False)
+                if state.time_s > entry[2]:
+                    callback(state)
 
     def _notify(self, time_s: float) -> None:
         """Implementations call this after every control cycle with their clock, s."""
