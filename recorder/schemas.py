@@ -11,14 +11,28 @@ schema compiled to Python code: ~5 us a pose message, where ``jsonschema`` takes
 for a recorder that must keep up with 100k msg/s); the reason for a rejection comes from
 ``jsonschema``'s ``best_match`` (clearer messages), which only runs for invalid payloads. The
 constructs used (types, enums, ranges, ``required``, local ``$ref``) mean the same in draft 7
-and 2020-12. Payloads are parsed with a hook that refuses ``NaN``/``Infinity`` (Python's
-``json`` accepts them, JSON does not), and a failure comes back as one short line, e.g.
-``pose.position.x: 'a' is not of type 'number'``.
+and 2020-12. Payloads are parsed with hooks that refuse ``NaN``/``Infinity`` and numbers that
+overflow to infinity such as ``1e999`` (Python's ``json`` accepts them, JSON has no such values),
+and a failure comes back as one short line, e.g. ``pose.position.x: 'a' is not of type 'number'``.
+
+The fast path (:func:`fast_reader`): for the 90 Hz kinds (pose, input, tf) one precompiled
+regular expression per schema that fullmatches only payloads the full path accepts -- the
+members in the order the project's publishers write them (``fixtures/messages.py``), compact
+or with JSON whitespace between tokens, JSON's number grammar bounded so no value can overflow to
+infinity, ranges (``nsec``, ``trigger``, ``grip``, ``thumbstick``) written into the grammar,
+strings limited to printable ASCII without escapes. It reads ``timestamp`` and ``seq`` off the
+match (~2 us a pose, where parsing and validating take ~13 us). A payload it does not match is
+not judged by it: the caller takes :func:`validate`. So a miss only costs time; a match of an
+invalid payload would be a bug, which ``tests/test_fast_validation.py`` hunts with seeded
+mutations of valid payloads.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import re
+from collections.abc import Callable
 from functools import cache
 from importlib import resources
 
@@ -74,8 +88,15 @@ def _refuse_constant(token: str):
     raise ValueError(f"{token} is not valid JSON")
 
 
+def _finite_float(token: str) -> float:
+    value = float(token)
+    if math.isinf(value):  # Python's json turns 1e999 into inf, which is no JSON value
+        raise ValueError(f"{token[:40]} is out of range (overflows to infinity)")
+    return value
+
+
 # One decoder for the process: json.loads(..., parse_constant=...) builds a new one per call.
-_STRICT = json.JSONDecoder(parse_constant=_refuse_constant)
+_STRICT = json.JSONDecoder(parse_constant=_refuse_constant, parse_float=_finite_float)
 
 
 def parse_json(payload: bytes) -> tuple[object | None, str | None]:
@@ -108,6 +129,91 @@ def validate(name: str, payload: bytes, *, explain: bool = True) -> tuple[dict |
         return obj, None
     except fastjsonschema.JsonSchemaValueException as exc:
         return None, _explain(name, obj, exc.message) if explain else _shorten(exc.message)
+
+
+# -- the fast path -------------------------------------------------------------------------
+# Grammar pieces. Bytes patterns, so \d is [0-9] only; possessive repeats (never followed by
+# what they take) save backtracking bookkeeping: together ~0.5 us a pose.
+_WS = rb"[ \t\n\r]*+"  # JSON's four whitespace bytes; \s would also take \f and \v
+_COUNT = rb"(0|[1-9]\d{0,17}+)"  # an integer >= 0 below 10**18 (captured)
+_NSEC = rb"(0|[1-9]\d{0,8}+)"  # 0 .. 999999999 by its length (captured)
+# A JSON number with at most 16 integer digits and a 2-digit exponent: |x| < 1e116, so never inf.
+_NUMBER = rb"-?(?:0|[1-9]\d{0,15}+)(?:\.\d++)?(?:[eE][+-]?\d\d?)?"
+_UNIT = rb"(?:0(?:\.\d++)?|1(?:\.0++)?)"  # a number in [0, 1], no exponent
+_SIGNED_UNIT = rb"-?" + _UNIT  # a number in [-1, 1]
+_BOOL = rb"(?:true|false)"
+_STRING = rb'"[ !#-\[\]-~]*+"'  # printable ASCII but quote and backslash: needs no escape
+
+
+def _member(name: str, value: bytes) -> bytes:
+    return _WS + b'"' + name.encode() + b'"' + _WS + b":" + _WS + value + _WS
+
+
+def _object(*members: tuple[str, bytes], optional: tuple[str, bytes] | None = None) -> bytes:
+    body = b",".join(_member(n, v) for n, v in members)
+    if optional is not None:  # a last member that may be absent (seq is optional in Foxglove's)
+        body += b"(?:," + _member(*optional) + b")?"
+    return b"\\{" + body + b"\\}"
+
+
+_STAMP = _object(("sec", _COUNT), ("nsec", _NSEC))
+_VECTOR3 = _object(*((axis, _NUMBER) for axis in "xyz"))
+_QUATERNION = _object(*((axis, _NUMBER) for axis in "xyzw"))
+_FAST_GRAMMARS = {
+    "foxglove.PoseInFrame": _object(
+        ("timestamp", _STAMP),
+        ("frame_id", _STRING),
+        ("pose", _object(("position", _VECTOR3), ("orientation", _QUATERNION))),
+        optional=("seq", _COUNT),
+    ),
+    "foxglove.FrameTransform": _object(
+        ("timestamp", _STAMP),
+        ("parent_frame_id", _STRING),
+        ("child_frame_id", _STRING),
+        ("translation", _VECTOR3),
+        ("rotation", _QUATERNION),
+        optional=("seq", _COUNT),
+    ),
+    "teleop.ControllerInput": _object(
+        ("timestamp", _STAMP),
+        ("hand", rb'"(?:left|right)"'),
+        ("seq", _COUNT),
+        ("trigger", _UNIT),
+        ("grip", _UNIT),
+        ("buttons", _object(*((b, _BOOL) for b in ("a", "b", "x", "y", "thumbstick", "menu")))),
+        ("thumbstick", _object(("x", _SIGNED_UNIT), ("y", _SIGNED_UNIT))),
+    ),
+}
+#: Schemas with a fast path.
+FAST_SCHEMAS = tuple(sorted(_FAST_GRAMMARS))
+
+FastFields = tuple[int, int, int | None]  # (timestamp.sec, timestamp.nsec, seq or None)
+
+
+@cache
+def fast_reader(name: str | None) -> Callable[[bytes], FastFields | None] | None:
+    """The fast path of schema ``name``, or None for a schema without one.
+
+    The reader returns ``(sec, nsec, seq)`` (``seq`` None when absent) for a payload that is
+    certainly valid against ``name``, and None for any other payload -- which may still be
+    valid: then :func:`validate` decides.
+    """
+    grammar = _FAST_GRAMMARS.get(name)
+    if grammar is None:
+        return None
+    # Compact JSON (what the publishers send) first: whitespace between tokens costs ~1.4 us
+    # more a pose in the regex engine, so the spaced grammar only runs when the compact misses.
+    compact = re.compile(grammar.replace(_WS, b"")).fullmatch
+    spaced = re.compile(_WS + grammar + _WS).fullmatch
+
+    def read(payload: bytes) -> FastFields | None:
+        match = compact(payload) or spaced(payload)
+        if match is None:
+            return None
+        sec, nsec, seq = match.groups()
+        return int(sec), int(nsec), None if seq is None else int(seq)
+
+    return read
 
 
 def _explain(name: str, obj: object, fallback: str) -> str:

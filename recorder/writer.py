@@ -3,7 +3,8 @@
 :class:`EpisodeWriter` is what ``teleop record`` and the synthetic demonstrator write through
 (docs/ARCHITECTURE.md "recorder/ (files)"). For each ``write(key, payload, log_time_ns)`` it
 
-- validates the payload against the key's schema (:mod:`recorder.schemas`); a valid message
+- validates the payload against the key's schema (:mod:`recorder.schemas`: its fast path for
+  the 90 Hz kinds, else the full validation); a valid message
   goes to topic ``key`` (schema registered once per file, channel once per key, message
   encoding ``json``); an invalid one is counted and kept verbatim on the schemaless channel
   ``_invalid/<key>``; a key with no schema is recorded schemaless and counted as unknown;
@@ -32,6 +33,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -42,6 +44,7 @@ from recorder.errors import RecorderError
 from recorder.schemas import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
+    fast_reader,
     parse_json,
     schema_bytes,
     schema_name_for_key,
@@ -142,9 +145,12 @@ class SeqTracker:
         self._stats = stats
 
     def see(self, key: str, obj: object) -> None:
+        """Note the ``seq`` of a parsed payload, if it has an integer one."""
         seq = obj.get("seq") if isinstance(obj, dict) else None
-        if type(seq) is not int:
-            return
+        if type(seq) is int:
+            self.see_seq(key, seq)
+
+    def see_seq(self, key: str, seq: int) -> None:
         last = self._last.get(key)
         if last is not None:
             if seq > last + 1:
@@ -175,7 +181,8 @@ class EpisodeWriter:
         self.stats = WriterStats(path=self.path)
         self._seq = SeqTracker(self.stats)
         self._schema_ids: dict[str, int] = {}
-        self._channels: dict[str, tuple[int, list[int]]] = {}  # topic -> (id, [next sequence])
+        self._channels: dict[str, int] = {}  # topic -> channel id
+        self._kinds: dict[str, tuple[str | None, Callable | None]] = {}  # key -> (schema, fast reader)
         self._scene: dict | None = None
         self._rig: str | None = None  # from the first teleop/<rig>/... key, if no SceneInfo says
         self._start_time_ns = time.time_ns()
@@ -200,19 +207,42 @@ class EpisodeWriter:
         """Record one payload received on ``key`` at ``log_time_ns`` (bytes kept unchanged)."""
         if self._closed:
             raise RecorderError(f"{self.path}: write after close")
-        data = payload if isinstance(payload, bytes) else bytes(payload)
-        topic, name, obj = self._route(key, data)
-        self._seq.see(key, obj)
-        if publish_time_ns is None:
-            publish_time_ns = stamp_ns(obj)
+        data = payload if type(payload) is bytes else bytes(payload)
+        kind = self._kinds.get(key)
+        if kind is None:
+            name = schema_name_for_key(key)
+            kind = self._kinds[key] = (name, fast_reader(name))
+        name, fast = kind
+        fields = fast(data) if fast is not None else None
+        if fields is not None:  # certainly valid (recorder.schemas "fast path"): no parsing
+            topic = key
+            sec, nsec, seq = fields
+            if seq is not None:
+                self._seq.see_seq(key, seq)
             if publish_time_ns is None:
-                publish_time_ns = log_time_ns
+                publish_time_ns = sec * 1_000_000_000 + nsec
+        else:
+            topic, name, obj = self._route(key, name, data)
+            self._seq.see(key, obj)
+            if publish_time_ns is None:
+                publish_time_ns = stamp_ns(obj)
+                if publish_time_ns is None:
+                    publish_time_ns = log_time_ns
+        stats = self.stats
+        sequence = stats.counts.get(topic, 0)  # the channel's own counter: one channel per topic
         with self._lock:
-            channel_id, sequence = self._channel(topic, name, key)
-            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence[0])
-            sequence[0] += 1
+            channel_id = self._channels.get(topic)
+            if channel_id is None:
+                channel_id = self._channel(topic, name, key)
+            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
             self._dirty = True
-        self._count(topic, log_time_ns)
+        stats.counts[topic] = sequence + 1
+        first = stats.first_log_time_ns
+        if first is None or log_time_ns < first:
+            stats.first_log_time_ns = log_time_ns
+        last = stats.last_log_time_ns
+        if last is None or log_time_ns > last:
+            stats.last_log_time_ns = log_time_ns
 
     def close(self) -> WriterStats:
         """Finish the file (metadata, summary, index) and return what was written."""
@@ -248,10 +278,9 @@ class EpisodeWriter:
         self.close()
 
     # -- internals ----------------------------------------------------------------------
-    def _route(self, key: str, data: bytes) -> tuple[str, str | None, object]:
-        """(topic, schema name or None, parsed payload or None) for one payload; counts
-        unknown and invalid messages."""
-        name = schema_name_for_key(key)
+    def _route(self, key: str, name: str | None, data: bytes) -> tuple[str, str | None, object]:
+        """(topic, schema name or None, parsed payload or None) for one payload of schema
+        ``name`` (None: unknown key) by the full validation; counts unknown and invalid messages."""
         if name is None:
             self.stats.unknown[key] = self.stats.unknown.get(key, 0) + 1
             return key, None, parse_json(data)[0]
@@ -264,32 +293,22 @@ class EpisodeWriter:
         self.stats.invalid_reasons.setdefault(key, reason)
         return INVALID_PREFIX + key, None, lenient_json(data)  # it may still carry its seq
 
-    def _channel(self, topic: str, name: str | None, key: str) -> tuple[int, list[int]]:
-        entry = self._channels.get(topic)
-        if entry is None:
-            if name is None:
-                schema_id, encoding = 0, ("" if topic.startswith(INVALID_PREFIX) else MESSAGE_ENCODING)
-            else:
-                schema_id, encoding = self._schema_id(name), MESSAGE_ENCODING
-            meta = {"key": key} if topic != key else {}
-            if self._rig is None:
-                self._rig = rig_of_key(key)
-            entry = (self._mcap.register_channel(topic, encoding, schema_id, meta), [0])
-            self._channels[topic] = entry
-        return entry
+    def _channel(self, topic: str, name: str | None, key: str) -> int:
+        """Register the channel of ``topic`` (first sight in this file); returns its id."""
+        if name is None:
+            schema_id, encoding = 0, ("" if topic.startswith(INVALID_PREFIX) else MESSAGE_ENCODING)
+        else:
+            schema_id, encoding = self._schema_id(name), MESSAGE_ENCODING
+        meta = {"key": key} if topic != key else {}
+        if self._rig is None:
+            self._rig = rig_of_key(key)
+        channel_id = self._channels[topic] = self._mcap.register_channel(topic, encoding, schema_id, meta)
+        return channel_id
 
     def _schema_id(self, name: str) -> int:
         if name not in self._schema_ids:
             self._schema_ids[name] = self._mcap.register_schema(name, SCHEMA_ENCODING, schema_bytes(name))
         return self._schema_ids[name]
-
-    def _count(self, topic: str, log_time_ns: int) -> None:
-        stats = self.stats
-        stats.counts[topic] = stats.counts.get(topic, 0) + 1
-        if stats.first_log_time_ns is None or log_time_ns < stats.first_log_time_ns:
-            stats.first_log_time_ns = log_time_ns
-        if stats.last_log_time_ns is None or log_time_ns > stats.last_log_time_ns:
-            stats.last_log_time_ns = log_time_ns
 
     def _flush_loop(self) -> None:
         while not self._stop.wait(self._config.flush_interval_s):
