@@ -10,6 +10,7 @@ dropped, which is what makes concave outlines (the trousers' crotch) come out ri
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,7 +166,7 @@ def cached_obj(mesh: ClothMesh, directory: Path, stem: str) -> Path:
     digest = hashlib.sha1(mesh.vertices.tobytes() + mesh.triangles.tobytes()).hexdigest()[:12]
     path = directory / f"{stem}-{digest}.obj"
     if not path.is_file():
-        tmp = path.with_suffix(".tmp")
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")  # parallel workers write their own
         write_obj(mesh, tmp)
         tmp.replace(path)
     return path

@@ -24,7 +24,7 @@ from robot._quiet import quiet_stdout
 from robot.cloth import Cloth, ClothConfig
 from robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
 from robot.errors import RobotError
-from robot.garments import GARMENTS, Fold, Garment
+from robot.garments import GARMENTS, scaled
 from robot.ik import ArmIk, IkConfig, orientations_for
 from robot.mesh import cached_obj, spacing_for, triangulate
 from robot.motion import JointStreamer, MotionConfig, equalize, sample_path, time_path
@@ -85,7 +85,7 @@ class PybulletBaxter(Driver):
             raise RobotError(f"unknown garment {config.garment!r}; expected one of {sorted(GARMENTS)}")
         if not 0.5 <= config.garment_scale <= 1.5:
             raise RobotError(f"SimConfig.garment_scale: expected 0.5..1.5, got {config.garment_scale}")
-        self.garment = scaled_garment(GARMENTS[config.garment], config.garment_scale)
+        self.garment = scaled(GARMENTS[config.garment], config.garment_scale)
         self.scene = Scene(config.scene)
         self.motion = MotionConfig(dt=config.dt, lookahead=config.lookahead)
         self.client: int | None = None
@@ -334,8 +334,6 @@ class PybulletBaxter(Driver):
         self._anchors[arm] = [self.cloth.anchor([n], body)[0] for n, (body, _) in zip(nodes, self._proxies[arm])]
 
     def release(self, arm: str) -> tuple[int, ...]:
-        import pybullet as p
-
         self._require()
         nodes = self._grasp_nodes[arm]
         self.cloth.release(self._anchors[arm])
@@ -426,21 +424,3 @@ def resample(points: np.ndarray, spacing: float) -> np.ndarray:
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
         out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
     return np.array(out)
-
-
-def scaled_garment(garment: Garment, factor: float) -> Garment:
-    """``garment`` scaled by ``factor`` about its centre (outline, keypoints and fold lines)."""
-    if factor == 1.0:
-        return garment
-
-    def sc(p):
-        return (p[0] * factor, p[1] * factor)
-
-    return Garment(
-        name=garment.name,
-        outline=tuple(sc(p) for p in garment.outline),
-        keypoints={k: sc(p) for k, p in garment.keypoints.items()},
-        roles=dict(garment.roles),
-        folds=tuple(Fold(f.grasp, (sc(f.line[0]), sc(f.line[1]))) for f in garment.folds),
-        thickness=garment.thickness,
-    )
