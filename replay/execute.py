@@ -195,7 +195,7 @@ def _run(driver: Driver, step: PlannedAction, options: ReplayOptions) -> ActionO
         result = execute(driver, step.action, options.fold)
     except RobotError as exc:  # unreachable: reported, nothing executed for this action
         driver.home()
-        return ActionOutcome(step.label, target, False, f"IK: {exc}", theta=step.theta, **blank)
+        return ActionOutcome(step.label, target, False, f"not executed: {exc}", theta=step.theta, **blank)
     return ActionOutcome(
         step.label, target or "+".join(sorted(step.mapping.values())), True, None,
         duration_s=result.sim_seconds, area_before=result.area_before, area_after=result.area_after,

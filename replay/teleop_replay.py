@@ -94,7 +94,7 @@ class TeleopReplayReport:
         lines = [
             f"{self.source}: {self.segments} segments over {self.recording_s:.1f} s of recording, "
             f"{self.sim_seconds:.1f} s simulated in {self.wall_seconds:.1f} s",
-            f"grasps: " + ", ".join(f"{arm} {n}" for arm, n in self.grasps.items()),
+            "grasps: " + ", ".join(f"{arm} {n}" for arm, n in self.grasps.items()),
             f"cloth ({self.garment}): area {self.area_initial:.4f} -> {self.area_final:.4f} m2, R = {self.size_reduction:.3f}",
             f"largest fingertip deviation from the requested path: {self.max_deviation_m * 1000:.1f} mm",
         ]
