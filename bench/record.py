@@ -12,6 +12,9 @@ Three phases, each a publisher process and a subscriber process on a free 127.0.
    sent - recorded.
 2. full speed -> null subscriber: the same publisher; a subscriber whose callback only counts.
    Its msg/s is the ceiling of Python + zenoh on this machine.
+   Both phases also print the subscriber process's CPU time a message (all its threads):
+   on a shared machine msg/s follows the share of the cores a process gets, CPU a message
+   much less so.
 3. Oculus rates -> recorder: 5 streams at 90 Hz; each payload carries its send time, and the
    recorder's ``on_written`` hook gives publish-to-written latency (the message is in the MCAP
    writer's chunk; the writer flushes it to the file within its 0.5 s flush interval).
@@ -129,10 +132,12 @@ def null_subscriber(endpoint: str) -> None:
 
     sub = session.declare_subscriber("teleop/**", on_sample)
     print("ready", flush=True)
+    cpu0 = time.process_time()
     finished = done.wait(600)
     elapsed = time.monotonic() - first[0]
+    cpu_s = time.process_time() - cpu0
     sub.undeclare()
-    print(json.dumps({"received": count[0], "seconds": elapsed, "timed_out": not finished}), flush=True)
+    print(json.dumps({"received": count[0], "seconds": elapsed, "timed_out": not finished, "cpu_s": cpu_s}), flush=True)
     session.close()
 
 
@@ -152,7 +157,9 @@ def recorder(endpoint: str, out_dir: str, latency: bool) -> None:
     options = RecordOptions(out_dir=Path(out_dir), split=SplitPolicy("none"), episodes=1,
                             zenoh=ZenohOptions(listen=(endpoint,)))
     print("ready", flush=True)
+    cpu0 = time.process_time()
     result = record(options, on_written=on_written if latency else None)
+    cpu_s = time.process_time() - cpu0
     (stats,) = result.files
     span_s = (stats.last_log_time_ns - stats.first_log_time_ns) / 1e9
     recorded = sum(n for k, n in stats.counts.items() if k != EVENTS)
@@ -161,7 +168,7 @@ def recorder(endpoint: str, out_dir: str, latency: bool) -> None:
     print(json.dumps({"recorded": recorded, "span_s": span_s, "drops": stats.total_drops,
                       "invalid": stats.total_invalid, "held_back": result.held_back,
                       "p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0),
-                      "bytes": stats.path.stat().st_size}), flush=True)
+                      "bytes": stats.path.stat().st_size, "cpu_s": cpu_s}), flush=True)
 
 
 def _spawn(*args: str) -> subprocess.Popen:
@@ -188,6 +195,11 @@ def _phase(subscriber_args: list[str], seconds: float, mode: str) -> tuple[dict,
     return json.loads(pub_out.strip().splitlines()[-1]), json.loads(sub_out.strip().splitlines()[-1])
 
 
+def _us_per(cpu_s: float, messages: int) -> str:
+    """CPU microseconds a message: what the process spent, whatever share of the cores it got."""
+    return f"{cpu_s / messages * 1e6:.1f}" if messages else "-"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="publishing time per phase (default 10)")
@@ -201,10 +213,12 @@ def main() -> None:
               f"recorded {rec['recorded']} in {rec['span_s']:.2f} s = {rate:,.0f} msg/s, "
               f"loss {pub['sent'] - rec['recorded']}, drops {rec['drops']}, invalid {rec['invalid']}, "
               f"queue held zenoh back {rec['held_back']} times, file {rec['bytes'] / 1e6:.1f} MB")
+        print(f"  recorder process CPU {rec['cpu_s']:.1f} s = {_us_per(rec['cpu_s'], rec['recorded'])} us a message")
         pub2, null = _phase(["_null"], args.seconds, "full")
         ceiling = null["received"] / null["seconds"]
         print(f"full speed -> null subscriber (ceiling): sent {pub2['sent']}, received {null['received']} "
               f"= {ceiling:,.0f} msg/s, loss {pub2['sent'] - null['received']}")
+        print(f"  null subscriber process CPU {null['cpu_s']:.1f} s = {_us_per(null['cpu_s'], null['received'])} us a message")
         if null["timed_out"]:
             print("  (the null subscriber never saw the end marker: the tail was lost)")
         print(f"recorded / ceiling = {rate / ceiling:.2f}")
