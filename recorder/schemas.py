@@ -136,6 +136,8 @@ def validate(name: str, payload: bytes, *, explain: bool = True) -> tuple[dict |
 # what they take) save backtracking bookkeeping: together ~0.5 us a pose.
 _WS = rb"[ \t\n\r]*+"  # JSON's four whitespace bytes; \s would also take \f and \v
 _COUNT = rb"(0|[1-9]\d{0,17}+)"  # an integer >= 0 below 10**18 (captured)
+# seconds below 10**10 (year 2286), so sec * 10**9 + nsec always fits MCAP's uint64 times
+_SEC = rb"(0|[1-9]\d{0,9}+)"
 _NSEC = rb"(0|[1-9]\d{0,8}+)"  # 0 .. 999999999 by its length (captured)
 # A JSON number with at most 16 integer digits and a 2-digit exponent: |x| < 1e116, so never inf.
 _NUMBER = rb"-?(?:0|[1-9]\d{0,15}+)(?:\.\d++)?(?:[eE][+-]?\d\d?)?"
@@ -156,7 +158,7 @@ def _object(*members: tuple[str, bytes], optional: tuple[str, bytes] | None = No
     return b"\\{" + body + b"\\}"
 
 
-_STAMP = _object(("sec", _COUNT), ("nsec", _NSEC))
+_STAMP = _object(("sec", _SEC), ("nsec", _NSEC))
 _VECTOR3 = _object(*((axis, _NUMBER) for axis in "xyz"))
 _QUATERNION = _object(*((axis, _NUMBER) for axis in "xyzw"))
 _FAST_GRAMMARS = {

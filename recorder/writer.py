@@ -9,7 +9,8 @@
   encoding ``json``); an invalid one is counted and kept verbatim on the schemaless channel
   ``_invalid/<key>``; a key with no schema is recorded schemaless and counted as unknown;
 - writes the payload bytes unchanged, with ``log_time`` = the arrival time given,
-  ``publish_time`` = the message's own ``timestamp`` (else the arrival time) and MCAP
+  ``publish_time`` = the message's own ``timestamp`` (else, or when it does not fit MCAP's
+  uint64 ns, the arrival time) and MCAP
   ``sequence`` = a per-channel counter from 0;
 - counts drops from gaps in the messages' ``seq`` per key; a ``seq`` that goes backwards is a
   restarted publisher (counted as a restart, not as negative drops).
@@ -116,8 +117,13 @@ def rig_of_key(key: str) -> str | None:
     return parts[1] if len(parts) > 2 and parts[0] == "teleop" and parts[1] else None
 
 
+#: MCAP times are uint64 ns; a valid message may still carry a larger timestamp.
+MAX_TIME_NS = 2**64 - 1
+
+
 def stamp_ns(obj: object) -> int | None:
-    """``obj["timestamp"]`` (``{sec, nsec}``) as integer ns, or None when absent or malformed."""
+    """``obj["timestamp"]`` (``{sec, nsec}``) as integer ns, or None when absent, malformed or
+    past what an MCAP time holds (uint64 ns)."""
     if not isinstance(obj, dict):
         return None
     ts = obj.get("timestamp")
@@ -126,7 +132,8 @@ def stamp_ns(obj: object) -> int | None:
     sec, nsec = ts.get("sec"), ts.get("nsec")
     if type(sec) is not int or type(nsec) is not int:
         return None
-    return sec * 1_000_000_000 + nsec
+    ns = sec * 1_000_000_000 + nsec
+    return ns if 0 <= ns <= MAX_TIME_NS else None
 
 
 def lenient_json(data: bytes) -> object | None:

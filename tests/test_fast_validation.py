@@ -262,3 +262,15 @@ def test_a_whole_episode_through_the_writer_matches_json(tmp_path):
     for m in got:
         sequences.setdefault(m.topic, []).append(m.sequence)
     assert all(seqs == list(range(len(seqs))) for seqs in sequences.values())
+
+
+def test_timestamps_past_mcap_times_fall_back_to_the_arrival_time(tmp_path):
+    """A valid pose may carry sec = 10**17 (schema: any integer >= 0), an invalid one sec = -5;
+    neither fits MCAP's uint64 ns, so both are written with publish time = log time."""
+    key = "teleop/r/head/pose"
+    huge, negative = _pose_text(sec=b"100000000000000000"), _pose_text(sec=b"-5")
+    assert schemas.fast_reader(POSE)(huge) is None  # past the fast path's 10-digit seconds
+    assert schemas.fast_reader(POSE)(_pose_text(sec=b"9999999999", nsec=b"999999999")) is not None
+    stats = write_recording(tmp_path / "t.mcap", [(key, huge, T0_NS), (key, negative, T0_NS + 1)])
+    assert stats.counts == {key: 1, f"_invalid/{key}": 1}
+    assert [m.publish_time_ns for m in reader.read_messages(tmp_path / "t.mcap")] == [T0_NS, T0_NS + 1]
