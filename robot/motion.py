@@ -230,9 +230,11 @@ class JointStreamer:
         try:
             return self._otg.update(self._inp, self._out)
         except RuckigError:
-            # Degenerate zero-length profile (at the target already, ~1e-19 rad/s): hold still.
+            # Degenerate near-zero-length profile (at the target already): hold still. Up to
+            # 0.1 mrad (0.1 mm at the fingertip; seen: 3e-6 rad) the snap onto the target is
+            # far inside every limit (0.016 rad/s over one cycle at 160 Hz).
             gap = np.abs(np.subtract(self._inp.target_position, self._inp.current_position)).max()
-            if gap > 1e-6:
+            if gap > 1e-4:
                 raise RobotError(f"ruckig failed {gap:.2e} rad from its target") from None
             return None
 
