@@ -51,10 +51,14 @@ def choose_parse_graph(aog: AOG, *, sample: bool = False, seed: int | None = Non
 @dataclass(frozen=True)
 class PlanConfig:
     """Mapping knobs: ``grasp_height`` the lowest fingertip height on a carry (m, matches
-    ``robot.fold.FoldConfig.grasp_height``); ``carry_points`` waypoints of a default carry."""
+    ``robot.fold.FoldConfig.grasp_height``); ``carry_points`` waypoints of a default carry and
+    of every executed carry; ``smooth_m`` the arc length over which a learned path is low-pass
+    filtered before the robot follows it (the demonstrators' tremor and tracking noise survive
+    the Eq. 15 mean of a few demos, and a jerk-limited arm slows down to follow them)."""
 
     grasp_height: float = 0.012
     carry_points: int = 21
+    smooth_m: float = 0.02
 
 
 @dataclass
@@ -133,8 +137,29 @@ def _part_path(part: PartKnowledge, phys_xy: np.ndarray, phys_fold: Fold | None,
     else:
         start = np.array([*np.asarray(part.start.mean), 0.0])
         path = np.array([*phys_xy, 0.0]) + theta * (traj - start)
+    path = smooth_path(path, config.smooth_m, config.carry_points)
     path[:, 2] = np.maximum(path[:, 2], config.grasp_height)
     return path, theta, "learned"
+
+
+def smooth_path(path: np.ndarray, smooth_m: float, n: int) -> np.ndarray:
+    """``path`` (N, 3) low-pass filtered (Gaussian, sigma ``smooth_m`` of arc length) and
+    resampled to ``n`` points evenly spaced along it; its end points stay where they were."""
+    from scipy.ndimage import gaussian_filter1d
+
+    p = np.asarray(path, dtype=float)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    if arc[-1] <= 0.0 or len(p) < 3:
+        return p
+    even = np.linspace(0.0, arc[-1], max(len(p), n))
+    dense = np.column_stack([np.interp(even, arc, p[:, k]) for k in range(3)])
+    sigma = smooth_m / (even[1] - even[0])
+    filtered = gaussian_filter1d(dense, sigma, axis=0, mode="nearest")
+    # keep the learned start and end exactly: blend the filter's offset out towards the ends
+    w = np.minimum(1.0, np.minimum(even, arc[-1] - even) / max(3 * smooth_m, 1e-9))[:, None]
+    blended = dense + w * (filtered - dense)
+    pick = np.linspace(0.0, arc[-1], n)
+    return np.column_stack([np.interp(pick, even, blended[:, k]) for k in range(3)])
 
 
 def plan_action(model: Model, knowledge: ActionKnowledge, garment: Garment,

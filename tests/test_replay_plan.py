@@ -139,3 +139,22 @@ def test_counterpart_and_physical_description():
     d = physical_description(TSHIRT)
     assert d["name"] == "t-shirt" and d["keypoints"]["left_sleeve"] == list(TSHIRT.keypoints["left_sleeve"])
     assert d["folds"][0] == {"grasp": ["left_sleeve"], "line": [[-0.10, -1.0], [-0.10, 1.0]]}
+
+
+def test_smoothing_removes_tremor_but_keeps_the_end_points_and_the_lift():
+    from replay.plan import smooth_path
+
+    rng = np.random.default_rng(0)
+    s = np.linspace(0, 1, 160)
+    clean = np.column_stack([-0.3 + 0.4 * s, 0.16 + 0.0 * s, 0.15 * np.sin(np.pi * s)])
+    noisy = clean + rng.normal(0, 0.002, clean.shape)  # ~2 mm tracking noise and tremor
+    noisy[0], noisy[-1] = clean[0], clean[-1]
+    out = smooth_path(noisy, 0.02, 21)
+    assert out.shape == (21, 3)
+    np.testing.assert_allclose(out[0], clean[0], atol=1e-9)
+    np.testing.assert_allclose(out[-1], clean[-1], atol=1e-9)
+    assert out[:, 2].max() == pytest.approx(0.15, abs=0.01)
+    # the filtered path's bumpiness (second differences) is far below the noisy one's
+    bump = lambda p: np.abs(np.diff(p, n=2, axis=0)).max()
+    resampled = noisy[np.linspace(0, len(noisy) - 1, 21).astype(int)]
+    assert bump(out) < 0.5 * bump(resampled)
