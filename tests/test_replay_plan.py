@@ -154,7 +154,7 @@ def test_smoothing_removes_tremor_but_keeps_the_end_points_and_the_lift():
     np.testing.assert_allclose(out[0], clean[0], atol=1e-9)
     np.testing.assert_allclose(out[-1], clean[-1], atol=1e-9)
     assert out[:, 2].max() == pytest.approx(0.15, abs=0.01)
-    # the filtered path's bumpiness (second differences) is far below the noisy one's
-    bump = lambda p: np.abs(np.diff(p, n=2, axis=0)).max()
-    resampled = noisy[np.linspace(0, len(noisy) - 1, 21).astype(int)]
-    assert bump(out) < 0.5 * bump(resampled)
+    # the filtered points lie much closer to the clean path than the noisy ones do
+    from robot.driver import polyline_distance
+
+    assert polyline_distance(out, clean).mean() < 0.5 * polyline_distance(noisy, clean).mean()
