@@ -76,7 +76,9 @@ class StudyConfig:
 
     out: Path
     demos: int = 30
-    trials: int = 14
+    #: 3 fits ~15 min on 2 shared cores (~40 s of wall time per trial and worker pair, 6 x 3
+    #: + 5 executions); the paper's N = 14 takes about an hour.
+    trials: int = 3
     seed: int = 0
     scenes: tuple[str, ...] = SCENE_ORDER
     from_dir: Path | None = None

@@ -51,6 +51,8 @@ def scene_rows(results: dict) -> list[dict]:
             "utility": [r["utility"] for r in rows],
             "R": [r["R"] for r in ok], "fold_error_m": [r["fold_error_m"] for r in ok if r["fold_error_m"] is not None],
             "valid": sum(1 for r in ok if r["valid"]),
+            "not_executed": sum(1 for r in ok for a in r["actions"] if a["skipped"] is not None or not a["ik_ok"]),
+            "planned": sum(len(r["actions"]) for r in ok),
         })
     return out
 
@@ -128,6 +130,9 @@ def fold_sequence_figure(gen: list[dict], path: Path) -> None:
     for r in gen:
         if r["areas"]:
             ax.plot(range(len(r["areas"])), r["areas"], marker="o", label=r["garment"])
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("actions done")
     ax.set_ylabel("projected area (m²)")
     ax.set_title("Size after each action (cf. Fig. 10a)")
@@ -255,9 +260,13 @@ def write_report(results: dict, out: str | Path) -> Path:
     lines += _table(["physics \\ interaction", "low (β₁)", "high (β₂)"], grid)
     lines += ["## Transfer: scores per scene (Fig. 7b)", ""]
     lines += _table(
-        ["scene", "α", "β", "trials ok", "utility mean ± sd", "R mean ± sd", "fold error mean", "valid sequences"],
+        ["scene", "α", "β", "trials ok", "utility mean ± sd", "R mean ± sd", "fold error mean", "valid sequences",
+         "actions not executed"],
         [[r["scene"], r["alpha"], r["beta"], f"{r['ok']}/{r['n']}", _mean_sd(r["utility"]), _mean_sd(r["R"]),
-          _cm(np.mean(r["fold_error_m"])) if r["fold_error_m"] else "-", f"{r['valid']}/{r['ok']}"] for r in rows])
+          _cm(np.mean(r["fold_error_m"])) if r["fold_error_m"] else "-", f"{r['valid']}/{r['ok']}",
+          f"{r['not_executed']}/{r['planned']}"] for r in rows])
+    lines += ["An action is not executed when the robot refuses it (unreachable, or the motion failed); "
+              "the reasons are in `results.json` (`actions[].skipped`).", ""]
     lines += ["![per-scene utilities](figures/scene_scores.png)", ""]
     lines += ["## Statistics (Section V-D-2), ours beside the paper's", "",
               "Wilcoxon signed-rank, two-sided, normal approximation without continuity correction, zero differences "
