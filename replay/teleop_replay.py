@@ -7,10 +7,14 @@ The mapping (documented for users in README "teleop replay"):
   frame, then onto the robot's garment (:meth:`robot.scene.Scene.garment_to_world`): the
   robot's hand is where the person's hand was *relative to the garment*, so a grasp on the
   virtual sleeve is a grasp on the simulated one. The left hand drives the left arm.
-- **Grip = gripper.** The debounced grip signal (:func:`learner.segment.grip_intervals`)
-  closes and opens the gripper. As in DROID and GELLO the grip is also the *clutch* for
-  the cloth: the arm tracks the hand continuously, but the cloth only follows while the grip
-  is closed; and a press outside the arm's workspace is ignored.
+- **Grip = gripper.** The debounced grip signal (:func:`learner.segment.grip_intervals`, the
+  learner's segmentation) closes and opens the gripper.
+- **No relative clutch.** DROID and GELLO teleoperate *live* with a clutch: the robot follows
+  the controller's motion relative to where it was when the clutch was pressed. A recording
+  made in a calibrated rig needs none: the calibration already registers the hand to the
+  garment, and a relative clutch would leave the arm wherever it stood until the first grasp,
+  which would then close on air. So replay maps absolutely; the clutch's safety role (no jump
+  when the robot starts following) is taken by the ramp below.
 - **Workspace bounds.** Targets are clamped to a box over the table (each arm its own half,
   fingertip between the grasp height and ``max_height`` above the top).
 - **Smoothing and a safe start.** Motion is cut at every grip change into segments; each is a
