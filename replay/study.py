@@ -76,9 +76,10 @@ class StudyConfig:
 
     out: Path
     demos: int = 30
-    #: 3 fits ~15 min on 2 shared cores (~40 s of wall time per trial and worker pair, 6 x 3
-    #: + 5 executions); the paper's N = 14 takes about an hour.
-    trials: int = 3
+    #: 5 is the fewest trials with which a Wilcoxon test can reach p < .05; 6 x 5 + 5 executions
+    #: took 10.7 min on 2 cores (~35 s per execution and worker; twice that when other work
+    #: shares the cores); the paper's N = 14 (89 executions) takes ~30-60 min.
+    trials: int = 5
     seed: int = 0
     scenes: tuple[str, ...] = SCENE_ORDER
     from_dir: Path | None = None
