@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from replay.errors import ReplayError
+from replay.plan import physical_description
 
 SCENE_ORDER = ("A", "B", "C", "D", "E", "F")
 TRAINING_GARMENT = "t-shirt"
@@ -154,18 +155,6 @@ def size_perturbation_supported() -> bool:
 
 
 # -- scoring (pure) ------------------------------------------------------------------------
-
-
-def physical_dict(garment, sigma_m: float = 0.01) -> dict:
-    """A :class:`robot.garments.Garment` as the plain-data physical garment KETF needs
-    (docs/model.md "ketf")."""
-    return {
-        "name": garment.name,
-        "keypoints": {k: list(v) for k, v in garment.keypoints.items()},
-        "roles": dict(garment.roles),
-        "folds": [{"grasp": list(f.grasp), "line": [list(f.line[0]), list(f.line[1])]} for f in garment.folds],
-        "sigma_m": sigma_m,
-    }
 
 
 def edit_distance(a: list[str] | tuple[str, ...], b: list[str] | tuple[str, ...]) -> int:
@@ -380,7 +369,7 @@ def _init_worker() -> None:
     from robot._quiet import quiet_stdout
 
     with quiet_stdout():
-        import pybullet  # noqa: F401
+        import pybullet  # noqa: F401  (imported once per worker, quietly, before the first trial)
 
 
 def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[dict]:
@@ -439,7 +428,7 @@ def learn_scenes(cfg: StudyConfig, demo_dir: Path) -> dict:
     from robot.garments import garment
 
     t0 = time.perf_counter()
-    options = LearnOptions(physical=physical_dict(garment(TRAINING_GARMENT)), physical_source="robot.garments t-shirt")
+    options = LearnOptions(physical=physical_description(garment(TRAINING_GARMENT)), physical_source="robot.garments t-shirt")
     models = learn_per_scene([demo_dir], options)
     missing = [s for s in cfg.scenes if s not in models]
     if missing:

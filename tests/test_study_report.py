@@ -15,12 +15,12 @@ from replay.study import (
     UtilityConfig,
     edit_distance,
     perturbations,
-    physical_dict,
     score,
     sequence_correctness,
     utility,
 )
 from replay.study_report import utilities, write_report
+from replay.plan import physical_description
 from robot.garments import garment
 
 ALPHA = {"A": 0.2, "B": 0.6, "C": 0.95, "D": 0.2, "E": 0.6, "F": 0.95}
@@ -140,9 +140,9 @@ def test_score_of_a_replay_report():
     assert row["executed"] == [TSHIRT[0], TSHIRT[2]] and row["edit_distance"] == 1 and not row["valid"]
 
 
-def test_physical_dict_feeds_ketf():
+def test_physical_description_feeds_ketf():
     from learner.ketf import physical_from_dict
 
-    d = physical_dict(garment("trousers"))
+    d = physical_description(garment("trousers"))
     json.dumps(d)  # plain data
     assert physical_from_dict(d).name == "trousers"
