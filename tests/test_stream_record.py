@@ -121,7 +121,10 @@ def test_stream_to_record_in_two_processes_is_byte_identical(tmp_path, zenoh_end
                             capture_output=True, text=True, timeout=TIMEOUT)
         assert st.returncode == 0, st.stderr
         assert f"sent {len(msgs)} messages on 8 topics" in st.stdout
-        assert "(1 full pass), all received by 1 recorder(s)" in st.stdout  # the end-of-data barrier
+        # No barrier check here: with --episodes 1 the recorder may finish on the episode_end
+        # event before the stream's end-of-data query reaches it (the barrier is tested with a
+        # recorder that stays up: test_stream_options_topics_offset_rate_dir).
+        assert "(1 full pass)" in st.stdout
         assert "teleop/rig0/head/pose" in st.stdout
         stdout, stderr = rec.communicate(timeout=TIMEOUT)
     finally:
