@@ -533,12 +533,30 @@ def _subscribe(session, key: str, callback):
         raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
 
 
+#: After the last of ``--episodes N`` ends, samples still in flight on other keys are written
+#: until the streams have been quiet this long, for at most STOP_DRAIN_MAX_S: zenoh keeps each
+#: key's order, not the order among keys, so the last poses can arrive after episode_end.
+STOP_QUIET_S = 0.2
+STOP_DRAIN_MAX_S = 1.0
+
+
+def _drain(recorder: Recorder, intake: Intake) -> None:
+    deadline = time.monotonic() + STOP_DRAIN_MAX_S
+    while time.monotonic() < deadline:
+        batch = intake.take(STOP_QUIET_S)
+        if not batch:
+            return
+        recorder.write_batch(batch)
+
+
 def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threading.Event) -> str:
     while True:
         if stop.is_set():
             return "signal"
         reason = recorder.done()
         if reason:
+            if recorder.options.episodes is not None:
+                _drain(recorder, intake)
             return reason
         recorder.write_batch(intake.take(0.05))
         for command in controls.tick(recorder, intake):
