@@ -437,12 +437,9 @@ def induce(sequences: list[list[str]] | list[Sentence], config: InductionConfig 
     return AOG(root="S", nodes=nodes)
 
 
-def most_probable_parse(aog: AOG) -> tuple[list[str], float]:
-    """The most probable parse graph's actions (without END) and its probability.
-
-    Every Or-node occurrence chooses independently and the parse graph's probability is the
-    product of the choices, so the best branch at each occurrence gives the best parse graph.
-    """
+def parse_graph(aog: AOG, choose) -> tuple[list[str], float]:
+    """A parse graph: ``choose(node) -> branch index`` at every Or-node occurrence; returns its
+    actions (without END) and its probability, the product of the chosen branch probabilities."""
     prob = 1.0
     out: list[str] = []
 
@@ -455,7 +452,7 @@ def most_probable_parse(aog: AOG) -> tuple[list[str], float]:
             for c in node.children:
                 walk(c)
         else:
-            i = max(range(len(node.children)), key=lambda k: node.counts[k])
+            i = choose(node)
             prob *= node.probabilities[i]
             walk(node.children[i])
 
@@ -463,26 +460,25 @@ def most_probable_parse(aog: AOG) -> tuple[list[str], float]:
     return [a for a in out if a != END], prob
 
 
+def most_probable_parse(aog: AOG) -> tuple[list[str], float]:
+    """The most probable parse graph's actions (without END) and its probability.
+
+    Every Or-node occurrence chooses independently and the parse graph's probability is the
+    product of the choices, so the best branch at each occurrence gives the best parse graph.
+    """
+    return parse_graph(aog, lambda node: max(range(len(node.children)), key=lambda k: node.counts[k]))
+
+
 def sample_parse(aog: AOG, rng) -> list[str]:
     """A parse graph sampled by the Or-branch probabilities (``rng``: ``random.Random`` or
     ``numpy.random.Generator``); its actions without END."""
-    out: list[str] = []
 
-    def walk(nid: str) -> None:
-        node = aog.nodes[nid]
-        if node.kind == "terminal":
-            out.append(node.label)
-        elif node.kind == "and":
-            for c in node.children:
-                walk(c)
-        else:
-            u, acc = rng.random(), 0.0
-            for c, p in zip(node.children, node.probabilities):
-                acc += p
-                if u < acc:
-                    walk(c)
-                    return
-            walk(node.children[-1])
+    def draw(node: Node) -> int:
+        u, acc = rng.random(), 0.0
+        for i, p in enumerate(node.probabilities):
+            acc += p
+            if u < acc:
+                return i
+        return len(node.children) - 1
 
-    walk(aog.root)
-    return [a for a in out if a != END]
+    return parse_graph(aog, draw)[0]
