@@ -305,14 +305,7 @@ def _log_garment(scene: dict, log: ReplayLog) -> None:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         return r.apply(np.hstack([xy, np.zeros((len(xy), 1))])) + t
 
-    outline = garment.get("outline") or []
-    if len(outline) >= 2:
-        log.log_line("world/garment/outline", to_table(list(outline) + [outline[0]]), color=(120, 120, 120))
-    keypoints = garment.get("keypoints") or {}
-    if keypoints:
-        names = sorted(keypoints)
-        log.log_points("world/garment/keypoints", to_table([keypoints[n] for n in names]), labels=names,
-                       color=(52, 168, 83), radius=0.008)
+    _log_garment_shape(garment, log, to_table)
 
 
 # ---- models -------------------------------------------------------------------------------
@@ -377,13 +370,19 @@ def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
 
 
 def _log_model_garment(garment: dict, log: ReplayLog) -> None:
+    _log_garment_shape(garment, log, _xyz)
+
+
+def _log_garment_shape(garment: dict, log: ReplayLog, to_xyz) -> None:
+    """The garment's outline and labelled keypoints; ``to_xyz`` maps garment-frame (x, y)
+    points into the entity's frame."""
     outline = garment.get("outline") or []
     if len(outline) >= 2:
-        log.log_line("world/garment/outline", _xyz(list(outline) + [outline[0]]), color=(120, 120, 120))
+        log.log_line("world/garment/outline", to_xyz(list(outline) + [outline[0]]), color=(120, 120, 120))
     keypoints = garment.get("keypoints") or {}
     if keypoints:
         names = sorted(keypoints)
-        log.log_points("world/garment/keypoints", _xyz([keypoints[n] for n in names]), labels=names,
+        log.log_points("world/garment/keypoints", to_xyz([keypoints[n] for n in names]), labels=names,
                        color=(52, 168, 83), radius=0.008)
 
 
