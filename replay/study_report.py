@@ -189,7 +189,7 @@ def _power_line(n: int) -> str:
     line = (f"With N = {n} trials the smallest p a Wilcoxon test can reach is {w:.3f} and a 3-group Friedman test "
             f"{f:.4f} (every trial ranking the groups the same way).")
     if w >= SIGNIFICANCE:
-        line += f" **The Wilcoxon tests cannot reach p < .05 at this N: read their Z as effect sizes, not as significance.**"
+        line += " **The Wilcoxon tests cannot reach p < .05 at this N: read their Z as effect sizes, not as significance.**"
     return line
 
 
