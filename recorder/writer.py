@@ -39,8 +39,7 @@ from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
-
+from recorder.chunk_writer import ChunkWriter
 from recorder.errors import RecorderError
 from recorder.schemas import (
     MESSAGE_ENCODING,
@@ -148,7 +147,7 @@ class SeqTracker:
     """Per-key ``seq`` bookkeeping: gaps are drops, a step backwards is a restart."""
 
     def __init__(self, stats: WriterStats):
-        self._last: dict[str, int] = {}
+        self.last: dict[str, int] = {}  # key -> the last seq seen
         self._stats = stats
 
     def see(self, key: str, obj: object) -> None:
@@ -158,13 +157,17 @@ class SeqTracker:
             self.see_seq(key, seq)
 
     def see_seq(self, key: str, seq: int) -> None:
-        last = self._last.get(key)
-        if last is not None:
-            if seq > last + 1:
-                self._stats.drops[key] = self._stats.drops.get(key, 0) + seq - last - 1
-            elif seq <= last:
-                self._stats.restarts[key] = self._stats.restarts.get(key, 0) + 1
-        self._last[key] = seq
+        last = self.last.get(key)
+        if last is not None and seq != last + 1:
+            self.jump(key, last, seq)
+        self.last[key] = seq
+
+    def jump(self, key: str, last: int, seq: int) -> None:
+        """``seq`` follows ``last`` but not by one: a gap (drops) or a restart."""
+        if seq > last:
+            self._stats.drops[key] = self._stats.drops.get(key, 0) + seq - last - 1
+        else:
+            self._stats.restarts[key] = self._stats.restarts.get(key, 0) + 1
 
 
 class EpisodeWriter:
@@ -187,6 +190,7 @@ class EpisodeWriter:
         self._config = config
         self.stats = WriterStats(path=self.path)
         self._seq = SeqTracker(self.stats)
+        self._seq_last = self._seq.last
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}  # topic -> channel id
         self._kinds: dict[str, tuple[str | None, Callable | None]] = {}  # key -> (schema, fast reader)
@@ -201,7 +205,7 @@ class EpisodeWriter:
             self._file = open(self.path, "wb")
         except OSError as exc:
             raise RecorderError(f"{self.path}: cannot create ({exc.strerror})") from exc
-        self._mcap = Writer(self._file, chunk_size=config.chunk_size, compression=CompressionType.ZSTD)
+        self._mcap = ChunkWriter(self._file, chunk_size=config.chunk_size)
         self._mcap.start(profile="", library=f"teleop-aog/{tool_version()}")
         self._stop = threading.Event()
         self._flusher = None
@@ -224,8 +228,11 @@ class EpisodeWriter:
         if fields is not None:  # certainly valid (recorder.schemas "fast path"): no parsing
             topic = key
             sec, nsec, seq = fields
-            if seq is not None:
-                self._seq.see_seq(key, seq)
+            if seq is not None:  # SeqTracker.see_seq, inlined: this is the 100k msg/s path
+                last_seq = self._seq_last.get(key)
+                if last_seq is not None and seq != last_seq + 1:
+                    self._seq.jump(key, last_seq, seq)
+                self._seq_last[key] = seq
             if publish_time_ns is None:
                 publish_time_ns = sec * 1_000_000_000 + nsec
         else:
