@@ -166,7 +166,7 @@ def recorder(endpoint: str, out_dir: str, latency: bool) -> None:
     lat_ns.sort()
     pick = (lambda q: lat_ns[min(len(lat_ns) - 1, int(q * len(lat_ns)))] / 1e6) if lat_ns else (lambda q: None)
     print(json.dumps({"recorded": recorded, "span_s": span_s, "drops": stats.total_drops,
-                      "invalid": stats.total_invalid, "held_back": result.held_back,
+                      "invalid": stats.total_invalid,
                       "p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0),
                       "bytes": stats.path.stat().st_size, "cpu_s": cpu_s}), flush=True)
 
@@ -212,7 +212,7 @@ def main() -> None:
         print(f"full speed -> recorder: sent {pub['sent']} ({pub['sent'] / pub['seconds']:,.0f}/s), "
               f"recorded {rec['recorded']} in {rec['span_s']:.2f} s = {rate:,.0f} msg/s, "
               f"loss {pub['sent'] - rec['recorded']}, drops {rec['drops']}, invalid {rec['invalid']}, "
-              f"queue held zenoh back {rec['held_back']} times, file {rec['bytes'] / 1e6:.1f} MB")
+              f"file {rec['bytes'] / 1e6:.1f} MB")
         print(f"  recorder process CPU {rec['cpu_s']:.1f} s = {_us_per(rec['cpu_s'], rec['recorded'])} us a message")
         pub2, null = _phase(["_null"], args.seconds, "full")
         ceiling = null["received"] / null["seconds"]

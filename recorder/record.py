@@ -1,13 +1,13 @@
 """Recording zenoh streams into MCAP files: the engine behind ``teleop record``.
 
-Data path: zenoh's callback only stamps the arrival time and appends ``(key, bytes,
-arrival_ns)`` to a queue (REFERENCE.md: a raising callback drops the sample silently, so it
-does nothing that can fail); one thread, the caller's, takes batches off the queue and hands
-each payload to :class:`recorder.writer.EpisodeWriter` (validation, ``_invalid/<key>``, seq
-drops, the 1 s crash bound all live there). The queue is bounded in time, not in count: when
-its oldest sample is older than ``RecordOptions.max_queue_age_s`` the callback blocks until
-the writer catches up, which pushes back through zenoh to the BLOCK publishers instead of
-losing data or holding more than the crash bound allows in memory.
+Data path: each sample is written in the zenoh delivery thread that brought it
+(:class:`Intake`): arrival time stamped, then :class:`recorder.writer.EpisodeWriter` (validation,
+``_invalid/<key>``, seq drops, the 1 s crash bound all live there), under a lock that the
+session loop takes every ``TICK_S`` for the keys, the status and the limits. No queue of our
+own: a writer that falls behind holds zenoh's delivery back, which pushes back through zenoh
+to BLOCK publishers instead of losing data, and what a crash can lose is only what the writer
+has not flushed (< 1 s). Handing samples to a writer thread instead cost a third of the
+throughput in thread switches (bench/record.py; docs/ARCHITECTURE.md).
 
 Files: ``<out_dir>/<scene>_<episode:03d>.mcap`` (scene from SceneInfo, ``X`` while unknown).
 A file's name is settled when it is closed (the scene or the episode number may arrive after
@@ -28,7 +28,6 @@ current file and records the episode again.
 
 from __future__ import annotations
 
-import collections
 import json
 import os
 import threading
@@ -44,9 +43,6 @@ from recorder.writer import EpisodeWriter, WriterConfig, WriterStats
 
 RECORDER_EVENTS_KEY = "teleop/_recorder/events"
 UNKNOWN_SCENE = "X"
-#: Samples a writer batch takes at most (keeps the status and the keys responsive).
-BATCH = 2048
-
 Sample = tuple[str, bytes, int]  # (key, payload, arrival_ns)
 
 
@@ -78,8 +74,7 @@ class RecordOptions:
     """What to subscribe to, where to write, when to stop.
 
     ``duration_s`` / ``episodes``: stop after that much wall time / that many ``episode_end``
-    events (None: until stopped). ``max_queue_age_s``: the oldest sample the queue may hold
-    before zenoh's thread is made to wait (the in-memory part of the crash bound).
+    events (None: until stopped).
     """
 
     out_dir: Path
@@ -89,7 +84,6 @@ class RecordOptions:
     episodes: int | None = None
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     writer: WriterConfig = field(default_factory=WriterConfig)
-    max_queue_age_s: float = 0.25
 
 
 def validate_options(options: RecordOptions) -> None:
@@ -106,72 +100,34 @@ def validate_options(options: RecordOptions) -> None:
 
 # -- the zenoh side ----------------------------------------------------------------------
 class Intake:
-    """The queue between zenoh's callback threads and the writer thread.
+    """Where zenoh's callbacks hand samples to the recorder: each sample is written in the
+    delivery thread that brought it, under one lock shared with the session loop.
 
-    ``callback`` is cheap and cannot raise on any payload; ``take`` is for one consumer.
+    ``callback`` cannot raise (zenoh would drop the sample silently): the first error of a
+    write is kept in ``error`` for the session loop to raise, and later samples are refused.
     """
 
-    def __init__(self, max_age_s: float):
-        self._queue: collections.deque[Sample] = collections.deque()
-        self._max_age_ns = int(max_age_s * 1e9)
-        self._wake = threading.Event()
-        self._drained = threading.Event()
-        self._idle = False
-        self._closed = False
-        self.waits = 0  # times zenoh's thread was held back (the writer was behind)
+    def __init__(self, recorder: Recorder, on_written: Callable[[list[Sample], int], None] | None = None):
+        self.lock = threading.Lock()
+        self.error: BaseException | None = None
+        self.last_arrival_ns = 0
+        self._recorder = recorder
+        self._on_written = on_written
 
     def callback(self, sample) -> None:
         """Called by zenoh for every sample."""
-        queue = self._queue
-        queue.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
-        if self._idle:
-            self._wake.set()
-        if len(queue) > 256:
-            self._hold_back()
-
-    def _hold_back(self) -> None:
-        queue = self._queue
-        while not self._closed:
-            try:
-                oldest = queue[0][2]
-            except IndexError:
-                return
-            if time.time_ns() - oldest <= self._max_age_ns:
-                return
-            self.waits += 1
-            self._drained.clear()
-            self._drained.wait(0.005)
-
-    def take(self, timeout_s: float) -> list[Sample]:
-        """Up to BATCH samples, waiting up to ``timeout_s`` for the first."""
-        queue = self._queue
-        if not queue:
-            self._idle = True
-            if not queue:  # re-check after raising the flag: no wake-up can be missed
-                self._wake.wait(timeout_s)
-            self._idle = False
-            self._wake.clear()
-        n = min(len(queue), BATCH)
-        batch = [queue.popleft() for _ in range(n)]
-        self._drained.set()
-        return batch
-
-    def close(self) -> list[Sample]:
-        """Release any held-back callback; return everything still queued."""
-        self._closed = True
-        self._drained.set()
-        rest = list(self._queue)
-        self._queue.clear()
-        return rest
-
-    def __len__(self) -> int:
-        return len(self._queue)
-
-    def oldest_age_s(self) -> float:
+        arrival_ns = time.time_ns()
         try:
-            return (time.time_ns() - self._queue[0][2]) / 1e9
-        except IndexError:
-            return 0.0
+            key, data = str(sample.key_expr), sample.payload.to_bytes()
+            with self.lock:
+                if self.error is None:
+                    self._recorder.write(key, data, arrival_ns)
+                    self.last_arrival_ns = arrival_ns
+            if self._on_written is not None:
+                self._on_written([(key, data, arrival_ns)], time.time_ns())
+        except BaseException as exc:  # disk full, a bug: stop the session, say why
+            if self.error is None:
+                self.error = exc
 
 
 # -- files and episodes -----------------------------------------------------------------
@@ -194,7 +150,6 @@ class RecordResult:
     received: dict[str, int] = field(default_factory=dict)
     episodes_done: int = 0
     elapsed_s: float = 0.0
-    held_back: int = 0
     stopped_by: str = ""
 
     def _sum(self, attr: str) -> dict[str, int]:
@@ -233,14 +188,18 @@ class RecordResult:
         return sum(s.messages for s in self.files)
 
 
+#: A size/duration split is looked at after this many samples (and at every session tick):
+#: a stat() per sample would cost more than the write.
+SPLIT_CHECK_EVERY = 64
+
+
 class Recorder:
     """Routes received samples into episode files (one thread; see the module docstring)."""
 
-    def __init__(self, options: RecordOptions, *, on_written: Callable[[list[Sample], int], None] | None = None):
+    def __init__(self, options: RecordOptions):
         self.options = options
         self.result = RecordResult(out_dir=options.out_dir)
         self.received: dict[str, int] = self.result.received
-        self._on_written = on_written
         self._file: _OpenFile | None = None
         self._scene: str | None = None
         self.in_episode = False
@@ -248,26 +207,38 @@ class Recorder:
         self._next_episode = 0
         self._own_seq = 0
         self.started = time.monotonic()
+        self._limited = options.split.mode in ("size", "duration")
+        self._unchecked = 0  # samples written since the last look at the size/duration limit
 
     # -- data ---------------------------------------------------------------------------
-    def write_batch(self, batch: list[Sample]) -> None:
+    def write(self, key: str, data: bytes, arrival_ns: int) -> None:
+        """Route one received sample: events and SceneInfo steer the files; all is written."""
         received = self.received
+        received[key] = received.get(key, 0) + 1
+        if key.endswith("/events"):
+            self._event(key, data, arrival_ns)
+        elif key.endswith("/scene"):
+            scene = self._note_scene(data)
+            writer = self._writer(arrival_ns)
+            if scene is not None and self._file.scene is None:
+                self._file.scene = scene  # the file is named after the first SceneInfo it holds
+            writer.write(key, data, arrival_ns)
+        else:
+            current = self._file
+            writer = current.writer if current is not None else self._writer(arrival_ns)
+            writer.write(key, data, arrival_ns)
+        if self._limited:
+            self._unchecked += 1
+            if self._unchecked >= SPLIT_CHECK_EVERY:
+                self.maybe_split_by_limit(arrival_ns)
+
+    def write_batch(self, batch: list[Sample]) -> None:
+        """``write`` each sample, then apply a size/duration split (what the session loop
+        does between its ticks)."""
         for key, data, arrival_ns in batch:
-            received[key] = received.get(key, 0) + 1
-            if key.endswith("/events"):
-                self._event(key, data, arrival_ns)
-            elif key.endswith("/scene"):
-                scene = self._note_scene(data)
-                writer = self._writer(arrival_ns)
-                if scene is not None and self._file.scene is None:
-                    self._file.scene = scene  # the file is named after the first SceneInfo it holds
-                writer.write(key, data, arrival_ns)
-            else:
-                self._writer(arrival_ns).write(key, data, arrival_ns)
+            self.write(key, data, arrival_ns)
         if batch:
-            self._maybe_split_by_limit(batch[-1][2])
-            if self._on_written is not None:
-                self._on_written(batch, time.time_ns())
+            self.maybe_split_by_limit(batch[-1][2])
 
     def _event(self, key: str, data: bytes, arrival_ns: int) -> None:
         obj, reason = validate("teleop.Event", data)
@@ -356,7 +327,9 @@ class Recorder:
             self._file = _OpenFile(writer, scene_guess=self._scene, provisional_episode=episode)
         return self._file.writer
 
-    def _maybe_split_by_limit(self, now_ns: int) -> None:
+    def maybe_split_by_limit(self, now_ns: int) -> None:
+        """Start a new file when the open one passed ``--split size:MB|duration:S``."""
+        self._unchecked = 0
         split, current = self.options.split, self._file
         if current is None or split.mode not in ("size", "duration"):
             return
@@ -455,18 +428,23 @@ class Controls:
     """What drives a session besides the data: the UI's keys and periodic status.
 
     The default does nothing; :mod:`recorder.status` provides the terminal and log versions.
-    ``tick`` is called between batches and returns the commands typed since the last call
-    (``"episode"``, ``"restart"``, ``"quit"``).
+    ``tick`` is called every ``TICK_S`` with the recorder locked against the writing
+    callbacks, and returns the commands typed since the last call (``"episode"``,
+    ``"restart"``, ``"quit"``).
     """
 
-    def start(self, recorder: Recorder, intake: Intake) -> None:
+    def start(self, recorder: Recorder) -> None:
         pass
 
-    def tick(self, recorder: Recorder, intake: Intake) -> Iterable[str]:
+    def tick(self, recorder: Recorder) -> Iterable[str]:
         return ()
 
-    def stop(self, recorder: Recorder, intake: Intake) -> None:
+    def stop(self, recorder: Recorder) -> None:
         """Always called at the end, also on errors (restore the terminal here)."""
+
+
+#: The session loop's period: keys, status, limits and splits are looked at this often.
+TICK_S = 0.05
 
 
 def record(
@@ -480,8 +458,8 @@ def record(
     """Subscribe to ``options.keys`` and record until ``stop`` is set or a limit is reached.
 
     ``session``: an open zenoh session to subscribe on (default: one opened per
-    ``options.zenoh``, listening side). ``on_written(batch, written_ns)``: called after each
-    batch reached the writer (the bench measures latency with it).
+    ``options.zenoh``, listening side). ``on_written([sample], written_ns)``: called after
+    each sample reached the writer (the bench measures latency with it).
     """
     validate_options(options)
     stop = stop or threading.Event()
@@ -490,28 +468,29 @@ def record(
     own_session = session is None
     if own_session:
         session = open_session(options.zenoh, listen_default=True)
-    intake = Intake(options.max_queue_age_s)
-    recorder = Recorder(options, on_written=on_written)
+    recorder = Recorder(options)
+    intake = Intake(recorder, on_written)
     declared = []  # subscribers and the sync queryable
     try:
         for key in options.keys:
             declared.append(_subscribe(session, key, intake.callback))
         declared.append(session.declare_queryable(RECORDER_SYNC_KEY, _answer_sync))
-        controls.start(recorder, intake)
+        with intake.lock:
+            controls.start(recorder)
         recorder.result.stopped_by = _loop(recorder, intake, controls, stop)
     finally:
         try:
-            rest = intake.close()  # first: a callback held back by a full queue returns
-            for entity in declared:
+            for entity in declared:  # after this no callback runs: the files can be closed
                 entity.undeclare()
-            rest += intake.close()  # what arrived while undeclaring
-            recorder.write_batch(rest)
-            result = recorder.close()
-            result.held_back = intake.waits
+            with intake.lock:
+                result = recorder.close()
         finally:
-            controls.stop(recorder, intake)
+            with intake.lock:
+                controls.stop(recorder)
             if own_session:
                 session.close()
+    if intake.error is not None:
+        raise intake.error
     return result
 
 
@@ -540,29 +519,32 @@ STOP_QUIET_S = 0.2
 STOP_DRAIN_MAX_S = 1.0
 
 
-def _drain(recorder: Recorder, intake: Intake) -> None:
+def _drain(intake: Intake) -> None:
     deadline = time.monotonic() + STOP_DRAIN_MAX_S
-    while time.monotonic() < deadline:
-        batch = intake.take(STOP_QUIET_S)
-        if not batch:
+    while time.monotonic() < deadline and intake.error is None:
+        if time.time_ns() - intake.last_arrival_ns >= STOP_QUIET_S * 1e9:
             return
-        recorder.write_batch(batch)
+        time.sleep(TICK_S)
 
 
 def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threading.Event) -> str:
-    while True:
-        if stop.is_set():
-            return "signal"
-        reason = recorder.done()
+    while not stop.wait(TICK_S):
+        if intake.error is not None:
+            return "error"
+        with intake.lock:
+            reason = recorder.done()
+            if not reason:
+                recorder.maybe_split_by_limit(time.time_ns())
+                commands = list(controls.tick(recorder))
+                for command in commands:
+                    if command == "quit":
+                        return "q pressed"
+                    if command == "episode":
+                        recorder.toggle_episode()
+                    elif command == "restart":
+                        recorder.restart_episode()
         if reason:
             if recorder.options.episodes is not None:
-                _drain(recorder, intake)
+                _drain(intake)
             return reason
-        recorder.write_batch(intake.take(0.05))
-        for command in controls.tick(recorder, intake):
-            if command == "quit":
-                return "q pressed"
-            if command == "episode":
-                recorder.toggle_episode()
-            elif command == "restart":
-                recorder.restart_episode()
+    return "signal"

@@ -1,7 +1,7 @@
 """What ``teleop record`` shows while it runs, the keys it reads, and its closing summary.
 
 - :class:`TerminalControls` (stdin and stdout are a terminal): a status block redrawn a few
-  times a second (per-stream rate, counts, drops, invalid; episode; elapsed; queue) and single
+  times a second (per-stream rate, counts, drops, invalid; episode; elapsed) and single
   keys read in cbreak mode (the terminal's settings are restored on exit): space starts/stops
   an episode, ``r`` re-records the episode in progress, ``q`` quits.
 - :class:`LogControls` (no terminal): one plain line every few seconds on stderr.
@@ -19,7 +19,7 @@ import sys
 import time
 from typing import TextIO
 
-from recorder.record import Controls, Intake, Recorder, RecordResult
+from recorder.record import Controls, Recorder, RecordResult
 
 KEYS = {" ": "episode", "r": "restart", "q": "quit"}
 HELP_LINE = "[space] start/stop episode   [r] re-record this episode   [q] quit"
@@ -64,14 +64,13 @@ def _clock(seconds: float) -> str:
     return f"{int(minutes):02d}:{sec:04.1f}"
 
 
-def status_lines(recorder: Recorder, intake: Intake, rates: dict[str, float], note: str = "") -> list[str]:
+def status_lines(recorder: Recorder, rates: dict[str, float], note: str = "") -> list[str]:
     """The live status block (pure text; TerminalControls draws it)."""
     elapsed = time.monotonic() - recorder.started
     current = recorder.current_name or "-"
     drops, invalid = _totals(recorder, "drops"), _totals(recorder, "invalid")
     lines = [
-        f"teleop record  {_episode_text(recorder)}  elapsed {_clock(elapsed)}"
-        f"  queue {len(intake)} ({intake.oldest_age_s() * 1e3:.0f} ms)",
+        f"teleop record  {_episode_text(recorder)}  elapsed {_clock(elapsed)}",
         f"  file {current}  ({len(recorder.result.files)} closed, {len(recorder.result.discarded)} discarded)"
         f"  in {recorder.options.out_dir}",
     ]
@@ -100,31 +99,31 @@ class TerminalControls(Controls):
         self._rates = RateMeter()
         self._note = ""
 
-    def start(self, recorder: Recorder, intake: Intake) -> None:
+    def start(self, recorder: Recorder) -> None:
         import termios
         import tty
 
         fd = self._in.fileno()
         self._saved = termios.tcgetattr(fd)
         tty.setcbreak(fd)
-        self._draw(recorder, intake)
+        self._draw(recorder)
 
-    def tick(self, recorder: Recorder, intake: Intake) -> list[str]:
+    def tick(self, recorder: Recorder) -> list[str]:
         commands = [KEYS[c] for c in self._read_keys() if c in KEYS]
         for command in commands:
             self._note = self._describe(command, recorder)
         if commands or time.monotonic() - self._last_draw >= self._refresh_s:
-            self._draw(recorder, intake)
+            self._draw(recorder)
         return commands
 
-    def stop(self, recorder: Recorder, intake: Intake) -> None:
+    def stop(self, recorder: Recorder) -> None:
         if self._saved is not None:
             import termios
 
             termios.tcsetattr(self._in.fileno(), termios.TCSADRAIN, self._saved)
             self._saved = None
         self._note = "stopped"
-        self._draw(recorder, intake)
+        self._draw(recorder)
 
     @staticmethod
     def _describe(command: str, recorder: Recorder) -> str:
@@ -148,11 +147,11 @@ class TerminalControls(Controls):
             chars += data.decode(errors="replace")
         return chars
 
-    def _draw(self, recorder: Recorder, intake: Intake) -> None:
+    def _draw(self, recorder: Recorder) -> None:
         now = time.monotonic()
         rates = self._rates.update(now, recorder.received)
         width = shutil.get_terminal_size((120, 40)).columns - 1
-        lines = [line[:width] for line in status_lines(recorder, intake, rates, self._note)]  # no wrapping
+        lines = [line[:width] for line in status_lines(recorder, rates, self._note)]  # no wrapping
         up = f"\x1b[{self._drawn}F" if self._drawn else ""
         self._out.write(up + "\x1b[J" + "\n".join(lines) + "\n")
         self._out.flush()
@@ -169,10 +168,10 @@ class LogControls(Controls):
         self._last = 0.0
         self._last_total = 0
 
-    def start(self, recorder: Recorder, intake: Intake) -> None:
+    def start(self, recorder: Recorder) -> None:
         self._last = time.monotonic()
 
-    def tick(self, recorder: Recorder, intake: Intake) -> list[str]:
+    def tick(self, recorder: Recorder) -> list[str]:
         now = time.monotonic()
         if now - self._last >= self._interval_s:
             total = sum(recorder.received.values())
@@ -210,6 +209,4 @@ def format_summary(result: RecordResult) -> str:
         lines.append(f"  invalid on {key} (kept on _invalid/{key}), first: {why}")
     for key, n in result.unknown.items():
         lines.append(f"  unknown key {key}: {n} messages recorded without a schema")
-    if result.held_back:
-        lines.append(f"  the writer fell behind {result.held_back} times (zenoh was made to wait; nothing lost)")
     return "\n".join(lines)

@@ -424,18 +424,31 @@ def test_pytest_plugin_fixture_stream_times_out_without_subscriber(tmp_path, fix
         fixture_stream(src, timeout=0.3).wait()
 
 
+class SlowRecorder(InProcess):
+    """A recorder whose delivery thread stalls 2 ms every 50 samples: slower than the stream."""
+
+    def _on_written(self, batch, ns):
+        super()._on_written(batch, ns)
+        if self.written % 50 == 0:
+            time.sleep(0.002)
+
+
 def test_writer_behind_holds_zenoh_back_and_loses_nothing(tmp_path):
-    """A queue bound of 5 ms at full speed: zenoh is made to wait, BLOCK publishers slow down,
-    every message still arrives; without a terminal the log line reports progress."""
+    """A writer slower than a full-speed stream holds zenoh's delivery back; the BLOCK
+    publisher slows down and every message still arrives, in order; without a terminal the
+    log line reports progress."""
     src = tmp_path / "src.mcap"
     msgs = small_episode(4.0)
     write_recording(src, msgs)
     log = io.StringIO()
     controls = LogControls(stream=log, interval_s=0.05)
-    with InProcess({"out_dir": tmp_path / "out", "max_queue_age_s": 0.005}, controls=controls) as rec:
+    with SlowRecorder({"out_dir": tmp_path / "out"}, controls=controls) as rec:
+        started = time.monotonic()
         rec.stream([src], rate=0)
+        streamed_s = time.monotonic() - started
         rec.wait_written(len(msgs))
         done = rec.finish()
+    assert streamed_s >= 0.002 * len(msgs) / 50 * 0.8  # the publisher was held back, not buffered past
     assert done.messages == len(msgs) and done.drops == {}
     assert [m.data for m in read_messages(done.files[0].path)] == [m.data for m in read_messages(src)]
     lines = log.getvalue().splitlines()
