@@ -21,7 +21,9 @@ members in the order the project's publishers write them (``fixtures/messages.py
 or with JSON whitespace between tokens, JSON's number grammar bounded so no value can overflow to
 infinity, ranges (``nsec``, ``trigger``, ``grip``, ``thumbstick``) written into the grammar,
 strings limited to printable ASCII without escapes. It reads ``timestamp`` and ``seq`` off the
-match (~2 us a pose, where parsing and validating take ~13 us). A payload it does not match is
+match (~1.3 us a pose, where parsing and validating take ~13 us). :func:`fast_matcher` gives
+the match itself, whose named groups also hold what the learner reads (a pose's position, an
+input's grip), so it decodes without JSON (~3 us less a message). A payload it does not match is
 not judged by it: the caller takes :func:`validate`. So a miss only costs time; a match of an
 invalid payload would be a bug, which ``tests/test_fast_validation.py`` hunts with seeded
 mutations of valid payloads.
@@ -132,19 +134,25 @@ def validate(name: str, payload: bytes, *, explain: bool = True) -> tuple[dict |
 
 
 # -- the fast path -------------------------------------------------------------------------
-# Grammar pieces. Bytes patterns, so \d is [0-9] only; possessive repeats (never followed by
-# what they take) save backtracking bookkeeping: together ~0.5 us a pose.
+# Grammar pieces. Bytes patterns, so \d is [0-9] only; possessive repeats and optional groups
+# (never followed by what they take) save backtracking bookkeeping: ~0.9 us a pose here, of
+# which the possessive fraction and exponent groups saved a fifth.
 _WS = rb"[ \t\n\r]*+"  # JSON's four whitespace bytes; \s would also take \f and \v
-_COUNT = rb"(0|[1-9]\d{0,17}+)"  # an integer >= 0 below 10**18 (captured)
+_COUNT = rb"(?:0|[1-9]\d{0,17}+)"  # an integer >= 0 below 10**18
 # seconds below 10**10 (year 2286), so sec * 10**9 + nsec always fits MCAP's uint64 times
-_SEC = rb"(0|[1-9]\d{0,9}+)"
-_NSEC = rb"(0|[1-9]\d{0,8}+)"  # 0 .. 999999999 by its length (captured)
+_SEC = rb"(?:0|[1-9]\d{0,9}+)"
+_NSEC = rb"(?:0|[1-9]\d{0,8}+)"  # 0 .. 999999999 by its length
 # A JSON number with at most 16 integer digits and a 2-digit exponent: |x| < 1e116, so never inf.
-_NUMBER = rb"-?(?:0|[1-9]\d{0,15}+)(?:\.\d++)?(?:[eE][+-]?\d\d?)?"
-_UNIT = rb"(?:0(?:\.\d++)?|1(?:\.0++)?)"  # a number in [0, 1], no exponent
+_NUMBER = rb"-?(?:0|[1-9]\d{0,15}+)(?:\.\d++)?+(?:[eE][+-]?\d\d?)?+"
+_UNIT = rb"(?:0(?:\.\d++)?+|1(?:\.0++)?+)"  # a number in [0, 1], no exponent
 _SIGNED_UNIT = rb"-?" + _UNIT  # a number in [-1, 1]
 _BOOL = rb"(?:true|false)"
 _STRING = rb'"[ !#-\[\]-~]*+"'  # printable ASCII but quote and backslash: needs no escape
+
+
+def _capture(group: str, pattern: bytes) -> bytes:
+    """``pattern`` as the named group ``group`` (groups cost nothing measurable here)."""
+    return b"(?P<" + group.encode() + b">" + pattern + b")"
 
 
 def _member(name: str, value: bytes) -> bytes:
@@ -158,15 +166,18 @@ def _object(*members: tuple[str, bytes], optional: tuple[str, bytes] | None = No
     return b"\\{" + body + b"\\}"
 
 
-_STAMP = _object(("sec", _SEC), ("nsec", _NSEC))
+# Named groups: sec, nsec and seq in every grammar; x, y, z (a pose's position) and grip.
+_STAMP = _object(("sec", _capture("sec", _SEC)), ("nsec", _capture("nsec", _NSEC)))
+_SEQ = ("seq", _capture("seq", _COUNT))
 _VECTOR3 = _object(*((axis, _NUMBER) for axis in "xyz"))
 _QUATERNION = _object(*((axis, _NUMBER) for axis in "xyzw"))
 _FAST_GRAMMARS = {
     "foxglove.PoseInFrame": _object(
         ("timestamp", _STAMP),
         ("frame_id", _STRING),
-        ("pose", _object(("position", _VECTOR3), ("orientation", _QUATERNION))),
-        optional=("seq", _COUNT),
+        ("pose", _object(("position", _object(*((a, _capture(a, _NUMBER)) for a in "xyz"))),
+                         ("orientation", _QUATERNION))),
+        optional=_SEQ,
     ),
     "foxglove.FrameTransform": _object(
         ("timestamp", _STAMP),
@@ -174,14 +185,14 @@ _FAST_GRAMMARS = {
         ("child_frame_id", _STRING),
         ("translation", _VECTOR3),
         ("rotation", _QUATERNION),
-        optional=("seq", _COUNT),
+        optional=_SEQ,
     ),
     "teleop.ControllerInput": _object(
         ("timestamp", _STAMP),
         ("hand", rb'"(?:left|right)"'),
-        ("seq", _COUNT),
+        _SEQ,
         ("trigger", _UNIT),
-        ("grip", _UNIT),
+        ("grip", _capture("grip", _UNIT)),
         ("buttons", _object(*((b, _BOOL) for b in ("a", "b", "x", "y", "thumbstick", "menu")))),
         ("thumbstick", _object(("x", _SIGNED_UNIT), ("y", _SIGNED_UNIT))),
     ),
@@ -193,26 +204,46 @@ FastFields = tuple[int, int, int | None]  # (timestamp.sec, timestamp.nsec, seq 
 
 
 @cache
-def fast_reader(name: str | None) -> Callable[[bytes], FastFields | None] | None:
-    """The fast path of schema ``name``, or None for a schema without one.
-
-    The reader returns ``(sec, nsec, seq)`` (``seq`` None when absent) for a payload that is
-    certainly valid against ``name``, and None for any other payload -- which may still be
-    valid: then :func:`validate` decides.
-    """
-    grammar = _FAST_GRAMMARS.get(name)
-    if grammar is None:
-        return None
+def _compiled(name: str) -> tuple[Callable, Callable]:
+    """The compact and the whitespace-tolerant fullmatch of schema ``name``'s grammar."""
+    grammar = _FAST_GRAMMARS[name]
     # Compact JSON (what the publishers send) first: whitespace between tokens costs ~1.4 us
     # more a pose in the regex engine, so the spaced grammar only runs when the compact misses.
-    compact = re.compile(grammar.replace(_WS, b"")).fullmatch
-    spaced = re.compile(_WS + grammar + _WS).fullmatch
+    return re.compile(grammar.replace(_WS, b"")).fullmatch, re.compile(_WS + grammar + _WS).fullmatch
+
+
+@cache
+def fast_matcher(name: str | None) -> Callable[[bytes], re.Match | None] | None:
+    """The fast path of schema ``name`` as a match, or None for a schema without one.
+
+    The match function returns a match (named groups ``sec``, ``nsec``, ``seq`` -- None when
+    absent -- plus ``x``, ``y``, ``z`` of a pose's position and an input's ``grip``) for a
+    payload that is certainly valid against ``name``, and None for any other payload -- which
+    may still be valid: then :func:`validate` decides.
+    """
+    if name not in _FAST_GRAMMARS:
+        return None
+    compact, spaced = _compiled(name)
+
+    def match(payload: bytes) -> re.Match | None:
+        return compact(payload) or spaced(payload)
+
+    return match
+
+
+@cache
+def fast_reader(name: str | None) -> Callable[[bytes], FastFields | None] | None:
+    """:func:`fast_matcher`'s verdict as ``(sec, nsec, seq)`` (``seq`` None when absent), or
+    None; None for a schema without a fast path. The recorder's per-message path."""
+    if name not in _FAST_GRAMMARS:
+        return None
+    compact, spaced = _compiled(name)
 
     def read(payload: bytes) -> FastFields | None:
-        match = compact(payload) or spaced(payload)
-        if match is None:
+        m = compact(payload) or spaced(payload)  # fast_matcher's, inlined: 100k calls a second
+        if m is None:
             return None
-        sec, nsec, seq = match.groups()
+        sec, nsec, seq = m.group("sec", "nsec", "seq")
         return int(sec), int(nsec), None if seq is None else int(seq)
 
     return read
