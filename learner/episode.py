@@ -2,7 +2,8 @@
 
 This module owns the learner's only contact with recordings: :func:`load_episode` reads an
 MCAP file through ``recorder.reader`` and :func:`decode_messages` turns any iterable of
-message-like objects (``.topic``, ``.log_time_ns``, ``.data`` bytes) into an :class:`Episode`.
+message-like objects (``.topic``, ``.log_time_ns``, ``.data`` bytes) into an :class:`Episode`
+(hand poses and inputs through the recorder's regex fast path when it matches, else JSON).
 Everything after this module (segmentation, induction, statistics) works on Episodes, which
 tests can also build directly.
 
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from learner.errors import LearnerError
+from recorder.schemas import fast_matcher
 
 HANDS = ("left", "right")
 
@@ -252,11 +254,28 @@ def decode_messages(messages: Iterable, source: str) -> Episode:
     raw_events: list[tuple[int, dict]] = []
     kinds: dict[str, tuple[str | None, str | None]] = {}
     loads = json.loads
+    # The recorder's fast path reads the 90 Hz payloads without JSON (a match is a valid
+    # message: recorder.schemas); anything it does not match takes json below.
+    pose_match, input_match = fast_matcher("foxglove.PoseInFrame"), fast_matcher("teleop.ControllerInput")
     for msg in messages:
         topic = msg.topic
         kind, hand = kinds.get(topic) or kinds.setdefault(topic, _stream_kind(topic))
         if kind is None:
             continue
+        if kind == "pose":
+            m = pose_match(msg.data)
+            if m is not None:
+                sec, nsec, x, y, z = m.group("sec", "nsec", "x", "y", "z")
+                pos_t[hand].append(int(sec) * 1_000_000_000 + int(nsec))
+                pos_v[hand].append([float(x), float(y), float(z)])
+                continue
+        elif kind == "input":
+            m = input_match(msg.data)
+            if m is not None:
+                sec, nsec, grip = m.group("sec", "nsec", "grip")
+                grip_t[hand].append(int(sec) * 1_000_000_000 + int(nsec))
+                grip_v[hand].append(float(grip))
+                continue
         try:
             obj = loads(msg.data)
         except (ValueError, UnicodeDecodeError):

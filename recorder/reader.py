@@ -16,21 +16,24 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
+from operator import itemgetter
 from pathlib import Path
+from typing import NamedTuple
 
 from mcap.reader import make_reader
 from mcap.records import Metadata
 
+from recorder.chunk_reader import McapFormatError, read_file_messages
+from recorder.chunk_writer import MAGIC as MCAP_MAGIC
 from recorder.errors import RecorderError
 from recorder.schemas import parse_json, schema_name_for_key
 from recorder.writer import INVALID_PREFIX, SESSION_METADATA, SeqTracker, WriterStats, lenient_json, stamp_ns
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-@dataclass(frozen=True, slots=True)
-class Message:
-    """One recorded message; ``schema_name`` is None on schemaless channels."""
+class Message(NamedTuple):
+    """One recorded message; ``schema_name`` is None on schemaless channels. (A NamedTuple:
+    a learner run reads millions of them, and a frozen dataclass costs 1 us more each.)"""
 
     topic: str
     schema_name: str | None
@@ -70,8 +73,8 @@ def check_mcap(path: str | Path) -> Path:
 
 def read_messages(path: str | Path, *, log_time_order: bool = True) -> Iterator[Message]:
     """All messages of a complete recording, in log-time order (or, with
-    ``log_time_order=False``, in file order: chunk by chunk, about twice as fast, for readers
-    that sort per stream themselves).
+    ``log_time_order=False``, in file order, chunk by chunk: no sort and no list of the whole
+    file, for readers that sort per stream themselves).
 
     Raises
     ------
@@ -83,21 +86,19 @@ def read_messages(path: str | Path, *, log_time_order: bool = True) -> Iterator[
 
 
 def _iter_messages(path: Path, log_time_order: bool) -> Iterator[Message]:
-    with open(path, "rb") as f:
-        try:
-            for schema, channel, msg in make_reader(f).iter_messages(log_time_order=log_time_order):
-                yield Message(
-                    channel.topic,
-                    schema.name if schema is not None else None,
-                    msg.log_time,
-                    msg.publish_time,
-                    msg.sequence,
-                    msg.data,
-                )
-        except RecorderError:
-            raise
-        except Exception as exc:  # a damaged file can fail anywhere in the mcap/zstd stack
-            raise RecorderError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from exc
+    messages = read_file_messages(path, Message)
+    try:
+        if log_time_order:  # a stable sort: equal log times keep their order in the file
+            yield from sorted(messages, key=_LOG_TIME)
+        else:
+            yield from messages
+    except McapFormatError as exc:
+        raise RecorderError(f"{path}: corrupt MCAP data ({exc})") from None
+    except OSError as exc:
+        raise RecorderError(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+_LOG_TIME = itemgetter(2)
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:

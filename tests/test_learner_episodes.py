@@ -216,3 +216,29 @@ def test_malformed_scene_info_is_bad_input():
     bad = [Msg(m.topic, m.log_time_ns, b'{"scene": "F"}') if m.topic.endswith("/scene") else m for m in msgs]
     with pytest.raises(LearnerError, match="malformed SceneInfo"):
         decode_messages(bad, "built")
+
+
+def test_fast_path_and_json_decode_the_same_episode():
+    """The compact payloads take the recorder's regex fast path; the same messages re-encoded
+    with spaces and in another key order take JSON: the Episodes must be equal."""
+    from recorder.schemas import fast_matcher
+
+    msgs = episode_messages(SEQ[:3])
+    poses = [m for m in msgs if m.topic.endswith("/pose") and "/head/" not in m.topic]
+    assert poses and all(fast_matcher("foxglove.PoseInFrame")(m.data) for m in poses)
+
+    def reorder(m):
+        if not m.topic.endswith(("/pose", "/input")):
+            return m
+        obj = json.loads(m.data)
+        return Msg(m.topic, m.log_time_ns, json.dumps(dict(reversed(list(obj.items()))), indent=1).encode())
+
+    slow = [reorder(m) for m in msgs]
+    assert not any(fast_matcher("foxglove.PoseInFrame")(m.data) for m in slow if m.topic.endswith("/pose"))
+    fast_ep, slow_ep = decode_messages(msgs, "built"), decode_messages(slow, "built")
+    assert fast_ep.positions.keys() == slow_ep.positions.keys() and fast_ep.grips.keys() == slow_ep.grips.keys()
+    for hand in fast_ep.positions:
+        np.testing.assert_array_equal(fast_ep.positions[hand].times_ns, slow_ep.positions[hand].times_ns)
+        np.testing.assert_array_equal(fast_ep.positions[hand].values, slow_ep.positions[hand].values)
+    for hand in fast_ep.grips:
+        np.testing.assert_array_equal(fast_ep.grips[hand].values, slow_ep.grips[hand].values)
