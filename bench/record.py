@@ -1,9 +1,10 @@
 """Recorder throughput and latency over zenoh on loopback, against a counting-only ceiling.
 
-    /work/venv/bin/python bench/record.py                 # 10 s per phase, ~40 s in all
+    /work/venv/bin/python bench/record.py                 # 10 s per phase, ~90 s in all
     /work/venv/bin/python bench/record.py --seconds 3     # a quick look
 
-Three phases, each a publisher process and a subscriber process on a free 127.0.0.1 port:
+Three kinds of phase, each a publisher process and a subscriber process on a free 127.0.0.1 port
+(1 and 2 run alternately `--pairs` times; the figures are the medians):
 
 1. full speed -> recorder: the publisher puts ~200-byte ``foxglove.PoseInFrame`` JSON as fast
    as zenoh takes it (BLOCK + RELIABLE) for ``--seconds``; the subscriber is the recorder
@@ -28,6 +29,7 @@ import argparse
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -203,31 +205,40 @@ def _us_per(cpu_s: float, messages: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="publishing time per phase (default 10)")
+    parser.add_argument("--pairs", type=int, default=3,
+                        help="recorder/ceiling phase pairs, run alternately (default 3): on a shared "
+                             "machine one pair can be off by a fifth")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, load {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
           f"python {sys.version.split()[0]}")
+    rates, ceilings = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        pub, rec = _phase(["_recorder", f"{tmp}/full", "0"], args.seconds, "full")
-        rate = rec["recorded"] / rec["span_s"]
-        print(f"full speed -> recorder: sent {pub['sent']} ({pub['sent'] / pub['seconds']:,.0f}/s), "
-              f"recorded {rec['recorded']} in {rec['span_s']:.2f} s = {rate:,.0f} msg/s, "
-              f"loss {pub['sent'] - rec['recorded']}, drops {rec['drops']}, invalid {rec['invalid']}, "
-              f"file {rec['bytes'] / 1e6:.1f} MB")
-        print(f"  recorder process CPU {rec['cpu_s']:.1f} s = {_us_per(rec['cpu_s'], rec['recorded'])} us a message")
-        pub2, null = _phase(["_null"], args.seconds, "full")
-        ceiling = null["received"] / null["seconds"]
-        print(f"full speed -> null subscriber (ceiling): sent {pub2['sent']}, received {null['received']} "
-              f"= {ceiling:,.0f} msg/s, loss {pub2['sent'] - null['received']}")
-        print(f"  null subscriber process CPU {null['cpu_s']:.1f} s = {_us_per(null['cpu_s'], null['received'])} us a message")
-        if null["timed_out"]:
-            print("  (the null subscriber never saw the end marker: the tail was lost)")
-        print(f"recorded / ceiling = {rate / ceiling:.2f}")
+        for i in range(args.pairs):
+            pub, rec = _phase(["_recorder", f"{tmp}/full{i}", "0"], args.seconds, "full")
+            rate = rec["recorded"] / rec["span_s"]
+            print(f"full speed -> recorder: sent {pub['sent']} ({pub['sent'] / pub['seconds']:,.0f}/s), "
+                  f"recorded {rec['recorded']} in {rec['span_s']:.2f} s = {rate:,.0f} msg/s, "
+                  f"loss {pub['sent'] - rec['recorded']}, drops {rec['drops']}, invalid {rec['invalid']}, "
+                  f"file {rec['bytes'] / 1e6:.1f} MB; process CPU {_us_per(rec['cpu_s'], rec['recorded'])} us a message")
+            pub2, null = _phase(["_null"], args.seconds, "full")
+            ceiling = null["received"] / null["seconds"]
+            print(f"full speed -> null subscriber (ceiling): sent {pub2['sent']}, received {null['received']} "
+                  f"= {ceiling:,.0f} msg/s, loss {pub2['sent'] - null['received']}; "
+                  f"process CPU {_us_per(null['cpu_s'], null['received'])} us a message")
+            if null["timed_out"]:
+                print("  (the null subscriber never saw the end marker: the tail was lost)")
+            print(f"  recorded / ceiling = {rate / ceiling:.2f}")
+            rates.append(rate)
+            ceilings.append(ceiling)
+        ratios = sorted(r / c for r, c in zip(rates, ceilings))
+        print(f"recorder {statistics.median(rates):,.0f} msg/s (median of {len(rates)}; {min(rates):,.0f}-{max(rates):,.0f}), "
+              f"ceiling {statistics.median(ceilings):,.0f} msg/s, recorded / ceiling median {statistics.median(ratios):.2f} "
+              f"({ratios[0]:.2f}-{ratios[-1]:.2f})")
         pub3, lat = _phase(["_recorder", f"{tmp}/oculus", "1"], args.seconds, "oculus")
         print(f"oculus rates (5 x 90 Hz) -> recorder: sent {pub3['sent']}, recorded {lat['recorded']}, "
               f"loss {pub3['sent'] - lat['recorded']}; publish-to-written latency p50 {lat['p50_ms']:.2f} ms, "
               f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms")
     print(f"load after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-
 
 if __name__ == "__main__":
     role = sys.argv[1] if len(sys.argv) > 1 else ""
