@@ -133,7 +133,10 @@ class PybulletBaxter(Driver):
         self.table = p.createMultiBody(
             0, p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c),
             p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.6, 0.45, 0.3, 1], physicsClientId=c),
-            basePosition=centre.tolist(), physicsClientId=c,
+            basePosition=centre.tolist(),
+            # A rigid body, not a one-link multibody: cloth-table contact is most of a step's
+            # cost, and against a btRigidBody it is a fifth cheaper (docs/robot.md).
+            useMaximalCoordinates=True, physicsClientId=c,
         )
         p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
         self.robot = baxter_mod.load(c)
