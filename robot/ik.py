@@ -93,6 +93,18 @@ class ArmIk:
         finally:
             self._set(saved)
 
+    def forward_path(self, q: np.ndarray) -> np.ndarray:
+        """Fingertip positions (N, 3) along a joint path (N, 7) (restores the client's state)."""
+        saved = self.current()
+        try:
+            out = np.empty((len(q), 3))
+            for i, qi in enumerate(q):
+                self._set(qi)
+                out[i] = self._tip()
+            return out
+        finally:
+            self._set(saved)
+
     def solve(self, position, yaw: float, seed: np.ndarray | None = None, tilt: float = 0.0) -> IkSolution:
         """Joint angles putting the fingertip at ``position`` (3,) m, gripper down at ``yaw``.
 

@@ -75,6 +75,32 @@ def _smoothstep(u: np.ndarray) -> np.ndarray:
     return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
 
 
+def smooth_joint_path(q: np.ndarray, sigma: float) -> np.ndarray:
+    """A C2 joint path within about ``sigma`` rad (RMS per joint) of ``q`` (N, 7); same ends.
+
+    Point-by-point IK leaves null-space jitter and, where a warm start fails, a step in the
+    gripper's yaw (robot.ik lets it drift): kinks of 0.01-0.15 rad that a jerk-limited time law
+    pays for along the whole path (a learned sleeve carry took 21 s where its speed limits
+    allowed 3.5 s). A cubic smoothing spline (scipy's ``splprep``, smoothing ``N sigma^2``,
+    the end points weighted to stay put) takes them out, and the correction is blended out
+    over the first and last 5% of the path (smoothstep) so both ends stay exactly where the IK
+    put them (a jump there is what ruckig cannot stream); the caller checks what it costs the
+    fingertip (robot.sim).
+    """
+    from scipy.interpolate import splev, splprep
+
+    q = np.asarray(q, dtype=float)
+    if len(q) < 6 or sigma <= 0.0:
+        return q
+    u = np.linspace(0.0, 1.0, len(q))
+    weights = np.ones(len(q))
+    weights[[0, -1]] = 1e3
+    tck, _ = splprep(q.T, u=u, w=weights, s=len(q) * sigma**2, k=3)
+    spline = np.array(splev(u, tck)).T
+    ramp = _smoothstep(np.clip(np.minimum(u, 1.0 - u) / 0.05, 0.0, 1.0))[:, None]
+    return q + ramp * (spline - q)
+
+
 def equalize(q: np.ndarray, points: np.ndarray | None, config: MotionConfig) -> np.ndarray:
     """Resample a joint path (N, 7) so every segment costs the same time at full speed.
 
@@ -207,7 +233,8 @@ class JointStreamer:
 
     def _update(self):
         """One ruckig cycle; on the numerical corners community ruckig raises for, fall back
-        to easier targets (time-optimal, then without the target acceleration, then at rest)."""
+        to easier targets (time-optimal, then without the target acceleration, then at rest,
+        then at rest without time synchronization)."""
         from ruckig import RuckigError
 
         try:
@@ -230,6 +257,15 @@ class JointStreamer:
         try:
             return self._otg.update(self._inp, self._out)
         except RuckigError:
+            pass
+        # Time synchronization itself can fail ("error in step 2 ... for t sync", seen 0.5 mrad
+        # from a target at rest): let each joint arrive on its own time, this cycle only.
+        from ruckig import Synchronization
+
+        self._inp.synchronization = Synchronization.No
+        try:
+            return self._otg.update(self._inp, self._out)
+        except RuckigError:
             # Degenerate near-zero-length profile (at the target already): hold still. Up to
             # 0.1 mrad (0.1 mm at the fingertip; seen: 3e-6 rad) the snap onto the target is
             # far inside every limit (0.016 rad/s over one cycle at 160 Hz).
@@ -237,6 +273,8 @@ class JointStreamer:
             if gap > 1e-4:
                 raise RobotError(f"ruckig failed {gap:.2e} rad from its target") from None
             return None
+        finally:
+            self._inp.synchronization = Synchronization.Time
 
     def follow(self, reference: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Stream ``reference`` (K, 7) rad sampled at ``dt``; yield ``(q, dq, ddq)`` each cycle.

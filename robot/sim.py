@@ -27,7 +27,7 @@ from robot.errors import RobotError
 from robot.garments import GARMENTS, scaled
 from robot.ik import ArmIk, IkConfig, orientations_for
 from robot.mesh import cached_obj, spacing_for, triangulate
-from robot.motion import JointStreamer, MotionConfig, equalize, sample_path, time_path
+from robot.motion import JointStreamer, MotionConfig, equalize, sample_path, smooth_joint_path, time_path
 from robot.scene import Scene, SceneConfig
 
 #: Default cloth size in simulation, nodes (the mesh spacing follows from the garment's area):
@@ -67,6 +67,10 @@ class SimConfig:
     grasp_height: float = 0.012
     check_every: int = 24
     path_spacing: float = 0.01
+    #: Joint-path smoothing tried in turn (rad, robot.motion.smooth_joint_path) and the
+    #: fingertip deviation it may cost, m: a learned carry ran 21 s -> 5 s, within 3 mm.
+    joint_smoothing: tuple[float, ...] = (0.02, 0.01, 0.005)
+    smoothing_tolerance: float = 0.005
     settle_s: float = 0.3
     release_s: float = 0.5
     rebuild_every_s: float = 0.1
@@ -257,7 +261,20 @@ class PybulletBaxter(Driver):
         options = (current,) + tuple(o for o in options if o != current)
         sol = self.ik[arm].solve_path(points, seed=self._q[arm], orientations=options)
         self._orientation[arm] = (sol.yaw, sol.tilt)
-        return points, sol.q
+        return points, self._smoothed(arm, sol.q, points)
+
+    def _smoothed(self, arm: str, q: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """The smoothest of ``SimConfig.joint_smoothing`` that keeps every fingertip point
+        within ``smoothing_tolerance`` of the IK's (robot.motion.smooth_joint_path)."""
+        if len(q) < 6:
+            return q
+        reached = self.ik[arm].forward_path(q)
+        for sigma in self.config.joint_smoothing:
+            smooth = smooth_joint_path(q, sigma)
+            off = np.linalg.norm(self.ik[arm].forward_path(smooth) - reached, axis=1).max()
+            if off <= self.config.smoothing_tolerance:
+                return smooth
+        return q
 
     def _stream(self, plans, speed: float) -> dict[str, ArmMotion]:
         """Stream joint paths of several arms through ruckig together; one shared duration."""

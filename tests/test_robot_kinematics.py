@@ -9,7 +9,7 @@ import pytest
 from robot import baxter
 from robot.errors import RobotError
 from robot.ik import ArmIk
-from robot.motion import JointStreamer, MotionConfig, sample_path, time_path
+from robot.motion import JointStreamer, MotionConfig, sample_path, smooth_joint_path, time_path
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +113,44 @@ def test_too_fast_reference_is_slowed_to_the_limits(robot):
     assert (np.abs(dqs) <= cfg.limits.velocity + 1e-9).all()
     assert (np.abs(ddqs) <= cfg.limits.acceleration + 1e-9).all()
     assert np.allclose(out[-1][0], q[-1], atol=1e-6)
+
+
+def test_smoothing_a_kinked_joint_path_shortens_its_timing_and_keeps_its_ends(robot):
+    """A 0.15 rad wrist-roll step (an IK yaw drift) in a fold arc: the jerk-limited timing of
+    the raw path is several times its speed-limited one; smoothed, most of that goes, the end
+    points stay exact and the joints move less than 0.1 rad."""
+    cfg = MotionConfig(dt=1 / 160)
+    points, q = _fold_arc_joint_path(robot)
+    kinked = q.copy()
+    kinked[len(q) * 3 // 4:, 6] += 0.15
+    smooth = smooth_joint_path(kinked, 0.02)
+    assert np.array_equal(smooth[0], kinked[0]) and np.array_equal(smooth[-1], kinked[-1])
+    assert np.abs(smooth - kinked).max() < 0.1
+    raw_t, smooth_t = time_path(kinked, None, cfg), time_path(smooth, None, cfg)
+    assert smooth_t < 0.6 * raw_t, (raw_t, smooth_t)
+    assert smooth_joint_path(kinked[:5], 0.02) is not None and np.array_equal(smooth_joint_path(kinked[:5], 0.02), kinked[:5])
+
+
+def test_streamer_survives_a_failed_time_synchronization():
+    """A state seen on a learned sleeve fold, 0.5 mrad from a target at rest, where community
+    ruckig's time synchronization raises ("error in step 2 ... for t sync"): the streamer's
+    last fallback plans the joints unsynchronized for that cycle."""
+    cfg = MotionConfig(dt=0.00625)
+    streamer = JointStreamer(np.zeros(7), cfg)
+    # repr-exact: the failure is a numerical corner, 16 printed digits miss it
+    streamer._inp.current_position = [0.9154122717016582, -0.5683542754295925, -0.3078576361804595, 1.4965182062651494,
+                                      0.4041338686542747, 0.7063177036971794, 2.7873206885887463]
+    streamer._inp.current_velocity = [-0.010243714619887805, 0.028125000000000656, 0.012677648750156681,
+                                      -0.019651313910615018, 0.011435655521330912, -0.02658784467316742,
+                                      -0.004036059599758693]
+    streamer._inp.current_acceleration = [0.0, -1.4999999999999538, 0.0, 0.3356161396250817, 0.0, 0.0, 0.0]
+    streamer._inp.target_position = [0.9151920615623742, -0.5680027129295924, -0.3076079225425909, 1.496207754695651,
+                                     0.40442598115463757, 0.7058053669842215, 2.787198003955506]
+    streamer._inp.target_velocity = [0.0] * 7
+    streamer._inp.target_acceleration = [0.0] * 7
+    from ruckig import Result, RuckigError, Synchronization
+
+    with pytest.raises(RuckigError, match="t sync"):  # what community ruckig does with it
+        streamer._otg.update(streamer._inp, streamer._out)
+    assert streamer._update() == Result.Working
+    assert streamer._inp.synchronization == Synchronization.Time  # for the next cycles
