@@ -68,7 +68,7 @@ class SimConfig:
     check_every: int = 24
     path_spacing: float = 0.01
     #: Joint-path smoothing tried in turn (rad, robot.motion.smooth_joint_path) and the
-    #: fingertip deviation it may cost, m: a learned carry ran 21 s -> 5 s, within 3 mm.
+    #: fingertip deviation it may cost, m: a learned sleeve carry ran 21 s -> 5 s, within 3 mm.
     joint_smoothing: tuple[float, ...] = (0.02, 0.01, 0.005)
     smoothing_tolerance: float = 0.005
     settle_s: float = 0.3
@@ -76,6 +76,10 @@ class SimConfig:
     rebuild_every_s: float = 0.1
     robot_collides: bool = False
     table_friction: float = 1.5
+
+
+#: A smoothed joint path is taken only when its timing is at most this fraction of the raw's.
+SMOOTHING_GAIN = 0.8
 
 
 class PybulletBaxter(Driver):
@@ -261,20 +265,31 @@ class PybulletBaxter(Driver):
         options = (current,) + tuple(o for o in options if o != current)
         sol = self.ik[arm].solve_path(points, seed=self._q[arm], orientations=options)
         self._orientation[arm] = (sol.yaw, sol.tilt)
-        return points, self._smoothed(arm, sol.q, points)
+        return points, sol.q
 
-    def _smoothed(self, arm: str, q: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """The smoothest of ``SimConfig.joint_smoothing`` that keeps every fingertip point
-        within ``smoothing_tolerance`` of the IK's (robot.motion.smooth_joint_path)."""
+    def _timed(self, arm: str, points: np.ndarray | None, q: np.ndarray, config: MotionConfig) -> tuple[np.ndarray, float]:
+        """The equalized joint path to stream and its duration: the IK's, or a smoothed one
+        (robot.motion.smooth_joint_path, the smoothest of ``SimConfig.joint_smoothing``) when
+        that is at least ``SMOOTHING_GAIN`` faster and keeps the fingertip within
+        ``smoothing_tolerance`` of the IK's path. Smooth paths (the scripted arcs, straight
+        lifts) stay as they are; kinked ones (a yaw drift) stop setting a crawl."""
+        path = equalize(q, points, config)
+        duration = time_path(path, None, config)
         if len(q) < 6:
-            return q
-        reached = self.ik[arm].forward_path(q)
+            return path, duration
+        reached = None
         for sigma in self.config.joint_smoothing:
             smooth = smooth_joint_path(q, sigma)
+            candidate = equalize(smooth, points, config)
+            t = time_path(candidate, None, config)
+            if t > SMOOTHING_GAIN * duration:
+                continue
+            if reached is None:
+                reached = self.ik[arm].forward_path(q)
             off = np.linalg.norm(self.ik[arm].forward_path(smooth) - reached, axis=1).max()
             if off <= self.config.smoothing_tolerance:
-                return smooth
-        return q
+                return candidate, t
+        return path, duration
 
     def _stream(self, plans, speed: float) -> dict[str, ArmMotion]:
         """Stream joint paths of several arms through ruckig together; one shared duration."""
@@ -286,8 +301,7 @@ class PybulletBaxter(Driver):
         c = MotionConfig(dt=cfg.dt, lookahead=cfg.lookahead, cartesian_speed=speed)
         paths = {}
         for arm, (points, q) in plans.items():
-            paths[arm] = equalize(q, points, c)
-            durations[arm] = time_path(paths[arm], None, c)
+            paths[arm], durations[arm] = self._timed(arm, points, q, c)
         duration = max(durations.values())
         gens = {}
         for arm, q in paths.items():
