@@ -188,13 +188,16 @@ class RecordResult:
         return sum(s.messages for s in self.files)
 
 
+#: Keys whose messages steer the files (episode events, SceneInfo).
+_STEERING = ("/events", "/scene")
 #: A size/duration split is looked at after this many samples (and at every session tick):
 #: a stat() per sample would cost more than the write.
 SPLIT_CHECK_EVERY = 64
 
 
 class Recorder:
-    """Routes received samples into episode files (one thread; see the module docstring)."""
+    """Routes received samples into episode files. Not thread-safe: callers hold
+    :attr:`Intake.lock` (see the module docstring)."""
 
     def __init__(self, options: RecordOptions):
         self.options = options
@@ -215,17 +218,17 @@ class Recorder:
         """Route one received sample: events and SceneInfo steer the files; all is written."""
         received = self.received
         received[key] = received.get(key, 0) + 1
-        if key.endswith("/events"):
+        if not key.endswith(_STEERING):  # the 90 Hz streams: straight to the open file
+            current = self._file
+            writer = current.writer if current is not None else self._writer(arrival_ns)
+            writer.write(key, data, arrival_ns)
+        elif key.endswith("/events"):
             self._event(key, data, arrival_ns)
-        elif key.endswith("/scene"):
+        else:
             scene = self._note_scene(data)
             writer = self._writer(arrival_ns)
             if scene is not None and self._file.scene is None:
                 self._file.scene = scene  # the file is named after the first SceneInfo it holds
-            writer.write(key, data, arrival_ns)
-        else:
-            current = self._file
-            writer = current.writer if current is not None else self._writer(arrival_ns)
             writer.write(key, data, arrival_ns)
         if self._limited:
             self._unchecked += 1

@@ -251,12 +251,13 @@ class EpisodeWriter:
             self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
             self._dirty = True
         stats.counts[topic] = sequence + 1
-        first = stats.first_log_time_ns
-        if first is None or log_time_ns < first:
-            stats.first_log_time_ns = log_time_ns
         last = stats.last_log_time_ns
-        if last is None or log_time_ns > last:
+        if last is None or log_time_ns > last:  # in order: the usual case, one comparison
             stats.last_log_time_ns = log_time_ns
+            if last is None:
+                stats.first_log_time_ns = log_time_ns
+        elif log_time_ns < stats.first_log_time_ns:
+            stats.first_log_time_ns = log_time_ns
 
     def close(self) -> WriterStats:
         """Finish the file (metadata, summary, index) and return what was written."""
