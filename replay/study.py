@@ -62,13 +62,16 @@ class UtilityConfig:
 
 @dataclass(frozen=True)
 class SimSettings:
-    """The simulated cloth of every trial: ``nodes`` target mesh nodes, ``hz`` simulation
+    """The simulated robot of every trial: ``nodes`` target mesh nodes, ``hz`` simulation
     (= control) rate. The study's defaults (120 nodes at 120 Hz) run a t-shirt trial ~3x faster
     than ``robot.sim.SimConfig``'s (~240 nodes at 160 Hz) for a similar fold (scene F, one trial:
-    R 0.81 vs 0.83, fold error 3.7 cm); None keeps the robot's default."""
+    R 0.81 vs 0.83, fold error 3.7 cm); None keeps the robot's default. ``home_after``: send the
+    arms home after each action as ``teleop replay`` does, or (the study's default) go straight
+    on to the next grasp: ~2.5 s simulated less per action, the fold itself unchanged."""
 
     nodes: int | None = 120
     hz: float | None = 120.0
+    home_after: bool = False
 
 
 @dataclass(frozen=True)
@@ -77,10 +80,10 @@ class StudyConfig:
 
     out: Path
     demos: int = 30
-    #: 5 is the fewest trials with which a Wilcoxon test can reach p < .05; 6 x 5 + 5 executions
-    #: took 10.7 min on 2 cores (~35 s per execution and worker; twice that when other work
-    #: shares the cores); the paper's N = 14 (89 executions) takes ~30-60 min.
-    trials: int = 5
+    #: The paper's N. 6 x 14 + 5 executions took 17.5 min on 2 cores with the arms sent home
+    #: between actions (scene A's trials 37 s a worker, the others 19-23 s), and 5 is the fewest
+    #: trials with which a Wilcoxon test can reach p < .05.
+    trials: int = 14
     seed: int = 0
     scenes: tuple[str, ...] = SCENE_ORDER
     from_dir: Path | None = None
@@ -303,6 +306,7 @@ def run_trial(spec: TrialSpec) -> dict:
     from learner.errors import LearnerError
     from replay.execute import ReplayOptions, replay_model
     from robot.errors import RobotError
+    from robot.fold import FoldConfig
     from robot.sim import PybulletBaxter
 
     t0 = time.perf_counter()
@@ -311,7 +315,7 @@ def run_trial(spec: TrialSpec) -> dict:
     try:
         model = _model(spec.model_path)
         with PybulletBaxter(sim_config(spec.garment, spec.perturbation, spec.sim)) as driver:
-            report = replay_model(model, driver, ReplayOptions())
+            report = replay_model(model, driver, ReplayOptions(fold=FoldConfig(home_after=spec.sim.home_after)))
         row.update(score(report.to_json(), task_sequences(spec.garment), spec.utility))
     except (RobotError, ReplayError, LearnerError) as exc:
         row.update(_failed("failed", f"{type(exc).__name__}: {exc}"))

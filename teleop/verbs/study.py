@@ -1,7 +1,7 @@
 """The paper's experiment in simulation: scenes A-F, robot trials, statistics, figures, report.md.
 
-    teleop study --out /tmp/study                     # defaults: 30 demos, 5 trials, A-F (~11 min)
-    teleop study --trials 14 --out /tmp/paper         # the paper's N = 14 (~1 h on 2 cores)
+    teleop study --out /tmp/study                     # defaults: 30 demos, the paper's 14 trials, A-F
+    teleop study --trials 5 --out /tmp/quick          # 5 trials: the fewest for p < .05 (~6 min)
     teleop study --scenes A,F --demos 4 --trials 3 --out /tmp/small
     teleop study --from /tmp/synth --trials 14 --workers 2 --out /tmp/study2
 
@@ -21,9 +21,9 @@ HELP = "the paper's six-scene experiment in simulation (trials, Wilcoxon/Friedma
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--demos", type=int, default=30, metavar="N", help="demonstrations per scene (default 30)")
-    parser.add_argument("--trials", type=int, default=5, metavar="N",
-                        help="robot trials per scene (default 5: the fewest with which a Wilcoxon test can reach p < .05, "
-                             "~11 min on 2 cores; the paper's N is 14, ~30-60 min)")
+    parser.add_argument("--trials", type=int, default=14, metavar="N",
+                        help="robot trials per scene (default 14, the paper's N: ~15 min on 2 cores; 5 is the "
+                             "fewest with which a Wilcoxon test can reach p < .05)")
     parser.add_argument("--seed", type=int, default=0, help="seed of demonstrations and perturbations (default 0)")
     parser.add_argument("--scenes", default="A,B,C,D,E,F", help="comma-separated scenes (default A,B,C,D,E,F)")
     parser.add_argument("--from", dest="from_dir", metavar="DIR", help="take demonstrations (.mcap) from DIR instead of synthesizing")
