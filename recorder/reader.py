@@ -30,7 +30,6 @@ from recorder.schemas import parse_json, schema_name_for_key
 from recorder.writer import INVALID_PREFIX, SESSION_METADATA, SeqTracker, WriterStats, lenient_json, stamp_ns
 
 
-
 class Message(NamedTuple):
     """One recorded message; ``schema_name`` is None on schemaless channels. (A NamedTuple:
     a learner run reads millions of them, and a frozen dataclass costs 1 us more each.)"""

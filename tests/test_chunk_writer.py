@@ -21,7 +21,8 @@ def _script(seed: int, n_messages: int) -> list[tuple]:
         roll = rng.random()
         if channels == 0 or roll < 0.01:
             schema_id = rng.choice([0, 1])
-            calls.append(("channel", f"teleop/r/k{channels}", "json", schema_id, {"key": f"k{channels}"} if rng.random() < 0.5 else {}))
+            metadata = {"key": f"k{channels}"} if rng.random() < 0.5 else {}
+            calls.append(("channel", f"teleop/r/k{channels}", "json", schema_id, metadata))
             channels += 1
         elif roll < 0.015:
             calls.append(("schema", f"s.{i}", "jsonschema", bytes(rng.randrange(256) for _ in range(rng.randrange(40)))))
@@ -53,7 +54,8 @@ def _play(writer, calls) -> bytes:
     writer.finish()
 
 
-@pytest.mark.parametrize("seed,n,chunk_size", [(0, 0, 4096), (1, 50, 1 << 20), (2, 3000, 4096), (3, 3000, 64 * 1024), (4, 500, 1)])
+@pytest.mark.parametrize("seed,n,chunk_size",
+                         [(0, 0, 4096), (1, 50, 1 << 20), (2, 3000, 4096), (3, 3000, 64 * 1024), (4, 500, 1)])
 def test_same_bytes_as_mcaps_writer(seed, n, chunk_size):
     calls = _script(seed, n)
     theirs, ours = io.BytesIO(), io.BytesIO()
