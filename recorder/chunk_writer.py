@@ -133,10 +133,6 @@ class ChunkWriter:
         self._close_chunk()
         self._stream.flush()
 
-    @property
-    def message_count(self) -> int:
-        return sum(self._counts.values()) + sum(len(i) // 2 for i in self._index.values())
-
     # -- the summary --------------------------------------------------------------------
     def finish(self) -> None:
         """Close the last chunk, then write DataEnd, the summary, the footer and the magic."""

@@ -86,12 +86,7 @@ class ArmIk:
 
     def forward(self, q: np.ndarray) -> np.ndarray:
         """Fingertip position (3,) for joint angles ``q`` (restores the client's state)."""
-        saved = self.current()
-        try:
-            self._set(q)
-            return self._tip()
-        finally:
-            self._set(saved)
+        return self.forward_path(np.asarray(q, dtype=float)[None])[0]
 
     def forward_path(self, q: np.ndarray) -> np.ndarray:
         """Fingertip positions (N, 3) along a joint path (N, 7) (restores the client's state)."""

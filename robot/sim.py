@@ -283,7 +283,7 @@ class PybulletBaxter(Driver):
             candidate = equalize(smooth, points, config)
             t = time_path(candidate, None, config)
             if t > SMOOTHING_GAIN * duration:
-                continue
+                break  # a lighter smoothing gains less still: keep the IK's path
             if reached is None:
                 reached = self.ik[arm].forward_path(q)
             off = np.linalg.norm(self.ik[arm].forward_path(smooth) - reached, axis=1).max()
