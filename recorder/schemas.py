@@ -35,6 +35,7 @@ import json
 import math
 import re
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 
@@ -42,6 +43,11 @@ import fastjsonschema
 import jsonschema
 
 from recorder.errors import RecorderError
+
+try:
+    from recorder import _grammar
+except ImportError:  # installed without a C compiler: the regular expressions alone
+    _grammar = None
 
 #: Schema names by the last segment of a key (``teleop/<rig>/left/pose`` -> ``pose``).
 SCHEMA_BY_SUFFIX = {
@@ -134,71 +140,132 @@ def validate(name: str, payload: bytes, *, explain: bool = True) -> tuple[dict |
 
 
 # -- the fast path -------------------------------------------------------------------------
-# Grammar pieces. Bytes patterns, so \d is [0-9] only; possessive repeats and optional groups
-# (never followed by what they take) save backtracking bookkeeping: ~0.9 us a pose here, of
-# which the possessive fraction and exponent groups saved a fifth.
+# A grammar is a tree, written once and compiled two ways: to regular expressions (the
+# pure-Python path, and the learner's matcher with its named groups) and, when the C extension
+# is built, to a program for recorder._grammar (~0.15 us a pose where the regex takes ~0.9).
+# Nodes: Value(kind, group), OneOf(words) and Object(members, optional last member).
+# Bytes patterns, so \d is [0-9] only; possessive repeats and optional groups (never followed
+# by what they take) save backtracking bookkeeping, and make every construct deterministic,
+# which is what lets the C matcher go without backtracking at all.
 _WS = rb"[ \t\n\r]*+"  # JSON's four whitespace bytes; \s would also take \f and \v
-_COUNT = rb"(?:0|[1-9]\d{0,17}+)"  # an integer >= 0 below 10**18
-# seconds below 10**10 (year 2286), so sec * 10**9 + nsec always fits MCAP's uint64 times
-_SEC = rb"(?:0|[1-9]\d{0,9}+)"
-_NSEC = rb"(?:0|[1-9]\d{0,8}+)"  # 0 .. 999999999 by its length
-# A JSON number with at most 16 integer digits and a 2-digit exponent: |x| < 1e116, so never inf.
-_NUMBER = rb"-?(?:0|[1-9]\d{0,15}+)(?:\.\d++)?+(?:[eE][+-]?\d\d?)?+"
-_UNIT = rb"(?:0(?:\.\d++)?+|1(?:\.0++)?+)"  # a number in [0, 1], no exponent
-_SIGNED_UNIT = rb"-?" + _UNIT  # a number in [-1, 1]
-_BOOL = rb"(?:true|false)"
-_STRING = rb'"[ !#-\[\]-~]*+"'  # printable ASCII but quote and backslash: needs no escape
+_TOKENS = {
+    "count": rb"(?:0|[1-9]\d{0,17}+)",  # an integer >= 0 below 10**18
+    # seconds below 10**10 (year 2286), so sec * 10**9 + nsec always fits MCAP's uint64 times
+    "sec": rb"(?:0|[1-9]\d{0,9}+)",
+    "nsec": rb"(?:0|[1-9]\d{0,8}+)",  # 0 .. 999999999 by its length
+    # A JSON number with at most 16 integer digits and a 2-digit exponent: |x| < 1e116, never inf.
+    "number": rb"-?(?:0|[1-9]\d{0,15}+)(?:\.\d++)?+(?:[eE][+-]?\d\d?)?+",
+    "unit": rb"(?:0(?:\.\d++)?+|1(?:\.0++)?+)",  # a number in [0, 1], no exponent
+    "signed_unit": rb"-?(?:0(?:\.\d++)?+|1(?:\.0++)?+)",  # a number in [-1, 1]
+    "string": rb'"[ !#-\[\]-~]*+"',  # printable ASCII but quote and backslash: needs no escape
+}
 
 
-def _capture(group: str, pattern: bytes) -> bytes:
-    """``pattern`` as the named group ``group`` (groups cost nothing measurable here)."""
-    return b"(?P<" + group.encode() + b">" + pattern + b")"
+@dataclass(frozen=True)
+class Value:
+    """A token of ``kind`` (a key of ``_TOKENS``), captured as the named group ``group``."""
+
+    kind: str
+    group: str | None = None
 
 
-def _member(name: str, value: bytes) -> bytes:
-    return _WS + b'"' + name.encode() + b'"' + _WS + b":" + _WS + value + _WS
+@dataclass(frozen=True)
+class OneOf:
+    """One of the literal ``words`` (none a prefix of another)."""
+
+    words: tuple[bytes, ...]
 
 
-def _object(*members: tuple[str, bytes], optional: tuple[str, bytes] | None = None) -> bytes:
-    body = b",".join(_member(n, v) for n, v in members)
-    if optional is not None:  # a last member that may be absent (seq is optional in Foxglove's)
-        body += b"(?:," + _member(*optional) + b")?"
+@dataclass(frozen=True)
+class Object:
+    """A JSON object of exactly ``members``, in order, then maybe ``optional``."""
+
+    members: tuple[tuple[str, Value | OneOf | Object], ...]
+    optional: tuple[str, Value | OneOf | Object] | None = None
+
+
+Node = Value | OneOf | Object
+
+
+def _regex(node: Node, ws: bytes) -> bytes:
+    """``node`` as a regular expression, with ``ws`` between tokens (``b""``: compact JSON)."""
+    if isinstance(node, Value):
+        pattern = _TOKENS[node.kind]
+        return pattern if node.group is None else b"(?P<" + node.group.encode() + b">" + pattern + b")"
+    if isinstance(node, OneOf):
+        return b"(?:" + b"|".join(re.escape(w) for w in node.words) + b")"
+
+    def member(name: str, value: Node) -> bytes:
+        return ws + b'"' + name.encode() + b'"' + ws + b":" + ws + _regex(value, ws) + ws
+
+    body = b",".join(member(*m) for m in node.members)
+    if node.optional is not None:
+        body += b"(?:," + member(*node.optional) + b")?"
     return b"\\{" + body + b"\\}"
 
 
+def _program(node: Node) -> bytes:
+    """``node`` as a recorder._grammar program (its op codes are documented in _grammar.c)."""
+    g = _grammar
+    if isinstance(node, Value):
+        slot = {"sec": g.SLOT_SEC, "nsec": g.SLOT_NSEC, "seq": g.SLOT_SEQ}.get(node.group, 0)
+        return bytes([g.OP_VALUE, getattr(g, "K_" + node.kind.upper()), slot])
+    if isinstance(node, OneOf):
+        return bytes([g.OP_ONE_OF, len(node.words)]) + b"".join(bytes([len(w)]) + w for w in node.words)
+
+    def literal(text: bytes) -> bytes:
+        return bytes([g.OP_LITERAL, len(text)]) + text
+
+    def member(name: str, value: Node) -> bytes:
+        return literal(b'"' + name.encode() + b'"') + literal(b":") + _program(value)
+
+    body = literal(b",").join(member(*m) for m in node.members)
+    if node.optional is not None:
+        rest = literal(b",") + member(*node.optional)
+        body += bytes([g.OP_OPTIONAL]) + len(rest).to_bytes(2, "little") + rest
+    return literal(b"{") + body + literal(b"}")
+
+
 # Named groups: sec, nsec and seq in every grammar; x, y, z (a pose's position) and grip.
-_STAMP = _object(("sec", _capture("sec", _SEC)), ("nsec", _capture("nsec", _NSEC)))
-_SEQ = ("seq", _capture("seq", _COUNT))
-_VECTOR3 = _object(*((axis, _NUMBER) for axis in "xyz"))
-_QUATERNION = _object(*((axis, _NUMBER) for axis in "xyzw"))
-_FAST_GRAMMARS = {
-    "foxglove.PoseInFrame": _object(
-        ("timestamp", _STAMP),
-        ("frame_id", _STRING),
-        ("pose", _object(("position", _object(*((a, _capture(a, _NUMBER)) for a in "xyz"))),
-                         ("orientation", _QUATERNION))),
+_STAMP = Object((("sec", Value("sec", "sec")), ("nsec", Value("nsec", "nsec"))))
+_SEQ = ("seq", Value("count", "seq"))
+_BOOL = OneOf((b"true", b"false"))
+_VECTOR3 = Object(tuple((axis, Value("number")) for axis in "xyz"))
+_QUATERNION = Object(tuple((axis, Value("number")) for axis in "xyzw"))
+_FAST_GRAMMARS: dict[str, Object] = {
+    "foxglove.PoseInFrame": Object(
+        (
+            ("timestamp", _STAMP),
+            ("frame_id", Value("string")),
+            ("pose", Object((("position", Object(tuple((a, Value("number", a)) for a in "xyz"))),
+                             ("orientation", _QUATERNION)))),
+        ),
         optional=_SEQ,
     ),
-    "foxglove.FrameTransform": _object(
-        ("timestamp", _STAMP),
-        ("parent_frame_id", _STRING),
-        ("child_frame_id", _STRING),
-        ("translation", _VECTOR3),
-        ("rotation", _QUATERNION),
+    "foxglove.FrameTransform": Object(
+        (
+            ("timestamp", _STAMP),
+            ("parent_frame_id", Value("string")),
+            ("child_frame_id", Value("string")),
+            ("translation", _VECTOR3),
+            ("rotation", _QUATERNION),
+        ),
         optional=_SEQ,
     ),
-    "teleop.ControllerInput": _object(
+    "teleop.ControllerInput": Object((
         ("timestamp", _STAMP),
-        ("hand", rb'"(?:left|right)"'),
+        ("hand", OneOf((b'"left"', b'"right"'))),
         _SEQ,
-        ("trigger", _UNIT),
-        ("grip", _capture("grip", _UNIT)),
-        ("buttons", _object(*((b, _BOOL) for b in ("a", "b", "x", "y", "thumbstick", "menu")))),
-        ("thumbstick", _object(("x", _SIGNED_UNIT), ("y", _SIGNED_UNIT))),
-    ),
+        ("trigger", Value("unit")),
+        ("grip", Value("unit", "grip")),
+        ("buttons", Object(tuple((b, _BOOL) for b in ("a", "b", "x", "y", "thumbstick", "menu")))),
+        ("thumbstick", Object((("x", Value("signed_unit")), ("y", Value("signed_unit"))))),
+    )),
 }
 #: Schemas with a fast path.
 FAST_SCHEMAS = tuple(sorted(_FAST_GRAMMARS))
+#: What :func:`fast_reader` matches with: "c" (recorder._grammar) or "regex".
+FAST_ENGINE = "regex" if _grammar is None else "c"
 
 FastFields = tuple[int, int, int | None]  # (timestamp.sec, timestamp.nsec, seq or None)
 
@@ -209,7 +276,7 @@ def _compiled(name: str) -> tuple[Callable, Callable]:
     grammar = _FAST_GRAMMARS[name]
     # Compact JSON (what the publishers send) first: whitespace between tokens costs ~1.4 us
     # more a pose in the regex engine, so the spaced grammar only runs when the compact misses.
-    return re.compile(grammar.replace(_WS, b"")).fullmatch, re.compile(_WS + grammar + _WS).fullmatch
+    return re.compile(_regex(grammar, b"")).fullmatch, re.compile(_WS + _regex(grammar, _WS) + _WS).fullmatch
 
 
 @cache
@@ -232,11 +299,19 @@ def fast_matcher(name: str | None) -> Callable[[bytes], re.Match | None] | None:
 
 
 @cache
-def fast_reader(name: str | None) -> Callable[[bytes], FastFields | None] | None:
+def fast_reader(name: str | None, engine: str = FAST_ENGINE) -> Callable[[bytes], FastFields | None] | None:
     """:func:`fast_matcher`'s verdict as ``(sec, nsec, seq)`` (``seq`` None when absent), or
-    None; None for a schema without a fast path. The recorder's per-message path."""
+    None; None for a schema without a fast path. The recorder's per-message path.
+
+    ``engine``: "c" (the default when recorder._grammar is built) or "regex"; the two give
+    the same answers (tests/test_fast_validation.py).
+    """
     if name not in _FAST_GRAMMARS:
         return None
+    if engine == "c":
+        if _grammar is None:
+            raise RecorderError("the C fast path (recorder._grammar) is not built in this install")
+        return _grammar.Grammar(_program(_FAST_GRAMMARS[name])).read
     compact, spaced = _compiled(name)
 
     def read(payload: bytes) -> FastFields | None:

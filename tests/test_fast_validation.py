@@ -1,14 +1,19 @@
 """The schemas' fast path is sound: it accepts only what the full validation accepts.
 
-``recorder.schemas.fast_reader`` judges pose, input and tf payloads by one regular expression
-each and reads ``timestamp`` and ``seq`` off the match. A miss only sends the payload to the
-full :func:`recorder.schemas.validate`; a match of a payload the full path rejects, or a read
-that disagrees with ``json.loads``, would record bad data as good. These tests hunt for both
-with seeded random mutations of valid payloads and with hand-picked traps.
+``recorder.schemas.fast_reader`` judges pose, input and tf payloads by one grammar each, run by
+the C matcher (``recorder._grammar``) or by regular expressions, and reads ``timestamp`` and
+``seq`` off the match. A miss only sends the payload to the full
+:func:`recorder.schemas.validate`; a match of a payload the full path rejects, or a read that
+disagrees with ``json.loads``, would record bad data as good. These tests hunt for both with
+seeded random mutations of valid payloads and with hand-picked traps, on both engines, and
+check that the two engines give the same answer for every mutant.
 """
 
 import json
 import random
+import shutil
+import sysconfig
+from pathlib import Path
 
 import pytest
 from helpers_mcap import T0_NS, encode, input_payload, pose_payload, small_episode, tf_payload, write_recording
@@ -80,9 +85,15 @@ def _json_fields(obj: dict) -> tuple[int, int, int | None]:
     return obj["timestamp"]["sec"], obj["timestamp"]["nsec"], obj.get("seq")
 
 
-def _assert_sound(name: str, payload: bytes) -> bool:
+ENGINES = [
+    "regex",
+    pytest.param("c", marks=pytest.mark.skipif(schemas._grammar is None, reason="recorder._grammar is not built")),
+]
+
+
+def _assert_sound(name: str, payload: bytes, engine: str = schemas.FAST_ENGINE) -> bool:
     """If the fast path accepts ``payload``, the full path does and both read the same."""
-    fields = schemas.fast_reader(name)(payload)
+    fields = schemas.fast_reader(name, engine)(payload)
     if fields is None:
         return False
     obj, reason = schemas.validate(name, payload)
@@ -93,28 +104,76 @@ def _assert_sound(name: str, payload: bytes) -> bool:
     return True
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("name", sorted(SEEDS))
-def test_seed_payloads_take_the_fast_path_and_read_as_json_does(name):
+def test_seed_payloads_take_the_fast_path_and_read_as_json_does(name, engine):
     for payload in SEEDS[name]:
         assert schemas.validate(name, payload)[1] is None
-        assert _assert_sound(name, payload)
+        assert _assert_sound(name, payload, engine)
         spaced = json.dumps(json.loads(payload), indent=2).encode()  # ", " and ": " and newlines
-        assert _assert_sound(name, spaced)
+        assert _assert_sound(name, spaced, engine)
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("name", sorted(SEEDS))
-def test_random_mutations_never_pass_the_fast_path_unless_valid(name):
+def test_random_mutations_never_pass_the_fast_path_unless_valid(name, engine):
     rng = random.Random(f"fast-path {name}")
     accepted = rejected_valid = 0
     for i in range(20000):
         mutant = _mutate(rng.choice(SEEDS[name]), rng)
-        if _assert_sound(name, mutant):
+        if _assert_sound(name, mutant, engine):
             accepted += 1
         elif i % 10 == 0 and schemas.validate(name, mutant, explain=False)[1] is None:
             rejected_valid += 1  # a miss: only costs time
     # the search reaches both sides of the boundary, so it could have found a false positive
     assert accepted > 500, accepted
     assert rejected_valid > 0
+
+
+@pytest.mark.skipif(schemas._grammar is None, reason="recorder._grammar is not built")
+@pytest.mark.parametrize("name", sorted(SEEDS))
+def test_the_c_matcher_and_the_regular_expressions_agree_on_every_mutant(name):
+    """Same verdict and same fields for 60,000 mutants (twice mutated: further from the seeds),
+    buffers other than bytes included."""
+    c, regex = schemas.fast_reader(name, "c"), schemas.fast_reader(name, "regex")
+    rng = random.Random(f"engines {name}")
+    matched = 0
+    for i in range(60000):
+        mutant = _mutate(rng.choice(SEEDS[name]), rng)
+        if i % 2:
+            mutant = _mutate(mutant, rng)
+        expected = regex(mutant)
+        assert c(mutant) == expected, mutant
+        matched += expected is not None
+        if i % 1000 == 0:
+            assert c(bytearray(mutant)) == c(memoryview(mutant)) == expected
+    assert matched > 500, matched
+
+
+def test_the_c_fast_path_is_built_where_there_is_a_compiler():
+    """setup.py builds it as optional; on a machine with cc and Python's headers (this project's
+    machines) an install without it would quietly be ~1 us a message slower."""
+    headers = Path(sysconfig.get_paths()["include"], "Python.h")
+    if shutil.which("cc") is None or not headers.exists():
+        pytest.skip("no C compiler or no Python headers here: the regex fast path is the one in use")
+    assert schemas._grammar is not None, "pip install -e . did not build recorder._grammar (see its build log)"
+    assert schemas.FAST_ENGINE == "c"
+
+
+@pytest.mark.skipif(schemas._grammar is None, reason="recorder._grammar is not built")
+def test_the_c_matcher_refuses_malformed_programs_and_payloads():
+    grammar = schemas._grammar.Grammar
+    good = schemas._program(schemas._FAST_GRAMMARS[POSE])
+    for bad in (good[:-1], good[:5], b"\x09", b"\x02\x63\x00", b"\x04\xff\xff" + good, b"\x01\x05ab"):
+        with pytest.raises(ValueError, match="malformed grammar program"):
+            grammar(bad)
+    with pytest.raises(TypeError):
+        grammar("text")
+    read = grammar(good).read
+    with pytest.raises(TypeError):
+        read("a str is no payload")
+    assert read(b"") is None and read(GOOD[:40]) is None
+    assert read(GOOD) == (1700000000, 5, 3)
 
 
 def test_every_fixture_pose_input_and_tf_takes_the_fast_path():
@@ -170,8 +229,9 @@ GOOD = _pose_text()
         (GOOD.replace(b"0.5", b".5"), "not JSON"),
     ],
 )
-def test_traps_are_missed_by_the_fast_path_and_rejected_by_the_full_one(payload, full_verdict):
-    assert schemas.fast_reader(POSE)(payload) is None
+@pytest.mark.parametrize("engine", ENGINES)
+def test_traps_are_missed_by_the_fast_path_and_rejected_by_the_full_one(payload, full_verdict, engine):
+    assert schemas.fast_reader(POSE, engine)(payload) is None
     obj, reason = schemas.validate(POSE, payload)
     assert obj is None and full_verdict in reason
 
@@ -191,8 +251,9 @@ def test_traps_are_missed_by_the_fast_path_and_rejected_by_the_full_one(payload,
         _pose_text(sec=b"1700000000.0"),  # 2020-12: an integral number is an integer
     ],
 )
-def test_valid_payloads_outside_the_grammar_go_to_the_full_path(payload):
-    assert schemas.fast_reader(POSE)(payload) is None
+@pytest.mark.parametrize("engine", ENGINES)
+def test_valid_payloads_outside_the_grammar_go_to_the_full_path(payload, engine):
+    assert schemas.fast_reader(POSE, engine)(payload) is None
     assert schemas.validate(POSE, payload)[1] is None
 
 
