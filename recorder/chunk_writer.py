@@ -61,7 +61,7 @@ class ChunkWriter:
     messages (and metadata), ``flush`` whenever the chunk in progress should reach the file,
     ``finish``.
 
-    Not thread-safe: the caller serialises calls (recorder.writer holds a lock).
+    Not thread-safe: the caller serialises calls (the recorder holds ``Intake.lock``).
 
     Parameters
     ----------
@@ -120,6 +120,11 @@ class ChunkWriter:
         chunk += data
         if len(chunk) > self._chunk_size:
             self._close_chunk()
+
+    @property
+    def pending(self) -> bool:
+        """Whether the chunk in progress holds a message (what ``flush`` would write)."""
+        return bool(self._index)
 
     def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
         """A Metadata record (0x0C) in the data section, outside any chunk (the chunk in

@@ -2,9 +2,9 @@
 
 Data path: each sample is written in the zenoh delivery thread that brought it
 (:class:`Intake`): arrival time stamped, then :class:`recorder.writer.EpisodeWriter` (validation,
-``_invalid/<key>``, seq drops, the 1 s crash bound all live there), under a lock that the
-session loop takes every ``TICK_S`` for the keys, the status and the limits. No queue of our
-own: a writer that falls behind holds zenoh's delivery back, which pushes back through zenoh
+``_invalid/<key>`` and seq drops live there), under a lock that the session loop takes every
+``TICK_S`` for the keys, the status, the limits and the time-bound flush (the 1 s crash
+bound). No queue of our own: a writer that falls behind holds zenoh's delivery back, which pushes back through zenoh
 to BLOCK publishers instead of losing data, and what a crash can lose is only what the writer
 has not flushed (< 1 s). Handing samples to a writer thread instead cost a third of the
 throughput in thread switches (bench/record.py; docs/ARCHITECTURE.md).
@@ -330,6 +330,11 @@ class Recorder:
             self._file = _OpenFile(writer, scene_guess=self._scene, provisional_episode=episode)
         return self._file.writer
 
+    def flush_if_due(self) -> None:
+        """The open file's time-bound flush (the crash bound; see recorder.writer)."""
+        if self._file is not None:
+            self._file.writer.flush_if_due()
+
     def maybe_split_by_limit(self, now_ns: int) -> None:
         """Start a new file when the open one passed ``--split size:MB|duration:S``."""
         self._unchecked = 0
@@ -537,6 +542,7 @@ def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threadin
         with intake.lock:
             reason = recorder.done()
             if not reason:
+                recorder.flush_if_due()
                 recorder.maybe_split_by_limit(time.time_ns())
                 commands = list(controls.tick(recorder))
                 for command in commands:

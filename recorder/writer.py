@@ -15,14 +15,16 @@
 - counts drops from gaps in the messages' ``seq`` per key; a ``seq`` that goes backwards is a
   restarted publisher (counted as a restart, not as negative drops).
 
-Crash bound: mcap's ``Writer.flush()`` closes the chunk in progress and writes it out; a
-background thread calls it every ``flush_interval_s`` (0.5 s) when there is something new, so
-after a SIGKILL nothing older than ~0.5 s was only in memory (``teleop recover`` salvages the
-rest). The file object is flushed to the OS, not fsynced: a killed process loses nothing the
-OS has; a power cut is not covered.
+Crash bound: :meth:`EpisodeWriter.flush_if_due` closes the chunk in progress and writes it
+out when it holds messages and the last flush is ``flush_interval_s`` (0.5 s) old; the owner
+calls it periodically (``teleop record``: every session tick, 50 ms), so after a SIGKILL
+nothing older than ~0.55 s was only in memory (``teleop recover`` salvages the rest). The file
+object is flushed to the OS, not fsynced: a killed process loses nothing the OS has; a power
+cut is not covered. A thread of its own flushing under a lock cost ~0.1 us a message in the
+lock alone, on the recorder's 100k msg/s path.
 
-Threads: call ``write`` and ``close`` from one thread (the recorder's writer thread); an
-internal lock serialises them against the flush thread only.
+Threads: none of its own and no lock: the caller serialises all calls (the recorder holds
+:attr:`recorder.record.Intake.lock`).
 
 On close the file gets a ``teleop.session`` metadata record (rig, scene, subject, episode,
 tool version, start time; values the caller did not give are taken from the first
@@ -32,7 +34,6 @@ SceneInfo), then the summary and index.
 from __future__ import annotations
 
 import json
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -66,8 +67,8 @@ class WriterConfig:
     chunk_size : int
         Bytes of uncompressed records after which a chunk is closed early (mcap's own bound).
     flush_interval_s : float
-        Seconds between time-bound flushes of the chunk in progress (the crash bound).
-        0 disables the flush thread (files written offline in one go).
+        Seconds after which :meth:`EpisodeWriter.flush_if_due` flushes the chunk in progress
+        (the crash bound). 0 turns time-bound flushes off (files written offline in one go).
     """
 
     chunk_size: int = 512 * 1024
@@ -197,8 +198,7 @@ class EpisodeWriter:
         self._scene: dict | None = None
         self._rig: str | None = None  # from the first teleop/<rig>/... key, if no SceneInfo says
         self._start_time_ns = time.time_ns()
-        self._lock = threading.Lock()
-        self._dirty = False
+        self._last_flush = time.monotonic()
         self._closed = False
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -207,11 +207,6 @@ class EpisodeWriter:
             raise RecorderError(f"{self.path}: cannot create ({exc.strerror})") from exc
         self._mcap = ChunkWriter(self._file, chunk_size=config.chunk_size)
         self._mcap.start(profile="", library=f"teleop-aog/{tool_version()}")
-        self._stop = threading.Event()
-        self._flusher = None
-        if config.flush_interval_s > 0:
-            self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
-            self._flusher.start()
 
     # -- public -------------------------------------------------------------------------
     def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
@@ -244,12 +239,10 @@ class EpisodeWriter:
                     publish_time_ns = log_time_ns
         stats = self.stats
         sequence = stats.counts.get(topic, 0)  # the channel's own counter: one channel per topic
-        with self._lock:
-            channel_id = self._channels.get(topic)
-            if channel_id is None:
-                channel_id = self._channel(topic, name, key)
-            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
-            self._dirty = True
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            channel_id = self._channel(topic, name, key)
+        self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
         stats.counts[topic] = sequence + 1
         last = stats.last_log_time_ns
         if last is None or log_time_ns > last:  # in order: the usual case, one comparison
@@ -264,14 +257,22 @@ class EpisodeWriter:
         if self._closed:
             return self.stats
         self._closed = True
-        self._stop.set()
-        if self._flusher is not None:
-            self._flusher.join()
-        with self._lock:
-            self._mcap.add_metadata(SESSION_METADATA, self.session_metadata())
-            self._mcap.finish()
-            self._file.close()
+        self._mcap.add_metadata(SESSION_METADATA, self.session_metadata())
+        self._mcap.finish()
+        self._file.close()
         return self.stats
+
+    def flush_if_due(self, now: float | None = None) -> bool:
+        """Write the chunk in progress to the file if it holds messages and the last flush is
+        ``flush_interval_s`` old (``now``: ``time.monotonic()``); True if it flushed."""
+        interval = self._config.flush_interval_s
+        now = time.monotonic() if now is None else now
+        if self._closed or interval <= 0 or now - self._last_flush < interval or not self._mcap.pending:
+            return False
+        self._mcap.flush()
+        self._last_flush = now
+        self.stats.flushes += 1
+        return True
 
     def session_metadata(self) -> dict[str, str]:
         """The ``teleop.session`` record: caller's fields, then the first SceneInfo's, then the
@@ -325,10 +326,3 @@ class EpisodeWriter:
             self._schema_ids[name] = self._mcap.register_schema(name, SCHEMA_ENCODING, schema_bytes(name))
         return self._schema_ids[name]
 
-    def _flush_loop(self) -> None:
-        while not self._stop.wait(self._config.flush_interval_s):
-            with self._lock:
-                if self._dirty and not self._closed:
-                    self._mcap.flush()
-                    self._dirty = False
-                    self.stats.flushes += 1

@@ -88,6 +88,7 @@ CHILD = textwrap.dedent("""
     while True:
         t = time.time_ns()
         w.write("teleop/crash/head/pose", pose_payload(seq, t), t)
+        w.flush_if_due()  # the owner's periodic call, as teleop record's session tick
         print(seq, t, flush=True)
         seq += 1
         time.sleep(0.001)

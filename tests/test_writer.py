@@ -9,6 +9,7 @@ from mcap.reader import make_reader
 
 from recorder import reader
 from recorder.errors import RecorderError
+from recorder.recover import recover
 from recorder.writer import EpisodeWriter, WriterConfig
 
 
@@ -128,13 +129,18 @@ def test_unknown_keys_are_recorded_schemaless_and_reported(tmp_path):
 
 def test_time_bound_flush_puts_chunks_on_disk_while_open(tmp_path):
     path = tmp_path / "ep.mcap"
-    w = EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0.05))
+    w = EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0.5))
+    start = time.monotonic()
+    assert not w.flush_if_due(start + 1.0)  # nothing to flush yet
     w.write("teleop/r/head/pose", pose_payload(0, T0_NS), T0_NS)
     size0 = path.stat().st_size
-    deadline = time.monotonic() + 5
-    while path.stat().st_size == size0 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert path.stat().st_size > size0 and w.stats.flushes >= 1
+    assert not w.flush_if_due(start) and path.stat().st_size == size0  # not due yet
+    assert w.flush_if_due(start + 1.0)
+    assert path.stat().st_size > size0 and w.stats.flushes == 1
+    salvaged = recover(path, tmp_path / "salvaged.mcap")  # the open file, as a crash would leave it
+    assert salvaged.messages == 1
+    assert [m.data for m in reader.read_messages(tmp_path / "salvaged.mcap")] == [pose_payload(0, T0_NS)]
+    assert not w.flush_if_due(start + 2.0)  # flushed already: nothing new
     stats = w.close()
     assert w.close() is stats
     assert len(list(reader.read_messages(path))) == 1
