@@ -1,12 +1,14 @@
-"""A chunked MCAP writer whose per-message path is one ``struct.pack`` and two appends.
+"""A chunked MCAP writer whose per-message path is one C call.
 
 :class:`ChunkWriter` writes the same file as ``mcap.writer.Writer(compression=ZSTD)`` with
 its default indexes (schemas and channels in the chunk that first uses them and repeated in
 the summary, one message index per channel per chunk, chunk/metadata indexes, statistics,
 summary offsets, footer CRC). It exists because mcap's ``add_message`` builds a ``Message``
 dataclass and serialises it field by field (3.8 us a message here), which was most of the
-recorder's cost per message; this one packs the record header in one call (~0.5 us). Given
-the same calls, the two write the same bytes (tests/test_chunk_writer.py checks that).
+recorder's cost per message. Here the chunk in progress is a ``ChunkBuffer``: the C one of
+``recorder._chunk`` (~0.2 us a message), or :class:`_PyChunkBuffer`, the same in Python
+(~0.8 us; the reference, and what runs where the extension was not built). Given the same
+calls, either writes the same bytes as mcap's ``Writer`` (tests/test_chunk_writer.py).
 
 Only the message path is the project's own: every other record (header, schema, channel,
 chunk index, statistics, metadata, footer) is built by ``mcap.records`` and mcap's
@@ -45,8 +47,61 @@ _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
 #: Chunk (0x06) up to its records: start, end, uncompressed size, CRC, compression string.
 _CHUNK_HEAD = struct.Struct("<BQQQQII")
+#: Message Index (0x07) up to its entries: channel_id u16, entries' byte length u32.
+_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")
 _ZSTD = b"zstd"
 _MAX_SEQUENCE = 0xFFFFFFFF  # MCAP's sequence is u32
+
+
+class _PyChunkBuffer:
+    """The chunk in progress: records, and each channel's message index (log time, offset).
+
+    The interface and the reference of ``recorder._chunk.ChunkBuffer`` (its C file says what
+    each call does); ``on_full()`` is called when the records pass ``chunk_size`` bytes.
+    """
+
+    def __init__(self, chunk_size: int, on_full):
+        self._chunk_size = chunk_size
+        self._on_full = on_full
+        self._records = bytearray()
+        self._index: dict[int, list[int]] = {}  # channel -> [log_time, offset, log_time, ...]
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        # the record first: packing checks the fields, so a bad call changes nothing
+        record = _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
+                               sequence & _MAX_SEQUENCE, log_time, publish_time) + data
+        records = self._records
+        index = self._index.get(channel_id)
+        if index is None:
+            index = self._index[channel_id] = []
+        index += (log_time, len(records))
+        records += record
+        if len(records) > self._chunk_size:
+            self._on_full()
+
+    def extend(self, record: bytes) -> None:
+        self._records += record
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    @property
+    def pending(self) -> bool:
+        return bool(self._index)
+
+    def take(self) -> tuple[bytes, int, int, list[tuple[int, int, bytes]]]:
+        times = [t for entries in self._index.values() for t in entries[0::2]]
+        channels = [(channel_id, len(entries) // 2, struct.pack(f"<{len(entries)}Q", *entries))
+                    for channel_id, entries in self._index.items()]
+        taken = bytes(self._records), min(times, default=0), max(times, default=0), channels
+        self._records, self._index = bytearray(), {}
+        return taken
+
+
+try:
+    from recorder._chunk import ChunkBuffer
+except ImportError:  # installed without a C compiler
+    ChunkBuffer = _PyChunkBuffer
 
 
 def _record(*records) -> bytes:
@@ -60,6 +115,10 @@ class ChunkWriter:
     """Write an MCAP file to ``stream``: ``start``, register schemas and channels, add
     messages (and metadata), ``flush`` whenever the chunk in progress should reach the file,
     ``finish``.
+
+    ``add_message(channel_id, log_time, data, publish_time, sequence)`` appends one Message
+    record to the chunk in progress, which is closed once it passes ``chunk_size``: it is the
+    ``ChunkBuffer``'s own method, so the hot path runs no Python of this class.
 
     Not thread-safe: the caller serialises calls (the recorder holds ``Intake.lock``).
 
@@ -78,8 +137,8 @@ class ChunkWriter:
         self._chunk_size = chunk_size
         self._compress = zstandard.ZstdCompressor(level=zstd_level).compress
         self._offset = 0  # bytes written to the stream so far
-        self._chunk = bytearray()  # the records of the chunk in progress
-        self._index: dict[int, list[int]] = {}  # channel -> [log_time, offset, log_time, ...]
+        self._chunk = ChunkBuffer(chunk_size, self._close_chunk)
+        self.add_message = self._chunk.add_message
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -96,7 +155,7 @@ class ChunkWriter:
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
         self._schemas.append(schema)
-        self._chunk += _record(schema)  # in the chunk, so a salvaged chunk is self-describing
+        self._chunk.extend(_record(schema))  # in the chunk, so a salvaged chunk is self-describing
         self._close_full_chunk()
         return schema.id
 
@@ -104,27 +163,14 @@ class ChunkWriter:
         channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
                           schema_id=schema_id, metadata=dict(metadata))
         self._channels.append(channel)
-        self._chunk += _record(channel)
+        self._chunk.extend(_record(channel))
         self._close_full_chunk()
         return channel.id
-
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
-        """Append one Message record to the chunk in progress (the hot path)."""
-        chunk = self._chunk
-        index = self._index.get(channel_id)
-        if index is None:
-            index = self._index[channel_id] = []
-        index += (log_time, len(chunk))
-        chunk += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
-                               sequence & _MAX_SEQUENCE, log_time, publish_time)
-        chunk += data
-        if len(chunk) > self._chunk_size:
-            self._close_chunk()
 
     @property
     def pending(self) -> bool:
         """Whether the chunk in progress holds a message (what ``flush`` would write)."""
-        return bool(self._index)
+        return self._chunk.pending
 
     def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
         """A Metadata record (0x0C) in the data section, outside any chunk (the chunk in
@@ -186,12 +232,9 @@ class ChunkWriter:
         """Compress the chunk in progress into a Chunk record (0x06), followed by one Message
         Index (0x07) per channel, and index it. A chunk without messages waits (it may hold a
         schema or channel that the next message needs)."""
-        index = self._index
-        if not index:
+        if not self._chunk.pending:
             return
-        records = bytes(self._chunk)
-        start = min(min(times[0::2]) for times in index.values())
-        end = max(max(times[0::2]) for times in index.values())
+        records, start, end, channels = self._chunk.take()
         compressed = self._compress(records)
         chunk_offset = self._offset
         compression = _ZSTD
@@ -202,11 +245,11 @@ class ChunkWriter:
         message_index_start = self._offset
         index_offsets = {}
         parts = []
-        for channel_id, entries in index.items():
+        for channel_id, n, entries in channels:  # entries: n (log_time, offset) pairs, u64 LE
             index_offsets[channel_id] = message_index_start + sum(len(p) for p in parts)
-            parts.append(struct.pack(f"<BQHI{len(entries)}Q", Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(entries),
-                                     channel_id, 8 * len(entries), *entries))
-            self._counts[channel_id] = self._counts.get(channel_id, 0) + len(entries) // 2
+            parts.append(_MESSAGE_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(entries), channel_id,
+                                                  len(entries)) + entries)
+            self._counts[channel_id] = self._counts.get(channel_id, 0) + n
         self._write(b"".join(parts))
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
@@ -215,8 +258,6 @@ class ChunkWriter:
             compressed_size=len(compressed), uncompressed_size=len(records)))
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
-        self._chunk = bytearray()
-        self._index = {}
 
     def _statistics(self) -> Statistics:
         return Statistics(

@@ -1,4 +1,7 @@
-"""recorder.chunk_writer against mcap's own Writer: same calls, same bytes; read back by mcap."""
+"""recorder.chunk_writer against mcap's own Writer: same calls, same bytes; read back by mcap.
+
+Every test runs with both chunk buffers: the C one (recorder._chunk) and the Python reference.
+"""
 
 import io
 import random
@@ -7,7 +10,24 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from recorder import chunk_writer
 from recorder.chunk_writer import ChunkWriter
+
+try:
+    from recorder._chunk import ChunkBuffer as CChunkBuffer
+except ImportError:
+    CChunkBuffer = None
+
+
+@pytest.fixture(autouse=True, params=["c", "python"])
+def buffer(request, monkeypatch):
+    if request.param == "c":
+        if CChunkBuffer is None:
+            pytest.skip("recorder._chunk is not built")
+        monkeypatch.setattr(chunk_writer, "ChunkBuffer", CChunkBuffer)
+    else:
+        monkeypatch.setattr(chunk_writer, "ChunkBuffer", chunk_writer._PyChunkBuffer)
+    return request.param
 
 
 def _script(seed: int, n_messages: int) -> list[tuple]:
@@ -79,6 +99,22 @@ def test_mcap_reads_back_every_message_in_both_orders():
     summary = reader.get_summary()
     assert summary.statistics.message_count == len(sent)
     assert len(summary.chunk_indexes) == summary.statistics.chunk_count > 1
+
+
+def test_bad_fields_raise_and_leave_the_chunk_as_it_was():
+    out = io.BytesIO()
+    w = ChunkWriter(out)
+    w.start()
+    w.register_channel("t", "json", 0, {})
+    w.add_message(1, 5, b"{}", 5, 0)
+    for bad in [(1, -1, b"{}", 5, 1), (1, 2**64, b"{}", 5, 1), (1, 5, b"{}", -1, 1), (70000, 5, b"{}", 5, 1),
+                (1, 5, "text", 5, 1), (1, 5.0, b"{}", 5, 1)]:
+        with pytest.raises((OverflowError, TypeError, ValueError, __import__("struct").error)):
+            w.add_message(*bad)
+    w.add_message(1, 6, bytearray(b"[]"), 6, 1)  # any bytes-like payload
+    w.finish()
+    out.seek(0)
+    assert [(m.log_time, m.data) for _, _, m in make_reader(out).iter_messages()] == [(5, b"{}"), (6, b"[]")]
 
 
 def test_sequence_wraps_at_mcaps_u32():
