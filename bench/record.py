@@ -21,6 +21,10 @@ Three kinds of phase, each a publisher process and a subscriber process on a fre
    writer's chunk; the writer flushes it to the file within its 0.5 s flush interval).
 
 Targets on 2 cores (issue 2): zero loss, >= 100k msg/s, >= 0.6 x ceiling, p99 < 5 ms.
+
+``--pure-python`` runs the recorder on the pure-Python equivalents of its two C parts (the
+fast-path grammar and the chunk buffer, see docs/ARCHITECTURE.md): what an install without a C
+compiler gets.
 """
 
 from __future__ import annotations
@@ -143,10 +147,23 @@ def null_subscriber(endpoint: str) -> None:
     session.close()
 
 
-def recorder(endpoint: str, out_dir: str, latency: bool) -> None:
+def _use_pure_python() -> None:
+    """The recorder's pure-Python fallbacks in place of its C parts (``--pure-python``)."""
+    import functools
+
+    from recorder import chunk_writer, schemas, writer
+
+    writer.fast_reader = functools.partial(schemas.fast_reader, engine="regex")
+    chunk_writer.ChunkBuffer = chunk_writer._PyChunkBuffer
+
+
+def recorder(endpoint: str, out_dir: str, latency: bool, pure_python: bool) -> None:
     """The recorder engine until one episode ended; prints its figures as JSON."""
     from recorder.bridge import ZenohOptions
     from recorder.record import RecordOptions, SplitPolicy, record
+
+    if pure_python:
+        _use_pure_python()
 
     lat_ns: list[int] = []
 
@@ -208,13 +225,20 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=3,
                         help="recorder/ceiling phase pairs, run alternately (default 3): on a shared "
                              "machine one pair can be off by a fifth")
+    parser.add_argument("--pure-python", action="store_true",
+                        help="the recorder without its C parts (what an install without a compiler runs)")
     args = parser.parse_args()
+    pure = "1" if args.pure_python else "0"
+    from recorder import chunk_writer, schemas
+
+    engines = ("pure Python (--pure-python)" if args.pure_python else
+               f"grammar {schemas.FAST_ENGINE}, chunk buffer {chunk_writer.ChunkBuffer.__module__}")
     print(f"machine: {os.cpu_count()} cores, load {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
-          f"python {sys.version.split()[0]}")
+          f"python {sys.version.split()[0]}; recorder fast path: {engines}")
     rates, ceilings = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):
-            pub, rec = _phase(["_recorder", f"{tmp}/full{i}", "0"], args.seconds, "full")
+            pub, rec = _phase(["_recorder", f"{tmp}/full{i}", "0", pure], args.seconds, "full")
             rate = rec["recorded"] / rec["span_s"]
             print(f"full speed -> recorder: sent {pub['sent']} ({pub['sent'] / pub['seconds']:,.0f}/s), "
                   f"recorded {rec['recorded']} in {rec['span_s']:.2f} s = {rate:,.0f} msg/s, "
@@ -234,7 +258,7 @@ def main() -> None:
         print(f"recorder {statistics.median(rates):,.0f} msg/s (median of {len(rates)}; {min(rates):,.0f}-{max(rates):,.0f}), "
               f"ceiling {statistics.median(ceilings):,.0f} msg/s, recorded / ceiling median {statistics.median(ratios):.2f} "
               f"({ratios[0]:.2f}-{ratios[-1]:.2f})")
-        pub3, lat = _phase(["_recorder", f"{tmp}/oculus", "1"], args.seconds, "oculus")
+        pub3, lat = _phase(["_recorder", f"{tmp}/oculus", "1", pure], args.seconds, "oculus")
         print(f"oculus rates (5 x 90 Hz) -> recorder: sent {pub3['sent']}, recorded {lat['recorded']}, "
               f"loss {pub3['sent'] - lat['recorded']}; publish-to-written latency p50 {lat['p50_ms']:.2f} ms, "
               f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms")
@@ -247,6 +271,6 @@ if __name__ == "__main__":
     elif role == "_null":
         null_subscriber(sys.argv[2])
     elif role == "_recorder":
-        recorder(sys.argv[2], sys.argv[3], sys.argv[4] == "1")
+        recorder(sys.argv[2], sys.argv[3], sys.argv[4] == "1", sys.argv[5] == "1")
     else:
         main()

@@ -15,18 +15,20 @@ and 2020-12. Payloads are parsed with hooks that refuse ``NaN``/``Infinity`` and
 overflow to infinity such as ``1e999`` (Python's ``json`` accepts them, JSON has no such values),
 and a failure comes back as one short line, e.g. ``pose.position.x: 'a' is not of type 'number'``.
 
-The fast path (:func:`fast_reader`): for the 90 Hz kinds (pose, input, tf) one precompiled
-regular expression per schema that fullmatches only payloads the full path accepts -- the
-members in the order the project's publishers write them (``fixtures/messages.py``), compact
-or with JSON whitespace between tokens, JSON's number grammar bounded so no value can overflow to
-infinity, ranges (``nsec``, ``trigger``, ``grip``, ``thumbstick``) written into the grammar,
-strings limited to printable ASCII without escapes. It reads ``timestamp`` and ``seq`` off the
-match (~1.3 us a pose, where parsing and validating take ~13 us). :func:`fast_matcher` gives
-the match itself, whose named groups also hold what the learner reads (a pose's position, an
-input's grip), so it decodes without JSON (~3 us less a message). A payload it does not match is
-not judged by it: the caller takes :func:`validate`. So a miss only costs time; a match of an
-invalid payload would be a bug, which ``tests/test_fast_validation.py`` hunts with seeded
-mutations of valid payloads.
+The fast path (:func:`fast_reader`): for the 90 Hz kinds (pose, input, tf) one grammar per
+schema whose language holds only payloads the full path accepts -- the members in the order the
+project's publishers write them (``fixtures/messages.py``), compact or with JSON whitespace
+between tokens, JSON's number grammar bounded so no value can overflow to infinity, ranges
+(``nsec``, ``trigger``, ``grip``, ``thumbstick``) written into the grammar, strings limited to
+printable ASCII without escapes. Each grammar is written once, as a tree, and compiled to a
+program for the C matcher ``recorder._grammar`` (~0.25 us a pose, with ``timestamp`` and
+``seq`` read) and to regular expressions (~1.4 us; the fallback where the extension is not
+built), where parsing and validating take ~13 us. :func:`fast_matcher` gives the regex match
+itself, whose named groups also hold what the learner reads (a pose's position, an input's
+grip), so it decodes without JSON (~3 us less a message). A payload the fast path does not
+match is not judged by it: the caller takes :func:`validate`. So a miss only costs time; a match
+of an invalid payload would be a bug, which ``tests/test_fast_validation.py`` hunts with seeded
+mutations of valid payloads, on both engines.
 """
 
 from __future__ import annotations
