@@ -144,12 +144,13 @@ def validate(name: str, payload: bytes, *, explain: bool = True) -> tuple[dict |
 # -- the fast path -------------------------------------------------------------------------
 # A grammar is a tree, written once and compiled two ways: to regular expressions (the
 # pure-Python path, and the learner's matcher with its named groups) and, when the C extension
-# is built, to a program for recorder._grammar (~0.15 us a pose where the regex takes ~0.9).
+# is built, to a program for recorder._grammar (~0.25 us a pose read where the regex takes ~1.4).
 # Nodes: Value(kind, group), OneOf(words) and Object(members, optional last member).
 # Bytes patterns, so \d is [0-9] only; possessive repeats and optional groups (never followed
 # by what they take) save backtracking bookkeeping, and make every construct deterministic,
 # which is what lets the C matcher go without backtracking at all.
 _WS = rb"[ \t\n\r]*+"  # JSON's four whitespace bytes; \s would also take \f and \v
+_UNIT = rb"(?:0(?:\.\d++)?+|1(?:\.0++)?+)"  # a number in [0, 1], no exponent
 _TOKENS = {
     "count": rb"(?:0|[1-9]\d{0,17}+)",  # an integer >= 0 below 10**18
     # seconds below 10**10 (year 2286), so sec * 10**9 + nsec always fits MCAP's uint64 times
@@ -157,8 +158,8 @@ _TOKENS = {
     "nsec": rb"(?:0|[1-9]\d{0,8}+)",  # 0 .. 999999999 by its length
     # A JSON number with at most 16 integer digits and a 2-digit exponent: |x| < 1e116, never inf.
     "number": rb"-?(?:0|[1-9]\d{0,15}+)(?:\.\d++)?+(?:[eE][+-]?\d\d?)?+",
-    "unit": rb"(?:0(?:\.\d++)?+|1(?:\.0++)?+)",  # a number in [0, 1], no exponent
-    "signed_unit": rb"-?(?:0(?:\.\d++)?+|1(?:\.0++)?+)",  # a number in [-1, 1]
+    "unit": _UNIT,
+    "signed_unit": rb"-?" + _UNIT,  # a number in [-1, 1]
     "string": rb'"[ !#-\[\]-~]*+"',  # printable ASCII but quote and backslash: needs no escape
 }
 
