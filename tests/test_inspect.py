@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_mcap import T0_NS, event_payload, pose_payload, small_episode, write_recording
+from helpers_mcap import T0_NS, small_episode, write_recording
 from test_rerun_log import read_rrd
 
 from replay.errors import ReplayError

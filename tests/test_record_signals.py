@@ -108,7 +108,7 @@ def test_malformed_payloads_are_counted_kept_and_do_not_stop_it(tmp_path, zenoh_
     assert [m.data for m in topics[f"_invalid/{events}"]] == [b"not an event"]
     assert [m.data for m in topics[f"_invalid/{scene}"]] == [b"[1, 2"]
     assert [m.data for m in topics[weird]] == [b'{"a": 1}'] and topics[weird][0].schema_name is None
-    assert f"drops 0, invalid 7, unknown keys 1" in stdout
+    assert "drops 0, invalid 7, unknown keys 1" in stdout
     assert f"invalid on {head} (kept on _invalid/{head}), first: not JSON" in stdout
     assert f"unknown key {weird}: 1 messages" in stdout
 
