@@ -80,6 +80,19 @@ def test_bad_files_exit_2_with_one_line_naming_the_file(tmp_path, name, content,
     assert len(lines) == 1 and str(path) in lines[0] and problem in lines[0], res.stderr
 
 
+def test_a_directory_with_a_bad_file_describes_the_others_then_names_it(tmp_path):
+    """A session being recorded: its open file has no footer yet."""
+    write_recording(tmp_path / "s" / "A_000.mcap", small_episode(seconds=0.5, scene="A"))
+    (tmp_path / "s" / "A_001.mcap").write_bytes(_truncated(tmp_path))
+    res = _teleop("info", str(tmp_path / "s"))
+    assert res.returncode == 2
+    assert "A_000.mcap" in res.stdout and "scene A" in res.stdout and "total" not in res.stdout
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "A_001.mcap" in lines[0] and "truncated" in lines[0] and "teleop recover" in lines[0]
+    res = _teleop("info", str(tmp_path / "s"), "--json")
+    assert res.returncode == 2 and [f["path"].endswith("A_000.mcap") for f in json.loads(res.stdout)["files"]] == [True]
+
+
 def test_missing_path_and_empty_directory_exit_2(tmp_path):
     res = _teleop("info", str(tmp_path / "nothing"))
     assert res.returncode == 2 and "no such file" in res.stderr

@@ -5,12 +5,15 @@
     teleop info fixtures/recordings/ --json | python -m json.tool
 
 A file that is empty, not MCAP, truncated or corrupt is reported on one line naming it (exit 2);
-a truncated recording can be salvaged with ``teleop recover``.
+a truncated recording can be salvaged with ``teleop recover``. In a directory the readable files
+are described first and each bad one gets its line after them (exit 2): a session being recorded
+has its open file among them.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 HELP = "describe recordings: topics, counts, rates, drops, episodes, scene (--json too)"
 
@@ -21,13 +24,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from recorder.errors import RecorderError
     from recorder.reader import dumps_info, find_recordings, format_info, format_total, info
 
-    infos = [info(path) for path in find_recordings(args.path)]
-    if args.json:
+    infos, problems = [], []
+    for path in find_recordings(args.path):
+        try:
+            infos.append(info(path))
+        except RecorderError as exc:
+            problems.append(str(exc))
+    if infos and args.json:
         print(dumps_info(infos))
-        return 0
-    print("\n\n".join(format_info(i) for i in infos))
-    if len(infos) > 1:
-        print("\n" + format_total(infos))
-    return 0
+    elif infos:
+        print("\n\n".join(format_info(i) for i in infos))
+        if len(infos) > 1:
+            print("\n" + format_total(infos))
+    for problem in problems:
+        print(f"teleop info: {problem}", file=sys.stderr)
+    return 2 if problems else 0
