@@ -1,0 +1,57 @@
+"""The C extensions under AddressSanitizer and UndefinedBehaviorSanitizer.
+
+Builds ``recorder/_grammar.c`` and ``recorder/_chunk.c`` with ``-fsanitize=address,undefined``
+into a copy of the recorder package, then runs their tests (both engines' agreement on 180k
+mutants, the chunk writer's byte identity with mcap's) in a subprocess with the sanitizer
+runtime preloaded: an out-of-bounds read or write, a use after free or an undefined shift
+fails the run. About 5 s; skipped where gcc or its sanitizer runtimes are missing.
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TESTS = ["tests/test_fast_validation.py", "tests/test_chunk_writer.py", "tests/test_writer.py"]
+
+
+def _runtime(name: str) -> str | None:
+    """The path of gcc's ``lib<name>.so``, or None (gcc prints the bare name when it has none)."""
+    out = subprocess.run(["gcc", f"-print-file-name=lib{name}.so"], capture_output=True, text=True).stdout.strip()
+    return out if os.path.isabs(out) and os.path.exists(out) else None
+
+
+def test_c_extensions_are_clean_under_asan_and_ubsan(tmp_path):
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc here")
+    runtimes = [_runtime("asan"), _runtime("ubsan")]
+    if None in runtimes:
+        pytest.skip("gcc has no AddressSanitizer / UndefinedBehaviorSanitizer runtime here")
+    package = tmp_path / "recorder"
+    shutil.copytree(ROOT / "recorder", package, ignore=shutil.ignore_patterns("*.so", "__pycache__"))
+    (tmp_path / "fixtures").symlink_to(ROOT / "fixtures")  # the tests open fixtures by relative path
+    suffix = sysconfig.get_config_var("EXT_SUFFIX")
+    for name in ("_grammar", "_chunk"):
+        subprocess.run(["gcc", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
+                        "-fno-omit-frame-pointer", "-g", "-O1", "-fPIC", "-shared",
+                        f"-I{sysconfig.get_paths()['include']}", str(package / f"{name}.c"),
+                        "-o", str(package / f"{name}{suffix}")], check=True)
+    env = {**os.environ, "LD_PRELOAD": " ".join(runtimes), "ASAN_OPTIONS": "detect_leaks=0",
+           "UBSAN_OPTIONS": "print_stacktrace=1"}
+    # cwd first on sys.path: the copy, with its sanitized extensions, is the recorder imported
+    where = subprocess.run([sys.executable, "-c", "import recorder._chunk as c, recorder._grammar as g; "
+                            "print(c.__file__); print(g.__file__)"],
+                           cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert where.returncode == 0, where.stderr
+    assert all(line.startswith(str(package)) for line in where.stdout.split()), where.stdout
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider", "-m", "not slow",
+                          *(str(ROOT / t) for t in TESTS)],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    tail = (run.stdout + run.stderr)[-3000:]
+    assert run.returncode == 0, tail
+    assert "passed" in run.stdout and "skipped" not in run.stdout.splitlines()[-1], tail
