@@ -16,8 +16,9 @@
  *   OP_VALUE    kind, slot            a token of `kind`; slot 1..3 keeps its integer value
  *                                     (1 sec, 2 nsec, 3 seq), 0 nothing
  *   OP_ONE_OF   count, (n, n bytes)*  one of the words (prefix-free: "true" / "false")
- *   OP_OPTIONAL n_lo, n_hi            the next n ops' bytes are matched if they can be; if
- *                                     not, nothing is consumed and their slots stay empty
+ *   OP_OPTIONAL n_lo, n_hi            the ops in the next n = n_lo + 256 n_hi bytes, if they
+ *                                     all match; if not, nothing is consumed and their slots
+ *                                     stay empty (the `(?:,"seq":...)?` of a pose)
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -296,7 +297,7 @@ static PyObject *Grammar_read(Grammar *self, PyObject *payload)
     cursor p = run(program, 0, PyBytes_GET_SIZE(self->program), start, end, slots, have);
     int matched = p != NULL && skip_ws(p, end) == end;
     PyBuffer_Release(&view);
-    if (!matched || !have[1] || !have[2])
+    if (!matched || !have[1] || !have[2]) /* every fast grammar has a stamp: no stamp, no fields */
         Py_RETURN_NONE;
     PyObject *seq = have[3] ? PyLong_FromLongLong(slots[3]) : Py_NewRef(Py_None);
     PyObject *sec = PyLong_FromLongLong(slots[1]), *nsec = PyLong_FromLongLong(slots[2]);
