@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from helpers_mcap import T0_NS, encode, input_payload, pose_payload, small_episode, tf_payload, write_recording
 
-from recorder import reader, schemas
+from recorder import chunk_writer, reader, schemas
 from recorder.writer import EpisodeWriter, WriterConfig
 
 POSE, INPUT, TF = "foxglove.PoseInFrame", "teleop.ControllerInput", "foxglove.FrameTransform"
@@ -151,13 +151,14 @@ def test_the_c_matcher_and_the_regular_expressions_agree_on_every_mutant(name):
 
 
 def test_the_c_fast_path_is_built_where_there_is_a_compiler():
-    """setup.py builds it as optional; on a machine with cc and Python's headers (this project's
-    machines) an install without it would quietly be ~1 us a message slower."""
+    """setup.py builds both C parts as optional; on a machine with cc and Python's headers (this
+    project's machines) an install without them would quietly be ~2 us a message slower."""
     headers = Path(sysconfig.get_paths()["include"], "Python.h")
     if shutil.which("cc") is None or not headers.exists():
-        pytest.skip("no C compiler or no Python headers here: the regex fast path is the one in use")
+        pytest.skip("no C compiler or no Python headers here: the pure-Python parts are the ones in use")
     assert schemas._grammar is not None, "pip install -e . did not build recorder._grammar (see its build log)"
     assert schemas.FAST_ENGINE == "c"
+    assert chunk_writer.ChunkBuffer is not chunk_writer._PyChunkBuffer, "recorder._chunk was not built"
 
 
 @pytest.mark.skipif(schemas._grammar is None, reason="recorder._grammar is not built")
