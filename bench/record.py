@@ -167,11 +167,11 @@ def recorder(endpoint: str, out_dir: str, latency: bool, pure_python: bool) -> N
 
     lat_ns: list[int] = []
 
-    def on_written(batch, written_ns):
-        for key, data, _arrival in batch:
-            m = STAMP.search(data)
-            if m and key != EVENTS:
-                lat_ns.append(written_ns - (int(m.group(1)) * 10**9 + int(m.group(2))))
+    def on_written(sample, written_ns):
+        key, data, _arrival = sample
+        m = STAMP.search(data)
+        if m and key != EVENTS:
+            lat_ns.append(written_ns - (int(m.group(1)) * 10**9 + int(m.group(2))))
 
     options = RecordOptions(out_dir=Path(out_dir), split=SplitPolicy("none"), episodes=1,
                             zenoh=ZenohOptions(listen=(endpoint,)))
@@ -263,6 +263,7 @@ def main() -> None:
               f"loss {pub3['sent'] - lat['recorded']}; publish-to-written latency p50 {lat['p50_ms']:.2f} ms, "
               f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms")
     print(f"load after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
 
 if __name__ == "__main__":
     role = sys.argv[1] if len(sys.argv) > 1 else ""

@@ -6,8 +6,9 @@ Data path: each sample is written in the zenoh delivery thread that brought it
 ``TICK_S`` for the keys, the status, the limits and the time-bound flush (the 1 s crash
 bound). No queue of our own: a writer that falls behind holds zenoh's delivery back, which
 pushes back through zenoh to BLOCK publishers instead of losing data, and what a crash can
-lose is only what the writer has not flushed (< 1 s). Handing samples to a writer thread instead cost a third of the
-throughput in thread switches (bench/record.py; docs/ARCHITECTURE.md).
+lose is only what the writer has not flushed (< 1 s). Handing samples to a writer thread
+instead cost a third of the throughput in thread switches (bench/record.py;
+docs/ARCHITECTURE.md).
 
 Files: ``<out_dir>/<scene>_<episode:03d>.mcap`` (scene from SceneInfo, ``X`` while unknown).
 A file's name is settled when it is closed (the scene or the episode number may arrive after
@@ -107,7 +108,7 @@ class Intake:
     write is kept in ``error`` for the session loop to raise, and later samples are refused.
     """
 
-    def __init__(self, recorder: Recorder, on_written: Callable[[list[Sample], int], None] | None = None):
+    def __init__(self, recorder: Recorder, on_written: Callable[[Sample, int], None] | None = None):
         self.lock = threading.Lock()
         self.error: BaseException | None = None
         self.last_arrival_ns = 0
@@ -124,7 +125,7 @@ class Intake:
                     self._recorder.write(key, data, arrival_ns)
                     self.last_arrival_ns = arrival_ns
             if self._on_written is not None:
-                self._on_written([(key, data, arrival_ns)], time.time_ns())
+                self._on_written((key, data, arrival_ns), time.time_ns())
         except BaseException as exc:  # disk full, a bug: stop the session, say why
             if self.error is None:
                 self.error = exc
@@ -234,14 +235,6 @@ class Recorder:
             self._unchecked += 1
             if self._unchecked >= SPLIT_CHECK_EVERY:
                 self.maybe_split_by_limit(arrival_ns)
-
-    def write_batch(self, batch: list[Sample]) -> None:
-        """``write`` each sample, then apply a size/duration split (what the session loop
-        does between its ticks)."""
-        for key, data, arrival_ns in batch:
-            self.write(key, data, arrival_ns)
-        if batch:
-            self.maybe_split_by_limit(batch[-1][2])
 
     def _event(self, key: str, data: bytes, arrival_ns: int) -> None:
         obj, reason = validate("teleop.Event", data)
@@ -461,12 +454,12 @@ def record(
     stop: threading.Event | None = None,
     controls: Controls | None = None,
     session=None,
-    on_written: Callable[[list[Sample], int], None] | None = None,
+    on_written: Callable[[Sample, int], None] | None = None,
 ) -> RecordResult:
     """Subscribe to ``options.keys`` and record until ``stop`` is set or a limit is reached.
 
     ``session``: an open zenoh session to subscribe on (default: one opened per
-    ``options.zenoh``, listening side). ``on_written([sample], written_ns)``: called after
+    ``options.zenoh``, listening side). ``on_written(sample, written_ns)``: called after
     each sample reached the writer (the bench measures latency with it).
     """
     validate_options(options)

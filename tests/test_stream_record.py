@@ -58,6 +58,12 @@ def _renumber_streams(msgs):
     return out
 
 
+def _feed(rec: Recorder, samples) -> None:
+    """Hand ``(key, payload, arrival_ns)`` samples to a Recorder as zenoh's callback would."""
+    for key, payload, arrival_ns in samples:
+        rec.write(key, payload, arrival_ns)
+
+
 class InProcess:
     """The record engine in a thread on a free loopback port; counts what reached the writer."""
 
@@ -72,9 +78,9 @@ class InProcess:
         self.error = None
         self.thread = threading.Thread(target=self._run, daemon=True)
 
-    def _on_written(self, batch, _ns):
+    def _on_written(self, _sample, _ns):
         with self._cond:
-            self.written += len(batch)
+            self.written += 1
             self._cond.notify_all()
 
     def _run(self):
@@ -329,12 +335,12 @@ def test_manual_episodes_and_restart_without_zenoh(tmp_path):
     rec = Recorder(RecordOptions(out_dir=tmp_path))
     now = time.time_ns()
     pose = "teleop/rig0/head/pose"
-    rec.write_batch([("teleop/rig0/scene", scene_payload(0, now, scene="C"), now)])
-    rec.write_batch([(pose, pose_payload(i, now + i), now + i) for i in range(5)])
+    _feed(rec, [("teleop/rig0/scene", scene_payload(0, now, scene="C"), now)])
+    _feed(rec, [(pose, pose_payload(i, now + i), now + i) for i in range(5)])
     rec.toggle_episode()  # start 0 by hand: the pre-roll file becomes episode 0's
-    rec.write_batch([(pose, pose_payload(5, now + 5), now + 5)])
+    _feed(rec, [(pose, pose_payload(5, now + 5), now + 5)])
     assert rec.restart_episode()  # discard and start again
-    rec.write_batch([(pose, pose_payload(6, now + 6), now + 6)])
+    _feed(rec, [(pose, pose_payload(6, now + 6), now + 6)])
     rec.toggle_episode()  # end 0
     assert not rec.restart_episode()  # nothing in progress: the finished episode is kept
     rec.toggle_episode()  # start 1: a new file
@@ -353,7 +359,7 @@ def test_manual_episodes_and_restart_without_zenoh(tmp_path):
 def test_restart_only_discards_a_file_that_holds_just_the_episode(tmp_path):
     rec = Recorder(RecordOptions(out_dir=tmp_path, split=SplitPolicy("none")))
     now = time.time_ns()
-    rec.write_batch([("teleop/rig0/head/pose", pose_payload(0, now), now)])
+    _feed(rec, [("teleop/rig0/head/pose", pose_payload(0, now), now)])
     rec.toggle_episode()
     assert not rec.can_restart and not rec.restart_episode()
     done = rec.close()
@@ -393,7 +399,7 @@ def test_repeated_episode_numbers_get_distinct_names(tmp_path):
     rec = Recorder(RecordOptions(out_dir=tmp_path))
     for n in range(3):
         for key, payload, t in small_episode(0.1, t0_ns=T0_NS + n * 10**9):
-            rec.write_batch([(key, payload, t)])
+            _feed(rec, [(key, payload, t)])
     done = rec.close()
     assert [s.path.name for s in done.files] == ["F_000.mcap", "F_000-2.mcap", "F_000-3.mcap"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["F_000-2.mcap", "F_000-3.mcap", "F_000.mcap"]
@@ -427,8 +433,8 @@ def test_pytest_plugin_fixture_stream_times_out_without_subscriber(tmp_path, fix
 class SlowRecorder(InProcess):
     """A recorder whose delivery thread stalls 2 ms every 50 samples: slower than the stream."""
 
-    def _on_written(self, batch, ns):
-        super()._on_written(batch, ns)
+    def _on_written(self, sample, ns):
+        super()._on_written(sample, ns)
         if self.written % 50 == 0:
             time.sleep(0.002)
 
@@ -464,9 +470,9 @@ def test_files_are_named_after_their_own_scene(tmp_path, scene_first):
         msgs = sorted(msgs, key=lambda m: (m[2], not m[0].endswith("/events")))
     rec = Recorder(RecordOptions(out_dir=tmp_path))
     msgs = _renumber_streams(msgs)
-    rec.write_batch(msgs[:3])
+    _feed(rec, msgs[:3])
     assert rec.current_name == "A_000.mcap"  # what the status shows, before the file is renamed
-    rec.write_batch(msgs[3:])
+    _feed(rec, msgs[3:])
     done = rec.close()
     assert [s.path.name for s in done.files] == ["A_000.mcap", "B_001.mcap"]
 
