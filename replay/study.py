@@ -80,9 +80,9 @@ class StudyConfig:
 
     out: Path
     demos: int = 30
-    #: The paper's N. 6 x 14 + 5 executions took 17.5 min on 2 cores with the arms sent home
-    #: between actions (scene A's trials 37 s a worker, the others 19-23 s), and 5 is the fewest
-    #: trials with which a Wilcoxon test can reach p < .05.
+    #: The paper's N. 6 x 14 + 5 executions took 15 min 46 s on 2 cores (scene A's trials 36 s
+    #: a worker, the others 17-20 s; 17.5 min with the arms sent home between actions), and 5 is
+    #: the fewest trials with which a Wilcoxon test can reach p < .05.
     trials: int = 14
     seed: int = 0
     scenes: tuple[str, ...] = SCENE_ORDER

@@ -275,8 +275,6 @@ class PybulletBaxter(Driver):
         lifts) stay as they are; kinked ones (a yaw drift) stop setting a crawl."""
         path = equalize(q, points, config)
         duration = time_path(path, None, config)
-        if len(q) < 6:
-            return path, duration
         reached = None
         for sigma in self.config.joint_smoothing:
             smooth = smooth_joint_path(q, sigma)
