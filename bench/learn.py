@@ -24,7 +24,7 @@ def synth(scene: str, demos: int, out: Path) -> list[Path]:
     files = sorted(out.glob(f"{scene}_*.mcap")) if out.exists() else []
     if len(files) < demos:
         subprocess.run(
-            [sys.executable, "-m", "teleop", "synth", "--scene", scene, "--demos", str(demos), "--seed", "1", "--out", str(out), "--quiet"],
+            [sys.executable, "-m", "teleop_aog", "synth", "--scene", scene, "--demos", str(demos), "--seed", "1", "--out", str(out), "--quiet"],
             check=True,
         )
         files = sorted(out.glob(f"{scene}_*.mcap"))
@@ -44,8 +44,8 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=None, help="reading processes (default: CPUs, at most 4)")
     args = parser.parse_args()
 
-    from learner.learn import LearnOptions, learn_from_episodes, load_episodes
-    from learner.pcfg import predict_next, to_pcfg
+    from teleop_aog.learner.learn import LearnOptions, learn_from_episodes, load_episodes
+    from teleop_aog.learner.pcfg import predict_next, to_pcfg
 
     data = Path(args.data)
     sizes = [int(s) for s in args.sizes.split(",")]

@@ -57,7 +57,7 @@ STAMP = re.compile(rb'"sec":(\d+),"nsec":(\d+)')
 
 
 def _session(endpoint: str, listen: bool):
-    from recorder.bridge import ZenohOptions, open_session
+    from teleop_aog.recorder.bridge import ZenohOptions, open_session
 
     options = ZenohOptions(listen=(endpoint,)) if listen else ZenohOptions(connect=(endpoint,))
     return open_session(options, listen_default=listen)
@@ -151,7 +151,7 @@ def _use_pure_python() -> None:
     """The recorder's pure-Python fallbacks in place of its C parts (``--pure-python``)."""
     import functools
 
-    from recorder import chunk_writer, schemas, writer
+    from teleop_aog.recorder import chunk_writer, schemas, writer
 
     writer.fast_reader = functools.partial(schemas.fast_reader, engine="regex")
     chunk_writer.ChunkBuffer = chunk_writer._PyChunkBuffer
@@ -159,8 +159,8 @@ def _use_pure_python() -> None:
 
 def recorder(endpoint: str, out_dir: str, latency: bool, pure_python: bool) -> None:
     """The recorder engine until one episode ended; prints its figures as JSON."""
-    from recorder.bridge import ZenohOptions
-    from recorder.record import RecordOptions, SplitPolicy, record
+    from teleop_aog.recorder.bridge import ZenohOptions
+    from teleop_aog.recorder.record import RecordOptions, SplitPolicy, record
 
     if pure_python:
         _use_pure_python()
@@ -195,7 +195,7 @@ def _spawn(*args: str) -> subprocess.Popen:
 
 
 def _phase(subscriber_args: list[str], seconds: float, mode: str) -> tuple[dict, dict]:
-    from recorder.bridge import free_port, loopback_endpoint
+    from teleop_aog.recorder.bridge import free_port, loopback_endpoint
 
     endpoint = loopback_endpoint(free_port())
     sub = _spawn(*subscriber_args[:1], endpoint, *subscriber_args[1:])
@@ -229,7 +229,7 @@ def main() -> None:
                         help="the recorder without its C parts (what an install without a compiler runs)")
     args = parser.parse_args()
     pure = "1" if args.pure_python else "0"
-    from recorder import chunk_writer, schemas
+    from teleop_aog.recorder import chunk_writer, schemas
 
     engines = ("pure Python (--pure-python)" if args.pure_python else
                f"grammar {schemas.FAST_ENGINE}, chunk buffer {chunk_writer.ChunkBuffer.__module__}")

@@ -30,8 +30,8 @@ def _load() -> str:
 def bench_ik(n: int = 200) -> dict:
     import pybullet as p
 
-    from robot import baxter
-    from robot.ik import ArmIk
+    from teleop_aog.robot import baxter
+    from teleop_aog.robot.ik import ArmIk
 
     client = p.connect(p.DIRECT)
     try:
@@ -55,9 +55,9 @@ def bench_ik(n: int = 200) -> dict:
 
 
 def bench_fold(garment: str, world: str | None, spacing: float | None) -> dict:
-    from robot.fold import fold_garment
-    from robot.garments import garment as by_name
-    from robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.fold import fold_garment
+    from teleop_aog.robot.garments import garment as by_name
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
 
     over = {"garment": garment}
     if world:

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from learner.errors import LearnerError
-from recorder.schemas import fast_matcher
+from teleop_aog.learner.errors import LearnerError
+from teleop_aog.recorder.schemas import fast_matcher
 
 HANDS = ("left", "right")
 
@@ -329,8 +329,8 @@ def load_episode(path: str | Path) -> Episode:
     Raises LearnerError for any unreadable file (the recorder's error is re-raised as the
     learner's, message unchanged, so the CLI reports "<path>: <problem>").
     """
-    from recorder.errors import RecorderError
-    from recorder.reader import read_messages
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.reader import read_messages
 
     try:
         # The decoder sorts each stream by time itself: skip the reader's global log-time

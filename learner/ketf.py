@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from learner.errors import LearnerError
+from teleop_aog.learner.errors import LearnerError
 
 DEFAULT_SIGMA_M = 0.01
 

@@ -19,15 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from learner import atomic
-from learner.causal import induce_caog, parts_of
-from learner.episode import Episode, load_episode
-from learner.errors import LearnerError
-from learner.grammar import InductionConfig, induce
-from learner.ketf import action_ketf, physical_from_dict, total_ketf
-from learner.knowledge import TRAJECTORY_KINDS, ActionKnowledge, Model, PartKnowledge
-from learner.pcfg import to_pcfg_text
-from learner.segment import Action, SegmentConfig, segment
+from teleop_aog import __version__
+from teleop_aog.learner import atomic
+from teleop_aog.learner.causal import induce_caog, parts_of
+from teleop_aog.learner.episode import Episode, load_episode
+from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.grammar import InductionConfig, induce
+from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
+from teleop_aog.learner.knowledge import TRAJECTORY_KINDS, ActionKnowledge, Model, PartKnowledge
+from teleop_aog.learner.pcfg import to_pcfg_text
+from teleop_aog.learner.segment import Action, SegmentConfig, segment
 
 
 @dataclass(frozen=True)
@@ -189,7 +190,7 @@ def learn_from_episodes(episodes: list[Episode], options: LearnOptions = LearnOp
         pcfg=to_pcfg_text(aog),
         caog=induce_caog(sequences),
         actions=actions,
-        created_by=_tool_version(),
+        created_by=f"teleop-aog {__version__}",
         demos=[
             {"file": ep.source, "subject": ep.scene.subject, "episode": ep.scene.episode, "actions": seq}
             for ep, seq in zip(episodes, sequences)
@@ -199,15 +200,6 @@ def learn_from_episodes(episodes: list[Episode], options: LearnOptions = LearnOp
     if options.physical is not None:
         model.ketf = compute_ketf(model, options.physical, options.physical_source)
     return model
-
-
-def _tool_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return f"teleop-aog {version('teleop-aog')}"
-    except PackageNotFoundError:
-        return "teleop-aog"
 
 
 def compute_ketf(model: Model, physical: dict, source: str = "physical garment") -> dict:

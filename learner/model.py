@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from learner.atomic import Gaussian2
-from learner.causal import CausalEntry
-from learner.errors import LearnerError
-from learner.grammar import AOG, END, Node
-from learner.knowledge import ActionKnowledge, Model, PartKnowledge
+from teleop_aog.learner.atomic import Gaussian2
+from teleop_aog.learner.causal import CausalEntry
+from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.grammar import AOG, END, Node
+from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
 
 FORMAT = "teleop-aog.model"
 VERSION = 1

@@ -7,8 +7,8 @@ preconditions, KETF); :func:`summary` is what ``teleop learn`` prints.
 
 from __future__ import annotations
 
-from learner.grammar import AOG
-from learner.knowledge import Model
+from teleop_aog.learner.grammar import AOG
+from teleop_aog.learner.knowledge import Model
 
 
 def aog_tree(aog: AOG) -> list[str]:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from learner.episode import HANDS, Episode, Track
+from teleop_aog.learner.episode import HANDS, Episode, Track
 
 
 @dataclass(frozen=True)

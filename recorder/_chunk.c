@@ -278,7 +278,7 @@ static PySequenceMethods ChunkBuffer_as_sequence = {
 
 static PyTypeObject ChunkBufferType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "recorder._chunk.ChunkBuffer",
+    .tp_name = "teleop_aog.recorder._chunk.ChunkBuffer",
     .tp_doc = "The MCAP chunk in progress (see recorder.chunk_writer).",
     .tp_basicsize = sizeof(ChunkBuffer),
     .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
@@ -294,7 +294,7 @@ static PyTypeObject ChunkBufferType = {
 
 static struct PyModuleDef chunk_module = {
     PyModuleDef_HEAD_INIT,
-    .m_name = "recorder._chunk",
+    .m_name = "teleop_aog.recorder._chunk",
     .m_doc = "The MCAP chunk in progress, in C (see recorder.chunk_writer).",
     .m_size = -1,
 };

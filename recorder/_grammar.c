@@ -328,7 +328,7 @@ static PyMethodDef Grammar_methods[] = {
 
 static PyTypeObject GrammarType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "recorder._grammar.Grammar",
+    .tp_name = "teleop_aog.recorder._grammar.Grammar",
     .tp_doc = "A compiled fast-path grammar (see recorder.schemas).",
     .tp_basicsize = sizeof(Grammar),
     .tp_flags = Py_TPFLAGS_DEFAULT,
@@ -340,7 +340,7 @@ static PyTypeObject GrammarType = {
 
 static struct PyModuleDef grammar_module = {
     PyModuleDef_HEAD_INIT,
-    .m_name = "recorder._grammar",
+    .m_name = "teleop_aog.recorder._grammar",
     .m_doc = "The recorder's fast-path grammars, matched in C (see recorder.schemas).",
     .m_size = -1,
 };

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from recorder.errors import RecorderError
+from teleop_aog.recorder.errors import RecorderError
 
 if TYPE_CHECKING:  # zenoh is imported where a session is opened
     import argparse

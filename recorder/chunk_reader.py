@@ -25,7 +25,7 @@ from typing import TypeVar
 
 import zstandard
 
-from recorder.chunk_writer import MAGIC
+from teleop_aog.recorder.chunk_writer import MAGIC
 
 _RECORD = struct.Struct("<BQ")  # opcode, record length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time

@@ -99,7 +99,7 @@ class _PyChunkBuffer:
 
 
 try:
-    from recorder._chunk import ChunkBuffer
+    from teleop_aog.recorder._chunk import ChunkBuffer
 except ImportError:  # installed without a C compiler
     ChunkBuffer = _PyChunkBuffer
 

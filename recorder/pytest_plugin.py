@@ -1,6 +1,6 @@
 """pytest fixtures for testing your own zenoh subscribers against recorded teleop streams.
 
-Installed with teleop-aog (the ``pytest11`` entry point ``teleop``), so any test suite in the
+Installed with teleop-aog (the ``pytest11`` entry point ``teleop_aog``), so any test suite in the
 same environment gets:
 
 - ``zenoh_endpoint``: a free loopback endpoint, e.g. ``"tcp/127.0.0.1:40213"``;
@@ -40,8 +40,8 @@ from pathlib import Path
 
 import pytest
 
-from recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
-from recorder.stream import StreamOptions, StreamResult, resolve_inputs, stream
+from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
+from teleop_aog.recorder.stream import StreamOptions, StreamResult, resolve_inputs, stream
 
 
 class StreamHandle:

@@ -23,11 +23,11 @@ from typing import NamedTuple
 from mcap.reader import make_reader
 from mcap.records import Metadata
 
-from recorder.chunk_reader import McapFormatError, read_file_messages
-from recorder.chunk_writer import MAGIC as MCAP_MAGIC
-from recorder.errors import RecorderError
-from recorder.schemas import parse_json, schema_name_for_key
-from recorder.writer import INVALID_PREFIX, SESSION_METADATA, SeqTracker, WriterStats, lenient_json, stamp_ns
+from teleop_aog.recorder.chunk_reader import McapFormatError, read_file_messages
+from teleop_aog.recorder.chunk_writer import MAGIC as MCAP_MAGIC
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.schemas import parse_json, schema_name_for_key
+from teleop_aog.recorder.writer import INVALID_PREFIX, SESSION_METADATA, SeqTracker, WriterStats, lenient_json, stamp_ns
 
 
 class Message(NamedTuple):

@@ -37,10 +37,10 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
-from recorder.errors import RecorderError
-from recorder.schemas import validate
-from recorder.writer import EpisodeWriter, WriterConfig, WriterStats
+from teleop_aog.recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.schemas import validate
+from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig, WriterStats
 
 RECORDER_EVENTS_KEY = "teleop/_recorder/events"
 UNKNOWN_SCENE = "X"

@@ -20,10 +20,11 @@ from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from recorder.errors import RecorderError
-from recorder.reader import MCAP_MAGIC
-from recorder.schemas import parse_json
-from recorder.writer import SCENE_FIELDS, SESSION_METADATA, rig_of_key, tool_version
+from teleop_aog import __version__
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.reader import MCAP_MAGIC
+from teleop_aog.recorder.schemas import parse_json
+from teleop_aog.recorder.writer import SCENE_FIELDS, SESSION_METADATA, rig_of_key
 
 RECOVERY_METADATA = "teleop.recovery"
 
@@ -96,7 +97,7 @@ class _Copier:
 
     def __init__(self, out, report: RecoverReport):
         self.writer = Writer(out, compression=CompressionType.ZSTD)
-        self.writer.start(profile="", library=f"teleop-aog/{tool_version()} recover")
+        self.writer.start(profile="", library=f"teleop-aog/{__version__} recover")
         self.report = report
         self.schemas: dict[int, int] = {}
         self.channels: dict[int, int] = {}

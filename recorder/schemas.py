@@ -44,10 +44,10 @@ from importlib import resources
 import fastjsonschema
 import jsonschema
 
-from recorder.errors import RecorderError
+from teleop_aog.recorder.errors import RecorderError
 
 try:
-    from recorder import _grammar
+    from teleop_aog.recorder import _grammar
 except ImportError:  # installed without a C compiler: the regular expressions alone
     _grammar = None
 
@@ -78,7 +78,7 @@ def schema_bytes(name: str) -> bytes:
     """The JSON Schema file of ``name``, byte for byte (what MCAP files carry)."""
     if name not in SCHEMA_NAMES:
         raise RecorderError(f"{name}: unknown schema (known: {', '.join(SCHEMA_NAMES)})")
-    return resources.files("recorder").joinpath("schemas", f"{name}.json").read_bytes()
+    return resources.files(__package__).joinpath("schemas", f"{name}.json").read_bytes()
 
 
 @cache

@@ -19,7 +19,7 @@ import sys
 import time
 from typing import TextIO
 
-from recorder.record import Controls, Recorder, RecordResult
+from teleop_aog.recorder.record import Controls, Recorder, RecordResult
 
 KEYS = {" ": "episode", "r": "restart", "q": "quit"}
 HELP_LINE = "[space] start/stop episode   [r] re-record this episode   [q] quit"

@@ -21,8 +21,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
-from recorder.errors import RecorderError
+from teleop_aog.recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
+from teleop_aog.recorder.errors import RecorderError
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
 SKIPPED_PREFIXES = ("_invalid/", "teleop/_recorder/")
@@ -164,7 +164,7 @@ def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: 
 def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sent: dict, stop) -> None:
     """One file at its original timing: message i goes out at t0 + (log_i - log_0 - offset) / rate,
     log_0 being the file's first message."""
-    from recorder.reader import read_messages
+    from teleop_aog.recorder.reader import read_messages
 
     offset_ns = int(options.start_offset_s * 1e9)
     first_ns = None
@@ -200,7 +200,7 @@ def _topics(paths: tuple[Path, ...], topic_filter) -> list[str]:
     for path in paths:
         counted = _summary_topics(path)
         if counted is None:
-            from recorder.reader import read_messages
+            from teleop_aog.recorder.reader import read_messages
 
             counted = [m.topic for m in read_messages(path)]
         for topic in counted:
@@ -217,7 +217,7 @@ def _summary_topics(path: Path) -> list[str] | None:
     """Topics with at least one message, by channel id, from the MCAP summary (None if absent)."""
     from mcap.reader import make_reader
 
-    from recorder.reader import check_mcap
+    from teleop_aog.recorder.reader import check_mcap
 
     check_mcap(path)
     try:

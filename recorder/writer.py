@@ -37,12 +37,12 @@ import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from recorder.chunk_writer import ChunkWriter
-from recorder.errors import RecorderError
-from recorder.schemas import (
+from teleop_aog import __version__
+from teleop_aog.recorder.chunk_writer import ChunkWriter
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.schemas import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     fast_reader,
@@ -102,13 +102,6 @@ class WriterStats:
     @property
     def total_invalid(self) -> int:
         return sum(self.invalid.values())
-
-
-def tool_version() -> str:
-    try:
-        return version("teleop-aog")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def rig_of_key(key: str) -> str | None:
@@ -206,7 +199,7 @@ class EpisodeWriter:
         except OSError as exc:
             raise RecorderError(f"{self.path}: cannot create ({exc.strerror})") from exc
         self._mcap = ChunkWriter(self._file, chunk_size=config.chunk_size)
-        self._mcap.start(profile="", library=f"teleop-aog/{tool_version()}")
+        self._mcap.start(profile="", library=f"teleop-aog/{__version__}")
 
     # -- public -------------------------------------------------------------------------
     def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
@@ -283,7 +276,7 @@ class EpisodeWriter:
                 meta[name] = str(self._scene[name])
         if not meta.get("rig") and self._rig is not None:
             meta["rig"] = self._rig
-        meta.setdefault("tool_version", tool_version())
+        meta.setdefault("tool_version", __version__)
         meta.setdefault("start_time_ns", str(self._start_time_ns))
         return meta
 

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from replay.errors import ReplayError
+from teleop_aog.replay.errors import ReplayError
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class _Stages:
             print(text, flush=True)
 
     def command(self, *args: str) -> list[str]:
-        return [sys.executable, "-m", "teleop", *args]
+        return [sys.executable, "-m", "teleop_aog", *args]
 
     def run(self, name: str, *args: str) -> str:
         self.say(f"\n$ teleop {' '.join(args)}")
@@ -70,8 +70,8 @@ class _Stages:
 
 
 def _physical_garment_json(path: Path) -> Path:
-    from replay.plan import physical_description
-    from robot.garments import garment
+    from teleop_aog.replay.plan import physical_description
+    from teleop_aog.robot.garments import garment
 
     path.write_text(json.dumps(physical_description(garment("t-shirt")), indent=1))
     return path

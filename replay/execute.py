@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from learner.knowledge import Model
-from learner.pcfg import sequence_probability
-from replay.errors import ReplayError
-from replay.plan import PlanConfig, PlannedAction, choose_parse_graph, plan
-from robot import metrics
-from robot.driver import Driver, RobotState
-from robot.errors import RobotError
-from robot.fold import FoldConfig, arm_for, execute
+from teleop_aog.learner.knowledge import Model
+from teleop_aog.learner.pcfg import sequence_probability
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.plan import PlanConfig, PlannedAction, choose_parse_graph, plan
+from teleop_aog.robot import metrics
+from teleop_aog.robot.driver import Driver, RobotState
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.fold import FoldConfig, arm_for, execute
 
 
 @dataclass(frozen=True)
@@ -180,7 +180,7 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
         sim_seconds=end.time_s - start.time_s, wall_seconds=time.perf_counter() - wall0,
     )
     if options.rrd is not None:
-        from replay.replay_log import log_replay
+        from teleop_aog.replay.replay_log import log_replay
 
         report.rrd = str(log_replay(options.rrd, model, driver, planned, spans, states.states, report))
     return report

@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from replay.errors import ReplayError
-from replay.rerun_log import ReplayLog
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.rerun_log import ReplayLog
 
 POSE_PARTS = ("head", "left", "right")
 INPUT_AXES = ("trigger", "grip")
@@ -106,12 +106,12 @@ def source_kind(source: Path) -> str:
     with open(source, "rb") as f:
         head = f.read(8)
     if head.startswith(b"\x89MCAP"):
-        from recorder.reader import check_mcap
+        from teleop_aog.recorder.reader import check_mcap
 
         check_mcap(source)
         return "recording"
     if head.lstrip()[:1] == b"{":
-        from learner.model import load_model
+        from teleop_aog.learner.model import load_model
 
         load_model(source)
         return "model"
@@ -149,8 +149,8 @@ class _Streams:
 
 def read_streams(path: Path) -> _Streams:
     """Sort every message of a recording by what it is (topic's last segments)."""
-    from recorder.reader import read_messages
-    from recorder.writer import INVALID_PREFIX, stamp_ns
+    from teleop_aog.recorder.reader import read_messages
+    from teleop_aog.recorder.writer import INVALID_PREFIX, stamp_ns
 
     streams = _Streams()
     for m in read_messages(path):
@@ -281,7 +281,7 @@ def _log_events(streams: _Streams, log: ReplayLog, t0: int, offset: np.ndarray, 
 
 
 def _log_scene(path: Path, streams: _Streams, log: ReplayLog) -> None:
-    from recorder.reader import read_metadata
+    from teleop_aog.recorder.reader import read_metadata
 
     lines = [f"# {Path(path).name}", ""]
     for name, record in sorted(read_metadata(path).items()):
@@ -347,7 +347,7 @@ def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
     """Log a model: the T-AOG as a graph; per action and grasped keypoint the start and end
     grasp-point Gaussians (Eq. 13) as ellipsoids and the mean trajectory (Eq. 14-15) as a line,
     all in the garment frame (the ``world`` entity); the garment; the PCFG and KETF as text."""
-    from learner.model import load_model
+    from teleop_aog.learner.model import load_model
 
     model = load_model(path)
     nodes, edges, kinds = aog_graph(model.aog)

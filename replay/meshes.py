@@ -27,7 +27,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from replay.errors import ReplayError
+from teleop_aog.replay.errors import ReplayError
 
 #: Bump when the conversion changes, so stale caches are rebuilt.
 CONVERTER_VERSION = 2
@@ -42,7 +42,7 @@ _PACKAGE_PREFIX = "package://example-robot-data/robots/baxter_description/"
 def baxter_description_dir() -> Path:
     """The installed ``baxter_description`` directory: :func:`robot.baxter.description_dir`
     (``$TELEOP_ROBOT_DESCRIPTION`` overrides it; a missing package raises RobotError)."""
-    from robot.baxter import description_dir
+    from teleop_aog.robot.baxter import description_dir
 
     return description_dir()
 

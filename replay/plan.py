@@ -32,12 +32,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from learner.atomic import default_carry, map_trajectory, scale_theta
-from learner.grammar import AOG, most_probable_parse, sample_parse
-from learner.knowledge import ActionKnowledge, Model, PartKnowledge
-from replay.errors import ReplayError
-from robot.fold import ArmStroke, FoldAction
-from robot.garments import Fold, Garment
+from teleop_aog.learner.atomic import default_carry, map_trajectory, scale_theta
+from teleop_aog.learner.grammar import AOG, most_probable_parse, sample_parse
+from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.robot.fold import ArmStroke, FoldAction
+from teleop_aog.robot.garments import Fold, Garment
 
 
 def choose_parse_graph(aog: AOG, *, sample: bool = False, seed: int | None = None) -> list[str]:

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from learner.knowledge import Model
-from replay.inspect import aog_graph
-from replay.rerun_log import ReplayLog
-from robot import metrics
-from robot.driver import Driver, RobotState
+from teleop_aog.learner.knowledge import Model
+from teleop_aog.replay.inspect import aog_graph
+from teleop_aog.replay.rerun_log import ReplayLog
+from teleop_aog.robot import metrics
+from teleop_aog.robot.driver import Driver, RobotState
 
 
 def _to_world_cov(driver: Driver, cov2: np.ndarray) -> np.ndarray:

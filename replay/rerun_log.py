@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from replay.errors import ReplayError
+from teleop_aog.replay.errors import ReplayError
 
 SIM_TIME = "sim_time"
 STEP = "step"
@@ -263,7 +263,7 @@ class ReplayLog:
             (3,) where the URDF's root link sits in ``world``, m (pybullet's base position).
         """
         if urdf is None:
-            from replay.meshes import rerun_urdf
+            from teleop_aog.replay.meshes import rerun_urdf
 
             urdf = rerun_urdf()
         self._note(ROBOT_PREFIX)

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from replay.errors import ReplayError
+from teleop_aog.replay.errors import ReplayError
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ def _check(request: ReplayRequest) -> str:
 
 
 def _garment_name(name: str | None, fallback: str) -> str:
-    from robot.garments import GARMENTS
+    from teleop_aog.robot.garments import GARMENTS
 
     chosen = name or fallback
     if chosen not in GARMENTS:
@@ -52,20 +52,20 @@ def _garment_name(name: str | None, fallback: str) -> str:
 def replay_source(request: ReplayRequest):
     """Run ``request``; returns a :class:`replay.execute.ReplayReport` (model) or a
     :class:`replay.teleop_replay.TeleopReplayReport` (recording)."""
-    from robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
 
     kind = _check(request)
     if kind == "model":
-        from learner.model import load_model
-        from replay.execute import ReplayOptions, replay_model
+        from teleop_aog.learner.model import load_model
+        from teleop_aog.replay.execute import ReplayOptions, replay_model
 
         model = load_model(request.source)
         garment = _garment_name(request.garment, model.garment.get("type", ""))
         options = ReplayOptions(sample=request.sample, seed=request.seed, rrd=request.rrd)
         with PybulletBaxter(SimConfig(garment=garment)) as driver:
             return replay_model(model, driver, options)
-    from learner.episode import load_episode
-    from replay.teleop_replay import TeleopReplayOptions, replay_recording
+    from teleop_aog.learner.episode import load_episode
+    from teleop_aog.replay.teleop_replay import TeleopReplayOptions, replay_recording
 
     episode = load_episode(request.source)
     garment = _garment_name(request.garment, episode.scene.garment.type)

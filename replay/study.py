@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from replay.errors import ReplayError
-from replay.plan import physical_description
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.plan import physical_description
 
 SCENE_ORDER = ("A", "B", "C", "D", "E", "F")
 TRAINING_GARMENT = "t-shirt"
@@ -111,7 +111,7 @@ def check_config(cfg: StudyConfig) -> None:
         raise ReplayError(f"--seed must be >= 0, got {cfg.seed}")
     if (cfg.sim.nodes is not None and cfg.sim.nodes < 20) or (cfg.sim.hz is not None and cfg.sim.hz < 60):
         raise ReplayError(f"--nodes must be >= 20 and --sim-hz >= 60, got {cfg.sim.nodes} and {cfg.sim.hz}")
-    from robot.garments import GARMENTS
+    from teleop_aog.robot.garments import GARMENTS
 
     bad = [g for g in cfg.garments if g not in GARMENTS]
     if bad:
@@ -152,7 +152,7 @@ def perturbations(seed: int, trials: int, config: PerturbationConfig = Perturbat
 
 def size_perturbation_supported() -> bool:
     """Whether the simulator takes a garment size (``SimConfig.garment_scale``)."""
-    from robot.sim import SimConfig
+    from teleop_aog.robot.sim import SimConfig
 
     return "garment_scale" in {f.name for f in dataclasses.fields(SimConfig)}
 
@@ -266,7 +266,7 @@ _MODELS: dict[str, object] = {}
 
 
 def _model(path: str):
-    from learner.model import load_model
+    from teleop_aog.learner.model import load_model
 
     if path not in _MODELS:
         _MODELS[path] = load_model(path)
@@ -275,8 +275,8 @@ def _model(path: str):
 
 def sim_config(garment: str, p: Perturbation, sim: SimSettings = SimSettings()):
     """The simulator configuration of a garment under perturbation ``p``."""
-    from robot.scene import SceneConfig
-    from robot.sim import SimConfig
+    from teleop_aog.robot.scene import SceneConfig
+    from teleop_aog.robot.sim import SimConfig
 
     base = SceneConfig()
     scene = dataclasses.replace(base, garment_xy=(base.garment_xy[0] + p.dx_m, base.garment_xy[1] + p.dy_m),
@@ -291,8 +291,8 @@ def sim_config(garment: str, p: Perturbation, sim: SimSettings = SimSettings()):
 
 def task_sequences(garment_name: str) -> dict[tuple[str, ...], float]:
     """Every valid sequence of the ground-truth task of ``garment_name`` with its probability."""
-    from fixtures.grammar import packaged_task, sequence_probabilities
-    from robot.garments import garment
+    from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
+    from teleop_aog.robot.garments import garment
 
     return sequence_probabilities(packaged_task(garment(garment_name)))
 
@@ -303,11 +303,11 @@ def run_trial(spec: TrialSpec) -> dict:
     A robot or replay failure (unreachable, the cloth blew up) is a failed trial (utility 0)
     with its message, not an error of the study.
     """
-    from learner.errors import LearnerError
-    from replay.execute import ReplayOptions, replay_model
-    from robot.errors import RobotError
-    from robot.fold import FoldConfig
-    from robot.sim import PybulletBaxter
+    from teleop_aog.learner.errors import LearnerError
+    from teleop_aog.replay.execute import ReplayOptions, replay_model
+    from teleop_aog.robot.errors import RobotError
+    from teleop_aog.robot.fold import FoldConfig
+    from teleop_aog.robot.sim import PybulletBaxter
 
     t0 = time.perf_counter()
     row = {"kind": spec.kind, "scene": spec.scene, "trial": spec.trial, "garment": spec.garment,
@@ -370,7 +370,7 @@ def _mmss(seconds: float) -> str:
 
 def _init_worker() -> None:
     """Import pybullet with stdout silenced: its build banner would land in the study's output."""
-    from robot._quiet import quiet_stdout
+    from teleop_aog.robot._quiet import quiet_stdout
 
     with quiet_stdout():
         import pybullet  # noqa: F401  (imported once per worker, quietly, before the first trial)
@@ -415,7 +415,7 @@ def demonstrations(cfg: StudyConfig) -> Path:
     """The folder of demonstrations: ``--from`` as given, else synthesized into ``out/demos``."""
     if cfg.from_dir is not None:
         return Path(cfg.from_dir)
-    from fixtures.synth import SynthConfig, write_episodes
+    from teleop_aog.fixtures.synth import SynthConfig, write_episodes
 
     out = Path(cfg.out) / "demos"
     for old in out.glob("*.mcap"):  # a previous run's files must not mix in
@@ -428,8 +428,8 @@ def demonstrations(cfg: StudyConfig) -> Path:
 
 def learn_scenes(cfg: StudyConfig, demo_dir: Path) -> dict:
     """Learn every scene's knowledge from ``demo_dir`` (KETF against the physical t-shirt)."""
-    from learner.learn import LearnOptions, learn_per_scene
-    from robot.garments import garment
+    from teleop_aog.learner.learn import LearnOptions, learn_per_scene
+    from teleop_aog.robot.garments import garment
 
     t0 = time.perf_counter()
     options = LearnOptions(physical=physical_description(garment(TRAINING_GARMENT)), physical_source="robot.garments t-shirt")
@@ -443,7 +443,7 @@ def learn_scenes(cfg: StudyConfig, demo_dir: Path) -> dict:
 
 def scene_summary(model) -> dict:
     """What the report needs of a scene's knowledge: fidelities, features, KETF, parse graph."""
-    from learner.grammar import most_probable_parse
+    from teleop_aog.learner.grammar import most_probable_parse
 
     labels, p = most_probable_parse(model.aog)
     info = model.scene_info
@@ -478,9 +478,9 @@ def run_study(cfg: StudyConfig) -> dict:
     ``figures/``, ``results.json`` (every trial, plain JSON) and ``report.md``. Returns the
     results document.
     """
-    from learner.figures import write_figures
-    from learner.model import save_model
-    from replay.study_report import write_report
+    from teleop_aog.learner.figures import write_figures
+    from teleop_aog.learner.model import save_model
+    from teleop_aog.replay.study_report import write_report
 
     check_config(cfg)
     out = Path(cfg.out)

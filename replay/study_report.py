@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from replay import stats
+from teleop_aog.replay import stats
 
 SIGNIFICANCE = 0.05
 

@@ -31,12 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from learner.episode import Episode
-from learner.segment import SegmentConfig, grip_intervals
-from replay.errors import ReplayError
-from robot import metrics
-from robot.driver import ARMS, CartesianPath, Driver
-from robot.errors import RobotError
+from teleop_aog.learner.episode import Episode
+from teleop_aog.learner.segment import SegmentConfig, grip_intervals
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.robot import metrics
+from teleop_aog.robot.driver import ARMS, CartesianPath, Driver
+from teleop_aog.robot.errors import RobotError
 
 
 @dataclass(frozen=True)
@@ -196,7 +196,7 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
     report.sim_seconds = end.time_s - start.time_s
     report.wall_seconds = time.perf_counter() - wall0
     if options.rrd is not None:
-        from replay.replay_log import log_teleop_replay
+        from teleop_aog.replay.replay_log import log_teleop_replay
 
         report.rrd = str(log_teleop_replay(options.rrd, episode, driver, segs, states, report))
     return report

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from robot._quiet import quiet_stdout
-from robot.errors import RobotError
+from teleop_aog.robot._quiet import quiet_stdout
+from teleop_aog.robot.errors import RobotError
 
 PACKAGE = "example-robot-data"
 _PACKAGE_URI = "package://example-robot-data/robots/baxter_description/"

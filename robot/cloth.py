@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot.errors import RobotError
-from robot.mesh import ClothMesh
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.mesh import ClothMesh
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ class Cloth:
         """
         import pybullet as p
 
-        from robot.mesh import ClothMesh, write_obj
+        from teleop_aog.robot.mesh import ClothMesh, write_obj
 
         v = self.check()
         # A fresh name each time: pybullet caches meshes by file name.

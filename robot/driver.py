@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot.errors import RobotError
+from teleop_aog.robot.errors import RobotError
 
 ARMS = ("left", "right")
 

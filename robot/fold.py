@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot import metrics
-from robot.driver import CartesianPath, Driver
-from robot.errors import RobotError
-from robot.garments import Fold, Garment
+from teleop_aog.robot import metrics
+from teleop_aog.robot.driver import CartesianPath, Driver
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.garments import Fold, Garment
 
 
 @dataclass(frozen=True)

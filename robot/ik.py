@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot.baxter import Baxter
-from robot.errors import RobotError
+from teleop_aog.robot.baxter import Baxter
+from teleop_aog.robot.errors import RobotError
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import Delaunay
 
-from robot.errors import RobotError
-from robot.garments import Garment
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.garments import Garment
 
 #: Default node spacing, m: ~350-450 nodes for the project's garments (the fast, stable size).
 DEFAULT_SPACING = 0.025

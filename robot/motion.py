@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot.baxter import VELOCITY_LIMITS
-from robot.errors import RobotError
+from teleop_aog.robot.baxter import VELOCITY_LIMITS
+from teleop_aog.robot.errors import RobotError
 
 
 def _default_acceleration() -> np.ndarray:

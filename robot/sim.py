@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from robot import baxter as baxter_mod
-from robot._quiet import quiet_stdout
-from robot.cloth import Cloth, ClothConfig
-from robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
-from robot.errors import RobotError
-from robot.garments import GARMENTS, scaled
-from robot.ik import ArmIk, IkConfig, orientations_for
-from robot.mesh import cached_obj, spacing_for, triangulate
-from robot.motion import JointStreamer, MotionConfig, equalize, sample_path, smooth_joint_path, time_path
-from robot.scene import Scene, SceneConfig
+from teleop_aog.robot import baxter as baxter_mod
+from teleop_aog.robot._quiet import quiet_stdout
+from teleop_aog.robot.cloth import Cloth, ClothConfig
+from teleop_aog.robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.garments import GARMENTS, scaled
+from teleop_aog.robot.ik import ArmIk, IkConfig, orientations_for
+from teleop_aog.robot.mesh import cached_obj, spacing_for, triangulate
+from teleop_aog.robot.motion import JointStreamer, MotionConfig, equalize, sample_path, smooth_joint_path, time_path
+from teleop_aog.robot.scene import Scene, SceneConfig
 
 #: Default cloth size in simulation, nodes (the mesh spacing follows from the garment's area):
 #: the deformable world's cost grows faster than linearly with nodes (docs/robot.md).

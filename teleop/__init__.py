@@ -1,8 +1,16 @@
-"""The ``teleop`` command's front door: argument parsing that hands off to the stage packages.
+"""``teleop_aog``: the ``teleop`` command's front door, and the root of the import namespace.
 
-Each verb lives in ``teleop/verbs/<verb>.py`` and defines ``HELP`` (one line),
+The stage packages install beneath it (``teleop_aog.recorder``, ``.learner``, ``.robot``,
+``.replay``, ``.fixtures``; DESIGN.md "One import namespace"). This folder holds only the
+command line: each verb lives in ``teleop/verbs/<verb>.py`` and defines ``HELP`` (one line),
 ``add_arguments(parser)`` and ``run(args) -> int``. Verb modules import their stage package
 inside ``run`` so that ``teleop info`` never pays for importing pybullet.
 """
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    #: The installed distribution's version: the one place it is read (files record it too).
+    __version__ = version("teleop-aog")
+except PackageNotFoundError:  # imported from a source tree that was never installed
+    __version__ = "unknown"

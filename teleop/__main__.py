@@ -1,3 +1,3 @@
-from teleop.cli import main
+from teleop_aog.cli import main
 
 raise SystemExit(main())

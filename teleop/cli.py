@@ -14,21 +14,21 @@ import pkgutil
 import sys
 import traceback
 
-from teleop import __version__, verbs
+from teleop_aog import __version__, verbs
 
 # Stage packages' error roots, imported lazily by dotted name so the CLI stays light.
 _ERROR_ROOTS = (
-    "recorder.errors:RecorderError",
-    "learner.errors:LearnerError",
-    "robot.errors:RobotError",
-    "replay.errors:ReplayError",
-    "fixtures.errors:FixturesError",
+    "teleop_aog.recorder.errors:RecorderError",
+    "teleop_aog.learner.errors:LearnerError",
+    "teleop_aog.robot.errors:RobotError",
+    "teleop_aog.replay.errors:ReplayError",
+    "teleop_aog.fixtures.errors:FixturesError",
 )
 
 
 def _verb_modules() -> list:
     names = sorted(m.name for m in pkgutil.iter_modules(verbs.__path__) if not m.name.startswith("_"))
-    return [importlib.import_module(f"teleop.verbs.{name}") for name in names]
+    return [importlib.import_module(f"teleop_aog.verbs.{name}") for name in names]
 
 
 def build_parser() -> argparse.ArgumentParser:

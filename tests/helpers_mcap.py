@@ -14,7 +14,7 @@ import json
 from collections.abc import Iterable
 from pathlib import Path
 
-from recorder.writer import EpisodeWriter, WriterConfig, WriterStats
+from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig, WriterStats
 
 T0_NS = 1_700_000_000_000_000_000
 RIG = "rig0"

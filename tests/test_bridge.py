@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from recorder.bridge import (
+from teleop_aog.recorder.bridge import (
     DEFAULT_ENDPOINT,
     ZenohOptions,
     build_config,
@@ -16,7 +16,7 @@ from recorder.bridge import (
     open_session,
     zenoh_reason,
 )
-from recorder.errors import RecorderError
+from teleop_aog.recorder.errors import RecorderError
 
 
 def _get(config, key):
@@ -140,7 +140,7 @@ def test_zenoh_reason_strips_rust_locations():
 @pytest.mark.parametrize("verb", [["record", "--listen", "nope"], ["stream", "missing.mcap"],
                                   ["record", "--zenoh-config", "missing.json5"]])
 def test_verbs_turn_bad_zenoh_input_into_exit_2(tmp_path, verb):
-    res = subprocess.run([sys.executable, "-m", "teleop", *verb, "--quiet"] + (["--out", str(tmp_path)] if verb[0] == "record" else []),
+    res = subprocess.run([sys.executable, "-m", "teleop_aog", *verb, "--quiet"] + (["--out", str(tmp_path)] if verb[0] == "record" else []),
                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()

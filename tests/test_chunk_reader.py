@@ -9,8 +9,8 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from test_chunk_writer import _play, _script
 
-from recorder.chunk_reader import McapFormatError, read_file_messages
-from recorder.chunk_writer import ChunkWriter
+from teleop_aog.recorder.chunk_reader import McapFormatError, read_file_messages
+from teleop_aog.recorder.chunk_writer import ChunkWriter
 
 FIXTURES = sorted(Path(__file__).resolve().parents[1].glob("fixtures/recordings/*/*.mcap"))
 

@@ -10,11 +10,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from recorder import chunk_writer
-from recorder.chunk_writer import ChunkWriter
+from teleop_aog.recorder import chunk_writer
+from teleop_aog.recorder.chunk_writer import ChunkWriter
 
 try:
-    from recorder._chunk import ChunkBuffer as CChunkBuffer
+    from teleop_aog.recorder._chunk import ChunkBuffer as CChunkBuffer
 except ImportError:
     CChunkBuffer = None
 

@@ -12,7 +12,7 @@ import pytest
 @pytest.mark.slow
 def test_demo_folds_the_tshirt_from_knowledge_learned_live(tmp_path):
     out = tmp_path / "demo"
-    done = subprocess.run([sys.executable, "-m", "teleop", "demo", "--out", str(out), "--demos", "4"],
+    done = subprocess.run([sys.executable, "-m", "teleop_aog", "demo", "--out", str(out), "--demos", "4"],
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr
     assert sorted(p.name for p in (out / "session").glob("*.mcap")) == [f"F_{i:03d}.mcap" for i in range(4)]

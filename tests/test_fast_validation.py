@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 from helpers_mcap import T0_NS, encode, input_payload, pose_payload, small_episode, tf_payload, write_recording
 
-from recorder import chunk_writer, reader, schemas
-from recorder.writer import EpisodeWriter, WriterConfig
+from teleop_aog.recorder import chunk_writer, reader, schemas
+from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig
 
 POSE, INPUT, TF = "foxglove.PoseInFrame", "teleop.ControllerInput", "foxglove.FrameTransform"
 FIXTURE = "fixtures/recordings/towel/F_000.mcap"

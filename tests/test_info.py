@@ -7,11 +7,11 @@ import sys
 import pytest
 from helpers_mcap import T0_NS, input_payload, pose_payload, small_episode, write_recording
 
-from recorder import reader
+from teleop_aog.recorder import reader
 
 
 def _teleop(*args):
-    return subprocess.run([sys.executable, "-m", "teleop", *args], capture_output=True, text=True, timeout=60)
+    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, timeout=60)
 
 
 def test_info_describes_topics_episodes_and_scene(tmp_path):

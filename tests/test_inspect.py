@@ -15,15 +15,15 @@ import pytest
 from helpers_mcap import T0_NS, small_episode, write_recording
 from test_rerun_log import read_rrd
 
-from replay.errors import ReplayError
-from replay.inspect import InspectOptions, inspect_file, open_log, source_kind
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.inspect import InspectOptions, inspect_file, open_log, source_kind
 
 SECONDS = 2.0
 N = int(SECONDS * 90)
 
 
 def teleop(*args: str, cwd: Path | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "teleop", "inspect", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "teleop_aog", "inspect", *args], capture_output=True, text=True,
                           cwd=cwd, timeout=timeout)
 
 
@@ -154,7 +154,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path):
 
 def test_cli_serve_prints_a_loopback_url_until_interrupted(tmp_path):
     write_recording(tmp_path / "s.mcap", small_episode(seconds=0.5))
-    proc = subprocess.Popen([sys.executable, "-m", "teleop", "inspect", str(tmp_path / "s.mcap"), "--serve"],
+    proc = subprocess.Popen([sys.executable, "-m", "teleop_aog", "inspect", str(tmp_path / "s.mcap"), "--serve"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = None
@@ -241,7 +241,7 @@ def _part(start, end, trajectory=None) -> dict:
 
 def model_json() -> dict:
     """A small model in docs/model.md's format: an Or-node over two orders of two actions."""
-    from learner.grammar import END
+    from teleop_aog.learner.grammar import END
 
     nodes = [{"id": "S", "kind": "and", "children": ["O", "t_end"]},
              {"id": "O", "kind": "or", "children": ["ab", "ba"], "counts": [2, 1]},
@@ -305,9 +305,9 @@ def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
     """The real chain: the synthetic demonstrator's episodes -> teleop learn -> inspect."""
     for cmd in (["synth", "--scene", "F", "--demos", "3", "--seed", "2", "--out", str(tmp_path), "--quiet"],
                 ["learn", str(tmp_path), "--out", str(tmp_path / "model.json"), "--quiet"]):
-        done = subprocess.run([sys.executable, "-m", "teleop", *cmd], capture_output=True, text=True, timeout=120)
+        done = subprocess.run([sys.executable, "-m", "teleop_aog", *cmd], capture_output=True, text=True, timeout=120)
         assert done.returncode == 0, done.stderr
-    from learner.model import load_model
+    from teleop_aog.learner.model import load_model
 
     model = load_model(tmp_path / "model.json")
     log = open_log(InspectOptions(source=tmp_path / "model.json", out=tmp_path / "m.rrd"))

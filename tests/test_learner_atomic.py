@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from learner import atomic
-from learner.causal import induce_caog
-from learner.errors import LearnerError
-from learner.ketf import action_ketf, kl_gaussian, physical_from_dict, total_ketf
+from teleop_aog.learner import atomic
+from teleop_aog.learner.causal import induce_caog
+from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.ketf import action_ketf, kl_gaussian, physical_from_dict, total_ketf
 
 
 def test_gaussian_fit_eq13_by_hand():

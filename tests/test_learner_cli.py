@@ -12,13 +12,13 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from recorder.writer import EpisodeWriter
 from test_learner_episodes import episode_messages
+
+from teleop_aog.recorder.writer import EpisodeWriter
 
 
 def teleop(*args, check=None):
-    proc = subprocess.run([sys.executable, "-m", "teleop", *map(str, args)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "teleop_aog", *map(str, args)], capture_output=True, text=True, timeout=300)
     if check is not None:
         assert proc.returncode == check, proc.stderr + proc.stdout
     return proc
@@ -66,7 +66,7 @@ def test_synth_learn_predict_show(synth_dir, tmp_path):
 
 def test_per_scene_and_physical(synth_dir, tmp_path):
     garment = tmp_path / "tshirt.json"
-    from robot.garments import TSHIRT
+    from teleop_aog.robot.garments import TSHIRT
 
     garment.write_text(json.dumps({
         "name": TSHIRT.name, "keypoints": TSHIRT.keypoints, "roles": TSHIRT.roles,
@@ -140,9 +140,9 @@ def test_learned_probabilities_match_the_demonstrators_task(tmp_path):
 
 def test_grip_alone_segments_synth_episodes_like_their_events(synth_dir):
     """A live rig sends no grasp/release events: grip + hand poses must give the same actions."""
-    from learner.episode import decode_messages
-    from learner.segment import segment
-    from recorder.reader import read_messages
+    from teleop_aog.learner.episode import decode_messages
+    from teleop_aog.learner.segment import segment
+    from teleop_aog.recorder.reader import read_messages
 
     for path in sorted(synth_dir.glob("F_*.mcap")):
         msgs = list(read_messages(path))

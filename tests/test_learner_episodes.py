@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from learner.episode import decode_messages
-from learner.errors import LearnerError
-from learner.segment import SegmentConfig, grip_intervals, segment
-from learner.episode import Track
-from robot.garments import TSHIRT
+from teleop_aog.learner.episode import Track, decode_messages
+from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.segment import SegmentConfig, grip_intervals, segment
+from teleop_aog.robot.garments import TSHIRT
 
 RATE_HZ = 90
 FEATURES = {
@@ -221,7 +220,7 @@ def test_malformed_scene_info_is_bad_input():
 def test_fast_path_and_json_decode_the_same_episode():
     """The compact payloads take the recorder's regex fast path; the same messages re-encoded
     with spaces and in another key order take JSON: the Episodes must be equal."""
-    from recorder.schemas import fast_matcher
+    from teleop_aog.recorder.schemas import fast_matcher
 
     msgs = episode_messages(SEQ[:3])
     poses = [m for m in msgs if m.topic.endswith("/pose") and "/head/" not in m.topic]

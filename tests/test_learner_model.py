@@ -6,13 +6,13 @@ import json
 
 import numpy as np
 import pytest
-
-from learner.errors import LearnerError
-from learner.learn import LearnOptions, learn_from_episodes
-from learner.model import load_model, model_to_json, save_model
-from learner.pcfg import predict_next
-from robot.garments import TSHIRT
 from test_learner_episodes import SEQ, build_episode, landing
+
+from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.learn import LearnOptions, learn_from_episodes
+from teleop_aog.learner.model import load_model, model_to_json, save_model
+from teleop_aog.learner.pcfg import predict_next
+from teleop_aog.robot.garments import TSHIRT
 
 PHYSICAL = {
     "name": TSHIRT.name,

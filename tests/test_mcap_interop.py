@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from helpers_mcap import T0_NS, pose_payload, small_episode, write_recording
 
-from recorder.recover import recover
-from recorder.writer import WriterConfig
+from teleop_aog.recorder.recover import recover
+from teleop_aog.recorder.writer import WriterConfig
 
 TS_DIR = Path(__file__).parent / "ts"
 

@@ -16,14 +16,14 @@ import pytest
 from helpers_mcap import event_payload, pose_payload, small_episode, stamp, write_recording
 from mcap.reader import make_reader
 
-from recorder.reader import read_messages
+from teleop_aog.recorder.reader import read_messages
 
 TIMEOUT = 60
 RIG = "teleop/rig0"
 
 
 def _recorder(out, endpoint, *extra):
-    return subprocess.Popen([sys.executable, "-m", "teleop", "record", "--out", str(out), "--connect", endpoint, *extra],
+    return subprocess.Popen([sys.executable, "-m", "teleop_aog", "record", "--out", str(out), "--connect", endpoint, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -181,7 +181,7 @@ def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_pat
         rec.kill()
     (crashed,) = out.glob("*.mcap")
     salvaged = tmp_path / "salvaged.mcap"
-    res = subprocess.run([sys.executable, "-m", "teleop", "recover", str(crashed), "-o", str(salvaged)],
+    res = subprocess.run([sys.executable, "-m", "teleop_aog", "recover", str(crashed), "-o", str(salvaged)],
                          capture_output=True, text=True, timeout=TIMEOUT)
     assert res.returncode == 3, res.stdout + res.stderr  # truncated: the tail was lost
     back = {(m.topic, m.data) for m in read_messages(salvaged)}
@@ -200,7 +200,7 @@ def test_looping_stream_stops_on_sigint_and_says_what_it_sent(tmp_path, zenoh_se
     write_recording(src, msgs)
     got = []
     sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(s.payload.to_bytes()))
-    st = subprocess.Popen([sys.executable, "-m", "teleop", "stream", str(src), "--loop", "--rate", "4",
+    st = subprocess.Popen([sys.executable, "-m", "teleop_aog", "stream", str(src), "--loop", "--rate", "4",
                            "--connect", zenoh_endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_until(lambda: len(got) > 2 * len(msgs), TIMEOUT, "two passes")

@@ -12,8 +12,8 @@ import threading
 
 from helpers_mcap import T0_NS, pose_payload, scene_payload, write_recording
 
-from recorder.record import RECORDER_EVENTS_KEY
-from recorder.reader import read_messages
+from teleop_aog.recorder.reader import read_messages
+from teleop_aog.recorder.record import RECORDER_EVENTS_KEY
 
 TIMEOUT = 60
 
@@ -68,7 +68,7 @@ def test_space_r_q_in_a_terminal(tmp_path, zenoh_endpoint, fixture_stream):
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 160, 0, 0))  # rows, columns
     before = termios.tcgetattr(slave)
     assert before[3] & termios.ICANON and before[3] & termios.ECHO
-    rec = subprocess.Popen([sys.executable, "-m", "teleop", "record", "--out", str(out), "--connect", zenoh_endpoint],
+    rec = subprocess.Popen([sys.executable, "-m", "teleop_aog", "record", "--out", str(out), "--connect", zenoh_endpoint],
                            stdin=slave, stdout=slave, stderr=slave, start_new_session=True)
     screen = Screen(master)
     try:

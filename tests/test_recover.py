@@ -10,13 +10,13 @@ import time
 import pytest
 from helpers_mcap import small_episode, write_recording
 
-from recorder import reader
-from recorder.errors import RecorderError
-from recorder.recover import default_output, recover
+from teleop_aog.recorder import reader
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.recover import default_output, recover
 
 
 def _teleop(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "teleop", *args], capture_output=True, text=True, cwd=cwd, timeout=60)
+    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, cwd=cwd, timeout=60)
 
 
 def test_complete_file_recovers_everything_exit_0(tmp_path):
@@ -34,7 +34,7 @@ def test_complete_file_recovers_everything_exit_0(tmp_path):
 
 
 def test_truncated_file_keeps_complete_chunks_exit_3(tmp_path):
-    from recorder.writer import WriterConfig
+    from teleop_aog.recorder.writer import WriterConfig
 
     src = tmp_path / "ep.mcap"
     msgs = small_episode(seconds=3.0)
@@ -82,7 +82,7 @@ CHILD = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, {tests!r})
     from helpers_mcap import pose_payload
-    from recorder.writer import EpisodeWriter
+    from teleop_aog.recorder.writer import EpisodeWriter
     w = EpisodeWriter({path!r}, metadata={{"rig": "crash"}})
     seq = 0
     while True:
@@ -129,7 +129,7 @@ def test_unwritable_output_is_a_recorder_error(tmp_path):
 def test_damaged_chunk_stops_the_salvage_there(tmp_path):
     from mcap.reader import make_reader
 
-    from recorder.writer import WriterConfig
+    from teleop_aog.recorder.writer import WriterConfig
 
     src = tmp_path / "ep.mcap"
     msgs = small_episode(seconds=3.0)

@@ -12,13 +12,13 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
-from fixtures import recordings
+from teleop_aog.fixtures import recordings
 
 TOWEL = recordings("towel")[0]
 
 
 def teleop(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "teleop", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, timeout=timeout)
 
 
 def rrd_rows(path: Path) -> Counter:

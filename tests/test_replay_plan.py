@@ -8,11 +8,11 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from learner.atomic import Gaussian2, straight_trajectory
-from learner.grammar import induce
-from learner.knowledge import ActionKnowledge, Model, PartKnowledge
-from replay.errors import ReplayError
-from replay.plan import (
+from teleop_aog.learner.atomic import Gaussian2, straight_trajectory
+from teleop_aog.learner.grammar import induce
+from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.plan import (
     choose_parse_graph,
     counterpart,
     default_landing,
@@ -20,7 +20,7 @@ from replay.plan import (
     plan,
     plan_action,
 )
-from robot.garments import TSHIRT, TROUSERS, scaled
+from teleop_aog.robot.garments import TROUSERS, TSHIRT, scaled
 
 
 def _arm(xy) -> str:
@@ -142,7 +142,7 @@ def test_counterpart_and_physical_description():
 
 
 def test_smoothing_removes_tremor_but_keeps_the_end_points_and_the_lift():
-    from replay.plan import smooth_path
+    from teleop_aog.replay.plan import smooth_path
 
     rng = np.random.default_rng(0)
     s = np.linspace(0, 1, 160)
@@ -155,6 +155,6 @@ def test_smoothing_removes_tremor_but_keeps_the_end_points_and_the_lift():
     np.testing.assert_allclose(out[-1], clean[-1], atol=1e-9)
     assert out[:, 2].max() == pytest.approx(0.15, abs=0.01)
     # the filtered points lie much closer to the clean path than the noisy ones do
-    from robot.driver import polyline_distance
+    from teleop_aog.robot.driver import polyline_distance
 
     assert polyline_distance(out, clean).mean() < 0.5 * polyline_distance(noisy, clean).mean()

@@ -15,9 +15,9 @@ import pytest
 import rerun as rr
 import trimesh
 
-from replay import meshes
-from replay.errors import ReplayError
-from replay.rerun_log import LogConfig, ReplayLog, ellipsoids_from_gaussians, vertex_normals
+from teleop_aog.replay import meshes
+from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.rerun_log import LogConfig, ReplayLog, ellipsoids_from_gaussians, vertex_normals
 
 ARM = [f"{side}_{j}" for side in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]
 
@@ -371,7 +371,7 @@ def test_a_forgotten_viewer_stops_with_the_process():
 
 
 def test_a_missing_description_is_reported(tmp_path, monkeypatch):
-    from robot.errors import RobotError
+    from teleop_aog.robot.errors import RobotError
 
     monkeypatch.setenv("TELEOP_ROBOT_DESCRIPTION", str(tmp_path))
     with pytest.raises(RobotError, match="baxter.urdf"):

@@ -8,13 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from robot.fold import ArmStroke, FoldAction, FoldConfig, carry_arc, execute, fold_garment, scripted_action
-from robot.garments import GARMENTS
-from robot.sim import PybulletBaxter, SimConfig
+from teleop_aog.robot.fold import ArmStroke, FoldAction, FoldConfig, carry_arc, execute, fold_garment, scripted_action
+from teleop_aog.robot.garments import GARMENTS
+from teleop_aog.robot.sim import PybulletBaxter, SimConfig
 
 
 def _teleop(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "teleop", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_towel_half_fold_via_the_verb():

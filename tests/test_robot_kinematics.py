@@ -6,10 +6,10 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from robot import baxter
-from robot.errors import RobotError
-from robot.ik import ArmIk
-from robot.motion import JointStreamer, MotionConfig, sample_path, smooth_joint_path, time_path
+from teleop_aog.robot import baxter
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.ik import ArmIk
+from teleop_aog.robot.motion import JointStreamer, MotionConfig, sample_path, smooth_joint_path, time_path
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,7 @@ def test_streamed_fold_arc_respects_limits_and_tracks_the_path(robot):
     assert np.abs(qs[: len(reference) - 1] - reference[1:]).max() < 1e-3
     assert np.allclose(qs[-1], q[-1], atol=1e-6)
     tips = np.array([_tip(robot, "left", row) for row in qs[::4]])
-    from robot.driver import polyline_distance
+    from teleop_aog.robot.driver import polyline_distance
 
     assert polyline_distance(tips, points).max() < 0.003
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from robot.errors import RobotError
-from robot.garments import GARMENTS
-from robot.mesh import DEFAULT_SPACING, distance_to_outline, points_in_polygon, triangulate, write_obj
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.garments import GARMENTS
+from teleop_aog.robot.mesh import DEFAULT_SPACING, distance_to_outline, points_in_polygon, triangulate, write_obj
 
 
 @pytest.mark.parametrize("name", sorted(GARMENTS))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from robot import metrics
+from teleop_aog.robot import metrics
 
 
 def _grid(n: int, size: float = 1.0):

@@ -4,10 +4,10 @@ the garment frame, and motion limits on a real pybullet client with the cloth lo
 import numpy as np
 import pytest
 
-from robot.driver import CartesianPath
-from robot.errors import RobotError
-from robot.motion import MotionLimits
-from robot.sim import PybulletBaxter, SimConfig
+from teleop_aog.robot.driver import CartesianPath
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.motion import MotionLimits
+from teleop_aog.robot.sim import PybulletBaxter, SimConfig
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +28,8 @@ def test_not_connected_and_bad_config_are_robot_errors():
 
 
 def test_garment_scale_resizes_the_physical_garment():
-    from robot.garments import GARMENTS
-    from robot.metrics import projected_area
+    from teleop_aog.robot.garments import GARMENTS
+    from teleop_aog.robot.metrics import projected_area
 
     with PybulletBaxter(SimConfig(garment="towel", garment_scale=0.9, settle_s=0.05)) as small:
         base = GARMENTS["towel"]

@@ -5,8 +5,8 @@ import json
 import pytest
 from helpers_mcap import T0_NS, event_payload, input_payload, pose_payload, scene_payload, tf_payload
 
-from recorder import schemas
-from recorder.errors import RecorderError
+from teleop_aog.recorder import schemas
+from teleop_aog.recorder.errors import RecorderError
 
 
 @pytest.mark.parametrize(

@@ -15,19 +15,19 @@ import time
 import pytest
 from helpers_mcap import T0_NS, pose_payload, scene_payload, small_episode, write_recording
 
-from recorder.bridge import ZenohOptions, free_port, loopback_endpoint
-from recorder.errors import RecorderError
-from recorder.reader import info, read_messages
-from recorder.record import RECORDER_EVENTS_KEY, RecordOptions, Recorder, SplitPolicy, record
-from recorder.status import LogControls, format_summary
-from recorder.stream import StreamOptions, resolve_inputs, stream
-from recorder.writer import WriterConfig
+from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.reader import info, read_messages
+from teleop_aog.recorder.record import RECORDER_EVENTS_KEY, Recorder, RecordOptions, SplitPolicy, record
+from teleop_aog.recorder.status import LogControls, format_summary
+from teleop_aog.recorder.stream import StreamOptions, resolve_inputs, stream
+from teleop_aog.recorder.writer import WriterConfig
 
 TIMEOUT = 60
 
 
 def _teleop(*args):
-    return [sys.executable, "-m", "teleop", *args]
+    return [sys.executable, "-m", "teleop_aog", *args]
 
 
 def _by_topic(messages):

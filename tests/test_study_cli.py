@@ -8,12 +8,11 @@ import subprocess
 import sys
 
 import pytest
-
 from test_study_report import results_table
 
 
 def teleop(*args, timeout=900):
-    return subprocess.run([sys.executable, "-m", "teleop", *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "teleop_aog", *map(str, args)], capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.mark.slow
@@ -63,7 +62,7 @@ def test_bad_input_is_exit_2_one_line(tmp_path, args, message):
 
 
 def test_from_dir_without_the_scene_is_exit_2(tmp_path):
-    from fixtures import recordings
+    from teleop_aog.fixtures import recordings
 
     src = tmp_path / "demos"
     src.mkdir()

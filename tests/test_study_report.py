@@ -8,9 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from fixtures.grammar import packaged_task, sequence_probabilities
-from replay import stats
-from replay.study import (
+from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
+from teleop_aog.replay import stats
+from teleop_aog.replay.plan import physical_description
+from teleop_aog.replay.study import (
     Perturbation,
     UtilityConfig,
     edit_distance,
@@ -19,9 +20,8 @@ from replay.study import (
     sequence_correctness,
     utility,
 )
-from replay.study_report import utilities, write_report
-from replay.plan import physical_description
-from robot.garments import garment
+from teleop_aog.replay.study_report import utilities, write_report
+from teleop_aog.robot.garments import garment
 
 ALPHA = {"A": 0.2, "B": 0.6, "C": 0.95, "D": 0.2, "E": 0.6, "F": 0.95}
 BETA = {"A": 0.2, "B": 0.2, "C": 0.2, "D": 0.9, "E": 0.9, "F": 0.9}
@@ -141,7 +141,7 @@ def test_score_of_a_replay_report():
 
 
 def test_physical_description_feeds_ketf():
-    from learner.ketf import physical_from_dict
+    from teleop_aog.learner.ketf import physical_from_dict
 
     d = physical_description(garment("trousers"))
     json.dumps(d)  # plain data

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from replay.stats import (
+from teleop_aog.replay.stats import (
     PAPER,
     PLAN,
     fit_landscape,

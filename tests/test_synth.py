@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fixtures.fidelity import SCENES, attribute_kl, virtual_garment
-from fixtures.grammar import packaged_task, sequence_probabilities
-from fixtures.synth import SynthConfig, check_config, seeded_start_ns, session_messages, write_episodes
-from recorder.reader import read_messages, read_metadata
-from recorder.schemas import schema_name_for_key, validate
-from robot.garments import GARMENTS
+from teleop_aog.fixtures.fidelity import SCENES, attribute_kl, virtual_garment
+from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
+from teleop_aog.fixtures.synth import SynthConfig, check_config, seeded_start_ns, session_messages, write_episodes
+from teleop_aog.recorder.reader import read_messages, read_metadata
+from teleop_aog.recorder.schemas import schema_name_for_key, validate
+from teleop_aog.robot.garments import GARMENTS
 
 RIG = "synth"
 
@@ -351,7 +351,7 @@ def test_written_files_are_deterministic_and_read_back(tmp_path):
 
 
 def _teleop(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "teleop", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_command_writes_episodes(tmp_path):
@@ -384,13 +384,13 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, args, needle):
 
 
 def test_published_session_recorded_by_teleop_record_equals_the_written_one(tmp_path):
-    from recorder.bridge import free_port
+    from teleop_aog.recorder.bridge import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     start = seeded_start_ns(2)
     common = ["--scene", "F", "--garment", "towel", "--demos", "2", "--seed", "2", "--rig", "rig7"]
     recorder = subprocess.Popen(
-        [sys.executable, "-m", "teleop", "record", "--out", str(tmp_path / "rec"), "--episodes", "2", "--quiet", "--listen", endpoint],
+        [sys.executable, "-m", "teleop_aog", "record", "--out", str(tmp_path / "rec"), "--episodes", "2", "--quiet", "--listen", endpoint],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:

@@ -13,7 +13,7 @@ OTHER_GARMENTS = ("towel", "trousers", "shorts", "dress")
 
 
 def _synth(*args: str) -> None:
-    res = subprocess.run([sys.executable, "-m", "teleop", "synth", "--quiet", *args], capture_output=True, text=True, timeout=300)
+    res = subprocess.run([sys.executable, "-m", "teleop_aog", "synth", "--quiet", *args], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
 
 
@@ -39,8 +39,8 @@ def test_whole_committed_set_regenerates_byte_for_byte(tmp_path):
 
 
 def test_recordings_accessor():
-    from fixtures import recordings
-    from fixtures.errors import FixturesError
+    from teleop_aog.fixtures import recordings
+    from teleop_aog.fixtures.errors import FixturesError
 
     assert [p.name for p in recordings()][:3] == ["A_000.mcap", "A_001.mcap", "A_002.mcap"]
     assert [p.name for p in recordings("dress")] == ["F_000.mcap"]

@@ -8,10 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fixtures.errors import FixturesError
-from fixtures.grammar import default_task, load_task, packaged_task, parse_task, sample_sequence, sequence_probabilities
-from fixtures.synth import SynthConfig, check_config
-from robot.garments import GARMENTS
+from teleop_aog.fixtures.errors import FixturesError
+from teleop_aog.fixtures.grammar import (
+    default_task,
+    load_task,
+    packaged_task,
+    parse_task,
+    sample_sequence,
+    sequence_probabilities,
+)
+from teleop_aog.fixtures.synth import SynthConfig, check_config
+from teleop_aog.robot.garments import GARMENTS
 
 SHIRT = GARMENTS["t-shirt"]
 

@@ -7,10 +7,10 @@ import pytest
 from helpers_mcap import RIG, T0_NS, encode, input_payload, pose_payload, small_episode, write_recording
 from mcap.reader import make_reader
 
-from recorder import reader
-from recorder.errors import RecorderError
-from recorder.recover import recover
-from recorder.writer import EpisodeWriter, WriterConfig
+from teleop_aog.recorder import reader
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.recover import recover
+from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig
 
 
 def _summary(path):

@@ -24,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.demo import DemoOptions, run_demo
-    from replay.errors import ReplayError
+    from teleop_aog.replay.demo import DemoOptions, run_demo
+    from teleop_aog.replay.errors import ReplayError
 
     if args.demos < 1:
         raise ReplayError(f"--demos must be at least 1, got {args.demos}")

@@ -19,7 +19,7 @@ HELP = "fold a garment on the simulated Baxter (scripted fold) and print R and f
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from robot.garments import GARMENTS
+    from teleop_aog.robot.garments import GARMENTS
 
     parser.add_argument("garment", help=f"one of {', '.join(sorted(GARMENTS))}")
     parser.add_argument("--folds", nargs="+", metavar="LABEL", help="run only these folds, in this order (default: all)")
@@ -35,11 +35,11 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
     import time
 
-    from robot.errors import RobotError
-    from robot.fold import FoldConfig, execute, scripted_action
-    from robot.garments import GARMENTS
-    from robot.metrics import projected_area, size_reduction
-    from robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.errors import RobotError
+    from teleop_aog.robot.fold import FoldConfig, execute, scripted_action
+    from teleop_aog.robot.garments import GARMENTS
+    from teleop_aog.robot.metrics import projected_area, size_reduction
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
 
     if args.garment not in GARMENTS:
         raise RobotError(f"unknown garment {args.garment!r}; expected one of {sorted(GARMENTS)}")

@@ -24,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from recorder.errors import RecorderError
-    from recorder.reader import dumps_info, find_recordings, format_info, format_total, info
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.reader import dumps_info, find_recordings, format_info, format_total, info
 
     infos, problems = [], []
     for path in find_recordings(args.path):

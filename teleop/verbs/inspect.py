@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.inspect import InspectOptions, default_out, inspect_file, open_log, source_kind
+    from teleop_aog.replay.inspect import InspectOptions, default_out, inspect_file, open_log, source_kind
 
     source_kind(args.source)  # a bad file fails here, before any output exists
 

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _physical(path: str | None) -> dict | None:
     import json
 
-    from learner.errors import LearnerError
+    from teleop_aog.learner.errors import LearnerError
 
     if path is None:
         return None
@@ -60,9 +60,9 @@ def _progress():
 
 
 def run(args: argparse.Namespace) -> int:
-    from learner.learn import LearnOptions, learn_from_episodes, load_episodes
-    from learner.model import save_model
-    from learner.report import summary
+    from teleop_aog.learner.learn import LearnOptions, learn_from_episodes, load_episodes
+    from teleop_aog.learner.model import save_model
+    from teleop_aog.learner.report import summary
 
     options = LearnOptions(physical=_physical(args.physical), physical_source=args.physical or "")
     episodes = load_episodes(args.inputs, progress=None if args.quiet else _progress())
@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         save_model(model, path)
         print(path if args.quiet else summary(model, str(path)) + "\n")
         if args.figures:
-            from learner.figures import write_figures
+            from teleop_aog.learner.figures import write_figures
 
             for fig in write_figures(model, args.figures):
                 if not args.quiet:

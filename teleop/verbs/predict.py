@@ -24,9 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from learner.errors import LearnerError
-    from learner.model import load_model
-    from learner.pcfg import predict_next, to_pcfg
+    from teleop_aog.learner.errors import LearnerError
+    from teleop_aog.learner.model import load_model
+    from teleop_aog.learner.pcfg import predict_next, to_pcfg
 
     model = load_model(args.model)
     try:

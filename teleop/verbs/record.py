@@ -19,7 +19,7 @@ HELP = "record zenoh streams into MCAP files (live status, episode keys)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from recorder.bridge import add_zenoh_arguments
+    from teleop_aog.recorder.bridge import add_zenoh_arguments
 
     parser.add_argument("--out", metavar="DIR", help="output directory (default sessions/<YYYYmmdd-HHMMSS>/)")
     parser.add_argument("--keys", action="append", metavar="KEYEXPR",
@@ -39,9 +39,9 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from recorder.bridge import DEFAULT_ENDPOINT, ZenohOptions
-    from recorder.record import Controls, RecordOptions, SplitPolicy, record
-    from recorder.status import LogControls, TerminalControls, format_summary
+    from teleop_aog.recorder.bridge import DEFAULT_ENDPOINT, ZenohOptions
+    from teleop_aog.recorder.record import Controls, RecordOptions, SplitPolicy, record
+    from teleop_aog.recorder.status import LogControls, TerminalControls, format_summary
 
     out = Path(args.out) if args.out else Path("sessions") / time.strftime("%Y%m%d-%H%M%S")
     options = RecordOptions(

@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from recorder.recover import recover
+    from teleop_aog.recorder.recover import recover
 
     report = recover(args.path, args.output)
     if not report.readable or (report.messages == 0 and not report.complete):

@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.run import ReplayRequest, replay_source
+    from teleop_aog.replay.run import ReplayRequest, replay_source
 
     source = Path(args.source)
     rrd = None if args.no_rrd else (args.rrd or Path("out") / "replay" / f"{source.stem}.rrd")

@@ -15,8 +15,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from learner.model import load_model
-    from learner.report import aog_tree, ketf_lines, knowledge_lines
+    from teleop_aog.learner.model import load_model
+    from teleop_aog.learner.report import aog_tree, ketf_lines, knowledge_lines
 
     model = load_model(args.model)
     g = model.garment

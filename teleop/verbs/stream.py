@@ -17,7 +17,7 @@ HELP = "publish a recording over zenoh at its original timing"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from recorder.bridge import add_zenoh_arguments
+    from teleop_aog.recorder.bridge import add_zenoh_arguments
 
     parser.add_argument("path", metavar="FILE.mcap|DIR", help="a recording, or a directory of them")
     parser.add_argument("--rate", type=float, default=1.0,
@@ -38,8 +38,8 @@ def run(args: argparse.Namespace) -> int:
     import threading
     from pathlib import Path
 
-    from recorder.bridge import ZenohOptions
-    from recorder.stream import StreamOptions, resolve_inputs, stream
+    from teleop_aog.recorder.bridge import ZenohOptions
+    from teleop_aog.recorder.stream import StreamOptions, resolve_inputs, stream
 
     options = StreamOptions(
         paths=resolve_inputs(Path(args.path)),

@@ -41,10 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from replay.study import SimSettings, StudyConfig, load_results, run_study
-    from replay.study_report import utilities, write_report
-
-    from replay import stats
+    from teleop_aog.replay import stats
+    from teleop_aog.replay.study import SimSettings, StudyConfig, load_results, run_study
+    from teleop_aog.replay.study_report import utilities, write_report
 
     if args.report_only:
         results = load_results(Path(args.out) / "results.json")

@@ -23,7 +23,7 @@ SCENE_CHOICES = "A, B, C, D, E, F or all"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from recorder.bridge import add_zenoh_arguments
+    from teleop_aog.recorder.bridge import add_zenoh_arguments
 
     parser.add_argument("--scene", default="all", help=f"scene(s), comma-separated: {SCENE_CHOICES} (default all)")
     parser.add_argument("--demos", type=int, default=30, metavar="N", help="demonstrations per scene (default 30)")
@@ -42,8 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_scenes(text: str) -> tuple[str, ...]:
-    from fixtures.errors import FixturesError
-    from fixtures.synth import SCENE_ORDER
+    from teleop_aog.fixtures.errors import FixturesError
+    from teleop_aog.fixtures.synth import SCENE_ORDER
 
     if text.strip().lower() == "all":
         return SCENE_ORDER
@@ -59,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from fixtures.synth import SynthConfig, check_config, publish, write_episodes
-    from recorder.bridge import ZenohOptions
+    from teleop_aog.fixtures.synth import SynthConfig, check_config, publish, write_episodes
+    from teleop_aog.recorder.bridge import ZenohOptions
 
     cfg = SynthConfig(
         scenes=parse_scenes(args.scene),
