@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from teleop_aog.learner.aog import AOG
 from teleop_aog.learner.atomic import Gaussian2
 from teleop_aog.learner.causal import CausalEntry
-from teleop_aog.learner.grammar import AOG
 
 #: How each scene's trajectory is obtained, by SceneInfo.features.trajectory (DESIGN.md table).
 TRAJECTORY_KINDS = {

@@ -21,10 +21,10 @@ import numpy as np
 
 from teleop_aog import __version__
 from teleop_aog.learner import atomic
+from teleop_aog.learner.aog import InductionConfig, induce
 from teleop_aog.learner.causal import induce_caog, parts_of
 from teleop_aog.learner.episode import Episode, load_episode
 from teleop_aog.learner.errors import LearnerError
-from teleop_aog.learner.grammar import InductionConfig, induce
 from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
 from teleop_aog.learner.knowledge import TRAJECTORY_KINDS, ActionKnowledge, Model, PartKnowledge
 from teleop_aog.learner.pcfg import to_pcfg_text
@@ -43,21 +43,14 @@ class LearnOptions:
 
 
 def episode_files(paths: list[str | Path]) -> list[Path]:
-    """Expand files and directories (``*.mcap`` below them, sorted) into MCAP paths."""
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(p.rglob("*.mcap"))
-            if not found:
-                raise LearnerError(f"{p}: no .mcap files in this directory")
-            out.extend(found)
-        elif p.exists():
-            out.append(p)
-        else:
-            raise LearnerError(f"{p}: no such file or directory")
-    if not out:
-        raise LearnerError("no input episodes given")
-    return out
+    """The MCAP episodes named by ``paths`` (``recorder.reader.find_recordings``), as LearnerError."""
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.reader import find_recordings
+
+    try:
+        return find_recordings(paths)
+    except RecorderError as exc:
+        raise LearnerError(str(exc)) from None
 
 
 def load_episodes(paths: list[str | Path], workers: int | None = None, progress=None) -> list[Episode]:

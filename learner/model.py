@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from teleop_aog.learner.aog import AOG, END, Node
 from teleop_aog.learner.atomic import Gaussian2
 from teleop_aog.learner.causal import CausalEntry
 from teleop_aog.learner.errors import LearnerError
-from teleop_aog.learner.grammar import AOG, END, Node
 from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
 
 FORMAT = "teleop-aog.model"

@@ -37,8 +37,8 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+from teleop_aog.learner.aog import AOG, END
 from teleop_aog.learner.errors import LearnerError
-from teleop_aog.learner.grammar import AOG, END
 
 
 def _nullable(aog: AOG) -> dict[str, float]:

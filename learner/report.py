@@ -7,7 +7,7 @@ preconditions, KETF); :func:`summary` is what ``teleop learn`` prints.
 
 from __future__ import annotations
 
-from teleop_aog.learner.grammar import AOG
+from teleop_aog.learner.aog import AOG
 from teleop_aog.learner.knowledge import Model
 
 

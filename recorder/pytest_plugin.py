@@ -36,12 +36,12 @@ Example (a test a user would write)::
 from __future__ import annotations
 
 import threading
-from pathlib import Path
 
 import pytest
 
 from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
-from teleop_aog.recorder.stream import StreamOptions, StreamResult, resolve_inputs, stream
+from teleop_aog.recorder.reader import find_recordings
+from teleop_aog.recorder.stream import StreamOptions, StreamResult, stream
 
 
 class StreamHandle:
@@ -108,7 +108,7 @@ def fixture_stream(zenoh_session):
 
     def start(path, rate: float = 1.0, loop: bool = False, topics: str | None = None,
               timeout: float = 10.0) -> StreamHandle:
-        options = StreamOptions(paths=resolve_inputs(Path(path)), rate=rate, loop=loop,
+        options = StreamOptions(paths=tuple(find_recordings(path)), rate=rate, loop=loop,
                                 topics=topics, match_timeout_s=timeout)
         handle = StreamHandle(options, zenoh_session)
         handles.append(handle)

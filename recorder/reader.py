@@ -14,7 +14,7 @@ rates and drops (from ``seq`` gaps), invalid and unknown messages, episodes (fro
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -289,17 +289,41 @@ def dumps_info(infos: list[FileInfo]) -> str:
     return json.dumps({"files": [i.to_json() for i in infos], "total": total}, indent=2)
 
 
-def find_recordings(path: str | Path) -> list[Path]:
-    """``path`` itself if it is a file, else every ``*.mcap`` below it, sorted."""
-    path = Path(path)
-    if path.is_dir():
-        files = sorted(p for p in path.rglob("*.mcap") if p.is_file())
-        if not files:
-            raise RecorderError(f"{path}: no .mcap files in this directory")
-        return files
-    if not path.exists():
-        raise RecorderError(f"{path}: no such file or directory")
-    return [path]
+def find_recordings(paths: str | Path | Iterable[str | Path]) -> list[Path]:
+    """The recordings named by ``paths``: the one way every verb finds them.
+
+    A file stands for itself; a directory for every ``*.mcap`` file below it, recursively,
+    sorted by path. Paths are taken in the order given and each file is listed once.
+
+    Raises
+    ------
+    RecorderError
+        For no paths, a path that does not exist, or a directory with no ``.mcap`` below it.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    found: dict[Path, None] = {}
+    for path in map(Path, paths):
+        if path.is_dir():
+            files = sorted(p for p in path.rglob("*.mcap") if p.is_file())
+            if not files:
+                raise RecorderError(f"{path}: no .mcap files in this directory or below it")
+            found.update(dict.fromkeys(files))
+        elif path.exists():
+            found[path] = None
+        else:
+            raise RecorderError(f"{path}: no such file or directory")
+    if not found:
+        raise RecorderError("no recordings given")
+    return list(found)
+
+
+def find_recording(path: str | Path) -> Path:
+    """The one recording ``path`` names (a file, or a directory holding exactly one)."""
+    files = find_recordings(path)
+    if len(files) > 1:
+        raise RecorderError(f"{path}: holds {len(files)} recordings; give one file")
+    return files[0]
 
 
 def _size(n: int) -> str:

@@ -65,18 +65,6 @@ class StreamResult:
         return sum(self.sent.values())
 
 
-def resolve_inputs(path: Path) -> tuple[Path, ...]:
-    """A file, or a directory's ``*.mcap`` files in name order; ``RecorderError`` if none."""
-    if path.is_dir():
-        files = tuple(sorted(p for p in path.iterdir() if p.suffix == ".mcap" and p.is_file()))
-        if not files:
-            raise RecorderError(f"{path}: no .mcap files in this directory")
-        return files
-    if not path.exists():
-        raise RecorderError(f"{path}: no such file or directory")
-    return (path,)
-
-
 def compile_topic_filter(pattern: str | None) -> re.Pattern | None:
     if pattern is None:
         return None

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from teleop_aog.learner.aog import AOG, most_probable_parse, sample_parse
 from teleop_aog.learner.atomic import default_carry, map_trajectory, scale_theta
-from teleop_aog.learner.grammar import AOG, most_probable_parse, sample_parse
 from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.robot.fold import ArmStroke, FoldAction
@@ -42,7 +42,7 @@ from teleop_aog.robot.garments import Fold, Garment
 
 def choose_parse_graph(aog: AOG, *, sample: bool = False, seed: int | None = None) -> list[str]:
     """A parse graph of ``aog`` as its action labels: the most probable one, or one sampled by
-    the Or-branch probabilities with ``seed`` (:mod:`learner.grammar`)."""
+    the Or-branch probabilities with ``seed`` (:mod:`learner.aog`)."""
     if sample:
         return sample_parse(aog, random.Random(seed))
     return most_probable_parse(aog)[0]

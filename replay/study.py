@@ -443,7 +443,7 @@ def learn_scenes(cfg: StudyConfig, demo_dir: Path) -> dict:
 
 def scene_summary(model) -> dict:
     """What the report needs of a scene's knowledge: fidelities, features, KETF, parse graph."""
-    from teleop_aog.learner.grammar import most_probable_parse
+    from teleop_aog.learner.aog import most_probable_parse
 
     labels, p = most_probable_parse(model.aog)
     info = model.scene_info

@@ -3,11 +3,14 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from helpers_mcap import T0_NS, input_payload, pose_payload, small_episode, write_recording
 
 from teleop_aog.recorder import reader
+
+RECORDINGS = Path(__file__).resolve().parents[1] / "fixtures" / "recordings"
 
 
 def _teleop(*args):
@@ -99,3 +102,26 @@ def test_missing_path_and_empty_directory_exit_2(tmp_path):
     (tmp_path / "emptydir").mkdir()
     res = _teleop("info", str(tmp_path / "emptydir"))
     assert res.returncode == 2 and "no .mcap files" in res.stderr
+
+
+def test_every_verb_finds_recordings_the_same_way(tmp_path):
+    """One expansion (recorder.reader.find_recordings): files as given, directories recursively."""
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.reader import find_recording, find_recordings
+
+    committed = find_recordings(RECORDINGS)
+    assert len(committed) == 22 and committed == sorted(committed)
+    one = RECORDINGS / "towel" / "F_000.mcap"
+    assert find_recordings([one, RECORDINGS / "towel", one]) == [one]  # each file once, in order
+    assert find_recording(RECORDINGS / "towel") == one
+    with pytest.raises(RecorderError, match="holds 18 recordings; give one file"):
+        find_recording(RECORDINGS / "t-shirt")
+    with pytest.raises(RecorderError, match="no recordings given"):
+        find_recordings([])
+    # the verbs that take recordings agree on a directory of directories
+    res = _teleop("stream", str(RECORDINGS), "--rate", "-1")
+    assert res.returncode == 2 and "--rate" in res.stderr  # past discovery: the folder held recordings
+    res = _teleop("learn", str(tmp_path / "none"), "--out", str(tmp_path / "m.json"))
+    assert res.returncode == 2 and f"{tmp_path / 'none'}: no such file or directory" in res.stderr
+    res = _teleop("inspect", str(RECORDINGS / "t-shirt"), "--out", str(tmp_path / "x.rrd"))
+    assert res.returncode == 2 and "holds 18 recordings" in res.stderr

@@ -241,7 +241,7 @@ def _part(start, end, trajectory=None) -> dict:
 
 def model_json() -> dict:
     """A small model in docs/model.md's format: an Or-node over two orders of two actions."""
-    from teleop_aog.learner.grammar import END
+    from teleop_aog.learner.aog import END
 
     nodes = [{"id": "S", "kind": "and", "children": ["O", "t_end"]},
              {"id": "O", "kind": "or", "children": ["ab", "ba"], "counts": [2, 1]},

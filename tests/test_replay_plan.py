@@ -8,8 +8,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from teleop_aog.learner.aog import induce
 from teleop_aog.learner.atomic import Gaussian2, straight_trajectory
-from teleop_aog.learner.grammar import induce
 from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import (

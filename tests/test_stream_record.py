@@ -17,10 +17,10 @@ from helpers_mcap import T0_NS, pose_payload, scene_payload, small_episode, writ
 
 from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint
 from teleop_aog.recorder.errors import RecorderError
-from teleop_aog.recorder.reader import info, read_messages
+from teleop_aog.recorder.reader import find_recordings, info, read_messages
 from teleop_aog.recorder.record import RECORDER_EVENTS_KEY, Recorder, RecordOptions, SplitPolicy, record
 from teleop_aog.recorder.status import LogControls, format_summary
-from teleop_aog.recorder.stream import StreamOptions, resolve_inputs, stream
+from teleop_aog.recorder.stream import StreamOptions, stream
 from teleop_aog.recorder.writer import WriterConfig
 
 TIMEOUT = 60
@@ -194,7 +194,7 @@ def test_stream_options_topics_offset_rate_dir(tmp_path):
     write_recording(folder / "F_000.mcap", first)
     write_recording(folder / "F_001.mcap", second)
     (folder / "notes.txt").write_text("not a recording")
-    assert [p.name for p in resolve_inputs(folder)] == ["F_000.mcap", "F_001.mcap"]
+    assert [p.name for p in find_recordings(folder)] == ["F_000.mcap", "F_001.mcap"]
 
     offset_ns = 500_000_000
     def expected(msgs):
@@ -204,7 +204,7 @@ def test_stream_options_topics_offset_rate_dir(tmp_path):
 
     with InProcess({"out_dir": tmp_path / "out", "split": SplitPolicy("none")}) as rec:
         started = time.monotonic()
-        result = rec.stream(resolve_inputs(folder), rate=0, topics=r"head/pose|input$", start_offset_s=0.5)
+        result = rec.stream(find_recordings(folder), rate=0, topics=r"head/pose|input$", start_offset_s=0.5)
         assert time.monotonic() - started < 5  # rate 0: no pacing (1 s of data twice)
         rec.wait_written(len(want))
         done = rec.finish()

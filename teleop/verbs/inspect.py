@@ -34,8 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from teleop_aog.recorder.reader import find_recording
     from teleop_aog.replay.inspect import InspectOptions, default_out, inspect_file, open_log, source_kind
 
+    args.source = find_recording(args.source)
     source_kind(args.source)  # a bad file fails here, before any output exists
 
     out = args.out

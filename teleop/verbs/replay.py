@@ -35,9 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from teleop_aog.recorder.reader import find_recording
     from teleop_aog.replay.run import ReplayRequest, replay_source
 
-    source = Path(args.source)
+    source = find_recording(args.source)
     rrd = None if args.no_rrd else (args.rrd or Path("out") / "replay" / f"{source.stem}.rrd")
     report = replay_source(ReplayRequest(
         source=source, garment=args.garment, sample=args.sample, seed=args.seed, rate=args.rate,

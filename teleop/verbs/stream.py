@@ -36,13 +36,13 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import sys
     import threading
-    from pathlib import Path
 
     from teleop_aog.recorder.bridge import ZenohOptions
-    from teleop_aog.recorder.stream import StreamOptions, resolve_inputs, stream
+    from teleop_aog.recorder.reader import find_recordings
+    from teleop_aog.recorder.stream import StreamOptions, stream
 
     options = StreamOptions(
-        paths=resolve_inputs(Path(args.path)),
+        paths=tuple(find_recordings(args.path)),
         rate=args.rate,
         loop=args.loop,
         topics=args.topics,

@@ -12,8 +12,8 @@ import random
 
 import pytest
 
+from teleop_aog.learner.aog import END, induce
 from teleop_aog.learner.errors import LearnerError
-from teleop_aog.learner.grammar import END, induce
 from teleop_aog.learner.pcfg import (
     predict_next,
     prefix_probability,
@@ -195,7 +195,7 @@ def test_induce_rejects_empty_input_and_the_end_symbol():
 
 
 def test_most_probable_and_sampled_parse_graphs():
-    from teleop_aog.learner.grammar import most_probable_parse, sample_parse
+    from teleop_aog.learner.aog import most_probable_parse, sample_parse
 
     aog = induce(sample(tshirt_truth(), 300, 7))
     best, p = most_probable_parse(aog)
