@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_aog.learner.knowledge import Model
+from teleop_aog.learner.model import Model
 
 
 def _ellipse(ax, mean, cov, color, n_sd=2.0) -> None:

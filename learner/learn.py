@@ -26,7 +26,7 @@ from teleop_aog.learner.causal import induce_caog, parts_of
 from teleop_aog.learner.episode import Episode, load_episode
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
-from teleop_aog.learner.knowledge import TRAJECTORY_KINDS, ActionKnowledge, Model, PartKnowledge
+from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge
 from teleop_aog.learner.pcfg import to_pcfg_text
 from teleop_aog.learner.segment import Action, SegmentConfig, segment
 
@@ -40,6 +40,15 @@ class LearnOptions:
     physical: dict | None = None
     physical_source: str = ""
     carry_points: int = 21
+
+
+#: How each scene's trajectory is obtained, by SceneInfo.features.trajectory (DESIGN.md table).
+TRAJECTORY_KINDS = {
+    "none": "default_carry",  # B, C: grasp points only -> straight line with a default lift
+    "predefined": "straight",  # D: the pre-defined straight line start-mean -> end-mean
+    "estimated": "straight",  # E: the straight line estimated from the grasp points
+    "full": "weighted_mean",  # F: Eq. 15 over the recorded hand paths
+}
 
 
 def episode_files(paths: list[str | Path]) -> list[Path]:

@@ -1,9 +1,12 @@
-"""``model.json``: the :class:`~learner.knowledge.Model` as versioned, human-readable JSON.
+"""The learned model: :class:`Model`, its parts, and its JSON form ``model.json``.
 
-The format is documented in docs/model.md (``"format": "teleop-aog.model"``, ``"version":
-1``). :func:`save_model` writes it (atomically: a temporary file then a rename, so a failed
-run leaves nothing half-written); :func:`load_model` reads and validates it and raises
-LearnerError("<path>: <problem>") for anything that is not a model of this version. No pickle.
+:class:`Model` is the learner's product and replay's input, plain dataclasses; positions are
+in the garment frame of the demonstrated (virtual) garment, m. On disk it is versioned,
+human-readable JSON, documented in docs/model.md (``"format": "teleop-aog.model"``,
+``"version": 1``). :func:`save_model` writes it (atomically: a temporary file then a rename,
+so a failed run leaves nothing half-written); :func:`load_model` reads and validates it and
+raises LearnerError("<path>: <problem>") for anything that is not a model of this version.
+No pickle.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +23,61 @@ from teleop_aog.learner.aog import AOG, END, Node
 from teleop_aog.learner.atomic import Gaussian2
 from teleop_aog.learner.causal import CausalEntry
 from teleop_aog.learner.errors import LearnerError
-from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
 
 FORMAT = "teleop-aog.model"
 VERSION = 1
+
+
+@dataclass
+class PartKnowledge:
+    """One grasped keypoint of an action (one hand's share).
+
+    ``start``/``end``: Eq. 13 Gaussians of grasp and landing points (None in scene A);
+    ``trajectory``: (N, 3) garment frame, kind in ``none | default_carry | straight |
+    weighted_mean``; ``virtual_scale``: ``q^{V,scale} = mu_end - mu_start`` (3,), the virtual
+    input of Eq. 12 (the physical one comes from the robot's garment at replay).
+    """
+
+    keypoint: str
+    role: str | None
+    hands: dict[str, int]
+    start: Gaussian2 | None = None
+    end: Gaussian2 | None = None
+    trajectory: np.ndarray | None = None
+    trajectory_kind: str = "none"
+    n_trajectories: int = 0
+    virtual_scale: np.ndarray | None = None
+
+
+@dataclass
+class ActionKnowledge:
+    """An atomic action: its label, how often it was seen, its parts and features used."""
+
+    label: str
+    count: int
+    mean_count: float
+    parts: dict[str, PartKnowledge]
+    features_used: list[str]
+
+
+@dataclass
+class Model:
+    """The bi-level knowledge of one scene (docs/model.md)."""
+
+    scene: str
+    scene_info: dict  # physics, interaction, alpha, beta, features
+    garment: dict  # type, size, keypoints, roles, outline (virtual, garment frame)
+    aog: AOG
+    pcfg: str
+    caog: dict[str, CausalEntry]
+    actions: dict[str, ActionKnowledge]
+    demos: list[dict]
+    ketf: dict | None = None
+    created_by: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def labels(self) -> list[str]:
+        return sorted(self.actions)
 
 
 def _g(g: Gaussian2 | None) -> dict | None:

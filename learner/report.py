@@ -1,4 +1,4 @@
-"""Text renderings of a :class:`~learner.knowledge.Model` for a terminal.
+"""Text renderings of a :class:`~learner.model.Model` for a terminal.
 
 :func:`aog_tree` draws the T-AOG as an indented tree with Or-branch probabilities;
 :func:`knowledge_lines` lists the per-action knowledge (Gaussians, trajectory, theta inputs,
@@ -8,7 +8,7 @@ preconditions, KETF); :func:`summary` is what ``teleop learn`` prints.
 from __future__ import annotations
 
 from teleop_aog.learner.aog import AOG
-from teleop_aog.learner.knowledge import Model
+from teleop_aog.learner.model import Model
 
 
 def aog_tree(aog: AOG) -> list[str]:

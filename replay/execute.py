@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_aog.learner.knowledge import Model
+from teleop_aog.learner.model import Model
 from teleop_aog.learner.pcfg import sequence_probability
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import PlanConfig, PlannedAction, choose_parse_graph, plan

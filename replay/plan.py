@@ -34,7 +34,7 @@ import numpy as np
 
 from teleop_aog.learner.aog import AOG, most_probable_parse, sample_parse
 from teleop_aog.learner.atomic import default_carry, map_trajectory, scale_theta
-from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
+from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.robot.fold import ArmStroke, FoldAction
 from teleop_aog.robot.garments import Fold, Garment

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_aog.learner.knowledge import Model
+from teleop_aog.learner.model import Model
 from teleop_aog.replay.inspect import aog_graph
 from teleop_aog.replay.rerun_log import ReplayLog
 from teleop_aog.robot import metrics

@@ -10,7 +10,7 @@ import pytest
 
 from teleop_aog.learner.aog import induce
 from teleop_aog.learner.atomic import Gaussian2, straight_trajectory
-from teleop_aog.learner.knowledge import ActionKnowledge, Model, PartKnowledge
+from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import (
     choose_parse_graph,
