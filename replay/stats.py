@@ -1,30 +1,32 @@
-"""The study's statistics, run as the paper's Section V-D-2 ran them: pure functions on per-trial
-utility scores (numpy + scipy.stats, no pybullet).
+"""The study's statistics, as the paper's Section V-D-2 reports them: pure functions on per-trial
+utility scores. ``scipy.stats`` runs the tests; this module picks their options, guards the
+inputs they cannot take and formats the results the paper's way (no pybullet).
 
 - :func:`wilcoxon_signed_rank`: paired two-sided Wilcoxon signed-rank test with the normal
-  approximation, written out so Z is the one the paper quotes (SPSS-style):
-  ``d_i = y_i - x_i``; zero differences are dropped (Wilcoxon's method, ``n`` = the non-zero
-  pairs); ranks of ``|d_i|`` with ties averaged; ``W+`` = sum of the ranks of positive ``d_i``;
+  approximation (``scipy.stats.wilcoxon``): ``d_i = y_i - x_i``; zero differences dropped
+  (Wilcoxon's method, ``n`` = the non-zero pairs); ranks of ``|d_i|`` with ties averaged;
+  ``W+`` = the sum of the ranks of the positive ``d_i``;
 
   .. math:: Z = \\frac{W^+ - n(n+1)/4}{\\sqrt{n(n+1)(2n+1)/24 - \\sum_t (t^3 - t)/48}}
 
-  (``t`` = the size of each group of tied ``|d_i|``), no continuity correction,
-  ``p = 2 (1 - \\Phi(|Z|))``. The paper prints ``|Z|``; the sign here says which group is
-  larger (positive: the second). Equals ``scipy.stats.wilcoxon(x, y, method="approx",
-  zero_method="wilcox", correction=False)``.
-- :func:`friedman`: Friedman's test over k related groups (blocks = trials), ranks within each
-  block with ties averaged,
+  (``t`` = the size of each group of tied ``|d_i|``), no continuity correction, and the
+  two-sided ``p = 2 (1 - \\Phi(|Z|))``: the SPSS-style Z the paper quotes. The paper prints
+  ``|Z|``; the sign kept here says which group is larger (positive: the second).
+- :func:`friedman`: Friedman's test over k related groups (``scipy.stats.friedmanchisquare``;
+  blocks = trials, ranks within each block with ties averaged),
 
   .. math:: \\chi^2 = \\frac{12}{n k (k+1)} \\sum_j R_j^2 - 3 n (k+1)
 
   divided by the tie correction ``1 - \\sum (t^3 - t) / (n (k^3 - k))``, ``df = k - 1``,
-  ``p`` from the chi-square distribution. Equals ``scipy.stats.friedmanchisquare``.
+  ``p`` from the chi-square distribution.
 - :func:`paper_tests`: the paper's eight tests on a ``{scene: utilities}`` table.
 - :func:`fit_landscape`: the Fig. 8a surface, ``U = c0 + c1 alpha + c2 beta + c3 alpha beta``
   by least squares over the scene means.
 
-Degenerate inputs (every pair equal, every block tied) give ``statistic 0, p = 1`` and a note,
-not NaN: "no difference observed" is a result.
+Degenerate inputs, where scipy's statistic is 0 / 0 (every pair equal; every block tied
+across the groups), give ``statistic 0, p = 1`` and a note instead of NaN: "no difference
+observed" is a result, and a NaN p is false in every comparison (``p >= .05`` included, so
+the report would call it significant).
 """
 
 from __future__ import annotations
@@ -119,14 +121,12 @@ def _paired(x, y) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
-def tie_sum(values: np.ndarray) -> float:
-    """``sum over groups of tied values of (t^3 - t)`` (0 without ties)."""
-    _, counts = np.unique(np.asarray(values), return_counts=True)
-    return float(np.sum(counts.astype(float) ** 3 - counts))
-
-
 def wilcoxon_signed_rank(x, y, groups: tuple[str, str] = ("x", "y")) -> StatResult:
     """Paired two-sided Wilcoxon signed-rank test, normal approximation (module docstring).
+
+    Z is scipy's ``zstatistic`` of the one-sided test ``y > x``: that call's statistic is
+    ``W+`` and its Z keeps its sign, where the two-sided call returns ``min(W+, W-)`` and
+    ``-|Z|``. The two-sided ``p = 2 (1 - Phi(|Z|))`` is that of scipy's two-sided call.
 
     Parameters
     ----------
@@ -134,32 +134,42 @@ def wilcoxon_signed_rank(x, y, groups: tuple[str, str] = ("x", "y")) -> StatResu
         Paired scores (trial i of each group under the same conditions).
     groups : (str, str)
         Names of the groups, for the report.
+
+    Returns
+    -------
+    StatResult
+        ``statistic`` W+, ``z`` signed, ``n_used`` the non-zero pairs. Every pair equal:
+        ``W+ = 0, Z = 0, p = 1`` with a note (scipy's Z is 0 / 0 there). Fewer than 10
+        non-zero pairs: computed, with a note that the normal approximation is rough.
     """
     x, y = _paired(x, y)
-    d = y - x
-    d = d[d != 0.0]
-    n = len(d)
+    n = int(np.count_nonzero(y - x))
     means = (float(x.mean()), float(y.mean()))
     if n == 0:
         return StatResult("wilcoxon", tuple(groups), len(x), 0, 0.0, 0.0, None, 1.0, means,
                           note="every pair equal: no difference observed")
-    ranks = st.rankdata(np.abs(d))
-    w_plus = float(ranks[d > 0].sum())
-    mean = n * (n + 1) / 4.0
-    var = n * (n + 1) * (2 * n + 1) / 24.0 - tie_sum(np.abs(d)) / 48.0
-    z = (w_plus - mean) / np.sqrt(var)
+    res = st.wilcoxon(y, x, zero_method="wilcox", correction=False, method="asymptotic", alternative="greater")
+    z = float(res.zstatistic)
     p = float(2.0 * st.norm.sf(abs(z)))
     note = "" if n >= 10 else f"only {n} non-zero pairs: the normal approximation is rough"
-    return StatResult("wilcoxon", tuple(groups), len(x), n, w_plus, float(z), None, min(1.0, p), means, note)
+    return StatResult("wilcoxon", tuple(groups), len(x), n, float(res.statistic), z, None, p, means, note)
 
 
 def friedman(samples: dict[str, np.ndarray] | list, groups: tuple[str, ...] | None = None) -> StatResult:
-    """Friedman test of k >= 3 related groups (module docstring).
+    """Friedman test of k >= 3 related groups (module docstring; ``scipy.stats.friedmanchisquare``).
 
     Parameters
     ----------
     samples : dict name -> array (N,), or a list of arrays (N,)
         Scores of each group; element i of every group is block (trial) i.
+    groups : tuple of str, optional
+        Names of the groups (default: the dict's keys, or ``g0, g1, ...``).
+
+    Returns
+    -------
+    StatResult
+        ``statistic`` the tie-corrected chi-square, ``df = k - 1``. Every block tied across
+        the groups: ``chi2 = 0, p = 1`` with a note (scipy divides by a tie correction of 0 there).
     """
     if isinstance(samples, dict):
         groups = tuple(samples) if groups is None else groups
@@ -175,16 +185,11 @@ def friedman(samples: dict[str, np.ndarray] | list, groups: tuple[str, ...] | No
         raise ValueError("friedman: values must be finite")
     n = data.shape[0]
     means = tuple(float(m) for m in data.mean(axis=0))
-    ranks = np.apply_along_axis(st.rankdata, 1, data)
-    r_sum = ranks.sum(axis=0)
-    chi2 = 12.0 / (n * k * (k + 1)) * float(np.sum(r_sum**2)) - 3.0 * n * (k + 1)
-    correction = 1.0 - sum(tie_sum(row) for row in data) / (n * (k**3 - k))
-    if correction <= 1e-12:
+    if np.all(data == data[:, :1]):
         return StatResult("friedman", tuple(groups), n, n, 0.0, None, k - 1, 1.0, means,
                           note="every trial tied across the groups: no difference observed")
-    chi2 /= correction
-    p = float(st.chi2.sf(chi2, k - 1))
-    return StatResult("friedman", tuple(groups), n, n, float(chi2), None, k - 1, p, means)
+    res = st.friedmanchisquare(*data.T)
+    return StatResult("friedman", tuple(groups), n, n, float(res.statistic), None, k - 1, float(res.pvalue), means)
 
 
 def paper_tests(utilities: dict[str, list[float]]) -> list[tuple[StatResult, str]]:
