@@ -1,7 +1,10 @@
 """Figures like the paper's Fig. 3 (grasp points, Gaussians, trajectories) and Fig. 5 (AOG).
 
 Matplotlib with the Agg backend (no display needed). :func:`write_figures` writes
-``<scene>_grasp_points.png``, ``<scene>_trajectories.png`` and ``<scene>_aog.png``.
+``<scene>_grasp_points.png``, ``<scene>_trajectories.png`` and ``<scene>_aog.png``. Everything
+drawn comes from the :class:`~learner.model.Model` (the raw points and paths from
+``model.demos``), so a model just learned and the same model loaded from ``model.json`` give
+the same figures.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog.learner.model import Model
+from teleop_aog.learner.segment import Part
 
 
 def _ellipse(ax, mean, cov, color, n_sd=2.0) -> None:
@@ -32,6 +36,11 @@ def _garment_outline(ax, model: Model) -> None:
         ax.annotate(name, (x, y), fontsize=6, color="0.3")
 
 
+def _demonstrated(model: Model, label: str, keypoint: str) -> list[Part]:
+    """Every demonstration's part of action ``label`` that grasped ``keypoint``."""
+    return [p for demo in model.demos for a in demo.actions if a.label == label for p in a.parts if p.keypoint == keypoint]
+
+
 def grasp_points_figure(model: Model, path: Path) -> None:
     """Fig. 3a/c/d: raw start (o) and end (x) points per part with 2-sd Gaussian ellipses."""
     import matplotlib.pyplot as plt
@@ -39,12 +48,12 @@ def grasp_points_figure(model: Model, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 6))
     _garment_outline(ax, model)
     colors = plt.cm.tab10.colors
-    segmented = model.extra.get("segmented", [])
     for i, (label, ak) in enumerate(sorted(model.actions.items())):
         color = colors[i % len(colors)]
         for kp, pk in ak.parts.items():
-            starts = [p.start for acts in segmented for a in acts if a.label == label for p in a.parts if p.keypoint == kp and p.start is not None]
-            ends = [p.end for acts in segmented for a in acts if a.label == label for p in a.parts if p.keypoint == kp and p.end is not None]
+            parts = _demonstrated(model, label, kp)
+            starts = [p.start for p in parts if p.start is not None]
+            ends = [p.end for p in parts if p.end is not None]
             if starts:
                 s = np.array(starts)
                 ax.scatter(s[:, 0], s[:, 1], s=8, marker="o", color=color, alpha=0.5)
@@ -71,16 +80,13 @@ def trajectories_figure(model: Model, path: Path) -> None:
     fig, (ax, az) = plt.subplots(1, 2, figsize=(11, 5))
     _garment_outline(ax, model)
     colors = plt.cm.tab10.colors
-    segmented = model.extra.get("segmented", [])
     for i, (label, ak) in enumerate(sorted(model.actions.items())):
         color = colors[i % len(colors)]
         for kp, pk in ak.parts.items():
-            for acts in segmented:
-                for a in acts:
-                    for p in a.parts:
-                        if a.label == label and p.keypoint == kp and p.path is not None:
-                            ax.plot(p.path[:, 0], p.path[:, 1], color=color, lw=0.4, alpha=0.4)
-                            az.plot(p.path[:, 0], p.path[:, 2], color=color, lw=0.4, alpha=0.4)
+            for p in _demonstrated(model, label, kp):
+                if p.path is not None:
+                    ax.plot(p.path[:, 0], p.path[:, 1], color=color, lw=0.4, alpha=0.4)
+                    az.plot(p.path[:, 0], p.path[:, 2], color=color, lw=0.4, alpha=0.4)
             if pk.trajectory is not None:
                 t = pk.trajectory
                 ax.plot(t[:, 0], t[:, 1], color=color, lw=2.5, label=f"{label}/{kp} ({pk.trajectory_kind})")

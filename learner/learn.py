@@ -26,7 +26,7 @@ from teleop_aog.learner.causal import induce_caog, parts_of
 from teleop_aog.learner.episode import Episode, load_episode
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
-from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge
+from teleop_aog.learner.model import ActionKnowledge, Demo, Model, PartKnowledge
 from teleop_aog.learner.pcfg import to_pcfg_text
 from teleop_aog.learner.segment import Action, SegmentConfig, segment
 
@@ -193,12 +193,8 @@ def learn_from_episodes(episodes: list[Episode], options: LearnOptions = LearnOp
         caog=induce_caog(sequences),
         actions=actions,
         created_by=f"teleop-aog {__version__}",
-        demos=[
-            {"file": ep.source, "subject": ep.scene.subject, "episode": ep.scene.episode, "actions": seq}
-            for ep, seq in zip(episodes, sequences)
-        ],
+        demos=[Demo(ep.source, ep.scene.subject, ep.scene.episode, tuple(acts)) for ep, acts in zip(episodes, segmented)],
     )
-    model.extra["segmented"] = segmented  # raw actions for figures; not written to model.json
     if options.physical is not None:
         model.ketf = compute_ketf(model, options.physical, options.physical_source)
     return model

@@ -2,30 +2,41 @@
 
 :class:`Model` is the learner's product and replay's input, plain dataclasses; positions are
 in the garment frame of the demonstrated (virtual) garment, m. On disk it is versioned,
-human-readable JSON, documented in docs/model.md (``"format": "teleop-aog.model"``,
-``"version": 1``). :func:`save_model` writes it (atomically: a temporary file then a rename,
-so a failed run leaves nothing half-written); :func:`load_model` reads and validates it and
-raises LearnerError("<path>: <problem>") for anything that is not a model of this version.
-No pickle.
+human-readable JSON (``"format": "teleop-aog.model"``, ``"version": 2``), documented in
+docs/model.md and checked by the JSON Schema ``learner/model.schema.json``.
+
+:func:`save_model` writes it (atomically: a temporary file then a rename, so a failed run
+leaves nothing half-written). :func:`load_model` reads it and raises
+``LearnerError("<path>: <problem>")``, the problem naming the offending field, for a file that
+is not strict JSON, is not a model of this version, fails the schema, or breaks what a schema
+cannot say (node ids unique and every child a node, an acyclic T-AOG, one count per
+Or-branch, the T-AOG's terminals = the actions, symmetric positive-definite covariances,
+demonstrated labels among the actions). No pickle.
 """
 
 from __future__ import annotations
 
+import copy
 import json
-import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cache
+from importlib.resources import files
 from pathlib import Path
 
+import fastjsonschema
+import jsonschema
 import numpy as np
 
 from teleop_aog.learner.aog import AOG, END, Node
 from teleop_aog.learner.atomic import Gaussian2
 from teleop_aog.learner.causal import CausalEntry
 from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.segment import Action, Part
 
 FORMAT = "teleop-aog.model"
-VERSION = 1
+VERSION = 2
+SCHEMA_FILE = "model.schema.json"  # beside this module (package data)
 
 
 @dataclass
@@ -60,6 +71,26 @@ class ActionKnowledge:
     features_used: list[str]
 
 
+@dataclass(frozen=True)
+class Demo:
+    """One demonstration the model was learned from, as segmented (garment frame, m).
+
+    ``actions`` are :func:`learner.segment.segment`'s, in time order: each one's label, time
+    span and per hand the grasped keypoint, grasp and landing points (3,) and, in scenes that
+    record it, the hand path (N, 3). The figures draw the raw points and paths from them.
+    """
+
+    file: str
+    subject: str
+    episode: int
+    actions: tuple[Action, ...]
+
+    @property
+    def labels(self) -> list[str]:
+        """The demonstration's action labels, in order."""
+        return [a.label for a in self.actions]
+
+
 @dataclass
 class Model:
     """The bi-level knowledge of one scene (docs/model.md)."""
@@ -71,28 +102,27 @@ class Model:
     pcfg: str
     caog: dict[str, CausalEntry]
     actions: dict[str, ActionKnowledge]
-    demos: list[dict]
+    demos: list[Demo]
     ketf: dict | None = None
     created_by: str = ""
-    extra: dict = field(default_factory=dict)
-
-    def labels(self) -> list[str]:
-        return sorted(self.actions)
 
 
-def _g(g: Gaussian2 | None) -> dict | None:
+# ---- writing --------------------------------------------------------------------------------
+
+
+def _gaussian_json(g: Gaussian2 | None) -> dict | None:
     return None if g is None else {"mean": g.mean.tolist(), "cov": g.cov.tolist(), "n": g.n}
 
 
-def _arr(a: np.ndarray | None):
+def _array_json(a: np.ndarray | None):
+    """``a`` as nested lists rounded to 1e-6 (1 um for positions), or None."""
     return None if a is None else np.round(np.asarray(a, dtype=float), 6).tolist()
 
 
-def model_to_json(model: Model) -> dict:
-    """The JSON object of ``model`` (docs/model.md)."""
+def _taog_json(aog: AOG) -> dict:
     nodes = []
-    for nid in [model.aog.root] + sorted(n for n in model.aog.nodes if n != model.aog.root):
-        n = model.aog.nodes[nid]
+    for nid in [aog.root] + sorted(n for n in aog.nodes if n != aog.root):
+        n = aog.nodes[nid]
         entry: dict = {"id": n.id, "kind": n.kind}
         if n.kind == "terminal":
             entry["label"] = n.label
@@ -102,14 +132,38 @@ def model_to_json(model: Model) -> dict:
             entry["counts"] = list(n.counts)
             entry["probabilities"] = [round(p, 6) for p in n.probabilities]
         nodes.append(entry)
+    return {"root": aog.root, "end_symbol": END, "nodes": nodes}
+
+
+def _part_json(pk: PartKnowledge) -> dict:
+    return {
+        "role": pk.role,
+        "hands": dict(pk.hands),
+        "start": _gaussian_json(pk.start),
+        "end": _gaussian_json(pk.end),
+        "trajectory": {"kind": pk.trajectory_kind, "frame": "garment", "n_demos": pk.n_trajectories, "points": _array_json(pk.trajectory)},
+        "theta": {"virtual_scale": _array_json(pk.virtual_scale), "normal": [0.0, 0.0, 1.0]},
+    }
+
+
+def _demo_json(demo: Demo) -> dict:
+    def part(p: Part) -> dict:
+        return {"keypoint": p.keypoint, "hand": p.hand, "start": _array_json(p.start), "end": _array_json(p.end), "path": _array_json(p.path)}
+
+    actions = [{"label": a.label, "start_ns": a.start_ns, "end_ns": a.end_ns, "parts": [part(p) for p in a.parts]} for a in demo.actions]
+    return {"file": demo.file, "subject": demo.subject, "episode": demo.episode, "actions": actions}
+
+
+def model_to_json(model: Model) -> dict:
+    """The JSON object of ``model`` (docs/model.md), sharing nothing with ``model``."""
     return {
         "format": FORMAT,
         "version": VERSION,
         "created_by": model.created_by,
         "scene": model.scene,
-        "scene_info": model.scene_info,
-        "garment": model.garment,
-        "taog": {"root": model.aog.root, "end_symbol": END, "nodes": nodes},
+        "scene_info": copy.deepcopy(model.scene_info),
+        "garment": copy.deepcopy(model.garment),
+        "taog": _taog_json(model.aog),
         "pcfg": model.pcfg,
         "caog": {
             label: {
@@ -123,28 +177,13 @@ def model_to_json(model: Model) -> dict:
             label: {
                 "count": ak.count,
                 "mean_count": ak.mean_count,
-                "features_used": ak.features_used,
-                "parts": {
-                    kp: {
-                        "role": pk.role,
-                        "hands": pk.hands,
-                        "start": _g(pk.start),
-                        "end": _g(pk.end),
-                        "trajectory": {
-                            "kind": pk.trajectory_kind,
-                            "frame": "garment",
-                            "n_demos": pk.n_trajectories,
-                            "points": _arr(pk.trajectory),
-                        },
-                        "theta": {"virtual_scale": _arr(pk.virtual_scale), "normal": [0.0, 0.0, 1.0]},
-                    }
-                    for kp, pk in ak.parts.items()
-                },
+                "features_used": list(ak.features_used),
+                "parts": {kp: _part_json(pk) for kp, pk in ak.parts.items()},
             }
             for label, ak in sorted(model.actions.items())
         },
-        "ketf": model.ketf,
-        "demos": model.demos,
+        "ketf": copy.deepcopy(model.ketf),
+        "demos": [_demo_json(d) for d in model.demos],
     }
 
 
@@ -159,60 +198,70 @@ def save_model(model: Model, path: str | Path) -> Path:
     return path
 
 
-def _need(obj, key: str, typ, where: str):
-    if not isinstance(obj, dict) or key not in obj:
-        raise LearnerError(f"{where}: missing {key!r}")
-    value = obj[key]
-    if typ is not None and not isinstance(value, typ):
-        raise LearnerError(f"{where}: {key!r} should be {typ.__name__ if isinstance(typ, type) else typ}, got {type(value).__name__}")
-    return value
+# ---- checking -------------------------------------------------------------------------------
 
 
-def _gaussian(obj, where: str) -> Gaussian2 | None:
-    if obj is None:
-        return None
-    mean = np.asarray(_need(obj, "mean", list, where), dtype=float)
-    cov = np.asarray(_need(obj, "cov", list, where), dtype=float)
-    if mean.shape != (2,) or cov.shape != (2, 2) or not np.isfinite(cov).all():
-        raise LearnerError(f"{where}: expected mean [x, y] and cov 2x2")
-    if np.linalg.det(cov) <= 0:
-        raise LearnerError(f"{where}: covariance is not positive definite")
-    return Gaussian2(mean, cov, int(obj.get("n", 0)))
+@cache
+def schema() -> dict:
+    """The JSON Schema of ``model.json`` (``learner/model.schema.json``, draft 2020-12)."""
+    return json.loads(files("teleop_aog.learner").joinpath(SCHEMA_FILE).read_text())
 
 
-def _aog(obj, where: str) -> AOG:
-    root = _need(obj, "root", str, where)
-    nodes: dict[str, Node] = {}
-    for i, n in enumerate(_need(obj, "nodes", list, where)):
-        w = f"{where}.nodes[{i}]"
-        nid, kind = _need(n, "id", str, w), _need(n, "kind", str, w)
-        if kind == "terminal":
-            nodes[nid] = Node(nid, kind, label=_need(n, "label", str, w))
-        elif kind == "and":
-            nodes[nid] = Node(nid, kind, tuple(_need(n, "children", list, w)))
-        elif kind == "or":
-            children, counts = _need(n, "children", list, w), _need(n, "counts", list, w)
-            if len(children) != len(counts) or not children or any(not isinstance(c, int) or c <= 0 for c in counts):
-                raise LearnerError(f"{w}: an Or-node needs one positive integer count per child")
-            nodes[nid] = Node(nid, kind, tuple(children), tuple(counts))
-        else:
-            raise LearnerError(f"{w}: unknown node kind {kind!r}")
-    if root not in nodes:
-        raise LearnerError(f"{where}: root {root!r} is not a node")
-    for n in nodes.values():
-        missing = [c for c in n.children if c not in nodes]
-        if missing:
-            raise LearnerError(f"{where}: node {n.id!r} has unknown child {missing[0]!r}")
-    _check_acyclic(nodes, root, where)
-    return AOG(root, nodes)
+@cache
+def _verdict():
+    """The schema compiled to Python by ``fastjsonschema``: quick on the thousands of path points."""
+    return fastjsonschema.compile(schema())
+
+
+@cache
+def _explainer() -> jsonschema.Draft202012Validator:
+    return jsonschema.Draft202012Validator(schema())
+
+
+def _field(path) -> str:
+    """A JSON location as ``taog.nodes[3].kind`` (empty for the document itself)."""
+    out = ""
+    for key in path:
+        out += f"[{key}]" if isinstance(key, int) else (f".{key}" if out else str(key))
+    return out
+
+
+def _json_type(value) -> str:
+    names = {dict: "object", list: "array", str: "string", bool: "boolean", int: "integer", float: "number", type(None): "null"}
+    return names.get(type(value), type(value).__name__)
+
+
+def _describe(error: jsonschema.ValidationError) -> str:
+    """One short line: ``<field>: <problem>``."""
+    if error.validator == "type":
+        expected = error.validator_value if isinstance(error.validator_value, list) else [error.validator_value]
+        problem = f"expected {' or '.join(expected)}, got {_json_type(error.instance)}"
+    else:
+        problem = " ".join(error.message.split())
+        problem = problem if len(problem) <= 160 else problem[:157] + "..."
+    where = _field(error.absolute_path)
+    return f"{where}: {problem}" if where else problem
+
+
+def _check_schema(obj: dict, where: str) -> None:
+    """Raise LearnerError unless ``obj`` passes the schema.
+
+    ``fastjsonschema`` gives the verdict; for a file it refuses, ``jsonschema``'s
+    ``best_match`` gives the clearest reason (the constructs used mean the same to both).
+    """
+    try:
+        _verdict()(obj)
+    except fastjsonschema.JsonSchemaValueException as exc:
+        error = jsonschema.exceptions.best_match(_explainer().iter_errors(obj))
+        raise LearnerError(f"{where}: {_describe(error) if error is not None else exc.message}") from None
 
 
 def _check_acyclic(nodes: dict[str, Node], root: str, where: str) -> None:
-    state: dict[str, int] = {}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
 
     def visit(nid: str) -> None:
         if state.get(nid) == 1:
-            raise LearnerError(f"{where}: the graph has a cycle through {nid!r}")
+            raise LearnerError(f"{where}: taog: the graph has a cycle through {nid!r}")
         if state.get(nid) == 2:
             return
         state[nid] = 1
@@ -223,62 +272,140 @@ def _check_acyclic(nodes: dict[str, Node], root: str, where: str) -> None:
     visit(root)
 
 
-def model_from_json(obj: dict, where: str) -> Model:
-    """Validate and decode a model JSON object; raises LearnerError naming ``where``."""
+def _check_covariance(cov: np.ndarray, where: str) -> None:
+    if not np.allclose(cov, cov.T):
+        raise LearnerError(f"{where}.cov: covariance is not symmetric")
+    if np.linalg.eigvalsh(cov).min() <= 0:
+        raise LearnerError(f"{where}.cov: covariance is not positive definite")
+
+
+# ---- reading --------------------------------------------------------------------------------
+
+
+def _taog(obj: dict, where: str) -> AOG:
+    nodes: dict[str, Node] = {}
+    for i, n in enumerate(obj["nodes"]):
+        field = f"{where}: taog.nodes[{i}]"
+        if n["id"] in nodes:
+            raise LearnerError(f"{field}: duplicate node id {n['id']!r}")
+        if n["kind"] == "terminal":
+            nodes[n["id"]] = Node(n["id"], "terminal", label=n["label"])
+        elif n["kind"] == "and":
+            nodes[n["id"]] = Node(n["id"], "and", tuple(n["children"]))
+        else:
+            if len(n["counts"]) != len(n["children"]):
+                raise LearnerError(f"{field}: an Or-node needs one count per child, got {len(n['counts'])} for {len(n['children'])}")
+            nodes[n["id"]] = Node(n["id"], "or", tuple(n["children"]), tuple(int(c) for c in n["counts"]))
+    root = obj["root"]
+    if root not in nodes:
+        raise LearnerError(f"{where}: taog.root: root {root!r} is not a node")
+    for n in nodes.values():
+        missing = [c for c in n.children if c not in nodes]
+        if missing:
+            raise LearnerError(f"{where}: taog: node {n.id!r} has unknown child {missing[0]!r}")
+    _check_acyclic(nodes, root, where)
+    return AOG(root, nodes)
+
+
+def _array(value) -> np.ndarray | None:
+    return None if value is None else np.asarray(value, dtype=float)
+
+
+def _gaussian(obj: dict | None, where: str) -> Gaussian2 | None:
+    if obj is None:
+        return None
+    cov = np.asarray(obj["cov"], dtype=float)
+    _check_covariance(cov, where)
+    return Gaussian2(np.asarray(obj["mean"], dtype=float), cov, int(obj["n"]))
+
+
+def _part(keypoint: str, p: dict, where: str) -> PartKnowledge:
+    return PartKnowledge(
+        keypoint=keypoint,
+        role=p["role"],
+        hands=dict(p["hands"]),
+        start=_gaussian(p["start"], f"{where}.start"),
+        end=_gaussian(p["end"], f"{where}.end"),
+        trajectory=_array(p["trajectory"]["points"]),
+        trajectory_kind=p["trajectory"]["kind"],
+        n_trajectories=int(p["trajectory"]["n_demos"]),
+        virtual_scale=_array(p["theta"]["virtual_scale"]),
+    )
+
+
+def _actions(obj: dict, where: str) -> dict[str, ActionKnowledge]:
+    out = {}
+    for label, a in obj.items():
+        parts = {kp: _part(kp, p, f"{where}: actions.{label}.parts.{kp}") for kp, p in a["parts"].items()}
+        out[label] = ActionKnowledge(label, int(a["count"]), float(a["mean_count"]), parts, list(a["features_used"]))
+    return out
+
+
+def _demo(obj: dict) -> Demo:
+    def part(p: dict) -> Part:
+        return Part(p["keypoint"], p["hand"], _array(p["start"]), _array(p["end"]), _array(p["path"]))
+
+    actions = tuple(Action(a["label"], int(a["start_ns"]), int(a["end_ns"]), tuple(part(p) for p in a["parts"])) for a in obj["actions"])
+    return Demo(obj["file"], obj["subject"], int(obj["episode"]), actions)
+
+
+def _check_labels(aog: AOG, actions: dict, demos: list[Demo], where: str) -> None:
+    known = {n.label for n in aog.nodes.values() if n.kind == "terminal"} - {END}
+    if known != set(actions):
+        raise LearnerError(f"{where}: actions: the T-AOG's actions {sorted(known)} differ from the knowledge's {sorted(actions)}")
+    for i, demo in enumerate(demos):
+        for j, label in enumerate(demo.labels):
+            if label not in actions:
+                raise LearnerError(f"{where}: demos[{i}].actions[{j}].label: {label!r} is not an action of the model")
+
+
+def model_from_json(obj, where: str) -> Model:
+    """Check and decode a model JSON object (module docstring); raises LearnerError naming ``where``."""
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         raise LearnerError(f"{where}: not a teleop-aog model (expected \"format\": \"{FORMAT}\")")
     if obj.get("version") != VERSION:
         raise LearnerError(f"{where}: model version {obj.get('version')!r} is not supported (expected {VERSION})")
-    aog = _aog(_need(obj, "taog", dict, where), f"{where}: taog")
-    actions = {}
-    for label, a in _need(obj, "actions", dict, where).items():
-        w = f"{where}: actions.{label}"
-        parts = {}
-        for kp, p in _need(a, "parts", dict, w).items():
-            pw = f"{w}.parts.{kp}"
-            traj = p.get("trajectory") or {}
-            pts = traj.get("points")
-            virtual = (p.get("theta") or {}).get("virtual_scale")
-            parts[kp] = PartKnowledge(
-                keypoint=kp,
-                role=p.get("role"),
-                hands=dict(p.get("hands") or {}),
-                start=_gaussian(p.get("start"), f"{pw}.start"),
-                end=_gaussian(p.get("end"), f"{pw}.end"),
-                trajectory=None if pts is None else np.asarray(pts, dtype=float),
-                trajectory_kind=str(traj.get("kind", "none")),
-                n_trajectories=int(traj.get("n_demos", 0)),
-                virtual_scale=None if virtual is None else np.asarray(virtual, dtype=float),
-            )
-        actions[label] = ActionKnowledge(label, int(_need(a, "count", int, w)), float(a.get("mean_count", 0.0)), parts, list(a.get("features_used", [])))
-    known = {n.label for n in aog.nodes.values() if n.kind == "terminal"} - {END}
-    if known != set(actions):
-        raise LearnerError(f"{where}: the T-AOG's actions {sorted(known)} differ from the knowledge's {sorted(actions)}")
+    _check_schema(obj, where)
+    aog = _taog(obj["taog"], where)
+    actions = _actions(obj["actions"], where)
+    demos = [_demo(d) for d in obj["demos"]]
+    _check_labels(aog, actions, demos, where)
     caog = {
         label: CausalEntry(
             label,
-            tuple(e.get("effect", [])),
-            tuple(e.get("preconditions", [])),
-            tuple((tuple(s["folded"]), float(s["p"])) for s in e.get("pre_states", [])),
+            tuple(e["effect"]),
+            tuple(e["preconditions"]),
+            tuple((tuple(s["folded"]), float(s["p"])) for s in e["pre_states"]),
         )
-        for label, e in (obj.get("caog") or {}).items()
+        for label, e in obj["caog"].items()
     }
     return Model(
-        scene=_need(obj, "scene", str, where),
-        scene_info=_need(obj, "scene_info", dict, where),
-        garment=_need(obj, "garment", dict, where),
+        scene=obj["scene"],
+        scene_info=obj["scene_info"],
+        garment=obj["garment"],
         aog=aog,
-        pcfg=_need(obj, "pcfg", str, where),
+        pcfg=obj["pcfg"],
         caog=caog,
         actions=actions,
-        demos=list(obj.get("demos", [])),
-        ketf=obj.get("ketf"),
-        created_by=str(obj.get("created_by", "")),
+        demos=demos,
+        ketf=obj["ketf"],
+        created_by=obj["created_by"],
     )
 
 
+def _refuse_constant(token: str):
+    raise ValueError(f"{token} is not a JSON value")
+
+
+def _finite_float(token: str) -> float:
+    value = float(token)
+    if not np.isfinite(value):  # Python's json turns 1e999 into inf, which is no JSON value
+        raise ValueError(f"{token[:40]} overflows to infinity")
+    return value
+
+
 def load_model(path: str | Path) -> Model:
-    """Read and validate ``model.json``; raises LearnerError("<path>: <problem>")."""
+    """Read and check ``model.json``; raises LearnerError("<path>: <problem>") (module docstring)."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -289,12 +416,7 @@ def load_model(path: str | Path) -> Model:
     if not text.strip():
         raise LearnerError(f"{path}: empty file")
     try:
-        obj = json.loads(text, parse_constant=lambda c: math.nan)
-    except ValueError as exc:
+        obj = json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float)
+    except (ValueError, RecursionError) as exc:
         raise LearnerError(f"{path}: not JSON ({exc})") from None
-    try:
-        return model_from_json(obj, str(path))
-    except LearnerError:
-        raise
-    except (TypeError, ValueError, KeyError, AttributeError) as exc:
-        raise LearnerError(f"{path}: malformed model ({type(exc).__name__}: {exc})") from None
+    return model_from_json(obj, str(path))

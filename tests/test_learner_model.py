@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
+import jsonschema
+import matplotlib.image
 import numpy as np
 import pytest
 from test_learner_episodes import SEQ, build_episode, landing
 
 from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.figures import write_figures
 from teleop_aog.learner.learn import LearnOptions, learn_from_episodes
-from teleop_aog.learner.model import load_model, model_to_json, save_model
+from teleop_aog.learner.model import load_model, model_to_json, save_model, schema
 from teleop_aog.learner.pcfg import predict_next
 from teleop_aog.robot.garments import TSHIRT
 
@@ -76,6 +80,37 @@ def test_round_trip(model_f, tmp_path):
     assert predict_next(back.aog, ["left_sleeve"]).next == predict_next(model_f.aog, ["left_sleeve"]).next
     g0, g1 = model_f.actions["left_sleeve"].parts["left_sleeve"].start, back.actions["left_sleeve"].parts["left_sleeve"].start
     np.testing.assert_allclose(g0.cov, g1.cov)
+    # the segmented demonstrations come back too: labels, points and hand paths (to 1 um)
+    assert [d.labels for d in back.demos] == [d.labels for d in model_f.demos] == [SEQ, [SEQ[1], SEQ[0], SEQ[2]]] * 4
+    p0, p1 = model_f.demos[0].actions[0].parts[0], back.demos[0].actions[0].parts[0]
+    assert p1.keypoint == p0.keypoint == "left_sleeve" and p1.hand == p0.hand
+    np.testing.assert_allclose(p1.start, p0.start, atol=1e-6)
+    np.testing.assert_allclose(p1.path, p0.path, atol=1e-6)
+    assert len(p1.path) > 60
+
+
+def test_the_schema_is_draft_2020_12_and_accepts_what_is_written(model_f):
+    jsonschema.Draft202012Validator.check_schema(schema())
+    jsonschema.validate(model_to_json(model_f), schema(), cls=jsonschema.Draft202012Validator)
+    assert schema()["properties"]["version"]["const"] == model_to_json(model_f)["version"] == 2
+
+
+def _pixels(paths):
+    return {p.name: matplotlib.image.imread(p) for p in paths}
+
+
+def test_figures_are_the_same_from_a_learned_and_a_loaded_model(model_f, tmp_path):
+    fresh = _pixels(write_figures(model_f, tmp_path / "fresh"))
+    loaded = _pixels(write_figures(load_model(save_model(model_f, tmp_path / "m.json")), tmp_path / "loaded"))
+    assert sorted(fresh) == sorted(loaded) == ["F_aog.png", "F_grasp_points.png", "F_trajectories.png"]
+    for name, image in fresh.items():
+        assert image.size > 0 and image.shape == loaded[name].shape
+        # the saved points are rounded to 1 um: at most an anti-aliasing level or two differs
+        assert np.abs(image - loaded[name]).max() < 0.05, name
+    # and the raw points and paths are what the figures draw: without the demos they differ
+    bare = _pixels(write_figures(dataclasses.replace(model_f, demos=[]), tmp_path / "bare"))
+    for name in ("F_grasp_points.png", "F_trajectories.png"):
+        assert np.abs(fresh[name] - bare[name]).max() > 0.5, name
 
 
 def test_mixed_scenes_are_refused():
@@ -91,20 +126,43 @@ def _corrupt(tmp_path, model_f, edit):
     return path
 
 
+def _sleeve(o):
+    return o["actions"]["left_sleeve"]["parts"]["left_sleeve"]
+
+
+def _or_node(o):
+    return next(n for n in o["taog"]["nodes"] if n["kind"] == "or")
+
+
 @pytest.mark.parametrize(
     "edit,message",
     [
-        (lambda o: o.update(version=99), "version 99 is not supported"),
+        (lambda o: o.update(version=99), "model version 99 is not supported"),
+        (lambda o: o.update(version=1), "model version 1 is not supported .expected 2."),
         (lambda o: o.update(format="x"), "not a teleop-aog model"),
-        (lambda o: o["taog"]["nodes"][0]["children"].append("NOPE"), "unknown child 'NOPE'"),
-        (lambda o: o["taog"].update(root="ZZ"), "root 'ZZ' is not a node"),
+        (lambda o: o["taog"]["nodes"][0]["children"].append("NOPE"), "taog: node 'S' has unknown child 'NOPE'"),
+        (lambda o: o["taog"].update(root="ZZ"), "taog.root: root 'ZZ' is not a node"),
         (lambda o: o["actions"].pop("left_chest"), "differ from the knowledge"),
-        (lambda o: o["actions"]["left_sleeve"]["parts"]["left_sleeve"]["start"].update(cov=[[1, 0], [0, -1]]), "not positive definite"),
+        (lambda o: _sleeve(o)["start"].update(cov=[[1, 0], [0, -1]]), "parts.left_sleeve.start.cov: covariance is not positive definite"),
+        (lambda o: _or_node(o)["counts"].append(1), r"taog.nodes\[\d+\]: an Or-node needs one count per child"),
+        (lambda o: o["taog"]["nodes"].append(o["taog"]["nodes"][-1]), r"taog.nodes\[\d+\]: duplicate node id"),
+        (lambda o: o["demos"][1]["actions"][0].update(label="fold_in_three"), r"demos\[1\].actions\[0\].label: 'fold_in_three' is not an action"),
+        # what the schema catches
+        (lambda o: o.pop("scene"), "'scene' is a required property"),
+        (lambda o: _sleeve(o)["start"].update(cov=[[1, 0]]), r"parts.left_sleeve.start.cov: \[\[1, 0\]\] is too short"),
+        (lambda o: _sleeve(o)["trajectory"].update(kind="full"), "parts.left_sleeve.trajectory.kind: 'full' is not one of"),
+        (lambda o: _sleeve(o)["trajectory"].update(kind="none"), "parts.left_sleeve.trajectory.points: expected null, got array"),
+        (lambda o: _or_node(o)["counts"].__setitem__(0, 0), r"taog.nodes\[\d+\].counts\[0\]: 0 is less than the minimum of 1"),
+        (lambda o: o["actions"]["left_chest"].update(count="4"), "actions.left_chest.count: expected integer, got string"),
+        (lambda o: o["demos"][0]["actions"][0]["parts"][0]["path"][3].append(1.0), r"demos\[0\].actions\[0\].parts\[0\].path\[3\]: .* is too long"),
     ],
 )
 def test_bad_models_are_refused(tmp_path, model_f, edit, message):
-    with pytest.raises(LearnerError, match=message):
-        load_model(_corrupt(tmp_path, model_f, edit))
+    path = _corrupt(tmp_path, model_f, edit)
+    with pytest.raises(LearnerError, match=message) as caught:
+        load_model(path)
+    text = str(caught.value)
+    assert text.startswith(f"{path}: ") and "\n" not in text and len(text) < 300, text
 
 
 def test_cyclic_graph_is_refused(tmp_path, model_f):
@@ -126,3 +184,6 @@ def test_unreadable_model_files(tmp_path):
     (tmp_path / "junk.json").write_text("{not json")
     with pytest.raises(LearnerError, match="not JSON"):
         load_model(tmp_path / "junk.json")
+    (tmp_path / "nan.json").write_text('{"format": "teleop-aog.model", "version": 2, "x": NaN}')
+    with pytest.raises(LearnerError, match="not JSON .NaN is not a JSON value"):
+        load_model(tmp_path / "nan.json")
