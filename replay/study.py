@@ -18,85 +18,43 @@ Generalization (Fig. 9-10): the scene-F knowledge executed once, unperturbed, on
 and on each unseen garment (trousers, shorts, dress, towel).
 
 Trials run in ``workers`` spawned processes, each trial with its own pybullet client; the
-models reach the workers as ``model.json`` files (JSON on disk, no pickle).
+models reach the workers as ``model.json`` files (JSON on disk, no pickle). The options and
+results are the plain types of :mod:`replay.study_results`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import physical_description
+from teleop_aog.replay.study_results import (
+    FORMAT,
+    SCENE_ORDER,
+    Perturbation,
+    PerturbationConfig,
+    SceneSummary,
+    SimSettings,
+    StudyConfig,
+    StudyResults,
+    StudyTiming,
+    TrialOutcome,
+    TrialResult,
+    UtilityConfig,
+)
 
-SCENE_ORDER = ("A", "B", "C", "D", "E", "F")
 TRAINING_GARMENT = "t-shirt"
-UNSEEN_GARMENTS = ("trousers", "shorts", "dress", "towel")
 
 
-@dataclass(frozen=True)
-class PerturbationConfig:
-    """Ranges of the between-trial perturbation, drawn uniformly: garment centre offset up to
-    ``xy_m`` along each table axis (m), yaw up to ``yaw_deg`` either way, size scale within
-    ``1 +- scale``."""
-
-    xy_m: float = 0.03
-    yaw_deg: float = 5.0
-    scale: float = 0.05
-
-
-@dataclass(frozen=True)
-class UtilityConfig:
-    """The rating stand-in (:func:`utility`): ``fold_error_per_m`` R lost per metre of mean
-    fold error; ``top`` the score of a perfect fold (the paper's raters scored, higher better)."""
-
-    fold_error_per_m: float = 5.0
-    top: float = 10.0
-
-
-@dataclass(frozen=True)
-class SimSettings:
-    """The simulated robot of every trial: ``nodes`` target mesh nodes, ``hz`` simulation
-    (= control) rate. The study's defaults (120 nodes at 120 Hz) run a t-shirt trial ~3x faster
-    than ``robot.sim.SimConfig``'s (~240 nodes at 160 Hz) for a similar fold (scene F, one trial:
-    R 0.81 vs 0.83, fold error 3.7 cm); None keeps the robot's default. ``home_after``: send the
-    arms home after each action as ``teleop replay`` does, or (the study's default) go straight
-    on to the next grasp: ~2.5 s simulated less per action, the fold itself unchanged."""
-
-    nodes: int | None = 120
-    hz: float | None = 120.0
-    home_after: bool = False
-
-
-@dataclass(frozen=True)
-class StudyConfig:
-    """Options of one study run (see ``teleop study --help``)."""
-
-    out: Path
-    demos: int = 30
-    #: The paper's N. 6 x 14 + 5 executions took 15 min 46 s on 2 cores (scene A's trials 36 s
-    #: a worker, the others 17-20 s; 17.5 min with the arms sent home between actions), and 5 is
-    #: the fewest trials with which a Wilcoxon test can reach p < .05.
-    trials: int = 14
-    seed: int = 0
-    scenes: tuple[str, ...] = SCENE_ORDER
-    from_dir: Path | None = None
-    workers: int = 2
-    generalize_scene: str = "F"
-    garments: tuple[str, ...] = UNSEEN_GARMENTS
-    perturb: PerturbationConfig = field(default_factory=PerturbationConfig)
-    utility: UtilityConfig = field(default_factory=UtilityConfig)
-    sim: SimSettings = field(default_factory=SimSettings)
-    quiet: bool = False
-
-
-def check_config(cfg: StudyConfig) -> None:
+def validate_study_config(cfg: StudyConfig) -> None:
     """Validate ``cfg`` (pure); ReplayError naming the option if bad."""
     unknown = [s for s in cfg.scenes if s not in SCENE_ORDER]
     if unknown or not cfg.scenes:
@@ -114,28 +72,13 @@ def check_config(cfg: StudyConfig) -> None:
     from teleop_aog.robot.garments import GARMENTS
 
     bad = [g for g in cfg.garments if g not in GARMENTS]
-    if bad:
+    if bad:  # before the run, not at its first generalization trial
         raise ReplayError(f"--garments: unknown garment {','.join(bad)}; expected some of {', '.join(sorted(GARMENTS))}")
     if cfg.from_dir is not None and not Path(cfg.from_dir).is_dir():
         raise ReplayError(f"{cfg.from_dir}: --from is not a directory")
 
 
 # -- perturbations -------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Perturbation:
-    """How trial ``i``'s physical garment differs from the nominal one: centre offset
-    ``(dx_m, dy_m)`` in the table frame (m), ``yaw_rad`` added to its yaw, ``scale`` its size."""
-
-    dx_m: float = 0.0
-    dy_m: float = 0.0
-    yaw_rad: float = 0.0
-    scale: float = 1.0
-
-    def to_json(self) -> dict:
-        return {"dx_m": round(self.dx_m, 5), "dy_m": round(self.dy_m, 5),
-                "yaw_deg": round(math.degrees(self.yaw_rad), 3), "scale": round(self.scale, 5)}
 
 
 def perturbations(seed: int, trials: int, config: PerturbationConfig = PerturbationConfig()) -> list[Perturbation]:
@@ -160,18 +103,19 @@ def size_perturbation_supported() -> bool:
 # -- scoring (pure) ------------------------------------------------------------------------
 
 
-def edit_distance(a: list[str] | tuple[str, ...], b: list[str] | tuple[str, ...]) -> int:
-    """Levenshtein distance between two label sequences (insert, delete, substitute: 1 each)."""
-    prev = list(range(len(b) + 1))
-    for i, x in enumerate(a, 1):
-        cur = [i]
-        for j, y in enumerate(b, 1):
-            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (x != y)))
-        prev = cur
-    return prev[-1]
+@dataclass(frozen=True)
+class SequenceCorrectness:
+    """Sequence correctness of one executed sequence (Fig. 10b): ``p_task`` its probability
+    under the task, ``valid`` whether the task produces it, ``nearest`` the closest sequence
+    the task produces (the most probable on ties) and ``edit_distance`` to it."""
+
+    p_task: float
+    valid: bool
+    nearest: tuple[str, ...]
+    edit_distance: int
 
 
-def sequence_correctness(executed: list[str], valid: dict[tuple[str, ...], float]) -> dict:
+def sequence_correctness(executed: list[str], valid: dict[tuple[str, ...], float]) -> SequenceCorrectness:
     """Sequence correctness (Fig. 10b) against a task grammar's sequences.
 
     Parameters
@@ -184,15 +128,15 @@ def sequence_correctness(executed: list[str], valid: dict[tuple[str, ...], float
 
     Returns
     -------
-    dict
-        ``p_task`` the executed sequence's probability under the task, ``valid`` whether it is
-        one the task produces, ``nearest`` the closest such sequence (most probable on ties) and
-        ``edit_distance`` to it.
+    SequenceCorrectness
+        The edit distance is Levenshtein's over whole labels (insert, delete, substitute: 1
+        each; ``nltk.edit_distance``, no transpositions).
     """
+    from nltk import edit_distance
+
     seq = tuple(executed)
     nearest = min(valid, key=lambda s: (edit_distance(seq, s), -valid[s]))
-    return {"p_task": float(valid.get(seq, 0.0)), "valid": seq in valid, "nearest": list(nearest),
-            "edit_distance": edit_distance(seq, nearest)}
+    return SequenceCorrectness(float(valid.get(seq, 0.0)), seq in valid, tuple(nearest), edit_distance(seq, nearest))
 
 
 def utility(size_reduction: float | None, fold_error_m: float | None, edit_dist: int, nearest_len: int,
@@ -221,28 +165,32 @@ def executed_labels(actions: list[dict]) -> list[str]:
     return [a["target"] or a["label"] for a in actions if a["skipped"] is None and a["ik_ok"]]
 
 
-def score(report: dict, valid: dict[tuple[str, ...], float], config: UtilityConfig = UtilityConfig()) -> dict:
-    """Score one replay (``ReplayReport.to_json()``) against the task's valid sequences."""
+def score(report: dict, valid: dict[tuple[str, ...], float], config: UtilityConfig = UtilityConfig()) -> TrialOutcome:
+    """Score one replay, given as its JSON (``ReplayReport.to_json()``: the rounded figures that
+    ``results.json`` keeps), against the task's valid sequences. Nothing executed is a failed
+    trial."""
     executed = executed_labels(report["actions"])
     seq = sequence_correctness(executed, valid)
     ok = bool(executed)
     areas = [report["area_initial"]] + [a["area_after"] for a in report["actions"] if a["skipped"] is None and a["ik_ok"]]
-    return {
-        "status": "ok" if ok else "failed",
-        "error": None if ok else "no action could be executed",
-        "R": report["size_reduction"],
-        "fold_error_m": report["fold_error_m"],
-        "planned": report["sequence"],
-        "executed": executed,
-        "p_aog": report["sequence_probability"],
-        **seq,
-        "shrinks_every_step": report["shrinks_every_step"],
-        "areas": [round(float(a), 6) for a in areas],
-        "utility": utility(report["size_reduction"], report["fold_error_m"], seq["edit_distance"],
-                           len(seq["nearest"]), ok, config),
-        "actions": report["actions"],
-        "sim_s": report["sim_seconds"],
-    }
+    return TrialOutcome(
+        status="ok" if ok else "failed",
+        error=None if ok else "no action could be executed",
+        size_reduction=report["size_reduction"],
+        fold_error_m=report["fold_error_m"],
+        planned=tuple(report["sequence"]),
+        executed=tuple(executed),
+        p_aog=report["sequence_probability"],
+        p_task=seq.p_task,
+        valid=seq.valid,
+        nearest=seq.nearest,
+        edit_distance=seq.edit_distance,
+        shrinks_every_step=report["shrinks_every_step"],
+        areas=tuple(round(float(a), 6) for a in areas),
+        utility=utility(report["size_reduction"], report["fold_error_m"], seq.edit_distance, len(seq.nearest), ok, config),
+        actions=tuple(report["actions"]),
+        sim_s=report["sim_seconds"],
+    )
 
 
 # -- trials (run in worker processes) ------------------------------------------------------
@@ -297,11 +245,12 @@ def task_sequences(garment_name: str) -> dict[tuple[str, ...], float]:
     return sequence_probabilities(packaged_task(garment(garment_name)))
 
 
-def run_trial(spec: TrialSpec) -> dict:
+def run_trial(spec: TrialSpec) -> TrialResult:
     """Execute one trial on a fresh simulated Baxter and score it (a worker's entry point).
 
     A robot or replay failure (unreachable, the cloth blew up) is a failed trial (utility 0)
-    with its message, not an error of the study.
+    with its message, not an error of the study; so is any other exception (status
+    ``error``), so that one broken trial does not lose the others.
     """
     from teleop_aog.learner.errors import LearnerError
     from teleop_aog.replay.execute import ReplayOptions, replay_model
@@ -310,26 +259,23 @@ def run_trial(spec: TrialSpec) -> dict:
     from teleop_aog.robot.sim import PybulletBaxter
 
     t0 = time.perf_counter()
-    row = {"kind": spec.kind, "scene": spec.scene, "trial": spec.trial, "garment": spec.garment,
-           "perturbation": spec.perturbation.to_json()}
     try:
         model = _model(spec.model_path)
         with PybulletBaxter(sim_config(spec.garment, spec.perturbation, spec.sim)) as driver:
             report = replay_model(model, driver, ReplayOptions(fold=FoldConfig(home_after=spec.sim.home_after)))
-        row.update(score(report.to_json(), task_sequences(spec.garment), spec.utility))
+        outcome = score(report.to_json(), task_sequences(spec.garment), spec.utility)
     except (RobotError, ReplayError, LearnerError) as exc:
-        row.update(_failed("failed", f"{type(exc).__name__}: {exc}"))
-    except Exception as exc:  # noqa: BLE001 - one broken trial must not sink a 15-minute study
-        row.update(_failed("error", f"{type(exc).__name__}: {exc}"))
-    row["wall_s"] = round(time.perf_counter() - t0, 3)
-    return row
+        outcome = _failed("failed", exc)
+    except Exception as exc:  # noqa: BLE001 - one broken trial must not sink the study
+        outcome = _failed("error", exc)
+    return TrialResult(spec.kind, spec.scene, spec.trial, spec.garment, spec.perturbation, outcome,
+                       round(time.perf_counter() - t0, 3))
 
 
-def _failed(status: str, message: str) -> dict:
-    return {"status": status, "error": message.splitlines()[0][:300], "R": None, "fold_error_m": None,
-            "planned": [], "executed": [], "p_aog": None, "p_task": 0.0, "valid": False, "nearest": [],
-            "edit_distance": None, "shrinks_every_step": None, "areas": [], "utility": 0.0, "actions": [],
-            "sim_s": None}
+def _failed(status: str, exc: Exception) -> TrialOutcome:
+    """A trial that did not run through: the first line of the exception (300 characters)."""
+    message = f"{type(exc).__name__}: {exc}"
+    return TrialOutcome(status, error=message.splitlines()[0][:300])
 
 
 def trial_specs(cfg: StudyConfig, model_paths: dict[str, Path]) -> list[TrialSpec]:
@@ -369,38 +315,37 @@ def _mmss(seconds: float) -> str:
 
 
 def _init_worker() -> None:
-    """Import pybullet with stdout silenced: its build banner would land in the study's output."""
-    from teleop_aog.robot._quiet import quiet_stdout
+    """Load pybullet in a fresh worker, once, before its first trial."""
+    # The module, not pybullet itself: importing robot.sim imports pybullet with its build
+    # banner silenced, which would otherwise land in the study's output.
+    import teleop_aog.robot.sim  # noqa: F401
 
-    with quiet_stdout():
-        import pybullet  # noqa: F401  (imported once per worker, quietly, before the first trial)
+
+def _progress_line(result: TrialResult) -> str:
+    tag = f"{result.scene}#{result.trial}" if result.kind == "scene" else f"{result.scene}->{result.garment}"
+    return f"{tag} {result.outcome.status} U={result.outcome.utility:.2f} ({result.wall_s:.0f} s)"
 
 
-def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[dict]:
-    """Run ``specs`` over ``workers`` spawned processes (in-process for 1); rows in spec order."""
+def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[TrialResult]:
+    """Run ``specs`` over ``workers`` spawned processes (in-process for 1); results in spec order."""
     progress = Progress(len(specs), quiet)
-
-    def tell(row: dict) -> None:
-        tag = f"{row['scene']}#{row['trial']}" if row["kind"] == "scene" else f"{row['scene']}->{row['garment']}"
-        progress.update(f"{tag} {row['status']} U={row['utility']:.2f} ({row['wall_s']:.0f} s)")
-
     if workers <= 1:
-        rows = []
+        results = []
         for spec in specs:
-            rows.append(run_trial(spec))
-            tell(rows[-1])
-        return rows
+            results.append(run_trial(spec))
+            progress.update(_progress_line(results[-1]))
+        return results
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    rows: list[dict | None] = [None] * len(specs)
+    done: list[TrialResult | None] = [None] * len(specs)
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker) as pool:
         futures = {pool.submit(run_trial, spec): i for i, spec in enumerate(specs)}
         for fut in as_completed(futures):
-            rows[futures[fut]] = fut.result()
-            tell(rows[futures[fut]])
-    return rows  # type: ignore[return-value]
+            done[futures[fut]] = fut.result()
+            progress.update(_progress_line(done[futures[fut]]))
+    return done  # type: ignore[return-value]
 
 
 # -- the study -----------------------------------------------------------------------------
@@ -441,77 +386,73 @@ def learn_scenes(cfg: StudyConfig, demo_dir: Path) -> dict:
     return {s: models[s] for s in cfg.scenes}
 
 
-def scene_summary(model) -> dict:
-    """What the report needs of a scene's knowledge: fidelities, features, KETF, parse graph."""
+def model_summary(model) -> SceneSummary:
+    """What the report needs of a scene's knowledge: fidelities, features, KETF, parse graph
+    (no figures: the study adds their paths)."""
     from teleop_aog.learner.aog import most_probable_parse
 
     labels, p = most_probable_parse(model.aog)
     info = model.scene_info
-    return {
-        "alpha": info["alpha"], "beta": info["beta"], "physics": info["physics"], "interaction": info["interaction"],
-        "features": info["features"], "demos": len(model.demos), "actions": sorted(model.actions),
-        "parse": labels, "parse_probability": round(float(p), 6),
-        "ketf": None if model.ketf is None else round(float(model.ketf["total"]), 6),
-        "ketf_per_action": None if model.ketf is None else {k: round(float(v), 6) for k, v in model.ketf["per_action"].items()},
-    }
+    ketf = model.ketf
+    return SceneSummary(
+        alpha=info["alpha"], beta=info["beta"], physics=info["physics"], interaction=info["interaction"],
+        features=info["features"], demos=len(model.demos), actions=tuple(sorted(model.actions)),
+        parse=tuple(labels), parse_probability=round(float(p), 6),
+        ketf=None if ketf is None else round(float(ketf["total"]), 6),
+        ketf_per_action=None if ketf is None else {k: round(float(v), 6) for k, v in ketf["per_action"].items()},
+    )
 
 
-def load_results(path: Path) -> dict:
+def load_results(path: Path) -> StudyResults:
     """Read a study's ``results.json``; ReplayError naming the file if it is not one."""
-    import json
-
+    path = Path(path)
     try:
-        doc = json.loads(Path(path).read_text())
+        doc = json.loads(path.read_text())
     except FileNotFoundError:
         raise ReplayError(f"{path}: no such file (run the study first)") from None
     except (OSError, ValueError) as exc:
         raise ReplayError(f"{path}: not a readable JSON results file ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != "teleop-aog.study":
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise ReplayError(f"{path}: not a teleop study results file (format {doc.get('format') if isinstance(doc, dict) else None!r})")
-    return doc
+    try:
+        return StudyResults.from_json(doc, path.parent)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ReplayError(f"{path}: an incomplete study results file ({type(exc).__name__}: {exc})") from None
 
 
-def run_study(cfg: StudyConfig) -> dict:
+def run_study(cfg: StudyConfig) -> StudyResults:
     """The whole study: demonstrations, knowledge, trials, statistics, ``report.md``.
 
     Writes into ``cfg.out``: ``demos/`` (unless ``--from``), ``models/model_<S>.json``,
     ``figures/``, ``results.json`` (every trial, plain JSON) and ``report.md``. Returns the
-    results document.
+    results.
     """
     from teleop_aog.learner.figures import write_figures
     from teleop_aog.learner.model import save_model
     from teleop_aog.replay.study_report import write_report
 
-    check_config(cfg)
+    validate_study_config(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     models = learn_scenes(cfg, demonstrations(cfg))
     model_paths = {s: save_model(m, out / "models" / f"model_{s}.json") for s, m in models.items()}
-    model_figures = {s: [str(p.relative_to(out)) for p in write_figures(m, out / "figures" / "knowledge")]
-                     for s, m in models.items()}
+    scenes = {}
+    for s, m in models.items():
+        figures = tuple(str(p.relative_to(out)) for p in write_figures(m, out / "figures" / "knowledge"))
+        scenes[s] = dataclasses.replace(model_summary(m), figures=figures)
     t_prep = time.perf_counter() - t0
     specs = trial_specs(cfg, model_paths)
     _say(cfg, f"{len(specs)} robot executions on {cfg.workers} worker(s)")
-    rows = run_trials(specs, cfg.workers, cfg.quiet)
-    results = {
-        "format": "teleop-aog.study", "version": 1,
-        "config": {"demos": cfg.demos, "trials": cfg.trials, "seed": cfg.seed, "scenes": list(cfg.scenes),
-                   "from": None if cfg.from_dir is None else str(cfg.from_dir), "workers": cfg.workers,
-                   "generalize_scene": cfg.generalize_scene, "garments": list(cfg.garments),
-                   "perturbation": dataclasses.asdict(cfg.perturb), "utility": dataclasses.asdict(cfg.utility),
-                   "sim": dataclasses.asdict(cfg.sim),
-                   "size_perturbed": size_perturbation_supported()},
-        "scenes": {s: {**scene_summary(m), "figures": model_figures[s]} for s, m in models.items()},
-        "trials": [r for r in rows if r["kind"] == "scene"],
-        "generalization": [r for r in rows if r["kind"] == "generalization"],
-        "timing": {"prepare_s": round(t_prep, 1), "trials_s": round(time.perf_counter() - t0 - t_prep, 1),
-                   "trial_wall_s_mean": round(float(np.mean([r["wall_s"] for r in rows])), 2) if rows else None},
-    }
-    results["timing"]["total_s"] = round(time.perf_counter() - t0, 1)
-    import json
-
-    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    trials = run_trials(specs, cfg.workers, cfg.quiet)
+    t_trials = time.perf_counter() - t0 - t_prep
+    timing = StudyTiming(prepare_s=round(t_prep, 1), trials_s=round(t_trials, 1),
+                         trial_wall_s_mean=round(float(np.mean([t.wall_s for t in trials])), 2) if trials else None,
+                         total_s=round(time.perf_counter() - t0, 1))
+    results = StudyResults(config=cfg, size_perturbed=size_perturbation_supported(), scenes=scenes,
+                           trials=tuple(t for t in trials if t.kind == "scene"),
+                           generalization=tuple(t for t in trials if t.kind == "generalization"), timing=timing)
+    (out / "results.json").write_text(json.dumps(results.to_json(), indent=1) + "\n")
     write_report(results, out)
     _say(cfg, f"report: {out / 'report.md'}")
     return results

@@ -41,7 +41,7 @@ def test_small_study_end_to_end(tmp_path):
 
 
 def test_report_only_rebuilds_the_report(tmp_path):
-    (tmp_path / "results.json").write_text(json.dumps(results_table()))
+    (tmp_path / "results.json").write_text(json.dumps(results_table().to_json()))
     done = teleop("study", "--report-only", "--out", tmp_path)
     assert done.returncode == 0, done.stderr
     text = (tmp_path / "report.md").read_text()
