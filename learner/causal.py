@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class CausalEntry:
+    """The C-AOG entry of one action (module docstring): what it folds, what precedes it, where it starts."""
+
     label: str
     effect: tuple[str, ...]
     preconditions: tuple[str, ...]

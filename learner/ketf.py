@@ -1,29 +1,39 @@
 """KETF, the knowledge error transfer function (the paper's Eq. 4-10), as pure functions.
 
-Which distributions. The task-related attributes (Eq. 5) of each atomic action are, per
-grasped keypoint ("part"), its grasp point and its landing point on the table plane:
+Eq. 7 defines ``K = D(p^{G^P}(G) || p^{G^V}(G))``; by Eq. 8-9 the parse-graph terms
+``p(pg_i | W)`` cancel (the virtual and the physical task share the parse graphs), which
+leaves the worlds' attributes, Eq. 10: ``K = num(pg) E log(p^P(W^P) / p^V(W^V))``. The
+expectation is the KL divergence of the worlds, by Eq. 4 (objects independent) the sum of the
+objects' divergences, and by Eq. 5 only their task-related attributes count.
+
+The task-related attributes (Eq. 5) of an atomic action are, per grasped keypoint ("part"),
+its grasp (start) point and its landing (end) point on the table plane:
 
 - **virtual** ``p^V``: the Eq. 13 Gaussians of the demonstrated start and end points, in the
-  virtual garment's frame (``model.json`` ``actions.<label>.parts.<kp>.start/end``). A scene
-  without grasp points (A) knows only which area was manipulated: its virtual attribute is
-  the uninformative Gaussian over the garment (mean at its centre, covariance
-  ``diag(w^2/12, l^2/12)``, moment-matched to a uniform over the garment's extent).
-- **physical** ``p^P``: the physical garment's keypoint (and, for the end, its landing point:
-  the keypoint mirrored about the fold line of the fold with the same label) with an
-  isotropic uncertainty ``sigma_m`` (default 1 cm: where a robot perceives and places a point).
-  The physical keypoint is the one with the same *role* as the virtual keypoint, so a model
-  learned on one garment is scored against another.
+  virtual garment's frame (``model.json`` ``actions.<label>.parts.<kp>.start/end``). A part
+  without them (scene A records no grasp points) knows only that the garment was handled:
+  its virtual attribute is the uninformative Gaussian over the garment (:func:`uninformative`:
+  mean at its centre, covariance ``diag(w^2/12, l^2/12)``, moment-matched to a uniform over the
+  garment's extent).
+- **physical** ``p^P``: an isotropic Gaussian of standard deviation ``sigma_m`` (default 1 cm:
+  how well a robot perceives and places a point) at the physical garment's counterpart
+  keypoint for the start, and for the end at that keypoint mirrored about the line of the
+  physical fold that grasps the same keypoints (no such fold: no end term). The counterpart
+  is the physical keypoint with the virtual one's *role*, else the one with its name
+  (:meth:`PhysicalGarment.keypoint_for`), so a model learned on one garment is scored against
+  another; a part without a counterpart is skipped and listed as unmatched.
 
-The physical side is **plain data** (:func:`physical_from_dict`): the learner never imports
-``robot/``. ``teleop learn --physical GARMENT.json`` passes it in; replay calls
-:func:`ketf` with the robot's garment turned into the same dict (docs/model.md gives the format:
-``{"name", "keypoints": {name: [x, y]}, "roles": {name: role}, "folds": [{"grasp": [...],
-"line": [[x0, y0], [x1, y1]]}], "sigma_m"}``).
-
-Per action (Eq. 4-5, attributes independent): ``K_a = sum over parts and over {start, end} of
-KL(p^P || p^V)``, closed form for Gaussians. Total (Eq. 10, ``K = num(pg) E log(p^P/p^V)``):
+Per action (:func:`action_ketf`): ``K_a = sum over its parts and over {start, end} of
+KL(p^P || p^V)``, closed form for Gaussians (:func:`kl_gaussian`). Total (:func:`total_ketf`):
 ``K = sum_a nbar_a K_a`` with ``nbar_a`` the mean number of times action ``a`` occurs per
-demonstration, i.e. the expected KETF of one parse graph.
+demonstration: the expected KL of one parse graph's actions, i.e. Eq. 10 divided by
+``num(pg)``.
+
+The physical side is **plain data** (:func:`physical_from_dict`), so the learner never imports
+``robot/``: ``{"name", "keypoints": {name: [x, y]}, "roles": {name: role}, "folds": [{"grasp":
+[...], "line": [[x0, y0], [x1, y1]]}], "sigma_m"}`` (docs/model.md). ``teleop learn --physical
+GARMENT.json`` reads it from a file, the study builds it from the robot's garment
+(``replay.plan.physical_description``); both go through ``learner.learn.compute_ketf``.
 """
 
 from __future__ import annotations
@@ -38,9 +48,10 @@ DEFAULT_SIGMA_M = 0.01
 
 
 def kl_gaussian(mu_p: np.ndarray, cov_p: np.ndarray, mu_v: np.ndarray, cov_v: np.ndarray) -> float:
-    """Closed-form ``KL(N(mu_p, cov_p) || N(mu_v, cov_v))`` in nats (Eq. 7 for Gaussians).
+    """Closed-form ``KL(N(mu_p, cov_p) || N(mu_v, cov_v))`` in nats: the ``D`` of Eq. 4-6 for Gaussians.
 
-    ``0.5 [tr(S_v^-1 S_p) + (mu_v - mu_p)^T S_v^-1 (mu_v - mu_p) - k + ln(|S_v| / |S_p|)]``.
+    ``0.5 [tr(S_v^-1 S_p) + (mu_v - mu_p)^T S_v^-1 (mu_v - mu_p) - k + ln(|S_v| / |S_p|)]``
+    with ``k`` the dimension (2 on the table plane).
     """
     mu_p, mu_v = np.asarray(mu_p, float), np.asarray(mu_v, float)
     cov_p, cov_v = np.asarray(cov_p, float), np.asarray(cov_v, float)
@@ -54,6 +65,8 @@ def kl_gaussian(mu_p: np.ndarray, cov_p: np.ndarray, mu_v: np.ndarray, cov_v: np
 
 @dataclass(frozen=True)
 class PhysicalFold:
+    """A fold of the physical garment: the keypoints it grasps and its fold line (garment frame, m)."""
+
     grasp: tuple[str, ...]
     line: tuple[tuple[float, float], tuple[float, float]]
 
@@ -101,13 +114,15 @@ def physical_from_dict(obj: dict, where: str = "physical garment") -> PhysicalGa
 
 
 def uninformative(size: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """The scene-A virtual attribute: mean 0, ``diag(w^2/12, l^2/12)`` (module docstring)."""
+    """The virtual attribute of a part without grasp points: mean 0 (the garment's centre), ``diag(w^2/12, l^2/12)``."""
     w, l = size
     return np.zeros(2), np.diag([w * w / 12.0, l * l / 12.0])
 
 
 @dataclass(frozen=True)
 class ActionKETF:
+    """One action's KETF ``value`` (nats), its KL terms, and its parts without a physical counterpart."""
+
     label: str
     value: float
     terms: dict[str, float]  # "<keypoint>.start" / "<keypoint>.end" -> KL
@@ -115,10 +130,24 @@ class ActionKETF:
 
 
 def action_ketf(label: str, parts: dict, virtual_roles: dict[str, str], virtual_size: tuple[float, float], physical: PhysicalGarment) -> ActionKETF:
-    """KETF of one action: sum of KL(p^P || p^V) over its parts' start and end attributes.
+    """KETF of one action, ``K_a``: the sum of KL(p^P || p^V) over its parts' start and end (module docstring).
 
-    ``parts`` maps keypoint -> ``{"start": {"mean", "cov"} | None, "end": ... | None}`` as in
-    model.json.
+    Parameters
+    ----------
+    parts : dict
+        keypoint -> ``{"start": {"mean", "cov"} | None, "end": ... | None}`` as in model.json;
+        None (or a missing entry) stands for the uninformative Gaussian over the garment.
+    virtual_roles : dict
+        The virtual garment's keypoint -> role, to find the physical counterparts.
+    virtual_size : (w, l)
+        The virtual garment's size (m), for the uninformative Gaussian.
+    physical : PhysicalGarment
+
+    Returns
+    -------
+    ActionKETF
+        ``terms`` has ``"<keypoint>.start"`` for every part with a counterpart and
+        ``"<keypoint>.end"`` where a physical fold grasps the action's keypoints.
     """
     sigma2 = physical.sigma_m**2 * np.eye(2)
     mapped = {kp: physical.keypoint_for(kp, virtual_roles.get(kp)) for kp in parts}
@@ -145,5 +174,9 @@ def action_ketf(label: str, parts: dict, virtual_roles: dict[str, str], virtual_
 
 
 def total_ketf(per_action: dict[str, float], mean_counts: dict[str, float]) -> float:
-    """Eq. 10: ``K = sum_a nbar_a K_a`` (expected KETF of one parse graph)."""
+    """``K = sum_a nbar_a K_a``: the expected KETF of one parse graph (Eq. 10 over ``num(pg)``).
+
+    ``mean_counts`` gives ``nbar_a``, the mean number of times action ``a`` occurs per
+    demonstration; an action without one counts 0 times.
+    """
     return float(sum(mean_counts.get(a, 0.0) * k for a, k in per_action.items()))

@@ -1,8 +1,9 @@
 """The learning pipeline: episodes -> segmentation -> T-AOG, C-AOG -> atomic knowledge -> Model.
 
-:func:`learn` is what ``teleop learn`` calls; :func:`load_episodes` (reading) and
-:func:`learn_from_episodes` (learning) are its two halves, separated so tests and the bench
-can build episodes in memory and time each half.
+:func:`learn` (one scene) and :func:`learn_per_scene` (one model per scene) are
+:func:`load_episodes` (reading) followed by :func:`learn_from_episodes` (learning); the
+halves are separate so tests and the bench can build episodes in memory and time each, and
+``teleop learn`` can learn every model before it writes any.
 
 Each scene uses only the features its recording has (SceneInfo.features, DESIGN.md): scene A
 gives the procedure only; B and C the grasp and landing Gaussians and a default carry; D and
@@ -33,7 +34,12 @@ from teleop_aog.learner.segment import Action, SegmentConfig, segment
 
 @dataclass(frozen=True)
 class LearnOptions:
-    """Options of :func:`learn`. ``physical``: the plain-data physical garment (learner.ketf)."""
+    """Options of :func:`learn`.
+
+    ``physical``: the plain-data physical garment to compute the KETF against (learner.ketf),
+    None for none; ``physical_source``: where it came from, kept in the model;
+    ``carry_points``: the number of points of a straight or default-carry trajectory.
+    """
 
     segment: SegmentConfig = field(default_factory=SegmentConfig)
     induction: InductionConfig = field(default_factory=InductionConfig)
@@ -65,8 +71,8 @@ def episode_files(paths: list[str | Path]) -> list[Path]:
 def load_episodes(paths: list[str | Path], workers: int | None = None, progress=None) -> list[Episode]:
     """Read every episode under ``paths`` (files or directories), in order.
 
-    Reading (MCAP decompression and JSON decoding) dominates learning, so with more than a few
-    files it runs in ``workers`` processes (default: the CPUs available, at most 4); the
+    Reading (MCAP decompression and decoding) is most of the work of learning, so with 8 files
+    or more it runs in ``workers`` processes (default: the CPUs available, at most 4); the
     episodes come back as plain data, in the files' order. ``progress(done, total)`` is
     called after each file, if given.
     """
@@ -103,6 +109,12 @@ def segment_all(episodes: list[Episode], config: SegmentConfig) -> list[list[Act
 
 
 def _part_knowledge(keypoint: str, role: str | None, parts: list, kind: str, options: LearnOptions) -> PartKnowledge:
+    """The knowledge of one grasped keypoint from its demonstrated ``parts`` (IV-B).
+
+    Without grasp and landing points only the hands are counted. Otherwise: the Eq. 13
+    Gaussians, ``virtual_scale = mu_end - mu_start`` and the trajectory of ``kind``; a
+    ``weighted_mean`` (Eq. 14-15) needs recorded paths, else it falls back to ``straight``.
+    """
     hands = Counter(p.hand for p in parts if p.hand)
     with_points = [p for p in parts if p.start is not None and p.end is not None]
     pk = PartKnowledge(keypoint=keypoint, role=role, hands=dict(hands))
@@ -231,9 +243,14 @@ def learn(paths: list[str | Path], options: LearnOptions = LearnOptions()) -> Mo
     return learn_from_episodes(load_episodes(paths), options)
 
 
+def split_by_scene(episodes: list[Episode]) -> dict[str, list[Episode]]:
+    """The episodes grouped by scene, scenes sorted, each group in the given order."""
+    by_scene: dict[str, list[Episode]] = {}
+    for ep in episodes:
+        by_scene.setdefault(ep.scene.scene, []).append(ep)
+    return dict(sorted(by_scene.items()))
+
+
 def learn_per_scene(paths: list[str | Path], options: LearnOptions = LearnOptions()) -> dict[str, Model]:
     """One model per scene found under ``paths``."""
-    by_scene: dict[str, list[Episode]] = {}
-    for ep in load_episodes(paths):
-        by_scene.setdefault(ep.scene.scene, []).append(ep)
-    return {scene: learn_from_episodes(eps, options) for scene, eps in sorted(by_scene.items())}
+    return {scene: learn_from_episodes(eps, options) for scene, eps in split_by_scene(load_episodes(paths)).items()}

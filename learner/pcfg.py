@@ -211,7 +211,6 @@ class _PrefixProbability:
         partial = sum(self.full(kids[k], i, m) * self.pre_seq(nid, k + 1, m) for m in range(i + lo, min(self.n - 1, i + hi) + 1))
         return covered + partial
 
-
     def next_symbols(self, nid: str, i: int) -> dict[str, float]:
         """``{x: P(tokens[i:] + [x] is a prefix of X's yield)}`` for every terminal x at once."""
         return self._next(nid, i)

@@ -60,7 +60,7 @@ def _progress():
 
 
 def run(args: argparse.Namespace) -> int:
-    from teleop_aog.learner.learn import LearnOptions, learn_from_episodes, load_episodes
+    from teleop_aog.learner.learn import LearnOptions, learn_from_episodes, load_episodes, split_by_scene
     from teleop_aog.learner.model import save_model
     from teleop_aog.learner.report import summary
 
@@ -68,10 +68,7 @@ def run(args: argparse.Namespace) -> int:
     episodes = load_episodes(args.inputs, progress=None if args.quiet else _progress())
     out = Path(args.out)
     if args.per_scene:
-        by_scene: dict = {}
-        for ep in episodes:
-            by_scene.setdefault(ep.scene.scene, []).append(ep)
-        jobs = [(eps, out.with_name(f"{out.stem}_{scene}{out.suffix or '.json'}")) for scene, eps in sorted(by_scene.items())]
+        jobs = [(eps, out.with_name(f"{out.stem}_{scene}{out.suffix or '.json'}")) for scene, eps in split_by_scene(episodes).items()]
     else:
         jobs = [(episodes, out)]
     models = [(learn_from_episodes(eps, options), path) for eps, path in jobs]  # all learned before any write
