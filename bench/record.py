@@ -22,9 +22,8 @@ Three kinds of phase, each a publisher process and a subscriber process on a fre
 
 Targets on 2 cores (issue 2): zero loss, >= 100k msg/s, >= 0.6 x ceiling, p99 < 5 ms.
 
-``--pure-python`` runs the recorder on the pure-Python equivalents of its two C parts (the
-fast-path grammar and the chunk buffer, see docs/ARCHITECTURE.md): what an install without a C
-compiler gets.
+``--pure-python`` runs the recorder on the pure-Python equivalent of its C part (the chunk
+buffer, see docs/ARCHITECTURE.md): what an install without a C compiler gets.
 """
 
 from __future__ import annotations
@@ -148,12 +147,9 @@ def null_subscriber(endpoint: str) -> None:
 
 
 def _use_pure_python() -> None:
-    """The recorder's pure-Python fallbacks in place of its C parts (``--pure-python``)."""
-    import functools
+    """The recorder's pure-Python chunk buffer in place of its C one (``--pure-python``)."""
+    from teleop_aog.recorder import chunk_writer
 
-    from teleop_aog.recorder import chunk_writer, schemas, writer
-
-    writer.fast_reader = functools.partial(schemas.fast_reader, engine="regex")
     chunk_writer.ChunkBuffer = chunk_writer._PyChunkBuffer
 
 
@@ -229,12 +225,14 @@ def main() -> None:
                         help="the recorder without its C parts (what an install without a compiler runs)")
     args = parser.parse_args()
     pure = "1" if args.pure_python else "0"
-    from teleop_aog.recorder import chunk_writer, schemas
+    import msgspec
 
-    engines = ("pure Python (--pure-python)" if args.pure_python else
-               f"grammar {schemas.FAST_ENGINE}, chunk buffer {chunk_writer.ChunkBuffer.__module__}")
+    from teleop_aog.recorder import chunk_writer
+
+    engines = (f"msgspec {msgspec.__version__}, chunk buffer "
+               + ("pure Python (--pure-python)" if args.pure_python else chunk_writer.ChunkBuffer.__module__))
     print(f"machine: {os.cpu_count()} cores, load {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
-          f"python {sys.version.split()[0]}; recorder fast path: {engines}")
+          f"python {sys.version.split()[0]}; recorder: {engines}")
     rates, ceilings = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):

@@ -3,37 +3,35 @@
 This module owns the learner's only contact with recordings: :func:`load_episode` reads an
 MCAP file through ``recorder.reader`` and :func:`decode_messages` turns any iterable of
 message-like objects (``.topic``, ``.log_time_ns``, ``.data`` bytes) into an :class:`Episode`
-(hand poses and inputs through the recorder's regex fast path when it matches, else JSON).
-Everything after this module (segmentation, induction, statistics) works on Episodes, which
+(every payload through the one decoder, ``recorder.messages``). Everything after this module (segmentation, induction, statistics) works on Episodes, which
 tests can also build directly.
 
 Frames (DESIGN.md "Frames and units", docs/ARCHITECTURE.md "Messages"): hand positions and
 event points arrive in ``vr_world`` (OpenXR, +y up); SceneInfo carries ``table`` in
 ``vr_world`` (``calibration.table_in_vr_world``) and the garment frame in ``table``
-(``garment.pose``). A point goes vr_world -> table -> garment by the inverses of those two
-poses::
-
-    p_table   = R_vt^T (p_vr - t_vt)
-    p_garment = R_tg^T (p_table - t_tg)
-
-so every position stored in an Episode is in the garment frame (x along the width, y hem to
+(``garment.pose``). A point goes vr_world -> garment by
+``garment_from_vr = (vr_from_table * table_from_garment)^-1``
+(``recorder.messages.SceneInfo.garment_from_vr``, scipy's ``RigidTransform``), so every position stored in an Episode is in the garment frame (x along the width, y hem to
 collar, z up from the table), metres. Times are integer nanoseconds: the payload's own
 ``timestamp`` when it has one, else the message's log time.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
+from scipy.spatial.transform import RigidTransform
 
 from teleop_aog.learner.errors import LearnerError
-from teleop_aog.recorder.schemas import fast_matcher
+from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.messages import FAST_DECODE, HANDS, InvalidMessage, decode, parse_key
 
-HANDS = ("left", "right")
+#: What a typed decoder raises for a payload it refuses (recorder.messages.decode judges it).
+_REFUSED = (msgspec.DecodeError, UnicodeDecodeError)
 
 
 @dataclass(frozen=True)
@@ -117,116 +115,53 @@ class Episode:
     positions: dict[str, Track] = field(default_factory=dict)
     grips: dict[str, Track] = field(default_factory=dict)
     events: list[Event] = field(default_factory=list)
-
-
-# --------------------------------------------------------------------------------------
-# Quaternion and frame math (pure, numpy)
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion (x, y, z, w); normalised first."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def to_local(points: np.ndarray, frame: Pose) -> np.ndarray:
-    """Express ``points`` (N, 3), given in a parent frame, in ``frame`` (a pose in that parent).
-
-    ``p_local = R^T (p_parent - t)``; with row vectors that is ``(p - t) @ R``.
-    """
-    rot = quat_to_matrix(frame.orientation)
-    return (np.asarray(points, dtype=float) - frame.position) @ rot
-
-
-def from_local(points: np.ndarray, frame: Pose) -> np.ndarray:
-    """The inverse of :func:`to_local`: ``p_parent = R p_local + t``."""
-    rot = quat_to_matrix(frame.orientation)
-    return np.asarray(points, dtype=float) @ rot.T + frame.position
-
-
-def garment_from_vr(points: np.ndarray, scene: SceneInfo) -> np.ndarray:
-    """vr_world points (N, 3) -> garment frame, through ``table`` (module docstring)."""
-    table = to_local(points, scene.table_in_vr_world)
-    return to_local(table, scene.garment.pose)
+    skipped: int = 0  # payloads that failed their schema (a file written without validation)
 
 
 # --------------------------------------------------------------------------------------
 # Decoding
 
 
-def _pose(obj: dict, where: str) -> Pose:
+def _pose(pose) -> Pose:
+    return Pose(pose.position.array(), pose.orientation.array())
+
+
+def _scene(m, source: str) -> SceneInfo:
+    """The learner's view of a decoded ``recorder.messages.SceneInfo``."""
+    g = m.garment
+    garment = GarmentInfo(
+        type=g.type,
+        size=g.size,
+        pose=_pose(g.pose),
+        keypoints={k: np.array(v, dtype=float) for k, v in g.keypoints.items()},
+        roles=dict(g.roles),
+        outline=np.array(g.outline, dtype=float) if g.outline else None,
+    )
+    f = m.features
+    return SceneInfo(
+        scene=m.scene, physics=m.physics, interaction=m.interaction, alpha=m.alpha, beta=m.beta,
+        features=Features(procedure=f.procedure, grasp_point=f.grasp_point, trajectory=f.trajectory),
+        garment=garment, table_in_vr_world=_pose(m.calibration.table_in_vr_world),
+        subject=m.subject, episode=m.episode, rig=m.rig if isinstance(m.rig, str) else "",
+    )
+
+
+def _garment_from_vr(m, source: str) -> RigidTransform:
     try:
-        p, q = obj["position"], obj["orientation"]
-        position = np.array([p["x"], p["y"], p["z"]], dtype=float)
-        orientation = np.array([q["x"], q["y"], q["z"], q["w"]], dtype=float)
-    except (KeyError, TypeError) as exc:
-        raise LearnerError(f"{where}: malformed pose ({exc!r})") from None
-    if not np.isfinite(position).all() or not np.isfinite(orientation).all() or np.linalg.norm(orientation) < 1e-9:
-        raise LearnerError(f"{where}: pose is not finite or has a zero quaternion")
-    return Pose(position, orientation)
-
-
-def scene_from_json(obj: dict, where: str) -> SceneInfo:
-    """Decode a ``teleop.SceneInfo`` payload; raises LearnerError naming ``where``."""
-    try:
-        g = obj["garment"]
-        f = obj.get("features", {})
-        features = Features(
-            procedure=bool(f.get("procedure", True)),
-            grasp_point=bool(f.get("grasp_point", True)),
-            trajectory=str(f.get("trajectory", "full")),
-        )
-        keypoints = {str(k): np.array(v, dtype=float)[:2] for k, v in g["keypoints"].items()}
-        garment = GarmentInfo(
-            type=str(g["type"]),
-            size=(float(g["size"][0]), float(g["size"][1])),
-            pose=_pose(g["pose"], f"{where}: garment.pose"),
-            keypoints=keypoints,
-            roles={str(k): str(v) for k, v in g.get("roles", {}).items()},
-            outline=np.array(g["outline"], dtype=float) if g.get("outline") else None,
-        )
-        return SceneInfo(
-            scene=str(obj["scene"]),
-            physics=str(obj.get("physics", "")),
-            interaction=str(obj.get("interaction", "")),
-            alpha=float(obj.get("alpha", 0.0)),
-            beta=float(obj.get("beta", 0.0)),
-            features=features,
-            garment=garment,
-            table_in_vr_world=_pose(obj["calibration"]["table_in_vr_world"], f"{where}: calibration"),
-            subject=str(obj.get("subject", "")),
-            episode=int(obj.get("episode", 0)),
-            rig=str(obj.get("rig", "")),
-        )
-    except LearnerError:
-        raise
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise LearnerError(f"{where}: malformed SceneInfo ({type(exc).__name__}: {exc})") from None
-
-
-def _stamp_ns(obj: dict, fallback: int) -> int:
-    ts = obj.get("timestamp") if isinstance(obj, dict) else None
-    if isinstance(ts, dict) and "sec" in ts:
-        return int(ts["sec"]) * 1_000_000_000 + int(ts.get("nsec", 0))
-    return int(fallback)
+        return m.garment_from_vr()
+    except RecorderError as exc:
+        raise LearnerError(f"{source}: SceneInfo: {exc}") from None
 
 
 def _stream_kind(topic: str) -> tuple[str | None, str | None]:
     """``teleop/<rig>/left/pose`` -> ("pose", "left"); ``.../events`` -> ("events", None)."""
-    parts = topic.split("/")
-    if topic.startswith("_invalid/") or len(parts) < 3:
+    key = parse_key(topic)
+    if key is None:
         return None, None
-    last = parts[-1]
-    if last in ("pose", "input") and parts[-2] in HANDS:
-        return last, parts[-2]
-    if last in ("events", "scene"):
-        return last, None
+    if key.kind in ("pose", "input") and key.hand is not None:
+        return key.kind, key.hand
+    if key.kind in ("events", "scene") and key.part is None:
+        return key.kind, None
     return None, None
 
 
@@ -237,90 +172,87 @@ def decode_messages(messages: Iterable, source: str) -> Episode:
     ----------
     messages : iterable
         Objects with ``.topic`` (str), ``.log_time_ns`` (int) and ``.data`` (JSON bytes), e.g.
-        ``recorder.reader.Message``. Head poses, tf and ``_invalid/*`` channels are ignored.
+        ``recorder.reader.Message``. Head poses, tf and ``_invalid/*`` channels are ignored, and
+        so is a payload that fails its schema (a file written without validation): counted in
+        :attr:`Episode.skipped`.
     source : str
         Name used in error messages and kept in the Episode (usually the file path).
 
     Raises
     ------
     LearnerError
-        No SceneInfo, malformed SceneInfo, or undecodable JSON on a stream the learner reads.
+        No valid SceneInfo.
     """
-    scene_obj, scene_t = None, 0
+    scene_msg, skipped, bad_scene = None, 0, None
     pos_t: dict[str, list[int]] = {h: [] for h in HANDS}
-    pos_v: dict[str, list[list[float]]] = {h: [] for h in HANDS}
+    pos_v: dict[str, list[tuple[float, float, float]]] = {h: [] for h in HANDS}
     grip_t: dict[str, list[int]] = {h: [] for h in HANDS}
     grip_v: dict[str, list[float]] = {h: [] for h in HANDS}
-    raw_events: list[tuple[int, dict]] = []
-    kinds: dict[str, tuple[str | None, str | None]] = {}
-    loads = json.loads
-    # The recorder's fast path reads the 90 Hz payloads without JSON (a match is a valid
-    # message: recorder.schemas); anything it does not match takes json below.
-    pose_match, input_match = fast_matcher("foxglove.PoseInFrame"), fast_matcher("teleop.ControllerInput")
+    raw_events: list = []
+    streams: dict[str, tuple[str | None, str | None]] = {}
+    pose_decode, input_decode = FAST_DECODE["foxglove.PoseInFrame"], FAST_DECODE["teleop.ControllerInput"]
     for msg in messages:
         topic = msg.topic
-        kind, hand = kinds.get(topic) or kinds.setdefault(topic, _stream_kind(topic))
+        kind, hand = streams.get(topic) or streams.setdefault(topic, _stream_kind(topic))
         if kind is None:
             continue
-        if kind == "pose":
-            m = pose_match(msg.data)
-            if m is not None:
-                sec, nsec, x, y, z = m.group("sec", "nsec", "x", "y", "z")
-                pos_t[hand].append(int(sec) * 1_000_000_000 + int(nsec))
-                pos_v[hand].append([float(x), float(y), float(z)])
-                continue
-        elif kind == "input":
-            m = input_match(msg.data)
-            if m is not None:
-                sec, nsec, grip = m.group("sec", "nsec", "grip")
-                grip_t[hand].append(int(sec) * 1_000_000_000 + int(nsec))
-                grip_v[hand].append(float(grip))
-                continue
-        try:
-            obj = loads(msg.data)
-        except (ValueError, UnicodeDecodeError):
-            raise LearnerError(f"{source}: {msg.topic}: payload is not JSON") from None
-        t = _stamp_ns(obj, msg.log_time_ns)
         try:
             if kind == "pose":
-                p = obj["pose"]["position"]
-                pos_t[hand].append(t)
-                pos_v[hand].append([float(p["x"]), float(p["y"]), float(p["z"])])
+                try:
+                    m = pose_decode(msg.data)  # the typed decoder first: this loop reads millions
+                except _REFUSED:
+                    m = decode("foxglove.PoseInFrame", msg.data, explain=False)
+                p = m.pose.position
+                pos_t[hand].append(m.timestamp.ns or msg.log_time_ns)
+                pos_v[hand].append((p.x, p.y, p.z))
             elif kind == "input":
-                grip_t[hand].append(t)
-                grip_v[hand].append(float(obj["grip"]))
+                try:
+                    m = input_decode(msg.data)
+                except _REFUSED:
+                    m = decode("teleop.ControllerInput", msg.data, explain=False)
+                grip_t[hand].append(m.timestamp.ns or msg.log_time_ns)
+                grip_v[hand].append(m.grip)
             elif kind == "events":
-                raw_events.append((t, obj))
-            elif kind == "scene" and (scene_obj is None or t < scene_t):
-                scene_obj, scene_t = obj, t  # the episode's first SceneInfo, in any read order
-        except (KeyError, TypeError, ValueError) as exc:
-            raise LearnerError(f"{source}: {msg.topic}: malformed payload ({exc!r})") from None
-    if scene_obj is None:
+                m = decode("teleop.Event", msg.data, explain=False)
+                raw_events.append((m.timestamp.ns or msg.log_time_ns, m))
+            else:
+                try:
+                    m = decode("teleop.SceneInfo", msg.data)
+                except InvalidMessage as exc:
+                    bad_scene = bad_scene or exc.reason
+                    raise
+                if scene_msg is None or (m.timestamp.ns or 0) < (scene_msg.timestamp.ns or 0):
+                    scene_msg = m  # the episode's first SceneInfo, in any read order
+        except InvalidMessage:
+            skipped += 1
+    if scene_msg is None and bad_scene is not None:
+        raise LearnerError(f"{source}: no valid teleop.SceneInfo (malformed SceneInfo: {bad_scene})")
+    if scene_msg is None:
         raise LearnerError(f"{source}: no teleop.SceneInfo message (not a teleop episode?)")
-    scene = scene_from_json(scene_obj, source)
+    scene = _scene(scene_msg, source)
+    garment_from_vr = _garment_from_vr(scene_msg, source)
     positions, grips = {}, {}
     for h in HANDS:
         if pos_t[h]:
             order = np.argsort(pos_t[h], kind="stable")
             vr = np.asarray(pos_v[h], dtype=float)[order]
-            positions[h] = Track(np.asarray(pos_t[h], dtype=np.int64)[order], garment_from_vr(vr, scene))
+            positions[h] = Track(np.asarray(pos_t[h], dtype=np.int64)[order], garment_from_vr.apply(vr))
         if grip_t[h]:
             order = np.argsort(grip_t[h], kind="stable")
             grips[h] = Track(np.asarray(grip_t[h], dtype=np.int64)[order], np.asarray(grip_v[h], dtype=float)[order])
-    events = [_event(t, obj, scene, source) for t, obj in sorted(raw_events, key=lambda e: e[0])]
-    return Episode(source=source, scene=scene, positions=positions, grips=grips, events=events)
+    events = [_event(t, e, garment_from_vr, source) for t, e in sorted(raw_events, key=lambda e: e[0])]
+    return Episode(source=source, scene=scene, positions=positions, grips=grips, events=events, skipped=skipped)
 
 
-def _event(t: int, obj: dict, scene: SceneInfo, source: str) -> Event:
-    data = obj.get("data") or {}
-    point = None
-    if isinstance(data, dict) and data.get("point") is not None:
+def _event(t: int, event, garment_from_vr: RigidTransform, source: str) -> Event:
+    point = event.data.get("point")
+    if point is not None:
         try:
-            vr = np.asarray(data["point"], dtype=float).reshape(1, 3)
+            vr = np.asarray(point, dtype=float).reshape(1, 3)
         except (TypeError, ValueError):
             raise LearnerError(f"{source}: event at {t} ns: data.point is not [x, y, z]") from None
-        point = garment_from_vr(vr, scene)[0]
-    return Event(time_ns=t, kind=str(obj.get("kind", "")), hand=obj.get("hand"), data=data, point=point)
+        point = garment_from_vr.apply(vr)[0]
+    return Event(time_ns=t, kind=event.kind, hand=event.hand, data=event.data, point=point)
 
 
 def load_episode(path: str | Path) -> Episode:

@@ -26,8 +26,9 @@ from mcap.records import Metadata
 from teleop_aog.recorder.chunk_reader import McapFormatError, read_file_messages
 from teleop_aog.recorder.chunk_writer import MAGIC as MCAP_MAGIC
 from teleop_aog.recorder.errors import RecorderError
-from teleop_aog.recorder.schemas import parse_json, schema_name_for_key
-from teleop_aog.recorder.writer import INVALID_PREFIX, SESSION_METADATA, SeqTracker, WriterStats, lenient_json, stamp_ns
+from teleop_aog.recorder.messages import InvalidMessage, TeleopMessage, decode, key_of_invalid, schema_name_for_key, seq_of
+from teleop_aog.recorder.schemas import parse_json
+from teleop_aog.recorder.writer import SESSION_METADATA, SeqTracker, WriterStats
 
 
 class Message(NamedTuple):
@@ -42,11 +43,24 @@ class Message(NamedTuple):
     data: bytes
 
     def json(self):
-        """The payload parsed as strict JSON (no NaN/Infinity)."""
+        """The payload parsed as strict JSON (no NaN/Infinity), untyped."""
         obj, reason = parse_json(self.data)
         if reason is not None:
             raise RecorderError(f"{self.topic} at {self.log_time_ns} ns: {reason}")
         return obj
+
+    def decode(self) -> TeleopMessage:
+        """The typed message (:mod:`recorder.messages`) of a message on a schema's channel.
+
+        Raises
+        ------
+        InvalidMessage
+            The payload fails its schema (a file written without validation), or the channel
+            has no schema.
+        """
+        if self.schema_name is None:
+            raise InvalidMessage(f"{self.topic}: a channel without a schema")
+        return decode(self.schema_name, self.data)
 
 
 def check_mcap(path: str | Path) -> Path:
@@ -155,6 +169,8 @@ class FileInfo:
     episodes: list[EpisodeInfo]
     scenes: list[dict]  # distinct SceneInfo summaries, in order of appearance
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: topic -> messages on a schema's channel that fail it (written by a tool that does not validate)
+    malformed: dict[str, int] = field(default_factory=dict)
 
     @property
     def duration_s(self) -> float:
@@ -182,20 +198,11 @@ class FileInfo:
         return out
 
 
-def scene_summary(obj: dict) -> dict:
-    """The SceneInfo fields ``teleop info`` shows."""
-    garment = obj.get("garment")
-    garment = garment if isinstance(garment, dict) else {}
-    return {
-        "scene": obj.get("scene"),
-        "physics": obj.get("physics"),
-        "interaction": obj.get("interaction"),
-        "alpha": obj.get("alpha"),
-        "beta": obj.get("beta"),
-        "garment": garment.get("type"),
-        "subject": obj.get("subject"),
-        "rig": obj.get("rig"),
-    }
+def scene_fields(scene) -> dict:
+    """The SceneInfo fields ``teleop info`` shows, of a decoded ``recorder.messages.SceneInfo``."""
+    rig = scene.rig if isinstance(scene.rig, str) else None
+    return {"scene": scene.scene, "physics": scene.physics, "interaction": scene.interaction, "alpha": scene.alpha,
+            "beta": scene.beta, "garment": scene.garment.type, "subject": scene.subject, "rig": rig}
 
 
 class _InfoBuilder:
@@ -207,6 +214,7 @@ class _InfoBuilder:
         self.topics: dict[str, TopicInfo] = {}
         self.episodes: dict[int, EpisodeInfo] = {}
         self.scenes: list[dict] = []
+        self.malformed: dict[str, int] = {}
 
     def add(self, m: Message) -> None:
         t = self.topics.get(m.topic)
@@ -215,25 +223,32 @@ class _InfoBuilder:
         t.count += 1
         t.first_log_time_ns = min(t.first_log_time_ns, m.log_time_ns)
         t.last_log_time_ns = max(t.last_log_time_ns, m.log_time_ns)
-        if m.topic.startswith(INVALID_PREFIX):
-            self._seq.see(m.topic[len(INVALID_PREFIX):], lenient_json(m.data))
+        key = key_of_invalid(m.topic)
+        schema_name = m.schema_name or schema_name_for_key(m.topic)  # another tool may write no schemas
+        if key is not None or schema_name is None:
+            self._seq.see(key or m.topic, seq_of(m.data))
             return
-        obj, _ = parse_json(m.data)
-        self._seq.see(m.topic, obj)
-        if m.schema_name == "teleop.Event" and isinstance(obj, dict):
-            self._event(obj, m.log_time_ns)
-        elif m.schema_name == "teleop.SceneInfo" and isinstance(obj, dict):
-            summary = scene_summary(obj)
+        try:
+            message = decode(schema_name, m.data, explain=False)
+        except InvalidMessage:
+            self.malformed[m.topic] = self.malformed.get(m.topic, 0) + 1
+            self._seq.see(m.topic, seq_of(m.data))
+            return
+        seq = getattr(message, "seq", None)
+        self._seq.see(m.topic, seq if type(seq) is int else None)
+        if schema_name == "teleop.Event":
+            self._event(message, m.log_time_ns)
+        elif schema_name == "teleop.SceneInfo":
+            summary = scene_fields(message)
             if summary not in self.scenes:
                 self.scenes.append(summary)
 
-    def _event(self, obj: dict, log_time_ns: int) -> None:
-        kind, episode = obj.get("kind"), obj.get("episode")
-        if kind not in ("episode_start", "episode_end") or type(episode) is not int:
+    def _event(self, event, log_time_ns: int) -> None:
+        if event.kind not in ("episode_start", "episode_end"):
             return
-        ep = self.episodes.setdefault(episode, EpisodeInfo(episode))
-        when = stamp_ns(obj) or log_time_ns
-        if kind == "episode_start":
+        ep = self.episodes.setdefault(event.episode, EpisodeInfo(event.episode))
+        when = event.timestamp.ns or log_time_ns
+        if event.kind == "episode_start":
             ep.start_ns = when
         else:
             ep.end_ns = when
@@ -257,13 +272,14 @@ class _InfoBuilder:
             messages=sum(t.count for t in topics),
             start_ns=min(starts) if starts else None,
             end_ns=max(ends) if ends else None,
-            topics=[t for t in topics if not t.topic.startswith(INVALID_PREFIX)],
-            invalid={t.topic[len(INVALID_PREFIX):]: t.count for t in topics if t.topic.startswith(INVALID_PREFIX)},
-            unknown=[t.topic for t in topics if t.schema_name is None and not t.topic.startswith(INVALID_PREFIX)
+            topics=[t for t in topics if key_of_invalid(t.topic) is None],
+            invalid={key_of_invalid(t.topic): t.count for t in topics if key_of_invalid(t.topic) is not None},
+            unknown=[t.topic for t in topics if t.schema_name is None and key_of_invalid(t.topic) is None
                      and schema_name_for_key(t.topic) is None],
             episodes=episodes,
             scenes=self.scenes,
             metadata=metadata,
+            malformed=dict(self.malformed),
         )
 
 
@@ -352,6 +368,8 @@ def format_info(fi: FileInfo) -> str:
                      f"{t.rate_hz:>8.1f} {t.drops:>6}{restart}")
     for key, n in fi.invalid.items():
         lines.append(f"  invalid: {n} on {key} (kept on _invalid/{key})")
+    for topic, n in fi.malformed.items():
+        lines.append(f"  malformed: {n} on {topic} fail its schema (the file was written without validation)")
     if fi.unknown:
         lines.append(f"  unknown keys (no schema): {', '.join(fi.unknown)}")
     lines.append(f"  drops {fi.drops}, invalid {fi.total_invalid}")

@@ -29,7 +29,6 @@ current file and records the episode again.
 
 from __future__ import annotations
 
-import json
 import os
 import threading
 import time
@@ -39,7 +38,7 @@ from pathlib import Path
 
 from teleop_aog.recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
 from teleop_aog.recorder.errors import RecorderError
-from teleop_aog.recorder.schemas import validate
+from teleop_aog.recorder.messages import Event, InvalidMessage, Time, decode, encode
 from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig, WriterStats
 
 RECORDER_EVENTS_KEY = "teleop/_recorder/events"
@@ -237,20 +236,22 @@ class Recorder:
                 self.maybe_split_by_limit(arrival_ns)
 
     def _event(self, key: str, data: bytes, arrival_ns: int) -> None:
-        obj, reason = validate("teleop.Event", data)
-        kind = obj.get("kind") if reason is None else None
-        if kind == "episode_start":
-            self._start_episode(obj["episode"], arrival_ns)
+        try:
+            event = decode("teleop.Event", data, explain=False)
+        except InvalidMessage:
+            event = None  # written below, where the writer counts it and keeps it on _invalid/
+        if event is not None and event.kind == "episode_start":
+            self._start_episode(event.episode, arrival_ns)
         self._writer(arrival_ns).write(key, data, arrival_ns)
-        if kind == "episode_end":
-            self._end_episode(obj["episode"])
+        if event is not None and event.kind == "episode_end":
+            self._end_episode(event.episode)
 
     def _note_scene(self, data: bytes) -> str | None:
         """The scene of a valid SceneInfo (also the session's scene from now on), else None."""
-        obj, reason = validate("teleop.SceneInfo", data)
-        if reason is not None:
+        try:
+            self._scene = decode("teleop.SceneInfo", data, explain=False).scene
+        except InvalidMessage:
             return None
-        self._scene = str(obj["scene"])
         return self._scene
 
     # -- episodes -----------------------------------------------------------------------
@@ -306,11 +307,8 @@ class Recorder:
         return self.in_episode and self._file is not None and self.options.split.mode == "episode"
 
     def _write_own_event(self, kind: str, episode: int, now_ns: int) -> None:
-        payload = json.dumps({
-            "timestamp": {"sec": now_ns // 1_000_000_000, "nsec": now_ns % 1_000_000_000},
-            "kind": kind, "episode": episode, "hand": None,
-            "data": {"source": "recorder"}, "seq": self._own_seq,
-        }, separators=(",", ":")).encode()
+        payload = encode(Event(timestamp=Time.from_ns(now_ns), kind=kind, episode=episode, hand=None,
+                               data={"source": "recorder"}, seq=self._own_seq))
         self._own_seq += 1
         self._writer(now_ns).write(RECORDER_EVENTS_KEY, payload, now_ns)
 

@@ -16,15 +16,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from teleop_aog import __version__
 from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.messages import InvalidMessage, SceneInfo, decode, parse_key
 from teleop_aog.recorder.reader import MCAP_MAGIC
-from teleop_aog.recorder.schemas import parse_json
-from teleop_aog.recorder.writer import SCENE_FIELDS, SESSION_METADATA, rig_of_key
+from teleop_aog.recorder.writer import SCENE_FIELDS, SESSION_METADATA
 
 RECOVERY_METADATA = "teleop.recovery"
 
@@ -103,7 +104,7 @@ class _Copier:
         self.channels: dict[int, int] = {}
         self.topics: dict[int, str] = {}
         self.session_seen = False
-        self.scene: dict | None = None
+        self.scene: SceneInfo | None = None
 
     def copy(self, records, f) -> None:
         try:
@@ -151,14 +152,19 @@ class _Copier:
         r.first_log_time_ns = m.log_time if r.first_log_time_ns is None else min(r.first_log_time_ns, m.log_time)
         r.last_log_time_ns = m.log_time if r.last_log_time_ns is None else max(r.last_log_time_ns, m.log_time)
         if self.scene is None and topic.endswith("/scene"):
-            obj, _ = parse_json(m.data)
-            if isinstance(obj, dict):
-                self.scene = obj
+            try:
+                self.scene = decode("teleop.SceneInfo", m.data, explain=False)
+            except InvalidMessage:
+                pass  # another SceneInfo may follow; a file without one gets no session record
 
     def _finish(self) -> None:
         if not self.session_seen:
-            meta = {k: str(self.scene[k]) for k in SCENE_FIELDS if k in self.scene} if self.scene else {}
-            rigs = [r for r in map(rig_of_key, self.topics.values()) if r]
+            meta = {}
+            for name in SCENE_FIELDS if self.scene is not None else ():
+                value = getattr(self.scene, name)
+                if value is not msgspec.UNSET:
+                    meta[name] = str(value)
+            rigs = [k.rig for k in map(parse_key, self.topics.values()) if k is not None]
             if "rig" not in meta and rigs:
                 meta["rig"] = rigs[0]
             if meta:

@@ -3,8 +3,8 @@
 :class:`EpisodeWriter` is what ``teleop record`` and the synthetic demonstrator write through
 (docs/ARCHITECTURE.md "recorder/ (files)"). For each ``write(key, payload, log_time_ns)`` it
 
-- validates the payload against the key's schema (:mod:`recorder.schemas`: its fast path for
-  the 90 Hz kinds, else the full validation); a valid message
+- decodes the payload as its key's message (:func:`recorder.messages.decode`: a typed
+  decoder that validates, the JSON Schema judging what it refuses); a valid message
   goes to topic ``key`` (schema registered once per file, channel once per key, message
   encoding ``json``); an invalid one is counted and kept verbatim on the schemaless channel
   ``_invalid/<key>``; a key with no schema is recorded schemaless and counted as unknown;
@@ -33,26 +33,27 @@ SceneInfo), then the summary and index.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
+
 from teleop_aog import __version__
 from teleop_aog.recorder.chunk_writer import ChunkWriter
 from teleop_aog.recorder.errors import RecorderError
-from teleop_aog.recorder.schemas import (
-    MESSAGE_ENCODING,
-    SCHEMA_ENCODING,
-    fast_reader,
-    parse_json,
-    schema_bytes,
+from teleop_aog.recorder.messages import (
+    FAST_DECODE,
+    INVALID_PREFIX,
+    InvalidMessage,
+    decode,
+    parse_key,
     schema_name_for_key,
-    validate,
+    seq_of,
 )
+from teleop_aog.recorder.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 
-INVALID_PREFIX = "_invalid/"
 SESSION_METADATA = "teleop.session"
 #: Session fields filled from the first SceneInfo when the caller left them out.
 SCENE_FIELDS = ("rig", "scene", "subject", "episode")
@@ -104,37 +105,15 @@ class WriterStats:
         return sum(self.invalid.values())
 
 
-def rig_of_key(key: str) -> str | None:
-    """``<rig>`` of a ``teleop/<rig>/...`` key, else None."""
-    parts = key.split("/")
-    return parts[1] if len(parts) > 2 and parts[0] == "teleop" and parts[1] else None
+#: What a typed decoder raises for a payload it refuses (TypeError: a key without a decoder).
+_REFUSED = (msgspec.DecodeError, UnicodeDecodeError, TypeError)
 
 
-#: MCAP times are uint64 ns; a valid message may still carry a larger timestamp.
-MAX_TIME_NS = 2**64 - 1
-
-
-def stamp_ns(obj: object) -> int | None:
-    """``obj["timestamp"]`` (``{sec, nsec}``) as integer ns, or None when absent, malformed or
-    past what an MCAP time holds (uint64 ns)."""
-    if not isinstance(obj, dict):
-        return None
-    ts = obj.get("timestamp")
-    if not isinstance(ts, dict):
-        return None
-    sec, nsec = ts.get("sec"), ts.get("nsec")
-    if type(sec) is not int or type(nsec) is not int:
-        return None
-    ns = sec * 1_000_000_000 + nsec
-    return ns if 0 <= ns <= MAX_TIME_NS else None
-
-
-def lenient_json(data: bytes) -> object | None:
-    """Parse as Python's json does (NaN allowed), for reading ``seq`` off a rejected payload."""
-    try:
-        return json.loads(data)
-    except (ValueError, UnicodeDecodeError, RecursionError):
-        return None
+def _stamp_ns(message: object, fallback_ns: int) -> int:
+    """A message's own time (ns), else ``fallback_ns`` (no message, no stamp, past uint64)."""
+    stamp = getattr(message, "timestamp", None)
+    ns = stamp.ns if stamp is not None else None
+    return fallback_ns if ns is None else ns
 
 
 class SeqTracker:
@@ -144,13 +123,10 @@ class SeqTracker:
         self.last: dict[str, int] = {}  # key -> the last seq seen
         self._stats = stats
 
-    def see(self, key: str, obj: object) -> None:
-        """Note the ``seq`` of a parsed payload, if it has an integer one."""
-        seq = obj.get("seq") if isinstance(obj, dict) else None
-        if type(seq) is int:
-            self.see_seq(key, seq)
-
-    def see_seq(self, key: str, seq: int) -> None:
+    def see(self, key: str, seq: int | None) -> None:
+        """Note a message's ``seq`` (None: it has none)."""
+        if seq is None:
+            return
         last = self.last.get(key)
         if last is not None and seq != last + 1:
             self.jump(key, last, seq)
@@ -210,26 +186,29 @@ class EpisodeWriter:
         kind = self._kinds.get(key)
         if kind is None:
             name = schema_name_for_key(key)
-            kind = self._kinds[key] = (name, fast_reader(name))
+            kind = self._kinds[key] = (name, FAST_DECODE.get(name))
         name, fast = kind
-        fields = fast(data) if fast is not None else None
-        if fields is not None:  # certainly valid (recorder.schemas "fast path"): no parsing
+        try:
+            message = fast(data)  # valid (recorder.messages): the 100k msg/s path
+        except _REFUSED:
+            topic, name, message, seq = self._route(key, name, data)
+            self._seq.see(key, seq)
+            if publish_time_ns is None:
+                publish_time_ns = _stamp_ns(message, log_time_ns)
+        else:
             topic = key
-            sec, nsec, seq = fields
-            if seq is not None:  # SeqTracker.see_seq, inlined: this is the 100k msg/s path
+            seq = message.seq
+            if seq.__class__ is int:  # SeqTracker.see, inlined; an unset seq is UNSET
                 last_seq = self._seq_last.get(key)
                 if last_seq is not None and seq != last_seq + 1:
                     self._seq.jump(key, last_seq, seq)
                 self._seq_last[key] = seq
             if publish_time_ns is None:
-                publish_time_ns = sec * 1_000_000_000 + nsec
-        else:
-            topic, name, obj = self._route(key, name, data)
-            self._seq.see(key, obj)
-            if publish_time_ns is None:
-                publish_time_ns = stamp_ns(obj)
+                publish_time_ns = message.timestamp.ns
                 if publish_time_ns is None:
                     publish_time_ns = log_time_ns
+            if self._scene is None and name == "teleop.SceneInfo":
+                self._scene = message
         stats = self.stats
         sequence = stats.counts.get(topic, 0)  # the channel's own counter: one channel per topic
         channel_id = self._channels.get(topic)
@@ -272,8 +251,9 @@ class EpisodeWriter:
         rig named by the keys."""
         meta = dict(self._metadata)
         for name in SCENE_FIELDS:
-            if not meta.get(name) and self._scene is not None and name in self._scene:
-                meta[name] = str(self._scene[name])
+            value = getattr(self._scene, name, None)
+            if not meta.get(name) and value is not None and value is not msgspec.UNSET:
+                meta[name] = str(value)
         if not meta.get("rig") and self._rig is not None:
             meta["rig"] = self._rig
         meta.setdefault("tool_version", __version__)
@@ -287,20 +267,23 @@ class EpisodeWriter:
         self.close()
 
     # -- internals ----------------------------------------------------------------------
-    def _route(self, key: str, name: str | None, data: bytes) -> tuple[str, str | None, object]:
-        """(topic, schema name or None, parsed payload or None) for one payload of schema
-        ``name`` (None: unknown key) by the full validation; counts unknown and invalid messages."""
+    def _route(self, key: str, name: str | None, data: bytes) -> tuple[str, str | None, object, int | None]:
+        """(topic, schema name or None, message or None, seq) of a payload the typed decoder
+        refused (or of a key without a schema): the full validation judges it; counts unknown
+        and invalid messages."""
         if name is None:
             self.stats.unknown[key] = self.stats.unknown.get(key, 0) + 1
-            return key, None, parse_json(data)[0]
-        obj, reason = validate(name, data, explain=key not in self.stats.invalid_reasons)
-        if reason is None:
-            if self._scene is None and name == "teleop.SceneInfo":
-                self._scene = obj
-            return key, name, obj
-        self.stats.invalid[key] = self.stats.invalid.get(key, 0) + 1
-        self.stats.invalid_reasons.setdefault(key, reason)
-        return INVALID_PREFIX + key, None, lenient_json(data)  # it may still carry its seq
+            return key, None, None, seq_of(data)
+        try:
+            message = decode(name, data, explain=key not in self.stats.invalid_reasons)
+        except InvalidMessage as exc:
+            self.stats.invalid[key] = self.stats.invalid.get(key, 0) + 1
+            self.stats.invalid_reasons.setdefault(key, exc.reason)
+            return INVALID_PREFIX + key, None, None, seq_of(data)  # it may still carry its seq
+        if self._scene is None and name == "teleop.SceneInfo":
+            self._scene = message
+        seq = message.seq
+        return key, name, message, seq if seq.__class__ is int else None
 
     def _channel(self, topic: str, name: str | None, key: str) -> int:
         """Register the channel of ``topic`` (first sight in this file); returns its id."""
@@ -310,7 +293,8 @@ class EpisodeWriter:
             schema_id, encoding = self._schema_id(name), MESSAGE_ENCODING
         meta = {"key": key} if topic != key else {}
         if self._rig is None:
-            self._rig = rig_of_key(key)
+            parsed = parse_key(key)
+            self._rig = parsed.rig if parsed is not None else None
         channel_id = self._channels[topic] = self._mcap.register_channel(topic, encoding, schema_id, meta)
         return channel_id
 

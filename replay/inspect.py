@@ -33,9 +33,11 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import RigidTransform, Rotation
 
+from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.rerun_log import ReplayLog
 
@@ -130,14 +132,16 @@ def inspect_file(source: Path, log: ReplayLog) -> InspectSummary:
 
 @dataclass
 class _Streams:
-    """A recording's messages sorted into what gets logged (times in ns, absolute)."""
+    """A recording's messages (``recorder.messages`` structs) sorted into what gets logged;
+    times in ns, absolute."""
 
-    poses: dict[tuple[str, str], list[tuple[int, list[float], list[float]]]] = field(default_factory=lambda: defaultdict(list))
-    inputs: dict[tuple[str, str], list[tuple[int, float, float]]] = field(default_factory=lambda: defaultdict(list))
-    events: list[tuple[int, str, dict]] = field(default_factory=list)
-    scenes: list[tuple[int, dict]] = field(default_factory=list)
-    tfs: list[dict] = field(default_factory=list)
+    poses: dict[tuple[str, str], list[tuple[int, object]]] = field(default_factory=lambda: defaultdict(list))
+    inputs: dict[tuple[str, str], list[tuple[int, object]]] = field(default_factory=lambda: defaultdict(list))
+    events: list[tuple[int, str, object]] = field(default_factory=list)
+    scenes: list[tuple[int, object]] = field(default_factory=list)
+    tfs: list[object] = field(default_factory=list)
     invalid: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    malformed: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     first_ns: int | None = None
     last_ns: int | None = None
 
@@ -148,72 +152,54 @@ class _Streams:
 
 
 def read_streams(path: Path) -> _Streams:
-    """Sort every message of a recording by what it is (topic's last segments)."""
+    """Sort every message of a recording by what it is (its key); a payload that fails its
+    schema (a file written without validation) is counted as malformed and not drawn."""
+    from teleop_aog.recorder.messages import InvalidMessage, decode, key_of_invalid, parse_key
     from teleop_aog.recorder.reader import read_messages
-    from teleop_aog.recorder.writer import INVALID_PREFIX, stamp_ns
 
     streams = _Streams()
     for m in read_messages(path):
-        if m.topic.startswith(INVALID_PREFIX):
-            streams.invalid[m.topic[len(INVALID_PREFIX):]] += 1
+        invalid = key_of_invalid(m.topic)
+        if invalid is not None:
+            streams.invalid[invalid] += 1
             continue
-        segments = m.topic.split("/")
-        if len(segments) < 3 or segments[0] != "teleop":
+        key = parse_key(m.topic)
+        if key is None or key.schema_name is None:
             continue
-        rig, tail = segments[1], segments[2:]
-        obj = m.json()
-        t_ns = streams.stamp(stamp_ns(obj) or m.log_time_ns)
-        _sort_message(streams, rig, tail, obj, t_ns, f"{path}: {m.topic}")
+        try:  # by the key's schema: a file from another tool may have channels without one
+            message = decode(key.schema_name, m.data, explain=False)
+        except InvalidMessage:
+            streams.malformed[m.topic] += 1
+            continue
+        t_ns = streams.stamp(message.timestamp.ns or m.log_time_ns)
+        if key.kind == "pose" and key.part in POSE_PARTS:
+            streams.poses[(key.rig, key.part)].append((t_ns, message.pose))
+        elif key.kind == "input" and key.hand is not None:
+            streams.inputs[(key.rig, key.hand)].append((t_ns, message))
+        elif key.kind == "events":
+            streams.events.append((t_ns, key.rig, message))
+        elif key.kind == "scene":
+            streams.scenes.append((t_ns, message))
+        elif key.kind == "tf":
+            streams.tfs.append(message)
     return streams
 
 
-def _sort_message(streams: _Streams, rig: str, tail: list[str], obj: dict, t_ns: int, where: str) -> None:
-    try:
-        if len(tail) == 2 and tail[0] in POSE_PARTS and tail[1] == "pose":
-            p, q = obj["pose"]["position"], obj["pose"]["orientation"]
-            streams.poses[(rig, tail[0])].append((t_ns, [p["x"], p["y"], p["z"]], [q["x"], q["y"], q["z"], q["w"]]))
-        elif len(tail) == 2 and tail[1] == "input":
-            streams.inputs[(rig, tail[0])].append((t_ns, float(obj["trigger"]), float(obj["grip"])))
-        elif tail == ["events"]:
-            streams.events.append((t_ns, rig, obj))
-        elif tail == ["scene"]:
-            streams.scenes.append((t_ns, obj))
-        elif tail == ["tf"]:
-            streams.tfs.append(obj)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ReplayError(f"{where}: malformed message ({type(exc).__name__}: {exc})") from exc
-
-
-def _pose_matrix(position: dict, orientation: dict) -> tuple[np.ndarray, Rotation]:
-    return (np.array([position["x"], position["y"], position["z"]], dtype=np.float64),
-            Rotation.from_quat([orientation["x"], orientation["y"], orientation["z"], orientation["w"]]))
-
-
-def table_from_vr(streams: _Streams) -> tuple[np.ndarray, Rotation, bool]:
-    """The transform taking vr_world coordinates to table coordinates, and whether it came
-    from the recording's calibration.
-
-    Returns
-    -------
-    tuple
-        ``(t, R, calibrated)`` with ``p_table = R.apply(p_vr) + t``.
-    """
-    pose = None
+def table_from_vr(streams: _Streams) -> tuple[RigidTransform, bool]:
+    """``table_from_vr``, the transform taking vr_world coordinates to table coordinates, and
+    whether it came from the recording's calibration (else vr_world turned +y up -> +z up)."""
     for _, scene in streams.scenes:
-        pose = (scene.get("calibration") or {}).get("table_in_vr_world")
-        if pose:
-            pose = (pose["position"], pose["orientation"])
-            break
-    if pose is None:
-        for tf in streams.tfs:
-            if tf.get("parent_frame_id") == "vr_world" and tf.get("child_frame_id") == "table":
-                pose = (tf["translation"], tf["rotation"])
-                break
-    if pose is None:
-        return np.zeros(3), _Z_UP_FROM_Y_UP, False
-    t_vr_table, r_vr_table = _pose_matrix(*pose)  # the table's pose in vr_world
-    r = r_vr_table.inv()
-    return -r.apply(t_vr_table), r, True
+        try:
+            return scene.calibration.table_in_vr_world.transform().inv(), True
+        except RecorderError:
+            continue
+    for tf in streams.tfs:
+        if tf.parent_frame_id == "vr_world" and tf.child_frame_id == "table":
+            try:
+                return tf.transform().inv(), True
+            except RecorderError:
+                continue
+    return RigidTransform.from_rotation(_Z_UP_FROM_Y_UP), False
 
 
 def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
@@ -225,24 +211,27 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
         return summary
     t0 = streams.first_ns
     summary.duration_s = (streams.last_ns - t0) / 1e9
-    offset, rotation, summary.calibrated = table_from_vr(streams)
+    table_from_vr_world, summary.calibrated = table_from_vr(streams)
     if not summary.calibrated:
         log.log_action(0.0, "no calibration (SceneInfo or vr_world->table tf): poses shown in vr_world, +y up "
                             "turned to +z up", level="WARN", entity="events")
     for (rig, part), samples in sorted(streams.poses.items()):
         samples.sort(key=lambda s: s[0])
-        times = (np.array([s[0] for s in samples], dtype=np.int64) - t0) / 1e9
-        positions = rotation.apply(np.array([s[1] for s in samples]).reshape(-1, 3)) + offset
-        quats = (rotation * Rotation.from_quat(np.array([s[2] for s in samples]))).as_quat()
-        log.log_poses(f"world/{rig}/{part}", times, positions, quats)
+        times = (np.array([t for t, _ in samples], dtype=np.int64) - t0) / 1e9
+        vr_from_part = RigidTransform.from_components(
+            np.array([p.position.array() for _, p in samples]).reshape(-1, 3),
+            Rotation.from_quat(np.array([p.orientation.array() for _, p in samples]).reshape(-1, 4)))
+        table_from_part = table_from_vr_world * vr_from_part
+        positions, rotations = table_from_part.as_components()
+        log.log_poses(f"world/{rig}/{part}", times, positions, rotations.as_quat())
         log.log_path(f"world/{rig}/paths/{part}", times, positions, color=_PART_COLORS[part])
     for (rig, hand), samples in sorted(streams.inputs.items()):
         samples.sort(key=lambda s: s[0])
-        times = (np.array([s[0] for s in samples], dtype=np.int64) - t0) / 1e9
-        values = np.array([s[1:] for s in samples], dtype=np.float64)
+        times = (np.array([t for t, _ in samples], dtype=np.int64) - t0) / 1e9
+        values = np.array([[m.trigger, m.grip] for _, m in samples], dtype=np.float64)
         for k, axis in enumerate(INPUT_AXES):
             log.log_scalars(f"input/{rig}/{hand}/{axis}", times, values[:, k])
-    _log_events(streams, log, t0, offset, rotation)
+    _log_events(streams, log, t0, table_from_vr_world)
     _log_scene(path, streams, log)
     summary.counts = {
         "poses": sum(len(v) for v in streams.poses.values()),
@@ -250,6 +239,7 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
         "events": len(streams.events),
         "scene": len(streams.scenes),
         "invalid": sum(streams.invalid.values()),
+        "malformed": sum(streams.malformed.values()),
     }
     return summary
 
@@ -257,27 +247,33 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
 _PART_COLORS = {"head": (200, 200, 200, 255), "left": (66, 133, 244, 255), "right": (234, 67, 53, 255)}
 
 
-def _log_events(streams: _Streams, log: ReplayLog, t0: int, offset: np.ndarray, rotation: Rotation) -> None:
+def _log_events(streams: _Streams, log: ReplayLog, t0: int, table_from_vr_world: RigidTransform) -> None:
     grasps: dict[str, list[tuple[list[float], str]]] = defaultdict(list)
     for t_ns, rig, event in sorted(streams.events, key=lambda e: e[0]):
-        kind, hand, data = event.get("kind"), event.get("hand"), event.get("data") or {}
-        words = [str(kind)] + ([str(hand)] if hand else []) + ([json.dumps(data, sort_keys=True)] if data else [])
+        words = [event.kind] + ([event.hand] if event.hand else []) + (
+            [json.dumps(event.data, sort_keys=True)] if event.data else [])
         log.log_action((t_ns - t0) / 1e9, " ".join(words), entity="events")
-        point = data.get("point") if isinstance(data, dict) else None
-        if kind in ("grasp", "release") and isinstance(point, list) and len(point) == 3:
-            grasps[rig].append((point, f"{kind} {hand or ''}".strip()))
+        point = event.data.get("point")
+        if event.kind in ("grasp", "release") and _is_xyz(point):
+            grasps[rig].append((point, f"{event.kind} {event.hand or ''}".strip()))
     for rig, points in grasps.items():
-        xyz = rotation.apply(np.array([p for p, _ in points], dtype=np.float64)) + offset
+        xyz = table_from_vr_world.apply(np.array([p for p, _ in points], dtype=np.float64))
         log.log_points(f"world/{rig}/grasps", xyz, labels=[label for _, label in points], color=(255, 200, 0))
     for topic, n in sorted(streams.invalid.items()):
         log.log_action(0.0, f"{n} invalid messages on {topic} (kept verbatim on _invalid/{topic})",
                        level="WARN", entity="events")
+    for topic, n in sorted(streams.malformed.items()):
+        log.log_action(0.0, f"{n} messages on {topic} fail its schema (not shown)", level="WARN", entity="events")
     seen = set()
     for t_ns, scene in streams.scenes:
-        key = (scene.get("scene"), scene.get("episode"), scene.get("subject"))
+        key = (scene.scene, scene.episode, scene.subject)
         if key not in seen:
             seen.add(key)
             log.log_action((t_ns - t0) / 1e9, f"scene {key[0]} episode {key[1]} subject {key[2]}", entity="events")
+
+
+def _is_xyz(point) -> bool:
+    return isinstance(point, list) and len(point) == 3 and all(isinstance(v, (int, float)) for v in point)
 
 
 def _log_scene(path: Path, streams: _Streams, log: ReplayLog) -> None:
@@ -288,24 +284,24 @@ def _log_scene(path: Path, streams: _Streams, log: ReplayLog) -> None:
         lines += [f"## metadata `{name}`", ""] + [f"- **{k}**: {v}" for k, v in sorted(record.items())] + [""]
     if streams.scenes:
         scene = streams.scenes[0][1]
-        lines += ["## SceneInfo (first)", "", "```json", json.dumps(scene, indent=2, sort_keys=True), "```"]
-        _log_garment(scene, log)
+        doc = json.dumps(msgspec.to_builtins(scene), indent=2, sort_keys=True)
+        lines += ["## SceneInfo (first)", "", "```json", doc, "```"]
+        _log_garment(scene.garment, log)
     log.log_document("scene", "\n".join(lines))
 
 
-def _log_garment(scene: dict, log: ReplayLog) -> None:
+def _log_garment(garment, log: ReplayLog) -> None:
     """The garment's outline and keypoints, garment frame -> table by ``garment.pose``."""
-    garment = scene.get("garment") or {}
-    pose = garment.get("pose")
-    if not pose:
+    try:
+        table_from_garment = garment.pose.transform()
+    except RecorderError:
         return
-    t, r = _pose_matrix(pose["position"], pose["orientation"])
 
     def to_table(xy) -> np.ndarray:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        return r.apply(np.hstack([xy, np.zeros((len(xy), 1))])) + t
+        return table_from_garment.apply(np.hstack([xy, np.zeros((len(xy), 1))]))
 
-    _log_garment_shape(garment, log, to_table)
+    _log_garment_shape(msgspec.to_builtins(garment), log, to_table)
 
 
 # ---- models -------------------------------------------------------------------------------

@@ -1,10 +1,11 @@
-"""The C extensions under AddressSanitizer and UndefinedBehaviorSanitizer.
+"""The C extension under AddressSanitizer and UndefinedBehaviorSanitizer.
 
-Builds ``recorder/_grammar.c`` and ``recorder/_chunk.c`` with ``-fsanitize=address,undefined``
-into a copy of the recorder package, then runs their tests (both engines' agreement on 180k
-mutants, the chunk writer's byte identity with mcap's) in a subprocess with the sanitizer
-runtime preloaded: an out-of-bounds read or write, a use after free or an undefined shift
-fails the run. About 5 s; skipped where gcc or its sanitizer runtimes are missing.
+Builds ``recorder/_chunk.c`` with ``-fsanitize=address,undefined`` into a copy of the
+``teleop_aog`` package tree (the recorder copied, the other stage folders linked), then runs
+its tests (the chunk writer's byte identity with mcap's, the episode writer) in a subprocess
+with the sanitizer runtime preloaded: an out-of-bounds read or write, a use after free or an
+undefined shift fails the run. About 5 s; skipped where gcc or its sanitizer runtimes are
+missing.
 """
 
 import os
@@ -17,7 +18,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TESTS = ["tests/test_fast_validation.py", "tests/test_chunk_writer.py", "tests/test_writer.py"]
+TESTS = ["tests/test_chunk_writer.py", "tests/test_writer.py"]
 
 
 def _runtime(name: str) -> str | None:
@@ -32,23 +33,24 @@ def test_c_extensions_are_clean_under_asan_and_ubsan(tmp_path):
     runtimes = [_runtime("asan"), _runtime("ubsan")]
     if None in runtimes:
         pytest.skip("gcc has no AddressSanitizer / UndefinedBehaviorSanitizer runtime here")
-    package = tmp_path / "recorder"
+    root = tmp_path / "teleop_aog"  # cwd first on sys.path: this copy is the teleop_aog imported
+    shutil.copytree(ROOT / "teleop", root, ignore=shutil.ignore_patterns("__pycache__"))
+    package = root / "recorder"
     shutil.copytree(ROOT / "recorder", package, ignore=shutil.ignore_patterns("*.so", "__pycache__"))
+    for stage in ("learner", "robot", "replay", "fixtures"):
+        (root / stage).symlink_to(ROOT / stage)
     (tmp_path / "fixtures").symlink_to(ROOT / "fixtures")  # the tests open fixtures by relative path
     suffix = sysconfig.get_config_var("EXT_SUFFIX")
-    for name in ("_grammar", "_chunk"):
-        subprocess.run(["gcc", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
-                        "-fno-omit-frame-pointer", "-g", "-O1", "-fPIC", "-shared",
-                        f"-I{sysconfig.get_paths()['include']}", str(package / f"{name}.c"),
-                        "-o", str(package / f"{name}{suffix}")], check=True)
+    subprocess.run(["gcc", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
+                    "-fno-omit-frame-pointer", "-g", "-O1", "-fPIC", "-shared",
+                    f"-I{sysconfig.get_paths()['include']}", str(package / "_chunk.c"),
+                    "-o", str(package / f"_chunk{suffix}")], check=True)
     env = {**os.environ, "LD_PRELOAD": " ".join(runtimes), "ASAN_OPTIONS": "detect_leaks=0",
            "UBSAN_OPTIONS": "print_stacktrace=1"}
-    # cwd first on sys.path: the copy, with its sanitized extensions, is the recorder imported
-    where = subprocess.run([sys.executable, "-c", "import recorder._chunk as c, recorder._grammar as g; "
-                            "print(c.__file__); print(g.__file__)"],
+    where = subprocess.run([sys.executable, "-c", "import teleop_aog.recorder._chunk as c; print(c.__file__)"],
                            cwd=tmp_path, env=env, capture_output=True, text=True)
     assert where.returncode == 0, where.stderr
-    assert all(line.startswith(str(package)) for line in where.stdout.split()), where.stdout
+    assert where.stdout.strip().startswith(str(package)), where.stdout
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider", "-m", "not slow",
                           *(str(ROOT / t) for t in TESTS)],
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)

@@ -23,7 +23,7 @@ except ImportError:
 def buffer(request, monkeypatch):
     if request.param == "c":
         if CChunkBuffer is None:
-            pytest.skip("recorder._chunk is not built")
+            pytest.skip("teleop_aog.recorder._chunk is not built")
         monkeypatch.setattr(chunk_writer, "ChunkBuffer", CChunkBuffer)
     else:
         monkeypatch.setattr(chunk_writer, "ChunkBuffer", chunk_writer._PyChunkBuffer)
@@ -127,3 +127,16 @@ def test_sequence_wraps_at_mcaps_u32():
     out.seek(0)
     (_, _, m), = make_reader(out).iter_messages()
     assert m.sequence == 7
+
+
+def test_the_c_chunk_buffer_is_built_where_there_is_a_compiler(buffer):
+    """setup.py builds the C part as optional; on a machine with cc and Python's headers (this
+    project's machines) an install without it would quietly be slower."""
+    import shutil
+    import sysconfig
+    from pathlib import Path
+
+    headers = Path(sysconfig.get_paths()["include"], "Python.h")
+    if shutil.which("cc") is None or not headers.exists():
+        pytest.skip("no C compiler or no Python headers here: the pure-Python buffer is the one in use")
+    assert CChunkBuffer is not None, "pip install -e . did not build teleop_aog.recorder._chunk (see its build log)"

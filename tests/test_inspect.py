@@ -27,9 +27,10 @@ def teleop(*args: str, cwd: Path | None = None, timeout: float = 120) -> subproc
                           cwd=cwd, timeout=timeout)
 
 
-def inspect_to(tmp_path: Path, messages, name: str = "ep") -> tuple[dict, object]:
-    mcap = tmp_path / f"{name}.mcap"
-    write_recording(mcap, messages)
+def inspect_to(tmp_path: Path, messages, name: str = "ep", source: Path | None = None) -> tuple[dict, object]:
+    mcap = source or tmp_path / f"{name}.mcap"
+    if source is None:
+        write_recording(mcap, messages)
     out = tmp_path / f"{name}.rrd"
     log = open_log(InspectOptions(source=mcap, out=out))
     with log:
@@ -110,19 +111,26 @@ def test_invalid_messages_are_reported(tmp_path):
     assert any("1 invalid messages on teleop/rig0/head/pose" in t[0] for t in data["/events"]["TextLog:text"])
 
 
-def test_malformed_message_names_the_topic(tmp_path):
+def test_foreign_file_is_read_by_its_keys_and_malformed_messages_are_counted(tmp_path):
+    """A file written by another tool (mcap's Writer, no schemas, no validation): every message
+    is decoded by its key's schema; one that fails it is counted and reported, not drawn."""
     from mcap.writer import Writer
 
     path = tmp_path / "raw.mcap"
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
-        channel = w.register_channel("teleop/rig0/left/input", "json", 0)
-        w.add_message(channel, log_time=T0_NS, publish_time=T0_NS, data=json.dumps({"hand": "left"}).encode())
+        channels = {}
+        for key, payload, t_ns in small_episode(seconds=0.5):
+            if key not in channels:
+                channels[key] = w.register_channel(key, "json", 0)
+            w.add_message(channels[key], log_time=t_ns, publish_time=t_ns, data=payload)
+        w.add_message(channels["teleop/rig0/left/input"], log_time=T0_NS, publish_time=T0_NS,
+                      data=json.dumps({"hand": "left"}).encode())
         w.finish()
-    log = open_log(InspectOptions(source=path, out=tmp_path / "raw.rrd"))
-    with log, pytest.raises(ReplayError, match="teleop/rig0/left/input: malformed message"):
-        inspect_file(path, log)
+    data, summary = inspect_to(tmp_path, [], source=path)
+    assert summary.counts["malformed"] == 1 and summary.counts["poses"] > 0 and summary.calibrated
+    assert any("1 messages on teleop/rig0/left/input fail its schema" in t[0] for t in data["/events"]["TextLog:text"])
 
 
 def test_source_errors(tmp_path):

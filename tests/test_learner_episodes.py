@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -217,23 +218,27 @@ def test_malformed_scene_info_is_bad_input():
         decode_messages(bad, "built")
 
 
-def test_fast_path_and_json_decode_the_same_episode():
-    """The compact payloads take the recorder's regex fast path; the same messages re-encoded
-    with spaces and in another key order take JSON: the Episodes must be equal."""
-    from teleop_aog.recorder.schemas import fast_matcher
+def test_typed_decoder_and_schema_fallback_decode_the_same_episode():
+    """Compact payloads take the typed decoder; the same messages re-encoded with spaces, in
+    another member order and with integral floats for the integers (``"sec": 1.0e9``: valid
+    JSON Schema integers, which the typed decoder refuses) take the JSON Schema's path and a
+    lenient conversion: the Episodes must be equal."""
+    from teleop_aog.recorder.messages import FAST_DECODE
 
     msgs = episode_messages(SEQ[:3])
-    poses = [m for m in msgs if m.topic.endswith("/pose") and "/head/" not in m.topic]
-    assert poses and all(fast_matcher("foxglove.PoseInFrame")(m.data) for m in poses)
 
     def reorder(m):
         if not m.topic.endswith(("/pose", "/input")):
             return m
         obj = json.loads(m.data)
+        obj["timestamp"] = {k: float(v) for k, v in obj["timestamp"].items()}
         return Msg(m.topic, m.log_time_ns, json.dumps(dict(reversed(list(obj.items()))), indent=1).encode())
 
     slow = [reorder(m) for m in msgs]
-    assert not any(fast_matcher("foxglove.PoseInFrame")(m.data) for m in slow if m.topic.endswith("/pose"))
+    poses = [m.data for m in slow if m.topic.endswith("/pose") and "/head/" not in m.topic]
+    for payload in poses[:3]:
+        with pytest.raises(msgspec.ValidationError, match="Expected `int`, got `float`"):
+            FAST_DECODE["foxglove.PoseInFrame"](payload)
     fast_ep, slow_ep = decode_messages(msgs, "built"), decode_messages(slow, "built")
     assert fast_ep.positions.keys() == slow_ep.positions.keys() and fast_ep.grips.keys() == slow_ep.grips.keys()
     for hand in fast_ep.positions:

@@ -9,23 +9,6 @@ from teleop_aog.recorder import schemas
 from teleop_aog.recorder.errors import RecorderError
 
 
-@pytest.mark.parametrize(
-    ("key", "name"),
-    [
-        ("teleop/rig0/head/pose", "foxglove.PoseInFrame"),
-        ("teleop/rig0/left/pose", "foxglove.PoseInFrame"),
-        ("teleop/rig0/right/input", "teleop.ControllerInput"),
-        ("teleop/rig0/events", "teleop.Event"),
-        ("teleop/rig0/scene", "teleop.SceneInfo"),
-        ("teleop/rig0/tf", "foxglove.FrameTransform"),
-        ("teleop/rig0/camera/image", None),
-        ("other/rig0/head/pose", None),
-    ],
-)
-def test_schema_name_for_key(key, name):
-    assert schemas.schema_name_for_key(key) == name
-
-
 def test_schema_files_are_json_schemas_with_their_titles():
     for name in schemas.SCHEMA_NAMES:
         doc = json.loads(schemas.schema_bytes(name))
