@@ -15,8 +15,8 @@ from scipy.spatial.transform import Rotation
 from teleop_aog.fixtures.fidelity import SCENES, attribute_kl, virtual_garment
 from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
 from teleop_aog.fixtures.synth import SynthConfig, check_config, seeded_start_ns, session_messages, write_episodes
-from teleop_aog.recorder.reader import read_messages, read_metadata
 from teleop_aog.recorder.messages import schema_name_for_key
+from teleop_aog.recorder.reader import read_messages, read_metadata
 from teleop_aog.recorder.schemas import validate
 from teleop_aog.robot.garments import GARMENTS
 
