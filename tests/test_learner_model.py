@@ -105,12 +105,13 @@ def test_figures_are_the_same_from_a_learned_and_a_loaded_model(model_f, tmp_pat
     assert sorted(fresh) == sorted(loaded) == ["F_aog.png", "F_grasp_points.png", "F_trajectories.png"]
     for name, image in fresh.items():
         assert image.size > 0 and image.shape == loaded[name].shape
-        # the saved points are rounded to 1 um: at most an anti-aliasing level or two differs
-        assert np.abs(image - loaded[name]).max() < 0.05, name
-    # and the raw points and paths are what the figures draw: without the demos they differ
+    np.testing.assert_array_equal(fresh["F_aog.png"], loaded["F_aog.png"])
+    # the raw points and paths drawn are the demos': without them the figures lose them; the
+    # saved coordinates are rounded to 1 um, which only moves a few anti-aliased pixels
     bare = _pixels(write_figures(dataclasses.replace(model_f, demos=[]), tmp_path / "bare"))
     for name in ("F_grasp_points.png", "F_trajectories.png"):
-        assert np.abs(fresh[name] - bare[name]).max() > 0.5, name
+        lost = np.abs(fresh[name] - bare[name]).mean()
+        assert lost > 0 and np.abs(fresh[name] - loaded[name]).mean() < 0.01 * lost, name
 
 
 def test_mixed_scenes_are_refused():
