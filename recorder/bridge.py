@@ -123,10 +123,10 @@ def check_endpoint(endpoint: str, flag: str) -> None:
         raise RecorderError(f"{flag} {endpoint}: expected {protocol}/<host>:<port> with a port 0-65535")
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now (for tests and benches)."""
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that nothing listens on right now (for tests, benches, child servers)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
+        sock.bind((host, 0))
         return sock.getsockname()[1]
 
 

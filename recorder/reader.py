@@ -206,7 +206,7 @@ def scene_fields(scene) -> dict:
 
 
 class _InfoBuilder:
-    """Accumulates a FileInfo from messages in log-time order (also used by ``recover``)."""
+    """Accumulates a FileInfo from messages in log-time order."""
 
     def __init__(self):
         self.stats = WriterStats(path=Path())

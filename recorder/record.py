@@ -3,12 +3,11 @@
 Data path: each sample is written in the zenoh delivery thread that brought it
 (:class:`Intake`): arrival time stamped, then :class:`recorder.writer.EpisodeWriter` (validation,
 ``_invalid/<key>`` and seq drops live there), under a lock that the session loop takes every
-``TICK_S`` for the keys, the status, the limits and the time-bound flush (the 1 s crash
-bound). No queue of our own: a writer that falls behind holds zenoh's delivery back, which
-pushes back through zenoh to BLOCK publishers instead of losing data, and what a crash can
-lose is only what the writer has not flushed (< 1 s). Handing samples to a writer thread
-instead cost a third of the throughput in thread switches (bench/record.py;
-docs/ARCHITECTURE.md).
+``TICK_S`` for the keys, the status, the limits and the time-bound flush
+(:meth:`recorder.writer.EpisodeWriter.flush_if_due`: a crash loses at most what arrived in the
+last ``flush_interval_s + TICK_S``, about 0.55 s). No queue of our own: a writer that falls
+behind holds zenoh's delivery back, which pushes back through zenoh to BLOCK publishers instead
+of losing data (docs/ARCHITECTURE.md says why not a writer thread).
 
 Files: ``<out_dir>/<scene>_<episode:03d>.mcap`` (scene from SceneInfo, ``X`` while unknown).
 A file's name is settled when it is closed (the scene or the episode number may arrive after

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from teleop_aog.recorder.bridge import free_port
 from teleop_aog.replay.errors import ReplayError
 
 SIM_TIME = "sim_time"
@@ -82,7 +83,7 @@ class WebViewer:
     def __init__(self, *, bind: str = "127.0.0.1", timeout_s: float = 20.0) -> None:
         import rerun_cli
 
-        grpc_port, web_port = _free_port(bind), _free_port(bind)
+        grpc_port, web_port = free_port(bind), free_port(bind)
         binary = Path(rerun_cli.__file__).parent / "rerun"
         cmd = [str(binary), "--serve-web", "--bind", bind, "--port", str(grpc_port),
                "--web-viewer-port", str(web_port), "--hide-welcome-screen"]
@@ -111,12 +112,6 @@ class WebViewer:
             except subprocess.TimeoutExpired:
                 self._process.kill()
                 self._process.wait()
-
-
-def _free_port(host: str) -> int:
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
 
 
 def _wait_listening(host: str, port: int, process: subprocess.Popen, timeout_s: float) -> None:

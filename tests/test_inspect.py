@@ -207,10 +207,10 @@ def test_cli_connect_streams_to_a_running_server(tmp_path):
 
     import rerun_cli
 
+    from teleop_aog.recorder.bridge import free_port
+
     write_recording(tmp_path / "c.mcap", small_episode(seconds=0.5))
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     received = tmp_path / "received.rrd"
     server = subprocess.Popen([str(Path(rerun_cli.__file__).parent / "rerun"), "--bind", "127.0.0.1", "--port",
                                str(port), "--save", str(received)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
