@@ -19,6 +19,7 @@ import sys
 import time
 from typing import TextIO
 
+from teleop_aog.recorder.messages import key_of_invalid
 from teleop_aog.recorder.record import Controls, Recorder, RecordResult
 
 KEYS = {" ": "episode", "r": "restart", "q": "quit"}
@@ -196,7 +197,7 @@ def format_summary(result: RecordResult) -> str:
     for path in result.discarded:
         lines.append(f"  (discarded and re-recorded: {path.name})")
     counts, drops, invalid = result.counts, result.drops, result.invalid
-    keys = sorted(set(result.received) | {k for k in counts if not k.startswith("_invalid/")})
+    keys = sorted(set(result.received) | {k for k in counts if key_of_invalid(k) is None})
     if keys:
         width = max(len(k) for k in keys)
         lines.append(f"  {'stream':<{width}} {'received':>9} {'written':>9} {'drops':>6} {'invalid':>7}")

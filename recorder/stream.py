@@ -23,9 +23,10 @@ from pathlib import Path
 
 from teleop_aog.recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
 from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.messages import INVALID_PREFIX
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
-SKIPPED_PREFIXES = ("_invalid/", "teleop/_recorder/")
+SKIPPED_PREFIXES = (INVALID_PREFIX, "teleop/_recorder/")
 #: Once one key matched, how long the others may take to match before streaming starts anyway.
 MATCH_GRACE_S = 1.0
 SYNC_TIMEOUT_S = 5.0

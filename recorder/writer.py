@@ -45,9 +45,10 @@ from teleop_aog.recorder.chunk_writer import ChunkWriter
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import (
     FAST_DECODE,
-    INVALID_PREFIX,
     InvalidMessage,
     decode,
+    invalid_topic,
+    key_of_invalid,
     parse_key,
     schema_name_for_key,
     seq_of,
@@ -279,7 +280,7 @@ class EpisodeWriter:
         except InvalidMessage as exc:
             self.stats.invalid[key] = self.stats.invalid.get(key, 0) + 1
             self.stats.invalid_reasons.setdefault(key, exc.reason)
-            return INVALID_PREFIX + key, None, None, seq_of(data)  # it may still carry its seq
+            return invalid_topic(key), None, None, seq_of(data)  # it may still carry its seq
         if self._scene is None and name == "teleop.SceneInfo":
             self._scene = message
         seq = message.seq
@@ -288,7 +289,7 @@ class EpisodeWriter:
     def _channel(self, topic: str, name: str | None, key: str) -> int:
         """Register the channel of ``topic`` (first sight in this file); returns its id."""
         if name is None:
-            schema_id, encoding = 0, ("" if topic.startswith(INVALID_PREFIX) else MESSAGE_ENCODING)
+            schema_id, encoding = 0, ("" if key_of_invalid(topic) is not None else MESSAGE_ENCODING)
         else:
             schema_id, encoding = self._schema_id(name), MESSAGE_ENCODING
         meta = {"key": key} if topic != key else {}
