@@ -70,7 +70,7 @@ def main() -> int:
     print(f"study: 180 episodes (6 scenes x 30), read {t_read:.2f} s + learn {t_learn:.2f} s = {t_read + t_learn:.2f} s (target < 5 s)")
 
     grammar = to_pcfg(model.aog)
-    prefixes = [seq[:k] for demo in model.demos for seq in [demo["actions"]] for k in range(len(seq) + 1)]
+    prefixes = [seq[:k] for demo in model.demos for seq in [demo.labels] for k in range(len(seq) + 1)]
     for p in prefixes[:20]:
         predict_next(model.aog, p, grammar)  # warm up
     times = []

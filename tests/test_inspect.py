@@ -242,7 +242,7 @@ def _part(start, end, trajectory=None) -> dict:
     cov = [[4e-4, 1e-4], [1e-4, 2e-4]]
     return {"role": None, "hands": {"left": 1},
             "start": {"mean": start, "cov": cov, "n": 3}, "end": {"mean": end, "cov": cov, "n": 3},
-            "trajectory": {"kind": "full" if trajectory else "none", "frame": "garment",
+            "trajectory": {"kind": "weighted_mean" if trajectory else "none", "frame": "garment",
                            "n_demos": 3 if trajectory else 0, "points": trajectory},
             "theta": {"virtual_scale": None, "normal": [0.0, 0.0, 1.0]}}
 
@@ -258,10 +258,11 @@ def model_json() -> dict:
              {"id": "t_a", "kind": "terminal", "label": "bottom_left"},
              {"id": "t_b", "kind": "terminal", "label": "bottom_right+top_right"},
              {"id": "t_end", "kind": "terminal", "label": END}]
-    arc = [[-0.3, -0.2], [-0.2, -0.05], [-0.1, 0.05], [0.0, 0.1]]
+    arc = [[-0.3, -0.2, 0.0], [-0.2, -0.05, 0.05], [-0.1, 0.05, 0.05], [0.0, 0.1, 0.0]]
     return {
-        "format": "teleop-aog.model", "version": 1, "created_by": "test", "scene": "F",
-        "scene_info": {"physics": "high", "interaction": "high"},
+        "format": "teleop-aog.model", "version": 2, "created_by": "test", "scene": "F",
+        "scene_info": {"physics": "high", "interaction": "high", "alpha": 1.0, "beta": 1.0,
+                       "features": {"procedure": True, "grasp_point": True, "trajectory": "full"}},
         "garment": {"type": "towel", "size": [0.6, 0.4], "keypoints": {"bottom_left": [-0.3, -0.2]},
                     "roles": {}, "outline": [[-0.3, -0.2], [0.3, -0.2], [0.3, 0.2], [-0.3, 0.2]]},
         "taog": {"root": "S", "end_symbol": END, "nodes": nodes},
@@ -274,7 +275,9 @@ def model_json() -> dict:
                                        "parts": {"bottom_right": _part([0.3, -0.2], [0.3, 0.0]),
                                                  "top_right": _part([0.3, 0.2], [0.3, 0.0])}},
         },
-        "ketf": None, "demos": [{"file": "F_000.mcap"}],
+        "ketf": None,
+        "demos": [{"file": "F_000.mcap", "subject": "s1", "episode": 0,
+                   "actions": [{"label": "bottom_left", "start_ns": 0, "end_ns": 1, "parts": []}]}],
     }
 
 
