@@ -28,14 +28,13 @@ from teleop_aog.robot.fold import FoldConfig, arm_for, execute
 
 @dataclass(frozen=True)
 class ReplayOptions:
-    """What to replay and how.
+    """What to replay and how (the garment is the one the driver holds).
 
-    ``garment`` the physical garment (default: the demonstrated one); ``sample``/``seed``
-    sample the parse graph instead of taking the most probable; ``rrd`` the rerun file (None:
-    no logging); ``log_hz`` how often the robot and cloth state is logged, Hz.
+    ``sample``/``seed`` sample the parse graph instead of taking the most probable; ``rrd`` the
+    rerun file (None: no logging); ``log_hz`` how often the robot and cloth state is logged, Hz;
+    ``fold`` how each action is executed; ``plan`` how actions are mapped onto the garment.
     """
 
-    garment: str | None = None
     sample: bool = False
     seed: int | None = None
     rrd: Path | None = None

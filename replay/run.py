@@ -1,5 +1,9 @@
 """The front of replay for the CLI and the demo: open the right input (model or recording),
-bring up the simulated Baxter with the right garment, run, return the report."""
+bring up the simulated Baxter with the right garment, run, return the report.
+
+    report = replay_source(ReplayRequest(source=Path("out/model.json"), rrd=Path("out/replay.rrd")))
+    print(format_replay(report))
+"""
 
 from __future__ import annotations
 
@@ -50,8 +54,14 @@ def _garment_name(name: str | None, fallback: str) -> str:
 
 
 def replay_source(request: ReplayRequest):
-    """Run ``request``; returns a :class:`replay.execute.ReplayReport` (model) or a
-    :class:`replay.teleop_replay.TeleopReplayReport` (recording)."""
+    """Run ``request`` on a simulated Baxter of its own.
+
+    Returns
+    -------
+    ReplayReport or TeleopReplayReport
+        :class:`replay.execute.ReplayReport` for a model, :class:`replay.teleop_replay.TeleopReplayReport`
+        for a recording. ReplayError for a bad request, before anything is started.
+    """
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
 
     kind = _check(request)
@@ -72,3 +82,12 @@ def replay_source(request: ReplayRequest):
     options = TeleopReplayOptions(rate=request.rate, start_offset_s=request.start_offset_s, rrd=request.rrd)
     with PybulletBaxter(SimConfig(garment=garment)) as driver:
         return replay_recording(episode, driver, options)
+
+
+def format_replay(report) -> str:
+    """What ``teleop replay`` prints for a report of :func:`replay_source`: a model's per-action
+    table or a recording's summary, then the rerun recording's path if one was written."""
+    from teleop_aog.replay.execute import ReplayReport
+
+    text = report.table() if isinstance(report, ReplayReport) else report.summary()
+    return text + (f"\nrerun recording: {report.rrd}" if report.rrd else "")

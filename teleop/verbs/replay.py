@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from teleop_aog.recorder.reader import find_recording
-    from teleop_aog.replay.run import ReplayRequest, replay_source
+    from teleop_aog.replay.run import ReplayRequest, format_replay, replay_source
 
     source = find_recording(args.source)
     rrd = None if args.no_rrd else (args.rrd or Path("out") / "replay" / f"{source.stem}.rrd")
@@ -47,7 +47,5 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report.to_json(), indent=1))
     elif not args.quiet:
-        print(report.table() if hasattr(report, "table") else report.summary())
-        if report.rrd:
-            print(f"rerun recording: {report.rrd}")
+        print(format_replay(report))
     return 0
