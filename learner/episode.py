@@ -28,56 +28,10 @@ from scipy.spatial.transform import RigidTransform
 
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.recorder.errors import RecorderError
-from teleop_aog.recorder.messages import FAST_DECODE, HANDS, InvalidMessage, decode, parse_key
+from teleop_aog.recorder.messages import FAST_DECODE, HANDS, InvalidMessage, SceneInfo, decode, parse_key
 
 #: What a typed decoder raises for a payload it refuses (recorder.messages.decode judges it).
 _REFUSED = (msgspec.DecodeError, UnicodeDecodeError)
-
-
-@dataclass(frozen=True)
-class Pose:
-    """A rigid pose: ``position`` (3,) in metres, ``orientation`` (4,) quaternion (x, y, z, w)."""
-
-    position: np.ndarray
-    orientation: np.ndarray
-
-
-@dataclass(frozen=True)
-class Features:
-    """What a scene's recording lets the learner use (DESIGN.md, the paper's Table I)."""
-
-    procedure: bool = True
-    grasp_point: bool = True
-    trajectory: str = "full"  # none | predefined | estimated | full
-
-
-@dataclass(frozen=True)
-class GarmentInfo:
-    """The virtual garment of an episode: keypoints (garment frame, m), roles, size [w, l]."""
-
-    type: str
-    size: tuple[float, float]
-    pose: Pose  # the garment frame in the table frame
-    keypoints: dict[str, np.ndarray]
-    roles: dict[str, str]
-    outline: np.ndarray | None = None  # (K, 2), garment frame
-
-
-@dataclass(frozen=True)
-class SceneInfo:
-    """The decoded ``teleop.SceneInfo`` of an episode (docs/ARCHITECTURE.md "Messages")."""
-
-    scene: str
-    physics: str
-    interaction: str
-    alpha: float
-    beta: float
-    features: Features
-    garment: GarmentInfo
-    table_in_vr_world: Pose
-    subject: str = ""
-    episode: int = 0
-    rig: str = ""
 
 
 @dataclass(frozen=True)
@@ -92,8 +46,9 @@ class Track:
 
 
 @dataclass(frozen=True)
-class Event:
-    """A ``teleop.Event``; ``point`` (3,) is ``data.point`` in the garment frame, if any."""
+class EpisodeEvent:
+    """A ``teleop.Event`` of an episode; ``point`` (3,) is its ``data.point`` in the garment
+    frame, if it has one."""
 
     time_ns: int
     kind: str
@@ -106,6 +61,7 @@ class Event:
 class Episode:
     """One demonstration: scene, hand positions and grip per hand, events (garment frame).
 
+    ``scene`` is the episode's first ``teleop.SceneInfo`` as decoded (``recorder.messages``);
     ``positions[hand]`` is a :class:`Track` of (N, 3) positions, ``grips[hand]`` a Track of
     (N,) grip values in [0, 1]; ``events`` are in time order.
     """
@@ -114,36 +70,12 @@ class Episode:
     scene: SceneInfo
     positions: dict[str, Track] = field(default_factory=dict)
     grips: dict[str, Track] = field(default_factory=dict)
-    events: list[Event] = field(default_factory=list)
+    events: list[EpisodeEvent] = field(default_factory=list)
     skipped: int = 0  # payloads that failed their schema (a file written without validation)
 
 
 # --------------------------------------------------------------------------------------
 # Decoding
-
-
-def _pose(pose) -> Pose:
-    return Pose(pose.position.array(), pose.orientation.array())
-
-
-def _scene(m, source: str) -> SceneInfo:
-    """The learner's view of a decoded ``recorder.messages.SceneInfo``."""
-    g = m.garment
-    garment = GarmentInfo(
-        type=g.type,
-        size=g.size,
-        pose=_pose(g.pose),
-        keypoints={k: np.array(v, dtype=float) for k, v in g.keypoints.items()},
-        roles=dict(g.roles),
-        outline=np.array(g.outline, dtype=float) if g.outline else None,
-    )
-    f = m.features
-    return SceneInfo(
-        scene=m.scene, physics=m.physics, interaction=m.interaction, alpha=m.alpha, beta=m.beta,
-        features=Features(procedure=f.procedure, grasp_point=f.grasp_point, trajectory=f.trajectory),
-        garment=garment, table_in_vr_world=_pose(m.calibration.table_in_vr_world),
-        subject=m.subject, episode=m.episode, rig=m.rig if isinstance(m.rig, str) else "",
-    )
 
 
 def _garment_from_vr(m, source: str) -> RigidTransform:
@@ -229,7 +161,6 @@ def decode_messages(messages: Iterable, source: str) -> Episode:
         raise LearnerError(f"{source}: no valid teleop.SceneInfo (malformed SceneInfo: {bad_scene})")
     if scene_msg is None:
         raise LearnerError(f"{source}: no teleop.SceneInfo message (not a teleop episode?)")
-    scene = _scene(scene_msg, source)
     garment_from_vr = _garment_from_vr(scene_msg, source)
     positions, grips = {}, {}
     for h in HANDS:
@@ -241,10 +172,10 @@ def decode_messages(messages: Iterable, source: str) -> Episode:
             order = np.argsort(grip_t[h], kind="stable")
             grips[h] = Track(np.asarray(grip_t[h], dtype=np.int64)[order], np.asarray(grip_v[h], dtype=float)[order])
     events = [_event(t, e, garment_from_vr, source) for t, e in sorted(raw_events, key=lambda e: e[0])]
-    return Episode(source=source, scene=scene, positions=positions, grips=grips, events=events, skipped=skipped)
+    return Episode(source=source, scene=scene_msg, positions=positions, grips=grips, events=events, skipped=skipped)
 
 
-def _event(t: int, event, garment_from_vr: RigidTransform, source: str) -> Event:
+def _event(t: int, event, garment_from_vr: RigidTransform, source: str) -> EpisodeEvent:
     point = event.data.get("point")
     if point is not None:
         try:
@@ -252,7 +183,7 @@ def _event(t: int, event, garment_from_vr: RigidTransform, source: str) -> Event
         except (TypeError, ValueError):
             raise LearnerError(f"{source}: event at {t} ns: data.point is not [x, y, z]") from None
         point = garment_from_vr.apply(vr)[0]
-    return Event(time_ns=t, kind=event.kind, hand=event.hand, data=event.data, point=point)
+    return EpisodeEvent(time_ns=t, kind=event.kind, hand=event.hand, data=event.data, point=point)
 
 
 def load_episode(path: str | Path) -> Episode:

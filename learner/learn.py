@@ -196,9 +196,9 @@ def learn_from_episodes(episodes: list[Episode], options: LearnOptions = LearnOp
         garment={
             "type": garment.type,
             "size": list(garment.size),
-            "keypoints": {k: v.tolist() for k, v in garment.keypoints.items()},
+            "keypoints": {k: list(v) for k, v in garment.keypoints.items()},
             "roles": dict(garment.roles),
-            "outline": garment.outline.tolist() if garment.outline is not None else None,
+            "outline": [list(p) for p in garment.outline] if garment.outline else None,
         },
         aog=aog,
         pcfg=to_pcfg_text(aog),
