@@ -1,28 +1,44 @@
 """``teleop demo``: the whole pipeline in one command, on the project's own fixtures.
 
-1. ``teleop record`` listens on a free loopback port (its own process);
-2. the synthetic demonstrator publishes scene-F t-shirt demonstrations live over zenoh
-   (``teleop synth --publish``, its own process, faster than real time);
-3. ``teleop info`` of what was recorded;
-4. ``teleop learn`` on the recorded episodes (+ figures, KETF against the robot's t-shirt);
-5. ``teleop replay`` of the learned knowledge on the simulated Baxter (+ rerun recording);
-6. ``out/demo/report.md`` with the per-action table, the figures and the .rrd path.
+    from teleop_aog.replay.demo import DemoOptions, run_demo
+    run_demo(DemoOptions(out=Path("/tmp/demo"), demos=4))      # -> /tmp/demo/report.md
 
-Each stage runs as the user would run it, as a real ``python -m teleop`` subprocess, so the demo
-exercises exactly the commands the README documents.
+1. record: the recorder's engine (:func:`recorder.record.record`) listens on a free loopback
+   port, in a thread, with a zenoh session of its own;
+2. synth --publish: the synthetic demonstrator (:func:`fixtures.synth.publish`) publishes
+   scene-F t-shirt demonstrations live over zenoh from a second session into it, faster than
+   real time;
+3. info of what was recorded (:func:`recorder.reader.info`);
+4. learn on the recorded episodes (+ figures, KETF against the robot's t-shirt);
+5. replay of the learned knowledge on the simulated Baxter (+ rerun recording);
+6. ``<out>/report.md`` with the per-action table, the figures and the .rrd path.
+
+Each stage calls the library function its ``teleop`` verb calls and prints, after the command a
+user would type for it, what that verb prints, with the verb's own formatting functions; the
+report is built from the returned data with the same functions.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
-import socket
-import subprocess
-import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from teleop_aog.fixtures.synth import SynthConfig
+from teleop_aog.learner.model import Model
+from teleop_aog.recorder.reader import FileInfo
+from teleop_aog.recorder.record import Controls, Recorder, RecordOptions, RecordResult, record
 from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.execute import ReplayReport
+
+#: The demo's scene: F has every feature (grasp points and full trajectories).
+SCENE = "F"
+#: How long the recorder may take, after the demonstrator's last message, to see the last episode end, s.
+RECORD_FINISH_TIMEOUT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -37,113 +53,262 @@ class DemoOptions:
     quiet: bool = False
 
 
-def free_port() -> int:
-    """A free TCP port on the loopback interface."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def check_options(options: DemoOptions) -> None:
+    """Refuse options that cannot work, naming the flag (pure); ReplayError."""
+    if options.demos < 1:
+        raise ReplayError(f"--demos must be at least 1, got {options.demos}")
+    if not options.rate > 0:
+        raise ReplayError(f"--rate must be positive, got {options.rate}")
+
+
+@dataclass(frozen=True)
+class DemoPaths:
+    """Where the demo writes, all under ``out``."""
+
+    out: Path
+
+    @property
+    def session(self) -> Path:
+        return self.out / "session"
+
+    @property
+    def model(self) -> Path:
+        return self.out / "model.json"
+
+    @property
+    def figures(self) -> Path:
+        return self.out / "figures"
+
+    @property
+    def physical(self) -> Path:
+        return self.out / "t-shirt.physical.json"
+
+    @property
+    def rrd(self) -> Path:
+        return self.out / "replay.rrd"
+
+    @property
+    def report(self) -> Path:
+        return self.out / "report.md"
+
+
+@dataclass(frozen=True)
+class DemoRun:
+    """What the stages returned, for the report; ``timings`` (stage, wall seconds) in order."""
+
+    infos: list[FileInfo]
+    model: Model
+    figures: list[Path]
+    replayed: ReplayReport
+    timings: list[tuple[str, float]]
 
 
 class _Stages:
-    """Runs ``python -m teleop`` stages, echoing them, failing with the stage's own message."""
+    """Echoes each stage as the command a user would type, then its output; times it."""
 
-    def __init__(self, options: DemoOptions) -> None:
-        self.options = options
-        self.timings: list[tuple[str, float]] = []
+    def __init__(self, quiet: bool, timings: list[tuple[str, float]]) -> None:
+        self.quiet = quiet
+        self.timings = timings
 
     def say(self, text: str) -> None:
-        if not self.options.quiet:
+        if not self.quiet:
             print(text, flush=True)
 
-    def command(self, *args: str) -> list[str]:
-        return [sys.executable, "-m", "teleop_aog", *args]
-
-    def run(self, name: str, *args: str) -> str:
-        self.say(f"\n$ teleop {' '.join(args)}")
+    @contextlib.contextmanager
+    def stage(self, name: str, command: str) -> Iterator[None]:
+        self.say(f"\n$ teleop {command}")
         t0 = time.perf_counter()
-        done = subprocess.run(self.command(*args), capture_output=True, text=True)
+        yield
         self.timings.append((name, time.perf_counter() - t0))
-        if done.returncode != 0:
-            raise ReplayError(f"`teleop {args[0]}` failed: {done.stderr.strip().splitlines()[-1] if done.stderr.strip() else done.returncode}")
-        self.say(done.stdout.rstrip())
-        return done.stdout
-
-
-def _physical_garment_json(path: Path) -> Path:
-    from teleop_aog.replay.plan import physical_description
-    from teleop_aog.robot.garments import garment
-
-    path.write_text(json.dumps(physical_description(garment("t-shirt")), indent=1))
-    return path
 
 
 def run_demo(options: DemoOptions = DemoOptions()) -> Path:
-    """Run the pipeline (module docstring); returns the report's path."""
-    out = options.out
-    session, model, figures = out / "session", out / "model.json", out / "figures"
-    rrd = out / "replay.rrd"
-    if session.exists() and any(session.glob("*.mcap")):
-        for old in session.glob("*.mcap"):  # a previous demo's episodes would be learned again
-            old.unlink()
-    out.mkdir(parents=True, exist_ok=True)
-    stages = _Stages(options)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    """Run the pipeline (module docstring) into ``options.out``; returns the report's path.
 
-    stages.say(f"$ teleop record --out {session} --episodes {options.demos} --listen {endpoint} &")
+    Episodes a previous demo left in ``<out>/session`` are deleted first (they would be learned
+    again). Each stage's own error (RecorderError, FixturesError, LearnerError, RobotError,
+    ReplayError) stops the demo.
+    """
+    check_options(options)
+    paths = DemoPaths(options.out)
+    for old in paths.session.glob("*.mcap"):
+        old.unlink()
+    paths.out.mkdir(parents=True, exist_ok=True)
+    timings: list[tuple[str, float]] = []
+    stages = _Stages(options.quiet, timings)
+    _record_live(options, paths, stages)
+    infos = _info(paths, stages)
+    model, figures = _learn(paths, stages)
+    replayed = _replay(paths, stages)
+    paths.report.write_text(report_markdown(options, paths, DemoRun(infos, model, figures, replayed, timings)))
+    stages.say(f"\nreport: {paths.report}")
+    return paths.report
+
+
+# -- 1 and 2: record while the demonstrator publishes --------------------------------------
+class _Subscribed(Controls):
+    """Session controls that only tell when the recorder has declared its subscribers."""
+
+    def __init__(self) -> None:
+        self.ready = threading.Event()
+
+    def start(self, recorder: Recorder) -> None:
+        self.ready.set()
+
+
+class RecorderThread:
+    """:func:`recorder.record.record` in a thread, as ``teleop record --quiet`` runs it.
+
+    Entering starts it and returns once it has subscribed, or raises the error that stopped it
+    before (a RecorderError such as a port already taken); :meth:`finish` waits for it to stop
+    by itself; leaving always stops it and waits for its files to be closed.
+    """
+
+    def __init__(self, options: RecordOptions) -> None:
+        self.options = options
+        self._stop = threading.Event()
+        self._controls = _Subscribed()
+        self._result: RecordResult | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="teleop-record", daemon=True)
+
+    def _run(self) -> None:
+        try:
+            self._result = record(self.options, stop=self._stop, controls=self._controls)
+        except BaseException as exc:  # raised again in the caller's thread
+            self._error = exc
+
+    def __enter__(self) -> RecorderThread:
+        self._thread.start()
+        while not self._controls.ready.wait(0.05):
+            if not self._thread.is_alive():  # record() raised before it subscribed
+                raise self._error
+        return self
+
+    def finish(self, timeout_s: float) -> RecordResult:
+        """Wait for the recorder to stop by itself (its ``episodes`` limit); its result."""
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            raise ReplayError(f"the recorder did not see {self.options.episodes} episode(s) end "
+                              f"within {timeout_s:g} s of the last message published")
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def _record_live(options: DemoOptions, paths: DemoPaths, stages: _Stages) -> RecordResult:
+    """Record ``options.demos`` episodes into ``paths.session`` while the synthetic
+    demonstrator publishes them live, from another zenoh session, to a free loopback port."""
+    from teleop_aog.fixtures.synth import check_config, publish
+    from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint
+    from teleop_aog.recorder.record import validate_options
+    from teleop_aog.recorder.status import format_summary
+
+    endpoint = loopback_endpoint(free_port())
+    recording = RecordOptions(out_dir=paths.session, episodes=options.demos, zenoh=ZenohOptions(listen=(endpoint,)))
+    synth = SynthConfig(scenes=(SCENE,), demos=options.demos, garment="t-shirt", seed=options.seed, rate=options.rate,
+                        quiet=True)
+    validate_options(recording)
+    check_config(synth)
+    stages.say(f"$ teleop record --out {paths.session} --episodes {options.demos} --listen {endpoint} &")
     t0 = time.perf_counter()
-    recorder = subprocess.Popen(
-        stages.command("record", "--out", str(session), "--episodes", str(options.demos), "--listen", endpoint, "--quiet"),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        stages.run("synth --publish", "synth", "--scene", "F", "--demos", str(options.demos), "--seed", str(options.seed),
-                   "--publish", "--rate", str(options.rate), "--connect", endpoint, "--quiet")
-        rec_out, rec_err = recorder.communicate(timeout=60)
-    except BaseException:
-        recorder.kill()
-        raise
+    with RecorderThread(recording) as recorder:
+        with stages.stage("synth --publish", f"synth --scene {SCENE} --demos {options.demos} --seed {options.seed} "
+                                             f"--publish --rate {options.rate} --connect {endpoint} --quiet"):
+            t_publish = time.monotonic()
+            sent = publish(synth, ZenohOptions(connect=(endpoint,)))
+            stages.say(f"published {sent} messages on teleop/{synth.rig}/** in {time.monotonic() - t_publish:.1f} s")
+        result = recorder.finish(RECORD_FINISH_TIMEOUT_S)
     stages.timings.append(("record", time.perf_counter() - t0))
-    if recorder.returncode != 0:
-        raise ReplayError(f"`teleop record` failed: {rec_err.strip() or recorder.returncode}")
-    stages.say(rec_out.rstrip())
+    stages.say(format_summary(result))
+    return result
 
-    info = stages.run("info", "info", str(session))
-    physical = _physical_garment_json(out / "t-shirt.physical.json")
-    learned = stages.run("learn", "learn", str(session), "--out", str(model), "--figures", str(figures),
-                         "--physical", str(physical))
-    replayed = stages.run("replay", "replay", str(model), "--rrd", str(rrd))
-    report = out / "report.md"
-    report.write_text(_report(options, info, learned, replayed, figures, rrd, stages.timings))
-    stages.say(f"\nreport: {report}")
+
+# -- 3, 4, 5: info, learn, replay ---------------------------------------------------------
+def _info(paths: DemoPaths, stages: _Stages) -> list[FileInfo]:
+    from teleop_aog.recorder.reader import find_recordings, info
+
+    with stages.stage("info", f"info {paths.session}"):
+        infos = [info(path) for path in find_recordings(paths.session)]
+        stages.say(info_text(infos))
+    return infos
+
+
+def _learn(paths: DemoPaths, stages: _Stages) -> tuple[Model, list[Path]]:
+    from teleop_aog.learner.figures import write_figures
+    from teleop_aog.learner.learn import LearnOptions, learn_from_episodes, load_episodes
+    from teleop_aog.learner.model import save_model
+    from teleop_aog.replay.plan import physical_description
+    from teleop_aog.robot.garments import garment
+
+    physical = physical_description(garment("t-shirt"))
+    paths.physical.write_text(json.dumps(physical, indent=1))  # what --physical would read
+    command = f"learn {paths.session} --out {paths.model} --figures {paths.figures} --physical {paths.physical}"
+    with stages.stage("learn", command):
+        options = LearnOptions(physical=physical, physical_source=str(paths.physical))
+        model = learn_from_episodes(load_episodes([paths.session]), options)
+        save_model(model, paths.model)
+        figures = write_figures(model, paths.figures)
+        stages.say(learn_text(model, paths.model, figures))
+    return model, figures
+
+
+def _replay(paths: DemoPaths, stages: _Stages) -> ReplayReport:
+    from teleop_aog.replay.run import ReplayRequest, format_replay, replay_source
+
+    with stages.stage("replay", f"replay {paths.model} --rrd {paths.rrd}"):
+        report = replay_source(ReplayRequest(source=paths.model, rrd=paths.rrd))
+        stages.say(format_replay(report))
     return report
 
 
-def _report(options: DemoOptions, info: str, learned: str, replayed: str, figures: Path, rrd: Path,
-            timings: list[tuple[str, float]]) -> str:
-    pngs = sorted(figures.glob("*.png"))
+# -- the report ---------------------------------------------------------------------------
+def info_text(infos: list[FileInfo]) -> str:
+    """What ``teleop info DIR`` prints for readable recordings: each file, then the total."""
+    from teleop_aog.recorder.reader import format_info, format_total
+
+    text = "\n\n".join(format_info(i) for i in infos)
+    return text + ("\n\n" + format_total(infos) if len(infos) > 1 else "")
+
+
+def learn_text(model: Model, path: Path, figures: list[Path]) -> str:
+    """What ``teleop learn --figures`` prints for one model: its summary, then the figures."""
+    from teleop_aog.learner.report import summary
+
+    return summary(model, str(path)) + "\n\n" + "\n".join(f"figure: {fig}" for fig in figures)
+
+
+def report_markdown(options: DemoOptions, paths: DemoPaths, run: DemoRun) -> str:
+    """``report.md``: what was replayed, learned and recorded, the figures, the stages' timings."""
+    from teleop_aog.replay.run import format_replay
+
     lines = [
         "# teleop demo",
         "",
-        f"{options.demos} synthetic scene-F t-shirt demonstrations (seed {options.seed}) published live over "
+        f"{options.demos} synthetic scene-{SCENE} t-shirt demonstrations (seed {options.seed}) published live over "
         f"zenoh at {options.rate:g}x real time, recorded to MCAP, learned into an And-Or-Graph with per-action "
         "Gaussians and trajectories, and replayed on the simulated Baxter.",
         "",
         "## Replay on Baxter (teleop replay)",
         "",
         "```",
-        replayed.strip(),
+        format_replay(run.replayed),
         "```",
         "",
-        f"Rerun recording: `{rrd}` (open it with `rerun {rrd}`).",
+        f"Rerun recording: `{paths.rrd}` (open it with `rerun {paths.rrd}`).",
         "",
         "## What was learned (teleop learn)",
         "",
         "```",
-        learned.strip(),
+        learn_text(run.model, paths.model, run.figures),
         "```",
         "",
     ]
-    lines += [f"![{p.stem}](figures/{p.name})" for p in pngs]
-    lines += ["", "## What was recorded (teleop info)", "", "```", info.strip(), "```", "", "## Timings", ""]
-    lines += [f"- {name}: {seconds:.1f} s" for name, seconds in timings]
+    lines += [f"![{p.stem}](figures/{p.name})" for p in sorted(run.figures)]
+    lines += ["", "## What was recorded (teleop info)", "", "```", info_text(run.infos), "```", "", "## Timings", ""]
+    lines += [f"- {name}: {seconds:.1f} s" for name, seconds in run.timings]
     return "\n".join(lines) + "\n"

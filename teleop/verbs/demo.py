@@ -1,10 +1,11 @@
-"""The whole pipeline on the project's own fixtures, in one command (about 2-3 minutes).
+"""The whole pipeline on the project's own fixtures, in one command.
 
     teleop demo                      # writes out/demo/: session/, model.json, figures/, replay.rrd, report.md
     teleop demo --demos 10 --rate 20 --out /tmp/demo
 
 Synthetic demonstrator live over zenoh -> recorder -> learner -> replay on the simulated
-Baxter -> report. Every stage is the real `teleop` command, run as its own process.
+Baxter -> report. Each stage is printed as the `teleop` command that does the same on its own,
+followed by what that command prints.
 """
 
 from __future__ import annotations
@@ -25,12 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from teleop_aog.replay.demo import DemoOptions, run_demo
-    from teleop_aog.replay.errors import ReplayError
 
-    if args.demos < 1:
-        raise ReplayError(f"--demos must be at least 1, got {args.demos}")
-    if not args.rate > 0:
-        raise ReplayError(f"--rate must be positive, got {args.rate}")
     report = run_demo(DemoOptions(out=args.out, demos=args.demos, rate=args.rate, seed=args.seed, quiet=args.quiet))
     if args.quiet:
         print(report)
