@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats as st
 
-#: The paper's numbers (Section V-D-2), to print beside ours. ``(Z or chi2, p as printed)``.
+#: The paper's results (Section V-D-2) as it prints them, to print beside ours.
 PAPER = {
     ("wilcoxon", ("A", "D")): "Z = 3.359, p < .001",
     ("wilcoxon", ("B", "E")): "Z = 3.336, p < .05",
