@@ -104,6 +104,9 @@ class Intake:
 
     ``callback`` cannot raise (zenoh would drop the sample silently): the first error of a
     write is kept in ``error`` for the session loop to raise, and later samples are refused.
+    Once the files are closed (:meth:`close`), a sample whose callback was already under way
+    when the subscribers were undeclared is counted in ``RecordResult.after_close``, not
+    written into a file nobody would close.
     """
 
     def __init__(self, recorder: Recorder, on_written: Callable[[Sample, int], None] | None = None):
@@ -112,6 +115,13 @@ class Intake:
         self.last_arrival_ns = 0
         self._recorder = recorder
         self._on_written = on_written
+        self._closed = False
+
+    def close(self) -> RecordResult:
+        """Close the recorder's files; from now on samples are counted, not written."""
+        with self.lock:
+            self._closed = True
+            return self._recorder.close()
 
     def callback(self, sample) -> None:
         """Called by zenoh for every sample."""
@@ -119,6 +129,9 @@ class Intake:
         try:
             key, data = str(sample.key_expr), sample.payload.to_bytes()
             with self.lock:
+                if self._closed:
+                    self._recorder.result.after_close += 1
+                    return
                 if self.error is None:
                     self._recorder.write(key, data, arrival_ns)
                     self.last_arrival_ns = arrival_ns
@@ -150,6 +163,7 @@ class RecordResult:
     episodes_done: int = 0
     elapsed_s: float = 0.0
     stopped_by: str = ""
+    after_close: int = 0  # samples delivered after the files were closed (not written)
 
     def _sum(self, attr: str) -> dict[str, int]:
         total: dict[str, int] = {}
@@ -478,10 +492,9 @@ def record(
         recorder.result.stopped_by = _loop(recorder, intake, controls, stop)
     finally:
         try:
-            for entity in declared:  # after this no callback runs: the files can be closed
+            for entity in declared:  # no new callback starts after this
                 entity.undeclare()
-            with intake.lock:
-                result = recorder.close()
+            result = intake.close()
         finally:
             with intake.lock:
                 controls.stop(recorder)

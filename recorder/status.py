@@ -196,6 +196,8 @@ def format_summary(result: RecordResult) -> str:
                      f"invalid {stats.total_invalid}")
     for path in result.discarded:
         lines.append(f"  (discarded and re-recorded: {path.name})")
+    if result.after_close:
+        lines.append(f"  {result.after_close} samples were delivered after the files were closed (not written)")
     counts, drops, invalid = result.counts, result.drops, result.invalid
     keys = sorted(set(result.received) | {k for k in counts if key_of_invalid(k) is None})
     if keys:
