@@ -21,13 +21,13 @@ in link coordinates (the torso is ~0.94 m tall along z).
 from __future__ import annotations
 
 import importlib.metadata
-import os
 import shutil
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from teleop_aog.replay.errors import ReplayError
+from teleop_aog.robot.cache import cache_root
 
 #: Bump when the conversion changes, so stale caches are rebuilt.
 CONVERTER_VERSION = 2
@@ -45,15 +45,6 @@ def baxter_description_dir() -> Path:
     from teleop_aog.robot.baxter import description_dir
 
     return description_dir()
-
-
-def cache_root() -> Path:
-    """``$TELEOP_CACHE``, else ``$XDG_CACHE_HOME/teleop-aog``, else ``~/.cache/teleop-aog``
-    (the rule :func:`robot.baxter.cache_dir` follows)."""
-    if os.environ.get("TELEOP_CACHE"):
-        return Path(os.environ["TELEOP_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "teleop-aog"
 
 
 def rerun_urdf(cache_dir: Path | None = None) -> Path:

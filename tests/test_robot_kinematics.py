@@ -7,6 +7,7 @@ import pybullet as p
 import pytest
 
 from teleop_aog.robot import baxter
+from teleop_aog.robot.driver import ARMS
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.ik import ArmIk
 from teleop_aog.robot.motion import JointStreamer, MotionConfig, sample_path, smooth_joint_path, time_path
@@ -34,7 +35,7 @@ def test_patched_urdf_and_joint_table(robot):
     meshes = [m.get("filename") for m in ET.fromstring(text).iter("mesh")]
     assert meshes and all(baxter.Path(f).is_file() for f in meshes)
     limits = {j.get("name"): j.find("limit") for j in ET.fromstring(text).iter("joint") if j.find("limit") is not None}
-    for arm in baxter.ARMS:
+    for arm in ARMS:
         joints = robot.arm_joints[arm]
         assert [j.name for j in joints] == [f"{arm}_{n}" for n in baxter.ARM_JOINTS]
         for j in joints:
@@ -50,7 +51,7 @@ def test_missing_description_names_the_package(tmp_path, monkeypatch):
         baxter.urdf_path()
 
 
-@pytest.mark.parametrize("arm", baxter.ARMS)
+@pytest.mark.parametrize("arm", ARMS)
 def test_ik_reaches_table_targets_within_limits(robot, arm):
     solver = ArmIk(robot, arm)
     sign = 1.0 if arm == "left" else -1.0
@@ -154,3 +155,17 @@ def test_streamer_survives_a_failed_time_synchronization():
         streamer._otg.update(streamer._inp, streamer._out)
     assert streamer._update() == Result.Working
     assert streamer._inp.synchronization == Synchronization.Time  # for the next cycles
+
+
+def test_one_cache_rule_for_robot_and_replay(tmp_path, monkeypatch):
+    from teleop_aog.replay import meshes
+    from teleop_aog.robot.cache import cache_dir, cache_root
+
+    assert meshes.cache_root is cache_root  # replay keeps its rerun meshes under the same rule
+    monkeypatch.delenv("TELEOP_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_root() == tmp_path / "xdg" / "teleop-aog"
+    monkeypatch.setenv("TELEOP_CACHE", str(tmp_path / "explicit"))
+    assert cache_root() == tmp_path / "explicit" and not cache_root().exists()
+    assert cache_dir("robot") == tmp_path / "explicit" / "robot" and (tmp_path / "explicit" / "robot").is_dir()
+    assert baxter.urdf_path().parent == tmp_path / "explicit" / "robot"
