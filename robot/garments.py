@@ -24,6 +24,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from teleop_aog.robot.errors import RobotError
+
 Point = tuple[float, float]
 
 #: The shared role vocabulary, one place on a flat garment each.
@@ -329,11 +331,17 @@ GARMENTS: dict[str, Garment] = {g.name: g for g in (TSHIRT, TOWEL, TROUSERS, SHO
 
 
 def garment(name: str) -> Garment:
-    """The garment called ``name``; raises KeyError naming the known ones."""
+    """The garment called ``name``.
+
+    Raises
+    ------
+    RobotError
+        ``unknown garment 'sock'; expected one of dress, shorts, ...`` when there is none.
+    """
     try:
         return GARMENTS[name]
     except KeyError:
-        raise KeyError(f"unknown garment {name!r}; expected one of {sorted(GARMENTS)}") from None
+        raise RobotError(f"unknown garment {name!r}; expected one of {', '.join(sorted(GARMENTS))}") from None
 
 
 def scaled(g: Garment, factor: float) -> Garment:

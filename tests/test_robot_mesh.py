@@ -58,3 +58,12 @@ def test_obj_round_trip(tmp_path):
 def test_bad_spacing_is_a_robot_error():
     with pytest.raises(RobotError, match="spacing"):
         triangulate(GARMENTS["towel"], 0.5)
+
+
+def test_unknown_garment_is_one_robot_error_naming_the_known_ones():
+    from teleop_aog.robot.garments import garment
+
+    assert garment("towel") is GARMENTS["towel"]
+    with pytest.raises(RobotError) as err:
+        garment("sock")
+    assert str(err.value) == "unknown garment 'sock'; expected one of dress, shorts, t-shirt, towel, trousers"
