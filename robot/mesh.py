@@ -20,7 +20,8 @@ from scipy.spatial import Delaunay
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.garments import Garment
 
-#: Default node spacing, m: ~350-450 nodes for the project's garments (the fast, stable size).
+#: Default node spacing of :func:`triangulate`, m (~350-450 nodes on the project's garments);
+#: the simulator picks its spacing from a node count instead (:func:`spacing_for`, robot.sim.SIM_NODES).
 DEFAULT_SPACING = 0.025
 
 

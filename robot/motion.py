@@ -80,12 +80,11 @@ def smooth_joint_path(q: np.ndarray, sigma: float) -> np.ndarray:
 
     Point-by-point IK leaves null-space jitter and, where a warm start fails, a step in the
     gripper's yaw (robot.ik lets it drift): kinks of 0.01-0.15 rad that a jerk-limited time law
-    pays for along the whole path (a learned sleeve carry took 21 s where its speed limits
-    allowed 3.5 s). A cubic smoothing spline (scipy's ``splprep``, smoothing ``N sigma^2``,
-    the end points weighted to stay put) takes them out, and the correction is blended out
-    over the first and last 5% of the path (smoothstep) so both ends stay exactly where the IK
-    put them (a jump there is what ruckig cannot stream); the caller checks what it costs the
-    fingertip (robot.sim).
+    pays for along the whole path (docs/robot.md "Timing learned paths"). A cubic smoothing
+    spline (scipy's ``splprep``, smoothing ``N sigma^2``, the end points weighted to stay put)
+    takes them out, and the correction is blended out over the first and last 5% of the path
+    (smoothstep) so both ends stay exactly where the IK put them (a jump there is what ruckig
+    cannot stream); the caller checks what it costs the fingertip (robot.sim).
     """
     from scipy.interpolate import splev, splprep
 
@@ -233,8 +232,9 @@ class JointStreamer:
 
     def _update(self):
         """One ruckig cycle; on the numerical corners community ruckig raises for, fall back
-        to easier targets (time-optimal, then without the target acceleration, then at rest,
-        then at rest without time synchronization)."""
+        to easier targets (time-optimal, then without the target acceleration and at 0.8 x
+        the target velocity, then at rest, then at rest without time synchronization); None
+        when even that fails within 0.1 mrad of the target (the caller holds the arm there)."""
         from ruckig import RuckigError
 
         try:
@@ -258,7 +258,7 @@ class JointStreamer:
             return self._otg.update(self._inp, self._out)
         except RuckigError:
             pass
-        # Time synchronization itself can fail ("error in step 2 ... for t sync", seen 0.5 mrad
+        # Time synchronization itself can fail ("error in step 2 ... for t sync", e.g. 0.5 mrad
         # from a target at rest): let each joint arrive on its own time, this cycle only.
         from ruckig import Synchronization
 
@@ -267,8 +267,8 @@ class JointStreamer:
             return self._otg.update(self._inp, self._out)
         except RuckigError:
             # Degenerate near-zero-length profile (at the target already): hold still. Up to
-            # 0.1 mrad (0.1 mm at the fingertip; seen: 3e-6 rad) the snap onto the target is
-            # far inside every limit (0.016 rad/s over one cycle at 160 Hz).
+            # 0.1 mrad (0.1 mm at the fingertip) the snap onto the target is far inside every
+            # limit (0.016 rad/s over one cycle at 160 Hz).
             gap = np.abs(np.subtract(self._inp.target_position, self._inp.current_position)).max()
             if gap > 1e-4:
                 raise RobotError(f"ruckig failed {gap:.2e} rad from its target") from None
@@ -283,7 +283,7 @@ class JointStreamer:
         finite-difference velocity and acceleration - and asks ruckig to take at least that
         long; it ends once ruckig reports the last sample reached at rest. Aiming at the full
         state matters: with a zero target acceleration the profile cannot always be stretched
-        to the minimum duration near a velocity reversal, and the arm fell 0.13 rad behind.
+        to the minimum duration near a velocity reversal, and the arm falls behind (docs/robot.md).
         """
         import time
 
