@@ -1,8 +1,8 @@
 """Robot benchmark: real-time factor of a whole scripted t-shirt fold, ruckig time per control
 cycle, IK time per call. Prints figures (never asserts); note the machine's load with them.
 
-    /work/venv/bin/python bench/robot.py
-    /work/venv/bin/python bench/robot.py --garment towel --world legacy --spacing 0.03
+    python bench/robot.py
+    python bench/robot.py --garment towel --world legacy --spacing 0.03
 """
 
 from __future__ import annotations
@@ -10,14 +10,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import sys
 import time
 
 import numpy as np
-
-# This file is called robot.py: keep its own directory off the path so `import robot` is the package.
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
 
 
 def _load() -> str:
@@ -55,8 +50,9 @@ def bench_ik(n: int = 200) -> dict:
 
 
 def bench_fold(garment: str, world: str | None, spacing: float | None) -> dict:
+    """The scripted fold's figures: simulated and wall time of the folds alone (connect and its
+    settling left out), stepping rate and real-time factor since the connect (settling in)."""
     from teleop_aog.robot.fold import fold_garment
-    from teleop_aog.robot.garments import garment as by_name
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
 
     over = {"garment": garment}
@@ -65,24 +61,20 @@ def bench_fold(garment: str, world: str | None, spacing: float | None) -> dict:
     if spacing:
         over["spacing"] = spacing
     cfg = dataclasses.replace(SimConfig(), **over)
-    t0 = time.perf_counter()
-    with PybulletBaxter(cfg) as d:
-        t_connect = time.perf_counter() - t0
-        sim0, wall0 = d.time_s, d.wall_seconds
-        t1 = time.perf_counter()
-        result = fold_garment(d, by_name(garment))
-        wall_total = time.perf_counter() - t1
-        sim = d.time_s - sim0
-        wall_stepping = d.wall_seconds - wall0
-        updates = sum(s.updates for s in d.streamers.values())
-        ruckig_s = sum(s.update_seconds for s in d.streamers.values())
-        return {
-            "garment": garment, "world": cfg.world, "nodes": len(d.mesh.vertices), "connect_s": t_connect,
-            "sim_s": sim, "wall_s": wall_total, "rtf": sim / wall_total, "rtf_stepping": sim / wall_stepping,
-            "steps_per_s": (sim / cfg.dt) / wall_stepping, "ruckig_us_per_cycle": 1e6 * ruckig_s / max(updates, 1),
-            "reduction": result.reduction,
-            "actions": [(a.label, round(a.reduction, 3), a.fold_error and round(a.fold_error, 4)) for a in result.actions],
-        }
+    driver = PybulletBaxter(cfg)
+    report = fold_garment(driver)
+    sim = report.sim_seconds - cfg.settle_s  # connect() lets the cloth settle for settle_s
+    wall = report.wall_seconds - report.connect_seconds
+    updates = sum(s.updates for s in driver.streamers.values())
+    ruckig_s = sum(s.update_seconds for s in driver.streamers.values())
+    return {
+        "garment": garment, "world": cfg.world, "nodes": report.nodes, "connect_s": report.connect_seconds,
+        "sim_s": sim, "wall_s": wall, "rtf": sim / wall, "rtf_stepping": report.real_time_factor,
+        "steps_per_s": report.sim_seconds / cfg.dt / report.stepping_seconds,
+        "ruckig_us_per_cycle": 1e6 * ruckig_s / max(updates, 1),
+        "reduction": report.reduction,
+        "actions": [(a.label, round(a.reduction, 3), a.fold_error and round(a.fold_error, 4)) for a in report.actions],
+    }
 
 
 def main() -> None:

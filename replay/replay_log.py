@@ -17,11 +17,12 @@ from teleop_aog.replay.inspect import aog_graph
 from teleop_aog.replay.rerun_log import ReplayLog
 from teleop_aog.robot import metrics
 from teleop_aog.robot.driver import Driver, RobotState
+from teleop_aog.robot.workspace import on_table
 
 
 def _to_world_cov(driver: Driver, cov2: np.ndarray) -> np.ndarray:
     """A garment-frame 2x2 covariance as a 3x3 world one (the garment frame's yaw applied)."""
-    r = driver.scene.world_from_garment[:3, :3]
+    r = driver.workspace.world_from_garment.rotation.as_matrix()
     c = np.zeros((3, 3))
     c[:2, :2] = cov2
     c[2, 2] = 1e-6  # a flat ellipsoid on the table
@@ -44,7 +45,7 @@ def _log_gaussians(log: ReplayLog, model: Model, driver: Driver, planned) -> Non
                 else:
                     offset = np.asarray(g.mean) - np.asarray(part.start.mean)
                     mean = np.asarray(driver.garment.keypoints[step.mapping[name]]) + theta * offset
-                means.append(driver.scene.garment_to_world(mean[None])[0])
+                means.append(driver.workspace.world_from_garment.apply(on_table(mean[None]))[0])
                 covs.append(_to_world_cov(driver, theta**2 * np.asarray(g.cov)))
                 labels.append(f"{name} {which}")
     if means:
@@ -55,7 +56,7 @@ def _log_world(log: ReplayLog, driver: Driver, states: list[RobotState]) -> None
     """The robot, the table, and everything the observer sampled: joints, cloth, fingertip
     paths, R over time."""
     log.log_robot_model()
-    centre, half = driver.scene.table_box()
+    centre, half = driver.workspace.table_box()
     log.log_box("world/table", centre, half)
     if not states:
         return

@@ -223,18 +223,18 @@ def _model(path: str):
 
 def sim_config(garment: str, p: Perturbation, sim: SimSettings = SimSettings()):
     """The simulator configuration of a garment under perturbation ``p``."""
-    from teleop_aog.robot.scene import SceneConfig
     from teleop_aog.robot.sim import SimConfig
+    from teleop_aog.robot.workspace import WorkspaceConfig
 
-    base = SceneConfig()
-    scene = dataclasses.replace(base, garment_xy=(base.garment_xy[0] + p.dx_m, base.garment_xy[1] + p.dy_m),
-                                garment_yaw=base.garment_yaw + p.yaw_rad)
+    base = WorkspaceConfig()
+    workspace = dataclasses.replace(base, garment_xy=(base.garment_xy[0] + p.dx_m, base.garment_xy[1] + p.dy_m),
+                                    garment_yaw=base.garment_yaw + p.yaw_rad)
     extra = {"garment_scale": p.scale} if size_perturbation_supported() else {}
     if sim.nodes is not None:
         extra["nodes"] = sim.nodes
     if sim.hz is not None:
         extra["dt"] = 1.0 / sim.hz
-    return SimConfig(garment=garment, scene=scene, **extra)
+    return SimConfig(garment=garment, workspace=workspace, **extra)
 
 
 def task_sequences(garment_name: str) -> dict[tuple[str, ...], float]:

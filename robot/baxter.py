@@ -16,11 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog.robot._quiet import quiet_stdout
+from teleop_aog.robot.cache import cache_dir
+from teleop_aog.robot.driver import ARMS
 from teleop_aog.robot.errors import RobotError
 
 PACKAGE = "example-robot-data"
 _PACKAGE_URI = "package://example-robot-data/robots/baxter_description/"
-ARMS = ("left", "right")
 ARM_JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 #: Baxter's rated joint speeds (rad/s): shoulder and elbow 1.5, wrist 4.0 (DESIGN.md).
 VELOCITY_LIMITS = np.array([1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0])
@@ -61,29 +62,20 @@ def _check_description(d: Path) -> Path:
     return d
 
 
-def cache_dir() -> Path:
-    """Where generated robot files go: ``$TELEOP_CACHE`` or ``~/.cache/teleop-aog``, ``/robot``."""
-    base = os.environ.get("TELEOP_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "teleop-aog"
-    )
-    d = Path(base) / "robot"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
-
-
 def mesh_dir() -> Path:
     """The directory of Baxter's (COLLADA) meshes that the patched URDF points into."""
     return description_dir() / "meshes"
 
 
 def urdf_path() -> Path:
-    """Path of the patched URDF (``package://`` rewritten to absolute paths), written once."""
+    """Path of the patched URDF (``package://`` rewritten to absolute paths) in the cache
+    (:func:`robot.cache.cache_dir` ``"robot"``), rewritten only when its text changes."""
     d = _check_description(description_dir())
     text = (d / "urdf" / "baxter.urdf").read_text()
     patched = text.replace(_PACKAGE_URI, str(d) + "/")
     if "package://" in patched:
         raise RobotError(f"{d / 'urdf' / 'baxter.urdf'}: unresolved package:// path left after patching")
-    out = cache_dir() / "baxter.urdf"
+    out = cache_dir("robot") / "baxter.urdf"
     if not out.is_file() or out.read_text() != patched:
         tmp = out.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(patched)

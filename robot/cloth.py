@@ -2,11 +2,12 @@
 found stable (docs/robot.md has the measurements), read its nodes, guard against blow-ups,
 and pin / unpin nodes to a body (the grasp).
 
-Two pybullet worlds can hold it. The *legacy* soft-body world (``resetSimulation()`` without
-the deformable flag) runs ~6x faster, but its anchors to a multibody link (a Baxter finger) do
-nothing; they do work to a maximal-coordinates rigid body, so :mod:`robot.sim` pins the
-grasped nodes to a small collision-free proxy body it moves with the fingertip each step. The
-*deformable* world anchors to Baxter's links directly but needs dt 1/240 at 140 steps/s.
+Two pybullet worlds can hold it. The *deformable* world (``RESET_USE_DEFORMABLE_WORLD``, the
+simulator's default) anchors nodes to Baxter's links directly and removes them on release.
+The *legacy* soft-body world (``resetSimulation()`` without the flag) steps faster, but its
+anchors to a multibody link (a Baxter finger) do nothing and cannot be removed; they do work
+to a maximal-coordinates rigid body, so :mod:`robot.sim` pins the grasped nodes to small
+collision-free proxy bodies it moves with the fingertip, and releases by :meth:`Cloth.rebuild`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import RigidTransform
 
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.mesh import ClothMesh
@@ -36,17 +38,26 @@ class ClothConfig:
 
 
 class Cloth:
-    """A loaded cloth: pybullet body id, its mesh (garment frame), and node access."""
+    """A loaded cloth: pybullet body id, its mesh (garment frame), and node access.
 
-    def __init__(self, client: int, mesh: ClothMesh, obj_path, world_from_garment: np.ndarray,
+    Parameters
+    ----------
+    client : int
+        pybullet client id.
+    mesh : ClothMesh
+        The flat mesh, garment frame; ``obj_path`` the same mesh written as an OBJ.
+    world_from_garment : scipy.spatial.transform.RigidTransform
+        Where the garment frame lies in the world (:class:`robot.workspace.Workspace`).
+    lift : float
+        Height above the garment frame's origin the cloth is dropped from, m.
+    """
+
+    def __init__(self, client: int, mesh: ClothMesh, obj_path, world_from_garment: RigidTransform,
                  lift: float, config: ClothConfig = ClothConfig()):
-        import pybullet as p
-
         self.client, self.mesh, self.config = client, mesh, config
-        pos = world_from_garment[:3, 3] + np.array([0.0, 0.0, lift])
-        yaw = float(np.arctan2(world_from_garment[1, 0], world_from_garment[0, 0]))
+        pos = world_from_garment.translation + np.array([0.0, 0.0, lift])
         self.start_centre = pos
-        self.body = self._load(obj_path, pos, p.getQuaternionFromEuler([0.0, 0.0, yaw]))
+        self.body = self._load(obj_path, pos, world_from_garment.rotation.as_quat())
         self.reloads = 0
 
     def _load(self, obj_path, position, orientation) -> int:

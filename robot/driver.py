@@ -3,7 +3,7 @@ move an arm (or both together) along a Cartesian path, grasp, release, wait, rea
 
 :class:`robot.sim.PybulletBaxter` implements it on the simulated Baxter; a real-robot driver
 would implement the same calls. Positions are in the robot's world frame (m); use
-``driver.scene.garment_to_world`` to bring garment-frame points there.
+``driver.workspace.world_from_garment.apply(points)`` to bring garment-frame points there.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import numpy as np
 
 from teleop_aog.robot.errors import RobotError
 
+#: The arms of a two-armed robot, by the names every driver and path uses.
 ARMS = ("left", "right")
 
 
@@ -109,12 +110,12 @@ class Driver(ABC):
     """A two-armed robot that can fold cloth. Use as a context manager, or call
     :meth:`connect` first and :meth:`disconnect` at the end.
 
-    Implementations set ``scene`` (:class:`robot.scene.Scene`: the table and garment frames)
-    and ``garment`` (:class:`robot.garments.Garment`: what lies on the table), and call
-    :meth:`_notify` after every control cycle so observers (loggers) see the motion.
+    Implementations set ``workspace`` (:class:`robot.workspace.Workspace`: the table and
+    garment frames) and ``garment`` (:class:`robot.garments.Garment`: what lies on the table),
+    and call :meth:`_notify` after every control cycle so observers (loggers) see the motion.
     """
 
-    scene = None
+    workspace = None
     garment = None
 
     @abstractmethod

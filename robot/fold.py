@@ -7,6 +7,10 @@ approach above the grasp points, descend, grasp, carry along the waypoints, lay 
 release points, release, lift, go home. Arms in one action move together (a two-keypoint fold
 is one action with two strokes). Metrics (Fig. 10) are taken before and after.
 
+:func:`fold_garment` is the scripted fold of a whole garment on the simulated Baxter: connect,
+run the garment's folds through :func:`execute`, and report (:class:`FoldReport`, the JSON
+``teleop fold --json`` prints).
+
 The scripted carry is the half-ellipse REFERENCE.md found to work: from the grasp point to its
 mirror image about the fold line, height ~0.5 x the fold radius (a semicircle keeps the cloth
 taut and drags it).
@@ -15,7 +19,9 @@ taut and drags it).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +29,10 @@ from teleop_aog.robot import metrics
 from teleop_aog.robot.driver import CartesianPath, Driver
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.garments import Fold, Garment
+from teleop_aog.robot.workspace import on_table
+
+if TYPE_CHECKING:
+    from teleop_aog.robot.sim import PybulletBaxter
 
 
 @dataclass(frozen=True)
@@ -93,25 +103,50 @@ class ActionResult:
 
 
 @dataclass
-class FoldResult:
-    """A whole fold: per-action results and the overall size reduction."""
+class FoldReport:
+    """A whole scripted fold on the simulated Baxter (:func:`fold_garment`).
+
+    ``garment`` its name, ``world`` the pybullet soft-body world, ``nodes`` the cloth's node
+    count; ``area_initial`` / ``area_final`` the cloth's projected area before the first and
+    after the last action, m^2; ``actions`` the per-action results in order. Times run from
+    the connect: ``sim_seconds`` simulated, ``wall_seconds`` wall clock (connect included),
+    ``connect_seconds`` of which the connect (with its settling), ``stepping_seconds`` the
+    wall time the simulator spent stepping.
+    """
 
     garment: str
+    world: str
+    nodes: int
     area_initial: float
-    area_final: float
+    area_final: float = 0.0
     actions: list[ActionResult] = field(default_factory=list)
+    sim_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    connect_seconds: float = 0.0
+    stepping_seconds: float = 0.0
 
     @property
     def reduction(self) -> float:
+        """Overall size reduction R = 1 - A_final / A_initial (Fig. 10)."""
         return metrics.size_reduction(self.area_initial, self.area_final)
 
+    @property
+    def real_time_factor(self) -> float | None:
+        """Simulated seconds per wall second spent stepping (None before any step)."""
+        return self.sim_seconds / self.stepping_seconds if self.stepping_seconds > 0 else None
+
     def to_json(self) -> dict:
+        """The ``teleop fold --json`` object: areas m^2 (6 decimals), times s (3 decimals)."""
+        rtf = self.real_time_factor
         return {
-            "garment": self.garment,
+            "garment": self.garment, "world": self.world, "nodes": self.nodes,
             "area_initial": round(self.area_initial, 6),
             "area_final": round(self.area_final, 6),
             "reduction": round(self.reduction, 6),
             "actions": [a.to_json() for a in self.actions],
+            "sim_seconds": round(self.sim_seconds, 3),
+            "wall_seconds": round(self.wall_seconds, 3),
+            "real_time_factor": None if rtf is None else round(rtf, 3),
         }
 
 
@@ -130,8 +165,8 @@ def carry_arc(grasp, landing, height_ratio: float, n: int, base: float = 0.0) ->
 
 
 def arm_for(driver: Driver, point) -> str:
-    """The arm on whose side of the table a garment-frame point lies (world y > 0: left)."""
-    return "left" if driver.scene.garment_to_world(np.asarray(point)[None])[0, 1] >= 0.0 else "right"
+    """The arm on whose side of the table a garment-frame point (x, y) lies (world y >= 0: left)."""
+    return "left" if driver.workspace.world_from_garment.apply(on_table([point]))[0, 1] >= 0.0 else "right"
 
 
 def scripted_action(driver: Driver, garment: Garment, fold: Fold, config: FoldConfig = FoldConfig()) -> FoldAction:
@@ -142,7 +177,8 @@ def scripted_action(driver: Driver, garment: Garment, fold: Fold, config: FoldCo
         l = np.asarray(fold.landing(g))
         u = (l - np.asarray(g)) / max(float(np.linalg.norm(l - np.asarray(g))), 1e-9)
         l = tuple(l + config.landing_offset * u)
-        strokes.append(ArmStroke(arm_for(driver, g), g, carry_arc(g, l, config.arc_height_ratio, config.arc_points, config.grasp_height), l))
+        arc = carry_arc(g, l, config.arc_height_ratio, config.arc_points, config.grasp_height)
+        strokes.append(ArmStroke(arm_for(driver, g), g, arc, l))
     arms = [s.arm for s in strokes]
     if len(set(arms)) != len(arms):
         raise RobotError(f"{garment.name}: fold {fold.label} needs one arm twice ({arms})")
@@ -152,7 +188,7 @@ def scripted_action(driver: Driver, garment: Garment, fold: Fold, config: FoldCo
 def _snap(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius: float) -> ArmStroke:
     """Move the stroke onto the cloth when no node lies within ``radius`` of its grasp point
     (the keypoint was folded away): shift it to the nearest node, garment frame."""
-    cloth = driver.scene.world_to_garment(vertices)[:, :2]
+    cloth = driver.workspace.world_from_garment.inv().apply(vertices)[:, :2]
     d = np.linalg.norm(cloth - np.asarray(stroke.grasp), axis=1)
     if d.min() <= radius:
         return stroke
@@ -166,11 +202,11 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     tri = before.cloth_triangles
     radius = getattr(getattr(driver, "config", None), "grasp_radius", 0.04)
     strokes = [_snap(driver, s, before.cloth_vertices, radius * 0.75) for s in action.strokes]
-    to_world = driver.scene.garment_to_world
+    world_from_garment = driver.workspace.world_from_garment
     h0, h1 = config.grasp_height, config.approach_height
 
     def at(xy, h):
-        return to_world(np.array([[xy[0], xy[1], h]]))[0]
+        return world_from_garment.apply([xy[0], xy[1], h])
 
     deviation = 0.0
 
@@ -182,8 +218,8 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     move({s.arm: [at(s.grasp, h1)] for s in strokes})
     move({s.arm: [at(s.grasp, h1), at(s.grasp, h0)] for s in strokes})
     grasped = {s.arm: len(driver.grasp(s.arm)) for s in strokes}
-    move({s.arm: [at(s.grasp, h0)] + list(to_world(np.asarray(s.waypoints).reshape(-1, 3))) + [at(s.release, h0)]
-          for s in strokes})
+    move({s.arm: [at(s.grasp, h0)] + list(world_from_garment.apply(np.asarray(s.waypoints).reshape(-1, 3)))
+          + [at(s.release, h0)] for s in strokes})
     for s in strokes:
         driver.release(s.arm)
     move({s.arm: [at(s.release, h0), at(s.release, h1)] for s in strokes})
@@ -195,8 +231,9 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     a1 = metrics.projected_area(after.cloth_vertices, tri)
     err = None
     if action.fold is not None:
-        g0 = driver.scene.world_to_garment(before.cloth_vertices)
-        g1 = driver.scene.world_to_garment(after.cloth_vertices)
+        garment_from_world = world_from_garment.inv()
+        g0 = garment_from_world.apply(before.cloth_vertices)
+        g1 = garment_from_world.apply(after.cloth_vertices)
         moving = action.fold.side(action.strokes[0].grasp)
         err = metrics.fold_error(g0, g1, action.fold.line, moving)
     return ActionResult(
@@ -205,20 +242,58 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     )
 
 
-def fold_garment(driver: Driver, garment: Garment, labels: list[str] | None = None,
-                 config: FoldConfig = FoldConfig()) -> FoldResult:
-    """The scripted fold: run ``garment``'s folds in order (or those named in ``labels``)."""
-    folds = list(garment.folds)
-    if labels is not None:
-        known = {f.label: f for f in folds}
-        missing = [l for l in labels if l not in known]
-        if missing:
-            raise RobotError(f"{garment.name}: unknown fold labels {missing}; expected some of {sorted(known)}")
-        folds = [known[l] for l in labels]
-    start = driver.state(links=False)
-    result = FoldResult(garment.name, metrics.projected_area(start.cloth_vertices, start.cloth_triangles), 0.0)
-    for fold in folds:
-        result.actions.append(execute(driver, scripted_action(driver, garment, fold, config), config))
-    end = driver.state(links=False)
-    result.area_final = metrics.projected_area(end.cloth_vertices, end.cloth_triangles)
-    return result
+def fold_garment(driver: PybulletBaxter, labels: list[str] | None = None, config: FoldConfig = FoldConfig(),
+                 on_action: Callable[[ActionResult], None] | None = None) -> FoldReport:
+    """The scripted fold: connect ``driver``, run its garment's folds in order (or those named
+    in ``labels``, in that order) through :func:`execute`, disconnect, and report.
+
+    Parameters
+    ----------
+    driver : PybulletBaxter
+        A simulated Baxter not connected yet: this call owns its connection (its counters,
+        e.g. ``streamers``, stay readable afterwards). The folds are those of
+        ``driver.garment``.
+    labels : list of str, optional
+        Fold labels (:attr:`Fold.label`) to run; checked before connecting.
+    config : FoldConfig
+        Motion settings of every action.
+    on_action : callable, optional
+        Called with each :class:`ActionResult` as soon as its action is done (progress).
+
+    Raises
+    ------
+    RobotError
+        An unknown fold label, a driver already connected, or anything the robot refuses.
+    """
+    garment = driver.garment
+    folds = _folds(garment, labels)
+    if driver.connected:
+        raise RobotError("fold_garment: expected a driver not connected yet (it connects and disconnects it)")
+    t0 = time.perf_counter()
+    with driver:
+        connected = time.perf_counter()
+        start = driver.state(links=False)
+        report = FoldReport(garment.name, driver.config.world, len(start.cloth_vertices),
+                            metrics.projected_area(start.cloth_vertices, start.cloth_triangles))
+        for fold in folds:
+            result = execute(driver, scripted_action(driver, garment, fold, config), config)
+            report.actions.append(result)
+            if on_action is not None:
+                on_action(result)
+        end = driver.state(links=False)
+        report.area_final = metrics.projected_area(end.cloth_vertices, end.cloth_triangles)
+        report.sim_seconds, report.stepping_seconds = driver.time_s, driver.wall_seconds
+    report.connect_seconds = connected - t0
+    report.wall_seconds = time.perf_counter() - t0
+    return report
+
+
+def _folds(garment: Garment, labels: list[str] | None) -> list[Fold]:
+    """``garment``'s folds, or those named in ``labels`` in that order; RobotError naming unknown ones."""
+    if labels is None:
+        return list(garment.folds)
+    known = {f.label: f for f in garment.folds}
+    missing = [label for label in labels if label not in known]
+    if missing:
+        raise RobotError(f"{garment.name}: unknown fold labels {missing}; expected some of {sorted(known)}")
+    return [known[label] for label in labels]

@@ -4,15 +4,20 @@ default) holding the table, Baxter and the garment's soft body.
 The arms are position-controlled kinematically: every control cycle (= simulation step) each
 arm's joints are set to ruckig's commanded sample, so the robot is exactly where the commanded
 trajectory says and the cloth reacts to it. A grasp pins the cloth nodes under the fingertip
-(within ``grasp_radius`` in xy) to a body that follows the fingertip: in the legacy soft-body
-world (the default, ~6x faster) a collision-free maximal-coordinates proxy sphere moved to the
-fingertip each step, in the deformable world the gripper link itself.
+(within ``grasp_radius`` in xy) to a body that follows the fingertip: in the deformable world
+(``SimConfig.world``'s default) the gripper link itself, in the legacy soft-body world (faster,
+kept for experiments; docs/robot.md) a collision-free maximal-coordinates proxy sphere moved to
+the fingertip each step.
 
-Every pybullet call passes ``physicsClientId``: several drivers can live in one process.
+Importing this module imports pybullet with its build banner silenced (C-level output that
+would land in a verb's one-line error or ``--json``), so a process that wants pybullet loaded
+quietly imports this module first. Every pybullet call passes ``physicsClientId``: several
+drivers can live in one process.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,15 +25,19 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog.robot import baxter as baxter_mod
-from teleop_aog.robot._quiet import quiet_stdout
+from teleop_aog.robot._quiet import quiet_output, quiet_stdout
+from teleop_aog.robot.cache import cache_dir
 from teleop_aog.robot.cloth import Cloth, ClothConfig
 from teleop_aog.robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
 from teleop_aog.robot.errors import RobotError
-from teleop_aog.robot.garments import GARMENTS, scaled
+from teleop_aog.robot.garments import garment, scaled
 from teleop_aog.robot.ik import ArmIk, IkConfig, orientations_for
 from teleop_aog.robot.mesh import cached_obj, spacing_for, triangulate
 from teleop_aog.robot.motion import JointStreamer, MotionConfig, equalize, sample_path, smooth_joint_path, time_path
-from teleop_aog.robot.scene import Scene, SceneConfig
+from teleop_aog.robot.workspace import Workspace, WorkspaceConfig
+
+with quiet_output():  # pybullet's build banner (C-level stderr) would corrupt one-line errors
+    import pybullet as p
 
 #: Default cloth size in simulation, nodes (the mesh spacing follows from the garment's area):
 #: the deformable world's cost grows faster than linearly with nodes (docs/robot.md).
@@ -46,10 +55,15 @@ class SimConfig:
     a physical garment of another size than the demonstrated one, the paper's theta);
     ``spacing`` cloth node spacing, m (default: from ``nodes``, the target node count);
     ``world`` is ``"legacy"`` or ``"deformable"`` (see :mod:`robot.cloth`); ``dt`` the
-    simulation step = control period, s; ``grasp_radius`` xy radius of the nodes a closed
+    simulation step = control period, s; ``workspace`` where the table and the garment lie;
+    ``lookahead`` samples ruckig aims ahead; ``grasp_radius`` xy radius of the nodes a closed
     gripper holds, m; ``grasp_height`` fingertip height above the table top at a grasp, m;
     ``check_every`` steps between blow-up checks; ``path_spacing`` the Cartesian resampling
-    step before IK, m.
+    step before IK, m; ``joint_smoothing`` / ``smoothing_tolerance`` see
+    :meth:`PybulletBaxter._timed`; ``settle_s`` wait after connecting; ``release_s`` and
+    ``rebuild_every_s`` the legacy world's release (:meth:`PybulletBaxter._release_legacy`);
+    ``robot_collides`` lets the cloth collide with Baxter; ``table_friction`` the table's
+    lateral friction coefficient.
     """
 
     garment: str = "towel"
@@ -59,7 +73,7 @@ class SimConfig:
     world: str = "deformable"
     dt: float = 1.0 / 160.0
     gui: bool = False
-    scene: SceneConfig = field(default_factory=SceneConfig)
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
     cloth: ClothConfig = field(default_factory=ClothConfig)
     ik: IkConfig = field(default_factory=lambda: IkConfig(tolerance=2e-4))
     lookahead: int = 10
@@ -68,7 +82,7 @@ class SimConfig:
     check_every: int = 24
     path_spacing: float = 0.01
     #: Joint-path smoothing tried in turn (rad, robot.motion.smooth_joint_path) and the
-    #: fingertip deviation it may cost, m: a learned sleeve carry ran 21 s -> 5 s, within 3 mm.
+    #: fingertip deviation it may cost, m (docs/robot.md "Timing learned paths").
     joint_smoothing: tuple[float, ...] = (0.02, 0.01, 0.005)
     smoothing_tolerance: float = 0.005
     settle_s: float = 0.3
@@ -83,18 +97,23 @@ SMOOTHING_GAIN = 0.8
 
 
 class PybulletBaxter(Driver):
-    """Baxter folding a garment in pybullet. See :class:`SimConfig`."""
+    """Baxter folding a garment in pybullet. See :class:`SimConfig`.
+
+    ``garment`` is the garment on the table (scaled by ``garment_scale``), ``workspace`` its
+    frames; after :meth:`connect`, ``steps`` counts simulation steps, :attr:`time_s` is the
+    simulated time and ``wall_seconds`` the wall time spent stepping (moves and waits), so
+    ``time_s / wall_seconds`` is the real-time factor.
+    """
 
     def __init__(self, config: SimConfig = SimConfig()):
         if config.world not in ("legacy", "deformable"):
             raise RobotError(f"SimConfig.world: expected 'legacy' or 'deformable', got {config.world!r}")
         self.config = config
-        if config.garment not in GARMENTS:
-            raise RobotError(f"unknown garment {config.garment!r}; expected one of {sorted(GARMENTS)}")
+        base = garment(config.garment)
         if not 0.5 <= config.garment_scale <= 1.5:
             raise RobotError(f"SimConfig.garment_scale: expected 0.5..1.5, got {config.garment_scale}")
-        self.garment = scaled(GARMENTS[config.garment], config.garment_scale)
-        self.scene = Scene(config.scene)
+        self.garment = scaled(base, config.garment_scale)
+        self.workspace = Workspace(config.workspace)
         self.motion = MotionConfig(dt=config.dt, lookahead=config.lookahead)
         self.client: int | None = None
         self.steps = 0
@@ -106,8 +125,6 @@ class PybulletBaxter(Driver):
         return self.client is not None
 
     def connect(self) -> None:
-        import pybullet as p
-
         if self.connected:
             return
         with quiet_stdout():
@@ -119,8 +136,6 @@ class PybulletBaxter(Driver):
             raise
 
     def disconnect(self) -> None:
-        import pybullet as p
-
         if self.client is not None:
             try:
                 p.disconnect(physicsClientId=self.client)
@@ -128,8 +143,6 @@ class PybulletBaxter(Driver):
                 self.client = None
 
     def _build(self) -> None:
-        import pybullet as p
-
         c, cfg = self.client, self.config
         if cfg.world == "deformable":
             p.resetSimulation(p.RESET_USE_DEFORMABLE_WORLD, physicsClientId=c)
@@ -137,13 +150,13 @@ class PybulletBaxter(Driver):
             p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(cfg.dt, physicsClientId=c)
-        centre, half = self.scene.table_box()
+        centre, half = self.workspace.table_box()
         self.table = p.createMultiBody(
             0, p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c),
             p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.6, 0.45, 0.3, 1], physicsClientId=c),
             basePosition=centre.tolist(),
-            # A rigid body, not a one-link multibody: cloth-table contact is most of a step's
-            # cost, and against a btRigidBody it is a fifth cheaper (docs/robot.md).
+            # A rigid body, not a one-link multibody: cloth-table contact, most of a step's
+            # cost, is cheaper against a btRigidBody (docs/robot.md "Benchmark figures").
             useMaximalCoordinates=True, physicsClientId=c,
         )
         p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
@@ -163,8 +176,8 @@ class PybulletBaxter(Driver):
         self._anchors: dict[str, list[int]] = {arm: [] for arm in ARMS}
         self._apply()
         self.mesh = triangulate(self.garment, cfg.spacing or spacing_for(self.garment, cfg.nodes))
-        obj = cached_obj(self.mesh, baxter_mod.cache_dir(), self.garment.name)
-        self.cloth = Cloth(c, self.mesh, obj, self.scene.world_from_garment,
+        obj = cached_obj(self.mesh, cache_dir("robot"), self.garment.name)
+        self.cloth = Cloth(c, self.mesh, obj, self.workspace.world_from_garment,
                            cfg.cloth.collision_margin + 0.002, cfg.cloth)
         self._proxies: dict[str, list[tuple[int, np.ndarray]]] = {arm: [] for arm in ARMS}
         self._tip_prev = {arm: self.tip(arm) for arm in ARMS}
@@ -172,8 +185,6 @@ class PybulletBaxter(Driver):
 
     def _proxy(self, position: np.ndarray) -> int:
         """A tiny collision-free sphere that carries one grasp anchor (legacy world)."""
-        import pybullet as p
-
         c = self.client
         body = p.createMultiBody(
             _PROXY_MASS, p.createCollisionShape(p.GEOM_SPHERE, radius=0.002, physicsClientId=c),
@@ -185,8 +196,6 @@ class PybulletBaxter(Driver):
     # -- low level -----------------------------------------------------------------------
     def _apply(self) -> None:
         """Put every arm joint and finger at its commanded value (kinematic control)."""
-        import pybullet as p
-
         c, rb = self.client, self.robot.body
         for arm in ARMS:
             for joint, q, dq in zip(self.robot.arm_joints[arm], self._q[arm], self._dq[arm]):
@@ -198,15 +207,11 @@ class PybulletBaxter(Driver):
 
     def tip(self, arm: str) -> np.ndarray:
         """The fingertip position (3,) of ``arm`` in the world now, m."""
-        import pybullet as p
-
         s = p.getLinkState(self.robot.body, self.robot.ee_link[arm], computeForwardKinematics=True,
                            physicsClientId=self.client)
         return np.array(s[4])
 
     def _step(self) -> None:
-        import pybullet as p
-
         self._apply()
         tips = {arm: self.tip(arm) for arm in ARMS}
         for arm, held in self._proxies.items():
@@ -232,8 +237,6 @@ class PybulletBaxter(Driver):
     # -- Driver --------------------------------------------------------------------------
     def wait(self, seconds: float) -> None:
         self._require()
-        import time
-
         t0 = time.perf_counter()
         for arm in ARMS:
             self._dq[arm] = np.zeros(7)
@@ -249,13 +252,10 @@ class PybulletBaxter(Driver):
         plans = {arm: self._plan(arm, path) for arm, path in paths.items()}
         transfer = {arm: np.array([self._q[arm], plan[1][0]]) for arm, plan in plans.items()
                     if np.abs(plan[1][0] - self._q[arm]).max() > 1e-3}
-        report = MoveReport()
+        speed = min(path.speed for path in paths.values())
         if transfer:
-            self._stream({arm: (None, q) for arm, q in transfer.items()}, speed=min(p.speed for p in paths.values()))
-        motions = self._stream(plans, speed=min(p.speed for p in paths.values()))
-        for arm, m in motions.items():
-            report.arms[arm] = m
-        return report
+            self._stream({arm: (None, q) for arm, q in transfer.items()}, speed=speed)
+        return MoveReport(arms=self._stream(plans, speed=speed))
 
     def _plan(self, arm: str, path: CartesianPath) -> tuple[np.ndarray, np.ndarray]:
         """Dense Cartesian points (K, 3) and their IK joint path (K, 7) for ``path``."""
@@ -291,8 +291,6 @@ class PybulletBaxter(Driver):
 
     def _stream(self, plans, speed: float) -> dict[str, ArmMotion]:
         """Stream joint paths of several arms through ruckig together; one shared duration."""
-        import time
-
         t0 = time.perf_counter()
         cfg = self.motion
         durations = {}
@@ -386,8 +384,6 @@ class PybulletBaxter(Driver):
         plastic while it settles - without it the cloth's stiff bending links unfold the fold
         again (docs/robot.md) - and leaves the fold as the new rest shape.
         """
-        import pybullet as p
-
         c = self.client
         held, self._proxies[arm] = self._proxies[arm], []
         for body, _ in held:
@@ -397,7 +393,7 @@ class PybulletBaxter(Driver):
         for k in range(1, total + 1):
             self._step()
             if k % every == 0 or k == total:
-                self.cloth.rebuild(baxter_mod.cache_dir())
+                self.cloth.rebuild(cache_dir("robot"))
                 if k == every or k == total:
                     for body, _ in held:  # their anchors went with the old body
                         p.removeBody(body, physicsClientId=c)
@@ -412,8 +408,6 @@ class PybulletBaxter(Driver):
         return tuple(self._anchors[arm])
 
     def state(self, links: bool = True) -> RobotState:
-        import pybullet as p
-
         self._require()
         c, rb = self.client, self.robot.body
         joints = self.robot.joints

@@ -8,9 +8,24 @@ import sys
 import numpy as np
 import pytest
 
-from teleop_aog.robot.fold import ArmStroke, FoldAction, FoldConfig, carry_arc, execute, fold_garment, scripted_action
+from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.fold import (
+    ActionResult,
+    ArmStroke,
+    FoldAction,
+    FoldConfig,
+    FoldReport,
+    carry_arc,
+    execute,
+    fold_garment,
+    scripted_action,
+)
 from teleop_aog.robot.garments import GARMENTS
 from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+
+#: The keys ``teleop fold --json`` prints, in order (FoldReport.to_json).
+JSON_KEYS = ["garment", "world", "nodes", "area_initial", "area_final", "reduction", "actions",
+             "sim_seconds", "wall_seconds", "real_time_factor"]
 
 
 def _teleop(*args, timeout=600):
@@ -21,6 +36,9 @@ def test_towel_half_fold_via_the_verb():
     run = _teleop("fold", "towel", "--json", "--quiet")
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout)
+    assert list(out) == JSON_KEYS
+    assert out["world"] == "deformable" and out["nodes"] > 200
+    assert out["sim_seconds"] > 0 and out["wall_seconds"] > 0 and out["real_time_factor"] > 0
     (action,) = out["actions"]
     assert action["label"] == "bottom_left+bottom_right"
     assert action["grasped"]["left"] > 0 and action["grasped"]["right"] > 0
@@ -35,6 +53,24 @@ def test_unknown_garment_is_exit_2_with_one_line():
     assert run.stderr.strip().count("\n") == 0 and "unknown garment 'sock'" in run.stderr
 
 
+def test_unknown_fold_label_is_refused_before_connecting():
+    driver = PybulletBaxter(SimConfig(garment="towel"))
+    with pytest.raises(RobotError, match=r"towel: unknown fold labels \['left_sleeve'\]"):
+        fold_garment(driver, labels=["left_sleeve"])
+    assert not driver.connected
+
+
+def test_fold_report_json_rounds_and_derives_r_and_the_real_time_factor():
+    action = ActionResult("a", 0.2, 0.1, 0.5, None, {"left": 3}, 1.0, 2.0, 0.001)
+    report = FoldReport("towel", "deformable", 252, 0.2, 0.1, [action], sim_seconds=3.0, wall_seconds=4.12345,
+                        connect_seconds=1.0, stepping_seconds=2.0)
+    out = report.to_json()
+    assert list(out) == JSON_KEYS
+    assert out["reduction"] == 0.5 and out["real_time_factor"] == 1.5 and out["wall_seconds"] == 4.123
+    assert out["actions"] == [action.to_json()]
+    assert FoldReport("towel", "deformable", 252, 0.2).to_json()["real_time_factor"] is None
+
+
 def test_carry_arc_is_a_flat_half_ellipse():
     arc = carry_arc((0.0, -0.2), (0.0, 0.2), 0.5, 41)
     assert arc[:, 2].max() == pytest.approx(0.1, abs=1e-3)  # 0.5 x the fold radius 0.2
@@ -44,10 +80,9 @@ def test_carry_arc_is_a_flat_half_ellipse():
 
 @pytest.mark.slow
 def test_tshirt_sleeves_and_bottom_up_fold():
-    g = GARMENTS["t-shirt"]
-    with PybulletBaxter(SimConfig(garment="t-shirt")) as driver:
-        result = fold_garment(driver, g, labels=["left_sleeve", "right_sleeve", "left_hem+right_hem"])
-    assert [a.label for a in result.actions] == ["left_sleeve", "right_sleeve", "left_hem+right_hem"]
+    labels = ["left_sleeve", "right_sleeve", "left_hem+right_hem"]
+    result = fold_garment(PybulletBaxter(SimConfig(garment="t-shirt")), labels=labels)
+    assert [a.label for a in result.actions] == labels
     assert all(a.reduction > 0.05 for a in result.actions)
     assert result.reduction >= 0.5
 
@@ -55,8 +90,7 @@ def test_tshirt_sleeves_and_bottom_up_fold():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["trousers", "shorts", "dress"])
 def test_other_garments_fold(name):
-    with PybulletBaxter(SimConfig(garment=name)) as driver:
-        result = fold_garment(driver, GARMENTS[name])
+    result = fold_garment(PybulletBaxter(SimConfig(garment=name)))
     assert result.reduction >= 0.4
 
 

@@ -1,6 +1,9 @@
 """The simulated Baxter behind the Driver seam: lifecycle, grasp/release anchors, state,
 the garment frame, and motion limits on a real pybullet client with the cloth loaded."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -8,6 +11,7 @@ from teleop_aog.robot.driver import CartesianPath
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.motion import MotionLimits
 from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+from teleop_aog.robot.workspace import on_table
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +23,7 @@ def sim():
 def test_not_connected_and_bad_config_are_robot_errors():
     with pytest.raises(RobotError, match="connect"):
         PybulletBaxter().state()
-    with pytest.raises(RobotError, match="unknown garment"):
+    with pytest.raises(RobotError, match="unknown garment 'sock'; expected one of dress, "):
         PybulletBaxter(SimConfig(garment="sock"))
     with pytest.raises(RobotError, match="world"):
         PybulletBaxter(SimConfig(world="fluid"))
@@ -39,15 +43,23 @@ def test_garment_scale_resizes_the_physical_garment():
         assert projected_area(s.cloth_vertices, s.cloth_triangles) == pytest.approx(0.81 * base.area(), rel=0.03)
 
 
+def test_importing_the_simulator_prints_nothing():
+    """pybullet's build banner (C-level output) is silenced by the import itself."""
+    run = subprocess.run([sys.executable, "-c", "import teleop_aog.robot.sim"], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert (run.stdout, run.stderr) == ("", "")
+
+
 def test_garment_frame_maps_onto_the_cloth(sim):
     v = sim.state(links=False).cloth_vertices
     assert np.isfinite(v).all()
+    world_from_garment = sim.workspace.world_from_garment
     for name, index in sim.mesh.keypoints.items():
-        world = sim.scene.garment_to_world(np.array([sim.garment.keypoints[name]]))[0]
+        world = world_from_garment.apply(on_table([sim.garment.keypoints[name]]))[0]
         assert np.linalg.norm(v[index, :2] - world[:2]) < 0.01, name
         # garment +x is the robot's right (world -y): the garment's left is the left arm's side
-    left = sim.scene.garment_to_world(np.array([[-0.2, 0.0]]))[0]
-    assert left[1] > 0 and np.allclose(sim.scene.world_to_garment(left[None])[0, :2], [-0.2, 0.0])
+    left = world_from_garment.apply([-0.2, 0.0, 0.0])
+    assert left[1] > 0 and np.allclose(world_from_garment.inv().apply(left)[:2], [-0.2, 0.0])
 
 
 def test_state_is_plain_numpy(sim):
@@ -86,7 +98,7 @@ def test_grasp_anchors_the_nodes_under_the_gripper_and_release_frees_exactly_the
 
 
 def test_grasp_over_bare_table_holds_nothing(sim):
-    spot = sim.scene.garment_to_world(np.array([[-0.30, 0.30, 0.012]]))[0]  # beside the towel
+    spot = sim.workspace.world_from_garment.apply([-0.30, 0.30, 0.012])  # beside the towel
     sim.move({"left": CartesianPath(np.array([spot + [0, 0, 0.05], spot]))})
     assert sim.grasp("left") == ()
     assert sim.release("left") == ()
@@ -94,8 +106,7 @@ def test_grasp_over_bare_table_holds_nothing(sim):
 
 
 def test_move_report_respects_limits_and_tracks_the_requested_path(sim):
-    start = sim.scene.garment_to_world(np.array([[0.15, -0.10, 0.10]]))[0]
-    end = sim.scene.garment_to_world(np.array([[0.15, 0.15, 0.05]]))[0]
+    start, end = sim.workspace.world_from_garment.apply([[0.15, -0.10, 0.10], [0.15, 0.15, 0.05]])
     mid = (start + end) / 2 + [0, 0, 0.08]
     report = sim.move({"right": CartesianPath(np.array([start, mid, end]), speed=0.3)})
     motion = report.arms["right"]
