@@ -24,9 +24,7 @@ Entity layout (``world`` is the pybullet world, +z up, the robot's base at its o
 
 from __future__ import annotations
 
-import atexit
 import socket
-import subprocess
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -36,6 +34,7 @@ import numpy as np
 import rerun as rr
 
 from teleop_aog.recorder.bridge import free_port
+from teleop_aog.replay.child_process import ChildProcess
 from teleop_aog.replay.errors import ReplayError
 
 SIM_TIME = "sim_time"
@@ -70,7 +69,8 @@ class WebViewer:
     """The rerun web viewer and its gRPC proxy, served on loopback by the rerun CLI.
 
     The SDK's own ``serve_grpc``/``serve_web_viewer`` listen on every interface; the CLI takes
-    ``--bind``, so the server runs as a child process bound to 127.0.0.1.
+    ``--bind``, so the server runs as a child process (:class:`replay.child_process.ChildProcess`)
+    bound to 127.0.0.1.
 
     Attributes
     ----------
@@ -85,40 +85,36 @@ class WebViewer:
 
         grpc_port, web_port = free_port(bind), free_port(bind)
         binary = Path(rerun_cli.__file__).parent / "rerun"
-        cmd = [str(binary), "--serve-web", "--bind", bind, "--port", str(grpc_port),
-               "--web-viewer-port", str(web_port), "--hide-welcome-screen"]
-        self._process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        atexit.register(self.close)  # never leave a server behind the process
+        self._child = ChildProcess([binary, "--serve-web", "--bind", bind, "--port", str(grpc_port),
+                                    "--web-viewer-port", str(web_port), "--hide-welcome-screen"])
         self.grpc_url = f"rerun+http://{bind}:{grpc_port}/proxy"
         self.url = f"http://{bind}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{bind}%3A{grpc_port}%2Fproxy"
         try:
-            _wait_listening(bind, grpc_port, self._process, timeout_s)
-            _wait_listening(bind, web_port, self._process, timeout_s)
+            _wait_listening(bind, grpc_port, self._child, timeout_s)
+            _wait_listening(bind, web_port, self._child, timeout_s)
         except BaseException:
             self.close()
             raise
 
     @property
+    def pid(self) -> int:
+        return self._child.pid
+
+    @property
     def running(self) -> bool:
         """Whether the server process is still up."""
-        return self._process.poll() is None
+        return self._child.running
 
     def close(self) -> None:
-        """Stop the server (idempotent)."""
-        if self._process.poll() is None:
-            self._process.terminate()
-            try:
-                self._process.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self._process.kill()
-                self._process.wait()
+        """Stop the server and reap it (idempotent)."""
+        self._child.stop()
 
 
-def _wait_listening(host: str, port: int, process: subprocess.Popen, timeout_s: float) -> None:
+def _wait_listening(host: str, port: int, child: ChildProcess, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise ReplayError(f"rerun web viewer exited at start (code {process.returncode})")
+        if not child.running:
+            raise ReplayError(f"rerun web viewer exited at start (code {child.returncode})")
         try:
             with socket.create_connection((host, port), timeout=0.2):
                 return

@@ -11,6 +11,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -47,6 +48,18 @@ def test_no_source_file_imports_a_stage_package_by_its_bare_name():
             else:
                 continue
             offenders += [f"{name}:{node.lineno}: {r}" for r in roots if r in BARE]
+    assert not offenders, offenders
+
+
+def test_no_code_in_a_string_or_docstring_names_a_bare_stage_module():
+    """Scripts run by tests (``python -c``) and examples in docstrings import through teleop_aog too."""
+    pattern = re.compile(r"\b(?:from|import) (?:" + "|".join(BARE) + r")\.[a-z_]+")
+    offenders = []
+    for name in _tracked_files():
+        if name.endswith((".py", ".md")):
+            for number, line in enumerate((ROOT / name).read_text(encoding="utf-8").splitlines(), 1):
+                if pattern.search(line):
+                    offenders.append(f"{name}:{number}: {line.strip()}")
     assert not offenders, offenders
 
 

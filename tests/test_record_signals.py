@@ -128,7 +128,7 @@ def test_signal_finishes_an_indexed_file_and_prints_a_summary(tmp_path, zenoh_en
     finally:
         rec.kill()
     assert rec.returncode == 0, stderr
-    assert "stopped: signal" in stdout
+    assert f"stopped: {signal.Signals(signum).name}" in stdout
     sent = handle.stop()
     assert sent.total > 0
     files = sorted(out.glob("*.mcap"))

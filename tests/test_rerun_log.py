@@ -361,9 +361,9 @@ def test_logged_transforms_agree_with_pybullet_forward_kinematics(tmp_path, urdf
 
 
 def test_a_forgotten_viewer_stops_with_the_process():
-    script = ("from replay.rerun_log import ReplayLog\n"
+    script = ("from teleop_aog.replay.rerun_log import ReplayLog\n"
               "log = ReplayLog(None, serve=True)\n"
-              "print(log.viewer._process.pid, flush=True)\n")
+              "print(log.viewer.pid, flush=True)\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     pid = int(done.stdout.split()[0])

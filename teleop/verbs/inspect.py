@@ -4,18 +4,18 @@ trajectories) into a rerun recording.
     teleop inspect sessions/20260101-120000/F_000.mcap          # -> out/inspect/F_000.rrd
     rerun out/inspect/F_000.rrd                                  # look at it (desktop)
     teleop inspect F_000.mcap --out /tmp/f.rrd
-    teleop inspect F_000.mcap --serve                            # web viewer on 127.0.0.1, Ctrl-C stops
+    teleop inspect F_000.mcap --serve                            # web viewer on 127.0.0.1 until stopped
     teleop inspect F_000.mcap --connect rerun+http://127.0.0.1:9876/proxy   # a running viewer
     teleop inspect model.json                                    # -> out/inspect/model.rrd
 
 Head and hand poses are shown in the table frame (+z up) using the recording's calibration;
-a model's points and trajectories in the garment frame.
+a model's points and trajectories in the garment frame. ``--serve`` runs until Ctrl-C, SIGTERM
+or SIGHUP: the viewer process is then stopped and reaped, and the exit code is 0.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 HELP = "recording or model.json -> rerun recording (.rrd file, web viewer or running viewer)"
@@ -54,17 +54,24 @@ def run(args: argparse.Namespace) -> int:
             if out is not None:
                 print(f"wrote {out}")
         if args.serve:
-            _serve_until_interrupted(log)
+            return _serve_until_stopped(log)
     finally:
         log.close()
         log.stop_viewer()
     return 0
 
 
-def _serve_until_interrupted(log) -> None:
-    try:  # from before the URL is printed: Ctrl-C right after it is still a clean stop
+def _serve_until_stopped(log) -> int:
+    """0 when a signal stopped it; 1 if the viewer process ended by itself."""
+    import sys
+
+    from teleop_aog.stopping import StopSignals
+
+    with StopSignals("inspect") as stopping:  # from before the URL is printed: a signal right after it is a clean stop
         print(f"web viewer: {log.url}  (Ctrl-C to stop)", flush=True)
-        while log.viewer.running:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        while log.viewer.running and not stopping.event.wait(0.2):
+            pass
+    if stopping.received is None:
+        print("teleop inspect: the rerun web viewer exited by itself", file=sys.stderr)
+        return 1
+    return 0

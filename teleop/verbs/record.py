@@ -8,7 +8,10 @@
 
 Files are ``<scene>_<episode:03d>.mcap`` (scene from SceneInfo, X if unknown). In a terminal:
 a live status and keys -- space starts/stops an episode by hand, r re-records the episode in
-progress, q quits. Ctrl-C / SIGTERM also finish the file cleanly and print a summary.
+progress, q quits. Ctrl-C, SIGTERM and SIGHUP (an SSH session that went away) also finish the
+file cleanly and print a summary; a second signal stops at once, leaving a file that
+``teleop recover`` salvages. Exit code 0, or 128 + the signal's number when a signal cut a
+``--duration`` or ``--episodes`` recording short.
 """
 
 from __future__ import annotations
@@ -33,15 +36,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
     import sys
-    import threading
     import time
     from pathlib import Path
 
     from teleop_aog.recorder.bridge import DEFAULT_ENDPOINT, ZenohOptions
     from teleop_aog.recorder.record import Controls, RecordOptions, SplitPolicy, record
     from teleop_aog.recorder.status import LogControls, TerminalControls, format_summary
+    from teleop_aog.stopping import StopSignals
 
     out = Path(args.out) if args.out else Path("sessions") / time.strftime("%Y%m%d-%H%M%S")
     options = RecordOptions(
@@ -59,15 +61,15 @@ def run(args: argparse.Namespace) -> int:
         controls = TerminalControls()
     else:
         controls = LogControls()
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
     if not args.quiet:
         print(f"recording {' '.join(options.keys)} ({_where(args, DEFAULT_ENDPOINT)}) into {out}/ -- "
               f"{'q or ' if interactive else ''}Ctrl-C to stop", file=sys.stderr, flush=True)
-    result = record(options, stop=stop, controls=controls)
+    with StopSignals("record") as stopping:
+        result = record(options, stop=stopping.event, controls=controls)
+    if stopping.received is not None:
+        result.stopped_by = stopping.received.name
     print(format_summary(result), flush=True)
-    return 0
+    return stopping.exit_code(runs_until_stopped=args.duration is None and args.episodes is None)
 
 
 def _where(args: argparse.Namespace, default: str) -> str:

@@ -6,7 +6,9 @@
     teleop stream fixtures/recordings/t-shirt --loop --topics 'head|right' --start-offset 2.5
 
 Each message goes out on its MCAP topic (the zenoh key), payload bytes unchanged. Nothing is
-sent until a subscriber matches (``--wait`` seconds at most). Ctrl-C stops a ``--loop``.
+sent until a subscriber matches (``--wait`` seconds at most). Ctrl-C, SIGTERM or SIGHUP stop
+it (a ``--loop`` runs until then): exit code 0, or 128 + the signal's number when a signal cut a
+single pass short.
 """
 
 from __future__ import annotations
@@ -33,13 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
     import sys
-    import threading
 
     from teleop_aog.recorder.bridge import ZenohOptions
     from teleop_aog.recorder.reader import find_recordings
     from teleop_aog.recorder.stream import StreamOptions, stream
+    from teleop_aog.stopping import StopSignals
 
     options = StreamOptions(
         paths=tuple(find_recordings(args.path)),
@@ -50,15 +51,13 @@ def run(args: argparse.Namespace) -> int:
         match_timeout_s=args.wait,
         zenoh=ZenohOptions.from_args(args),
     )
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
     if not args.quiet:
         print(f"waiting for a subscriber (up to {args.wait:g} s) ...", file=sys.stderr, flush=True)
-    result = stream(options, stop=stop)
+    with StopSignals("stream") as stopping:
+        result = stream(options, stop=stopping.event)
     if not args.quiet:
         _report(args.path, result)
-    return 0
+    return stopping.exit_code(runs_until_stopped=args.loop)
 
 
 def _report(path: str, result) -> None:

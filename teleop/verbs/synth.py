@@ -10,7 +10,8 @@
 Files are ``<out>/<scene>_<episode:03d>.mcap``, written through the recorder's writer exactly
 as ``teleop record`` writes them; the same seed gives byte-identical files. ``--publish``
 streams the same messages in real time (``--rate`` to speed up), stamped with the wall clock
-unless ``--start-ns`` fixes the clock.
+unless ``--start-ns`` fixes the clock; Ctrl-C, SIGTERM or SIGHUP end it early (exit code 128 +
+the signal's number).
 """
 
 from __future__ import annotations
@@ -78,9 +79,13 @@ def run(args: argparse.Namespace) -> int:
     check_config(cfg)
     t0 = time.monotonic()
     if args.publish:
-        sent = publish(cfg, ZenohOptions.from_args(args))
-        print(f"published {sent} messages on teleop/{cfg.rig}/** in {time.monotonic() - t0:.1f} s")
-        return 0
+        from teleop_aog.stopping import StopSignals
+
+        with StopSignals("synth") as stopping:
+            sent = publish(cfg, ZenohOptions.from_args(args), stop=stopping.event)
+        how = "interrupted after" if stopping.received else "published"
+        print(f"{how} {sent} messages on teleop/{cfg.rig}/** in {time.monotonic() - t0:.1f} s")
+        return stopping.exit_code(runs_until_stopped=False)
     paths = write_episodes(cfg)
     size = sum(p.stat().st_size for p in paths)
     print(f"wrote {len(paths)} episode(s) to {cfg.out} ({size / 1e6:.1f} MB) in {time.monotonic() - t0:.1f} s", file=sys.stdout)
