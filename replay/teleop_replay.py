@@ -4,7 +4,7 @@ The mapping (documented for users in README "teleop replay"):
 
 - **Hands -> arms.** Each hand's position is taken through the recorded calibration
   (``vr_world -> table -> garment``, :func:`learner.episode.load_episode`) into the garment
-  frame, then onto the robot's garment (:meth:`robot.scene.Scene.garment_to_world`): the
+  frame, then onto the robot's garment (:attr:`robot.workspace.Workspace.world_from_garment`): the
   robot's hand is where the person's hand was *relative to the garment*, so a grasp on the
   virtual sleeve is a grasp on the simulated one. The left hand drives the left arm.
 - **Grip = gripper.** The debounced grip signal (:func:`learner.segment.grip_intervals`, the
@@ -14,13 +14,13 @@ The mapping (documented for users in README "teleop replay"):
   made in a calibrated rig needs none: the calibration already registers the hand to the
   garment, and a relative clutch would leave the arm wherever it stood until the first grasp,
   which would then close on air. So replay maps absolutely; the clutch's safety role (no jump
-  when the robot starts following) is taken by the ramp below.
+  when the robot starts following) is taken by the safe start below.
 - **Workspace bounds.** Targets are clamped to a box over the table (each arm its own half,
   fingertip between the grasp height and ``max_height`` above the top).
-- **Smoothing and a safe start.** Motion is cut at every grip change into segments; each is a
-  Cartesian path through IK and ruckig (jerk-limited, within Baxter's joint limits), timed by
-  the recording (``--rate``); the first segment starts from the robot's current pose with a
-  joint-space transfer, so there is no jump.
+- **Smoothing and a safe start.** Motion is cut at every grip change into grip spans
+  (:class:`GripSpan`); each is a Cartesian path through IK and ruckig (jerk-limited, within
+  Baxter's joint limits), timed by the recording (``--rate``); the first span starts from the
+  robot's current pose with a joint-space transfer, so there is no jump.
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ class TeleopReplayOptions:
     """``rate`` playback speed (2 = twice as fast); ``start_offset_s`` skip the first seconds;
     ``control_hz`` how densely hand paths are sampled; heights in m above the table top;
     ``workspace_x`` world x range of the fingertips, m; ``centre_margin`` how far an arm may
-    cross the table's centre line, m."""
+    cross the table's centre line, m; ``rrd`` the rerun file (None: no logging); ``log_hz`` how
+    often the robot and cloth state is logged, Hz."""
 
     rate: float = 1.0
     start_offset_s: float = 0.0
@@ -58,9 +59,10 @@ class TeleopReplayOptions:
 
 
 @dataclass(frozen=True)
-class Segment:
-    """A stretch of the recording with no grip change: per-arm fingertip targets (K, 3) in the
-    world, m, and the grip state of each arm at its end (True = closed)."""
+class GripSpan:
+    """A stretch of the recording with no grip change, from ``t0_s`` to ``t1_s`` (s since the
+    recording's first hand pose): per-arm fingertip targets (K, 3) in the world, m, and the grip
+    state of each arm at its end (True = closed)."""
 
     t0_s: float
     t1_s: float
@@ -70,7 +72,8 @@ class Segment:
 
 @dataclass
 class TeleopReplayReport:
-    """What the replay did: segments run / skipped, grasps, cloth area, times."""
+    """What the replay did: ``segments`` the number of grip spans, those ``skipped`` (unreachable),
+    grasps per arm, the largest fingertip deviation (m), cloth area (m^2), times (s)."""
 
     source: str
     garment: str
@@ -122,8 +125,8 @@ def clamp_to_workspace(points: np.ndarray, arm: str, table_z: float, options: Te
     return p
 
 
-def segments(episode: Episode, to_world, table_z: float, options: TeleopReplayOptions) -> list[Segment]:
-    """Cut the recording at every grip change of either hand into :class:`Segment` s (pure).
+def grip_spans(episode: Episode, to_world, table_z: float, options: TeleopReplayOptions) -> list[GripSpan]:
+    """Cut the recording at every grip change of either hand into :class:`GripSpan` s (pure).
 
     ``to_world`` maps garment-frame points (N, 3) to the robot's world.
     """
@@ -149,37 +152,37 @@ def segments(episode: Episode, to_world, table_z: float, options: TeleopReplayOp
             xyz = np.column_stack([np.interp(times, track.times_ns, track.values[:, k]) for k in range(3)])
             paths[h] = clamp_to_workspace(to_world(xyz), h, table_z, options)
         grip_after = {h: _closed_at(intervals[h], b) for h in hands}
-        out.append(Segment((a - t_first) / 1e9, (b - t_first) / 1e9, paths, grip_after))
+        out.append(GripSpan((a - t_first) / 1e9, (b - t_first) / 1e9, paths, grip_after))
     return out
 
 
 def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOptions = TeleopReplayOptions()) -> TeleopReplayReport:
     """Drive a connected ``driver`` from a decoded recording (module docstring)."""
-    table_z = driver.scene.config.table_top_z
-    segs = segments(episode, driver.scene.garment_to_world, table_z, options)
-    report = TeleopReplayReport(source=episode.source, garment=driver.garment.name, segments=len(segs),
-                                grasps={h: 0 for h in segs[0].paths})
+    table_z = driver.workspace.config.table_top_z
+    spans = grip_spans(episode, driver.workspace.world_from_garment.apply, table_z, options)
+    report = TeleopReplayReport(source=episode.source, garment=driver.garment.name, segments=len(spans),
+                                grasps={h: 0 for h in spans[0].paths})
     start = driver.state(links=False)
     report.area_initial = metrics.projected_area(start.cloth_vertices, start.cloth_triangles)
-    report.recording_s = segs[-1].t1_s - segs[0].t0_s
-    closed = {h: False for h in segs[0].paths}
+    report.recording_s = spans[-1].t1_s - spans[0].t0_s
+    closed = {h: False for h in spans[0].paths}
     states = []
     if options.rrd is not None:
         driver.add_observer(states.append, 1.0 / options.log_hz)
     wall0 = time.perf_counter()
-    for seg in segs:
-        duration = max((seg.t1_s - seg.t0_s) / options.rate, 1e-3)
+    for span in spans:
+        duration = max((span.t1_s - span.t0_s) / options.rate, 1e-3)
         paths = {}
-        for arm, pts in seg.paths.items():
+        for arm, pts in span.paths.items():
             length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) if len(pts) > 1 else 0.0
             paths[arm] = CartesianPath(pts, speed=float(np.clip(length / duration, 0.02, 0.6)))
         try:
             move = driver.move(paths)
             report.max_deviation_m = max([report.max_deviation_m] + [m.deviation() for m in move.arms.values()])
-        except RobotError as exc:  # unreachable: report it, hold still for the segment
-            report.skipped.append(f"{seg.t0_s:.1f}-{seg.t1_s:.1f} s: {exc}")
+        except RobotError as exc:  # unreachable: report it, hold still for the span (at most 1 s)
+            report.skipped.append(f"{span.t0_s:.1f}-{span.t1_s:.1f} s: {exc}")
             driver.wait(min(duration, 1.0))
-        for arm, want in seg.grip_after.items():
+        for arm, want in span.grip_after.items():
             if want and not closed[arm]:
                 driver.grasp(arm)
                 report.grasps[arm] += 1
@@ -198,5 +201,5 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
     if options.rrd is not None:
         from teleop_aog.replay.replay_log import log_teleop_replay
 
-        report.rrd = str(log_teleop_replay(options.rrd, episode, driver, segs, states, report))
+        report.rrd = str(log_teleop_replay(options.rrd, episode, driver, spans, states, report))
     return report
