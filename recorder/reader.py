@@ -376,6 +376,12 @@ def format_info(fi: FileInfo) -> str:
     return "\n".join(lines)
 
 
+def format_infos(infos: list[FileInfo]) -> str:
+    """What ``teleop info`` prints for readable recordings: each file, then a total for several."""
+    text = "\n\n".join(format_info(i) for i in infos)
+    return text + ("\n\n" + format_total(infos) if len(infos) > 1 else "")
+
+
 def format_total(infos: list[FileInfo]) -> str:
     """One line totalling several files."""
     t = json.loads(dumps_info(infos))["total"]

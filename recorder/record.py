@@ -560,3 +560,79 @@ def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threadin
                 _drain(intake)
             return reason
     return "signal"
+
+
+class _Subscribed(Controls):
+    """``inner`` controls that also tell when the recorder has declared its subscribers."""
+
+    def __init__(self, inner: Controls) -> None:
+        self.ready = threading.Event()
+        self._inner = inner
+
+    def start(self, recorder: Recorder) -> None:
+        self._inner.start(recorder)
+        self.ready.set()
+
+    def tick(self, recorder: Recorder) -> Iterable[str]:
+        return self._inner.tick(recorder)
+
+    def stop(self, recorder: Recorder) -> None:
+        self._inner.stop(recorder)
+
+
+class BackgroundRecorder:
+    """:func:`record` in a thread, as ``teleop record --quiet`` runs it, for embedding (the demo,
+    tests).
+
+    Entering starts it and returns once it has subscribed, or raises the error that stopped it
+    before (a RecorderError such as a port already taken); :meth:`finish` stops it (or, with
+    ``wait=True``, waits for it to stop by itself at its ``episodes`` or ``duration`` limit) and
+    returns its result; leaving always stops it and waits for its files to be closed.
+    ``controls`` and ``on_written`` are passed to :func:`record`.
+    """
+
+    def __init__(self, options: RecordOptions, *, controls: Controls | None = None,
+                 on_written: Callable[[Sample, int], None] | None = None) -> None:
+        self.options = options
+        self.stop = threading.Event()
+        self._controls = _Subscribed(controls or Controls())
+        self._on_written = on_written
+        self._result: RecordResult | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="teleop-record", daemon=True)
+
+    def _run(self) -> None:
+        try:
+            self._result = record(self.options, stop=self.stop, controls=self._controls, on_written=self._on_written)
+        except BaseException as exc:  # raised again in the caller's thread
+            self._error = exc
+
+    def __enter__(self) -> BackgroundRecorder:
+        self._thread.start()
+        while not self._controls.ready.wait(0.05):
+            if not self._thread.is_alive():  # record() raised before it subscribed
+                raise self._error
+        return self
+
+    def finish(self, timeout_s: float, *, wait: bool = False) -> RecordResult:
+        """Stop (or with ``wait``, let it stop by itself) within ``timeout_s``; its result.
+
+        Raises
+        ------
+        RecorderError
+            It did not stop within ``timeout_s`` (with ``wait``: its limit was not reached).
+        """
+        if not wait:
+            self.stop.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            limit = f"{self.options.episodes} episode(s)" if self.options.episodes else "its limit"
+            raise RecorderError(f"the recorder did not reach {limit} within {timeout_s:g} s")
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self._thread.join()
+

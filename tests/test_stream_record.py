@@ -18,7 +18,7 @@ from helpers_mcap import T0_NS, pose_payload, scene_payload, small_episode, writ
 from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.reader import find_recordings, info, read_messages
-from teleop_aog.recorder.record import RECORDER_EVENTS_KEY, Recorder, RecordOptions, SplitPolicy, record
+from teleop_aog.recorder.record import RECORDER_EVENTS_KEY, BackgroundRecorder, Recorder, RecordOptions, SplitPolicy
 from teleop_aog.recorder.status import LogControls, format_summary
 from teleop_aog.recorder.stream import StreamOptions, stream
 from teleop_aog.recorder.writer import WriterConfig
@@ -64,50 +64,27 @@ def _feed(rec: Recorder, samples) -> None:
         rec.write(key, payload, arrival_ns)
 
 
-class InProcess:
+class InProcess(BackgroundRecorder):
     """The record engine in a thread on a free loopback port; counts what reached the writer."""
 
     def __init__(self, options_kw, endpoint=None, controls=None):
-        self.controls = controls
         self.endpoint = endpoint or loopback_endpoint(free_port())
-        self.options = RecordOptions(zenoh=ZenohOptions(listen=(self.endpoint,)), **options_kw)
-        self.stop = threading.Event()
+        super().__init__(RecordOptions(zenoh=ZenohOptions(listen=(self.endpoint,)), **options_kw), controls=controls,
+                         on_written=self._on_written)
         self.written = 0
         self._cond = threading.Condition()
-        self.result = None
-        self.error = None
-        self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _on_written(self, _sample, _ns):
         with self._cond:
             self.written += 1
             self._cond.notify_all()
 
-    def _run(self):
-        try:
-            self.result = record(self.options, stop=self.stop, on_written=self._on_written, controls=self.controls)
-        except BaseException as exc:
-            self.error = exc
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
     def wait_written(self, n, timeout=TIMEOUT):
         with self._cond:
             assert self._cond.wait_for(lambda: self.written >= n, timeout), f"only {self.written} of {n} arrived"
 
-    def finish(self, timeout=TIMEOUT):
-        self.stop.set()
-        self.thread.join(timeout)
-        assert not self.thread.is_alive()
-        if self.error:
-            raise self.error
-        return self.result
-
-    def __exit__(self, *exc):
-        self.stop.set()
-        self.thread.join(TIMEOUT)
+    def finish(self, timeout=TIMEOUT, *, wait=False):
+        return super().finish(timeout, wait=wait)
 
     def stream(self, paths, **kw):
         return stream(StreamOptions(paths=tuple(paths), zenoh=ZenohOptions(connect=(self.endpoint,)),
@@ -181,11 +158,11 @@ def test_stream_started_before_the_recorder_waits_for_it(tmp_path):
         rec = InProcess({"out_dir": tmp_path / "out", "episodes": 1}, endpoint=endpoint)
         with rec:
             rec.wait_written(len(msgs))
-            rec.thread.join(TIMEOUT)
+            result = rec.finish(wait=True)
         assert st.wait(TIMEOUT) == 0
     finally:
         st.kill()
-    assert rec.result.messages == len(msgs)
+    assert result.messages == len(msgs)
 
 
 def test_stream_options_topics_offset_rate_dir(tmp_path):
@@ -487,11 +464,11 @@ def test_keys_subset_and_unmatched_topics(tmp_path):
     want = [m for m in msgs if m[0] in ("teleop/rig0/head/pose", "teleop/rig0/events")]
     with InProcess({"out_dir": tmp_path / "out", "keys": keys, "episodes": 1}) as rec:
         result = rec.stream([src], rate=0)
-        rec.thread.join(TIMEOUT)
+        recorded = rec.finish(wait=True)
     assert set(result.unmatched) == {k for k, _, _ in msgs} - {"teleop/rig0/head/pose", "teleop/rig0/events"}
     assert result.total == len(msgs)
-    assert rec.result.counts == {"teleop/rig0/head/pose": 45, "teleop/rig0/events": 4}
-    got = [(m.topic, m.data) for m in read_messages(rec.result.files[0].path)]
+    assert recorded.counts == {"teleop/rig0/head/pose": 45, "teleop/rig0/events": 4}
+    got = [(m.topic, m.data) for m in read_messages(recorded.files[0].path)]
     assert sorted(got) == sorted((k, p) for k, p, _ in want)
 
 

@@ -25,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from teleop_aog.recorder.errors import RecorderError
-    from teleop_aog.recorder.reader import dumps_info, find_recordings, format_info, format_total, info
+    from teleop_aog.recorder.reader import dumps_info, find_recordings, format_infos, info
 
     infos, problems = [], []
     for path in find_recordings(args.path):
@@ -36,9 +36,7 @@ def run(args: argparse.Namespace) -> int:
     if infos and args.json:
         print(dumps_info(infos))
     elif infos:
-        print("\n\n".join(format_info(i) for i in infos))
-        if len(infos) > 1:
-            print("\n" + format_total(infos))
+        print(format_infos(infos))
     for problem in problems:
         print(f"teleop info: {problem}", file=sys.stderr)
     return 2 if problems else 0
