@@ -34,8 +34,17 @@ def parts_of(label: str) -> tuple[str, ...]:
     return tuple(label.split("+"))
 
 
-def induce_caog(sequences: list[list[str]]) -> dict[str, CausalEntry]:
-    """The C-AOG of the demonstrated sequences (module docstring)."""
+def induce_caog(sequences: list[list[str]], keypoints: dict[str, tuple[str, ...]] | None = None) -> dict[str, CausalEntry]:
+    """The C-AOG of the demonstrated sequences (module docstring).
+
+    ``keypoints``: each label's grasped keypoints, where known (a keypoint name may itself
+    hold a ``+``); else :func:`parts_of` the label.
+    """
+    keypoints = keypoints or {}
+
+    def parts(label: str) -> tuple[str, ...]:
+        return keypoints.get(label) or parts_of(label)
+
     states: dict[str, Counter] = {}
     before: dict[str, set[str] | None] = {}
     for seq in sequences:
@@ -45,11 +54,11 @@ def induce_caog(sequences: list[list[str]]) -> dict[str, CausalEntry]:
             states.setdefault(label, Counter())[tuple(sorted(folded))] += 1
             prior = set(done)
             before[label] = prior if before.get(label) is None else before[label] & prior
-            folded.update(parts_of(label))
+            folded.update(parts(label))
             done.append(label)
     out = {}
     for label, counter in states.items():
         total = sum(counter.values())
         pre_states = tuple(sorted(((s, c / total) for s, c in counter.items()), key=lambda kv: (-kv[1], kv[0])))
-        out[label] = CausalEntry(label, parts_of(label), tuple(sorted(before[label] or ())), pre_states)
+        out[label] = CausalEntry(label, parts(label), tuple(sorted(before[label] or ())), pre_states)
     return out

@@ -3,17 +3,28 @@
 This module owns the learner's only contact with recordings: :func:`load_episode` reads an
 MCAP file through ``recorder.reader`` and :func:`decode_messages` turns any iterable of
 message-like objects (``.topic``, ``.log_time_ns``, ``.data`` bytes) into an :class:`Episode`
-(every payload through the one decoder, ``recorder.messages``). Everything after this module (segmentation, induction, statistics) works on Episodes, which
-tests can also build directly.
+(every payload through the one decoder, ``recorder.messages``). Everything after this module
+(segmentation, induction, statistics) works on Episodes, which tests can also build directly.
 
-Frames (DESIGN.md "Frames and units", docs/ARCHITECTURE.md "Messages"): hand positions and
+What a recording must hold (DESIGN.md "Wire and record format"; any rig name in
+``teleop/<rig>/...``, any sample rate): a ``teleop.SceneInfo`` (or one given with
+``--scene-info``, :func:`load_scene_info`), and per hand either ``grasp``/``release``
+events or the ``input`` grip, plus the hand's ``pose`` wherever an event carries no
+``data.point``. One rig per file: the episode is the streams of the rig that sent the
+SceneInfo.
+
+Frames (DESIGN.md "Frames and units", docs/ARCHITECTURE.md "Messages"): hand poses and
 event points arrive in ``vr_world`` (OpenXR, +y up); SceneInfo carries ``table`` in
 ``vr_world`` (``calibration.table_in_vr_world``) and the garment frame in ``table``
 (``garment.pose``). A point goes vr_world -> garment by
 ``garment_from_vr = (vr_from_table * table_from_garment)^-1``
-(``recorder.messages.SceneInfo.garment_from_vr``, scipy's ``RigidTransform``), so every position stored in an Episode is in the garment frame (x along the width, y hem to
-collar, z up from the table), metres. Times are integer nanoseconds: the payload's own
-``timestamp`` when it has one, else the message's log time.
+(``recorder.messages.SceneInfo.garment_from_vr``, scipy's ``RigidTransform``), so every
+position stored in an Episode is in the garment frame (x along the width, y hem to collar,
+z up from the table), metres. A controller's aim is its -z axis, kept as a unit vector in the
+garment frame (point-and-click scenes locate grasps by it, :mod:`learner.segment`).
+Quaternions need only be approximately unit length: scipy normalises each one. Times are
+integer nanoseconds: the payload's own ``timestamp`` when it has one, else the message's log
+time.
 """
 
 from __future__ import annotations
@@ -24,7 +35,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
-from scipy.spatial.transform import RigidTransform
+from scipy.spatial.transform import RigidTransform, Rotation
 
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.recorder.errors import RecorderError
@@ -59,11 +70,14 @@ class EpisodeEvent:
 
 @dataclass
 class Episode:
-    """One demonstration: scene, hand positions and grip per hand, events (garment frame).
+    """One demonstration: scene, hand positions, aims and grip per hand, events (garment frame).
 
-    ``scene`` is the episode's first ``teleop.SceneInfo`` as decoded (``recorder.messages``);
-    ``positions[hand]`` is a :class:`Track` of (N, 3) positions, ``grips[hand]`` a Track of
-    (N,) grip values in [0, 1]; ``events`` are in time order.
+    ``scene`` is the episode's first ``teleop.SceneInfo`` as decoded (``recorder.messages``),
+    or the one given for a recording made without one; ``positions[hand]`` is a
+    :class:`Track` of (N, 3) positions, ``aims[hand]`` of (N, 3) unit vectors along the
+    controller's aim (its -z axis, DESIGN.md; NaN where the quaternion is zero),
+    ``grips[hand]`` of (N,) grip values in [0, 1]; ``events`` are in time order. ``rig`` is
+    the rig whose streams these are.
     """
 
     source: str
@@ -72,10 +86,17 @@ class Episode:
     grips: dict[str, Track] = field(default_factory=dict)
     events: list[EpisodeEvent] = field(default_factory=list)
     skipped: int = 0  # payloads that failed their schema (a file written without validation)
+    aims: dict[str, Track] = field(default_factory=dict)
+    rig: str = ""
 
 
 # --------------------------------------------------------------------------------------
 # Decoding
+
+#: The controller's aim in its own frame: -z (OpenXR grip/aim pose convention, DESIGN.md).
+AIM_AXIS = np.array([0.0, 0.0, -1.0])
+
+NO_SCENE_HINT = "a recording made without one needs --scene-info FILE, a teleop.SceneInfo JSON"
 
 
 def _garment_from_vr(m, source: str) -> RigidTransform:
@@ -85,94 +106,150 @@ def _garment_from_vr(m, source: str) -> RigidTransform:
         raise LearnerError(f"{source}: SceneInfo: {exc}") from None
 
 
-def _stream_kind(topic: str) -> tuple[str | None, str | None]:
-    """``teleop/<rig>/left/pose`` -> ("pose", "left"); ``.../events`` -> ("events", None)."""
+def _stream_kind(topic: str) -> tuple[str | None, str | None, str | None]:
+    """``teleop/<rig>/left/pose`` -> ("pose", "left", rig); ``.../events`` -> ("events", None, rig)."""
     key = parse_key(topic)
     if key is None:
-        return None, None
+        return None, None, None
     if key.kind in ("pose", "input") and key.hand is not None:
-        return key.kind, key.hand
+        return key.kind, key.hand, key.rig
     if key.kind in ("events", "scene") and key.part is None:
-        return key.kind, None
-    return None, None
+        return key.kind, None, key.rig
+    return None, None, None
 
 
-def decode_messages(messages: Iterable, source: str) -> Episode:
-    """Decode recorded messages into an :class:`Episode` (garment frame, ns).
+def aims_in(garment_from_vr: RigidTransform, quats_xyzw: np.ndarray) -> np.ndarray:
+    """Unit aim vectors (N, 3) in the garment frame of controller orientations (N, 4) x, y, z, w
+    in ``vr_world``; quaternions need not be unit length (scipy normalises them), a zero or
+    non-finite one gives NaN."""
+    q = np.asarray(quats_xyzw, dtype=float).reshape(-1, 4)
+    norm = np.linalg.norm(q, axis=1)
+    bad = ~(np.isfinite(norm) & (norm > 1e-9))
+    q = np.where(bad[:, None], [0.0, 0.0, 0.0, 1.0], q)
+    vr = Rotation.from_quat(q).apply(AIM_AXIS)
+    out = garment_from_vr.rotation.apply(vr)
+    out[bad] = np.nan
+    return out
 
-    Parameters
-    ----------
-    messages : iterable
-        Objects with ``.topic`` (str), ``.log_time_ns`` (int) and ``.data`` (JSON bytes), e.g.
-        ``recorder.reader.Message``. Head poses, tf and ``_invalid/*`` channels are ignored, and
-        so is a payload that fails its schema (a file written without validation): counted in
-        :attr:`Episode.skipped`.
-    source : str
-        Name used in error messages and kept in the Episode (usually the file path).
 
-    Raises
-    ------
-    LearnerError
-        No valid SceneInfo.
-    """
-    scene_msg, skipped, bad_scene = None, 0, None
-    pos_t: dict[str, list[int]] = {h: [] for h in HANDS}
-    pos_v: dict[str, list[tuple[float, float, float]]] = {h: [] for h in HANDS}
-    grip_t: dict[str, list[int]] = {h: [] for h in HANDS}
-    grip_v: dict[str, list[float]] = {h: [] for h in HANDS}
-    raw_events: list = []
-    streams: dict[str, tuple[str | None, str | None]] = {}
+class _RigStreams:
+    """What one rig's streams of a file hold, as decoded (lists, before sorting)."""
+
+    def __init__(self) -> None:
+        self.pos_t: dict[str, list[int]] = {h: [] for h in HANDS}
+        self.pos_v: dict[str, list[tuple[float, ...]]] = {h: [] for h in HANDS}
+        self.grip_t: dict[str, list[int]] = {h: [] for h in HANDS}
+        self.grip_v: dict[str, list[float]] = {h: [] for h in HANDS}
+        self.events: list = []
+        self.scene = None
+        self.bad_scene: str | None = None
+
+    def has_hands(self) -> bool:
+        return any(self.pos_t[h] or self.grip_t[h] for h in HANDS) or bool(self.events)
+
+
+def _read(messages: Iterable) -> tuple[dict[str, _RigStreams], int]:
+    """Decode every teleop message by rig; returns the rigs' streams and the payloads skipped."""
+    rigs: dict[str, _RigStreams] = {}
+    skipped = 0
+    streams: dict[str, tuple[str | None, str | None, str | None]] = {}
     pose_decode, input_decode = FAST_DECODE["foxglove.PoseInFrame"], FAST_DECODE["teleop.ControllerInput"]
     for msg in messages:
         topic = msg.topic
-        kind, hand = streams.get(topic) or streams.setdefault(topic, _stream_kind(topic))
+        kind, hand, rig = streams.get(topic) or streams.setdefault(topic, _stream_kind(topic))
         if kind is None:
             continue
+        r = rigs.get(rig) or rigs.setdefault(rig, _RigStreams())
         try:
             if kind == "pose":
                 try:
                     m = pose_decode(msg.data)  # the typed decoder first: this loop reads millions
                 except _REFUSED:
                     m = decode("foxglove.PoseInFrame", msg.data, explain=False)
-                p = m.pose.position
-                pos_t[hand].append(m.timestamp.ns or msg.log_time_ns)
-                pos_v[hand].append((p.x, p.y, p.z))
+                p, o = m.pose.position, m.pose.orientation
+                r.pos_t[hand].append(m.timestamp.ns or msg.log_time_ns)
+                r.pos_v[hand].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
             elif kind == "input":
                 try:
                     m = input_decode(msg.data)
                 except _REFUSED:
                     m = decode("teleop.ControllerInput", msg.data, explain=False)
-                grip_t[hand].append(m.timestamp.ns or msg.log_time_ns)
-                grip_v[hand].append(m.grip)
+                r.grip_t[hand].append(m.timestamp.ns or msg.log_time_ns)
+                r.grip_v[hand].append(m.grip)
             elif kind == "events":
                 m = decode("teleop.Event", msg.data, explain=False)
-                raw_events.append((m.timestamp.ns or msg.log_time_ns, m))
+                r.events.append((m.timestamp.ns or msg.log_time_ns, m))
             else:
                 try:
                     m = decode("teleop.SceneInfo", msg.data)
                 except InvalidMessage as exc:
-                    bad_scene = bad_scene or exc.reason
+                    r.bad_scene = r.bad_scene or exc.reason
                     raise
-                if scene_msg is None or (m.timestamp.ns or 0) < (scene_msg.timestamp.ns or 0):
-                    scene_msg = m  # the episode's first SceneInfo, in any read order
+                if r.scene is None or (m.timestamp.ns or 0) < (r.scene.timestamp.ns or 0):
+                    r.scene = m  # the episode's first SceneInfo, in any read order
         except InvalidMessage:
             skipped += 1
-    if scene_msg is None and bad_scene is not None:
-        raise LearnerError(f"{source}: no valid teleop.SceneInfo (malformed SceneInfo: {bad_scene})")
-    if scene_msg is None:
-        raise LearnerError(f"{source}: no teleop.SceneInfo message (not a teleop episode?)")
+    return rigs, skipped
+
+
+def _choose_rig(rigs: dict[str, _RigStreams], scene: SceneInfo | None, source: str) -> tuple[str, SceneInfo]:
+    """The rig whose streams make the episode, and its SceneInfo (module docstring)."""
+    with_scene = sorted(r for r, s in rigs.items() if s.scene is not None)
+    if len(with_scene) > 1:
+        raise LearnerError(f"{source}: streams of several rigs with a SceneInfo ({', '.join(with_scene)}); record one rig per file")
+    if with_scene:
+        return with_scene[0], rigs[with_scene[0]].scene
+    bad = next((s.bad_scene for s in rigs.values() if s.bad_scene), None)
+    if scene is None:
+        if bad is not None:
+            raise LearnerError(f"{source}: no valid teleop.SceneInfo (malformed SceneInfo: {bad}); {NO_SCENE_HINT}")
+        raise LearnerError(f"{source}: no teleop.SceneInfo message ({NO_SCENE_HINT})")
+    active = sorted(r for r, s in rigs.items() if s.has_hands())
+    if len(active) > 1:
+        raise LearnerError(f"{source}: streams of several rigs ({', '.join(active)}) and no SceneInfo to choose one; record one rig per file")
+    return (active[0] if active else ""), scene
+
+
+def decode_messages(messages: Iterable, source: str, scene: SceneInfo | None = None) -> Episode:
+    """Decode recorded messages into an :class:`Episode` (garment frame, ns).
+
+    Parameters
+    ----------
+    messages : iterable
+        Objects with ``.topic`` (str), ``.log_time_ns`` (int) and ``.data`` (JSON bytes), e.g.
+        ``recorder.reader.Message``. Keys may name any rig (``teleop/<rig>/...``); the episode
+        is the streams of the rig that sent the SceneInfo. Head poses, tf and ``_invalid/*``
+        channels are ignored, and so is a payload that fails its schema (a file written
+        without validation): counted in :attr:`Episode.skipped`.
+    source : str
+        Name used in error messages and kept in the Episode (usually the file path).
+    scene : SceneInfo, optional
+        The scene of a recording made without a (valid) SceneInfo (``teleop learn
+        --scene-info``); a recording's own SceneInfo always wins.
+
+    Raises
+    ------
+    LearnerError
+        No valid SceneInfo and none given, or several rigs in one file.
+    """
+    rigs, skipped = _read(messages)
+    rig, scene_msg = _choose_rig(rigs, scene, source)
+    r = rigs.get(rig, _RigStreams())
     garment_from_vr = _garment_from_vr(scene_msg, source)
-    positions, grips = {}, {}
+    positions, aims, grips = {}, {}, {}
     for h in HANDS:
-        if pos_t[h]:
-            order = np.argsort(pos_t[h], kind="stable")
-            vr = np.asarray(pos_v[h], dtype=float)[order]
-            positions[h] = Track(np.asarray(pos_t[h], dtype=np.int64)[order], garment_from_vr.apply(vr))
-        if grip_t[h]:
-            order = np.argsort(grip_t[h], kind="stable")
-            grips[h] = Track(np.asarray(grip_t[h], dtype=np.int64)[order], np.asarray(grip_v[h], dtype=float)[order])
-    events = [_event(t, e, garment_from_vr, source) for t, e in sorted(raw_events, key=lambda e: e[0])]
-    return Episode(source=source, scene=scene_msg, positions=positions, grips=grips, events=events, skipped=skipped)
+        if r.pos_t[h]:
+            order = np.argsort(r.pos_t[h], kind="stable")
+            raw = np.asarray(r.pos_v[h], dtype=float)[order]
+            times = np.asarray(r.pos_t[h], dtype=np.int64)[order]
+            positions[h] = Track(times, garment_from_vr.apply(raw[:, :3]))
+            aims[h] = Track(times, aims_in(garment_from_vr, raw[:, 3:]))
+        if r.grip_t[h]:
+            order = np.argsort(r.grip_t[h], kind="stable")
+            grips[h] = Track(np.asarray(r.grip_t[h], dtype=np.int64)[order], np.asarray(r.grip_v[h], dtype=float)[order])
+    events = [_event(t, e, garment_from_vr, source) for t, e in sorted(r.events, key=lambda e: e[0])]
+    return Episode(source=source, scene=scene_msg, positions=positions, grips=grips, events=events, skipped=skipped,
+                   aims=aims, rig=rig)
 
 
 def _event(t: int, event, garment_from_vr: RigidTransform, source: str) -> EpisodeEvent:
@@ -186,19 +263,39 @@ def _event(t: int, event, garment_from_vr: RigidTransform, source: str) -> Episo
     return EpisodeEvent(time_ns=t, kind=event.kind, hand=event.hand, data=event.data, point=point)
 
 
-def load_episode(path: str | Path) -> Episode:
+def load_episode(path: str | Path, scene: SceneInfo | None = None) -> Episode:
     """Read one MCAP episode (through ``recorder.reader``) into an :class:`Episode`.
 
+    ``scene``: the SceneInfo of a recording made without one (:func:`decode_messages`).
     Raises LearnerError for any unreadable file (the recorder's error is re-raised as the
     learner's, message unchanged, so the CLI reports "<path>: <problem>").
     """
-    from teleop_aog.recorder.errors import RecorderError
     from teleop_aog.recorder.reader import read_messages
 
     try:
         # The decoder sorts each stream by time itself: skip the reader's global log-time
         # merge, about half the reading cost.
         messages = read_messages(path, log_time_order=False)
-        return decode_messages(messages, str(path))
+        return decode_messages(messages, str(path), scene)
     except RecorderError as exc:
         raise LearnerError(str(exc)) from None
+
+
+def load_scene_info(path: str | Path) -> SceneInfo:
+    """A ``teleop.SceneInfo`` JSON file (``teleop learn --scene-info``), checked by its schema.
+
+    Raises LearnerError("<path>: <problem>") for a missing, unreadable or invalid file.
+    """
+    path = Path(path)
+    try:
+        payload = path.read_bytes()
+    except FileNotFoundError:
+        raise LearnerError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise LearnerError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    try:
+        scene = decode("teleop.SceneInfo", payload)
+    except InvalidMessage as exc:
+        raise LearnerError(f"{path}: not a valid teleop.SceneInfo ({exc.reason})") from None
+    _garment_from_vr(scene, str(path))
+    return scene

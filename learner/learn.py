@@ -21,15 +21,16 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog import __version__
-from teleop_aog.learner import atomic
-from teleop_aog.learner.aog import InductionConfig, induce
+from teleop_aog.learner import atomic, evaluate
+from teleop_aog.learner.aog import END, InductionConfig, induce_grammar, memorising_baseline
 from teleop_aog.learner.causal import induce_caog, parts_of
 from teleop_aog.learner.episode import Episode, load_episode
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
 from teleop_aog.learner.model import ActionKnowledge, Demo, Model, PartKnowledge
 from teleop_aog.learner.pcfg import to_pcfg_text
-from teleop_aog.learner.segment import Action, SegmentConfig, segment
+from teleop_aog.learner.segment import Action, Segmentation, SegmentConfig, segment_episode
+from teleop_aog.recorder.messages import SceneInfo
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,9 @@ class LearnOptions:
 
     ``physical``: the plain-data physical garment to compute the KETF against (learner.ketf),
     None for none; ``physical_source``: where it came from, kept in the model;
-    ``carry_points``: the number of points of a straight or default-carry trajectory.
+    ``carry_points``: the number of points of a straight or default-carry trajectory;
+    ``holdout``: the share of demonstrations to hold out and evaluate on (0: none), drawn
+    with ``seed`` (:mod:`learner.evaluate`).
     """
 
     segment: SegmentConfig = field(default_factory=SegmentConfig)
@@ -46,6 +49,38 @@ class LearnOptions:
     physical: dict | None = None
     physical_source: str = ""
     carry_points: int = 21
+    holdout: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class LearnReport:
+    """What learning one model found besides the model (``teleop learn`` prints it).
+
+    ``slips``: slip re-grasps merged, by demonstration file (only those with any);
+    ``unmatched_releases``: release events without a grasp, ignored, by file; ``deviating``:
+    files whose sequence the T-AOG yields only through a deviation branch (kept as
+    low-probability branches); ``set_aside``: files whose deviating sequence was below
+    ``min_support`` and so not learned from; ``labels``: each file's action labels;
+    ``holdout``: the held-out comparison, if asked for (indices into the episodes given).
+    """
+
+    demos: int
+    actions: int
+    slips: dict[str, int]
+    unmatched_releases: dict[str, int]
+    deviating: tuple[str, ...]
+    set_aside: tuple[str, ...]
+    labels: dict[str, tuple[str, ...]]
+    holdout: evaluate.Holdout | None = None
+
+
+@dataclass(frozen=True)
+class Learned:
+    """A learned :class:`Model` and its :class:`LearnReport`."""
+
+    model: Model
+    report: LearnReport
 
 
 #: How each scene's trajectory is obtained, by SceneInfo.features.trajectory (DESIGN.md table).
@@ -68,13 +103,14 @@ def episode_files(paths: list[str | Path]) -> list[Path]:
         raise LearnerError(str(exc)) from None
 
 
-def load_episodes(paths: list[str | Path], workers: int | None = None, progress=None) -> list[Episode]:
+def load_episodes(paths: list[str | Path], workers: int | None = None, progress=None, scene: SceneInfo | None = None) -> list[Episode]:
     """Read every episode under ``paths`` (files or directories), in order.
 
     Reading (MCAP decompression and decoding) is most of the work of learning, so with 8 files
     or more it runs in ``workers`` processes (default: the CPUs available, at most 4); the
     episodes come back as plain data, in the files' order. ``progress(done, total)`` is
-    called after each file, if given.
+    called after each file, if given. ``scene``: the SceneInfo of recordings made without one
+    (``teleop learn --scene-info``, :func:`learner.episode.load_scene_info`).
     """
     files = episode_files(paths)
     if workers is None:
@@ -83,28 +119,35 @@ def load_episodes(paths: list[str | Path], workers: int | None = None, progress=
     out: list[Episode] = []
     if workers <= 1 or len(files) < 8:
         for p in files:
-            out.append(load_episode(p))
+            out.append(load_episode(p, scene))
             report(len(out), len(files))
         return out
+    import functools
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     context = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        for episode in pool.map(load_episode, files, chunksize=max(1, len(files) // (8 * workers))):
+        load = functools.partial(load_episode, scene=scene)
+        for episode in pool.map(load, files, chunksize=max(1, len(files) // (8 * workers))):
             out.append(episode)
             report(len(out), len(files))
     return out
 
 
-def segment_all(episodes: list[Episode], config: SegmentConfig) -> list[list[Action]]:
-    """Segment every episode; an episode without actions is bad input."""
+def segment_all(episodes: list[Episode], config: SegmentConfig) -> list[Segmentation]:
+    """Segment every episode; an episode without actions, or with a label the model cannot
+    hold (empty, or the end symbol), is bad input."""
     out = []
     for ep in episodes:
-        actions = segment(ep, config)
-        if not actions:
+        seg = segment_episode(ep, config)
+        if not seg.actions:
             raise LearnerError(f"{ep.source}: no atomic actions found (no grasps, releases or action events)")
-        out.append(actions)
+        for a in seg.actions:
+            if not a.label or a.label == END or any(not p.keypoint for p in a.parts):
+                raise LearnerError(f"{ep.source}: action label {a.label!r} at {a.start_ns} ns is empty or the model's "
+                                   f"end-of-task symbol {END!r}: rename that keypoint or area")
+        out.append(seg)
     return out
 
 
@@ -161,27 +204,77 @@ def _check_one(episodes: list[Episode], what: str, get) -> str:
 
 
 def learn_from_episodes(episodes: list[Episode], options: LearnOptions = LearnOptions()) -> Model:
-    """Learn one scene's :class:`Model` from decoded episodes (module docstring)."""
+    """Learn one scene's :class:`Model` from decoded episodes (:func:`learn_episodes`)."""
+    return learn_episodes(episodes, options).model
+
+
+def learn_episodes(episodes: list[Episode], options: LearnOptions = LearnOptions()) -> Learned:
+    """Learn one scene's :class:`Model` from decoded episodes, and report what it took.
+
+    The episodes are segmented (slips merged), the T-AOG is induced from the label sequences
+    (deviating demonstrations kept as low-probability branches, or set aside below
+    ``options.induction.min_support``), and the atomic knowledge is fitted from the
+    demonstrations learned from. With ``options.holdout``, that share of the episodes is held
+    out first: the model is learned on the rest and both it and the memorising baseline are
+    scored on the held-out sequences (:mod:`learner.evaluate`).
+    """
     if not episodes:
         raise LearnerError("no episodes to learn from")
     scene = _check_one(episodes, "scene", lambda ep: ep.scene.scene)
     _check_one(episodes, "garment", lambda ep: ep.scene.garment.type)
+    segmented = segment_all(episodes, options.segment)
+    train, held = list(range(len(episodes))), []
+    if options.holdout:
+        try:
+            train, held = evaluate.split(len(episodes), options.holdout, options.seed)
+        except ValueError as exc:
+            raise LearnerError(f"{episodes[0].source}: {exc}") from None
+    sequences = [[a.label for a in segmented[i].actions] for i in train]
+    try:
+        found = induce_grammar(sequences, options.induction)
+    except ValueError as exc:  # the labels were checked by segment_all
+        raise LearnerError(f"{episodes[0].source}: {exc}") from None
+    aside = set(found.set_aside)
+    kept = [i for j, i in enumerate(train) if j not in aside]
+    model = _model(scene, [episodes[i] for i in kept], [segmented[i].actions for i in kept], found.aog, options)
+    holdout = None
+    if held:
+        held_sequences = [[a.label for a in segmented[i].actions] for i in held]
+        mine, memo = evaluate.compare(found.aog, memorising_baseline(sequences), sequences, held_sequences)
+        holdout = evaluate.Holdout(options.seed, tuple(held), len(train), mine, memo)
+    report = LearnReport(
+        demos=len(episodes),
+        actions=sum(len(seg.actions) for seg in segmented),
+        slips={ep.source: seg.slips for ep, seg in zip(episodes, segmented) if seg.slips},
+        unmatched_releases={ep.source: seg.unmatched_releases for ep, seg in zip(episodes, segmented) if seg.unmatched_releases},
+        deviating=tuple(episodes[train[j]].source for j in found.deviating),
+        set_aside=tuple(episodes[train[j]].source for j in found.set_aside),
+        labels={ep.source: tuple(a.label for a in seg.actions) for ep, seg in zip(episodes, segmented)},
+        holdout=holdout,
+    )
+    return Learned(model, report)
+
+
+def _model(scene: str, episodes: list[Episode], segmented: list[list[Action]], aog, options: LearnOptions) -> Model:
+    """The :class:`Model` of the demonstrations learned from and their T-AOG."""
     first = episodes[0].scene
     features = {"procedure": first.features.procedure, "grasp_point": first.features.grasp_point, "trajectory": first.features.trajectory}
-    segmented = segment_all(episodes, options.segment)
     sequences = [[a.label for a in acts] for acts in segmented]
-    aog = induce(sequences, options.induction)
     garment = first.garment
     counts = Counter(label for seq in sequences for label in seq)
     kind = TRAJECTORY_KINDS.get(features["trajectory"], "default_carry") if features["grasp_point"] else "none"
     actions: dict[str, ActionKnowledge] = {}
+    keypoints: dict[str, tuple[str, ...]] = {}
     for label in sorted(counts):
-        by_kp: dict[str, list] = {kp: [] for kp in parts_of(label)}
+        by_kp: dict[str, list] = {}
         for acts in segmented:
             for a in acts:
                 if a.label == label:
                     for p in a.parts:
                         by_kp.setdefault(p.keypoint, []).append(p)
+        if not by_kp:  # scene A: no parts; the label names the area's keypoints
+            by_kp = {kp: [] for kp in parts_of(label)}
+        keypoints[label] = tuple(by_kp)
         parts = {kp: _part_knowledge(kp, garment.roles.get(kp), ps, kind, options) for kp, ps in by_kp.items()}
         actions[label] = ActionKnowledge(label, counts[label], counts[label] / len(sequences), parts, _features_used(features))
     model = Model(
@@ -202,7 +295,7 @@ def learn_from_episodes(episodes: list[Episode], options: LearnOptions = LearnOp
         },
         aog=aog,
         pcfg=to_pcfg_text(aog),
-        caog=induce_caog(sequences),
+        caog=induce_caog(sequences, keypoints),
         actions=actions,
         created_by=f"teleop-aog {__version__}",
         demos=[Demo(ep.source, ep.scene.subject, ep.scene.episode, tuple(acts)) for ep, acts in zip(episodes, segmented)],

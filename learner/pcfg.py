@@ -10,9 +10,14 @@ its nullable children are empty, weighted by ``z`` and ``1 - z``. The exported g
 every action sequence the same probability as the AOG (the root always yields ``'<end>'``, so
 it is never empty).
 
-Sequence probability (:func:`sequence_probability`): ``nltk.ViterbiParser`` on the sequence
-plus ``'<end>'``; the induced graphs are unambiguous, so the Viterbi parse's probability is the
-sequence's probability.
+The grammar is built production by production (:func:`to_pcfg`), so any label string is a
+terminal; the text form (:func:`to_pcfg_text`, kept in model.json) quotes each label as
+``PCFG.fromstring`` reads it.
+
+Sequence probability (:func:`sequence_probability`): the inside probability of the sequence
+plus ``'<end>'`` on the AOG, summed over all its parses (exact also where a deviation branch
+or a generalisation makes the graph ambiguous); for an unambiguous graph it equals the
+probability of ``nltk.ViterbiParser``'s parse (:func:`viterbi_probability`).
 
 Prediction (:func:`predict_next`), as in the paper (IV-A-3): the candidate next actions are
 found by an Earley chart (NLTK's incremental chart parser with the plain top-down predictor:
@@ -63,47 +68,74 @@ def _nullable(aog: AOG) -> dict[str, float]:
     return z
 
 
-def _sym(aog: AOG, nid: str) -> str:
-    node = aog.nodes[nid]
-    return repr(node.label) if node.kind == "terminal" else nid
-
-
-def to_pcfg_text(aog: AOG) -> str:
-    """The AOG as PCFG text for ``nltk.PCFG.fromstring`` (module docstring: empty-free)."""
+def _rules(aog: AOG) -> list[tuple[str, tuple[tuple[bool, str], ...], float]]:
+    """The empty-free productions (module docstring): ``(lhs, rhs, p)``, ``rhs`` a tuple of
+    ``(is_terminal, symbol)``, the root's first, each left-hand side's probabilities summing to 1."""
     z = _nullable(aog)
-    lines: list[str] = []
+    out: list[tuple[str, tuple[tuple[bool, str], ...], float]] = []
+
+    def sym(nid: str) -> tuple[bool, str]:
+        node = aog.nodes[nid]
+        return (True, node.label) if node.kind == "terminal" else (False, nid)
+
     order = [aog.root] + sorted(n for n in aog.nodes if n != aog.root)
     for nid in order:
         node = aog.nodes[nid]
         if node.kind == "terminal" or z[nid] >= 1.0 - 1e-12:
             continue
-        rules: dict[tuple[str, ...], float] = {}
+        rules: dict[tuple[tuple[bool, str], ...], float] = {}
         if node.kind == "or":
             for c, p in zip(node.children, node.probabilities):
                 if z[c] < 1.0 - 1e-12:
-                    rhs = (_sym(aog, c),)
+                    rhs = (sym(c),)
                     rules[rhs] = rules.get(rhs, 0.0) + p * (1 - z[c]) / (1 - z[nid])
         else:
             kids = [c for c in node.children if z[c] < 1.0 - 1e-12]  # always-empty ones vanish
             nullable = [i for i, c in enumerate(kids) if z[c] > 0.0]
             for empties in itertools.product((False, True), repeat=len(nullable)):
                 empty = {i for i, e in zip(nullable, empties) if e}
-                rhs = tuple(_sym(aog, c) for i, c in enumerate(kids) if i not in empty)
+                rhs = tuple(sym(c) for i, c in enumerate(kids) if i not in empty)
                 if not rhs:
                     continue
                 p = math.prod(z[kids[i]] if i in empty else 1 - z[kids[i]] for i in nullable) / (1 - z[nid])
                 rules[rhs] = rules.get(rhs, 0.0) + p
         total = sum(rules.values())  # 1 up to rounding; renormalised so NLTK's checks pass
         for rhs, p in rules.items():
-            lines.append(f"{nid} -> {' '.join(rhs)} [{min(1.0, p / total)!r}]")
-    return "\n".join(lines)
+            if p > 0.0:
+                out.append((nid, rhs, min(1.0, p / total)))
+    return out
+
+
+def _quote(label: str) -> str:
+    """A terminal as ``PCFG.fromstring`` reads it: in single quotes, or double if it holds one."""
+    if "'" not in label:
+        return f"'{label}'"
+    if '"' not in label:
+        return f'"{label}"'
+    return repr(label)  # both quote kinds: no fromstring form (to_pcfg needs no text)
+
+
+def to_pcfg_text(aog: AOG) -> str:
+    """The AOG as PCFG text for ``nltk.PCFG.fromstring`` (module docstring: empty-free).
+
+    A label holding both ``'`` and ``"`` has no form ``fromstring`` reads; :func:`to_pcfg`
+    builds the grammar from the AOG itself, for any label.
+    """
+    return "\n".join(
+        f"{lhs} -> {' '.join(_quote(v) if t else v for t, v in rhs)} [{p!r}]" for lhs, rhs, p in _rules(aog)
+    )
 
 
 def to_pcfg(aog: AOG):
-    """The AOG as an ``nltk.PCFG`` (start symbol = the root)."""
-    from nltk import PCFG
+    """The AOG as an ``nltk.PCFG`` (start symbol = the root), built production by production,
+    so every label string is a terminal as it is."""
+    from nltk.grammar import PCFG, Nonterminal, ProbabilisticProduction
 
-    return PCFG.fromstring(to_pcfg_text(aog))
+    productions = [
+        ProbabilisticProduction(Nonterminal(lhs), [v if t else Nonterminal(v) for t, v in rhs], prob=p)
+        for lhs, rhs, p in _rules(aog)
+    ]
+    return PCFG(Nonterminal(aog.root), productions)
 
 
 def _check_known(aog: AOG, actions: list[str]) -> None:
@@ -115,18 +147,77 @@ def _check_known(aog: AOG, actions: list[str]) -> None:
         )
 
 
-def sequence_probability(aog: AOG, actions: list[str], grammar=None) -> float:
-    """P(actions, then end) under the T-AOG: the Viterbi parse's probability (nltk).
+def sequence_probability(aog: AOG, actions: list[str]) -> float:
+    """P(actions, then end) under the T-AOG, exact: the inside probability summed over every
+    parse (:class:`_PrefixProbability`). 0 if no parse exists.
 
-    ``grammar`` is the exported ``nltk.PCFG`` (built if not given). 0 if no parse exists.
     Raises LearnerError for an action the model never saw.
     """
+    _check_known(aog, actions)
+    tokens = tuple(actions) + (END,)
+    return _PrefixProbability(aog, tokens).full(aog.root, 0, len(tokens))
+
+
+def sequence_probabilities(aog: AOG, sequences) -> list[float]:
+    """:func:`sequence_probability` of each sequence, 0 for one with an action the model never saw."""
+    known = set(aog.terminals()) - {END}
+    out = []
+    for seq in sequences:
+        tokens = tuple(seq) + (END,)
+        out.append(_PrefixProbability(aog, tokens).full(aog.root, 0, len(tokens)) if set(seq) <= known else 0.0)
+    return out
+
+
+def viterbi_probability(aog: AOG, actions: list[str], grammar=None) -> float:
+    """The probability of the best parse of ``actions`` then end by ``nltk.ViterbiParser`` on
+    the exported grammar (``grammar``, built if not given); 0 if none. For an unambiguous
+    graph it equals :func:`sequence_probability`."""
     from nltk import ViterbiParser
 
     _check_known(aog, actions)
     parser = ViterbiParser(grammar if grammar is not None else to_pcfg(aog))
     trees = list(parser.parse(list(actions) + [END]))
     return float(trees[0].prob()) if trees else 0.0
+
+
+def language(aog: AOG, limit: int = 200_000) -> dict[tuple[str, ...], float]:
+    """Every complete action sequence (without END) of the graph and its probability, summed
+    over parses. The graph is acyclic, so its language is finite.
+
+    Raises
+    ------
+    ValueError
+        A node's language holds more than ``limit`` sequences.
+    """
+    memo: dict[str, dict[tuple[str, ...], float]] = {}
+
+    def dist(nid: str) -> dict[tuple[str, ...], float]:
+        if nid in memo:
+            return memo[nid]
+        node = aog.nodes[nid]
+        if node.kind == "terminal":
+            out = {(node.label,): 1.0}
+        elif node.kind == "or":
+            out = {}
+            for c, p in zip(node.children, node.probabilities):
+                for s, q in dist(c).items():
+                    out[s] = out.get(s, 0.0) + p * q
+        else:
+            out = {(): 1.0}
+            for c in node.children:
+                nxt: dict[tuple[str, ...], float] = {}
+                for s, p in out.items():
+                    for t, q in dist(c).items():
+                        nxt[s + t] = nxt.get(s + t, 0.0) + p * q
+                out = nxt
+                if len(out) > limit:
+                    raise ValueError(f"the language of {nid} exceeds {limit} sequences")
+        if len(out) > limit:
+            raise ValueError(f"the language of {nid} exceeds {limit} sequences")
+        memo[nid] = out
+        return out
+
+    return {s[:-1]: p for s, p in dist(aog.root).items() if s and s[-1] == END}
 
 
 def _yield_lengths(aog: AOG) -> dict[str, tuple[int, int]]:

@@ -2,13 +2,44 @@
 
 :func:`aog_tree` draws the T-AOG as an indented tree with Or-branch probabilities;
 :func:`knowledge_lines` lists the per-action knowledge (Gaussians, trajectory, theta inputs,
-preconditions, KETF); :func:`summary` is what ``teleop learn`` prints.
+preconditions, KETF); :func:`summary` is what ``teleop learn`` prints for a model, and
+:func:`learn_report_lines` what it prints of the learning itself (slips, deviations, the
+held-out comparison).
 """
 
 from __future__ import annotations
 
 from teleop_aog.learner.aog import AOG
+from teleop_aog.learner.evaluate import BACKOFF
+from teleop_aog.learner.learn import LearnReport
 from teleop_aog.learner.model import Model
+
+
+def _flat(aog: AOG, nid: str) -> list[str]:
+    """A node's children with And-nodes expanded (the sequence of terminals and Or-nodes)."""
+    node = aog.nodes[nid]
+    if node.kind != "and":
+        return [nid]
+    return [x for c in node.children for x in _flat(aog, c)]
+
+
+def repeat_counts(aog: AOG, nid: str) -> list[int] | None:
+    """The counts of a counted repeat (an Or-node whose branches are one unit repeated, as
+    :mod:`learner.aog` induces them), else None."""
+    node = aog.nodes[nid]
+    if node.kind != "or" or len(node.children) < 2:
+        return None
+    flats = [_flat(aog, c) for c in node.children]
+    unit = min(flats, key=len)
+    if not unit:
+        return None
+    counts = []
+    for f in flats:
+        k, r = divmod(len(f), len(unit))
+        if r or f != unit * k:
+            return None
+        counts.append(k)
+    return counts if max(counts) > 1 else None
 
 
 def aog_tree(aog: AOG) -> list[str]:
@@ -30,7 +61,9 @@ def aog_tree(aog: AOG) -> list[str]:
             lines.append(f"{pre}{kind} {nid} (as above)")
             return
         expanded.add(nid)
-        lines.append(f"{pre}{kind} {nid}")
+        counts = repeat_counts(aog, nid)
+        note = f" (a counted repeat: {', '.join(f'{k}x' for k in sorted(counts))})" if counts else ""
+        lines.append(f"{pre}{kind} {nid}{note}")
         probs = node.probabilities if node.kind == "or" else [None] * len(node.children)
         for c, p in zip(node.children, probs):
             walk(c, depth + 1, p)
@@ -91,3 +124,35 @@ def summary(model: Model, path: str) -> str:
         "T-AOG:",
     ]
     return "\n".join(head + ["  " + l for l in aog_tree(model.aog)] + knowledge_lines(model) + ketf_lines(model))
+
+
+def _files(names, limit: int = 10) -> str:
+    names = list(names)
+    shown = ", ".join(names[:limit])
+    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
+def learn_report_lines(report: LearnReport) -> list[str]:
+    """What learning found besides the model: segmentation, slips, deviations, holdout."""
+    slips = sum(report.slips.values())
+    lines = [
+        f"segmentation: {report.actions} actions in {report.demos} demos; "
+        + (f"{slips} slip re-grasp(s) merged ({_files(f'{f}: {n}' for f, n in report.slips.items())})" if slips else "no slips merged")
+    ]
+    unmatched = sum(report.unmatched_releases.values())
+    if unmatched:
+        lines.append(f"release events without a grasp, ignored: {unmatched} ({_files(report.unmatched_releases)})")
+    if report.deviating:
+        lines.append(f"deviations: {len(report.deviating)} demo(s) outside the dominant structure, kept as low-probability branches:")
+        lines += [f"  {f}: {' '.join(report.labels[f])}" for f in report.deviating[:10]]
+    if report.set_aside:
+        lines.append(f"set aside (deviating, below the minimum support): {len(report.set_aside)} demo(s), not learned from:")
+        lines += [f"  {f}: {' '.join(report.labels[f])}" for f in report.set_aside[:10]]
+    h = report.holdout
+    if h is not None:
+        lines.append(f"holdout (seed {h.seed}): {len(h.held_out)} of {report.demos} demos held out, learned on {h.trained_on}")
+        for name, fig in (("T-AOG", h.model), ("memorising baseline", h.baseline)):
+            lines.append(f"  {name + ':':<21} mean log-likelihood {fig.mean_loglik:8.3f} nats/demo, "
+                         f"accepts {fig.accepted}/{fig.total} ({100 * fig.coverage:.0f}%)")
+        lines.append(f"  (log-likelihood with a {BACKOFF:g} uniform back-off, so a rejected demo counts finitely: docs/learning.md)")
+    return lines

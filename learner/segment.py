@@ -1,24 +1,46 @@
 """Segmentation of an :class:`~learner.episode.Episode` into labelled atomic actions.
 
 DESIGN.md "Knowledge": an atomic action is one hand's grasp .. release. The grasp intervals
-come from ``grasp``/``release`` events when the episode has them (their ``data.point`` is the
-grasp and landing point), else from the grip signal with hysteresis and debouncing, so a live
-rig without events segments the same way:
+come from ``grasp``/``release`` events when the episode has them, else from the grip signal
+alone, so a live rig without events segments the same way:
 
-- the hand closes when grip rises above ``grip_on`` and opens when it falls below
-  ``grip_off`` (hysteresis around the 0.5 of DESIGN.md);
-- openings shorter than ``merge_gap_ns`` are flicker and are bridged;
-- closures shorter than ``min_duration_ns`` are dropped.
+- the hand closes when grip rises above ``grip_on`` = 0.6 and opens when it falls below
+  ``grip_off`` = 0.4: hysteresis of +-0.1 around the 0.5 of DESIGN.md, wider than the
+  synthetic demonstrator's hold flicker (grip never below 0.59 inside its holds in 150 demos,
+  scenes B-F, seed 21) and its 0.01 noise;
+- openings shorter than ``merge_gap_ns`` = 150 ms are flicker and are bridged;
+- closures shorter than ``min_duration_ns`` = 150 ms are dropped (an accidental squeeze: the
+  same 150 demos' shortest hold is 0.72 s).
 
-Points without events are the hand's position at the interval's ends. The label of a
-one-hand action is the garment keypoint nearest its start point (in the garment's x-y
-plane); two hands whose intervals overlap by at least ``bimanual_overlap`` of the shorter one
-form one action labelled with both keypoints, sorted, joined by ``+``. Scene A has no grasp
-points: its actions come from ``action`` events (``data.area``, ``data.phase``). Never is a
-label the stream hands over used for B-F.
+Where an event carries no ``data.point`` (a live rig: pressing the grip names no garment
+point), and always without events, the point is found from the tracked hand at that time
+(positions linearly interpolated): in a point-and-click scene (SceneInfo ``interaction`` =
+``low``, scenes B and C) where the controller's aim ray (its -z axis) meets the table plane
+(the garment frame's z = 0), otherwise the hand's position (the controller is a few cm above
+the pinched cloth; labels and Gaussians use x-y only). Measured on those 150 demos against
+the events' own points: the ray is within 5 mm (median, 12.5 mm at most) in B and C, where
+the hand itself is 0.35-0.56 m away; the hand position within 3 mm (6 mm at most) in D-F. A
+ray that does not point down at the table falls back to the hand's position. An event
+without ``hand`` is given the hand that holds (or, for a release, the one open grasp).
+
+**Slips.** A grasp released and re-grasped by the same hand within ``slip_gap_ns`` = 1.0 s,
+the re-grasp within ``slip_distance_m`` = 0.05 m (garment x-y) of where it let go or of where
+it first grasped (the same cloth point: the cloth slipped), is one action, from the first
+grasp to the last release; :attr:`Segmentation.slips` counts them. Defaults from measured
+data: in the 150 demos above, a hand's next grasp after a release comes 2.06 s later at the
+soonest (median 3.5 s) and at least 0.063 m from the release point (0.35 m from the previous
+grasp); a re-grasp after a slip takes a visual reaction time (~0.25 s) plus a short
+min-jerk re-reach and press (our slip recordings: 0.3-0.9 s, within 3 cm). Set either
+threshold to 0 to keep every grasp.
+
+The label of a one-hand action is the garment keypoint nearest its start point (in the
+garment's x-y plane); two hands whose intervals overlap by at least ``bimanual_overlap`` of
+the shorter one form one action labelled with both keypoints, sorted, joined by ``+``. Scene
+A has no grasp points: its actions come from ``action`` events (``data.area``,
+``data.phase``). Never is a label the stream hands over used for B-F.
 
 Only what the scene's features allow is kept: no points without ``grasp_point``, and a hand
-path only when ``trajectory == "full"``.
+path (the samples while holding) only when ``trajectory == "full"``.
 """
 
 from __future__ import annotations
@@ -28,17 +50,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleop_aog.learner.episode import HANDS, Episode, Track
+from teleop_aog.learner.errors import LearnerError
 
 
 @dataclass(frozen=True)
 class SegmentConfig:
-    """Thresholds of the grip segmentation (seconds given in ns)."""
+    """Thresholds of the segmentation (module docstring; durations in ns, distances in m)."""
 
     grip_on: float = 0.6
     grip_off: float = 0.4
     merge_gap_ns: int = 150_000_000
     min_duration_ns: int = 150_000_000
     bimanual_overlap: float = 0.5
+    slip_gap_ns: int = 1_000_000_000
+    slip_distance_m: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -67,12 +92,22 @@ class Action:
 
 
 @dataclass(frozen=True)
+class Segmentation:
+    """An episode's actions, the slips merged into them and the releases without a grasp."""
+
+    actions: list[Action]
+    slips: int = 0
+    unmatched_releases: int = 0
+
+
+@dataclass(frozen=True)
 class _Interval:
     hand: str
     start_ns: int
     end_ns: int
     start: np.ndarray | None
     end: np.ndarray | None
+    held: tuple[tuple[int, int], ...] = ()  # the spans the hand held (several after a slip)
 
 
 def grip_intervals(track: Track, config: SegmentConfig) -> list[tuple[int, int]]:
@@ -86,9 +121,7 @@ def grip_intervals(track: Track, config: SegmentConfig) -> list[tuple[int, int]]
         elif closed:
             if g < config.grip_off:
                 closed = False
-                raw[-1][1] = t
-            else:
-                raw[-1][1] = t
+            raw[-1][1] = t
     merged: list[list[int]] = []
     for iv in raw:
         if merged and iv[0] - merged[-1][1] < config.merge_gap_ns:
@@ -98,26 +131,102 @@ def grip_intervals(track: Track, config: SegmentConfig) -> list[tuple[int, int]]
     return [(a, b) for a, b in merged if b - a >= config.min_duration_ns]
 
 
-def _position_at(track: Track | None, t_ns: int) -> np.ndarray | None:
+def value_at(track: Track | None, t_ns: int, interpolate: bool = True) -> np.ndarray | None:
+    """A track's value at ``t_ns``: linear between the neighbouring samples (or the nearest
+    sample), held constant outside the track; None without samples."""
     if track is None or len(track) == 0:
         return None
-    i = int(np.clip(np.searchsorted(track.times_ns, t_ns), 0, len(track) - 1))
-    if i > 0 and abs(track.times_ns[i - 1] - t_ns) < abs(track.times_ns[i] - t_ns):
-        i -= 1
-    return track.values[i].copy()
+    times = track.times_ns
+    i = int(np.searchsorted(times, t_ns))
+    if i <= 0 or i >= len(times):
+        return track.values[min(max(i, 0), len(times) - 1)].copy()
+    t0, t1 = int(times[i - 1]), int(times[i])
+    if not interpolate:
+        return track.values[i - 1 if t_ns - t0 < t1 - t_ns else i].copy()
+    w = (t_ns - t0) / (t1 - t0) if t1 > t0 else 0.0
+    return (1 - w) * track.values[i - 1] + w * track.values[i]
 
 
-def _event_intervals(episode: Episode) -> list[_Interval]:
+def ray_on_table(origin: np.ndarray, direction: np.ndarray) -> np.ndarray | None:
+    """Where a ray from ``origin`` along ``direction`` (garment frame) meets the plane z = 0;
+    None if it points up, sideways or is undefined."""
+    if direction is None or not np.all(np.isfinite(direction)) or direction[2] > -1e-3:
+        return None
+    s = -origin[2] / direction[2]
+    if s < 0:
+        return None
+    return origin + s * direction
+
+
+def hand_point(episode: Episode, hand: str, t_ns: int) -> np.ndarray | None:
+    """The garment point the hand works on at ``t_ns`` (module docstring): the aim ray on the
+    table in a point-and-click scene, else the hand's position; None without a pose."""
+    position = value_at(episode.positions.get(hand), t_ns)
+    if position is None:
+        return None
+    if episode.scene.interaction == "low":
+        aim = value_at(episode.aims.get(hand), t_ns, interpolate=False)
+        hit = ray_on_table(position, aim) if aim is not None else None
+        if hit is not None:
+            return hit
+    return position
+
+
+def _located(episode: Episode, hand: str, t_ns: int, point: np.ndarray | None, kind: str) -> np.ndarray | None:
+    if point is not None:
+        return point
+    found = hand_point(episode, hand, t_ns)
+    if found is None and episode.scene.features.grasp_point:
+        raise LearnerError(
+            f"{episode.source}: {hand} {kind} at {t_ns} ns has no data.point and there is no "
+            f"teleop/{episode.rig or '<rig>'}/{hand}/pose to locate it"
+        )
+    return found
+
+
+def _guess_hand(episode: Episode, kind: str, t_ns: int, open_: dict) -> str:
+    """The hand of an event that names none: for a release the one open grasp, else the hand
+    holding hardest (grip) at that time; right if nothing tells."""
+    if kind == "release" and len(open_) == 1:
+        return next(iter(open_))
+    grips = {h: value_at(episode.grips[h], t_ns) for h in HANDS if h in episode.grips}
+    if grips:
+        if kind == "release":
+            candidates = [h for h in grips if h in open_] or list(grips)
+            return min(candidates, key=lambda h: (float(grips[h]), h))
+        return max(grips, key=lambda h: (float(grips[h]), h))
+    return "right"
+
+
+def _event_intervals(episode: Episode) -> tuple[list[_Interval], int]:
+    """Grasp .. release intervals from events; a grasp without release ends at the hand's
+    next grasp or the episode's last sample. Returns them and the releases without a grasp."""
     open_: dict[str, tuple[int, np.ndarray | None]] = {}
-    out = []
+    out: list[_Interval] = []
+    unmatched = 0
+
+    def close(hand: str, t_ns: int, point: np.ndarray | None) -> None:
+        t0, p0 = open_.pop(hand)
+        end = _located(episode, hand, t_ns, point, "release")
+        out.append(_Interval(hand, t0, t_ns, p0, end, ((t0, t_ns),)))
+
     for ev in episode.events:
-        hand = ev.hand or "right"
+        if ev.kind not in ("grasp", "release"):
+            continue
+        hand = ev.hand or _guess_hand(episode, ev.kind, ev.time_ns, open_)
         if ev.kind == "grasp":
-            open_[hand] = (ev.time_ns, ev.point)
-        elif ev.kind == "release" and hand in open_:
-            t0, p0 = open_.pop(hand)
-            out.append(_Interval(hand, t0, ev.time_ns, p0, ev.point))
-    return out
+            if hand in open_:
+                close(hand, ev.time_ns, None)
+            open_[hand] = (ev.time_ns, _located(episode, hand, ev.time_ns, ev.point, "grasp"))
+        elif hand in open_:
+            close(hand, ev.time_ns, ev.point)
+        else:
+            unmatched += 1
+    last = max([int(t.times_ns[-1]) for t in [*episode.positions.values(), *episode.grips.values()] if len(t)]
+               + [ev.time_ns for ev in episode.events], default=0)
+    for hand in list(open_):
+        close(hand, max(last, open_[hand][0]), None)
+    return out, unmatched
 
 
 def _grip_intervals(episode: Episode, config: SegmentConfig) -> list[_Interval]:
@@ -125,10 +234,41 @@ def _grip_intervals(episode: Episode, config: SegmentConfig) -> list[_Interval]:
     for hand in HANDS:
         if hand not in episode.grips:
             continue
-        track = episode.positions.get(hand)
         for t0, t1 in grip_intervals(episode.grips[hand], config):
-            out.append(_Interval(hand, t0, t1, _position_at(track, t0), _position_at(track, t1)))
+            start = _located(episode, hand, t0, None, "grasp")
+            end = _located(episode, hand, t1, None, "release")
+            out.append(_Interval(hand, t0, t1, start, end, ((t0, t1),)))
     return out
+
+
+def _xy_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    if a is None or b is None:
+        return float("inf")
+    return float(np.linalg.norm(np.asarray(a)[:2] - np.asarray(b)[:2]))
+
+
+def is_slip(first: _Interval, second: _Interval, config: SegmentConfig) -> bool:
+    """Whether ``second`` re-grasps what slipped out of ``first`` (same hand; module docstring)."""
+    if first.hand != second.hand or second.start_ns - first.end_ns > config.slip_gap_ns:
+        return False
+    return min(_xy_distance(first.end, second.start), _xy_distance(first.start, second.start)) <= config.slip_distance_m
+
+
+def merge_slips(intervals: list[_Interval], config: SegmentConfig) -> tuple[list[_Interval], int]:
+    """Each hand's slipped grasps joined to their re-grasps; the intervals and the slips merged."""
+    out: list[_Interval] = []
+    last: dict[str, int] = {}  # hand -> index in out of its latest interval
+    slips = 0
+    for iv in sorted(intervals, key=lambda iv: iv.start_ns):
+        j = last.get(iv.hand)
+        if j is not None and is_slip(out[j], iv, config):
+            prev = out[j]
+            out[j] = _Interval(iv.hand, prev.start_ns, max(prev.end_ns, iv.end_ns), prev.start, iv.end, prev.held + iv.held)
+            slips += 1
+        else:
+            last[iv.hand] = len(out)
+            out.append(iv)
+    return sorted(out, key=lambda iv: iv.start_ns), slips
 
 
 def nearest_keypoint(point: np.ndarray, keypoints: dict[str, np.ndarray]) -> str:
@@ -154,7 +294,9 @@ def _part(iv: _Interval, episode: Episode) -> Part:
     path = None
     track = episode.positions.get(iv.hand)
     if scene.features.trajectory == "full" and track is not None:
-        inside = (track.times_ns >= iv.start_ns) & (track.times_ns <= iv.end_ns)
+        inside = np.zeros(len(track), dtype=bool)
+        for t0, t1 in iv.held:
+            inside |= (track.times_ns >= t0) & (track.times_ns <= t1)
         if inside.sum() >= 2:
             path = track.values[inside].copy()
     return Part(keypoint=keypoint, hand=iv.hand, start=iv.start, end=iv.end, path=path)
@@ -178,13 +320,23 @@ def _area_actions(episode: Episode) -> list[Action]:
     return sorted(actions, key=lambda a: a.start_ns)
 
 
-def segment(episode: Episode, config: SegmentConfig = SegmentConfig()) -> list[Action]:
-    """The atomic actions of ``episode``, in time order (module docstring for the rules)."""
+def segment_episode(episode: Episode, config: SegmentConfig = SegmentConfig()) -> Segmentation:
+    """The atomic actions of ``episode`` in time order, and what it took (module docstring).
+
+    Raises
+    ------
+    LearnerError
+        A grasp or release to locate (no ``data.point``) without the hand's pose, in a scene
+        with grasp points.
+    """
     if any(ev.kind == "action" for ev in episode.events) and not any(ev.kind == "grasp" for ev in episode.events):
-        return _area_actions(episode)
-    has_events = any(ev.kind in ("grasp", "release") for ev in episode.events)
-    intervals = _event_intervals(episode) if has_events else _grip_intervals(episode, config)
-    intervals.sort(key=lambda iv: iv.start_ns)
+        return Segmentation(_area_actions(episode))
+    unmatched = 0
+    if any(ev.kind in ("grasp", "release") for ev in episode.events):
+        intervals, unmatched = _event_intervals(episode)
+    else:
+        intervals = _grip_intervals(episode, config)
+    intervals, slips = merge_slips(intervals, config)
     actions: list[Action] = []
     used: set[int] = set()
     for i, a in enumerate(intervals):
@@ -210,4 +362,9 @@ def segment(episode: Episode, config: SegmentConfig = SegmentConfig()) -> list[A
                 parts=parts,
             )
         )
-    return actions
+    return Segmentation(actions, slips, unmatched)
+
+
+def segment(episode: Episode, config: SegmentConfig = SegmentConfig()) -> list[Action]:
+    """The atomic actions of ``episode``, in time order (:func:`segment_episode`'s)."""
+    return segment_episode(episode, config).actions

@@ -20,6 +20,7 @@ from teleop_aog.learner.pcfg import (
     sequence_probability,
     to_pcfg,
     to_pcfg_text,
+    viterbi_probability,
 )
 
 P_ORDER, P_OPT = 0.7, 0.4
@@ -167,7 +168,8 @@ def test_pcfg_is_a_distribution_and_viterbi_matches_the_aog(name):
         p = prefix_probability(aog, prefix + [END])
         if p > 0:
             total += p
-            assert sequence_probability(aog, prefix, grammar) == pytest.approx(p, rel=1e-9)
+            assert sequence_probability(aog, prefix) == pytest.approx(p, rel=1e-9)
+            assert viterbi_probability(aog, prefix, grammar) == pytest.approx(p, rel=1e-9)
         frontier.extend(prefix + [a] for a in alphabet if prefix_probability(aog, prefix + [a]) > 0)
     assert total == pytest.approx(1.0, abs=1e-9)
 
