@@ -6,8 +6,9 @@ and the publishers in ``fixtures/``. Nobody else parses a key or a payload.
 
 Keys (DESIGN.md "Wire and record format"): ``teleop/<rig>/<part>/<kind>`` for the 90 Hz
 streams (part ``head``, ``left`` or ``right``; kind ``pose`` or ``input``) and
-``teleop/<rig>/<kind>`` for ``events``, ``scene`` and ``tf``. A payload that fails its schema
-is recorded on ``_invalid/<key>``.
+``teleop/<rig>/<kind>`` for ``events``, ``scene`` and ``tf``; the recorder's own records are
+under ``teleop/_recorder/`` (``events``, and ``gaps``: :class:`Gap`). A payload that fails its
+schema is recorded on ``_invalid/<key>``.
 
 Messages are ``msgspec`` structs that mirror the JSON Schemas in ``recorder/schemas/``
 field for field, with the schemas' ranges as constraints. Decoding a payload is one call of a
@@ -51,6 +52,7 @@ SCHEMA_BY_KIND = {
     "events": "teleop.Event",
     "scene": "teleop.SceneInfo",
     "tf": "foxglove.FrameTransform",
+    "gaps": "teleop.Gap",
 }
 
 
@@ -321,13 +323,29 @@ class SceneInfo(Struct, **_STRUCT):
         return (vr_from_table * table_from_garment).inv()
 
 
-TeleopMessage = PoseInFrame | FrameTransform | ControllerInput | Event | SceneInfo
+class Gap(Struct, **_STRUCT):
+    """``teleop.Gap``: samples ``first_seq`` .. ``last_seq`` of ``stream`` that the recorder
+    never received and could not recover; ``start``/``end`` are the stamps of the samples
+    around the gap, ``timestamp`` when the recorder noticed it."""
+
+    timestamp: Time
+    stream: str
+    first_seq: Count
+    last_seq: Count
+    count: Annotated[int, Meta(ge=1)]
+    start: Time
+    end: Time
+    seq: Count | UnsetType = UNSET
+
+
+TeleopMessage = PoseInFrame | FrameTransform | ControllerInput | Event | SceneInfo | Gap
 MESSAGE_TYPES: dict[str, type] = {
     "foxglove.PoseInFrame": PoseInFrame,
     "foxglove.FrameTransform": FrameTransform,
     "teleop.ControllerInput": ControllerInput,
     "teleop.Event": Event,
     "teleop.SceneInfo": SceneInfo,
+    "teleop.Gap": Gap,
 }
 
 
@@ -382,10 +400,22 @@ def decode(schema_name: str, payload: bytes, *, explain: bool = True) -> TeleopM
     obj, reason = validate(schema_name, payload, explain=explain)  # the JSON Schema decides
     if reason is not None:
         raise InvalidMessage(reason)
-    try:  # valid, but outside msgspec's stricter types (e.g. 1.0 for an integer)
-        return msgspec.convert(obj, MESSAGE_TYPES[schema_name], strict=False)
+    try:  # valid, but outside msgspec's stricter types (e.g. 1.0 or 2e50 for an integer)
+        return msgspec.convert(_integral_floats_as_ints(obj), MESSAGE_TYPES[schema_name], strict=False)
     except msgspec.ValidationError as exc:
         raise InvalidMessage(f"not representable: {exc}") from None
+
+
+def _integral_floats_as_ints(value: Any) -> Any:
+    """``value`` with every float that has no fractional part as an int (JSON Schema 2020-12
+    counts ``1.0`` and ``2e50`` as integers; a float member takes an int as well)."""
+    if isinstance(value, float):
+        return int(value) if value.is_integer() else value
+    if isinstance(value, list):
+        return [_integral_floats_as_ints(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _integral_floats_as_ints(v) for k, v in value.items()}
+    return value
 
 
 def decode_key(key: str, payload: bytes) -> TeleopMessage | None:

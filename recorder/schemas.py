@@ -3,7 +3,8 @@
 The JSON Schema files live in ``recorder/schemas/<name>.json`` (DESIGN.md "Wire and record
 format"): Foxglove's published ``foxglove.PoseInFrame`` and ``foxglove.FrameTransform`` (plus
 the optional teleop-aog ``seq`` property), and the project's ``teleop.ControllerInput``,
-``teleop.Event`` and ``teleop.SceneInfo``. The bytes of each file are what goes into every
+``teleop.Event`` and ``teleop.SceneInfo``, and ``teleop.Gap``, the recorder's own record of
+samples it could not recover. The bytes of each file are what goes into every
 MCAP file as the schema record (encoding ``jsonschema``).
 
 :func:`validate` is the judge of a payload. It is not the per-message path: the typed decoders
@@ -31,7 +32,7 @@ import jsonschema
 from teleop_aog.recorder.errors import RecorderError
 
 SCHEMA_NAMES = ("foxglove.FrameTransform", "foxglove.PoseInFrame", "teleop.ControllerInput", "teleop.Event",
-                "teleop.SceneInfo")
+                "teleop.Gap", "teleop.SceneInfo")
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 

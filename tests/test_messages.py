@@ -32,8 +32,8 @@ from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import FAST_DECODE, MESSAGE_TYPES, InvalidMessage, decode, parse_key
 from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig
 
-POSE, INPUT, TF, EVENT, SCENE = (
-    "foxglove.PoseInFrame", "teleop.ControllerInput", "foxglove.FrameTransform", "teleop.Event", "teleop.SceneInfo")
+POSE, INPUT, TF, EVENT, SCENE, GAP = ("foxglove.PoseInFrame", "teleop.ControllerInput", "foxglove.FrameTransform",
+                                      "teleop.Event", "teleop.SceneInfo", "teleop.Gap")
 FIXTURE = "fixtures/recordings/towel/F_000.mcap"
 
 SEEDS = {
@@ -56,6 +56,9 @@ SEEDS = {
         event_payload(5, T0_NS, "episode_end", episode=3),
     ],
     SCENE: [scene_payload(0, T0_NS)],
+    GAP: [encode({"timestamp": {"sec": 1700000020, "nsec": 5}, "stream": "teleop/rig0/head/pose", "first_seq": 901,
+                  "last_seq": 2250, "count": 1350, "start": {"sec": 1700000005, "nsec": 0},
+                  "end": {"sec": 1700000020, "nsec": 1}, "seq": 0})],
 }
 
 # tokens a mutation puts in place of a number, a literal or a string
@@ -107,6 +110,16 @@ def _typed(name: str, payload: bytes):
         return None
 
 
+def _same_values(decoded, parsed) -> bool:
+    """The decoded members equal the parsed JSON's (numerically: 1 == 1.0), members the
+    message does not know left aside."""
+    if isinstance(decoded, dict):
+        return isinstance(parsed, dict) and all(k in parsed and _same_values(v, parsed[k]) for k, v in decoded.items())
+    if isinstance(decoded, (list, tuple)):
+        return isinstance(parsed, list) and len(decoded) == len(parsed) and all(map(_same_values, decoded, parsed))
+    return decoded == parsed and type(decoded) is not bool or decoded is parsed
+
+
 def _check(name: str, payload: bytes) -> tuple[bool, bool]:
     """Soundness and completeness for one payload; returns (typed accepted, schema accepted)."""
     typed = _typed(name, payload)
@@ -115,8 +128,8 @@ def _check(name: str, payload: bytes) -> tuple[bool, bool]:
         assert reason is None, f"typed decoder accepted what the schema rejects ({reason}): {payload!r}"
         assert typed == msgspec.convert(obj, MESSAGE_TYPES[name]), payload  # reads what json.loads reads
     if reason is None:
-        decoded = decode(name, payload)  # complete: anything valid decodes
-        assert decoded == (typed if typed is not None else msgspec.convert(obj, MESSAGE_TYPES[name], strict=False))
+        decoded = decode(name, payload)  # complete: anything valid decodes, to the values json.loads reads
+        assert (decoded == typed) if typed is not None else _same_values(msgspec.to_builtins(decoded), obj), payload
     else:
         with pytest.raises(InvalidMessage):
             decode(name, payload)
@@ -145,7 +158,7 @@ def test_random_mutations_are_sound_and_complete(name):
 
 
 def test_every_fixture_message_takes_the_typed_decoder():
-    seen = dict.fromkeys(MESSAGE_TYPES, 0)
+    seen = dict.fromkeys(set(MESSAGE_TYPES) - {GAP}, 0)  # only a live recorder writes gaps
     for m in reader.read_messages(FIXTURE):
         if m.schema_name is not None:
             assert _typed(m.schema_name, m.data) is not None, m.data
