@@ -185,17 +185,36 @@ def _located(episode: Episode, hand: str, t_ns: int, point: np.ndarray | None, k
 
 
 def _guess_hand(episode: Episode, kind: str, t_ns: int, open_: dict) -> str:
-    """The hand of an event that names none: for a release the one open grasp, else the hand
-    holding hardest (grip) at that time; right if nothing tells."""
-    if kind == "release" and len(open_) == 1:
-        return next(iter(open_))
-    grips = {h: value_at(episode.grips[h], t_ns) for h in HANDS if h in episode.grips}
-    if grips:
-        if kind == "release":
-            candidates = [h for h in grips if h in open_] or list(grips)
-            return min(candidates, key=lambda h: (float(grips[h]), h))
-        return max(grips, key=lambda h: (float(grips[h]), h))
-    return "right"
+    """The hand of an event that names none: for a release the open grasp (the one letting go
+    most, by grip, if both are open), for a grasp the free hand (the one gripping hardest, if
+    both are free); right if nothing tells."""
+    if kind == "release":
+        candidates = [h for h in HANDS if h in open_] or list(HANDS)
+    else:
+        candidates = [h for h in HANDS if h not in open_] or list(HANDS)
+    if len(candidates) == 1:
+        return candidates[0]
+    grips = {h: _grip_near(episode.grips[h], t_ns, kind) for h in candidates if h in episode.grips}
+    if not grips:
+        return "right"
+    if kind == "release":
+        return min(grips, key=lambda h: (grips[h], h))
+    return max(grips, key=lambda h: (grips[h], h))
+
+
+#: The window around a hand-less event in which its hand's grip is judged, ns.
+_EVENT_WINDOW_NS = (50_000_000, 150_000_000)
+
+
+def _grip_near(track: Track, t_ns: int, kind: str) -> float:
+    """A hand's grip around an event: the highest from 50 ms before to 150 ms after a grasp,
+    the lowest in the 150 ms after a release (the event and the input samples need not align)."""
+    before, after = _EVENT_WINDOW_NS
+    lo, hi = (t_ns - before, t_ns + after) if kind == "grasp" else (t_ns, t_ns + after)
+    inside = track.values[(track.times_ns >= lo) & (track.times_ns <= hi)]
+    if len(inside) == 0:
+        return float(value_at(track, t_ns))
+    return float(inside.max() if kind == "grasp" else inside.min())
 
 
 def _event_intervals(episode: Episode) -> tuple[list[_Interval], int]:

@@ -52,13 +52,20 @@ def test_synth_learn_predict_show(synth_dir, tmp_path):
     assert sum(first["next"].values()) + first["end"] == pytest.approx(1.0)
     assert set(first["next"]) <= {"left_sleeve", "right_sleeve"}  # the task starts with a sleeve
     # follow the most likely action to the end: P(end) reaches 1 along a demonstrated path
+    # (in process on the written model; the command's output is the same call's, checked above)
+    from teleop_aog.learner.model import load_model
+    from teleop_aog.learner.pcfg import predict_next
+
+    aog = load_model(model).aog
     prefix = []
     for _ in range(10):
-        p = json.loads(teleop("predict", model, *prefix, "--json", check=0).stdout)
-        if p["end"] == pytest.approx(1.0):
+        p = predict_next(aog, prefix)
+        if p.end == pytest.approx(1.0):
             break
-        prefix.append(max(p["next"], key=p["next"].get))
-    assert p["end"] == pytest.approx(1.0) and "left_hem+right_hem" in prefix
+        prefix.append(max(p.next, key=p.next.get))
+    assert p.end == pytest.approx(1.0) and "left_hem+right_hem" in prefix
+    last = json.loads(teleop("predict", model, *prefix, "--json", check=0).stdout)
+    assert last == {"next": {}, "end": pytest.approx(1.0)}
     human = teleop("predict", model, prefix[0], check=0).stdout
     assert "<task complete>" in human
     shown = teleop("show", model, check=0).stdout
