@@ -26,10 +26,10 @@ Plans, for a set of sentences:
    contiguous groups is found by dynamic programming over the BIC (:func:`best_partition`).
 4. **Splits**: one cut per sentence into a prefix and a suffix, chosen independently (Tu et
    al.'s bicluster of prefixes x suffixes), also where no anchor separates them. Cuts are at
-   a fixed position from the start or the end, or between the label sets of a cut of the
-   precedence graph: with labels ``x -> y`` whenever ``x`` occurs before ``y`` in some
-   sentence, its strongly connected components in topological order, every prefix of that
-   order is a label set ``L1`` that precedes the rest in every sentence.
+   a fixed position from the start or the end, or between a label set ``L1`` and the rest
+   where ``L1`` precedes the rest in every sentence: with labels ``x -> y`` whenever ``x``
+   occurs before ``y`` in some sentence, ``L1`` is a down-set of this precedence graph's
+   strongly connected components (at most :data:`MAX_CUTS` of them tried).
 5. **Counted repeats**: every sentence is a concatenation of units from one unit language
    (fixed-length chunks, or the sentences that are no concatenation of other sentences); the
    repeat count and the units are chosen independently, the units from one shared, induced
@@ -357,39 +357,54 @@ def _precedence(data: Counter) -> tuple[list[str], dict[tuple[str, str], int], d
     return labels, weight, {x: float(np.mean(v)) for x, v in pos.items()}
 
 
-def _ordered_components(labels: list[str], edges: list[tuple[str, str]], position: dict[str, float]) -> list[set[str]]:
-    """Strongly connected components of the precedence graph, in a topological order (ties by
-    mean position, then name), computed with scipy's csgraph."""
+#: At most this many first-label sets (down-sets of the precedence graph) are tried per node.
+MAX_CUTS = 128
+
+
+def _down_sets(labels: list[str], edges: list[tuple[str, str]], position: dict[str, float], limit: int = MAX_CUTS) -> list[frozenset]:
+    """The label sets that precede the rest in every sentence: the down-sets (order ideals) of
+    the condensation of the precedence graph (its strongly connected components, scipy's
+    csgraph), neither empty nor all. Enumerated breadth-first from both ends (adding a minimal
+    component to a down-set, removing a maximal one from an up-set's complement) until
+    ``limit``; ordered by size, then by mean position."""
     index = {x: i for i, x in enumerate(labels)}
     rows = [index[a] for a, _ in edges]
     cols = [index[b] for _, b in edges]
     graph = csr_matrix((np.ones(len(edges)), (rows, cols)), shape=(len(labels), len(labels)))
     n_comp, comp_of = connected_components(graph, directed=True, connection="strong")
-    comps: list[set[str]] = [set() for _ in range(n_comp)]
-    for x, c in zip(labels, comp_of):
-        comps[c].add(x)
+    if n_comp < 2:
+        return []
+    comps: list[frozenset] = [frozenset(x for x, c in zip(labels, comp_of) if c == k) for k in range(n_comp)]
+    pred: dict[int, set[int]] = {c: set() for c in range(n_comp)}
     succ: dict[int, set[int]] = {c: set() for c in range(n_comp)}
-    indeg = Counter()
     for a, b in edges:
-        ca, cb = comp_of[index[a]], comp_of[index[b]]
-        if ca != cb and cb not in succ[ca]:
+        ca, cb = int(comp_of[index[a]]), int(comp_of[index[b]])
+        if ca != cb:
+            pred[cb].add(ca)
             succ[ca].add(cb)
-            indeg[cb] += 1
-
-    def key(c: int):
-        return (min(position[x] for x in comps[c]), min(comps[c]))
-
-    ready = sorted((c for c in range(n_comp) if indeg[c] == 0), key=key)
-    order: list[int] = []
-    while ready:
-        c = ready.pop(0)
-        order.append(c)
-        for d in succ[c]:
-            indeg[d] -= 1
-            if indeg[d] == 0:
-                ready.append(d)
-        ready.sort(key=key)
-    return [comps[c] for c in order]
+    everything = frozenset(range(n_comp))
+    found: set[frozenset] = set()
+    low, high = [frozenset()], [everything]
+    while (low or high) and len(found) < limit:
+        nxt_low = []
+        for ideal in low:
+            for c in sorted(everything - ideal):
+                if pred[c] <= ideal:
+                    grown = ideal | {c}
+                    if grown != everything and grown not in found and len(found) < limit:
+                        found.add(grown)
+                        nxt_low.append(grown)
+        nxt_high = []
+        for ideal in high:
+            for c in sorted(ideal):
+                if not succ[c] & ideal:
+                    shrunk = ideal - {c}
+                    if shrunk and shrunk not in found and len(found) < limit:
+                        found.add(shrunk)
+                        nxt_high.append(shrunk)
+        low, high = nxt_low, nxt_high
+    sets = [frozenset(x for c in ideal for x in comps[c]) for ideal in found]
+    return sorted(sets, key=lambda s: (len(s), sum(position[x] for x in s) / len(s), sorted(s)))
 
 
 def _cut_by_labels(s: Sentence, first_set: frozenset) -> tuple[Sentence, Sentence] | None:
@@ -413,17 +428,11 @@ def _label_cuts(data: Counter, max_deviation: float) -> tuple[list[frozenset], l
     exact_edges = list(weight)
     robust_edges = [(a, b) for a, b in weight if not (weight[(a, b)] <= max_deviation * n and weight[(a, b)] < weight.get((b, a), 0))]
 
-    def cuts(edges) -> list[frozenset]:
-        comps = _ordered_components(labels, edges, position)
-        out, acc = [], set()
-        for comp in comps[:-1]:
-            acc |= comp
-            out.append(frozenset(acc))
-        return out
-
-    exact = cuts(exact_edges)
-    robust = [c for c in cuts(robust_edges) if c not in exact] if len(robust_edges) < len(exact_edges) else []
-    return exact, robust
+    exact = _down_sets(labels, exact_edges, position)
+    if len(robust_edges) == len(exact_edges):
+        return exact, []
+    known = set(exact)
+    return exact, [c for c in _down_sets(labels, robust_edges, position) if c not in known]
 
 
 # --------------------------------------------------------------------------------------
@@ -854,15 +863,39 @@ def _induce_once(sentences: list[Sentence], config: InductionConfig) -> tuple[AO
     return AOG(root=root_id, nodes=nodes), deviations
 
 
-def _derives(aog: AOG, tokens: Sentence, banned: set[tuple[str, str]]) -> bool:
+def _spans(aog: AOG) -> dict[str, tuple[int, int]]:
+    """``(shortest, longest)`` yield length of every node (the graph is acyclic)."""
+    span: dict[str, tuple[int, int]] = {}
+
+    def visit(nid: str) -> tuple[int, int]:
+        if nid not in span:
+            node = aog.nodes[nid]
+            kids = [visit(c) for c in node.children]
+            if node.kind == "terminal":
+                span[nid] = (1, 1)
+            elif node.kind == "and":
+                span[nid] = (sum(k[0] for k in kids), sum(k[1] for k in kids))
+            else:
+                span[nid] = (min(k[0] for k in kids), max(k[1] for k in kids))
+        return span[nid]
+
+    for nid in aog.nodes:
+        visit(nid)
+    return span
+
+
+def _derives(aog: AOG, tokens: Sentence, banned: set[tuple[str, str]], span: dict[str, tuple[int, int]]) -> bool:
     """Whether the graph yields ``tokens`` without taking a ``banned`` (Or id, branch) edge."""
     from functools import lru_cache
 
     @lru_cache(maxsize=None)
     def full(nid: str, i: int, j: int) -> bool:
+        lo, hi = span[nid]
+        if not lo <= j - i <= hi:
+            return False
         node = aog.nodes[nid]
         if node.kind == "terminal":
-            return j == i + 1 and tokens[i] == node.label
+            return tokens[i] == node.label
         if node.kind == "or":
             return any(full(c, i, j) for c in node.children if (nid, c) not in banned)
         return seq(nid, 0, i, j)
@@ -872,7 +905,8 @@ def _derives(aog: AOG, tokens: Sentence, banned: set[tuple[str, str]]) -> bool:
         kids = aog.nodes[nid].children
         if k == len(kids):
             return i == j
-        return any(full(kids[k], i, m) and seq(nid, k + 1, m, j) for m in range(i, j + 1))
+        lo, hi = span[kids[k]]
+        return any(full(kids[k], i, m) and seq(nid, k + 1, m, j) for m in range(i + lo, min(j, i + hi) + 1))
 
     return full(aog.root, 0, len(tokens))
 
@@ -902,7 +936,13 @@ def induce_grammar(sequences: list[list[str]] | list[Sentence], config: Inductio
     set_aside: list[int] = []
     while True:
         aog, deviations = _induce_once([sentences[i] for i in keep], config)
-        deviating = [i for i in keep if deviations and not _derives(aog, sentences[i] + (END,), deviations)]
+        core: dict[Sentence, bool] = {}  # whether the graph yields a sentence without a deviation branch
+        if deviations:
+            span = _spans(aog)
+            for i in keep:
+                if sentences[i] not in core:
+                    core[sentences[i]] = _derives(aog, sentences[i] + (END,), deviations, span)
+        deviating = [i for i in keep if not core.get(sentences[i], True)]
         if config.min_support <= 0 or not deviating:
             break
         share = Counter(sentences[i] for i in deviating)
