@@ -152,14 +152,24 @@ def _read(messages: Iterable) -> tuple[dict[str, _RigStreams], int]:
     """Decode every teleop message by rig; returns the rigs' streams and the payloads skipped."""
     rigs: dict[str, _RigStreams] = {}
     skipped = 0
-    streams: dict[str, tuple[str | None, str | None, str | None]] = {}
+    # topic -> (kind, rig's streams, times list, values list): resolved once per topic
+    routes: dict[str, tuple] = {}
     pose_decode, input_decode = FAST_DECODE["foxglove.PoseInFrame"], FAST_DECODE["teleop.ControllerInput"]
     for msg in messages:
-        topic = msg.topic
-        kind, hand, rig = streams.get(topic) or streams.setdefault(topic, _stream_kind(topic))
+        route = routes.get(msg.topic)
+        if route is None:
+            kind, hand, rig = _stream_kind(msg.topic)
+            r = None if kind is None else rigs.setdefault(rig, _RigStreams())
+            if kind == "pose":
+                route = (kind, r, r.pos_t[hand], r.pos_v[hand])
+            elif kind == "input":
+                route = (kind, r, r.grip_t[hand], r.grip_v[hand])
+            else:
+                route = (kind, r, None, None)
+            routes[msg.topic] = route
+        kind, r, times, values = route
         if kind is None:
             continue
-        r = rigs.get(rig) or rigs.setdefault(rig, _RigStreams())
         try:
             if kind == "pose":
                 try:
@@ -167,15 +177,15 @@ def _read(messages: Iterable) -> tuple[dict[str, _RigStreams], int]:
                 except _REFUSED:
                     m = decode("foxglove.PoseInFrame", msg.data, explain=False)
                 p, o = m.pose.position, m.pose.orientation
-                r.pos_t[hand].append(m.timestamp.ns or msg.log_time_ns)
-                r.pos_v[hand].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+                times.append(m.timestamp.ns or msg.log_time_ns)
+                values.append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
             elif kind == "input":
                 try:
                     m = input_decode(msg.data)
                 except _REFUSED:
                     m = decode("teleop.ControllerInput", msg.data, explain=False)
-                r.grip_t[hand].append(m.timestamp.ns or msg.log_time_ns)
-                r.grip_v[hand].append(m.grip)
+                times.append(m.timestamp.ns or msg.log_time_ns)
+                values.append(m.grip)
             elif kind == "events":
                 m = decode("teleop.Event", msg.data, explain=False)
                 r.events.append((m.timestamp.ns or msg.log_time_ns, m))
