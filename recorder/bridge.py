@@ -29,9 +29,6 @@ if TYPE_CHECKING:  # zenoh is imported where a session is opened
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
-#: Every recorder answers queries here; a publisher's round trip to it is an end-of-data
-#: barrier (``recorder.stream.sync_with_recorders``).
-RECORDER_SYNC_KEY = "teleop/_recorder/sync"
 
 
 @dataclass(frozen=True)
@@ -86,6 +83,8 @@ def build_config(options: ZenohOptions, *, listen_default: bool) -> zenoh.Config
         default = [DEFAULT_ENDPOINT]
         _insert(config, "listen/endpoints", default if listen_default else [], "--listen")
         _insert(config, "connect/endpoints", [] if listen_default else default, "--connect")
+    # Sample timestamps: the advanced publishers and subscribers (recorder.delivery) need them.
+    _insert(config, "timestamping/enabled", True, "timestamping")
     for flag, endpoints in (("--connect", options.connect), ("--listen", options.listen)):
         for endpoint in endpoints:
             check_endpoint(endpoint, flag)

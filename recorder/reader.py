@@ -171,6 +171,9 @@ class FileInfo:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     #: topic -> messages on a schema's channel that fail it (written by a tool that does not validate)
     malformed: dict[str, int] = field(default_factory=dict)
+    #: what the recorder could not recover, from its teleop.Gap records: stream, first_seq,
+    #: last_seq, count, start_ns, end_ns
+    gaps: list[dict] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -195,6 +198,7 @@ class FileInfo:
         out["total_invalid"] = self.total_invalid
         for ep, src in zip(out["episodes"], self.episodes):
             ep["duration_s"] = src.duration_s
+            ep["complete"] = src.duration_s is not None
         return out
 
 
@@ -215,6 +219,7 @@ class _InfoBuilder:
         self.episodes: dict[int, EpisodeInfo] = {}
         self.scenes: list[dict] = []
         self.malformed: dict[str, int] = {}
+        self.gaps: list[dict] = []
 
     def add(self, m: Message) -> None:
         t = self.topics.get(m.topic)
@@ -242,6 +247,9 @@ class _InfoBuilder:
             summary = scene_fields(message)
             if summary not in self.scenes:
                 self.scenes.append(summary)
+        elif schema_name == "teleop.Gap":
+            self.gaps.append({"stream": message.stream, "first_seq": message.first_seq, "last_seq": message.last_seq,
+                              "count": message.count, "start_ns": message.start.ns, "end_ns": message.end.ns})
 
     def _event(self, event, log_time_ns: int) -> None:
         if event.kind not in ("episode_start", "episode_end"):
@@ -280,6 +288,7 @@ class _InfoBuilder:
             scenes=self.scenes,
             metadata=metadata,
             malformed=dict(self.malformed),
+            gaps=self.gaps,
         )
 
 
@@ -358,7 +367,12 @@ def format_info(fi: FileInfo) -> str:
         lines.append(f"  scene {s['scene']} ({s['physics']} physics, {s['interaction']} interaction; {fid}), "
                      f"garment {s['garment']}, subject {s['subject']}, rig {s['rig']}")
     for ep in fi.episodes:
-        dur = f"{ep.duration_s:.2f} s" if ep.duration_s is not None else "incomplete (start or end event missing)"
+        if ep.duration_s is not None:
+            dur = f"{ep.duration_s:.2f} s"
+        elif fi.metadata.get(SESSION_METADATA, {}).get("episode_end") == "missing":
+            dur = "incomplete: no episode_end (the publisher stopped or vanished mid-episode)"
+        else:
+            dur = "incomplete (start or end event missing)"
         lines.append(f"  episode {ep.episode}: {dur}")
     width = max([len(t.topic) for t in fi.topics] + [5])
     lines.append(f"  {'topic':<{width}}  {'schema':<24} {'count':>8} {'rate Hz':>8} {'drops':>6}")
@@ -368,6 +382,10 @@ def format_info(fi: FileInfo) -> str:
                      f"{t.rate_hz:>8.1f} {t.drops:>6}{restart}")
     for key, n in fi.invalid.items():
         lines.append(f"  invalid: {n} on {key} (kept on _invalid/{key})")
+    for gap in fi.gaps:
+        span = (gap["end_ns"] - gap["start_ns"]) / 1e9
+        lines.append(f"  gap: {gap['count']} samples of {gap['stream']} lost (seq {gap['first_seq']}-{gap['last_seq']}, "
+                     f"{span:.2f} s), not recovered by the recorder")
     for topic, n in fi.malformed.items():
         lines.append(f"  malformed: {n} on {topic} fail its schema (the file was written without validation)")
     if fi.unknown:

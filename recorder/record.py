@@ -28,17 +28,21 @@ current file and records the episode again.
 
 from __future__ import annotations
 
+import dataclasses
+import errno
 import os
+import shutil
 import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from teleop_aog.recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
+from teleop_aog.recorder.bridge import ZenohOptions, open_session
+from teleop_aog.recorder.delivery import RecorderPresence, subscribe
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import Event, InvalidMessage, Time, decode, encode
-from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig, WriterStats
+from teleop_aog.recorder.writer import EpisodeWriter, StreamMemory, WriterConfig, WriterStats
 
 RECORDER_EVENTS_KEY = "teleop/_recorder/events"
 UNKNOWN_SCENE = "X"
@@ -68,12 +72,19 @@ class SplitPolicy:
         raise RecorderError(f"--split {text}: expected none, episode, size:MB or duration:S (a number > 0)")
 
 
+#: Free space below which recording stops cleanly, MB (a full rig writes ~0.1 MB a second).
+DEFAULT_MIN_FREE_MB = 100.0
+#: How often the free space is looked at while recording, s.
+DISK_CHECK_S = 1.0
+
+
 @dataclass(frozen=True)
 class RecordOptions:
     """What to subscribe to, where to write, when to stop.
 
     ``duration_s`` / ``episodes``: stop after that much wall time / that many ``episode_end``
-    events (None: until stopped).
+    events (None: until stopped). ``min_free_mb``: stop cleanly when the output directory's
+    file system has less free space than this (0: never).
     """
 
     out_dir: Path
@@ -83,6 +94,7 @@ class RecordOptions:
     episodes: int | None = None
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     writer: WriterConfig = field(default_factory=WriterConfig)
+    min_free_mb: float = DEFAULT_MIN_FREE_MB
 
 
 def validate_options(options: RecordOptions) -> None:
@@ -93,6 +105,8 @@ def validate_options(options: RecordOptions) -> None:
         raise RecorderError(f"--episodes {options.episodes}: must be >= 1")
     if not options.keys:
         raise RecorderError("--keys: at least one key expression is needed")
+    if not options.min_free_mb >= 0:
+        raise RecorderError(f"--min-free {options.min_free_mb:g}: must be >= 0 MB")
     if options.out_dir.exists() and not options.out_dir.is_dir():
         raise RecorderError(f"{options.out_dir}: exists and is not a directory (--out)")
 
@@ -116,6 +130,12 @@ class Intake:
         self._recorder = recorder
         self._on_written = on_written
         self._closed = False
+
+    def on_miss(self, miss) -> None:
+        """zenoh could not recover ``miss.nb`` samples from ``miss.source`` (its seq gap is
+        written down by the writer as a teleop.Gap when the next sample arrives)."""
+        with self.lock:
+            self._recorder.result.missed += miss.nb
 
     def close(self) -> RecordResult:
         """Close the recorder's files; from now on samples are counted, not written."""
@@ -164,6 +184,8 @@ class RecordResult:
     elapsed_s: float = 0.0
     stopped_by: str = ""
     after_close: int = 0  # samples delivered after the files were closed (not written)
+    missed: int = 0  # samples zenoh reported it could not recover (each gap is in its file too)
+    failure: str = ""  # why recording could not go on (a full disk), else ""
 
     def _sum(self, attr: str) -> dict[str, int]:
         total: dict[str, int] = {}
@@ -222,7 +244,10 @@ class Recorder:
         self.episode: int | None = None  # the episode in progress or last seen
         self._next_episode = 0
         self._own_seq = 0
+        self._memory = StreamMemory()  # seq and stamps per stream, across the session's files
+        self._writer_config = dataclasses.replace(options.writer, gap_records=True)
         self.started = time.monotonic()
+        self._disk_checked = self.started
         self._limited = options.split.mode in ("size", "duration")
         self._unchecked = 0  # samples written since the last look at the size/duration limit
 
@@ -270,6 +295,8 @@ class Recorder:
     # -- episodes -----------------------------------------------------------------------
     def _start_episode(self, episode: int, now_ns: int) -> None:
         current = self._file
+        if self.in_episode and current is not None:  # the last one never ended: its publisher went away
+            current.writer.note(episode_end="missing")
         if current is not None and self.options.split.mode == "episode" and current.episode is not None:
             self._close_file()
         self._writer(now_ns, provisional_episode=episode)
@@ -330,7 +357,7 @@ class Recorder:
         if self._file is None:
             episode = self._next_episode if provisional_episode is None else provisional_episode
             path = path or _unique(self.options.out_dir / _file_name(self._scene, episode))
-            writer = EpisodeWriter(path, metadata={}, config=self.options.writer)
+            writer = EpisodeWriter(path, metadata={}, config=self._writer_config, memory=self._memory)
             self._file = _OpenFile(writer, scene_guess=self._scene, provisional_episode=episode)
         return self._file.writer
 
@@ -359,7 +386,17 @@ class Recorder:
 
     def _close_file(self) -> None:
         current, self._file = self._file, None
-        stats = current.writer.close()
+        try:
+            stats = current.writer.close()
+        except OSError as exc:
+            if not _is_disk_full(exc):
+                raise
+            stats = current.writer.stats  # left under its first name, without a footer
+            self.result.failure = self.result.failure or (
+                f"{stats.path}: no space left to finish it ({exc.strerror}); `teleop recover {stats.path}` "
+                "gets back what was flushed")
+            self.result.files.append(stats)
+            return
         episode = current.episode if current.episode is not None else current.provisional_episode
         wanted = self.options.out_dir / _file_name(current.scene or current.scene_guess, episode)
         if not _is_variant(stats.path, wanted):
@@ -369,8 +406,11 @@ class Recorder:
         self.result.files.append(stats)
 
     def close(self) -> RecordResult:
-        """Close the open file (finished, indexed, named) and return the session's result."""
+        """Close the open file (finished, indexed, named) and return the session's result; an
+        episode still open is marked ``episode_end: missing`` in its file's session record."""
         if self._file is not None:
+            if self.in_episode:
+                self._file.writer.note(episode_end="missing")
             self._close_file()
         self.result.elapsed_s = time.monotonic() - self.started
         return self.result
@@ -398,12 +438,21 @@ class Recorder:
         return current.writer.path.name if _is_variant(current.writer.path, wanted) else wanted.name
 
     def done(self) -> str:
-        """Why the session should stop by itself now, or '' to go on."""
+        """Why the session should stop by itself now, or '' to go on (a full disk sets
+        ``result.failure`` too)."""
         o = self.options
         if o.episodes is not None and self.result.episodes_done >= o.episodes:
             return f"{o.episodes} episode(s) recorded"
         if o.duration_s is not None and time.monotonic() - self.started >= o.duration_s:
             return f"--duration {o.duration_s:g} s reached"
+        now = time.monotonic()
+        if o.min_free_mb > 0 and now - self._disk_checked >= DISK_CHECK_S:
+            self._disk_checked = now
+            free_mb = free_space_mb(o.out_dir)
+            if free_mb < o.min_free_mb:
+                self.result.failure = (f"{o.out_dir}: only {free_mb:.0f} MB free, below --min-free {o.min_free_mb:g} MB: "
+                                       "recording stopped")
+                return "low disk space"
         return ""
 
 
@@ -477,16 +526,17 @@ def record(
     stop = stop or threading.Event()
     controls = controls or Controls()
     options.out_dir.mkdir(parents=True, exist_ok=True)
+    check_free_space(options)
     own_session = session is None
     if own_session:
         session = open_session(options.zenoh, listen_default=True)
     recorder = Recorder(options)
     intake = Intake(recorder, on_written)
-    declared = []  # subscribers and the sync queryable
+    declared, presence = [], None  # subscribers, miss listeners, the recorder's presence
     try:
         for key in options.keys:
-            declared.append(_subscribe(session, key, intake.callback))
-        declared.append(session.declare_queryable(RECORDER_SYNC_KEY, _answer_sync))
+            declared.extend(subscribe(session, key, intake.callback, intake.on_miss))
+        presence = RecorderPresence(session)
         with intake.lock:
             controls.start(recorder)
         recorder.result.stopped_by = _loop(recorder, intake, controls, stop)
@@ -495,32 +545,36 @@ def record(
             for entity in declared:  # no new callback starts after this
                 entity.undeclare()
             result = intake.close()
+            if intake.error is not None and _is_disk_full(intake.error):
+                result.failure = f"{options.out_dir}: no space left on device ({intake.error.strerror})"
+            if presence is not None:
+                if result.failure or not stop.is_set():  # it stopped on its own: publishers should know
+                    presence.say_done(result.failure or result.stopped_by, complete=not result.failure)
+                presence.undeclare()
         finally:
             with intake.lock:
                 controls.stop(recorder)
             if own_session:
                 session.close()
-    if intake.error is not None:
+    if intake.error is not None and not _is_disk_full(intake.error):
         raise intake.error
     return result
 
 
-def _answer_sync(query) -> None:
-    """A stream's end-of-data barrier (``recorder.stream.sync_with_recorders``): answered from
-    zenoh's delivery thread, so every sample that came before the query is in the Intake."""
-    try:
-        query.reply(RECORDER_SYNC_KEY, b"")
-    except Exception:  # a raising zenoh callback is only printed; the stream times out instead
-        pass
+def check_free_space(options: RecordOptions) -> None:
+    """Refuse to start below ``--min-free``: an OSError (ENOSPC) naming the directory."""
+    free_mb = free_space_mb(options.out_dir)
+    if free_mb < options.min_free_mb:
+        raise OSError(errno.ENOSPC, f"only {free_mb:.0f} MB free, below --min-free {options.min_free_mb:g} MB",
+                      str(options.out_dir))
 
 
-def _subscribe(session, key: str, callback):
-    import zenoh
+def free_space_mb(directory: Path) -> float:
+    return shutil.disk_usage(directory).free / 1e6
 
-    try:
-        return session.declare_subscriber(key, callback)
-    except zenoh.ZError as exc:
-        raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
+
+def _is_disk_full(error: BaseException) -> bool:
+    return isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT)
 
 
 #: After the last of ``--episodes N`` ends, samples still in flight on other keys are written

@@ -83,6 +83,9 @@ def status_lines(recorder: Recorder, rates: dict[str, float], note: str = "") ->
                      f"{drops.get(key, 0):>6} {invalid.get(key, 0):>7}")
     if not keys:
         lines.append("  (nothing received yet)")
+    gaps = [gap for stats in recorder.live_stats() for gap in stats.gaps]
+    if gaps:
+        lines.append(f"  GAPS: {sum(g.count for g in gaps)} samples lost in {len(gaps)} gap(s), last on {gaps[-1].stream}")
     lines.append(f"  {HELP_LINE}")
     lines.append(f"  {note}" if note else "")
     return lines
@@ -179,9 +182,10 @@ class LogControls(Controls):
             rate = (total - self._last_total) / (now - self._last)
             drops = sum(_totals(recorder, "drops").values())
             invalid = sum(_totals(recorder, "invalid").values())
+            gaps = sum(len(stats.gaps) for stats in recorder.live_stats())
             print(f"[record] {_clock(now - recorder.started)}  {total} messages ({rate:.0f}/s) on "
                   f"{len(recorder.received)} keys, {_episode_text(recorder)}, drops {drops}, invalid {invalid}, "
-                  f"files {len(recorder.result.files) + (recorder.current_path is not None)}",
+                  f"gaps {gaps}, files {len(recorder.result.files) + (recorder.current_path is not None)}",
                   file=self._stream, flush=True)
             self._last, self._last_total = now, total
         return []
@@ -212,4 +216,25 @@ def format_summary(result: RecordResult) -> str:
         lines.append(f"  invalid on {key} (kept on _invalid/{key}), first: {why}")
     for key, n in result.unknown.items():
         lines.append(f"  unknown key {key}: {n} messages recorded without a schema")
+    lines.extend(_gap_lines(result))
+    if result.failure:
+        lines.append(f"  FAILED: {result.failure}")
     return "\n".join(lines)
+
+
+#: Gaps listed one by one in a summary; more are counted.
+GAP_LINES = 10
+
+
+def _gap_lines(result: RecordResult) -> list[str]:
+    gaps = [(stats.path.name, gap) for stats in result.files for gap in stats.gaps]
+    if not gaps and not result.missed:
+        return []
+    lines = [f"  gaps: {sum(g.count for _, g in gaps)} samples in {len(gaps)} gap(s) could not be recovered "
+             f"(written down as teleop.Gap; zenoh reported {result.missed} missed)"]
+    for name, gap in gaps[:GAP_LINES]:
+        span = (gap.end.ns - gap.start.ns) / 1e9
+        lines.append(f"    {name}: {gap.stream} seq {gap.first_seq}-{gap.last_seq} ({gap.count} samples, {span:.2f} s)")
+    if len(gaps) > GAP_LINES:
+        lines.append(f"    ... and {len(gaps) - GAP_LINES} more (teleop info lists them)")
+    return lines

@@ -7,10 +7,12 @@ the recorder kept of malformed messages) and ``teleop/_recorder/`` (the recorder
 marks) are not the rig's streams and are never published. A directory plays its ``.mcap``
 files in name order, back to back (the pause between two files is not replayed).
 
-Publishers are BLOCK + RELIABLE (REFERENCE.md: no loss on loopback). Nothing is sent before a
-subscriber matches: the engine waits on zenoh's matching listeners, with a timeout, and then
-gives the other keys a moment to match too (a subscriber on ``teleop/**`` matches them all at
-once; one on a few keys never matches the others).
+Publishing goes through :class:`recorder.delivery.Publishers` (advanced publishers with a
+cache of ``cache_s`` seconds, so a recorder that lost the link fetches again what it missed).
+Nothing is sent before a subscriber matches: the engine waits with a timeout, and then gives
+the other keys a moment to match too (a subscriber on ``teleop/**`` matches them all at once;
+one on a few keys never matches the others). At the end every recorder seen is asked to
+confirm it has everything (``StreamResult.delivery``).
 """
 
 from __future__ import annotations
@@ -21,15 +23,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from teleop_aog.recorder.bridge import RECORDER_SYNC_KEY, ZenohOptions, open_session, zenoh_reason
+from teleop_aog.recorder.bridge import ZenohOptions, open_session
+from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, Delivery, Publishers
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import INVALID_PREFIX
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
 SKIPPED_PREFIXES = (INVALID_PREFIX, "teleop/_recorder/")
-#: Once one key matched, how long the others may take to match before streaming starts anyway.
-MATCH_GRACE_S = 1.0
-SYNC_TIMEOUT_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,8 @@ class StreamOptions:
 
     ``rate`` scales time (2.0 = twice as fast, 0 = no pacing); ``start_offset_s`` skips that
     many seconds from the start of each file; ``topics`` is a regular expression a topic must
-    match (``re.search``); ``match_timeout_s`` bounds the wait for a subscriber.
+    match (``re.search``); ``match_timeout_s`` bounds the wait for a subscriber; ``cache_s``
+    is the seconds of samples each publisher keeps for recorders that missed them.
     """
 
     paths: tuple[Path, ...]
@@ -47,6 +48,7 @@ class StreamOptions:
     topics: str | None = None
     start_offset_s: float = 0.0
     match_timeout_s: float = 10.0
+    cache_s: float = DEFAULT_CACHE_S
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
 
 
@@ -59,11 +61,16 @@ class StreamResult:
     passes: int = 0
     interrupted: bool = False
     unmatched: tuple[str, ...] = ()
-    synced: int = 0  # recorders that confirmed they had everything before the session closed
+    delivery: Delivery = field(default_factory=Delivery)
 
     @property
     def total(self) -> int:
         return sum(self.sent.values())
+
+    @property
+    def synced(self) -> int:
+        """Recorders that confirmed they had everything before the session closed."""
+        return len(self.delivery.confirmed)
 
 
 def compile_topic_filter(pattern: str | None) -> re.Pattern | None:
@@ -84,6 +91,8 @@ def validate_options(options: StreamOptions) -> None:
     if options.match_timeout_s <= 0:
         raise RecorderError(f"--wait {options.match_timeout_s}: must be > 0")
     compile_topic_filter(options.topics)
+    if not options.cache_s >= 0:
+        raise RecorderError(f"--cache {options.cache_s}: must be >= 0 seconds")
 
 
 def stream(options: StreamOptions, *, session=None, stop: threading.Event | None = None) -> StreamResult:
@@ -101,7 +110,7 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
     if own_session:
         session = open_session(options.zenoh, listen_default=False)
     try:
-        with _Publishers(session, topics) as publishers:
+        with Publishers(session, topics, cache_s=options.cache_s) as publishers:
             result = StreamResult(sent=dict.fromkeys(topics, 0))
             result.unmatched = publishers.wait_matched(options.match_timeout_s, stop)
             started = time.monotonic()
@@ -110,33 +119,11 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
             finally:
                 result.duration_s = time.monotonic() - started
                 result.interrupted = stop.is_set()
-                result.synced = sync_with_recorders(session)
+                result.delivery = publishers.finish()
             return result
     finally:
         if own_session:
             session.close()
-
-
-def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> int:
-    """Wait until every recorder listening has received what this session published.
-
-    Closing a session right after the last put can drop what is still queued for the link (seen
-    once: the last 279 of 200k messages). The query goes through the same reliable, blocking,
-    DATA-priority queue as the puts, behind them, and a recorder answers it from the thread that
-    delivers its samples, so each reply means everything before it has arrived. Returns the
-    number of recorders that answered (0 at once when none listens, e.g. a plain subscriber).
-    """
-    import zenoh
-
-    replies = session.get(
-        RECORDER_SYNC_KEY,
-        target=zenoh.QueryTarget.ALL,
-        consolidation=zenoh.ConsolidationMode.NONE,
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        priority=zenoh.Priority.DATA,
-        timeout=timeout_s,
-    )
-    return sum(1 for reply in replies if reply.ok is not None)
 
 
 def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: threading.Event) -> None:
@@ -220,76 +207,3 @@ def _summary_topics(path: Path) -> list[str] | None:
     return [summary.channels[cid].topic for cid in sorted(summary.channels) if counts.get(cid, 0) > 0]
 
 
-class _Publishers:
-    """One BLOCK + RELIABLE publisher per key, with a matching listener on each."""
-
-    def __init__(self, session, keys: list[str]) -> None:
-        self._session = session
-        self._keys = keys
-        self._publishers: dict = {}
-        self._listeners: list = []
-        self._matched: set[str] = set()
-        self._changed = threading.Condition()
-
-    def __enter__(self) -> _Publishers:
-        import zenoh
-
-        for key in self._keys:
-            try:
-                publisher = self._session.declare_publisher(
-                    key,
-                    encoding=zenoh.Encoding.APPLICATION_JSON,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                    reliability=zenoh.Reliability.RELIABLE,
-                    priority=zenoh.Priority.DATA,  # the queue sync_with_recorders goes through
-                )
-            except zenoh.ZError as exc:
-                raise RecorderError(f"{key}: not a zenoh key expression ({zenoh_reason(exc)}); "
-                                    "leave it out with --topics") from None
-            self._publishers[key] = publisher
-            self._listeners.append(publisher.declare_matching_listener(self._on_matching(key)))
-            if publisher.matching_status.matching:
-                self._set_matched(key, True)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for listener in self._listeners:
-            listener.undeclare()
-        for publisher in self._publishers.values():
-            publisher.undeclare()
-
-    def _on_matching(self, key: str):
-        def callback(status) -> None:
-            self._set_matched(key, status.matching)
-        return callback
-
-    def _set_matched(self, key: str, matching: bool) -> None:
-        with self._changed:
-            (self._matched.add if matching else self._matched.discard)(key)
-            self._changed.notify_all()
-
-    def wait_matched(self, timeout_s: float, stop: threading.Event) -> tuple[str, ...]:
-        """Block until a subscriber matches (then up to MATCH_GRACE_S for the other keys).
-
-        Returns the keys still unmatched; raises ``RecorderError`` if none matched in time.
-        """
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while not self._matched and not stop.is_set():
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise RecorderError(
-                        f"{self._keys[0]}: no subscriber matched within {timeout_s:g} s "
-                        "(is `teleop record` running, and are --connect/--listen right?)"
-                    )
-                self._changed.wait(min(left, 0.2))
-            grace_end = time.monotonic() + MATCH_GRACE_S
-            while len(self._matched) < len(self._keys) and not stop.is_set():
-                left = grace_end - time.monotonic()
-                if left <= 0:
-                    break
-                self._changed.wait(left)
-            return tuple(k for k in self._keys if k not in self._matched)
-
-    def put(self, key: str, payload: bytes) -> None:
-        self._publishers[key].put(payload)

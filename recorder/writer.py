@@ -13,7 +13,10 @@
   uint64 ns, the arrival time) and MCAP
   ``sequence`` = a per-channel counter from 0;
 - counts drops from gaps in the messages' ``seq`` per key; a ``seq`` that goes backwards is a
-  restarted publisher (counted as a restart, not as negative drops).
+  restarted publisher (counted as a restart, not as negative drops). With
+  ``WriterConfig.gap_records`` (the live recorder) each gap is also written down, before the
+  sample after it, as a ``teleop.Gap`` message on :data:`GAPS_KEY`. A session's writers share
+  a :class:`StreamMemory`, so a gap across two files is seen too.
 
 Crash bound: :meth:`EpisodeWriter.flush_if_due` closes the chunk in progress and writes it
 out when it holds messages and the last flush is ``flush_interval_s`` (0.5 s) old; the owner
@@ -45,8 +48,11 @@ from teleop_aog.recorder.chunk_writer import ChunkWriter
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import (
     FAST_DECODE,
+    Gap,
     InvalidMessage,
+    Time,
     decode,
+    encode,
     invalid_topic,
     key_of_invalid,
     parse_key,
@@ -71,10 +77,14 @@ class WriterConfig:
     flush_interval_s : float
         Seconds after which :meth:`EpisodeWriter.flush_if_due` flushes the chunk in progress
         (the crash bound). 0 turns time-bound flushes off (files written offline in one go).
+    gap_records : bool
+        Write a ``teleop.Gap`` message for each gap in a stream's ``seq`` (what a live recorder
+        could not recover; files written offline leave their data's own gaps as they are).
     """
 
     chunk_size: int = 512 * 1024
     flush_interval_s: float = 0.5
+    gap_records: bool = False
 
 
 @dataclass
@@ -89,6 +99,7 @@ class WriterStats:
     invalid: dict[str, int] = field(default_factory=dict)
     invalid_reasons: dict[str, str] = field(default_factory=dict)  # the first reason per key
     unknown: dict[str, int] = field(default_factory=dict)
+    gaps: list = field(default_factory=list)  # the teleop.Gap messages written (recorder.messages.Gap)
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
     flushes: int = 0
@@ -117,11 +128,24 @@ def _stamp_ns(message: object, fallback_ns: int) -> int:
     return fallback_ns if ns is None else ns
 
 
+#: Where the recorder writes down what it could not recover (``teleop.Gap``).
+GAPS_KEY = "teleop/_recorder/gaps"
+
+
+@dataclass
+class StreamMemory:
+    """What a recording session remembers of each stream across its files: the last ``seq``
+    and the last message stamp (ns) per key."""
+
+    seq: dict[str, int] = field(default_factory=dict)
+    stamp_ns: dict[str, int] = field(default_factory=dict)
+
+
 class SeqTracker:
     """Per-key ``seq`` bookkeeping: gaps are drops, a step backwards is a restart."""
 
-    def __init__(self, stats: WriterStats):
-        self.last: dict[str, int] = {}  # key -> the last seq seen
+    def __init__(self, stats: WriterStats, last: dict[str, int] | None = None):
+        self.last: dict[str, int] = {} if last is None else last  # key -> the last seq seen
         self._stats = stats
 
     def see(self, key: str, seq: int | None) -> None:
@@ -152,16 +176,22 @@ class EpisodeWriter:
         ``teleop.session`` fields known up front (rig, scene, subject, episode, ...);
         values are stored as strings.
     config : WriterConfig
-        Chunking and flushing.
+        Chunking, flushing, gap records.
+    memory : StreamMemory
+        Shared by a session's writers (default: this writer's own).
     """
 
-    def __init__(self, path: str | Path, *, metadata: dict, config: WriterConfig = WriterConfig()):
+    def __init__(self, path: str | Path, *, metadata: dict, config: WriterConfig = WriterConfig(),
+                 memory: StreamMemory | None = None):
         self.path = Path(path)
         self._metadata = {str(k): str(v) for k, v in metadata.items() if v is not None}
         self._config = config
         self.stats = WriterStats(path=self.path)
-        self._seq = SeqTracker(self.stats)
-        self._seq_last = self._seq.last
+        memory = memory if memory is not None else StreamMemory()
+        self._seq = SeqTracker(self.stats, memory.seq)
+        self._seq_last = memory.seq
+        self._stamps = memory.stamp_ns
+        self._gaps = 0  # this file's teleop.Gap messages (their own seq)
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}  # topic -> channel id
         self._kinds: dict[str, tuple[str | None, Callable | None]] = {}  # key -> (schema, fast reader)
@@ -193,23 +223,23 @@ class EpisodeWriter:
             message = fast(data)  # valid (recorder.messages): the 100k msg/s path
         except _REFUSED:
             topic, name, message, seq = self._route(key, name, data)
-            self._seq.see(key, seq)
             if publish_time_ns is None:
                 publish_time_ns = _stamp_ns(message, log_time_ns)
         else:
             topic = key
             seq = message.seq
-            if seq.__class__ is int:  # SeqTracker.see, inlined; an unset seq is UNSET
-                last_seq = self._seq_last.get(key)
-                if last_seq is not None and seq != last_seq + 1:
-                    self._seq.jump(key, last_seq, seq)
-                self._seq_last[key] = seq
             if publish_time_ns is None:
                 publish_time_ns = message.timestamp.ns
                 if publish_time_ns is None:
                     publish_time_ns = log_time_ns
             if self._scene is None and name == "teleop.SceneInfo":
                 self._scene = message
+        if seq.__class__ is int:  # SeqTracker.see, inlined; no seq is None or UNSET
+            last_seq = self._seq_last.get(key)
+            if last_seq is not None and seq != last_seq + 1:
+                self._jump(key, last_seq, seq, log_time_ns, publish_time_ns)
+            self._seq_last[key] = seq
+            self._stamps[key] = publish_time_ns
         stats = self.stats
         sequence = stats.counts.get(topic, 0)  # the channel's own counter: one channel per topic
         channel_id = self._channels.get(topic)
@@ -225,14 +255,20 @@ class EpisodeWriter:
         elif log_time_ns < stats.first_log_time_ns:
             stats.first_log_time_ns = log_time_ns
 
+    def note(self, **fields: str) -> None:
+        """Add fields to the file's ``teleop.session`` record (e.g. ``episode_end="missing"``)."""
+        self._metadata.update({k: str(v) for k, v in fields.items()})
+
     def close(self) -> WriterStats:
         """Finish the file (metadata, summary, index) and return what was written."""
         if self._closed:
             return self.stats
         self._closed = True
-        self._mcap.add_metadata(SESSION_METADATA, self.session_metadata())
-        self._mcap.finish()
-        self._file.close()
+        try:
+            self._mcap.add_metadata(SESSION_METADATA, self.session_metadata())
+            self._mcap.finish()
+        finally:
+            self._file.close()  # also after a failed finish (a full disk): the flushed chunks stay
         return self.stats
 
     def flush_if_due(self, now: float | None = None) -> bool:
@@ -268,6 +304,20 @@ class EpisodeWriter:
         self.close()
 
     # -- internals ----------------------------------------------------------------------
+    def _jump(self, key: str, last_seq: int, seq: int, log_time_ns: int, publish_time_ns: int) -> None:
+        """``seq`` does not follow ``last_seq`` on ``key``: count it, and write a gap down."""
+        self._seq.jump(key, last_seq, seq)
+        if not self._config.gap_records or seq < last_seq or key == GAPS_KEY:
+            return
+        start_ns = self._stamps.get(key, publish_time_ns)
+        gap = Gap(timestamp=Time.from_ns(log_time_ns), stream=key, first_seq=last_seq + 1, last_seq=seq - 1,
+                  count=seq - last_seq - 1, start=Time.from_ns(min(start_ns, publish_time_ns)),
+                  end=Time.from_ns(publish_time_ns), seq=self._gaps)
+        self._gaps += 1
+        self.stats.gaps.append(gap)
+        self.write(GAPS_KEY, encode(gap), log_time_ns)
+
+
     def _route(self, key: str, name: str | None, data: bytes) -> tuple[str, str | None, object, int | None]:
         """(topic, schema name or None, message or None, seq) of a payload the typed decoder
         refused (or of a key without a schema): the full validation judges it; counts unknown

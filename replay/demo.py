@@ -220,8 +220,8 @@ def _record_live(options: DemoOptions, paths: DemoPaths, stages: _Stages) -> Rec
         with stages.stage("synth --publish", f"synth --scene {SCENE} --demos {options.demos} --seed {options.seed} "
                                              f"--publish --rate {options.rate} --connect {endpoint} --quiet"):
             t_publish = time.monotonic()
-            sent = publish(synth, ZenohOptions(connect=(endpoint,)))
-            stages.say(f"published {sent} messages on teleop/{synth.rig}/** in {time.monotonic() - t_publish:.1f} s")
+            delivered = publish(synth, ZenohOptions(connect=(endpoint,)))
+            stages.say(delivered.summary(synth.rig, time.monotonic() - t_publish))
         result = recorder.finish(RECORD_FINISH_TIMEOUT_S)
     stages.timings.append(("record", time.perf_counter() - t0))
     stages.say(format_summary(result))

@@ -55,11 +55,12 @@ def test_bad_demo_options_are_one_line_and_exit_2(args, message, tmp_path):
 def test_the_recorder_thread_records_a_demonstration_published_live(tmp_path, zenoh_endpoint):
     options = RecordOptions(out_dir=tmp_path / "session", episodes=1, zenoh=ZenohOptions(listen=(zenoh_endpoint,)))
     with RecorderThread(options) as recorder:
-        sent = publish(SynthConfig(scenes=("F",), demos=1, rate=100.0, quiet=True), ZenohOptions(connect=(zenoh_endpoint,)))
+        sent = publish(SynthConfig(scenes=("F",), demos=1, rate=100.0, quiet=True), ZenohOptions(connect=(zenoh_endpoint,))).sent
         result = recorder.finish(timeout_s=30)
     assert result.stopped_by == "1 episode(s) recorded"
     assert [f.path.name for f in result.files] == ["F_000.mcap"]
-    assert result.messages == sent == info(result.files[0].path).messages
+    gaps = sum(len(f.gaps) for f in result.files)  # the demonstrator's dropped tracking samples, written down
+    assert result.messages == sent + gaps == info(result.files[0].path).messages
     assert not result.invalid and not result.unknown
 
 

@@ -16,7 +16,7 @@ from teleop_aog.fixtures.fidelity import SCENES, attribute_kl, virtual_garment
 from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
 from teleop_aog.fixtures.synth import SynthConfig, check_config, seeded_start_ns, session_messages, write_episodes
 from teleop_aog.recorder.messages import schema_name_for_key
-from teleop_aog.recorder.reader import read_messages, read_metadata
+from teleop_aog.recorder.reader import info, read_messages, read_metadata
 from teleop_aog.recorder.schemas import validate
 from teleop_aog.robot.garments import GARMENTS
 
@@ -405,8 +405,12 @@ def test_published_session_recorded_by_teleop_record_equals_the_written_one(tmp_
     recorded = sorted((tmp_path / "rec").glob("*.mcap"))
     assert [p.name for p in recorded] == [p.name for p in direct] == ["F_000.mcap", "F_001.mcap"]
     for rec, dir_ in zip(recorded, direct):
-        got = [(m.topic, m.schema_name, m.publish_time_ns, m.sequence, m.data) for m in read_messages(rec)]
+        got = [(m.topic, m.schema_name, m.publish_time_ns, m.sequence, m.data) for m in read_messages(rec)
+               if not m.topic.startswith("teleop/_recorder/")]
         want = [(m.topic, m.schema_name, m.publish_time_ns, m.sequence, m.data) for m in read_messages(dir_)]
         assert len(got) == len(want) and got == want
+        # the demonstrator's own dropped tracking samples are seq gaps: the live recorder writes each down
+        gaps = [m.decode() for m in read_messages(rec) if m.topic == "teleop/_recorder/gaps"]
+        assert sum(g.count for g in gaps) == info(dir_).drops and all(g.count >= 1 for g in gaps)
         meta_rec, meta_dir = read_metadata(rec)["teleop.session"], read_metadata(dir_)["teleop.session"]
         assert {k: v for k, v in meta_rec.items() if k != "start_time_ns"} == {k: v for k, v in meta_dir.items() if k != "start_time_ns"}

@@ -118,6 +118,37 @@ def test_seq_gaps_are_drops_and_a_reset_is_a_restart(tmp_path):
     assert (topic.drops, topic.restarts, topic.count) == (5, 1, len(seqs))
 
 
+def test_gap_records_name_each_gap_and_survive_recover_and_info(tmp_path):
+    """A live recorder's writer (gap_records) writes each seq gap down as a teleop.Gap before the
+    sample after it; writers sharing a StreamMemory see a gap across their two files."""
+    from teleop_aog.recorder.writer import GAPS_KEY, StreamMemory
+
+    key = "teleop/r/head/pose"
+    config = WriterConfig(flush_interval_s=0, gap_records=True)
+    memory = StreamMemory()
+    first, second = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    with EpisodeWriter(first, metadata={}, config=config, memory=memory) as w:
+        for seq in (0, 1, 2, 7, 8):  # seq 3-6 never arrived
+            w.write(key, pose_payload(seq, T0_NS + seq * 10**7), T0_NS + seq * 10**7 + 5)
+    with EpisodeWriter(second, metadata={}, config=config, memory=memory) as w:
+        for seq in (20, 21):  # 9-19 lost across the file boundary
+            w.write(key, pose_payload(seq, T0_NS + seq * 10**7), T0_NS + seq * 10**7 + 5)
+    gaps = [m for m in reader.read_messages(first) if m.topic == GAPS_KEY]
+    assert [m.decode().first_seq for m in gaps] == [3]
+    gap = gaps[0].decode()
+    assert (gap.last_seq, gap.count, gap.start.ns, gap.end.ns) == (6, 4, T0_NS + 2 * 10**7, T0_NS + 7 * 10**7)
+    topics = [m.topic for m in reader.read_messages(first)]
+    assert topics.index(GAPS_KEY) == 3  # before the sample after the gap
+    fi = reader.info(second)
+    assert fi.gaps == [{"stream": key, "first_seq": 9, "last_seq": 19, "count": 11,
+                        "start_ns": T0_NS + 8 * 10**7, "end_ns": T0_NS + 20 * 10**7}]
+    assert "gap: 11 samples of teleop/r/head/pose lost (seq 9-19, 0.12 s)" in reader.format_info(fi)
+    salvaged = recover(first, tmp_path / "a.recovered.mcap").output
+    assert [m.decode() for m in reader.read_messages(salvaged) if m.topic == GAPS_KEY] == [gap]
+    plain = write_recording(tmp_path / "plain.mcap", [(key, pose_payload(s, T0_NS + s), T0_NS + s) for s in (0, 5)])
+    assert plain.drops == {key: 4} and not plain.gaps  # files written offline keep their data's gaps as they are
+
+
 def test_unknown_keys_are_recorded_schemaless_and_reported(tmp_path):
     path = tmp_path / "ep.mcap"
     stats = write_recording(path, [("robot/status", b'{"ok": true, "seq": 0}', T0_NS),

@@ -23,6 +23,7 @@ HELP = "record zenoh streams into MCAP files (live status, episode keys)"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from teleop_aog.recorder.bridge import add_zenoh_arguments
+    from teleop_aog.recorder.record import DEFAULT_MIN_FREE_MB
 
     parser.add_argument("--out", metavar="DIR", help="output directory (default sessions/<YYYYmmdd-HHMMSS>/)")
     parser.add_argument("--keys", action="append", metavar="KEYEXPR",
@@ -31,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="none | episode | size:MB | duration:S (default episode)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--episodes", type=int, metavar="N", help="stop after N episodes have ended")
+    parser.add_argument("--min-free", type=float, default=DEFAULT_MIN_FREE_MB, metavar="MB",
+                        help=f"stop cleanly below this much free disk space (default {DEFAULT_MIN_FREE_MB:g} MB; 0: never)")
     parser.add_argument("--quiet", action="store_true", help="no status or log lines; only the summary")
     add_zenoh_arguments(parser)
 
@@ -53,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         episodes=args.episodes,
         zenoh=ZenohOptions.from_args(args),
+        min_free_mb=args.min_free,
     )
     interactive = sys.stdin.isatty() and sys.stdout.isatty()
     if args.quiet:
@@ -69,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
     if stopping.received is not None:
         result.stopped_by = stopping.received.name
     print(format_summary(result), flush=True)
+    if result.failure:
+        print(f"teleop record: {result.failure}", file=sys.stderr)
+        return 1
     return stopping.exit_code(runs_until_stopped=args.duration is None and args.episodes is None)
 
 

@@ -20,6 +20,7 @@ HELP = "publish a recording over zenoh at its original timing"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from teleop_aog.recorder.bridge import add_zenoh_arguments
+    from teleop_aog.recorder.delivery import add_cache_argument
 
     parser.add_argument("path", metavar="FILE.mcap|DIR", help="a recording, or a directory of them")
     parser.add_argument("--rate", type=float, default=1.0,
@@ -31,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait", type=float, default=10.0, metavar="S",
                         help="give up if no subscriber matches within S seconds (default 10)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    add_cache_argument(parser)
     add_zenoh_arguments(parser)
 
 
@@ -49,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         topics=args.topics,
         start_offset_s=args.start_offset,
         match_timeout_s=args.wait,
+        cache_s=args.cache,
         zenoh=ZenohOptions.from_args(args),
     )
     if not args.quiet:
@@ -57,6 +60,10 @@ def run(args: argparse.Namespace) -> int:
         result = stream(options, stop=stopping.event)
     if not args.quiet:
         _report(args.path, result)
+    problem = result.delivery.problem()
+    if problem:
+        print(f"teleop stream: {problem}", file=sys.stderr)
+        return 1
     return stopping.exit_code(runs_until_stopped=args.loop)
 
 

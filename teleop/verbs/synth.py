@@ -25,6 +25,7 @@ SCENE_CHOICES = "A, B, C, D, E, F or all"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from teleop_aog.recorder.bridge import add_zenoh_arguments
+    from teleop_aog.recorder.delivery import add_cache_argument
 
     parser.add_argument("--scene", default="all", help=f"scene(s), comma-separated: {SCENE_CHOICES} (default all)")
     parser.add_argument("--demos", type=int, default=30, metavar="N", help="demonstrations per scene (default 30)")
@@ -39,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-ns", type=int, metavar="NS",
                         help="clock of the first message, ns since the epoch (default: seeded for files, wall clock live)")
     parser.add_argument("--quiet", action="store_true", help="no per-episode lines")
+    add_cache_argument(parser)
     add_zenoh_arguments(parser)
 
 
@@ -82,9 +84,12 @@ def run(args: argparse.Namespace) -> int:
         from teleop_aog.stopping import StopSignals
 
         with StopSignals("synth") as stopping:
-            sent = publish(cfg, ZenohOptions.from_args(args), stop=stopping.event)
-        how = "interrupted after" if stopping.received else "published"
-        print(f"{how} {sent} messages on teleop/{cfg.rig}/** in {time.monotonic() - t0:.1f} s")
+            delivered = publish(cfg, ZenohOptions.from_args(args), stop=stopping.event, cache_s=args.cache)
+        print(delivered.summary(cfg.rig, time.monotonic() - t0))
+        problem = delivered.delivery.problem()
+        if problem:
+            print(f"teleop synth: {problem}", file=sys.stderr)
+            return 1
         return stopping.exit_code(runs_until_stopped=False)
     paths = write_episodes(cfg)
     size = sum(p.stat().st_size for p in paths)

@@ -1,0 +1,286 @@
+"""Delivery over zenoh (DESIGN.md "Delivery guarantees"): publishers, recorders, and the proof
+that a recorder has everything.
+
+Publishers (:class:`Publishers`, what ``teleop stream`` and ``teleop synth --publish`` send
+through): one ``zenoh.ext`` advanced publisher per key, BLOCK + RELIABLE at DATA priority, with
+a sample cache of ``cache_s`` seconds at :data:`RATE_BOUND_HZ` samples a second (a Quest's
+fastest frame rate), sample-miss detection (a heartbeat every :data:`HEARTBEAT_S`) and publisher
+detection. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed,
+so a link outage shorter than the cache span loses nothing; what it cannot fetch is a gap in
+the stream's ``seq``, which the recorder writes down (``teleop.Gap``).
+
+Matching: an advanced publisher has no matching status in zenoh-python 1.10, so each key also
+gets a plain publisher that never puts: its status says whether any subscriber, advanced or
+plain (a user's own node), listens.
+
+Recorders: each one holds a liveliness token ``teleop/_recorder/alive/<id>``, answers the
+end-of-data query on ``teleop/_recorder/sync`` with its id from the thread that delivers its
+samples (so the reply comes after every sample sent before the query), and says
+``teleop/_recorder/done/<id>`` when it stops on its own: at a limit of its own (it has what it
+wanted) or because it could not go on (a full disk). :meth:`Publishers.finish` returns which of the recorders seen during the session
+confirmed the end of the data.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+from teleop_aog.recorder.bridge import zenoh_reason
+from teleop_aog.recorder.errors import RecorderError
+
+#: The samples a second a publisher's cache is sized for: a Quest's fastest frame rate.
+RATE_BOUND_HZ = 120
+#: Seconds of samples each publisher keeps for recorders that missed them (a full rig: 5
+#: streams x 120 Hz x 60 s = 36,000 samples, about 7 MB of 200-byte poses; bench/net.py).
+DEFAULT_CACHE_S = 60.0
+#: How often an advanced publisher tells subscribers its last sequence number, s.
+HEARTBEAT_S = 0.5
+#: How long to wait for the recorders' end-of-data replies, s.
+SYNC_TIMEOUT_S = 5.0
+#: Once one key matched, how long the others may take to match before streaming starts anyway.
+MATCH_GRACE_S = 1.0
+
+#: Every recorder answers queries here; a publisher's round trip to it is an end-of-data barrier.
+RECORDER_SYNC_KEY = "teleop/_recorder/sync"
+RECORDER_ALIVE = "teleop/_recorder/alive"
+RECORDER_DONE = "teleop/_recorder/done"
+
+
+def add_cache_argument(parser) -> None:
+    """``--cache S`` for a publishing verb."""
+    parser.add_argument("--cache", type=float, default=DEFAULT_CACHE_S, metavar="S",
+                        help=f"seconds of samples kept for recorders that lost the link (default {DEFAULT_CACHE_S:g})")
+
+
+def cache_samples(cache_s: float) -> int:
+    """Samples a publisher caches to hold ``cache_s`` seconds of a stream at RATE_BOUND_HZ."""
+    if not cache_s >= 0:
+        raise RecorderError(f"--cache {cache_s}: must be >= 0 seconds")
+    return max(1, math.ceil(cache_s * RATE_BOUND_HZ))
+
+
+@dataclass
+class Delivery:
+    """How a session's data reached the recorders: ``seen`` (ids of the recorders that were up
+    at some point), ``confirmed`` (answered the end-of-data query), ``finished`` (stopped on
+    their own at a limit of theirs, such as ``--episodes``: they have what they wanted, id ->
+    why) and ``failed`` (stopped on their own because they could not go on, such as a full
+    disk, id -> why)."""
+
+    seen: set[str] = field(default_factory=set)
+    confirmed: set[str] = field(default_factory=set)
+    finished: dict[str, str] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def unconfirmed(self) -> set[str]:
+        """Recorders delivered to that neither confirmed the end, nor finished, nor failed."""
+        return self.seen - self.confirmed - set(self.finished) - set(self.failed)
+
+    def problem(self) -> str | None:
+        """One line for a publisher to print and exit non-zero on, or None when all is well."""
+        lines = [f"recorder {r} stopped: {why}" for r, why in sorted(self.failed.items())]
+        if self.unconfirmed:
+            lines.append(f"{len(self.unconfirmed)} recorder(s) did not confirm the end of the data "
+                         f"({', '.join(sorted(self.unconfirmed))}): their files may lack the tail")
+        return "; ".join(lines) or None
+
+
+class Publishers:
+    """One advanced publisher per key (module docstring); a context manager.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Opened with timestamping on (``recorder.bridge.open_session`` does it).
+    keys : list of str
+        Every key that will be published (declared up front, so matching is known before the
+        first sample).
+    cache_s : float
+        Seconds of samples kept for recorders that missed them.
+    """
+
+    def __init__(self, session, keys: list[str], *, cache_s: float = DEFAULT_CACHE_S) -> None:
+        self._session = session
+        self._keys = list(keys)
+        self._cache = cache_samples(cache_s)
+        self._publishers: dict = {}
+        self._probes: dict = {}
+        self._declared: list = []
+        self._matched: set[str] = set()
+        self._changed = threading.Condition()
+        self.delivery = Delivery()
+
+    def __enter__(self) -> Publishers:
+        try:
+            self._declare()
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def _declare(self) -> None:
+        import zenoh
+        from zenoh.ext import CacheConfig, MissDetectionConfig, declare_advanced_publisher
+
+        liveliness = self._session.liveliness()
+        self._declared.append(liveliness.declare_subscriber(f"{RECORDER_ALIVE}/*", self._on_recorder, history=True))
+        self._declared.append(self._session.declare_subscriber(f"{RECORDER_DONE}/*", self._on_done))
+        for key in self._keys:
+            qos = {"congestion_control": zenoh.CongestionControl.BLOCK, "reliability": zenoh.Reliability.RELIABLE,
+                   "priority": zenoh.Priority.DATA}  # DATA: the queue the end-of-data query follows
+            try:
+                probe = self._session.declare_publisher(key, **qos)
+                publisher = declare_advanced_publisher(
+                    self._session, key, encoding=zenoh.Encoding.APPLICATION_JSON, cache=CacheConfig(max_samples=self._cache),
+                    sample_miss_detection=MissDetectionConfig(heartbeat=HEARTBEAT_S), publisher_detection=True, **qos)
+            except zenoh.ZError as exc:
+                raise RecorderError(f"{key}: not a zenoh key expression ({zenoh_reason(exc)}); "
+                                    "leave it out with --topics") from None
+            self._probes[key], self._publishers[key] = probe, publisher
+            self._declared.append(probe.declare_matching_listener(self._on_matching(key)))
+            if probe.matching_status.matching:
+                self._set_matched(key, True)
+
+    def __exit__(self, *exc) -> None:
+        for entity in [*self._declared, *self._probes.values(), *self._publishers.values()]:
+            entity.undeclare()
+        self._declared, self._probes, self._publishers = [], {}, {}
+
+    # -- matching --------------------------------------------------------------------------
+    def _on_matching(self, key: str):
+        def callback(status) -> None:
+            self._set_matched(key, status.matching)
+        return callback
+
+    def _set_matched(self, key: str, matching: bool) -> None:
+        with self._changed:
+            (self._matched.add if matching else self._matched.discard)(key)
+            self._changed.notify_all()
+
+    def wait_matched(self, timeout_s: float | None, stop: threading.Event) -> tuple[str, ...]:
+        """Block until a subscriber matches (then up to MATCH_GRACE_S for the other keys), or
+        ``stop``. ``timeout_s`` None waits as long as it takes.
+
+        Returns the keys still unmatched; raises ``RecorderError`` if none matched in time.
+        """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._changed:
+            while not self._matched and not stop.is_set():
+                left = 0.2 if deadline is None else deadline - time.monotonic()
+                if left <= 0:
+                    raise RecorderError(
+                        f"{self._keys[0]}: no subscriber matched within {timeout_s:g} s "
+                        "(is `teleop record` running, and are --connect/--listen right?)"
+                    )
+                self._changed.wait(min(left, 0.2))
+            grace_end = time.monotonic() + MATCH_GRACE_S
+            while len(self._matched) < len(self._keys) and not stop.is_set():
+                left = grace_end - time.monotonic()
+                if left <= 0:
+                    break
+                self._changed.wait(left)
+            return tuple(k for k in self._keys if k not in self._matched)
+
+    # -- data and recorders ----------------------------------------------------------------
+    def put(self, key: str, payload: bytes) -> None:
+        self._publishers[key].put(payload)
+
+    def _on_recorder(self, sample) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.delivery.seen.add(str(sample.key_expr).rsplit("/", 1)[-1])
+
+    def _on_done(self, sample) -> None:
+        recorder = str(sample.key_expr).rsplit("/", 1)[-1]
+        try:
+            word = json.loads(sample.payload.to_bytes())
+            why, complete = str(word["why"]), bool(word["complete"])
+        except (ValueError, KeyError, TypeError):
+            why, complete = "stopped (an unreadable word)", False
+        (self.delivery.finished if complete else self.delivery.failed)[recorder] = why
+
+    def finish(self, timeout_s: float = SYNC_TIMEOUT_S, attempts: int = 3) -> Delivery:
+        """Ask every recorder listening to confirm it has all that was published (module
+        docstring), again for those that have not answered yet (a recorder that joined a moment
+        ago may not be reachable by query yet), up to ``attempts`` times; the session's
+        :class:`Delivery`."""
+        for _ in range(attempts):
+            self.delivery.confirmed |= sync_with_recorders(self._session, timeout_s)
+            if not self.delivery.unconfirmed:
+                break
+        return self.delivery
+
+
+def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
+    """The ids of the recorders that confirm they received what this session published.
+
+    Closing a session right after the last put can drop what is still queued for the link. The
+    query goes through the same reliable, blocking, DATA-priority queue as the puts, behind
+    them, and a recorder answers it from the thread that delivers its samples, so each reply
+    means everything before it has arrived. Empty at once when no recorder listens.
+    """
+    import zenoh
+
+    replies = session.get(
+        RECORDER_SYNC_KEY,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.DATA,
+        timeout=timeout_s,
+    )
+    return {reply.ok.payload.to_string() or "?" for reply in replies if reply.ok is not None}
+
+
+# -- the recorder's side -------------------------------------------------------------------
+
+
+def subscribe(session, key: str, callback, on_miss):
+    """The recorder's advanced subscriber on ``key``: history from publishers that appear
+    after it (their caches), recovery of missed samples on heartbeats, and ``on_miss(miss)``
+    for what could not be recovered (``miss.nb`` samples from ``miss.source``)."""
+    import zenoh
+    from zenoh.ext import HistoryConfig, RecoveryConfig, declare_advanced_subscriber
+
+    try:
+        subscriber = declare_advanced_subscriber(session, key, callback, history=HistoryConfig(detect_late_publishers=True),
+                                                 recovery=RecoveryConfig(heartbeat=True), subscriber_detection=True)
+    except zenoh.ZError as exc:
+        raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
+    listener = subscriber.sample_miss_listener(on_miss)
+    return subscriber, listener
+
+
+class RecorderPresence:
+    """What makes a recorder known to publishers: its liveliness token, the end-of-data
+    queryable (answered from zenoh's delivery thread), and the word it leaves when it stops
+    on its own (:meth:`say_done`). ``id`` is its zenoh session id."""
+
+    def __init__(self, session) -> None:
+        self.id = str(session.info.zid())
+        self._session = session
+        # The queryable first: declarations travel in order, so a publisher that sees the token
+        # can already query it.
+        self._queryable = session.declare_queryable(RECORDER_SYNC_KEY, self._answer)
+        self._token = session.liveliness().declare_token(f"{RECORDER_ALIVE}/{self.id}")
+
+    def _answer(self, query) -> None:
+        try:
+            query.reply(RECORDER_SYNC_KEY, self.id.encode())
+        except Exception:  # a raising zenoh callback is only printed; the publisher times out instead
+            pass
+
+    def say_done(self, why: str, *, complete: bool) -> None:
+        """Tell publishers this recorder stopped on its own: ``complete`` at a limit of its own
+        (``why``: "3 episode(s) recorded"), not ``complete`` when it could not go on (a full disk)."""
+        self._session.put(f"{RECORDER_DONE}/{self.id}", json.dumps({"why": why, "complete": complete}).encode())
+
+    def undeclare(self) -> None:
+        self._queryable.undeclare()
+        self._token.undeclare()
