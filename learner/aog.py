@@ -539,8 +539,9 @@ class _Inducer:
     # ---- plans ----------------------------------------------------------------------------
 
     def _plans(self, data: Counter, n: int, memo_score: float) -> list[_Plan]:
+        """Every eligible plan for ``data`` (module docstring, plans 3-6)."""
         plans: list[_Plan] = []
-        anchor = self._anchor_plan(data, n)
+        anchor = self._anchor_plan(data)
         if anchor is not None:
             plans.append(anchor)
         exact_cuts, robust_cuts = _label_cuts(data, self.config.max_deviation)
@@ -552,7 +553,9 @@ class _Inducer:
         plans += self._robust_plans(data, n, memo_score, robust_cuts)
         return plans
 
-    def _anchor_plan(self, data: Counter, n: float, n_log: float | None = None) -> _Plan | None:
+    def _anchor_plan(self, data: Counter, n_log: float | None = None) -> _Plan | None:
+        """Plan 3: slots between anchors, grouped by :func:`best_partition`; None without
+        anchors or without a factorisation. ``n_log``: the sample size in the penalty."""
         sentences = sorted(data)
         anchors = find_anchors(sentences)
         if not anchors:
@@ -583,6 +586,7 @@ class _Inducer:
 
     @staticmethod
     def _positional_cuts(data: Counter) -> list[Callable[[Sentence], tuple[Sentence, Sentence]]]:
+        """Cuts at each fixed position from the start, and (lengths differing) from the end."""
         shortest = min(len(s) for s in data)
         same_length = len({len(s) for s in data}) == 1
         cuts: list[Callable] = [lambda s, c=c: (s[:c], s[c:]) for c in range(1, shortest)]
@@ -608,19 +612,23 @@ class _Inducer:
         joint = _loglik(pairs) - joint_cost(len(pre) * len(suf), len(pairs), n_log, self.config.penalty)
         return indep, joint
 
-    def _split_plan(self, data: Counter, n: float, cut) -> _Plan | None:
+    def _split_plan(self, data: Counter, n_log: float, cut) -> _Plan | None:
+        """Plan 4: prefix and suffix of ``cut`` chosen independently, if every sentence conforms,
+        both parts are real and independence beats the joint table."""
         rows = self._split_rows(data, cut)
         if rows is None:
             return None
         pre, suf, pairs = rows
-        if len(pre) < 2 and len(suf) < 2 or () in pre and len(pre) == 1 or () in suf and len(suf) == 1:
+        if (len(pre) < 2 and len(suf) < 2) or set(pre) == {()} or set(suf) == {()}:
             return None
-        indep, joint = self._split_score(pre, suf, pairs, n)
+        indep, joint = self._split_score(pre, suf, pairs, n_log)
         if indep <= joint + 1e-9:
             return None
         return _Plan(indep, 1, lambda: self.b.and_([self.induce(pre), self.induce(suf)]))
 
     def _repeat_plan(self, data: Counter, n: float, memo_score: float) -> _Plan | None:
+        """Plan 5: the best-scoring unit language that segments every sentence uniquely, with
+        some sentence of two units or more, if it scores at least the alternatives'."""
         best: tuple[float, Counter, Counter] | None = None
         for units in _repeat_units(data):
             lengths = sorted({len(u) for u in units})
@@ -655,7 +663,7 @@ class _Inducer:
         found = _robust_anchors(data, self.config.max_deviation)
         if found is not None:
             _, core, deviants = found
-            cores.append((core, deviants, lambda c: self._anchor_plan(c, n, n_log=n)))
+            cores.append((core, deviants, lambda c: self._anchor_plan(c, n_log=n)))
         for first in robust_cuts:
             core = Counter({s: w for s, w in data.items() if _cut_by_labels(s, first) is not None})
             deviants = Counter({s: w for s, w in data.items() if s not in core})
@@ -674,6 +682,7 @@ class _Inducer:
         return plans
 
     def _with_deviants(self, core_plan: _Plan, deviants: Counter, n_core: int) -> str:
+        """Build Or(core, deviants verbatim) and remember the deviation branch."""
         core = core_plan.build()
         dev = self._alternatives(deviants)
         node = self.b.or_([core, dev], [n_core, sum(deviants.values())])

@@ -3,7 +3,10 @@
 :func:`learn` (one scene) and :func:`learn_per_scene` (one model per scene) are
 :func:`load_episodes` (reading) followed by :func:`learn_from_episodes` (learning); the
 halves are separate so tests and the bench can build episodes in memory and time each, and
-``teleop learn`` can learn every model before it writes any.
+``teleop learn`` can learn every model before it writes any. :func:`learn_episodes` also
+returns a :class:`LearnReport`: the slips merged, the deviating demonstrations (kept as
+low-probability branches, or set aside below the minimum support) and, with a held-out share,
+the held-out comparison with the memorising baseline (docs/learning.md).
 
 Each scene uses only the features its recording has (SceneInfo.features, DESIGN.md): scene A
 gives the procedure only; B and C the grasp and landing Gaussians and a default carry; D and

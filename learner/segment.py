@@ -29,9 +29,10 @@ it first grasped (the same cloth point: the cloth slipped), is one action, from 
 grasp to the last release; :attr:`Segmentation.slips` counts them. Defaults from measured
 data: in the 150 demos above, a hand's next grasp after a release comes 2.06 s later at the
 soonest (median 3.5 s) and at least 0.063 m from the release point (0.35 m from the previous
-grasp); a re-grasp after a slip takes a visual reaction time (~0.25 s) plus a short
-min-jerk re-reach and press (our slip recordings: 0.3-0.9 s, within 3 cm). Set either
-threshold to 0 to keep every grasp.
+grasp); a re-grasp after a slip is a visual reaction (~0.25 s) plus a short re-reach and
+press: the slip recordings of ``tests/test_learner_recordings.py`` re-grasp 0.5 s after the
+cloth drops, which the segmenter sees as 0.50-0.51 s and at most 6 mm at 72-120 Hz, with
+events, without points or from the grip alone. Set either threshold to 0 to keep every grasp.
 
 The label of a one-hand action is the garment keypoint nearest its start point (in the
 garment's x-y plane); two hands whose intervals overlap by at least ``bimanual_overlap`` of
