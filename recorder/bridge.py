@@ -1,21 +1,30 @@
-"""The zenoh bridge: how the recorder's sessions are configured and opened.
+"""The zenoh bridge: how every session of the project is configured and opened.
 
 Defaults (DESIGN.md "Zenoh defaults"): peer mode, multicast and gossip scouting off, loopback
 only. The subscriber side (``teleop record``) listens on ``tcp/127.0.0.1:7447``; publishers
-(``teleop stream``, ``teleop synth --publish``) connect to it and listen nowhere. Anything
-wider (a router, other hosts, TLS) is opt-in: ``--connect`` / ``--listen`` (repeatable) replace
-the default endpoints, and ``--zenoh-config FILE`` loads a json5 zenoh configuration instead of
-the defaults (``--connect`` / ``--listen`` still apply on top of it).
+(``teleop stream``, ``teleop synth --publish``) connect to it and listen nowhere; ``teleop
+router`` is a session in router mode that peers on several hosts connect to. Anything wider is
+opt-in: ``--connect`` / ``--listen`` (repeatable) replace the default endpoints, and
+``--zenoh-config FILE`` loads a json5 zenoh configuration instead of the defaults
+(``--connect`` / ``--listen`` still apply on top of it; what the file itself sets is the user's
+own business).
 
-A bad endpoint, a port already in use or an unreadable config file raise ``RecorderError``
-with one line naming the endpoint or the file.
+Secure by default: an endpoint beyond loopback must be ``tls/...``, with mutual TLS under the
+lab's own CA (``recorder.certs``; the identity ``--tls-name`` in ``--certs DIR``), so traffic
+is encrypted and every party authenticated. ``--insecure`` allows plain TCP off loopback, with
+a warning.
+
+A bad endpoint, a port already in use, a missing certificate or an unreadable config file
+raise ``RecorderError`` with one line naming the endpoint or the file.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
 import socket
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -33,15 +42,21 @@ DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 
 @dataclass(frozen=True)
 class ZenohOptions:
-    """Where a session listens and connects.
+    """Where a session listens and connects, and how it proves who it is off loopback.
 
     Empty ``connect`` / ``listen`` mean "the loopback defaults for this side"; ``config_file``
-    replaces the defaults by a json5 zenoh configuration.
+    replaces the defaults by a json5 zenoh configuration. ``tls_name`` names this party's
+    certificate in ``certs_dir`` (default ``recorder.certs.default_certs_dir()``), used for
+    ``tls/...`` endpoints; ``insecure`` allows plain endpoints beyond loopback.
     """
 
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: Path | None = None
+    tls_name: str = "recorder"
+    certs_dir: Path | None = None
+    insecure: bool = False
+    mode: str = "peer"  # or "client", to reach the others through a `teleop router`
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ZenohOptions:
@@ -49,11 +64,16 @@ class ZenohOptions:
             connect=tuple(args.connect or ()),
             listen=tuple(args.listen or ()),
             config_file=Path(args.zenoh_config) if args.zenoh_config else None,
+            tls_name=args.tls_name,
+            certs_dir=Path(args.certs) if args.certs else None,
+            insecure=args.insecure,
+            mode=args.mode,
         )
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--connect``, ``--listen`` and ``--zenoh-config`` to a verb's parser."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, tls_name: str = "recorder") -> None:
+    """Add ``--connect``, ``--listen``, ``--zenoh-config`` and the TLS flags to a verb's parser
+    (``tls_name``: the certificate this verb uses by default)."""
     group = parser.add_argument_group("zenoh (default: peer mode, loopback only, no scouting)")
     group.add_argument(
         "--connect", action="append", metavar="ENDPOINT",
@@ -67,22 +87,38 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         "--zenoh-config", metavar="FILE",
         help="a json5 zenoh configuration used instead of the loopback defaults",
     )
+    group.add_argument("--mode", choices=("peer", "client"), default="peer",
+                       help="peer (default), or client to reach the others through a `teleop router` you --connect to")
+    group.add_argument("--certs", metavar="DIR",
+                       help="certificates for tls/ endpoints (default ~/.config/teleop-aog/certs; `teleop certs` makes them)")
+    group.add_argument("--tls-name", default=tls_name, metavar="NAME",
+                       help=f"this party's certificate in --certs (default {tls_name})")
+    group.add_argument("--insecure", action="store_true",
+                       help="allow plain tcp endpoints beyond loopback (neither encrypted nor authenticated)")
 
 
-def build_config(options: ZenohOptions, *, listen_default: bool) -> zenoh.Config:
-    """The zenoh configuration for one side (``listen_default``: the subscriber side)."""
+def build_config(options: ZenohOptions, *, listen_default: bool, mode: str | None = None) -> zenoh.Config:
+    """The zenoh configuration for one side (``listen_default``: the subscriber side). ``mode``
+    overrides ``options.mode`` (``router`` for ``teleop router``); a client listens nowhere and
+    connects to the loopback default unless told otherwise.
+
+    Zenoh peers reach each other directly (with scouting off, only over the links they open);
+    a router relays between clients. So the parties of a router topology run as clients.
+    """
     import zenoh
 
+    mode = mode or options.mode
     if options.config_file is not None:
         config = _load_config_file(options.config_file)
     else:
         config = zenoh.Config()
-        _insert(config, "mode", "peer", "mode")
+        _insert(config, "mode", mode, "mode")
         _insert(config, "scouting/multicast/enabled", False, "scouting")
         _insert(config, "scouting/gossip/enabled", False, "scouting")
         default = [DEFAULT_ENDPOINT]
-        _insert(config, "listen/endpoints", default if listen_default else [], "--listen")
-        _insert(config, "connect/endpoints", [] if listen_default else default, "--connect")
+        listens = listen_default and mode != "client"
+        _insert(config, "listen/endpoints", default if listens else [], "--listen")
+        _insert(config, "connect/endpoints", [] if listens else default, "--connect")
     # Sample timestamps: the advanced publishers and subscribers (recorder.delivery) need them.
     _insert(config, "timestamping/enabled", True, "timestamping")
     for flag, endpoints in (("--connect", options.connect), ("--listen", options.listen)):
@@ -92,14 +128,66 @@ def build_config(options: ZenohOptions, *, listen_default: bool) -> zenoh.Config
         _insert(config, "listen/endpoints", list(options.listen), "--listen " + " ".join(options.listen))
     if options.connect:
         _insert(config, "connect/endpoints", list(options.connect), "--connect " + " ".join(options.connect))
+    check_security(options)
+    if any(e.startswith("tls/") for e in (*options.listen, *options.connect)):
+        _insert_tls(config, options)
     return config
 
 
-def open_session(options: ZenohOptions, *, listen_default: bool) -> zenoh.Session:
+def check_security(options: ZenohOptions) -> None:
+    """Refuse a plain endpoint beyond loopback unless ``insecure`` (module docstring)."""
+    if options.insecure:
+        return
+    for flag, endpoints in (("--listen", options.listen), ("--connect", options.connect)):
+        for endpoint in endpoints:
+            protocol, _, rest = endpoint.partition("/")
+            if protocol in ("tls", "unixsock-stream", "unixpipe", "vsock") or _is_loopback(rest):
+                continue
+            address = re.split(r"[?#]", rest, maxsplit=1)[0]
+            raise RecorderError(
+                f"{flag} {endpoint}: beyond loopback zenoh must be encrypted and authenticated: use tls/{address} "
+                "with certificates from `teleop certs` (or --insecure to allow plain traffic)")
+
+
+def insecure_warning(options: ZenohOptions) -> str | None:
+    """The warning to print when ``insecure`` let a plain endpoint beyond loopback through."""
+    plain = [e for e in (*options.listen, *options.connect)
+             if not e.startswith("tls/") and not _is_loopback(e.partition("/")[2])]
+    if options.insecure and plain:
+        return f"--insecure: zenoh traffic on {' '.join(plain)} is neither encrypted nor authenticated"
+    return None
+
+
+def _is_loopback(address: str) -> bool:
+    host = re.split(r"[?#]", address, maxsplit=1)[0].rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _insert_tls(config: zenoh.Config, options: ZenohOptions) -> None:
+    """Mutual TLS under the lab's CA for ``tls/`` endpoints (recorder.certs)."""
+    from teleop_aog.recorder.certs import Identity, default_certs_dir
+
+    identity = Identity.load(options.certs_dir or default_certs_dir(), options.tls_name)
+    for key, value in (("root_ca_certificate", identity.ca), ("listen_private_key", identity.key),
+                       ("listen_certificate", identity.certificate), ("connect_private_key", identity.key),
+                       ("connect_certificate", identity.certificate), ("enable_mtls", True),
+                       ("verify_name_on_connect", False)):
+        _insert(config, f"transport/link/tls/{key}", str(value) if isinstance(value, Path) else value, "--certs")
+
+
+def open_session(options: ZenohOptions, *, listen_default: bool, mode: str | None = None) -> zenoh.Session:
     """Open a zenoh session per ``options``; ``RecorderError`` if it cannot be opened."""
     import zenoh
 
-    config = build_config(options, listen_default=listen_default)
+    config = build_config(options, listen_default=listen_default, mode=mode)
+    warning = insecure_warning(options)
+    if warning:
+        print(f"teleop: warning: {warning}", file=sys.stderr, flush=True)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
@@ -176,3 +264,20 @@ def _describe(options: ZenohOptions, listen_default: bool) -> str:
     parts = [f"listen {' '.join(listen)}"] if listen else []
     parts += [f"connect {' '.join(connect)}"] if connect else []
     return ", ".join(parts) or "zenoh"
+
+
+def run_router(options: ZenohOptions, stop) -> None:
+    """A zenoh router (``teleop router``) until ``stop`` is set: rigs, recorders and the robot
+    on several hosts connect to it, and it routes between them. Listens on the loopback default
+    unless ``options.listen`` says otherwise."""
+    session = open_session(options, listen_default=True, mode="router")
+    try:
+        stop.wait()
+    finally:
+        session.close()
+
+
+def listen_endpoints(options: ZenohOptions, *, listen_default: bool, mode: str | None = None) -> list[str]:
+    """Where a session of ``options`` listens."""
+    return json.loads(build_config(options, listen_default=listen_default, mode=mode).get_json("listen/endpoints"))
+

@@ -145,3 +145,61 @@ def test_verbs_turn_bad_zenoh_input_into_exit_2(tmp_path, verb):
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"teleop {verb[0]}: "), res.stderr
+
+
+@pytest.mark.parametrize("flag,endpoint", [("listen", "tcp/0.0.0.0:7447"), ("connect", "tcp/10.0.0.5:7447"),
+                                           ("listen", "udp/192.168.1.2:7447"), ("connect", "ws/[fe80::1]:80")])
+def test_plain_endpoints_beyond_loopback_need_tls_or_insecure(flag, endpoint):
+    with pytest.raises(RecorderError, match="beyond loopback zenoh must be encrypted and authenticated: use tls/"):
+        build_config(ZenohOptions(**{flag: (endpoint,)}), listen_default=True)
+    build_config(ZenohOptions(**{flag: (endpoint,)}, insecure=True), listen_default=True)  # allowed, with a warning
+    from teleop_aog.recorder.bridge import insecure_warning
+
+    assert "neither encrypted nor authenticated" in insecure_warning(ZenohOptions(**{flag: (endpoint,)}, insecure=True))
+
+
+def test_loopback_needs_no_tls():
+    for endpoint in ("tcp/127.0.0.1:7447", "tcp/127.9.9.9:1", "tcp/localhost:7447", "tcp/[::1]:7447"):
+        build_config(ZenohOptions(listen=(endpoint,)), listen_default=True)
+
+
+def test_tls_endpoints_use_the_named_certificate_with_mutual_tls(tmp_path):
+    from teleop_aog.recorder.certs import make_certificates
+
+    with pytest.raises(RecorderError, match="ca.pem: no such file .*teleop certs --dir .* --names rig"):
+        build_config(ZenohOptions(connect=("tls/10.0.0.5:7447",), certs_dir=tmp_path, tls_name="rig"), listen_default=False)
+    make_certificates(tmp_path, ("rig",), ("10.0.0.5",))
+    config = build_config(ZenohOptions(connect=("tls/10.0.0.5:7447",), certs_dir=tmp_path, tls_name="rig"),
+                          listen_default=False)
+    assert _get(config, "transport/link/tls/enable_mtls") is True
+    assert _get(config, "transport/link/tls/connect_certificate") == str(tmp_path / "rig.pem")
+    assert _get(config, "transport/link/tls/root_ca_certificate") == str(tmp_path / "ca.pem")
+
+
+def test_clients_listen_nowhere_and_routers_take_the_mode():
+    client = build_config(ZenohOptions(mode="client"), listen_default=True)
+    assert _get(client, "mode") == "client" and _get(client, "listen/endpoints") == []
+    assert _get(client, "connect/endpoints") == [DEFAULT_ENDPOINT]
+    assert _get(build_config(ZenohOptions(), listen_default=True, mode="router"), "mode") == "router"
+
+
+def test_certificates_are_made_once_and_signed_by_the_ca(tmp_path):
+    from cryptography import x509
+
+    from teleop_aog.recorder.certs import fingerprint, make_certificates
+
+    first = make_certificates(tmp_path, ("rig", "router"), ("10.77.0.2", "router.lab"))
+    assert {p.name for p in first.written} == {"ca.pem", "ca.key", "rig.pem", "rig.key", "router.pem", "router.key"}
+    assert (tmp_path / "rig.key").stat().st_mode & 0o777 == 0o600
+    ca = x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes())
+    rig = x509.load_pem_x509_certificate((tmp_path / "rig.pem").read_bytes())
+    rig.verify_directly_issued_by(ca)
+    names = rig.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "router.lab" in names.get_values_for_type(x509.DNSName)
+    assert [str(ip) for ip in names.get_values_for_type(x509.IPAddress)] == ["127.0.0.1", "10.77.0.2"]
+    before = fingerprint(tmp_path / "ca.pem")
+    again = make_certificates(tmp_path, ("rig", "recorder2"))
+    assert {p.name for p in again.written} == {"recorder2.pem", "recorder2.key"} and fingerprint(tmp_path / "ca.pem") == before
+    x509.load_pem_x509_certificate((tmp_path / "recorder2.pem").read_bytes()).verify_directly_issued_by(ca)
+    with pytest.raises(RecorderError, match="--names 'ca'"):
+        make_certificates(tmp_path, ("ca",))

@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-free", type=float, default=DEFAULT_MIN_FREE_MB, metavar="MB",
                         help=f"stop cleanly below this much free disk space (default {DEFAULT_MIN_FREE_MB:g} MB; 0: never)")
     parser.add_argument("--quiet", action="store_true", help="no status or log lines; only the summary")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, tls_name="recorder")
 
 
 def run(args: argparse.Namespace) -> int:

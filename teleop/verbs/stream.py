@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="give up if no subscriber matches within S seconds (default 10)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
     add_cache_argument(parser)
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, tls_name="rig")
 
 
 def run(args: argparse.Namespace) -> int:

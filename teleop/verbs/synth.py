@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="clock of the first message, ns since the epoch (default: seeded for files, wall clock live)")
     parser.add_argument("--quiet", action="store_true", help="no per-episode lines")
     add_cache_argument(parser)
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, tls_name="rig")
 
 
 def parse_scenes(text: str) -> tuple[str, ...]:
