@@ -77,7 +77,8 @@ class Episode:
     :class:`Track` of (N, 3) positions, ``aims[hand]`` of (N, 3) unit vectors along the
     controller's aim (its -z axis, DESIGN.md; NaN where the quaternion is zero),
     ``grips[hand]`` of (N,) grip values in [0, 1]; ``events`` are in time order. ``rig`` is
-    the rig whose streams these are.
+    the rig whose streams these are. An event whose ``data.point`` is not three numbers keeps
+    ``point`` None (the grasp is then located from the hand) and is counted in ``bad_points``.
     """
 
     source: str
@@ -88,6 +89,7 @@ class Episode:
     skipped: int = 0  # payloads that failed their schema (a file written without validation)
     aims: dict[str, Track] = field(default_factory=dict)
     rig: str = ""
+    bad_points: int = 0  # events whose data.point is not [x, y, z]: located from the hand instead
 
 
 # --------------------------------------------------------------------------------------
@@ -257,20 +259,24 @@ def decode_messages(messages: Iterable, source: str, scene: SceneInfo | None = N
         if r.grip_t[h]:
             order = np.argsort(r.grip_t[h], kind="stable")
             grips[h] = Track(np.asarray(r.grip_t[h], dtype=np.int64)[order], np.asarray(r.grip_v[h], dtype=float)[order])
-    events = [_event(t, e, garment_from_vr, source) for t, e in sorted(r.events, key=lambda e: e[0])]
+    events, bad_points = [], 0
+    for t, e in sorted(r.events, key=lambda e: e[0]):
+        raw = e.data.get("point")
+        point = None if raw is None else _point(raw, garment_from_vr)
+        bad_points += raw is not None and point is None
+        events.append(EpisodeEvent(time_ns=t, kind=e.kind, hand=e.hand, data=e.data, point=point))
     return Episode(source=source, scene=scene_msg, positions=positions, grips=grips, events=events, skipped=skipped,
-                   aims=aims, rig=rig)
+                   aims=aims, rig=rig, bad_points=bad_points)
 
 
-def _event(t: int, event, garment_from_vr: RigidTransform, source: str) -> EpisodeEvent:
-    point = event.data.get("point")
-    if point is not None:
-        try:
-            vr = np.asarray(point, dtype=float).reshape(1, 3)
-        except (TypeError, ValueError):
-            raise LearnerError(f"{source}: event at {t} ns: data.point is not [x, y, z]") from None
-        point = garment_from_vr.apply(vr)[0]
-    return EpisodeEvent(time_ns=t, kind=event.kind, hand=event.hand, data=event.data, point=point)
+def _point(value, garment_from_vr: RigidTransform) -> np.ndarray | None:
+    """An event's ``data.point`` ([x, y, z] in vr_world) in the garment frame; None if it is
+    not three finite numbers."""
+    try:
+        vr = np.asarray(value, dtype=float).reshape(1, 3)
+    except (TypeError, ValueError):
+        return None
+    return garment_from_vr.apply(vr)[0] if np.isfinite(vr).all() else None
 
 
 def load_episode(path: str | Path, scene: SceneInfo | None = None) -> Episode:

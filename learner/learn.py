@@ -61,7 +61,9 @@ class LearnReport:
     """What learning one model found besides the model (``teleop learn`` prints it).
 
     ``slips``: slip re-grasps merged, by demonstration file (only those with any);
-    ``unmatched_releases``: release events without a grasp, ignored, by file; ``deviating``:
+    ``unmatched_releases``: release events without a grasp, ignored, by file; ``bad_points``:
+    events whose ``data.point`` was not [x, y, z] (located from the hand instead), by file;
+    ``skipped``: payloads that failed their schema, by file; ``deviating``:
     files whose sequence the T-AOG yields only through a deviation branch (kept as
     low-probability branches); ``set_aside``: files whose deviating sequence was below
     ``min_support`` and so not learned from; ``labels``: each file's action labels;
@@ -72,6 +74,8 @@ class LearnReport:
     actions: int
     slips: dict[str, int]
     unmatched_releases: dict[str, int]
+    bad_points: dict[str, int]
+    skipped: dict[str, int]
     deviating: tuple[str, ...]
     set_aside: tuple[str, ...]
     labels: dict[str, tuple[str, ...]]
@@ -250,6 +254,8 @@ def learn_episodes(episodes: list[Episode], options: LearnOptions = LearnOptions
         actions=sum(len(seg.actions) for seg in segmented),
         slips={ep.source: seg.slips for ep, seg in zip(episodes, segmented) if seg.slips},
         unmatched_releases={ep.source: seg.unmatched_releases for ep, seg in zip(episodes, segmented) if seg.unmatched_releases},
+        bad_points={ep.source: ep.bad_points for ep in episodes if ep.bad_points},
+        skipped={ep.source: ep.skipped for ep in episodes if ep.skipped},
         deviating=tuple(episodes[train[j]].source for j in found.deviating),
         set_aside=tuple(episodes[train[j]].source for j in found.set_aside),
         labels={ep.source: tuple(a.label for a in seg.actions) for ep, seg in zip(episodes, segmented)},

@@ -126,10 +126,10 @@ def summary(model: Model, path: str) -> str:
     return "\n".join(head + ["  " + l for l in aog_tree(model.aog)] + knowledge_lines(model) + ketf_lines(model))
 
 
-def _files(names, limit: int = 10) -> str:
-    names = list(names)
-    shown = ", ".join(names[:limit])
-    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
+def _by_file(counts: dict[str, int], limit: int = 10) -> str:
+    """``file: n, file: n`` (at most ``limit`` files, then how many more)."""
+    items = [f"{f}: {n}" for f, n in counts.items()]
+    return ", ".join(items[:limit]) + (f" and {len(items) - limit} more" if len(items) > limit else "")
 
 
 def learn_report_lines(report: LearnReport) -> list[str]:
@@ -137,11 +137,17 @@ def learn_report_lines(report: LearnReport) -> list[str]:
     slips = sum(report.slips.values())
     lines = [
         f"segmentation: {report.actions} actions in {report.demos} demos; "
-        + (f"{slips} slip re-grasp(s) merged ({_files(f'{f}: {n}' for f, n in report.slips.items())})" if slips else "no slips merged")
+        + (f"{slips} slip re-grasp(s) merged ({_by_file(report.slips)})" if slips else "no slips merged")
     ]
     unmatched = sum(report.unmatched_releases.values())
     if unmatched:
-        lines.append(f"release events without a grasp, ignored: {unmatched} ({_files(report.unmatched_releases)})")
+        lines.append(f"release events without a grasp, ignored: {unmatched} ({_by_file(report.unmatched_releases)})")
+    bad = sum(report.bad_points.values())
+    if bad:
+        lines.append(f"events whose data.point is not [x, y, z], located from the hand instead: {bad} ({_by_file(report.bad_points)})")
+    skipped = sum(report.skipped.values())
+    if skipped:
+        lines.append(f"payloads that fail their schema, not used: {skipped} ({_by_file(report.skipped)})")
     if report.deviating:
         lines.append(f"deviations: {len(report.deviating)} demo(s) outside the dominant structure, kept as low-probability branches:")
         lines += [f"  {f}: {' '.join(report.labels[f])}" for f in report.deviating[:10]]

@@ -119,9 +119,11 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path, kind):
 
 
 def test_predict_bad_input_exit_2(tmp_path):
+    from teleop_aog.learner.learn import learn
+    from teleop_aog.learner.model import save_model
+
     good = write_episode(tmp_path / "F_000.mcap", episode_messages(["left_sleeve", "right_sleeve"], scene="F"))
-    model = tmp_path / "model.json"
-    teleop("learn", good, "--out", model, "--quiet", check=0)
+    model = save_model(learn([good]), tmp_path / "model.json")  # the verb's own writing is tested above
     proc = teleop("predict", model, "left_sleeve", "fold_in_three", check=2)
     assert "unknown action 'fold_in_three'" in proc.stderr and str(model) in proc.stderr
     proc = teleop("predict", model, "right_sleeve", check=2)

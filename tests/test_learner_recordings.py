@@ -293,13 +293,21 @@ def learned(files, **options):
 SEQS = [TASK, ["right_sleeve", "left_sleeve", "left_hem+right_hem", "collar"], ["left_sleeve", "collar"]]
 
 
+@pytest.fixture(scope="module")
+def with_points(tmp_path_factory):
+    """Per scene, what the learner makes of SEQS when every event carries its point."""
+    tmp = tmp_path_factory.mktemp("points")
+    return {scene: learned([record(tmp, f"{scene}_{i}.mcap", s, scene=scene, events="points", episode=i) for i, s in enumerate(SEQS)])
+            for scene in "FB"}
+
+
 @pytest.mark.parametrize("scene", ["F", "B"])
 @pytest.mark.parametrize("events", ["bare", "none"])
-def test_grasps_without_points_are_located_from_the_tracked_hand(tmp_path, scene, events):
+def test_grasps_without_points_are_located_from_the_tracked_hand(tmp_path, with_points, scene, events):
     """Events without data.point (a live rig), or no events at all: the labels and grasp points
     come from the hand (its position in F, its aim ray on the table in point-and-click B)."""
     files = [record(tmp_path, f"{scene}_{i}.mcap", s, scene=scene, events=events, episode=i) for i, s in enumerate(SEQS)]
-    truth = learned([record(tmp_path, f"ref_{i}.mcap", s, scene=scene, events="points", episode=i) for i, s in enumerate(SEQS)])
+    truth = with_points[scene]
     result = learned(files)
     assert [list(result.report.labels[str(f)]) for f in files] == SEQS
     model = result.model
@@ -414,8 +422,10 @@ def test_two_rigs_in_one_file_is_bad_input(tmp_path):
     a = demo_messages(TASK, Rig(name="a"))
     b = demo_messages(TASK, Rig(name="b", episode=1))
     both = write_mcap(tmp_path / "both.mcap", sorted(a + b, key=lambda m: m[1]), compression=CompressionType.NONE)
-    proc = teleop("learn", both, "--out", tmp_path / "m.json", check=2)
-    assert "several rigs with a SceneInfo (a, b)" in proc.stderr
+    from teleop_aog.learner.errors import LearnerError
+
+    with pytest.raises(LearnerError, match=f"{both}: streams of several rigs with a SceneInfo \\(a, b\\)"):
+        load_episodes([both], workers=1)
 
 
 def _task_demos(n: int, seed: int = 0) -> list[list[str]]:
@@ -476,3 +486,21 @@ def test_holdout_reports_the_grammar_against_the_memorising_baseline(thirty, tmp
     assert len(json.loads(model.read_text())["demos"]) == 12
     proc = teleop("learn", *files, "--out", model, "--holdout", "1.5", check=2)
     assert "--holdout" in proc.stderr and "between 0 and 1" in proc.stderr
+
+
+
+def test_malformed_messages_are_counted_and_reported_not_fatal(tmp_path):
+    """A grasp point that is no [x, y, z] is located from the hand instead; a pose that fails its
+    schema is not used; both are counted and printed, and the labels are right."""
+    out, broken_point, broken_pose = [], 0, 0
+    for topic, when, payload in demo_messages(TASK, Rig(events="points")):
+        if topic.endswith("/events") and payload["kind"] == "grasp" and not broken_point:
+            payload, broken_point = dict(payload, data={"point": {"x": 0.1, "y": 0.2, "z": 0.3}}), 1
+        elif topic.endswith("/left/pose") and broken_pose < 3:
+            payload, broken_pose = dict(payload, frame_id=7), broken_pose + 1  # not a string
+        out.append((topic, when, payload))
+    path = write_mcap(tmp_path / "odd.mcap", out)
+    printed = teleop("learn", path, "--out", tmp_path / "m.json", check=0).stdout
+    assert f"events whose data.point is not [x, y, z], located from the hand instead: 1 ({path}: 1)" in printed
+    assert f"payloads that fail their schema, not used: 3 ({path}: 3)" in printed
+    assert "left_hem+right_hem (1), left_sleeve (1), right_sleeve (1)" in printed
