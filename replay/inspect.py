@@ -5,7 +5,7 @@ A recording becomes, in the ``table`` frame (+z up; the rerun ``world`` entity):
 - ``world/<rig>/<part>``: head and hand poses as moving frames (axes), ``<part>`` = head,
   left, right; ``world/<rig>/paths/<part>``: their paths;
 - ``world/<rig>/grasps``: grasp / release points of the events; ``world/garment``: the
-  garment's outline and keypoints from the SceneInfo;
+  garment's outline and keypoints (coloured by role, :func:`role_color`) from the SceneInfo;
 - ``plots/input/<rig>/<hand>/{trigger,grip}``: controller inputs as time series;
 - ``events``: every event as a text line (and scene changes, invalid messages);
 - ``scene``: the first SceneInfo and the file's metadata as a document.
@@ -20,10 +20,15 @@ own ``timestamp`` when it has one (the sample time at the headset) and from the 
 otherwise.
 
 A model (``model.json``, read with ``learner.model.load_model``) becomes, static, in the
-``garment`` frame (the ``world`` entity): ``aog``, the T-AOG (Or-nodes labelled with their
-branch probabilities); ``world/actions/<label>/<keypoint>/{start,end}``, the grasp-point
-Gaussians (Eq. 13) as 2-sigma ellipsoids; ``.../trajectory``, the mean trajectory (Eq. 14-15);
-``world/garment``, the demonstrated garment; ``scene``, a summary with the PCFG and KETF.
+``garment`` frame (the ``world`` entity): ``aog``, the T-AOG drawn as the tree of the learner's
+figure (:func:`aog_tree`; Or-branches labelled with their probabilities);
+``world/actions/<label>/<keypoint>/{start,end}``, the grasp-point Gaussians (Eq. 13) as 2-sigma
+ellipses, ``.../move`` an arrow from the start mean to the end mean, ``.../trajectory`` the mean
+trajectory (Eq. 14-15), all in the keypoint's role colour; ``world/garment``, the demonstrated
+garment; ``scene``, a summary with the PCFG and KETF.
+
+Both are framed (:class:`replay.rerun_log.Framing`) on the garment, seen from the
+demonstrator's side: where the recorded head was, or the garment's hem side (-y) for a model.
 """
 
 from __future__ import annotations
@@ -39,7 +44,8 @@ from scipy.spatial.transform import RigidTransform, Rotation
 
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.rerun_log import ReplayLog
+from teleop_aog.replay.rerun_log import Framing, ReplayLog, TreeNode
+from teleop_aog.robot.garments import ROLES
 
 POSE_PARTS = ("head", "left", "right")
 INPUT_AXES = ("trigger", "grip")
@@ -215,6 +221,7 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
     if not summary.calibrated:
         log.log_action(0.0, "no calibration (SceneInfo or vr_world->table tf): poses shown in vr_world, +y up "
                             "turned to +z up", level="WARN", entity="events")
+    tracked = {}
     for (rig, part), samples in sorted(streams.poses.items()):
         samples.sort(key=lambda s: s[0])
         times = (np.array([t for t, _ in samples], dtype=np.int64) - t0) / 1e9
@@ -223,6 +230,7 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
             Rotation.from_quat(np.array([p.orientation.array() for _, p in samples]).reshape(-1, 4)))
         table_from_part = table_from_vr_world * vr_from_part
         positions, rotations = table_from_part.as_components()
+        tracked[(rig, part)] = positions
         log.log_poses(f"world/{rig}/{part}", times, positions, rotations.as_quat())
         log.log_path(f"world/{rig}/paths/{part}", times, positions, color=_PART_COLORS[part])
     for (rig, hand), samples in sorted(streams.inputs.items()):
@@ -233,6 +241,7 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
             log.log_scalars(f"input/{rig}/{hand}/{axis}", times, values[:, k])
     _log_events(streams, log, t0, table_from_vr_world)
     _log_scene(path, streams, log)
+    log.frame(recording_framing(streams.scenes[0][1].garment if streams.scenes else None, tracked))
     summary.counts = {
         "poses": sum(len(v) for v in streams.poses.values()),
         "inputs": sum(len(v) for v in streams.inputs.values()),
@@ -244,7 +253,48 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
     return summary
 
 
+def recording_framing(garment, tracked: dict[tuple[str, str], np.ndarray]) -> Framing:
+    """Where the views of a recording look (table frame): at the garment (its outline's extent,
+    from its SceneInfo pose), else at the hands' paths; from the side the head was on, else
+    from -y; the hands' paths (their 5th-95th percentile boxes) kept in sight. ``tracked``:
+    (N, 3) table-frame positions by (rig, part)."""
+    include = []
+    for (_, part), points in tracked.items():
+        if part == "head":  # the eye sits on its side; framing it too would shrink the work
+            continue
+        lo, hi = np.percentile(points, [5, 95], axis=0)
+        include += [lo.tolist(), hi.tolist()]
+    shape = _garment_table_points(garment)
+    if len(shape):
+        lo, hi = shape.min(axis=0), shape.max(axis=0)
+    elif include:
+        lo, hi = np.min(include, axis=0), np.max(include, axis=0)
+        lo[2] = hi[2] = 0.0
+    else:
+        lo, hi = np.full(3, -0.5), np.full(3, 0.5)
+    center = 0.5 * (lo + hi)
+    toward = np.array([0.0, -1.0])
+    heads = [points for (_, part), points in tracked.items() if part == "head"]
+    if heads:
+        away = np.median(np.vstack(heads), axis=0)[:2] - center[:2]
+        toward = away if np.linalg.norm(away) > 1e-6 else toward
+    return Framing(tuple(center), tuple(np.maximum(hi - lo, 0.05)[:2]), tuple(toward), tuple(map(tuple, include)))
+
+
+def _garment_table_points(garment) -> np.ndarray:
+    """The garment's outline (else its keypoints) in the table frame, (n, 3); empty without one."""
+    if garment is None:
+        return np.zeros((0, 3))
+    try:
+        table_from_garment = garment.pose.transform()
+    except RecorderError:
+        return np.zeros((0, 3))
+    xy = list(garment.outline) if isinstance(garment.outline, list) and garment.outline else list(garment.keypoints.values())
+    return table_from_garment.apply(_xyz(xy)) if xy else np.zeros((0, 3))
+
+
 _PART_COLORS = {"head": (200, 200, 200, 255), "left": (66, 133, 244, 255), "right": (234, 67, 53, 255)}
+_GRASP_COLOR = (255, 200, 0, 255)
 
 
 def _log_events(streams: _Streams, log: ReplayLog, t0: int, table_from_vr_world: RigidTransform) -> None:
@@ -258,7 +308,7 @@ def _log_events(streams: _Streams, log: ReplayLog, t0: int, table_from_vr_world:
             grasps[rig].append((point, f"{event.kind} {event.hand or ''}".strip()))
     for rig, points in grasps.items():
         xyz = table_from_vr_world.apply(np.array([p for p, _ in points], dtype=np.float64))
-        log.log_points(f"world/{rig}/grasps", xyz, labels=[label for _, label in points], color=(255, 200, 0))
+        log.log_points(f"world/{rig}/grasps", xyz, labels=[label for _, label in points], color=_GRASP_COLOR)
     for topic, n in sorted(streams.invalid.items()):
         log.log_action(0.0, f"{n} invalid messages on {topic} (kept verbatim on _invalid/{topic})",
                        level="WARN", entity="events")
@@ -304,28 +354,168 @@ def _log_garment(garment, log: ReplayLog) -> None:
     _log_garment_shape(msgspec.to_builtins(garment), log, to_table)
 
 
-# ---- models -------------------------------------------------------------------------------
+# ---- colours ------------------------------------------------------------------------------
 
-_START_COLOR, _END_COLOR, _TRAJ_COLOR = (66, 133, 244, 255), (234, 67, 53, 255), (251, 188, 5, 255)
+#: One colour per garment role (robot.garments.ROLES, in its order): saturated, told apart from
+#: each other and from the tan table; mirrored roles are a hue pair (blue/orange, green/red, ...).
+ROLE_PALETTE = (
+    (31, 119, 180), (255, 127, 14),  # left_side, right_side
+    (44, 160, 44), (214, 39, 40),  # bottom_left, bottom_right
+    (148, 103, 189), (227, 119, 194),  # top_left, top_right
+    (23, 190, 207),  # top
+    (57, 59, 121), (188, 189, 34),  # middle_left, middle_right
+)
+_NO_ROLE_COLOR = (200, 200, 200)
+#: A garment part no action grasps: off-white, like plain cloth, clear on the tan table.
+CLOTH_COLOR = (236, 236, 240, 255)
 
 
-def aog_graph(aog) -> tuple[dict[str, str], list[tuple[str, str]], dict[str, str]]:
-    """Nodes ``{id: label}``, edges and kinds of a T-AOG, for :meth:`ReplayLog.log_aog`.
+def role_color(role: str | None, alpha: int = 255) -> tuple[int, int, int, int]:
+    """The RGBA colour of a garment role (:data:`ROLE_PALETTE`); light grey for none."""
+    rgb = ROLE_PALETTE[ROLES.index(role)] if role in ROLES else _NO_ROLE_COLOR
+    return (*rgb, alpha)
 
-    A terminal shows its action label; an Or-node its branch probabilities (Section IV-A-4),
-    in the order of its children.
+
+def lighter(color, amount: float = 0.5) -> tuple[int, int, int, int]:
+    """``color`` blended ``amount`` of the way to white (alpha kept)."""
+    rgb = np.asarray(color[:3], dtype=np.float64)
+    return (*np.round(rgb + amount * (255 - rgb)).astype(int).tolist(), color[3] if len(color) > 3 else 255)
+
+
+def part_colors(rest_xy, keypoints: dict, roles: dict, *, only=None) -> np.ndarray:
+    """Colour garment vertices by part: each vertex takes the role colour of the keypoint
+    nearest to it on the flat garment (a Voronoi partition of the garment by its keypoints);
+    with ``only``, parts of keypoints not in it are :data:`CLOTH_COLOR`.
+
+    Parameters
+    ----------
+    rest_xy
+        (N, 2) vertex positions of the flat garment, garment frame, m.
+    keypoints
+        ``{name: (x, y)}`` garment frame.
+    roles
+        ``{name: role}``.
+    only
+        The keypoints whose parts are coloured (e.g. those the task grasps); None: all.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N, 4) uint8 RGBA.
     """
-    nodes, edges, kinds = {}, [], {}
-    for nid, node in aog.nodes.items():
-        kinds[nid] = node.kind
-        if node.kind == "terminal":
-            nodes[nid] = node.label
-        elif node.kind == "or":
-            nodes[nid] = f"OR {nid} (" + " / ".join(f"{p:.2f}" for p in node.probabilities) + ")"
+    rest_xy = np.asarray(rest_xy, dtype=np.float64).reshape(-1, 2)
+    if not keypoints:
+        return np.tile(np.array(role_color(None), dtype=np.uint8), (len(rest_xy), 1))
+    names = list(keypoints)
+    kp = np.array([keypoints[n] for n in names], dtype=np.float64).reshape(-1, 2)
+    nearest = np.argmin(np.linalg.norm(rest_xy[:, None, :] - kp[None], axis=2), axis=1)
+    palette = np.array([role_color(roles.get(n)) if only is None or n in only else CLOTH_COLOR for n in names],
+                       dtype=np.uint8)
+    return palette[nearest]
+
+
+# ---- the AOG --------------------------------------------------------------------------------
+
+
+def aog_tree(model) -> tuple[list[TreeNode], dict[str, str]]:
+    """The T-AOG as the tree the learner's figure draws (``learner.figures``: leaves one unit
+    apart, a parent above the mean of its children, one level per depth; a node shared by
+    several parents drawn under each), for :meth:`ReplayLog.log_aog`.
+
+    Returns the nodes and, for each node, the AOG node it draws. A node id is its AOG id, with
+    ``#k`` added for the k-th further copy. Labels: a terminal's action, an And or Or node's
+    id after its kind (``AND S``, ``OR1``), ``skip`` for the empty And-node; an Or-branch adds
+    its probability (IV-A-4) in brackets.
+    """
+    from teleop_aog.learner.figures import _tree
+
+    rows = _tree(model)
+    seen: dict[str, int] = {}
+    ids = []
+    for nid, *_ in rows:
+        ids.append(nid if nid not in seen else f"{nid}#{seen[nid]}")  # further copies of a shared node
+        seen[nid] = seen.get(nid, 0) + 1
+    nodes, source = [], {}
+    for (nid, x, y, parent, prob), node_id in zip(rows, ids):
+        node = model.aog.nodes[nid]
+        label = _node_label(nid, node) + (f" ({prob:.2f})" if prob is not None else "")
+        nodes.append(TreeNode(node_id, label, node.kind, float(x), float(-y), None if parent is None else ids[parent]))
+        source[node_id] = nid
+    return nodes, source
+
+
+def _node_label(nid: str, node) -> str:
+    """A terminal's action; ``skip`` for the empty And-node; else the id, after its kind unless
+    the id already starts with it (``OR1``, but ``AND S``)."""
+    if node.kind == "terminal":
+        return node.label
+    if node.kind == "and" and not node.children:
+        return "skip"
+    kind = node.kind.upper()
+    return nid if nid.upper().startswith(kind) else f"{kind} {nid}"
+
+
+@dataclass(frozen=True)
+class ParsePath:
+    """A parse graph on the drawn tree: ``terminals`` the terminal node ids in execution order
+    (END last); ``ends`` for each node of the parse graph, how many terminals have been
+    executed once it is complete (a terminal's own place plus one; a skip's, the count before
+    it), so the nodes done after ``k`` terminals are those with ``ends <= k``."""
+
+    terminals: list[str]
+    ends: dict[str, int]
+
+    @property
+    def nodes(self) -> list[str]:
+        return sorted(self.ends)
+
+    def done(self, k: int) -> list[str]:
+        """The parse graph's nodes complete once the first ``k`` terminals are executed."""
+        return sorted(nid for nid, end in self.ends.items() if end <= k)
+
+
+def executed_path(model, nodes: list[TreeNode], source: dict[str, str], labels: list[str]) -> ParsePath | None:
+    """The drawn tree's parse graph for the action ``labels`` (:class:`ParsePath`), or None if
+    they are no parse of the AOG.
+
+    The labels, then END, are matched against the tree: an And-node's children in order, one
+    branch of each Or-node, the first match in the tree's order.
+    """
+    from teleop_aog.learner.aog import END
+
+    children: dict[str | None, list[str]] = {}
+    for n in nodes:
+        children.setdefault(n.parent, []).append(n.id)
+    kinds = {n.id: n.kind for n in nodes}
+    tokens = tuple(labels) + (END,)
+
+    def match(nid: str, pos: int):  # yields (end, terminals used, ((node, its end), ...))
+        if kinds[nid] == "terminal":
+            if pos < len(tokens) and model.aog.nodes[source[nid]].label == tokens[pos]:
+                yield pos + 1, (nid,), ((nid, pos + 1),)
+        elif kinds[nid] == "or":
+            for child in children.get(nid, []):
+                for end, terms, used in match(child, pos):
+                    yield end, terms, used + ((nid, end),)
         else:
-            nodes[nid] = f"AND {nid}"
-        edges += [(nid, child) for child in node.children]
-    return nodes, edges, kinds
+            for end, terms, used in sequence(children.get(nid, []), pos):
+                yield end, terms, used + ((nid, end),)
+
+    def sequence(kids: list[str], pos: int):
+        if not kids:
+            yield pos, (), ()
+            return
+        for mid, terms, used in match(kids[0], pos):
+            for end, more, rest in sequence(kids[1:], mid):
+                yield end, terms + more, used + rest
+
+    for end, terms, used in match(children[None][0], 0):
+        if end == len(tokens):
+            return ParsePath(list(terms), dict(used))
+    return None
+
+
+# ---- models -------------------------------------------------------------------------------
 
 
 def _entity_name(text: str) -> str:
@@ -340,28 +530,38 @@ def _xyz(points) -> np.ndarray:
 
 
 def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
-    """Log a model: the T-AOG as a graph; per action and grasped keypoint the start and end
-    grasp-point Gaussians (Eq. 13) as ellipsoids and the mean trajectory (Eq. 14-15) as a line,
-    all in the garment frame (the ``world`` entity); the garment; the PCFG and KETF as text."""
+    """Log a model: the T-AOG as a tree; per action and grasped keypoint the start and end
+    grasp-point Gaussians (Eq. 13) as ellipses, an arrow between their means and the mean
+    trajectory (Eq. 14-15) as a line, in the keypoint's role colour, all in the garment frame
+    (the ``world`` entity); the garment; the PCFG and KETF as text."""
     from teleop_aog.learner.model import load_model
 
     model = load_model(path)
-    nodes, edges, kinds = aog_graph(model.aog)
-    log.log_aog(nodes, edges, kinds=kinds)
-    counts = {"actions": len(model.actions), "gaussians": 0, "trajectories": 0, "aog nodes": len(nodes)}
+    nodes, _ = aog_tree(model)
+    log.log_aog(nodes)
+    counts = {"actions": len(model.actions), "gaussians": 0, "trajectories": 0, "aog nodes": len(model.aog.nodes)}
+    roles = model.garment.get("roles") or {}
+    include = []
     for label, action in sorted(model.actions.items()):
         for keypoint, part in sorted(action.parts.items()):
             base = f"world/actions/{_entity_name(label)}/{_entity_name(keypoint)}"
-            for name, gaussian, color in (("start", part.start, _START_COLOR), ("end", part.end, _END_COLOR)):
+            color = role_color(part.role or roles.get(keypoint))
+            for name, gaussian, shade in (("start", part.start, color), ("end", part.end, lighter(color))):
                 if gaussian is not None:
-                    log.log_gaussians(f"{base}/{name}", [gaussian.mean], [gaussian.cov], color=color,
+                    log.log_gaussians(f"{base}/{name}", [gaussian.mean], [gaussian.cov], color=shade,
                                       labels=[f"{label}: {keypoint} {name}"])
                     counts["gaussians"] += 1
+            if part.start is not None and part.end is not None:
+                tail = _xyz([part.start.mean])
+                log.log_arrows(f"{base}/move", tail, _xyz([part.end.mean]) - tail, color=color, labels=[f"{label}: {keypoint}"])
             if part.trajectory is not None and len(part.trajectory) >= 2:
-                log.log_line(f"{base}/trajectory", _xyz(part.trajectory), color=_TRAJ_COLOR)
+                log.log_line(f"{base}/trajectory", _xyz(part.trajectory), color=color)
+                include += _xyz(part.trajectory).tolist()
                 counts["trajectories"] += 1
     _log_model_garment(model.garment, log)
     log.log_document("scene", _model_document(Path(path), model))
+    size = model.garment.get("size") or [0.5, 0.5]
+    log.frame(Framing((0.0, 0.0, 0.0), (float(size[0]), float(size[1])), (0.0, -1.0), tuple(map(tuple, include))))
     return InspectSummary(Path(path), "model", counts=counts, calibrated=True)
 
 
@@ -370,16 +570,17 @@ def _log_model_garment(garment: dict, log: ReplayLog) -> None:
 
 
 def _log_garment_shape(garment: dict, log: ReplayLog, to_xyz) -> None:
-    """The garment's outline and labelled keypoints; ``to_xyz`` maps garment-frame (x, y)
-    points into the entity's frame."""
+    """The garment's outline and labelled keypoints, each in its role's colour; ``to_xyz``
+    maps garment-frame (x, y) points into the entity's frame."""
     outline = garment.get("outline") or []
     if len(outline) >= 2:
         log.log_line("world/garment/outline", to_xyz(list(outline) + [outline[0]]), color=(120, 120, 120))
     keypoints = garment.get("keypoints") or {}
+    roles = garment.get("roles") or {}
     if keypoints:
         names = sorted(keypoints)
         log.log_points("world/garment/keypoints", to_xyz([keypoints[n] for n in names]), labels=names,
-                       color=(52, 168, 83), radius=0.008)
+                       color=[role_color(roles.get(n)) for n in names], radius=0.008)
 
 
 def _model_document(path: Path, model) -> str:

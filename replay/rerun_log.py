@@ -5,29 +5,37 @@ A :class:`ReplayLog` wraps one ``rr.RecordingStream`` (no global rerun state) an
 several of these at once. Bulk data (joint trajectories, cloth meshes, poses, series) goes
 through ``send_columns``: one call per entity, never one ``log`` per sample.
 
-Timelines: ``sim_time`` (duration, seconds of simulated or recorded time) and ``step``
-(sequence: the simulation step, ``round(sim_time * step_hz)``, so every stream agrees on it).
+Timelines: ``sim_time`` (duration, seconds of simulated or recorded time; the viewer opens on
+it) and ``step`` (sequence: the simulation step, ``round(sim_time * step_hz)``, so every
+stream agrees on it).
 
-Entity layout (``world`` is the pybullet world, +z up, the robot's base at its origin):
+Entity layout (``world`` is the pybullet world, or the table or garment frame of a recording
+or a model; +z up):
 
 =============================== ==========================================================
 ``world/robot/baxter/...``      Baxter's links with their real meshes (URDF, static)
 ``world/robot/joints/<joint>``  the joint's transform (named frames parent -> child link)
-``world/cloth``                 the garment's mesh over time
-``world/...``                   paths, points, poses, Gaussians (caller-chosen names)
+``world/cloth``                 the garment's mesh over time, coloured by part
+``world/...``                   paths, points, poses, Gaussian ellipses (caller-chosen names)
 ``plots/joints/{position,velocity}/<joint>``  joint angles (rad) and velocities (rad/s)
 ``plots/<name>``                any other series (metrics such as R)
-``aog``                         the And-Or-Graph, the current node highlighted
+``aog``                         the And-Or-Graph as a tree with fixed positions
 ``actions``                     the current action, as text log lines
 =============================== ==========================================================
+
+Every recording carries a blueprint (:meth:`ReplayLog.layout`) built from what was logged:
+the world from the operator's side (:data:`VIEW_OPERATOR`) and from above
+(:data:`VIEW_ABOVE`), the AOG (:data:`VIEW_AOG`), one time-series view per plot group, and
+the text logs and documents. Text labels of points, ellipses and arrows are logged hidden
+(``LogConfig.show_labels``); the viewer's selection panel switches them on per entity.
 """
 
 from __future__ import annotations
 
 import socket
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +50,24 @@ STEP = "step"
 ROBOT_PREFIX = "world/robot"
 JOINTS = "world/robot/joints"
 
-_KIND_COLORS = {"and": (66, 133, 244), "or": (251, 188, 5), "terminal": (52, 168, 83)}
-_CURRENT_COLOR = (234, 67, 53)
+#: Names of the blueprint's views (what a user sees in each view's title bar).
+VIEW_OPERATOR = "operator view"
+VIEW_ABOVE = "from above"
+VIEW_AOG = "AOG"
+
+#: Vertical field of view of rerun's 3D eye, rad: the eye distance is chosen so what is framed fits it.
+FOV_Y = np.radians(55.0)
+#: Graph-view units between tree levels of a drawn AOG, and the least between neighbouring leaves.
+AOG_SPACING = (60.0, 80.0)
+#: Width of one character of a graph node's label, graph-view units (rerun 0.41 draws 18
+#: characters about 137 units wide); with :data:`LABEL_PAD` it sets the leaf spacing.
+LABEL_CHAR = 7.8
+LABEL_PAD = 18.0
+
+_KIND_COLORS = {"and": (25, 103, 210), "or": (194, 110, 0), "terminal": (50, 50, 50)}
+_CURRENT_COLOR = (217, 48, 37)
+_DONE_COLOR = (24, 128, 56)
+_OFF_PATH_COLOR = (160, 160, 160)
 
 
 @dataclass(frozen=True)
@@ -55,14 +79,142 @@ class LogConfig:
     step_hz
         Simulation steps per second: ``step = round(sim_time * step_hz)``.
     cloth_color
-        RGBA of the garment mesh.
+        RGBA of a garment mesh logged without vertex colours.
     path_radius
         Line radius of paths, m.
+    line_width
+        Width of ellipse outlines and arrows, UI points (the same on screen at any zoom).
+    show_labels
+        Whether text labels of points, ellipses and arrows show when the recording opens.
     """
 
     step_hz: float = 240.0
     cloth_color: tuple[int, int, int, int] = (70, 130, 200, 255)
     path_radius: float = 0.003
+    line_width: float = 2.0
+    show_labels: bool = False
+
+
+@dataclass(frozen=True)
+class Framing:
+    """What the 3D views look at, in the ``world`` entity's frame (+z up), m.
+
+    Attributes
+    ----------
+    center
+        (3,) the middle of the work: the garment on the table.
+    size
+        (2,) the work's extent along world x and y; the view from above fits it.
+    toward_operator
+        (2,) horizontal direction from ``center`` to the operator: across the table from the
+        robot, or where the demonstrator stood.
+    include
+        (K, 3) further points the operator view keeps in sight (the robot, the hands).
+    floor_z
+        Height of the floor grid in the operator view; None draws no grid.
+    """
+
+    center: tuple[float, float, float]
+    size: tuple[float, float]
+    toward_operator: tuple[float, float]
+    include: tuple[tuple[float, float, float], ...] = ()
+    floor_z: float | None = None
+
+
+@dataclass(frozen=True)
+class Eye:
+    """A 3D view's camera: ``position`` and ``look_target`` (3,) m, ``up`` (3,) unit."""
+
+    position: tuple[float, float, float]
+    look_target: tuple[float, float, float]
+    up: tuple[float, float, float]
+
+
+def _unit_xy(v) -> np.ndarray:
+    d = np.asarray(v, dtype=np.float64)[:2]
+    n = np.linalg.norm(d)
+    if not n > 0:
+        raise ReplayError(f"rerun log: framing: toward_operator must be a non-zero direction, got {tuple(v)}")
+    return d / n
+
+
+def _corners(framing: Framing) -> np.ndarray:
+    cx, cy, cz = framing.center
+    hx, hy = np.asarray(framing.size, dtype=np.float64) / 2
+    return np.array([[cx + sx * hx, cy + sy * hy, cz] for sx in (-1, 1) for sy in (-1, 1)])
+
+
+def fit_eye(points, direction, up, *, aspect: float = 16 / 9, margin: float = 1.08) -> Eye:
+    """The nearest eye looking along ``-direction`` that sees every point.
+
+    The look target is moved so the points' extents across and up the picture are centred;
+    then, with ``t_y = tan(FOV_Y / 2) / margin`` and ``t_x = aspect * t_y``, a point at ``q``
+    from the target (``q_r``, ``q_u``, ``q_f`` along the eye's right, up and forward axes)
+    needs the distance ``d >= |q_r| / t_x - q_f`` and ``d >= |q_u| / t_y - q_f``; the eye
+    sits at the largest such ``d``.
+
+    Parameters
+    ----------
+    points
+        (K, 3) what must be in the picture, m.
+    direction
+        (3,) from the target toward the eye.
+    up
+        (3,) the picture's up, not parallel to ``direction``.
+    aspect
+        The view's width over its height.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    back = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+    forward = -back
+    right = np.cross(forward, np.asarray(up, dtype=np.float64))
+    right /= np.linalg.norm(right)
+    up_axis = np.cross(right, forward)
+    target = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    q = points - target
+    for axis in (right, up_axis):  # centre the extents across and up the picture
+        target = target + axis * 0.5 * (np.min(q @ axis) + np.max(q @ axis))
+    q = points - target
+    ty = np.tan(FOV_Y / 2) / margin
+    tx = aspect * ty
+    d = float(np.max(np.maximum(np.abs(q @ right) / tx, np.abs(q @ up_axis) / ty) - q @ forward))
+    d = max(d, 1e-3)
+    return Eye(tuple((target + back * d).tolist()), tuple(target.tolist()), tuple(up_axis.tolist()))
+
+
+def operator_eye(framing: Framing, *, elevation_deg: float = 35.0, aspect: float = 16 / 9) -> Eye:
+    """The operator view: from the operator's side, ``elevation_deg`` above the horizontal,
+    the nearest eye that sees the work's corners and ``include`` (:func:`fit_eye`)."""
+    points = np.vstack([_corners(framing)] + ([np.asarray(framing.include, dtype=np.float64)] if framing.include else []))
+    el = np.radians(elevation_deg)
+    d = _unit_xy(framing.toward_operator)
+    eye = fit_eye(points, [d[0] * np.cos(el), d[1] * np.cos(el), np.sin(el)], [0.0, 0.0, 1.0], aspect=aspect)
+    return Eye(eye.position, eye.look_target, (0.0, 0.0, 1.0))
+
+
+def above_eye(framing: Framing, *, aspect: float = 16 / 10, margin: float = 1.35) -> Eye:
+    """The view from above: straight down on the work, the operator's side at the bottom of the
+    picture, the nearest eye that sees the work's corners with ``margin`` (room for what is
+    lifted off the table, which the perspective enlarges) (:func:`fit_eye`)."""
+    away = -_unit_xy(framing.toward_operator)
+    return fit_eye(_corners(framing), [0.0, 0.0, 1.0], [away[0], away[1], 0.0], aspect=aspect, margin=margin)
+
+
+@dataclass(frozen=True)
+class TreeNode:
+    """One node of a tree drawn in the graph view (:meth:`ReplayLog.log_aog`).
+
+    ``x``, ``y`` in layout units: one unit per leaf across, one per level down (the root at
+    y = 0). ``kind`` is ``and``, ``or`` or ``terminal``; ``parent`` the parent's id (None for
+    the root).
+    """
+
+    id: str
+    label: str
+    kind: str
+    x: float
+    y: float
+    parent: str | None = None
 
 
 class WebViewer:
@@ -72,6 +224,12 @@ class WebViewer:
     ``--bind``, so the server runs as a child process (:class:`replay.child_process.ChildProcess`)
     bound to 127.0.0.1.
 
+    Parameters
+    ----------
+    sources
+        ``.rrd`` files the server serves to every viewer that connects (none: it waits for a
+        logging SDK on :attr:`grpc_url`).
+
     Attributes
     ----------
     grpc_url
@@ -80,13 +238,13 @@ class WebViewer:
         What a browser opens.
     """
 
-    def __init__(self, *, bind: str = "127.0.0.1", timeout_s: float = 20.0) -> None:
+    def __init__(self, *, bind: str = "127.0.0.1", timeout_s: float = 20.0, sources: Sequence[Path] = ()) -> None:
         import rerun_cli
 
         grpc_port, web_port = free_port(bind), free_port(bind)
         binary = Path(rerun_cli.__file__).parent / "rerun"
         self._child = ChildProcess([binary, "--serve-web", "--bind", bind, "--port", str(grpc_port),
-                                    "--web-viewer-port", str(web_port), "--hide-welcome-screen"])
+                                    "--web-viewer-port", str(web_port), "--hide-welcome-screen", *map(str, sources)])
         self.grpc_url = f"rerun+http://{bind}:{grpc_port}/proxy"
         self.url = f"http://{bind}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{bind}%3A{grpc_port}%2Fproxy"
         try:
@@ -123,6 +281,23 @@ def _wait_listening(host: str, port: int, child: ChildProcess, timeout_s: float)
     raise ReplayError(f"rerun web viewer: nothing listening on {host}:{port} after {timeout_s:.0f} s")
 
 
+@dataclass
+class _Logged:
+    """What has been logged, for the layout: top-level entities, plot groups (parent of each
+    scalar series, with its series count), text entities by view kind, graph extents."""
+
+    roots: set[str] = field(default_factory=set)
+    series: dict[str, int] = field(default_factory=dict)
+    texts: dict[str, set[str]] = field(default_factory=lambda: {"log": set(), "document": set()})
+    graphs: dict[str, tuple[float, float, float, float]] = field(default_factory=dict)
+    timed: bool = False
+
+    def key(self) -> tuple:
+        return (tuple(sorted(self.roots)), tuple(sorted(self.series.items())),
+                tuple(sorted((k, tuple(sorted(v))) for k, v in self.texts.items())), tuple(sorted(self.graphs.items())),
+                self.timed)
+
+
 class ReplayLog:
     """One rerun recording: robot, cloth, paths, Gaussians, AOG, actions and series.
 
@@ -145,7 +320,8 @@ class ReplayLog:
     Use as a context manager, or call :meth:`close`: the file is complete only after it.
     Every method takes its times explicitly and leaves the stream's sticky time cleared
     (``reset_time``); log an entity either static (a model) or timed (a replay), not both:
-    rerun lets static data win.
+    rerun lets static data win. The layout goes out on :meth:`close`; a live stream sends it
+    earlier with :meth:`send_layout` (again whenever new kinds of data have arrived).
     """
 
     def __init__(self, path: str | Path | None, *, app_id: str = "teleop-aog", serve: bool = False,
@@ -164,10 +340,11 @@ class ReplayLog:
             raise
         self.recording.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._urdf: rr.urdf.UrdfTree | None = None
+        self._robot_points: np.ndarray = np.zeros((0, 3))
+        self._framing: Framing | None = None
         self._closed = False
-        self._roots: set[str] = set()  # top-level entities logged, for the layout
-        self._series: set[str] = set()  # parents of scalar series, one plot each
-        self._texts: dict[str, set[str]] = {"log": set(), "document": set()}  # text entities by view kind
+        self._logged = _Logged()
+        self._sent: tuple | None = None  # the _Logged key and framing of the last layout sent
 
     def _sinks(self, connect: str | None) -> list:
         sinks = []
@@ -187,12 +364,13 @@ class ReplayLog:
         self.close()
 
     def close(self) -> None:
-        """Flush everything and finish the file (idempotent). A served viewer keeps running
-        until :meth:`stop_viewer` (so the user can look at it)."""
+        """Send the layout if it changed, flush everything and finish the file (idempotent).
+        A served viewer keeps running until :meth:`stop_viewer` (so the user can look at it)."""
         if self._closed:
             return
         self._closed = True
-        self.recording.send_blueprint(self.layout())
+        if self._sent != self._layout_key():
+            self.send_layout()
         self.recording.flush()
         if self.viewer is None:
             self.recording.disconnect()
@@ -203,29 +381,115 @@ class ReplayLog:
             self.recording.disconnect()
             self.viewer.close()
 
+    # ---- layout -----------------------------------------------------------------------------
+
+    def frame(self, framing: Framing) -> None:
+        """Say what the 3D views look at (:class:`Framing`); the robot, once logged (its
+        column from the base to the highest link), is kept in the operator view too."""
+        _unit_xy(framing.toward_operator)
+        self._framing = framing
+
+    def send_layout(self) -> None:
+        """Send :meth:`layout` now, as the viewer's active and default blueprint."""
+        self.recording.send_blueprint(self.layout(), make_active=True, make_default=True)
+        self._sent = self._layout_key()
+
+    def _layout_key(self) -> tuple:
+        return (self._logged.key(), self._framing, len(self._robot_points))
+
     def layout(self):
-        """A viewer layout for what was logged: the 3D world large, plots, graph and text
-        beside it (sent on :meth:`close`)."""
+        """The blueprint for what was logged.
+
+        Left, the operator view above the AOG; right, the view from above, the plots in tabs
+        (metrics and other groups first, then the joints) and the text logs and documents in
+        tabs. The time panel opens on ``sim_time``, in seconds (hidden for static data).
+        """
         import rerun.blueprint as rrb
 
-        side = [rrb.TimeSeriesView(origin=f"/{parent}", name=parent.removeprefix("plots/"))
-                for parent in sorted(self._series)]
-        side = [rrb.Tabs(*side)] if side else []
-        if "aog" in self._roots:
-            side.append(rrb.GraphView(origin="/aog", name="AOG"))
-        texts = [rrb.TextLogView(origin=f"/{e}", name=e) for e in sorted(self._texts["log"])]
-        texts += [rrb.TextDocumentView(origin=f"/{e}", name=e) for e in sorted(self._texts["document"])]
-        side += [rrb.Tabs(*texts)] if texts else []
-        views = [rrb.Spatial3DView(origin="/world", name="world")] if "world" in self._roots else []
-        if side:
-            views.append(rrb.Vertical(*side))
-        return rrb.Blueprint(rrb.Horizontal(*views, column_shares=[2, 1][: len(views)]), collapse_panels=True)
+        world = self._world_views()
+        left = world[:1] + self._graph_views()
+        plots, texts = self._plot_views(), self._text_views()
+        right = world[1:] + ([rrb.Tabs(*plots)] if plots else []) + ([rrb.Tabs(*texts)] if texts else [])
+        if not left:
+            left, right = right[:1], right[1:]
+        columns = [rrb.Vertical(*left, row_shares=[4, 3][: len(left)])]
+        if right:
+            shares = [5, 3, 3] if world[1:] else [1] * len(right)
+            columns.append(rrb.Vertical(*right, row_shares=shares[: len(right)]))
+        time_state = "collapsed" if self._logged.timed else "hidden"
+        return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=[3, 2][: len(columns)]),
+                             rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                             rrb.TimePanel(state=time_state, timeline=SIM_TIME))
 
-    def _note(self, entity: str) -> None:
+    def _framing_with_robot(self) -> Framing | None:
+        f = self._framing
+        if f is None or not len(self._robot_points):
+            return f
+        return Framing(f.center, f.size, f.toward_operator, tuple(map(tuple, f.include)) + tuple(map(tuple, self._robot_points)),
+                       f.floor_z)
+
+    def _world_views(self) -> list:
+        import rerun.blueprint as rrb
+
+        if "world" not in self._logged.roots:
+            return []
+        framing = self._framing_with_robot()
+        if framing is None:
+            return [rrb.Spatial3DView(origin="/world", name=VIEW_OPERATOR)]
+        op, up = operator_eye(framing), above_eye(framing)
+        grid = (rrb.LineGrid3D(visible=True, plane=rr.components.Plane3D.XY.with_distance(framing.floor_z))
+                if framing.floor_z is not None else rrb.LineGrid3D(visible=False))
+        return [
+            rrb.Spatial3DView(origin="/world", name=VIEW_OPERATOR, line_grid=grid,
+                              eye_controls=rrb.EyeControls3D(position=op.position, look_target=op.look_target, eye_up=op.up)),
+            rrb.Spatial3DView(origin="/world", name=VIEW_ABOVE, contents=["+ $origin/**", f"- /{ROBOT_PREFIX}/baxter/**"],
+                              line_grid=rrb.LineGrid3D(visible=False),
+                              eye_controls=rrb.EyeControls3D(position=up.position, look_target=up.look_target, eye_up=up.up)),
+        ]
+
+    def _graph_views(self) -> list:
+        import rerun.blueprint as rrb
+        import rerun.blueprint.archetypes as rba
+
+        views = []
+        for entity, (x0, y0, x1, y1, mx) in sorted(self._logged.graphs.items()):
+            my = 0.5 * AOG_SPACING[1]
+            views.append(rrb.GraphView(
+                origin=f"/{entity}", name=VIEW_AOG if entity == "aog" else entity,
+                visual_bounds=rrb.VisualBounds2D(x_range=[x0 - mx, x1 + mx], y_range=[y0 - my, y1 + my]),
+                force_link=rba.ForceLink(enabled=False), force_many_body=rba.ForceManyBody(enabled=False),
+                force_position=rba.ForcePosition(enabled=False), force_collision_radius=rba.ForceCollisionRadius(enabled=False),
+                force_center=rba.ForceCenter(enabled=False)))
+        return views
+
+    def _plot_views(self) -> list:
+        import rerun.blueprint as rrb
+
+        def view(parent: str):
+            legend = rrb.PlotLegend(visible=self._logged.series[parent] <= 8)
+            return rrb.TimeSeriesView(origin=f"/{parent}", name=parent.removeprefix("plots/").replace("/", " "),
+                                      plot_legend=legend)
+
+        joints = [view(p) for p in sorted(self._logged.series) if p.startswith("plots/joints/")]
+        others = [view(p) for p in sorted(self._logged.series) if not p.startswith("plots/joints/")]
+        return others + joints
+
+    def _text_views(self) -> list:
+        import rerun.blueprint as rrb
+        from rerun.blueprint.encodings import TextLogColumn
+
+        columns = rrb.TextLogColumns(text_log_columns=[TextLogColumn("EntityPath", visible=False), TextLogColumn("LogLevel"),
+                                                       TextLogColumn("Body")])
+        texts = [rrb.TextLogView(origin=f"/{e}", name=e, columns=columns) for e in sorted(self._logged.texts["log"])]
+        return texts + [rrb.TextDocumentView(origin=f"/{e}", name=e) for e in sorted(self._logged.texts["document"])]
+
+    def _note(self, entity: str, *, timed: bool = False) -> None:
         path = entity.strip("/")
-        self._roots.add(path.split("/")[0])
+        self._logged.roots.add(path.split("/")[0])
+        self._logged.timed |= timed
         if path.startswith("plots/"):
-            self._series.add(path.rsplit("/", 1)[0])
+            parent = path.rsplit("/", 1)[0]
+            self._logged.series[parent] = self._logged.series.get(parent, 0) + 1
 
     # ---- time -----------------------------------------------------------------------------
 
@@ -238,7 +502,7 @@ class ReplayLog:
         self.recording.set_time(STEP, sequence=int(round(time_s * self.config.step_hz)))
 
     def _send(self, entity: str, times_s, columns) -> None:
-        self._note(entity)
+        self._note(entity, timed=True)
         self.recording.send_columns(entity, indexes=self._indexes(times_s), columns=columns)
 
     # ---- robot ----------------------------------------------------------------------------
@@ -264,6 +528,9 @@ class ReplayLog:
         # The URDF's frames are named after its links; hang its root on the world entity.
         self.recording.log(ROBOT_PREFIX, rr.Transform3D(translation=base_position, parent_frame="tf#/world",
                                                         child_frame=root), static=True)
+        base = np.asarray(base_position, dtype=np.float64)
+        top = float(link_origins(self._urdf)[:, 2].max())
+        self._robot_points = np.array([base, base + [0.0, 0.0, top]])  # its column, base to head: kept in the operator view
         return self._urdf
 
     def log_joint_positions(self, times_s, names: Sequence[str], positions, velocities=None) -> None:
@@ -313,8 +580,8 @@ class ReplayLog:
 
     # ---- scene ----------------------------------------------------------------------------
 
-    def log_cloth(self, times_s, vertices, triangles, *, entity: str = "world/cloth") -> None:
-        """The garment mesh over time (topology static, vertices and normals per frame).
+    def log_cloth(self, times_s, vertices, triangles, *, vertex_colors=None, entity: str = "world/cloth") -> None:
+        """The garment mesh over time (topology and colours static, vertices and normals per frame).
 
         Parameters
         ----------
@@ -324,6 +591,9 @@ class ReplayLog:
             (T, N, 3) vertex positions in the world frame, m.
         triangles
             (M, 3) vertex indices, the same for every frame.
+        vertex_colors
+            (N, 3) or (N, 4) colours, 0-255 (e.g. by garment part); default one colour,
+            ``LogConfig.cloth_color``.
         """
         times_s = _times(times_s)
         vertices = np.asarray(vertices, dtype=np.float32)
@@ -333,8 +603,14 @@ class ReplayLog:
         if triangles.ndim != 2 or triangles.shape[1] != 3 or (triangles.size and triangles.max() >= vertices.shape[1]):
             raise ReplayError(f"rerun log: cloth triangles: expected (M, 3) indices < {vertices.shape[1]}")
         n = vertices.shape[1]
-        self.recording.log(entity, rr.Mesh3D.from_fields(triangle_indices=triangles,
-                                                         albedo_factor=self.config.cloth_color), static=True)
+        if vertex_colors is None:
+            topology = rr.Mesh3D.from_fields(triangle_indices=triangles, albedo_factor=self.config.cloth_color)
+        else:
+            vertex_colors = np.asarray(vertex_colors, dtype=np.uint8)
+            if vertex_colors.ndim != 2 or vertex_colors.shape[0] != n or vertex_colors.shape[1] not in (3, 4):
+                raise ReplayError(f"rerun log: cloth colours: expected shape ({n}, 3) or ({n}, 4), got {vertex_colors.shape}")
+            topology = rr.Mesh3D.from_fields(triangle_indices=triangles, vertex_colors=vertex_colors)
+        self.recording.log(entity, topology, static=True)
         normals = vertex_normals(vertices, triangles)
         columns = rr.Mesh3D.columns(vertex_positions=vertices.reshape(-1, 3),
                                     vertex_normals=normals.reshape(-1, 3)).partition([n] * len(times_s))
@@ -406,67 +682,97 @@ class ReplayLog:
 
     def log_points(self, entity: str, points, *, labels: Sequence[str] | None = None, color=None,
                    radius: float = 0.01, time_s: float | None = None) -> None:
-        """A few labelled points (keypoints, grasp points), static unless ``time_s`` is given."""
+        """A few labelled points (keypoints, grasp points), static unless ``time_s`` is given;
+        ``color`` one colour or one per point."""
         points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-        self._static_or_at(entity, rr.Points3D(points, labels=labels, colors=color, radii=radius), time_s)
+        self._static_or_at(entity, rr.Points3D(points, labels=labels, colors=color, radii=radius,
+                                               show_labels=self.config.show_labels), time_s)
 
     def log_gaussians(self, entity: str, means, covs, *, labels: Sequence[str] | None = None, color=None,
-                      n_sigma: float = 2.0, time_s: float | None = None) -> None:
-        """Gaussians as ellipsoids at ``n_sigma`` standard deviations (the paper's Eq. 13).
+                      n_sigma: float = 2.0, plane=None, time_s: float | None = None) -> None:
+        """2-D Gaussians (the paper's Eq. 13) as ellipses: their ``n_sigma`` contours as closed lines.
 
         Parameters
         ----------
         means
-            (K, 2) or (K, 3) centres, m. 2-D Gaussians lie in the entity's z = 0 plane and
-            are drawn 2 mm thick.
+            (K, 2) centres in the plane, m.
         covs
-            (K, d, d) covariances, m^2, d = means.shape[1].
+            (K, 2, 2) covariances, m^2.
+        color
+            One colour or one per Gaussian.
+        plane
+            Maps the plane's points ``(x, y, 0)`` into the entity's frame (anything with an
+            ``apply`` taking (n, 3) points, e.g. a ``scipy`` RigidTransform: world from garment,
+            lifted above the table); default: the entity's own z = 0 plane.
         """
-        centres, half_sizes, quaternions = ellipsoids_from_gaussians(means, covs, n_sigma)
-        arch = rr.Ellipsoids3D(centers=centres, half_sizes=half_sizes, quaternions=quaternions,
-                               labels=labels, colors=color, fill_mode=rr.components.FillMode.TransparentFillMajorWireframe)
-        self._static_or_at(entity, arch, time_s)
+        outlines = ellipse_outlines(means, covs, n_sigma)
+        if plane is not None:
+            outlines = np.stack([plane.apply(o) for o in outlines]) if len(outlines) else outlines
+        strips = rr.LineStrips3D(outlines.astype(np.float32), colors=color, labels=labels,
+                                 radii=rr.Radius.ui_points(self.config.line_width), show_labels=self.config.show_labels)
+        self._static_or_at(entity, strips, time_s)
 
-    def log_aog(self, nodes: Mapping[str, str], edges: Sequence[tuple[str, str]], *,
-                kinds: Mapping[str, str] | None = None, current: str | None = None,
-                time_s: float | None = None, entity: str = "aog") -> None:
-        """The And-Or-Graph as a graph, ``current`` drawn larger and red.
+    def log_arrows(self, entity: str, origins, vectors, *, labels: Sequence[str] | None = None, color=None,
+                   time_s: float | None = None) -> None:
+        """Arrows (a grasp point to where it was laid down), static unless ``time_s`` is given.
+
+        Parameters
+        ----------
+        origins, vectors
+            (K, 3) tails and tail-to-head vectors, m.
+        """
+        origins = np.asarray(origins, dtype=np.float32).reshape(-1, 3)
+        vectors = np.asarray(vectors, dtype=np.float32).reshape(-1, 3)
+        arrows = rr.Arrows3D(origins=origins, vectors=vectors, colors=color, labels=labels,
+                             radii=rr.Radius.ui_points(self.config.line_width), show_labels=self.config.show_labels)
+        self._static_or_at(entity, arrows, time_s)
+
+    def log_aog(self, nodes: Sequence[TreeNode], *, path: Collection[str] = (), done: Collection[str] = (),
+                current: str | None = None, time_s: float | None = None, entity: str = "aog") -> None:
+        """An And-Or-Graph drawn as a tree with fixed positions (no force layout).
+
+        Colours: on a drawing with a ``path``, nodes off it are grey (the branches not
+        taken), ``done`` nodes green, ``current`` red and marked ``>``; the rest (and every
+        node without a ``path``) by kind: And blue, Or amber, terminals dark.
 
         Parameters
         ----------
         nodes
-            ``{node id: label}``.
-        edges
-            ``(parent id, child id)`` pairs (directed).
-        kinds
-            ``{node id: "and" | "or" | "terminal"}`` for colours.
+            :class:`TreeNode` s, ids unique, every parent among them.
+        path
+            Ids of the executed parse graph (the chosen branches and their ancestors).
+        done
+            Ids already executed.
         current
-            Node id to highlight (the action being executed), or None.
+            Id being executed, or None.
         time_s
-            When this highlight starts; None logs it static (a model, no timeline).
+            When this drawing starts; None logs it static (a model, no timeline).
         """
-        ids = list(nodes)
-        unknown = sorted({n for e in edges for n in e} - set(ids))
-        if current is not None and current not in nodes:
-            unknown.append(current)
-        if unknown:
-            raise ReplayError(f"rerun log: AOG edges or current name unknown nodes {unknown}")
-        kinds = kinds or {}
-        colors = [_CURRENT_COLOR if i == current else _KIND_COLORS.get(kinds.get(i, ""), (150, 150, 150))
-                  for i in ids]
-        radii = [12.0 if i == current else 6.0 for i in ids]
-        graph = [rr.GraphNodes(ids, labels=[nodes[i] for i in ids], colors=colors, radii=radii, show_labels=True),
-                 rr.GraphEdges([tuple(e) for e in edges], graph_type="directed")]
+        ids = [n.id for n in nodes]
+        known = set(ids)
+        unknown = sorted(({n.parent for n in nodes} - {None} | set(path) | set(done) | ({current} - {None})) - known)
+        if unknown or len(known) != len(ids):
+            raise ReplayError(f"rerun log: AOG: unknown nodes {unknown}" if unknown else "rerun log: AOG: node ids repeat")
+        dx, dy = leaf_spacing(nodes), AOG_SPACING[1]
+        positions = np.array([[n.x * dx, n.y * dy] for n in nodes], dtype=np.float32).reshape(-1, 2)
+        labels = [f"> {n.label}" if n.id == current else n.label for n in nodes]
+        colors = [_node_color(n, path, done, current) for n in nodes]
+        graph = [rr.GraphNodes(ids, positions=positions, labels=labels, colors=colors, show_labels=True),
+                 rr.GraphEdges([(n.parent, n.id) for n in nodes if n.parent is not None], graph_type="directed")]
+        if len(positions):  # the view's bounds: the positions, and half the widest label beyond them
+            half_label = 0.5 * (LABEL_CHAR * max(len(x) for x in labels) + LABEL_PAD)
+            lo, hi = positions.min(axis=0).tolist(), positions.max(axis=0).tolist()
+            self._logged.graphs[entity.strip("/")] = (*lo, *hi, half_label)
         self._static_or_at(entity, graph, time_s)
 
     def log_action(self, time_s: float, text: str, *, level: str = "INFO", entity: str = "actions") -> None:
         """One line of text at ``time_s`` (the action starting, a skip, a failure)."""
-        self._texts["log"].add(entity.strip("/"))
+        self._logged.texts["log"].add(entity.strip("/"))
         self._static_or_at(entity, rr.TextLog(text, level=level), time_s)
 
     def log_document(self, entity: str, text: str, *, media_type: str = "text/markdown") -> None:
         """A static text document (scene info, a model summary)."""
-        self._texts["document"].add(entity.strip("/"))
+        self._logged.texts["document"].add(entity.strip("/"))
         self._note(entity)
         self.recording.log(entity, rr.TextDocument(text, media_type=media_type), static=True)
 
@@ -487,13 +793,40 @@ class ReplayLog:
         self._send(f"plots/{name}", times_s, rr.Scalars.columns(scalars=values))
 
     def _static_or_at(self, entity: str, archetypes, time_s: float | None) -> None:
-        self._note(entity)
+        self._note(entity, timed=time_s is not None)
         if time_s is None:
             self.recording.log(entity, *_as_list(archetypes), static=True)
             return
         self._at(time_s)
         self.recording.log(entity, *_as_list(archetypes))
         self.recording.reset_time()
+
+
+def leaf_spacing(nodes: Sequence[TreeNode]) -> float:
+    """Graph-view units per layout unit across: the least that keeps neighbouring labels on a
+    level apart (``LABEL_CHAR`` per character, ``LABEL_PAD`` between), and at least
+    ``AOG_SPACING[0]``. The current-node mark (``> ``) is counted on every label."""
+    levels: dict[float, list[TreeNode]] = {}
+    for n in nodes:
+        levels.setdefault(n.y, []).append(n)
+    spacing = AOG_SPACING[0]
+    for row in levels.values():
+        row = sorted(row, key=lambda n: n.x)
+        for a, b in zip(row, row[1:]):
+            if b.x > a.x:
+                width = LABEL_CHAR * (0.5 * (len(a.label) + len(b.label)) + 2) + LABEL_PAD
+                spacing = max(spacing, width / (b.x - a.x))
+    return spacing
+
+
+def _node_color(node: TreeNode, path: Collection[str], done: Collection[str], current: str | None) -> tuple[int, int, int]:
+    if node.id == current:
+        return _CURRENT_COLOR
+    if node.id in done:
+        return _DONE_COLOR
+    if path and node.id not in path:
+        return _OFF_PATH_COLOR
+    return _KIND_COLORS.get(node.kind, _OFF_PATH_COLOR)
 
 
 def _as_list(x) -> list:
@@ -512,6 +845,26 @@ def _velocities(times_s: np.ndarray, positions: np.ndarray) -> np.ndarray:
     if len(times_s) < 2:
         return np.zeros_like(positions)
     return np.gradient(positions, times_s, axis=0)
+
+
+def link_origins(urdf: rr.urdf.UrdfTree) -> np.ndarray:
+    """Every link's origin with all joints at zero, in the URDF root's frame, (L, 3) m:
+    each joint's ``origin`` (xyz, then roll-pitch-yaw about fixed x, y, z) composed from the
+    root down."""
+    from scipy.spatial.transform import RigidTransform, Rotation
+
+    by_parent: dict[str, list] = {}
+    for joint in urdf.joints():
+        by_parent.setdefault(joint.parent_link, []).append(joint)
+    poses = {urdf.root_link().name: RigidTransform.identity()}
+    stack = [urdf.root_link().name]
+    while stack:
+        link = stack.pop()
+        for joint in by_parent.get(link, []):
+            step = RigidTransform.from_components(joint.origin_xyz, Rotation.from_euler("xyz", joint.origin_rpy))
+            poses[joint.child_link] = poses[link] * step
+            stack.append(joint.child_link)
+    return np.array([p.translation for p in poses.values()]).reshape(-1, 3)
 
 
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -544,38 +897,36 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return np.where(length > 1e-12, summed / np.maximum(length, 1e-12), up).astype(np.float32)
 
 
-def ellipsoids_from_gaussians(means, covs, n_sigma: float = 2.0):
-    """Ellipsoid centres, half-axes and orientations of Gaussians (principal axes).
+def ellipse_outlines(means, covs, n_sigma: float = 2.0, points: int = 65) -> np.ndarray:
+    """The ``n_sigma`` contours of 2-D Gaussians as closed polylines in the z = 0 plane.
 
-    The half-axes are ``n_sigma * sqrt(eigenvalues of cov)`` along the eigenvectors; the
-    eigenvector matrix is made a proper rotation (det +1) before conversion.
+    The contour of mean ``mu`` and covariance ``S = V diag(l) V^T`` is
+    ``mu + n_sigma * V diag(sqrt(l)) [cos t, sin t]^T``, t in [0, 2 pi]: the points whose
+    Mahalanobis distance from ``mu`` is ``n_sigma``. The first point is repeated last.
 
     Parameters
     ----------
     means
-        (K, d) with d = 2 or 3, m.
+        (K, 2) centres, m.
     covs
-        (K, d, d), symmetric positive semi-definite, m^2.
+        (K, 2, 2) symmetric positive semi-definite covariances, m^2.
 
     Returns
     -------
-    tuple of numpy.ndarray
-        centres (K, 3), half_sizes (K, 3), quaternions_xyzw (K, 4).
+    numpy.ndarray
+        (K, points, 3) float64, z = 0.
     """
-    from scipy.spatial.transform import Rotation
-
     means = np.atleast_2d(np.asarray(means, dtype=np.float64))
-    covs = np.asarray(covs, dtype=np.float64).reshape(len(means), means.shape[1], means.shape[1])
-    k, d = means.shape
-    if d not in (2, 3):
-        raise ReplayError(f"rerun log: Gaussians: expected 2-D or 3-D means, got dimension {d}")
-    centres = np.zeros((k, 3))
-    centres[:, :d] = means
-    full = np.zeros((k, 3, 3))
-    full[:, :d, :d] = 0.5 * (covs + np.swapaxes(covs, 1, 2))
-    eigvals, eigvecs = np.linalg.eigh(full)
-    eigvecs[np.linalg.det(eigvecs) < 0, :, 0] *= -1
-    half_sizes = n_sigma * np.sqrt(np.clip(eigvals, 0.0, None))
-    if d == 2:  # the zero-variance axis is the plane normal: give it a visible thickness
-        half_sizes = np.maximum(half_sizes, 0.001)
-    return centres, half_sizes, Rotation.from_matrix(eigvecs).as_quat()
+    if means.ndim != 2 or means.shape[1] != 2:
+        raise ReplayError(f"rerun log: Gaussians: expected 2-D means, got dimension {means.shape[1]}")
+    covs = np.asarray(covs, dtype=np.float64)
+    if covs.shape != (len(means), 2, 2):
+        raise ReplayError(f"rerun log: Gaussians: expected covariances of shape ({len(means)}, 2, 2), got {covs.shape}")
+    eigvals, eigvecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    t = np.linspace(0.0, 2 * np.pi, points)
+    circle = np.stack([np.cos(t), np.sin(t)])  # (2, P)
+    axes = eigvecs * (n_sigma * np.sqrt(np.clip(eigvals, 0.0, None)))[:, None, :]  # columns scaled
+    xy = means[:, :, None] + axes @ circle  # (K, 2, P)
+    out = np.zeros((len(means), points, 3))
+    out[:, :, :2] = np.swapaxes(xy, 1, 2)
+    return out

@@ -13,10 +13,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers_mcap import T0_NS, small_episode, write_recording
-from test_rerun_log import read_rrd
+from test_rerun_log import _rgba_u32, blueprint_views, read_rrd
 
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.inspect import InspectOptions, inspect_file, open_log, source_kind
+from teleop_aog.replay.inspect import (
+    CLOTH_COLOR,
+    InspectOptions,
+    aog_tree,
+    executed_path,
+    inspect_file,
+    open_log,
+    part_colors,
+    role_color,
+    source_kind,
+)
+from teleop_aog.replay.rerun_log import VIEW_ABOVE, VIEW_AOG, VIEW_OPERATOR
+from teleop_aog.robot.garments import ROLES
 
 SECONDS = 2.0
 N = int(SECONDS * 90)
@@ -238,9 +250,9 @@ def test_cli_connect_streams_to_a_running_server(tmp_path):
 # ---- models ---------------------------------------------------------------------------------
 
 
-def _part(start, end, trajectory=None) -> dict:
+def _part(start, end, trajectory=None, role=None) -> dict:
     cov = [[4e-4, 1e-4], [1e-4, 2e-4]]
-    return {"role": None, "hands": {"left": 1},
+    return {"role": role, "hands": {"left": 1},
             "start": {"mean": start, "cov": cov, "n": 3}, "end": {"mean": end, "cov": cov, "n": 3},
             "trajectory": {"kind": "weighted_mean" if trajectory else "none", "frame": "garment",
                            "n_demos": 3 if trajectory else 0, "points": trajectory},
@@ -270,7 +282,7 @@ def model_json() -> dict:
         "caog": {},
         "actions": {
             "bottom_left": {"count": 3, "mean_count": 1.0, "features_used": ["grasp_point", "trajectory"],
-                            "parts": {"bottom_left": _part([-0.3, -0.2], [0.0, 0.1], arc)}},
+                            "parts": {"bottom_left": _part([-0.3, -0.2], [0.0, 0.1], arc, role="bottom_left")}},
             "bottom_right+top_right": {"count": 3, "mean_count": 1.0, "features_used": ["grasp_point"],
                                        "parts": {"bottom_right": _part([0.3, -0.2], [0.3, 0.0]),
                                                  "top_right": _part([0.3, 0.2], [0.3, 0.0])}},
@@ -281,7 +293,7 @@ def model_json() -> dict:
     }
 
 
-def test_model_becomes_graph_ellipsoids_and_trajectories(tmp_path):
+def test_model_becomes_a_tree_ellipses_arrows_and_trajectories(tmp_path):
     model = tmp_path / "model.json"
     model.write_text(json.dumps(model_json()))
     done = teleop(str(model), "--out", str(tmp_path / "m.rrd"))
@@ -289,17 +301,87 @@ def test_model_becomes_graph_ellipsoids_and_trajectories(tmp_path):
     assert "model" in done.stdout and "gaussians 6" in done.stdout
     data = read_rrd(tmp_path / "m.rrd")
     aog = data["/aog"]
-    assert sorted(aog["GraphNodes:node_ids"][0]) == ["O", "S", "ab", "ba", "t_a", "t_b", "t_end"]
-    labels = dict(zip(aog["GraphNodes:node_ids"][0], aog["GraphNodes:labels"][0]))
-    assert labels["t_a"] == "bottom_left" and labels["O"] == "OR O (0.67 / 0.33)"
-    assert len(aog["GraphEdges:edges"][0]) == 8
+    ids = aog["GraphNodes:node_ids"][0]  # the tree: a terminal under both orders is drawn under each
+    assert ids == ["S", "O", "ab", "t_a", "t_b", "ba", "t_b#1", "t_a#1", "t_end"]
+    labels = dict(zip(ids, aog["GraphNodes:labels"][0]))
+    assert labels["t_a"] == labels["t_a#1"] == "bottom_left" and labels["O"] == "OR O"
+    assert labels["ab"] == "AND ab (0.67)" and labels["ba"] == "AND ba (0.33)" and labels["S"] == "AND S"
+    edges = [(e["first"], e["second"]) for e in aog["GraphEdges:edges"][0]]
+    assert len(edges) == len(ids) - 1 and ("ba", "t_a#1") in edges
+    xy = dict(zip(ids, map(tuple, aog["GraphNodes:positions"][0])))
+    assert all(xy[parent][1] < xy[child][1] for parent, child in edges)  # parents above their children
+    assert xy["t_a"][0] < xy["t_b"][0] < xy["t_b#1"][0] < xy["t_a#1"][0] < xy["t_end"][0]  # leaves in order
+    assert xy["O"][0] == pytest.approx((xy["ab"][0] + xy["ba"][0]) / 2)  # a parent over its children's mean
     start = data["/world/actions/bottom_left/bottom_left/start"]
-    np.testing.assert_allclose(start["Ellipsoids3D:centers"][0][0], [-0.3, -0.2, 0.0], atol=1e-6)
-    assert start["Ellipsoids3D:labels"][0] == ["bottom_left: bottom_left start"]
+    outline = np.array(start["LineStrips3D:strips"][0][0])
+    np.testing.assert_allclose(outline[:-1].mean(axis=0), [-0.3, -0.2, 0.0], atol=1e-6)
+    assert start["LineStrips3D:labels"][0] == ["bottom_left: bottom_left start"]
+    assert start["LineStrips3D:show_labels"] == [[False]]
+    end = data["/world/actions/bottom_left/bottom_left/end"]["LineStrips3D:colors"][0][0]
+    assert start["LineStrips3D:colors"][0][0] == _rgba_u32(role_color("bottom_left")) != end  # the end lighter
+    move = data["/world/actions/bottom_left/bottom_left/move"]
+    np.testing.assert_allclose(move["Arrows3D:origins"][0][0], [-0.3, -0.2, 0.0], atol=1e-6)
+    np.testing.assert_allclose(move["Arrows3D:vectors"][0][0], [0.3, 0.3, 0.0], atol=1e-6)
     assert "/world/actions/bottom_right_top_right/top_right/end" in data
     assert len(data["/world/actions/bottom_left/bottom_left/trajectory"]["LineStrips3D:strips"][0][0]) == 4
     assert not any(e.endswith("bottom_right/trajectory") for e in data)  # no trajectory learned there
     assert "## PCFG" in data["/scene"]["TextDocument:text"][0][0]
+    views = blueprint_views(tmp_path / "m.rrd")
+    assert {VIEW_OPERATOR, VIEW_ABOVE, VIEW_AOG, "scene"} == set(views)
+    assert views[VIEW_ABOVE]["eye_up"] == pytest.approx([0.0, 1.0, 0.0])  # the hem side below, as drawn in the figures
+
+
+def test_the_tree_is_the_learner_figures_tree(tmp_path):
+    """The rerun AOG and the PNG figure are the same layout (learner.figures)."""
+    from teleop_aog.learner.figures import _tree
+    from teleop_aog.learner.model import load_model
+
+    path = tmp_path / "model.json"
+    path.write_text(json.dumps(model_json()))
+    model = load_model(path)
+    nodes, source = aog_tree(model)
+    assert [(source[n.id], n.x, -n.y) for n in nodes] == [(nid, x, y) for nid, x, y, _, _ in _tree(model)]
+
+
+def test_the_executed_parse_graph_on_the_tree(tmp_path):
+    from teleop_aog.learner.model import load_model
+
+    path = tmp_path / "model.json"
+    path.write_text(json.dumps(model_json()))
+    model = load_model(path)
+    nodes, source = aog_tree(model)
+    parse = executed_path(model, nodes, source, ["bottom_right+top_right", "bottom_left"])
+    assert parse.terminals == ["t_b#1", "t_a#1", "t_end"]  # the second order, under "ba"
+    assert parse.nodes == sorted(["S", "O", "ba", "t_b#1", "t_a#1", "t_end"])
+    assert parse.done(0) == [] and parse.done(1) == ["t_b#1"]
+    assert parse.done(2) == sorted(["O", "ba", "t_b#1", "t_a#1"])  # the Or-node is done with its branch
+    assert parse.done(3) == parse.nodes
+    assert executed_path(model, nodes, source, ["bottom_left"]) is None  # no parse: one action is missing
+
+
+def test_part_colours_are_the_nearest_keypoints_roles():
+    keypoints = {"left_sleeve": (-0.3, 0.1), "right_sleeve": (0.3, 0.1), "collar": (0.0, 0.2)}
+    roles = {"left_sleeve": "left_side", "right_sleeve": "right_side", "collar": "top"}
+    xy = np.array([[-0.25, 0.0], [0.28, 0.12], [0.01, 0.19]])
+    colors = part_colors(xy, keypoints, roles)
+    assert [tuple(c) for c in colors] == [role_color("left_side"), role_color("right_side"), role_color("top")]
+    only = part_colors(xy, keypoints, roles, only={"collar"})
+    assert [tuple(c) for c in only] == [CLOTH_COLOR, CLOTH_COLOR, role_color("top")]
+    assert len({role_color(r) for r in ROLES}) == len(ROLES)  # every role its own colour
+
+
+def test_a_recording_is_framed_from_the_demonstrators_side(episode, tmp_path):
+    inspect_to(tmp_path, small_episode(seconds=SECONDS), name="framed")
+    views = blueprint_views(tmp_path / "framed.rrd")
+    assert {VIEW_OPERATOR, VIEW_ABOVE, "input rig0 left", "input rig0 right", "events", "scene"} == set(views)
+    op, above = views[VIEW_OPERATOR], views[VIEW_ABOVE]
+    head_side = np.array([0.9, -0.1]) - [0.3, 0.2]  # the head's median (table frame) from the garment's centre
+    assert np.dot(np.subtract(op["position"], op["look_target"])[:2], head_side) > 0
+    np.testing.assert_allclose(above["look_target"][:2], [0.3, 0.2], atol=1e-6)  # the towel's centre on the table
+    data, _ = episode
+    keypoints = data["/world/garment/keypoints"]
+    assert keypoints["Points3D:colors"][0] == [_rgba_u32(role_color("bottom_left")), _rgba_u32(role_color("bottom_right"))]
+    assert data["/world/rig0/grasps"]["Points3D:show_labels"] == [[False]]
 
 
 def test_bad_model_is_one_line_and_exit_2(tmp_path):
@@ -318,6 +400,7 @@ def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
                 ["learn", str(tmp_path), "--out", str(tmp_path / "model.json"), "--quiet"]):
         done = subprocess.run([sys.executable, "-m", "teleop_aog", *cmd], capture_output=True, text=True, timeout=120)
         assert done.returncode == 0, done.stderr
+    from teleop_aog.learner.figures import _tree
     from teleop_aog.learner.model import load_model
 
     model = load_model(tmp_path / "model.json")
@@ -326,9 +409,12 @@ def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
         summary = inspect_file(tmp_path / "model.json", log)
     data = read_rrd(tmp_path / "m.rrd")
     assert summary.kind == "model" and summary.counts["actions"] == len(model.actions)
-    assert len(data["/aog"]["GraphNodes:node_ids"][0]) == len(model.aog.nodes)
+    _, source = aog_tree(model)
+    assert [source[i] for i in data["/aog"]["GraphNodes:node_ids"][0]] == [row[0] for row in _tree(model)]
+    assert set(source.values()) == set(model.aog.nodes)  # every AOG node drawn
     for label, action in model.actions.items():
         for keypoint, part in action.parts.items():
             if part.start is not None:
                 entity = f"/world/actions/{label.replace('+', '_')}/{keypoint}/start"
-                np.testing.assert_allclose(data[entity]["Ellipsoids3D:centers"][0][0][:2], part.start.mean, atol=1e-6)
+                outline = np.array(data[entity]["LineStrips3D:strips"][0][0])[:-1, :2]
+                np.testing.assert_allclose(outline.mean(axis=0), part.start.mean, atol=1e-6)

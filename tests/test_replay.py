@@ -9,10 +9,13 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rerun as rr
+from test_rerun_log import blueprint_views, read_blueprint, read_rrd
 
 from teleop_aog.fixtures import recordings
+from teleop_aog.replay.rerun_log import SIM_TIME, VIEW_ABOVE, VIEW_AOG, VIEW_OPERATOR
 
 TOWEL = recordings("towel")[0]
 
@@ -56,10 +59,38 @@ def test_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel_model, tm
     assert rows["/world/cloth"] >= 100  # 20 Hz over the ~25 s replay
     assert rows["/world/robot/joints/left_s0"] == rows["/world/cloth"]
     assert rows["/world/robot/tip_paths/left/now"] == rows["/world/cloth"]
-    assert rows["static:/world/knowledge/grasp_gaussians"] == 1
+    assert rows["static:/world/knowledge/grasp_gaussians/start"] == rows["static:/world/knowledge/grasp_gaussians/end"] == 1
+    assert rows["static:/world/knowledge/grasp_moves"] == 1
     assert rows["/aog"] >= 3  # the graph, the action highlighted, the end
     assert rows["/actions"] == 1
     assert any(e.startswith("static:/world/robot/baxter/") for e in rows)  # the robot's meshes
+    check_replay_layout(rrd)
+
+
+def check_replay_layout(rrd: Path) -> None:
+    """What a person sees on opening a knowledge replay (issue 19), read back from the file."""
+    views = blueprint_views(rrd)
+    assert {n: v["class"] for n, v in views.items()} == {
+        VIEW_OPERATOR: "3D", VIEW_ABOVE: "3D", VIEW_AOG: "Graph", "metrics": "TimeSeries",
+        "joints position": "TimeSeries", "joints velocity": "TimeSeries", "actions": "TextLog", "replay": "TextDocument"}
+    op, above = views[VIEW_OPERATOR], views[VIEW_ABOVE]
+    assert op["position"][0] > 1.0 and op["position"][2] > op["look_target"][2]  # beyond the table's far edge, above it
+    np.testing.assert_allclose(above["look_target"][:2], [0.52, 0.0], atol=1e-6)  # the garment's centre
+    np.testing.assert_allclose(above["position"][:2], above["look_target"][:2], atol=1e-6)  # straight down on it
+    assert not any(f for f in views[VIEW_AOG]["forces"].values())  # fixed positions, no force layout
+    assert read_blueprint(rrd)["/time_panel"]["TimePanelBlueprint:timeline"] == [SIM_TIME]
+
+    data = read_rrd(rrd, {"/aog", "/world/cloth", "/world/knowledge/grasp_gaussians/start", "/plots/metrics/size_reduction"})
+    aog = data["/aog"]
+    positions = aog["GraphNodes:positions"]
+    assert len(positions[0]) == len(aog["GraphNodes:node_ids"][0]) and all(p == positions[0] for p in positions)
+    assert [label for label in aog["GraphNodes:labels"][1] if label.startswith("> ")] == ["> bottom_left+bottom_right"]
+    assert len(set(aog["GraphNodes:colors"][-1])) == 1 != len(set(aog["GraphNodes:colors"][0]))  # at the end all done
+    assert len(set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])) == 3  # the two grasped corners, plain cloth
+    assert data["/world/knowledge/grasp_gaussians/start"]["LineStrips3D:show_labels"] == [[False]]
+    times = np.array(data["/plots/metrics/size_reduction"]["sim_time"]) / 1e9
+    steps = np.array(data["/plots/metrics/size_reduction"]["step"])
+    np.testing.assert_array_equal(steps, np.round(times * 240))  # seconds and steps side by side
 
 
 def test_replay_of_a_teleop_recording_drives_both_arms(tmp_path):
@@ -73,6 +104,7 @@ def test_replay_of_a_teleop_recording_drives_both_arms(tmp_path):
     assert report["size_reduction"] > 0.2
     rows = rrd_rows(rrd)
     assert rows["static:/world/hand_targets/left"] == 1 and rows["/world/cloth"] > 50
+    assert {VIEW_OPERATOR, VIEW_ABOVE, "metrics", "replay"} <= set(blueprint_views(rrd))
 
 
 @pytest.mark.parametrize(

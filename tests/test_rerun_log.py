@@ -17,18 +17,38 @@ import trimesh
 
 from teleop_aog.replay import meshes
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.rerun_log import LogConfig, ReplayLog, ellipsoids_from_gaussians, vertex_normals
+from teleop_aog.replay.rerun_log import (
+    FOV_Y,
+    LABEL_CHAR,
+    LABEL_PAD,
+    SIM_TIME,
+    VIEW_ABOVE,
+    VIEW_AOG,
+    VIEW_OPERATOR,
+    Framing,
+    LogConfig,
+    ReplayLog,
+    TreeNode,
+    above_eye,
+    ellipse_outlines,
+    fit_eye,
+    leaf_spacing,
+    operator_eye,
+    vertex_normals,
+)
 
 ARM = [f"{side}_{j}" for side in ("left", "right") for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]
 
 
-def read_rrd(path: Path) -> dict[str, dict[str, list]]:
-    """``{entity: {column: [values of every row, all chunks]}}``, static and temporal;
-    durations and timestamps as integer nanoseconds."""
+def read_rrd(path: Path, entities: set[str] | None = None) -> dict[str, dict[str, list]]:
+    """``{entity: {column: [values of every row, all chunks]}}``, static and temporal, of every
+    entity or of ``entities`` only; durations and timestamps as integer nanoseconds."""
     import pyarrow as pa
 
     out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for chunk in rr.chunk.RrdReader(path).stream():
+        if entities is not None and str(chunk.entity_path) not in entities:
+            continue
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
             column = batch.column(name)
@@ -39,15 +59,57 @@ def read_rrd(path: Path) -> dict[str, dict[str, list]]:
     return out
 
 
-def blueprint_views(path: Path) -> list[str]:
-    """Sorted view classes of the layout stored in the file."""
+def read_blueprint(path: Path) -> dict[str, dict[str, list]]:
+    """The layout the viewer opens the file with (the blueprint sent last), read back with
+    rerun's reader: ``{blueprint entity: {component: value}}``."""
+    import pyarrow as pa
+
     reader = rr.chunk.RrdReader(path)
-    views = []
-    for chunk in reader.stream(store=reader.blueprints()[0]):
-        batch = chunk.to_record_batch()
-        if "ViewBlueprint:class_identifier" in batch.schema.names:
-            views += [row[0] for row in batch.column("ViewBlueprint:class_identifier").to_pylist()]
-    return sorted(views)
+    layouts = []
+    for store in reader.blueprints():
+        fields: dict[str, dict[str, list]] = defaultdict(dict)
+        sent = 0
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            if "log_time" in batch.schema.names:
+                sent = max(sent, max(batch.column("log_time").cast(pa.int64()).to_pylist()))
+            for name in batch.schema.names:
+                if ":" in name:
+                    fields[str(chunk.entity_path)][name] = batch.column(name).to_pylist()[-1]
+        layouts.append((sent, fields))
+    return max(layouts, key=lambda layout: layout[0])[1]
+
+
+def blueprint_views(path: Path) -> dict[str, dict]:
+    """The views of the file's layout by display name: ``class``, ``origin``, ``contents`` and
+    the eye (``position``, ``look_target``, ``eye_up``) of 3D views, ``bounds`` of graph views
+    and which forces they enable; only views the root container reaches."""
+    bp = read_blueprint(path)
+    reachable, stack = set(), [f"container/{_uuid(bp['/viewport']['ViewportBlueprint:root_container'])}"]
+    while stack:
+        item = stack.pop()
+        reachable.add(item)
+        stack += bp.get(f"/{item}", {}).get("ContainerBlueprint:contents", [])
+    views = {}
+    for entity, fields in bp.items():
+        if "ViewBlueprint:class_identifier" not in fields or entity.lstrip("/") not in reachable:
+            continue
+        sub = {k: v for e, f in bp.items() if e.startswith(entity + "/") for k, v in f.items()}
+        views[fields["ViewBlueprint:display_name"][0]] = {
+            "class": fields["ViewBlueprint:class_identifier"][0], "origin": fields["ViewBlueprint:space_origin"][0],
+            "contents": sub.get("ViewContents:query"), "position": (sub.get("EyeControls3D:position") or [None])[0],
+            "look_target": (sub.get("EyeControls3D:look_target") or [None])[0],
+            "eye_up": (sub.get("EyeControls3D:eye_up") or [None])[0],
+            "bounds": (sub.get("VisualBounds2D:range") or [None])[0],
+            "forces": {k.split(":")[0]: v[0] for k, v in sub.items() if k.endswith(":enabled") and k.startswith("Force")},
+        }
+    return views
+
+
+def _uuid(raw: list) -> str:
+    import uuid
+
+    return str(uuid.UUID(bytes=bytes(raw[0] if isinstance(raw[0], list) else raw)))
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +180,11 @@ def test_robot_meshes_and_joint_motion(tmp_path, urdf):
         log.log_robot_model(urdf, base_position=(0.0, 0.0, 0.1))
         log.log_joint_positions(t, ARM + ["l_gripper_l_finger_joint"], np.hstack([q, gripper]))
     data = read_rrd(path)
-    assert blueprint_views(path) == ["3D", "TimeSeries", "TimeSeries"]  # world; joint positions, velocities
+    views = blueprint_views(path)  # the world (no framing given: rerun's own eye, no view from above); the joints
+    assert {n: (v["class"], v["origin"]) for n, v in views.items()} == {
+        VIEW_OPERATOR: ("3D", "/world"), "joints position": ("TimeSeries", "/plots/joints/position"),
+        "joints velocity": ("TimeSeries", "/plots/joints/velocity")}
+    assert views[VIEW_OPERATOR]["position"] is None
 
     elbow = data["/world/robot/baxter/visual_geometries/left_upper_elbow/visual_0"]
     mesh = trimesh.load(io.BytesIO(bytes(elbow["Asset3D:blob"][0][0])), file_type="glb", force="mesh")
@@ -214,6 +280,23 @@ def test_cloth_mesh_over_time(tmp_path):
     assert cloth["step"][:3] == [0, 8, 16]  # 30 Hz frames on the 240 Hz step timeline
     np.testing.assert_allclose(cloth["Mesh3D:vertex_positions"][-1][0], [0, 0, 0.44], atol=1e-6)
     np.testing.assert_allclose(np.array(cloth["Mesh3D:vertex_normals"][0]), [[0, 0, 1]] * 600, atol=1e-6)
+    assert cloth["Mesh3D:albedo_factor"] == [[_rgba_u32(LogConfig().cloth_color)]]
+
+
+def test_cloth_colours_by_vertex(tmp_path):
+    verts, tris = grid(4, 3)
+    colors = np.tile(np.array([[255, 0, 0, 255]], dtype=np.uint8), (len(verts), 1))
+    colors[::2] = [0, 0, 255, 255]
+    path = tmp_path / "coloured.rrd"
+    with ReplayLog(path) as log:
+        log.log_cloth([0.0], verts[None], tris, vertex_colors=colors)
+    cloth = read_rrd(path)["/world/cloth"]
+    assert cloth["Mesh3D:vertex_colors"] == [[_rgba_u32(c) for c in colors]] and "Mesh3D:albedo_factor" not in cloth
+
+
+def _rgba_u32(rgba) -> int:
+    """A colour as rerun stores it: 0xRRGGBBAA."""
+    return int.from_bytes(bytes(np.asarray(rgba, dtype=np.uint8)), "big")
 
 
 def test_cloth_errors(tmp_path):
@@ -223,61 +306,190 @@ def test_cloth_errors(tmp_path):
             log.log_cloth([0.0, 1.0], verts[None], tris)
         with pytest.raises(ReplayError, match="cloth triangles"):
             log.log_cloth([0.0], verts[None], tris + 9)
+        with pytest.raises(ReplayError, match=r"cloth colours: expected shape \(9, 3\)"):
+            log.log_cloth([0.0], verts[None], tris, vertex_colors=np.zeros((8, 3)))
 
 
 def test_paths_poses_series_text_graph_gaussians(tmp_path):
     t = np.linspace(0, 2, 50)
     pts = np.stack([t, np.sin(t), np.zeros_like(t)], axis=1)
     path = tmp_path / "scene.rrd"
+    tree = [TreeNode("S", "AND S", "and", 0.5, 0), TreeNode("a", "bottom_left", "terminal", 0, 1, "S"),
+            TreeNode("b", "top", "terminal", 1, 1, "S")]
     with ReplayLog(path) as log:
         log.log_path("world/paths/left", t, pts, color=(255, 0, 0))
         log.log_poses("world/table/head", t, pts, np.tile([0, 0, 0, 1.0], (len(t), 1)))
         log.log_scalars("metrics/size_reduction", t, np.linspace(0, 0.5, len(t)))
         log.log_action(0.5, "fold bottom_left")
-        log.log_aog({"S": "S", "a": "bottom_left", "b": "top"}, [("S", "a"), ("S", "b")],
-                    kinds={"S": "and", "a": "terminal", "b": "terminal"}, current="a", time_s=0.5)
+        log.log_aog(tree, path=["S", "a"], current="a", time_s=0.5)
         log.log_gaussians("world/gaussians", [[0.1, 0.2], [0.3, 0.4]], [np.eye(2) * 1e-4, np.eye(2) * 4e-4],
                           labels=["start", "end"])
+        log.log_arrows("world/moves", [[0.1, 0.2, 0.0]], [[0.2, 0.2, 0.0]], labels=["bottom_left"])
         log.log_points("world/keypoints", [[0, 0, 0], [1, 0, 0]], labels=["a", "b"])
         log.log_line("world/outline", [[0, 0, 0], [1, 0, 0], [1, 1, 0]], color=(0, 0, 0))
         log.log_box("world/table", [0.6, 0, -0.2], [0.4, 0.6, 0.05])
         log.log_document("scene", "# Scene F")
         log.log_document("report", "R = 0.5")
         with pytest.raises(ReplayError, match="unknown nodes"):
-            log.log_aog({"S": "S"}, [("S", "x")])
+            log.log_aog([TreeNode("S", "S", "and", 0, 0), TreeNode("x", "x", "terminal", 0, 1, "y")])
+        with pytest.raises(ReplayError, match="unknown nodes"):
+            log.log_aog(tree, current="z")
+        with pytest.raises(ReplayError, match="repeat"):
+            log.log_aog(tree + tree[:1])
         with pytest.raises(ReplayError, match="expected 50 values"):
             log.log_scalars("x", t, [1.0])
     data = read_rrd(path)
-    assert blueprint_views(path) == ["3D", "Graph", "TextDocument", "TextDocument", "TextLog", "TimeSeries"]
+    assert sorted((v["class"], n) for n, v in blueprint_views(path).items()) == [
+        ("3D", VIEW_OPERATOR), ("Graph", VIEW_AOG), ("TextDocument", "report"), ("TextDocument", "scene"),
+        ("TextLog", "actions"), ("TimeSeries", "metrics")]
     assert len(data["/world/paths/left/line"]["LineStrips3D:strips"][0][0]) == len(t)
     assert len(data["/world/paths/left/now"]["Points3D:positions"]) == len(t)
     assert len(data["/world/table/head"]["Transform3D:translation"]) == len(t)
     assert len(data["/plots/metrics/size_reduction"]["Scalars:scalars"]) == len(t)
     assert data["/actions"]["TextLog:text"] == [["fold bottom_left"]]
     aog = data["/aog"]
-    assert aog["GraphNodes:node_ids"] == [["S", "a", "b"]] and len(aog["GraphEdges:edges"][0]) == 2
-    radii = aog["GraphNodes:radii"][0]
-    assert radii[1] > radii[0] == radii[2]  # the current node stands out
-    np.testing.assert_allclose(data["/world/gaussians"]["Ellipsoids3D:half_sizes"][0][1], [0.001, 0.04, 0.04], atol=1e-6)
+    assert aog["GraphNodes:node_ids"] == [["S", "a", "b"]]
+    assert [(e["first"], e["second"]) for e in aog["GraphEdges:edges"][0]] == [("S", "a"), ("S", "b")]
+    dx = leaf_spacing(tree)
+    np.testing.assert_allclose(aog["GraphNodes:positions"][0], [[0.5 * dx, 0], [0, 80], [dx, 80]])
+    assert aog["GraphNodes:labels"][0] == ["AND S", "> bottom_left", "top"]  # the current node is marked
+    colors = aog["GraphNodes:colors"][0]
+    assert colors[1] != colors[0] != colors[2] != colors[1]  # on the path, current, off the path
+    strips = data["/world/gaussians"]["LineStrips3D:strips"][0]
+    assert len(strips) == 2 and data["/world/gaussians"]["LineStrips3D:show_labels"] == [[False]]
+    np.testing.assert_allclose(np.mean(strips[1][:-1], axis=0), [0.3, 0.4, 0.0], atol=1e-6)
+    np.testing.assert_allclose(np.ptp(np.array(strips[1])[:, :2], axis=0), [0.08, 0.08], atol=1e-4)  # 2 sigma x 2
+    np.testing.assert_allclose(data["/world/moves"]["Arrows3D:vectors"][0], [[0.2, 0.2, 0.0]])
+    assert data["/world/keypoints"]["Points3D:show_labels"] == [[False]]  # labels logged, hidden
     assert data["/scene"]["TextDocument:text"] == [["# Scene F"]]
     assert len(data["/world/outline"]["LineStrips3D:strips"][0][0]) == 3
     np.testing.assert_allclose(data["/world/table"]["Boxes3D:half_sizes"][0][0], [0.4, 0.6, 0.05])
 
 
-def test_ellipsoids_reproduce_the_covariance():
-    from scipy.spatial.transform import Rotation
+def test_labels_can_be_shown(tmp_path):
+    path = tmp_path / "labels.rrd"
+    with ReplayLog(path, config=LogConfig(show_labels=True)) as log:
+        log.log_points("world/keypoints", [[0, 0, 0]], labels=["collar"])
+    assert read_rrd(path)["/world/keypoints"]["Points3D:show_labels"] == [[True]]
 
+
+def test_aog_labels_on_a_level_never_overlap():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        n = int(rng.integers(2, 9))
+        nodes = [TreeNode(f"n{i}", "x" * int(rng.integers(1, 25)), "terminal", float(i) + rng.uniform(0, 0.5), 1.0)
+                 for i in range(n)]
+        dx = leaf_spacing(nodes)
+        for a, b in zip(nodes, nodes[1:]):
+            assert (b.x - a.x) * dx >= LABEL_CHAR * (len(a.label) + len(b.label)) / 2 + LABEL_PAD - 1e-9
+
+
+def test_ellipses_are_the_n_sigma_contours():
     rng = np.random.default_rng(3)
-    for d in (2, 3):
-        a = rng.normal(size=(5, d, d))
-        covs = a @ np.swapaxes(a, 1, 2) + 1e-3 * np.eye(d)
-        centres, half, quats = ellipsoids_from_gaussians(rng.normal(size=(5, d)), covs, n_sigma=2.0)
-        for k in range(5):
-            r = Rotation.from_quat(quats[k]).as_matrix()
-            back = r @ np.diag((half[k] / 2.0) ** 2) @ r.T
-            np.testing.assert_allclose(back[:d, :d], covs[k], atol=1e-6)
-    with pytest.raises(ReplayError, match="dimension 4"):
-        ellipsoids_from_gaussians(np.zeros((1, 4)), np.eye(4)[None])
+    a = rng.normal(size=(5, 2, 2)) * 0.05
+    covs = a @ np.swapaxes(a, 1, 2) + 1e-5 * np.eye(2)
+    means = rng.normal(size=(5, 2))
+    outlines = ellipse_outlines(means, covs, n_sigma=2.0, points=257)
+    assert outlines.shape == (5, 257, 3) and np.all(outlines[:, :, 2] == 0)
+    np.testing.assert_allclose(outlines[:, 0], outlines[:, -1])  # closed
+    for k in range(5):
+        d = outlines[k, :-1, :2] - means[k]
+        mahalanobis = np.sqrt(np.einsum("ni,ij,nj->n", d, np.linalg.inv(covs[k]), d))
+        np.testing.assert_allclose(mahalanobis, 2.0, atol=1e-9)
+        # points evenly spread in the contour's angle: their scatter is (2^2 / 2) x the covariance
+        np.testing.assert_allclose(d.T @ d / len(d), 2.0 * covs[k], atol=1e-12)
+    with pytest.raises(ReplayError, match="dimension 3"):
+        ellipse_outlines(np.zeros((1, 3)), np.eye(3)[None])
+    with pytest.raises(ReplayError, match=r"\(1, 2, 2\)"):
+        ellipse_outlines(np.zeros((1, 2)), np.eye(3)[None])
+
+
+def _in_view(eye, points, aspect):
+    """Each point's offsets across and up the picture over its depth, as shares of the half
+    field of view (1 = on the picture's edge)."""
+    forward = np.subtract(eye.look_target, eye.position)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, eye.up)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    q = np.asarray(points) - eye.position
+    depth = q @ forward
+    ty = np.tan(FOV_Y / 2)
+    return np.abs(q @ right) / depth / (aspect * ty), np.abs(q @ up) / depth / ty
+
+
+def test_fit_eye_sees_every_point_and_no_further():
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        points = rng.normal(size=(int(rng.integers(2, 30)), 3)) * rng.uniform(0.1, 2.0, 3)
+        direction = rng.normal(size=3)
+        up = np.cross(direction, rng.normal(size=3))  # never parallel to the direction
+        aspect = rng.uniform(0.5, 2.5)
+        eye = fit_eye(points, direction, up, aspect=aspect, margin=1.1)
+        across, height = _in_view(eye, points, aspect)
+        assert np.all(across <= 1 / 1.1 + 1e-9) and np.all(height <= 1 / 1.1 + 1e-9)  # all in, with the margin
+        assert max(across.max(), height.max()) == pytest.approx(1 / 1.1, abs=1e-6)  # and a point on the edge
+        np.testing.assert_allclose(np.cross(np.subtract(eye.position, eye.look_target), direction), 0, atol=1e-9)
+
+
+def test_the_operator_looks_across_the_table_and_the_view_from_above_looks_down():
+    framing = Framing(center=(0.52, 0.0, -0.15), size=(0.5, 0.64), toward_operator=(1.0, 0.0),
+                      include=((0.0, 0.0, 0.0), (0.0, 0.0, 0.8)))
+    op = operator_eye(framing, elevation_deg=35.0)
+    offset = np.subtract(op.position, op.look_target)
+    assert offset[0] > 0 and abs(offset[1]) < 1e-9  # on the operator's side, across from the robot at x = 0
+    assert np.degrees(np.arctan2(offset[2], offset[0])) == pytest.approx(35.0)
+    above = above_eye(framing, aspect=1.6, margin=1.35)
+    np.testing.assert_allclose(above.look_target, [0.52, 0.0, -0.15], atol=1e-9)
+    np.testing.assert_allclose(np.subtract(above.position, above.look_target)[:2], 0, atol=1e-9)  # straight down
+    np.testing.assert_allclose(above.up, [-1.0, 0.0, 0.0], atol=1e-9)  # the robot at the top, the operator below
+    corners = [(0.52 + sx * 0.25, sy * 0.32, -0.15) for sx in (-1, 1) for sy in (-1, 1)]
+    across, height = _in_view(above, corners, 1.6)
+    assert max(across.max(), height.max()) == pytest.approx(1 / 1.35)
+    with pytest.raises(ReplayError, match="non-zero direction"):
+        operator_eye(Framing((0, 0, 0), (1, 1), (0.0, 0.0)))
+
+
+def test_the_layout_frames_the_work_and_opens_on_seconds(tmp_path, urdf):
+    path = tmp_path / "framed.rrd"
+    framing = Framing(center=(0.52, 0.0, -0.15), size=(0.5, 0.64), toward_operator=(1.0, 0.0))
+    with ReplayLog(path) as log:
+        log.frame(framing)
+        log.log_robot_model(urdf)
+        log.log_joint_positions([0.0, 0.5], ["left_s0"], [[0.0], [0.1]])
+    views = blueprint_views(path)
+    op, above = views[VIEW_OPERATOR], views[VIEW_ABOVE]
+    assert op["position"][0] > 0.52 + 0.25 and op["look_target"][2] > -0.15  # across the table; the robot raises the aim
+    np.testing.assert_allclose(above["position"][:2], [0.52, 0.0], atol=1e-6)
+    assert above["contents"] == ["+ $origin/**", "- /world/robot/baxter/**"]  # the arms do not hide the cloth
+    assert read_blueprint(path)["/time_panel"]["TimePanelBlueprint:timeline"] == [SIM_TIME]
+    data = read_rrd(path)["/world/robot/joints/left_s0"]
+    assert data["sim_time"] == [0, 500_000_000] and data["step"] == [0, 120]  # seconds and steps side by side
+
+
+def test_a_static_recording_hides_the_time_panel_and_draws_the_aog_still(tmp_path):
+    path = tmp_path / "model.rrd"
+    with ReplayLog(path) as log:
+        log.log_aog([TreeNode("S", "AND S", "and", 0, 0), TreeNode("a", "a", "terminal", 0, 1, "S")])
+    aog = blueprint_views(path)[VIEW_AOG]
+    assert aog["forces"] == {"ForceLink": False, "ForceManyBody": False, "ForcePosition": False,
+                             "ForceCollisionRadius": False, "ForceCenter": False}
+    assert aog["bounds"]["y_range"][0] < 0 < 80 < aog["bounds"]["y_range"][1]
+    assert read_blueprint(path)["/time_panel"]["TimePanelBlueprint:state"] == [1]  # hidden
+
+
+def test_a_layout_sent_early_is_sent_again_only_when_new_kinds_of_data_arrive(tmp_path):
+    path = tmp_path / "live.rrd"
+    with ReplayLog(path) as log:
+        log.log_action(0.0, "start")
+        log.send_layout()  # what a live stream does once it has logged its first frame
+        log.log_action(1.0, "more of the same")
+    assert len(rr.chunk.RrdReader(path).blueprints()) == 1  # nothing new: not sent again on close
+    with ReplayLog(path) as log:
+        log.log_action(0.0, "start")
+        log.send_layout()
+        log.log_scalars("metrics/size_reduction", [0.0, 1.0], [0.0, 0.5])
+    assert len(rr.chunk.RrdReader(path).blueprints()) == 2 and "metrics" in blueprint_views(path)
 
 
 def test_vertex_normals_of_a_tilted_plane():
