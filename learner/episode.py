@@ -3,7 +3,9 @@
 This module owns the learner's only contact with recordings: :func:`load_episode` reads an
 MCAP file through ``recorder.reader`` and :func:`decode_messages` turns any iterable of
 message-like objects (``.topic``, ``.log_time_ns``, ``.data`` bytes) into an :class:`Episode`
-(every payload through the one decoder, ``recorder.messages``). Everything after this module
+(every payload through the one decoder, ``recorder.messages``); :func:`decode_episodes` and
+:func:`load_episodes_of` split a file that holds several episodes at its ``episode_start``
+events. Everything after this module
 (segmentation, induction, statistics) works on Episodes, which tests can also build directly.
 
 What a recording must hold (DESIGN.md "Wire and record format"; any rig name in
@@ -143,8 +145,13 @@ class _RigStreams:
         self.grip_t: dict[str, list[int]] = {h: [] for h in HANDS}
         self.grip_v: dict[str, list[float]] = {h: [] for h in HANDS}
         self.events: list = []
-        self.scene = None
+        self.scenes: list[SceneInfo] = []
         self.bad_scene: str | None = None
+
+    @property
+    def scene(self) -> SceneInfo | None:
+        """The first SceneInfo by its own time stamp (in any read order)."""
+        return min(self.scenes, key=lambda m: m.timestamp.ns or 0) if self.scenes else None
 
     def has_hands(self) -> bool:
         return any(self.pos_t[h] or self.grip_t[h] for h in HANDS) or bool(self.events)
@@ -197,8 +204,7 @@ def _read(messages: Iterable) -> tuple[dict[str, _RigStreams], int]:
                 except InvalidMessage as exc:
                     r.bad_scene = r.bad_scene or exc.reason
                     raise
-                if r.scene is None or (m.timestamp.ns or 0) < (r.scene.timestamp.ns or 0):
-                    r.scene = m  # the episode's first SceneInfo, in any read order
+                r.scenes.append(m)
         except InvalidMessage:
             skipped += 1
     return rigs, skipped
@@ -223,7 +229,7 @@ def _choose_rig(rigs: dict[str, _RigStreams], scene: SceneInfo | None, source: s
 
 
 def decode_messages(messages: Iterable, source: str, scene: SceneInfo | None = None) -> Episode:
-    """Decode recorded messages into an :class:`Episode` (garment frame, ns).
+    """Decode recorded messages into one :class:`Episode` (garment frame, ns): the whole file.
 
     Parameters
     ----------
@@ -246,21 +252,78 @@ def decode_messages(messages: Iterable, source: str, scene: SceneInfo | None = N
     """
     rigs, skipped = _read(messages)
     rig, scene_msg = _choose_rig(rigs, scene, source)
+    return _episode(rigs.get(rig, _RigStreams()), scene_msg, source, rig, skipped)
+
+
+def decode_episodes(messages: Iterable, source: str, scene: SceneInfo | None = None) -> list[Episode]:
+    """The episodes of a recording: one, or one per ``episode_start`` event when a file holds
+    several (``teleop record --split none|size|duration``).
+
+    Episode ``k`` runs from its ``episode_start`` to its ``episode_end`` (or the next start, or
+    the end of the file); its scene is the first SceneInfo of the same ``episode`` number, else
+    the last one before it starts, else the file's first (else ``scene``). Each is named
+    ``<source>#<k>``. A file with at most one ``episode_start`` is one episode, as
+    :func:`decode_messages` decodes it. Raises as :func:`decode_messages`.
+    """
+    rigs, skipped = _read(messages)
+    rig, first_scene = _choose_rig(rigs, scene, source)
     r = rigs.get(rig, _RigStreams())
+    spans = _episode_spans(r.events)
+    if not spans:
+        return [_episode(r, first_scene, source, rig, skipped)]
+    out = []
+    for i, (number, t0, t1) in enumerate(spans):
+        mine = [m for m in r.scenes if m.episode == number]
+        before = [m for m in r.scenes if (m.timestamp.ns or 0) <= t0]
+        chosen = (min(mine, key=lambda m: m.timestamp.ns or 0) if mine
+                  else max(before, key=lambda m: m.timestamp.ns or 0) if before else first_scene)
+        out.append(_episode(r, chosen, f"{source}#{number}", rig, skipped if i == 0 else 0, (t0, t1)))
+    return out
+
+
+def _episode_spans(events: list) -> list[tuple[int, int, int]]:
+    """``(episode, start_ns, end_ns)`` of each episode when there are two or more starts."""
+    ordered = sorted(events, key=lambda e: e[0])
+    starts = [(t, e.episode) for t, e in ordered if e.kind == "episode_start"]
+    if len(starts) < 2:
+        return []
+    spans = []
+    for i, (t0, number) in enumerate(starts):
+        t_next = starts[i + 1][0] if i + 1 < len(starts) else 2**63 - 1
+        ends = [t for t, e in ordered if e.kind == "episode_end" and e.episode == number and t0 <= t <= t_next]
+        spans.append((number, t0, ends[0] if ends else t_next))
+    return spans
+
+
+def _episode(r: _RigStreams, scene_msg: SceneInfo, source: str, rig: str, skipped: int,
+             window: tuple[int, int] | None = None) -> Episode:
+    """One Episode of a rig's streams, in the garment frame of ``scene_msg``; only the samples
+    and events inside ``window`` (ns, inclusive) if given."""
     garment_from_vr = _garment_from_vr(scene_msg, source)
+
+    def inside(times: np.ndarray) -> np.ndarray:
+        return np.ones(len(times), dtype=bool) if window is None else (times >= window[0]) & (times <= window[1])
+
     positions, aims, grips = {}, {}, {}
     for h in HANDS:
         if r.pos_t[h]:
             order = np.argsort(r.pos_t[h], kind="stable")
             raw = np.asarray(r.pos_v[h], dtype=float)[order]
             times = np.asarray(r.pos_t[h], dtype=np.int64)[order]
-            positions[h] = Track(times, garment_from_vr.apply(raw[:, :3]))
-            aims[h] = Track(times, aims_in(garment_from_vr, raw[:, 3:]))
+            keep = inside(times)
+            if keep.any():
+                positions[h] = Track(times[keep], garment_from_vr.apply(raw[keep, :3]))
+                aims[h] = Track(times[keep], aims_in(garment_from_vr, raw[keep, 3:]))
         if r.grip_t[h]:
             order = np.argsort(r.grip_t[h], kind="stable")
-            grips[h] = Track(np.asarray(r.grip_t[h], dtype=np.int64)[order], np.asarray(r.grip_v[h], dtype=float)[order])
+            times = np.asarray(r.grip_t[h], dtype=np.int64)[order]
+            keep = inside(times)
+            if keep.any():
+                grips[h] = Track(times[keep], np.asarray(r.grip_v[h], dtype=float)[order][keep])
     events, bad_points = [], 0
     for t, e in sorted(r.events, key=lambda e: e[0]):
+        if window is not None and not window[0] <= t <= window[1]:
+            continue
         raw = e.data.get("point")
         point = None if raw is None else _point(raw, garment_from_vr)
         bad_points += raw is not None and point is None
@@ -293,6 +356,16 @@ def load_episode(path: str | Path, scene: SceneInfo | None = None) -> Episode:
         # merge, about half the reading cost.
         messages = read_messages(path, log_time_order=False)
         return decode_messages(messages, str(path), scene)
+    except RecorderError as exc:
+        raise LearnerError(str(exc)) from None
+
+
+def load_episodes_of(path: str | Path, scene: SceneInfo | None = None) -> list[Episode]:
+    """Every episode of one MCAP file (:func:`decode_episodes`); raises as :func:`load_episode`."""
+    from teleop_aog.recorder.reader import read_messages
+
+    try:
+        return decode_episodes(read_messages(path, log_time_order=False), str(path), scene)
     except RecorderError as exc:
         raise LearnerError(str(exc)) from None
 

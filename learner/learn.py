@@ -27,7 +27,7 @@ from teleop_aog import __version__
 from teleop_aog.learner import atomic, evaluate
 from teleop_aog.learner.aog import END, InductionConfig, induce_grammar, memorising_baseline
 from teleop_aog.learner.causal import induce_caog, parts_of
-from teleop_aog.learner.episode import Episode, load_episode
+from teleop_aog.learner.episode import Episode, load_episodes_of
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
 from teleop_aog.learner.model import ActionKnowledge, Demo, Model, PartKnowledge
@@ -111,7 +111,8 @@ def episode_files(paths: list[str | Path]) -> list[Path]:
 
 
 def load_episodes(paths: list[str | Path], workers: int | None = None, progress=None, scene: SceneInfo | None = None) -> list[Episode]:
-    """Read every episode under ``paths`` (files or directories), in order.
+    """Read every episode under ``paths`` (files or directories), in order; a file that holds
+    several episodes gives each (:func:`learner.episode.decode_episodes`).
 
     Reading (MCAP decompression and decoding) is most of the work of learning, so with 8 files
     or more it runs in ``workers`` processes (default: the CPUs available, at most 4); the
@@ -125,9 +126,9 @@ def load_episodes(paths: list[str | Path], workers: int | None = None, progress=
     report = progress or (lambda done, total: None)
     out: list[Episode] = []
     if workers <= 1 or len(files) < 8:
-        for p in files:
-            out.append(load_episode(p, scene))
-            report(len(out), len(files))
+        for i, p in enumerate(files):
+            out += load_episodes_of(p, scene)
+            report(i + 1, len(files))
         return out
     import functools
     import multiprocessing
@@ -135,10 +136,10 @@ def load_episodes(paths: list[str | Path], workers: int | None = None, progress=
 
     context = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        load = functools.partial(load_episode, scene=scene)
-        for episode in pool.map(load, files, chunksize=max(1, len(files) // (8 * workers))):
-            out.append(episode)
-            report(len(out), len(files))
+        load = functools.partial(load_episodes_of, scene=scene)
+        for i, episodes in enumerate(pool.map(load, files, chunksize=max(1, len(files) // (8 * workers)))):
+            out += episodes
+            report(i + 1, len(files))
     return out
 
 

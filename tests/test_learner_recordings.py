@@ -504,3 +504,17 @@ def test_malformed_messages_are_counted_and_reported_not_fatal(tmp_path):
     assert f"events whose data.point is not [x, y, z], located from the hand instead: 1 ({path}: 1)" in printed
     assert f"payloads that fail their schema, not used: 3 ({path}: 3)" in printed
     assert "left_hem+right_hem (1), left_sleeve (1), right_sleeve (1)" in printed
+
+
+def test_a_file_of_several_episodes_is_learned_as_its_episodes(tmp_path):
+    """``teleop record --split none`` (or another tool) may put a whole session in one file:
+    each episode_start .. episode_end is one demonstration, with its own SceneInfo."""
+    seqs = SEQS + [TASK]
+    session = sorted((m for i, s in enumerate(seqs) for m in demo_messages(s, Rig(episode=i, events="bare"))), key=lambda m: m[1])
+    path = write_mcap(tmp_path / "session.mcap", session)
+    result = learned([path])
+    assert result.report.labels == {f"{path}#{i}": tuple(s) for i, s in enumerate(seqs)}
+    assert [d.episode for d in result.model.demos] == [0, 1, 2, 3]
+    # a single-episode file is still one demonstration named by the file
+    single = record(tmp_path, "one.mcap", TASK)
+    assert list(learned([single]).report.labels) == [str(single)]
