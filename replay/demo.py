@@ -11,7 +11,7 @@
 3. info of what was recorded (:func:`recorder.reader.info`);
 4. learn on the recorded episodes (+ figures, KETF against the robot's t-shirt);
 5. replay of the learned knowledge on the simulated Baxter (+ rerun recording);
-6. ``<out>/report.md`` with the per-action table, the figures and the .rrd path.
+6. ``<out>/report.md`` with the per-action table, the figures embedded as images, and the .rrd path.
 
 Each stage calls the library function its ``teleop`` verb calls and prints, after the command a
 user would type for it, what that verb prints, with the verb's own formatting functions; the
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -282,6 +283,24 @@ def learn_text(model: Model, path: Path, figures: list[Path]) -> str:
     return summary(model, str(path)) + "\n\n" + "\n".join(f"figure: {fig}" for fig in figures)
 
 
+#: What each of the learner's figures shows (``learner.figures.write_figures``), by its name after ``<scene>_``.
+FIGURE_CAPTIONS = {
+    "grasp_points": "Grasp (o) and landing (x) points of every demonstration with their 2-sd Gaussians (the paper's Fig. 3a)",
+    "trajectories": "Demonstrated (thin) and estimated (thick) hand trajectories, from above and from the side (Fig. 3b)",
+    "aog": "The T-AOG with its Or-branch probabilities (Fig. 5)",
+}
+
+
+def figure_markdown(figures: list[Path], base: Path) -> list[str]:
+    """Each figure embedded as an image (its path relative to ``base``, where the report is),
+    with its caption below it, one paragraph each."""
+    lines = []
+    for fig in sorted(figures):
+        caption = FIGURE_CAPTIONS.get(fig.stem.partition("_")[2], fig.stem)
+        lines += [f"![{caption}]({Path(os.path.relpath(fig, base)).as_posix()})", "", f"*{caption}.*", ""]
+    return lines
+
+
 def report_markdown(options: DemoOptions, paths: DemoPaths, run: DemoRun) -> str:
     """``report.md``: what was replayed, learned and recorded, the figures, the stages' timings."""
     from teleop_aog.replay.run import format_replay
@@ -308,7 +327,7 @@ def report_markdown(options: DemoOptions, paths: DemoPaths, run: DemoRun) -> str
         "```",
         "",
     ]
-    lines += [f"![{p.stem}](figures/{p.name})" for p in sorted(run.figures)]
-    lines += ["", "## What was recorded (teleop info)", "", "```", info_text(run.infos), "```", "", "## Timings", ""]
+    lines += ["### Figures", ""] + figure_markdown(run.figures, paths.report.parent)
+    lines += ["## What was recorded (teleop info)", "", "```", info_text(run.infos), "```", "", "## Timings", ""]
     lines += [f"- {name}: {seconds:.1f} s" for name, seconds in run.timings]
     return "\n".join(lines) + "\n"
