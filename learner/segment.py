@@ -308,6 +308,8 @@ def _part(iv: _Interval, episode: Episode) -> Part:
     scene = episode.scene
     if iv.start is None:
         return Part(keypoint="?", hand=iv.hand)
+    if not scene.garment.keypoints:
+        raise LearnerError(f"{episode.source}: SceneInfo garment.keypoints is empty: no keypoint to label the grasp at {iv.start_ns} ns by")
     keypoint = nearest_keypoint(iv.start, scene.garment.keypoints)
     if not scene.features.grasp_point:
         return Part(keypoint=keypoint, hand=iv.hand)

@@ -418,6 +418,14 @@ def test_bad_scene_info_file_is_exit_2(tmp_path):
             load_scene_info(path)
 
 
+def test_a_garment_without_keypoints_is_bad_input(tmp_path):
+    msgs = [(t, w, dict(p, garment=dict(p["garment"], keypoints={}, roles={}))) if t.endswith("/scene") else (t, w, p)
+            for t, w, p in demo_messages(TASK)]
+    path = write_mcap(tmp_path / "nokp.mcap", msgs)
+    proc = teleop("learn", path, "--out", tmp_path / "m.json", check=2)
+    assert proc.stderr.count("\n") == 1 and f"{path}: SceneInfo garment.keypoints is empty" in proc.stderr
+
+
 def test_two_rigs_in_one_file_is_bad_input(tmp_path):
     a = demo_messages(TASK, Rig(name="a"))
     b = demo_messages(TASK, Rig(name="b", episode=1))
