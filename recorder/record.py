@@ -546,7 +546,7 @@ def record(
                 entity.undeclare()
             result = intake.close()
             if intake.error is not None and _is_disk_full(intake.error):
-                result.failure = f"{options.out_dir}: no space left on device ({intake.error.strerror})"
+                result.failure = result.failure or f"{options.out_dir}: no space left on device: recording stopped"
             if presence is not None:
                 if result.failure or not stop.is_set():  # it stopped on its own: publishers should know
                     presence.say_done(result.failure or result.stopped_by, complete=not result.failure)
@@ -570,7 +570,11 @@ def check_free_space(options: RecordOptions) -> None:
 
 
 def free_space_mb(directory: Path) -> float:
-    return shutil.disk_usage(directory).free / 1e6
+    """Free MB on the file system ``directory`` is (or will be, when made) on."""
+    existing = Path(directory).absolute()
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    return shutil.disk_usage(existing).free / 1e6
 
 
 def _is_disk_full(error: BaseException) -> bool:
@@ -599,8 +603,14 @@ def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threadin
         with intake.lock:
             reason = recorder.done()
             if not reason:
-                recorder.flush_if_due()
-                recorder.maybe_split_by_limit(time.time_ns())
+                try:  # the time-bound flush writes too: a full disk shows here first
+                    recorder.flush_if_due()
+                    recorder.maybe_split_by_limit(time.time_ns())
+                except OSError as exc:
+                    if not _is_disk_full(exc):
+                        raise
+                    intake.error = exc
+                    return "error"
                 commands = list(controls.tick(recorder))
                 for command in commands:
                     if command == "quit":

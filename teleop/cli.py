@@ -2,8 +2,9 @@
 
 Exit codes (DESIGN.md): 0 success, 2 bad input (one line naming the file and the problem, no
 traceback), 1 anything else. Every stage package has one error root; an instance of any of them
-is "bad input". Anything else is a bug or an environment problem: one line, exit 1, and the
-traceback only with ``--debug``.
+is "bad input". An ``OSError`` is the environment (a full disk, a permission): one line naming
+the file, exit 1. Anything else is a bug: one line, exit 1, and the traceback only with
+``--debug``. A verb stopped by a signal has its own codes (``teleop_aog.stopping``).
 """
 
 from __future__ import annotations
@@ -78,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, _bad_input_types()):
             print(f"teleop {args.verb}: {exc}", file=sys.stderr)
             return 2
+        if isinstance(exc, OSError) and exc.strerror:  # the environment (a full disk, permissions): one line
+            where = f"{exc.filename}: " if exc.filename else ""
+            print(f"teleop {args.verb}: {where}{exc.strerror}", file=sys.stderr)
+            if args.debug:
+                traceback.print_exc()
+            return 1
         if args.debug:
             traceback.print_exc()
         print(f"teleop {args.verb}: unexpected error: {type(exc).__name__}: {exc}", file=sys.stderr)

@@ -185,6 +185,31 @@ def test_synth_publish(zenoh_session, zenoh_endpoint, signum):
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_router(signum):
+    from teleop_aog.recorder.bridge import free_port
+
+    proc = _teleop("router", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    _wait_until(lambda: _listening(proc.pid), START_TIMEOUT_S, "the router to listen")
+    code, _, stderr, took = _stop(proc, signum)
+    assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "router", signum)
+
+
+def _listening(pid: int) -> bool:
+    """Whether process ``pid`` has a listening TCP socket (its inodes against /proc/net/tcp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").glob("*"):
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    lines = Path("/proc/net/tcp").read_text().splitlines()[1:]
+    return any(line.split()[3] == "0A" and line.split()[9] in inodes for line in lines)
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
 def test_inspect_serve(tmp_path, source, signum):
     proc = _teleop("inspect", str(source), "--serve", "--quiet")
     lines: list[str] = []

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from teleop_aog.recorder.bridge import DEFAULT_ENDPOINT, ZenohOptions
-    from teleop_aog.recorder.record import Controls, RecordOptions, SplitPolicy, record
+    from teleop_aog.recorder.record import Controls, RecordOptions, SplitPolicy, check_free_space, record
     from teleop_aog.recorder.status import LogControls, TerminalControls, format_summary
     from teleop_aog.stopping import StopSignals
 
@@ -58,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         zenoh=ZenohOptions.from_args(args),
         min_free_mb=args.min_free,
     )
+    check_free_space(options)  # before the banner: a refusal is the only line
     interactive = sys.stdin.isatty() and sys.stdout.isatty()
     if args.quiet:
         controls = Controls()
