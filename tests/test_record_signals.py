@@ -27,8 +27,9 @@ def _recorder(out, endpoint, *extra):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _publishers(session, keys, timeout=TIMEOUT):
-    """BLOCK + RELIABLE publishers, returned once each one matches the recorder's subscriber."""
+def _publishers(session, keys, timeout=TIMEOUT, recorder=None):
+    """BLOCK + RELIABLE publishers, returned once each one matches the recorder's subscriber
+    (``recorder``: its process, whose stderr explains a recorder that never subscribed)."""
     import zenoh
 
     pubs, matched = {}, threading.Semaphore(0)
@@ -48,7 +49,12 @@ def _publishers(session, keys, timeout=TIMEOUT):
             matched.release()
         pubs[key] = pub
     for key in keys:
-        assert matched.acquire(timeout=timeout), f"{key}: the recorder never subscribed"
+        if not matched.acquire(timeout=timeout):
+            why = ""
+            if recorder is not None:
+                recorder.kill()
+                why = recorder.communicate(timeout=10)[1]
+            raise AssertionError(f"{key}: the recorder never subscribed; its stderr: {why!r}")
     return pubs, listeners
 
 
@@ -70,7 +76,7 @@ def test_malformed_payloads_are_counted_kept_and_do_not_stop_it(tmp_path, zenoh_
     rec = _recorder(out, zenoh_endpoint, "--episodes", "1")
     try:
         head, events, scene, weird = f"{RIG}/head/pose", f"{RIG}/events", f"{RIG}/scene", f"{RIG}/weird"
-        pubs, _ = _publishers(zenoh_session, [head, events, scene, weird])
+        pubs, _ = _publishers(zenoh_session, [head, events, scene, weird], recorder=rec)
         now = time.time_ns()
         missing = json.loads(pose_payload(3, now))
         del missing["pose"]
@@ -151,7 +157,7 @@ def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_pat
     keys = [f"{RIG}/{p}/pose" for p in ("head", "left", "right")] + [f"{RIG}/{h}/input" for h in ("left", "right")]
     sent, stop = [], threading.Event()
     try:
-        pubs, _ = _publishers(zenoh_session, keys)
+        pubs, _ = _publishers(zenoh_session, keys, recorder=rec)
 
         def publish_at_90_hz():
             seq, start = 0, time.monotonic()
