@@ -71,16 +71,18 @@ class ZenohOptions:
         )
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser, *, tls_name: str = "recorder") -> None:
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, tls_name: str = "recorder", listen_flag: str = "--listen") -> None:
     """Add ``--connect``, ``--listen``, ``--zenoh-config`` and the TLS flags to a verb's parser
-    (``tls_name``: the certificate this verb uses by default)."""
+    (``tls_name``: the certificate this verb uses by default; ``listen_flag``: another name for
+    ``--listen``, for a verb whose ``--listen`` is its own, such as ``teleop xr``'s page; the
+    value still lands in ``args.listen``)."""
     group = parser.add_argument_group("zenoh (default: peer mode, loopback only, no scouting)")
     group.add_argument(
         "--connect", action="append", metavar="ENDPOINT",
         help=f"endpoint to connect to, repeatable (publishers default to {DEFAULT_ENDPOINT})",
     )
     group.add_argument(
-        "--listen", action="append", metavar="ENDPOINT",
+        listen_flag, action="append", metavar="ENDPOINT", dest="listen",
         help=f"endpoint to listen on, repeatable (subscribers default to {DEFAULT_ENDPOINT})",
     )
     group.add_argument(

@@ -186,6 +186,12 @@ class Publishers:
                 self._changed.wait(left)
             return tuple(k for k in self._keys if k not in self._matched)
 
+    @property
+    def matched(self) -> frozenset[str]:
+        """The keys some subscriber matches right now."""
+        with self._changed:
+            return frozenset(self._matched)
+
     # -- data and recorders ----------------------------------------------------------------
     def put(self, key: str, payload: bytes) -> None:
         self._publishers[key].put(payload)
