@@ -60,7 +60,8 @@ class Page:
     def __init__(self, ws_url: str) -> None:
         from websockets.sync.client import connect
 
-        self._ws = connect(ws_url, max_size=None, open_timeout=10)
+        self._connection = connect(ws_url, max_size=None, open_timeout=10)
+        self._ws = self._connection.__enter__()
         self._next = 0
         self.console: list[str] = []
         self.exceptions: list[str] = []
@@ -137,7 +138,7 @@ class Page:
                 pass
 
     def close(self) -> None:
-        self._ws.close()
+        self._connection.__exit__(None, None, None)
 
 
 class Chromium:

@@ -369,7 +369,7 @@ class Bridge:
 
     def _announce_start(self, stamp: int) -> None:
         c = self.counts
-        self._episode_counts = (c.published, c.late, c.skipped)
+        self._episode_counts = (c.published - 1, c.late, c.skipped)  # the starting frame is the episode's first
         self._event(stamp, "episode_start", self.episode, source="xr", attempt=self._attempt)
         self._scene_and_tf(stamp)
         self.notice = f"episode {self.episode} started"

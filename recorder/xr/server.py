@@ -191,12 +191,15 @@ class XRServer:
             return "no token (open the URL teleop xr printed, with its ?token=)"
         if not hmac.compare_digest(given.encode(), self.token.encode()):
             return "wrong token"
-        host = request.headers.get("Host", "")
+        hosts = request.headers.get_all("Host")
+        if len(hosts) != 1:
+            return f"{len(hosts)} Host headers"
+        host = hosts[0]
         if self.options.loopback and not is_loopback(urlsplit(f"//{host}").hostname or ""):
             return f"Host {host!r} is not a loopback name"
-        origin = request.headers.get("Origin")
-        if origin is not None and origin != f"{self._scheme}://{host}":
-            return f"foreign Origin {origin!r}"
+        origins = request.headers.get_all("Origin")
+        if len(origins) > 1 or origins and origins[0] != f"{self._scheme}://{host}":
+            return f"foreign Origin {', '.join(origins)!r}"
         return None
 
     # -- the WebSocket ---------------------------------------------------------------------
