@@ -256,14 +256,14 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
 def recording_framing(garment, tracked: dict[tuple[str, str], np.ndarray]) -> Framing:
     """Where the views of a recording look (table frame): at the garment (its outline's extent,
     from its SceneInfo pose), else at the hands' paths; from the side the head was on, else
-    from -y; the hands' paths (their 5th-95th percentile boxes) kept in sight. ``tracked``:
+    from -y; the hands' paths (their 2nd-98th percentile boxes) kept in sight. ``tracked``:
     (N, 3) table-frame positions by (rig, part)."""
     include = []
     for (_, part), points in tracked.items():
         if part == "head":  # the eye sits on its side; framing it too would shrink the work
             continue
-        lo, hi = np.percentile(points, [5, 95], axis=0)
-        include += [lo.tolist(), hi.tolist()]
+        lo, hi = np.percentile(points, [2, 98], axis=0)
+        include += [[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)]  # the box's 8 corners
     shape = _garment_table_points(garment)
     if len(shape):
         lo, hi = shape.min(axis=0), shape.max(axis=0)

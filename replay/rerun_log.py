@@ -55,6 +55,10 @@ VIEW_OPERATOR = "operator view"
 VIEW_ABOVE = "from above"
 VIEW_AOG = "AOG"
 
+#: The window the layout's 3D eyes are fitted for, CSS px: 1600 x 900 less the viewer's top bar
+#: and its collapsed time panel. The eye's vertical field of view is fixed, so a window of
+#: another shape shows more (taller) or less (narrower) around the work.
+VIEWPORT = (1600.0, 770.0)
 #: Vertical field of view of rerun's 3D eye, rad: the eye distance is chosen so what is framed fits it.
 FOV_Y = np.radians(55.0)
 #: Graph-view units between tree levels of a drawn AOG, and the least between neighbouring leaves.
@@ -182,13 +186,14 @@ def fit_eye(points, direction, up, *, aspect: float = 16 / 9, margin: float = 1.
     return Eye(tuple((target + back * d).tolist()), tuple(target.tolist()), tuple(up_axis.tolist()))
 
 
-def operator_eye(framing: Framing, *, elevation_deg: float = 35.0, aspect: float = 16 / 9) -> Eye:
+def operator_eye(framing: Framing, *, elevation_deg: float = 35.0, aspect: float = 16 / 9, margin: float = 1.15) -> Eye:
     """The operator view: from the operator's side, ``elevation_deg`` above the horizontal,
-    the nearest eye that sees the work's corners and ``include`` (:func:`fit_eye`)."""
+    the nearest eye that sees the work's corners and ``include`` with ``margin`` (:func:`fit_eye`)."""
     points = np.vstack([_corners(framing)] + ([np.asarray(framing.include, dtype=np.float64)] if framing.include else []))
     el = np.radians(elevation_deg)
     d = _unit_xy(framing.toward_operator)
-    eye = fit_eye(points, [d[0] * np.cos(el), d[1] * np.cos(el), np.sin(el)], [0.0, 0.0, 1.0], aspect=aspect)
+    back = [d[0] * np.cos(el), d[1] * np.cos(el), np.sin(el)]
+    eye = fit_eye(points, back, [0.0, 0.0, 1.0], aspect=aspect, margin=margin)
     return Eye(eye.position, eye.look_target, (0.0, 0.0, 1.0))
 
 
@@ -400,24 +405,31 @@ class ReplayLog:
     def layout(self):
         """The blueprint for what was logged.
 
-        Left, the operator view above the AOG; right, the view from above, the plots in tabs
-        (metrics and other groups first, then the joints) and the text logs and documents in
-        tabs. The time panel opens on ``sim_time``, in seconds (hidden for static data).
+        Left (3/5 of the width), the operator view above the AOG (4:3); right, the view from
+        above, the plots in tabs (metrics and other groups first, then the joints) and the text
+        logs and documents in tabs (5:3:3). Each 3D eye is fitted to its view's shape in a
+        :data:`VIEWPORT`-sized window. The time panel opens on ``sim_time``, in seconds
+        (hidden for static data).
         """
         import rerun.blueprint as rrb
 
-        world = self._world_views()
-        left = world[:1] + self._graph_views()
-        plots, texts = self._plot_views(), self._text_views()
-        right = world[1:] + ([rrb.Tabs(*plots)] if plots else []) + ([rrb.Tabs(*texts)] if texts else [])
-        if not left:
-            left, right = right[:1], right[1:]
-        columns = [rrb.Vertical(*left, row_shares=[4, 3][: len(left)])]
+        graphs, plots, texts = self._graph_views(), self._plot_views(), self._text_views()
+        rest = ([rrb.Tabs(*plots)] if plots else []) + ([rrb.Tabs(*texts)] if texts else [])
+        if "world" in self._logged.roots:
+            framed = self._framing is not None
+            left_shares, right_shares = [4] + [3] * len(graphs), [5] * framed + [3] * len(rest)
+            width = 3 / 5 if right_shares else 1.0
+            operator, above = self._world_views(_aspect(width, 4 / sum(left_shares)),
+                                                _aspect(2 / 5, 5 / max(sum(right_shares), 1)))
+            left, right = [operator] + graphs, [above] * framed + rest
+        else:
+            left, right = (graphs, rest) if graphs else (rest[:1], rest[1:])
+            left_shares, right_shares = [1] * len(left), [1] * len(right)
+        parts = [rrb.Vertical(*left, row_shares=left_shares)] if left else []
         if right:
-            shares = [5, 3, 3] if world[1:] else [1] * len(right)
-            columns.append(rrb.Vertical(*right, row_shares=shares[: len(right)]))
+            parts.append(rrb.Vertical(*right, row_shares=right_shares))
         time_state = "collapsed" if self._logged.timed else "hidden"
-        return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=[3, 2][: len(columns)]),
+        return rrb.Blueprint(rrb.Horizontal(*parts, column_shares=[3, 2][: len(parts)]),
                              rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
                              rrb.TimePanel(state=time_state, timeline=SIM_TIME))
 
@@ -425,27 +437,27 @@ class ReplayLog:
         f = self._framing
         if f is None or not len(self._robot_points):
             return f
-        return Framing(f.center, f.size, f.toward_operator, tuple(map(tuple, f.include)) + tuple(map(tuple, self._robot_points)),
-                       f.floor_z)
+        include = tuple(map(tuple, f.include)) + tuple(map(tuple, self._robot_points))
+        return Framing(f.center, f.size, f.toward_operator, include, f.floor_z)
 
-    def _world_views(self) -> list:
+    def _world_views(self, operator_aspect: float, above_aspect: float) -> tuple:
+        """The operator view and, with a framing, the view from above (else None), their eyes
+        fitted to views of these width-to-height ratios."""
         import rerun.blueprint as rrb
 
-        if "world" not in self._logged.roots:
-            return []
         framing = self._framing_with_robot()
         if framing is None:
-            return [rrb.Spatial3DView(origin="/world", name=VIEW_OPERATOR)]
-        op, up = operator_eye(framing), above_eye(framing)
+            return rrb.Spatial3DView(origin="/world", name=VIEW_OPERATOR), None
+        op, up = operator_eye(framing, aspect=operator_aspect), above_eye(framing, aspect=above_aspect)
         grid = (rrb.LineGrid3D(visible=True, plane=rr.components.Plane3D.XY.with_distance(framing.floor_z))
                 if framing.floor_z is not None else rrb.LineGrid3D(visible=False))
-        return [
+        return (
             rrb.Spatial3DView(origin="/world", name=VIEW_OPERATOR, line_grid=grid,
                               eye_controls=rrb.EyeControls3D(position=op.position, look_target=op.look_target, eye_up=op.up)),
             rrb.Spatial3DView(origin="/world", name=VIEW_ABOVE, contents=["+ $origin/**", f"- /{ROBOT_PREFIX}/baxter/**"],
                               line_grid=rrb.LineGrid3D(visible=False),
                               eye_controls=rrb.EyeControls3D(position=up.position, look_target=up.look_target, eye_up=up.up)),
-        ]
+        )
 
     def _graph_views(self) -> list:
         import rerun.blueprint as rrb
@@ -817,6 +829,11 @@ def leaf_spacing(nodes: Sequence[TreeNode]) -> float:
                 width = LABEL_CHAR * (0.5 * (len(a.label) + len(b.label)) + 2) + LABEL_PAD
                 spacing = max(spacing, width / (b.x - a.x))
     return spacing
+
+
+def _aspect(width_share: float, height_share: float) -> float:
+    """Width over height of a view taking these shares of a :data:`VIEWPORT` window."""
+    return VIEWPORT[0] * width_share / (VIEWPORT[1] * height_share)
 
 
 def _node_color(node: TreeNode, path: Collection[str], done: Collection[str], current: str | None) -> tuple[int, int, int]:

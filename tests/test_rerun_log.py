@@ -514,6 +514,22 @@ def test_served_web_viewer_is_loopback_and_answers(tmp_path):
     assert read_rrd(tmp_path / "s.rrd")["/actions"]["TextLog:text"] == [["hello"]]
 
 
+def test_the_web_viewer_serves_a_file(tmp_path):
+    from teleop_aog.replay.rerun_log import WebViewer
+
+    path = tmp_path / "f.rrd"
+    with ReplayLog(path) as log:
+        log.log_action(0.0, "hello")
+    viewer = WebViewer(sources=[path])
+    try:
+        assert viewer.running and viewer.url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(viewer.url, timeout=10) as response:
+            assert response.status == 200 and b"re_viewer" in response.read()
+    finally:
+        viewer.close()
+    assert not viewer.running
+
+
 def _chain(frames: dict[str, tuple[str, np.ndarray, np.ndarray]], child: str, root: str = "base") -> np.ndarray:
     """World position of ``child``'s origin by composing parent <- child transforms up to ``root``."""
     from scipy.spatial.transform import Rotation
