@@ -1,0 +1,431 @@
+"""Screenshots of the real rerun web viewer, for the docs (``docs/images/*.png``).
+
+    apt-get install -y chromium                          # Debian's Chromium (any with --remote-debugging-pipe)
+    .venv/bin/python docs/screenshots.py                 # runs `teleop demo` in a temporary directory first (~70 s)
+    .venv/bin/python docs/screenshots.py --demo out/demo # or use what `teleop demo --out out/demo` wrote
+    .venv/bin/python docs/screenshots.py --demo out/demo --out /tmp/shots --size 1920x1080
+    .venv/bin/python docs/screenshots.py --rrd out/replay/model.rrd --at 5 20 --out /tmp/shots  # any recording
+
+What it does, with the project's own code and rerun's own viewer:
+
+1. takes the demo's replay (``replay.rrd``), and writes two more recordings with the library
+   ``teleop inspect`` calls: the learned ``model.json`` and the first recorded episode;
+2. serves each on loopback with the rerun CLI (:class:`teleop_aog.replay.rerun_log.WebViewer`);
+3. opens the web viewer in headless Chromium (SwiftShader WebGL), driven over the DevTools
+   protocol on a pipe (``--remote-debugging-pipe``: no port, no extra Python package);
+4. waits until the viewer reports the recording loaded, moves its time cursor through the
+   viewer's own control API (``ViewerControlService.SetTimeCursor``, which the wasm viewer
+   takes as an encoded protobuf request), waits for the picture to settle, and captures it.
+
+The replay is shot at three points of its timeline, read from the recording's ``actions``
+log: during the first action, during the last one, and at the end; the recording halfway
+through; the model (no timeline) as it opens. The browser reaches
+nothing but loopback: host names do not resolve and every other address goes to a closed local
+port as its proxy.
+
+A script beside the pictures it makes rather than a test: it needs Chromium, takes a minute or
+two, and its result is judged by looking at it. ``tests/test_rerun_log.py`` checks the same
+layout by reading the ``.rrd`` back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+IMAGES = Path(__file__).resolve().parent / "images"
+
+
+# ---- the viewer's control API, as protobuf (rerun 0.41's rerun/v1alpha1/viewer_control.proto) ----
+
+
+def _varint(n: int) -> bytes:
+    n &= (1 << 64) - 1  # int64 as two's complement
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _bytes_field(number: int, payload: bytes) -> bytes:
+    return _varint(number << 3 | 2) + _varint(len(payload)) + payload
+
+
+def _int_field(number: int, value: int) -> bytes:
+    return _varint(number << 3) + _varint(value)
+
+
+#: ViewerControlRequest.set_time_cursor = 6; SetTimeCursorRequest: timeline = 2 (Timeline.name = 1),
+#: time = 3 (TimelineTime.time = 1, ns for a duration timeline), play_state = 5 (PLAY_STATE_PAUSED = 1).
+def set_time_cursor_request(timeline: str, time_ns: int) -> bytes:
+    """An encoded ``ViewerControlRequest`` moving the cursor to ``time_ns`` on ``timeline``, paused."""
+    body = _bytes_field(2, _bytes_field(1, timeline.encode())) + _bytes_field(3, _int_field(1, time_ns)) + _int_field(5, 1)
+    return _bytes_field(6, body)
+
+
+def decode(data: bytes) -> dict[int, list]:
+    """One protobuf message's fields: ``{number: [int or bytes, ...]}`` (varints and
+    length-delimited values; fixed-width ones as raw bytes)."""
+    fields: dict[int, list] = {}
+    i = 0
+    while i < len(data):
+        key, i = _read_varint(data, i)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, i = _read_varint(data, i)
+        elif wire == 2:
+            n, i = _read_varint(data, i)
+            value, i = data[i:i + n], i + n
+        elif wire in (1, 5):
+            n = 8 if wire == 1 else 4
+            value, i = data[i:i + n], i + n
+        else:
+            raise ValueError(f"protobuf wire type {wire} not expected")
+        fields.setdefault(number, []).append(value)
+    return fields
+
+
+def _read_varint(data: bytes, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = data[i]
+        i += 1
+        value |= (byte & 0x7F) << shift
+        shift += 7
+        if byte < 0x80:
+            return value, i
+
+
+@dataclass(frozen=True)
+class ViewerState:
+    """What ``GetStateResponse`` says: ``timelines`` of the first recording (name -> (start,
+    end), or None while empty), still ``loading`` sources, and the ``views`` (class, name,
+    reports)."""
+
+    timelines: dict[str, tuple[int, int] | None]
+    loading: list[str]
+    views: list[tuple[str, str, list[str]]]
+
+    @classmethod
+    def parse(cls, data: bytes) -> ViewerState:
+        # GetStateResponse: recordings = 3, views = 5, loading = 7.
+        state = decode(data)
+        timelines: dict[str, tuple[int, int] | None] = {}
+        for recording in state.get(3, [])[:1]:
+            for timeline in decode(recording).get(2, []):  # ViewerRecording.timelines = 2
+                t = decode(timeline)  # ViewerTimeline: timeline = 1 (name = 1), time_range = 3 (start = 1, end = 2)
+                name = decode(t[1][0])[1][0].decode()
+                bounds = decode(t[3][0]) if 3 in t else None
+                timelines[name] = (bounds.get(1, [0])[0], bounds.get(2, [0])[0]) if bounds else None
+        views = []
+        for view in state.get(5, []):  # ViewerView: class = 2, name = 3, reports = 6 (severity = 1, summary = 2)
+            v = decode(view)
+            reports = [" ".join(decode(r).get(k, [b""])[0].decode() for k in (1, 2)) for r in v.get(6, [])]
+            views.append((v.get(2, [b""])[0].decode(), v.get(3, [b""])[0].decode(), reports))
+        loading = [decode(s).get(1, [b""])[0].decode() for s in state.get(7, [])]
+        return cls(timelines, loading, views)
+
+
+# ---- Chromium over the DevTools protocol, on a pipe ----------------------------------------
+
+
+class Browser:
+    """Headless Chromium driven over ``--remote-debugging-pipe`` (fd 3 in, fd 4 out, one JSON
+    message per NUL-terminated frame). Use as a context manager: leaving closes the browser
+    and reaps it (SIGKILL to its process group, which it leads, after 5 s)."""
+
+    def __init__(self, size: tuple[int, int], *, executable: str = "chromium") -> None:
+        from teleop_aog.recorder.bridge import free_port
+
+        self.size = size
+        self.profile = tempfile.mkdtemp(prefix="teleop-shots-")
+        to_browser, self._in = os.pipe()
+        self._out, from_browser = os.pipe()
+        dead_proxy = f"127.0.0.1:{free_port('127.0.0.1')}"  # nothing listens there
+        argv = [executable, "--headless=new", "--no-sandbox", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync", "--no-first-run", "--no-default-browser-check",
+                f"--user-data-dir={self.profile}", "--remote-debugging-pipe", f"--window-size={size[0]},{size[1]}",
+                "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1", f"--proxy-server={dead_proxy}",
+                "--proxy-bypass-list=127.0.0.1", "about:blank"]
+
+        def pipes_at_3_and_4() -> None:  # in the child: the DevTools pipe's fixed descriptors, inheritable
+            r, w = os.dup(to_browser), os.dup(from_browser)  # first away from 3 and 4, which either may be
+            os.dup2(r, 3)
+            os.dup2(w, 4)
+
+        self._process = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.DEVNULL, preexec_fn=pipes_at_3_and_4, close_fds=False,
+                                         start_new_session=True)
+        os.close(to_browser)
+        os.close(from_browser)
+        self._buffer = b""
+        self._next_id = 0
+
+    def __enter__(self) -> Browser:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.call("Browser.close", timeout_s=5)
+        except (OSError, RuntimeError, TimeoutError):
+            pass
+        try:
+            self._process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(self._process.pid, signal.SIGKILL)
+            self._process.wait()
+        for fd in (self._in, self._out):
+            os.close(fd)
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+    def call(self, method: str, params: dict | None = None, session: str | None = None, *, timeout_s: float = 60) -> dict:
+        """Send one command and return its result (events in between are dropped)."""
+        self._next_id += 1
+        message = {"id": self._next_id, "method": method, "params": params or {}}
+        if session is not None:
+            message["sessionId"] = session
+        os.write(self._in, json.dumps(message).encode() + b"\0")
+        deadline = time.monotonic() + timeout_s
+        while True:
+            reply = self._receive(deadline)
+            if reply.get("id") == self._next_id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error'].get('message')}")
+                return reply["result"]
+
+    def _receive(self, deadline: float) -> dict:
+        while b"\0" not in self._buffer:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([self._out], [], [], left)[0]:
+                raise TimeoutError("Chromium did not answer")
+            chunk = os.read(self._out, 1 << 20)
+            if not chunk:
+                raise RuntimeError("Chromium closed the DevTools pipe")
+            self._buffer += chunk
+        frame, self._buffer = self._buffer.split(b"\0", 1)
+        return json.loads(frame)
+
+    def page(self, url: str) -> Page:
+        """A new tab at ``url``, at the browser's size."""
+        target = self.call("Target.createTarget", {"url": "about:blank"})["targetId"]
+        session = self.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+        self.call("Emulation.setDeviceMetricsOverride", {"width": self.size[0], "height": self.size[1],
+                                                         "deviceScaleFactor": 1, "mobile": False}, session)
+        self.call("Page.navigate", {"url": url}, session)
+        return Page(self, session)
+
+
+class Page:
+    """One tab with the rerun web viewer in it."""
+
+    def __init__(self, browser: Browser, session: str) -> None:
+        self.browser = browser
+        self.session = session
+
+    def evaluate(self, expression: str, *, timeout_s: float = 60):
+        """The value of a JavaScript expression (promises awaited)."""
+        result = self.browser.call("Runtime.evaluate", {"expression": expression, "awaitPromise": True,
+                                                        "returnByValue": True}, self.session, timeout_s=timeout_s)
+        if "exceptionDetails" in result:
+            raise RuntimeError(f"page: {result['exceptionDetails'].get('text')} "
+                               f"{result['exceptionDetails'].get('exception', {}).get('description', '')}")
+        return result["result"].get("value")
+
+    def state(self) -> ViewerState | None:
+        """The viewer's state, or None before the app has started."""
+        data = self.evaluate("window._handle ? Array.from(window._handle.viewer_state()) : null")
+        return None if data is None else ViewerState.parse(bytes(data))
+
+    def wait_loaded(self, timeline: str, *, timeout_s: float = 120) -> ViewerState:
+        """Wait until the recording has ``timeline`` with data (or, for ``""``, any view) and
+        nothing is loading; the last state."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            state = self.state()
+            if state is not None and not state.loading and state.views and (
+                    not timeline or state.timelines.get(timeline)):
+                return state
+            time.sleep(0.5)
+        raise TimeoutError(f"the viewer did not load the recording in {timeout_s:.0f} s (last state {state})")
+
+    def set_time(self, timeline: str, time_ns: int) -> None:
+        """Move the time cursor (paused) through the viewer's control API."""
+        request = list(set_time_cursor_request(timeline, time_ns))
+        self.evaluate(f"window._handle.viewer_control(new Uint8Array({request})).then(r => r.length)")
+
+    def screenshot(self, path: Path, *, settle_s: float = 60) -> None:
+        """Capture the page once two captures a second apart are identical (the picture has
+        settled), or after ``settle_s``."""
+        previous, deadline = None, time.monotonic() + settle_s
+        while True:
+            png = base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"])
+            if png == previous or time.monotonic() > deadline:
+                break
+            previous = png
+            time.sleep(1.0)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(png)
+
+
+# ---- what to shoot ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Shot:
+    """One picture: ``rrd`` opened at ``time_s`` on ``sim_time`` (None: as it opens) into ``name``.png."""
+
+    name: str
+    rrd: Path
+    time_s: float | None
+    caption: str
+
+
+def action_times(rrd: Path) -> list[float]:
+    """Start times (s) of the replay's actions, from its ``actions`` text log."""
+    import rerun as rr
+
+    starts = []
+    for chunk in rr.chunk.RrdReader(rrd).stream():
+        if str(chunk.entity_path) == "/actions":
+            batch = chunk.to_record_batch()
+            starts += _seconds(batch.column("sim_time"))
+    return sorted(starts)
+
+
+def replay_shots(rrd: Path) -> list[Shot]:
+    """The replay during its first action, during its last, and at the end."""
+    import rerun as rr
+
+    starts = action_times(rrd)
+    end = max(t for t in (_last_time(c) for c in rr.chunk.RrdReader(rrd).stream() if not c.is_static) if t is not None)
+    if not starts:
+        raise SystemExit(f"{rrd}: no actions logged")
+    mids = [0.5 * (a + b) for a, b in zip(starts, starts[1:] + [end])]
+    return [Shot("replay_first_action", rrd, mids[0], "during the first action"),
+            Shot("replay_last_action", rrd, mids[-1], "during the last action"),
+            Shot("replay_end", rrd, end, "at the end")]
+
+
+def recording_shot(rrd: Path, name: str) -> Shot:
+    """A recording halfway through."""
+    import rerun as rr
+
+    end = max(t for t in (_last_time(c) for c in rr.chunk.RrdReader(rrd).stream() if not c.is_static) if t is not None)
+    return Shot("inspect_recording", rrd, end / 2, f"the recording {name}, halfway")
+
+
+def _last_time(chunk) -> float | None:
+    batch = chunk.to_record_batch()
+    if "sim_time" not in batch.schema.names:
+        return None
+    values = _seconds(batch.column("sim_time"))
+    return max(values) if values else None
+
+
+def _seconds(column) -> list[float]:
+    """A ``sim_time`` (duration, ns) column in seconds."""
+    import pyarrow as pa
+
+    return [ns / 1e9 for ns in column.cast(pa.int64()).to_pylist() if ns is not None]
+
+
+def inspect_rrd(source: Path, out: Path) -> Path:
+    """``teleop inspect SOURCE --out OUT``, through the library function it calls."""
+    from teleop_aog.replay.inspect import InspectOptions, inspect_file, open_log
+
+    with open_log(InspectOptions(source=source, out=out)) as log:
+        inspect_file(source, log)
+    return out
+
+
+def demo_outputs(demo: Path | None, work: Path) -> Path:
+    """The demo's directory: ``demo`` as given, or a fresh ``teleop demo`` run in ``work``."""
+    if demo is not None:
+        if not (demo / "replay.rrd").is_file():
+            raise SystemExit(f"{demo}: no replay.rrd (run `teleop demo --out {demo}` first)")
+        return demo
+    from teleop_aog.replay.demo import DemoOptions, run_demo
+
+    print("running teleop demo (synth -> record -> learn -> replay), about a minute ...", flush=True)
+    run_demo(DemoOptions(out=work / "demo", quiet=True))
+    return work / "demo"
+
+
+def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str) -> list[Path]:
+    """Serve each recording, open it in the browser, move the cursor, capture; the files written."""
+    from teleop_aog.replay.rerun_log import SIM_TIME, WebViewer
+
+    written = []
+    with Browser(size, executable=chromium) as browser:
+        for rrd in dict.fromkeys(s.rrd for s in shots):
+            viewer = WebViewer(sources=[rrd])
+            try:
+                page = browser.page(viewer.url + "&renderer=webgl")
+                timed = [s for s in shots if s.rrd == rrd and s.time_s is not None]
+                state = page.wait_loaded(SIM_TIME if timed else "")
+                print(f"{rrd.name}: views " + ", ".join(f"{c} '{n}'" + (f" {r}" if r else "") for c, n, r in state.views))
+                for shot in (s for s in shots if s.rrd == rrd):
+                    if shot.time_s is not None:
+                        page.set_time(SIM_TIME, int(round(shot.time_s * 1e9)))
+                    path = out / f"{shot.name}.png"
+                    page.screenshot(path)
+                    written.append(path)
+                    at = "" if shot.time_s is None else f" at {shot.time_s:.1f} s"
+                    print(f"  {path} ({shot.caption}{at})", flush=True)
+            finally:
+                viewer.close()
+    return written
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    w, _, h = text.partition("x")
+    if not (w.isdigit() and h.isdigit()):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}")
+    return int(w), int(h)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--demo", type=Path, help="a `teleop demo --out` directory to use (default: run the demo)")
+    parser.add_argument("--out", type=Path, default=IMAGES, help=f"where the PNGs go (default {IMAGES})")
+    parser.add_argument("--size", type=parse_size, default=(1600, 900), help="viewer size in CSS pixels (default 1600x900)")
+    parser.add_argument("--chromium", default="chromium", help="the Chromium executable (default: chromium)")
+    parser.add_argument("--rrd", type=Path, help="shoot this recording instead of the demo's (OUT/<stem>[_<s>s].png)")
+    parser.add_argument("--at", type=float, nargs="+", metavar="SECONDS", help="with --rrd: sim_time of each picture")
+    args = parser.parse_args(argv)
+    if shutil.which(args.chromium) is None:
+        print(f"{args.chromium}: not found (apt-get install -y chromium)", file=sys.stderr)
+        return 2
+    if args.rrd is not None:
+        times = args.at or [None]
+        shoot([Shot(args.rrd.stem + ("" if t is None else f"_{t:g}s"), args.rrd, t, args.rrd.name) for t in times],
+              args.out, args.size, args.chromium)
+        return 0
+    with tempfile.TemporaryDirectory(prefix="teleop-shots-") as tmp:
+        work = Path(tmp)
+        demo = demo_outputs(args.demo, work)
+        episode = sorted((demo / "session").glob("*.mcap"))[0]
+        shots = replay_shots(demo / "replay.rrd") + [
+            Shot("inspect_model", inspect_rrd(demo / "model.json", work / "model.rrd"), None, "the learned model"),
+            recording_shot(inspect_rrd(episode, work / "recording.rrd"), episode.name),
+        ]
+        shoot(shots, args.out, args.size, args.chromium)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
