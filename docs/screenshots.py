@@ -11,8 +11,9 @@ What it does, with the project's own code and rerun's own viewer:
 1. takes the demo's replay (``replay.rrd``), and writes two more recordings with the library
    ``teleop inspect`` calls: the learned ``model.json`` and the first recorded episode;
 2. serves each on loopback with the rerun CLI (:class:`teleop_aog.replay.rerun_log.WebViewer`);
-3. opens the web viewer in headless Chromium (SwiftShader WebGL), driven over the DevTools
-   protocol on a pipe (``--remote-debugging-pipe``: no port, no extra Python package);
+3. opens the web viewer in headless Chromium (no GPU: WebGL on SwiftShader, the viewer's
+   ``renderer=webgl``), driven over the DevTools protocol on a pipe
+   (``--remote-debugging-pipe``: no port, no extra Python package);
 4. waits until the viewer reports the recording loaded, moves its time cursor through the
    viewer's own control API (``ViewerControlService.SetTimeCursor``, which the wasm viewer
    takes as an encoded protobuf request), waits for the picture to settle, and captures it.
@@ -155,7 +156,7 @@ class Browser:
         to_browser, self._in = os.pipe()
         self._out, from_browser = os.pipe()
         dead_proxy = f"127.0.0.1:{free_port('127.0.0.1')}"  # nothing listens there
-        argv = [executable, "--headless=new", "--no-sandbox", "--disable-background-networking",
+        argv = [executable, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run", "--no-default-browser-check",
                 f"--user-data-dir={self.profile}", "--remote-debugging-pipe", f"--window-size={size[0]},{size[1]}",
                 "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
