@@ -233,3 +233,32 @@ def test_inspect_serve(tmp_path, source, signum):
     _wait_until(lambda: not any(_alive(c) for c in children), 5, "the viewer to go")
     _assert_clean(stderr, "inspect", signum)
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_xr(tmp_path, zenoh_session, zenoh_endpoint, signum):
+    from websockets.sync.client import connect
+
+    proc = _teleop("xr", "--port", "0", "--connect", zenoh_endpoint, "--calibration", str(tmp_path / "calibration.json"))
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
+    _wait_until(lambda: any(line.startswith("http://") for line in lines) or proc.poll() is not None,
+                START_TIMEOUT_S, "the page's URL")
+    url = next(line.strip() for line in lines if line.startswith("http://"))
+    host, token = url.split("//", 1)[1].split("/", 1)[0], url.split("token=", 1)[1]
+    with connect(f"ws://{host}/ws?token={token}", open_timeout=10) as page:  # a page streaming when the signal comes
+        page.send('{"type": "frame", "n": 1, "t": 1.0}')
+        page.recv(timeout=10)
+        sent = time.monotonic()
+        _send(proc, signum)
+        try:
+            proc.wait(timeout=30)
+        finally:
+            proc.kill()
+    took = time.monotonic() - sent
+    reader.join(5)
+    stderr = proc.stderr.read()
+    assert proc.returncode == 0 and took < EXIT_WITHIN_S, (proc.returncode, took, stderr)
+    _assert_clean(stderr, "xr", signum)
+    assert any(line.startswith("published ") for line in lines), lines

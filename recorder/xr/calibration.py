@@ -8,11 +8,12 @@ the table. Names say direction: ``vr_from_table`` maps table coordinates to ``vr
 The operator touches the table's corner that becomes the origin, then its two neighbours, in
 either order, with the right controller's tip (the origin of its WebXR ``targetRaySpace``):
 
-    x = (p1 - p0) / |p1 - p0|,  z = (a x b) / |a x b| pointing up,  y = z x x
+    x = a / |a|,  z = (a x b) / |a x b| pointing up,  y = z x x
 
 with ``(a, b)`` the two edges from ``p0`` in the order that makes ``z`` point up, so the
-table lies in the frame's +x +y quadrant; x runs along ``a``. The table's size is ``(|a|,
-b . y)``. Touches that cannot be a table's corner are refused: edges shorter than
+table lies in the frame's +x +y quadrant and the frame is the same whichever neighbour was
+touched first: x runs along the edge that has the table on its left, seen from above. The
+table's size is ``(|a|, b . y)``. Touches that cannot be a table's corner are refused: edges shorter than
 :data:`MIN_EDGE_M`, a corner angle more than :data:`MAX_SKEW_DEG` from a right angle, or a
 top tilted more than :data:`MAX_TILT_DEG` from level.
 """
