@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from teleop_aog.learner.aog import AOG
 from teleop_aog.learner.model import Model
 from teleop_aog.learner.segment import Part
 
@@ -103,12 +104,13 @@ def trajectories_figure(model: Model, path: Path) -> None:
     plt.close(fig)
 
 
-def _tree(model: Model) -> list[tuple[str, float, float, int | None, float | None]]:
-    """The AOG unfolded as a tree: (node id, x, y, parent index, branch probability) rows.
+def tree_layout(aog: AOG) -> list[tuple[str, float, float, int | None, float | None]]:
+    """The AOG unfolded as a tree for drawing: (node id, x, y, parent index, branch probability)
+    rows, leaves one unit apart, each parent above the mean of its children, depth down.
 
-    A node shared by several parents (a reused sub-task) is drawn under each of them.
+    A node shared by several parents (a reused sub-task) is drawn under each of them. The
+    figure here and the rerun AOG view (``replay.inspect.aog_tree``) both use it.
     """
-    aog = model.aog
     rows: list = []
     next_x = [0.0]
 
@@ -135,7 +137,7 @@ def aog_figure(model: Model, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     aog = model.aog
-    rows = _tree(model)
+    rows = tree_layout(aog)
     width = max(6.0, 1.2 * (max(r[1] for r in rows) + 1))
     fig, ax = plt.subplots(figsize=(width, 1.4 * (1 - min(r[2] for r in rows)) + 1))
     for nid, x, y, parent, p in rows:

@@ -23,7 +23,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -32,7 +31,7 @@ from pathlib import Path
 from teleop_aog.fixtures.synth import SynthConfig
 from teleop_aog.learner.model import Model
 from teleop_aog.recorder.reader import FileInfo
-from teleop_aog.recorder.record import Controls, Recorder, RecordOptions, RecordResult, record
+from teleop_aog.recorder.record import BackgroundRecorder, RecordOptions, RecordResult
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.execute import ReplayReport
 
@@ -147,60 +146,6 @@ def run_demo(options: DemoOptions = DemoOptions()) -> Path:
 
 
 # -- 1 and 2: record while the demonstrator publishes --------------------------------------
-class _Subscribed(Controls):
-    """Session controls that only tell when the recorder has declared its subscribers."""
-
-    def __init__(self) -> None:
-        self.ready = threading.Event()
-
-    def start(self, recorder: Recorder) -> None:
-        self.ready.set()
-
-
-class RecorderThread:
-    """:func:`recorder.record.record` in a thread, as ``teleop record --quiet`` runs it.
-
-    Entering starts it and returns once it has subscribed, or raises the error that stopped it
-    before (a RecorderError such as a port already taken); :meth:`finish` waits for it to stop
-    by itself; leaving always stops it and waits for its files to be closed.
-    """
-
-    def __init__(self, options: RecordOptions) -> None:
-        self.options = options
-        self._stop = threading.Event()
-        self._controls = _Subscribed()
-        self._result: RecordResult | None = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="teleop-record", daemon=True)
-
-    def _run(self) -> None:
-        try:
-            self._result = record(self.options, stop=self._stop, controls=self._controls)
-        except BaseException as exc:  # raised again in the caller's thread
-            self._error = exc
-
-    def __enter__(self) -> RecorderThread:
-        self._thread.start()
-        while not self._controls.ready.wait(0.05):
-            if not self._thread.is_alive():  # record() raised before it subscribed
-                raise self._error
-        return self
-
-    def finish(self, timeout_s: float) -> RecordResult:
-        """Wait for the recorder to stop by itself (its ``episodes`` limit); its result."""
-        self._thread.join(timeout_s)
-        if self._thread.is_alive():
-            raise ReplayError(f"the recorder did not see {self.options.episodes} episode(s) end "
-                              f"within {timeout_s:g} s of the last message published")
-        if self._error is not None:
-            raise self._error
-        return self._result
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
 def _record_live(options: DemoOptions, paths: DemoPaths, stages: _Stages) -> RecordResult:
     """Record ``options.demos`` episodes into ``paths.session`` while the synthetic
     demonstrator publishes them live, from another zenoh session, to a free loopback port."""
@@ -217,13 +162,13 @@ def _record_live(options: DemoOptions, paths: DemoPaths, stages: _Stages) -> Rec
     check_config(synth)
     stages.say(f"$ teleop record --out {paths.session} --episodes {options.demos} --listen {endpoint} &")
     t0 = time.perf_counter()
-    with RecorderThread(recording) as recorder:
+    with BackgroundRecorder(recording) as recorder:
         with stages.stage("synth --publish", f"synth --scene {SCENE} --demos {options.demos} --seed {options.seed} "
                                              f"--publish --rate {options.rate} --connect {endpoint} --quiet"):
             t_publish = time.monotonic()
             delivered = publish(synth, ZenohOptions(connect=(endpoint,)))
             stages.say(delivered.summary(synth.rig, time.monotonic() - t_publish))
-        result = recorder.finish(RECORD_FINISH_TIMEOUT_S)
+        result = recorder.finish(RECORD_FINISH_TIMEOUT_S, wait=True)
     stages.timings.append(("record", time.perf_counter() - t0))
     stages.say(format_summary(result))
     return result

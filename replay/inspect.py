@@ -427,9 +427,9 @@ def aog_tree(model) -> tuple[list[TreeNode], dict[str, str]]:
     id after its kind (``AND S``, ``OR1``), ``skip`` for the empty And-node; an Or-branch adds
     its probability (IV-A-4) in brackets.
     """
-    from teleop_aog.learner.figures import _tree
+    from teleop_aog.learner.figures import tree_layout
 
-    rows = _tree(model)
+    rows = tree_layout(model.aog)
     seen: dict[str, int] = {}
     ids = []
     for nid, *_ in rows:

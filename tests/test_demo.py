@@ -13,9 +13,7 @@ from teleop_aog.fixtures.synth import SynthConfig, publish
 from teleop_aog.recorder.bridge import ZenohOptions
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.reader import info
-from teleop_aog.recorder.record import RecordOptions
-from teleop_aog.replay.demo import RecorderThread
-from teleop_aog.replay.errors import ReplayError
+from teleop_aog.recorder.record import BackgroundRecorder, RecordOptions
 
 
 def teleop(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
@@ -54,9 +52,9 @@ def test_bad_demo_options_are_one_line_and_exit_2(args, message, tmp_path):
 
 def test_the_recorder_thread_records_a_demonstration_published_live(tmp_path, zenoh_endpoint):
     options = RecordOptions(out_dir=tmp_path / "session", episodes=1, zenoh=ZenohOptions(listen=(zenoh_endpoint,)))
-    with RecorderThread(options) as recorder:
+    with BackgroundRecorder(options) as recorder:
         sent = publish(SynthConfig(scenes=("F",), demos=1, rate=100.0, quiet=True), ZenohOptions(connect=(zenoh_endpoint,))).sent
-        result = recorder.finish(timeout_s=30)
+        result = recorder.finish(30, wait=True)
     assert result.stopped_by == "1 episode(s) recorded"
     assert [f.path.name for f in result.files] == ["F_000.mcap"]
     gaps = sum(len(f.gaps) for f in result.files)  # the demonstrator's dropped tracking samples, written down
@@ -69,12 +67,12 @@ def test_the_recorder_thread_raises_the_error_that_stopped_it(tmp_path, zenoh_en
     not_a_dir.write_text("a file where the session's directory would go")
     options = RecordOptions(out_dir=not_a_dir, episodes=1, zenoh=ZenohOptions(listen=(zenoh_endpoint,)))
     with pytest.raises(RecorderError, match="exists and is not a directory"):
-        with RecorderThread(options):
+        with BackgroundRecorder(options):
             pass
 
 
 def test_a_recorder_that_sees_no_episode_end_is_a_clear_error(tmp_path, zenoh_endpoint):
     options = RecordOptions(out_dir=tmp_path / "session", episodes=1, zenoh=ZenohOptions(listen=(zenoh_endpoint,)))
-    with pytest.raises(ReplayError, match=r"did not see 1 episode\(s\) end within 0.2 s"):
-        with RecorderThread(options) as recorder:
-            recorder.finish(timeout_s=0.2)
+    with pytest.raises(RecorderError, match=r"the recorder did not reach 1 episode\(s\) within 0.2 s"):
+        with BackgroundRecorder(options) as recorder:
+            recorder.finish(0.2, wait=True)

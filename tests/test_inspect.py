@@ -333,14 +333,14 @@ def test_model_becomes_a_tree_ellipses_arrows_and_trajectories(tmp_path):
 
 def test_the_tree_is_the_learner_figures_tree(tmp_path):
     """The rerun AOG and the PNG figure are the same layout (learner.figures)."""
-    from teleop_aog.learner.figures import _tree
+    from teleop_aog.learner.figures import tree_layout
     from teleop_aog.learner.model import load_model
 
     path = tmp_path / "model.json"
     path.write_text(json.dumps(model_json()))
     model = load_model(path)
     nodes, source = aog_tree(model)
-    assert [(source[n.id], n.x, -n.y) for n in nodes] == [(nid, x, y) for nid, x, y, _, _ in _tree(model)]
+    assert [(source[n.id], n.x, -n.y) for n in nodes] == [(nid, x, y) for nid, x, y, _, _ in tree_layout(model.aog)]
 
 
 def test_the_executed_parse_graph_on_the_tree(tmp_path):
@@ -400,7 +400,7 @@ def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
                 ["learn", str(tmp_path), "--out", str(tmp_path / "model.json"), "--quiet"]):
         done = subprocess.run([sys.executable, "-m", "teleop_aog", *cmd], capture_output=True, text=True, timeout=120)
         assert done.returncode == 0, done.stderr
-    from teleop_aog.learner.figures import _tree
+    from teleop_aog.learner.figures import tree_layout
     from teleop_aog.learner.model import load_model
 
     model = load_model(tmp_path / "model.json")
@@ -410,7 +410,7 @@ def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
     data = read_rrd(tmp_path / "m.rrd")
     assert summary.kind == "model" and summary.counts["actions"] == len(model.actions)
     _, source = aog_tree(model)
-    assert [source[i] for i in data["/aog"]["GraphNodes:node_ids"][0]] == [row[0] for row in _tree(model)]
+    assert [source[i] for i in data["/aog"]["GraphNodes:node_ids"][0]] == [row[0] for row in tree_layout(model.aog)]
     assert set(source.values()) == set(model.aog.nodes)  # every AOG node drawn
     for label, action in model.actions.items():
         for keypoint, part in action.parts.items():
