@@ -160,7 +160,7 @@ def browser_phase(seconds: float) -> None:
                 page.open(f"http://localhost:{port}/?token={TOKEN}", before_load=emulator_script())
                 page.wait_for("!document.getElementById('enter').disabled")
                 page.click("#enter")
-                page.wait_for("document.getElementById('clock').textContent.startsWith('offset')")
+                page.wait_for("document.getElementById('clock').textContent.startsWith('synced')")
                 first = len(arrivals.heads)
                 time.sleep(seconds)
                 clock = page.evaluate("document.getElementById('clock').textContent")

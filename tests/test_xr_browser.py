@@ -124,7 +124,7 @@ def _enter_vr(page, url: str) -> None:
     page.wait_for("document.getElementById('enter').textContent === 'Exit VR'", what="the immersive session")
     _pose(page, "head", HEAD)
     _pose(page, "left", LEFT)
-    page.wait_for("document.getElementById('clock').textContent.startsWith('offset')", what="the clock estimate")
+    page.wait_for("document.getElementById('clock').textContent.startsWith('synced')", what="the clock estimate")
 
 
 def _session(chromium, tmp_path, endpoint):

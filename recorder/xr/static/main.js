@@ -40,7 +40,8 @@ const link = new Link(token, {
 });
 
 function clockText(s) {
-  return s.offset_ms === null ? 'syncing' : `offset ${s.offset_ms.toFixed(1)} ms +- ${s.uncertainty_ms.toFixed(2)} ms`;
+  if (s.offset_ms === null) return 'syncing';
+  return `synced +- ${s.uncertainty_ms.toFixed(2)} ms (offset ${(s.offset_ms / 1000).toFixed(4)} s)`;
 }
 
 function episodeText(s) {

@@ -1,6 +1,7 @@
 // What the operator sees in the headset, drawn with WebGL2: the calibrated table's outline,
 // the garment's outline and keypoints (line lists in local-floor from the bridge's
-// `geometry` message), and a status panel (a 2-D canvas as a texture) above the left hand.
+// `geometry` message), and a status panel (a 2-D canvas as a texture) above the left hand,
+// turned to the eyes.
 
 const LINE_VS = `#version 300 es
 uniform mat4 projection, view;
@@ -51,13 +52,17 @@ function multiply(a, b) {
   return out;
 }
 
-// The panel's place in the left grip's frame: 12 cm above the hand, tilted to face the eyes.
-const PANEL_IN_GRIP = (() => {
-  const tilt = -Math.PI / 4;
-  const c = Math.cos(tilt);
-  const s = Math.sin(tilt);
-  return new Float32Array([1, 0, 0, 0, 0, c, s, 0, 0, -s, c, 0, 0, 0.12, -0.02, 1]);
-})();
+// A panel at `at` (world) turned to face `eye`, upright: its +z towards the eye, +x level.
+function facing(at, eye) {
+  let z = [eye.x - at[0], eye.y - at[1], eye.z - at[2]];
+  const zl = Math.hypot(...z) || 1;
+  z = z.map((v) => v / zl);
+  let x = [z[2], 0, -z[0]]; // up x z
+  const xl = Math.hypot(...x) || 1;
+  x = x.map((v) => v / xl);
+  const y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
+  return new Float32Array([...x, 0, ...y, 0, ...z, 0, ...at, 1]);
+}
 
 export class Renderer {
   constructor(gl) {
@@ -103,13 +108,17 @@ export class Renderer {
     gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
   }
 
-  // The panel follows the left grip; without one it stays where the head first looked.
+  // The panel floats 15 cm above the left grip, facing the eyes; without a left controller
+  // it stays where the head first looked.
   placePanel(leftGrip, head) {
+    if (!head) return;
     if (leftGrip) {
-      this.panelInWorld = multiply(leftGrip.matrix, PANEL_IN_GRIP);
-    } else if (!this.panelInWorld && head) {
+      const p = leftGrip.position;
+      this.panelInWorld = facing([p.x, p.y + 0.15, p.z], head.position);
+    } else if (!this.panelInWorld) {
       const ahead = new Float32Array([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, -0.2, -0.8, 1]);
-      this.panelInWorld = multiply(head.matrix, ahead);
+      const m = multiply(head.matrix, ahead);
+      this.panelInWorld = facing([m[12], m[13], m[14]], head.position);
     }
   }
 
