@@ -354,3 +354,40 @@ def test_the_page_reconnects_by_itself_when_the_server_comes_back(chromium, tmp_
     finally:
         if xr.proc.poll() is None:
             xr.stop()
+
+
+def test_tracked_hands_send_the_wrist_and_pinch_as_the_grip(chromium, tmp_path, zenoh_session, zenoh_endpoint):
+    got: dict[str, list] = {"pose": [], "input": []}
+
+    def on_sample(sample) -> None:
+        kind = str(sample.key_expr).rsplit("/", 1)[1]
+        got[kind].append(json.loads(sample.payload.to_bytes()))
+
+    sub = zenoh_session.declare_subscriber(f"teleop/{RIG}/right/*", on_sample)
+    xr = XRProcess(tmp_path, zenoh_endpoint)
+    try:
+        with Chromium(chromium) as browser:
+            page = browser.page()
+            _enter_vr(page, xr.url)
+            page.evaluate("__emulator.device.primaryInputMode = 'hand'")
+            page.evaluate("__emulator.device.hands.right.position.set(0.1, 1.0, -0.4)")
+            page.wait_frames(10)
+            got["pose"].clear()
+            page.wait_frames(5)
+            before = np.array([[p["pose"]["position"][a] for a in "xyz"] for p in got["pose"]])
+            page.evaluate("__emulator.device.hands.right.position.set(0.2, 1.0, -0.4)")
+            page.wait_frames(5)
+            after = np.array([[p["pose"]["position"][a] for a in "xyz"] for p in got["pose"][-3:]])
+            page.evaluate("__emulator.device.hands.right.updatePinchValue(1)")
+            page.wait_frames(10)
+            pinched = [m["grip"] for m in got["input"][-3:]]
+            page.evaluate("__emulator.device.hands.right.updatePinchValue(0)")
+            page.wait_frames(10)
+            opened = [m["grip"] for m in got["input"][-3:]]
+    finally:
+        sub.undeclare()
+        xr.stop()
+    assert len(before) and np.allclose(before, before[0], atol=1e-6)
+    assert np.allclose(after - before[0], [0.1, 0, 0], atol=MM)  # the wrist follows the hand
+    assert all(g > 0.9 for g in pinched) and all(g == 0.0 for g in opened), (pinched, opened)
+    assert not any(m["buttons"]["a"] for m in got["input"])
