@@ -93,6 +93,18 @@ class Episode:
     rig: str = ""
     bad_points: int = 0  # events whose data.point is not [x, y, z]: located from the hand instead
 
+    @property
+    def incomplete(self) -> str | None:
+        """Why this is not a whole demonstration, or None: it started (``episode_start``) but
+        never ended, or its ``episode_end`` says ``complete: false`` (a rig that lost its page,
+        a re-recorded try). A recording without episode events counts as whole."""
+        ends = [e for e in self.events if e.kind == "episode_end"]
+        if ends and ends[-1].data.get("complete") is False:
+            return str(ends[-1].data.get("reason") or "its episode_end says it is incomplete")
+        if not ends and any(e.kind == "episode_start" for e in self.events):
+            return "no episode_end (the publisher stopped or vanished mid-episode)"
+        return None
+
 
 # --------------------------------------------------------------------------------------
 # Decoding

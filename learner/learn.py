@@ -66,8 +66,10 @@ class LearnReport:
     ``skipped``: payloads that failed their schema, by file; ``deviating``:
     files whose sequence the T-AOG yields only through a deviation branch (kept as
     low-probability branches); ``set_aside``: files whose deviating sequence was below
-    ``min_support`` and so not learned from; ``labels``: each file's action labels;
-    ``holdout``: the held-out comparison, if asked for (indices into the episodes given).
+    ``min_support`` and so not learned from; ``incomplete``: episodes that are no whole
+    demonstration (``Episode.incomplete``), file -> why, not learned from; ``labels``: each
+    file's action labels; ``holdout``: the held-out comparison, if asked for (indices into the
+    episodes learned from).
     """
 
     demos: int
@@ -80,6 +82,7 @@ class LearnReport:
     set_aside: tuple[str, ...]
     labels: dict[str, tuple[str, ...]]
     holdout: evaluate.Holdout | None = None
+    incomplete: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -228,6 +231,10 @@ def learn_episodes(episodes: list[Episode], options: LearnOptions = LearnOptions
     """
     if not episodes:
         raise LearnerError("no episodes to learn from")
+    incomplete = {ep.source: ep.incomplete for ep in episodes if ep.incomplete}
+    if len(incomplete) == len(episodes):
+        raise LearnerError(f"{episodes[0].source}: no whole demonstration to learn from ({incomplete[episodes[0].source]})")
+    episodes = [ep for ep in episodes if not ep.incomplete]
     scene = _check_one(episodes, "scene", lambda ep: ep.scene.scene)
     _check_one(episodes, "garment", lambda ep: ep.scene.garment.type)
     segmented = segment_all(episodes, options.segment)
@@ -261,6 +268,7 @@ def learn_episodes(episodes: list[Episode], options: LearnOptions = LearnOptions
         set_aside=tuple(episodes[train[j]].source for j in found.set_aside),
         labels={ep.source: tuple(a.label for a in seg.actions) for ep, seg in zip(episodes, segmented)},
         holdout=holdout,
+        incomplete=incomplete,
     )
     return Learned(model, report)
 

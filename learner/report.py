@@ -151,6 +151,9 @@ def learn_report_lines(report: LearnReport) -> list[str]:
     if report.deviating:
         lines.append(f"deviations: {len(report.deviating)} demo(s) outside the dominant structure, kept as low-probability branches:")
         lines += [f"  {f}: {' '.join(report.labels[f])}" for f in report.deviating[:10]]
+    if report.incomplete:
+        lines.append(f"incomplete: {len(report.incomplete)} episode(s) that are no whole demonstration, not learned from:")
+        lines += [f"  {f}: {why}" for f, why in list(report.incomplete.items())[:10]]
     if report.set_aside:
         lines.append(f"set aside (deviating, below the minimum support): {len(report.set_aside)} demo(s), not learned from:")
         lines += [f"  {f}: {' '.join(report.labels[f])}" for f in report.set_aside[:10]]

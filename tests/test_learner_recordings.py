@@ -23,6 +23,7 @@ import pytest
 from mcap.writer import CompressionType, Writer
 from scipy.spatial.transform import Rotation
 
+from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.learn import LearnOptions, learn_episodes, load_episodes
 from teleop_aog.learner.segment import SegmentConfig
 
@@ -526,3 +527,31 @@ def test_a_file_of_several_episodes_is_learned_as_its_episodes(tmp_path):
     # a single-episode file is still one demonstration named by the file
     single = record(tmp_path, "one.mcap", TASK)
     assert list(learned([single]).report.labels) == [str(single)]
+
+
+def test_incomplete_episodes_are_reported_and_not_learned_from(tmp_path):
+    """An episode that started but never ended (the publisher vanished), or whose episode_end
+    says ``complete: false`` (``teleop xr``'s re-recorded try, a lost page), is no whole
+    demonstration: set aside and named."""
+    whole = [record(tmp_path, f"F_{i}.mcap", s, episode=i) for i, s in enumerate(SEQS)]
+
+    def ended(messages, data):
+        out = []
+        for topic, t, payload in messages:
+            if topic.endswith("/events") and payload["kind"] == "episode_end":
+                if data is None:
+                    continue
+                payload = {**payload, "data": data}
+            out.append((topic, t, payload))
+        return out
+
+    retried = write_mcap(tmp_path / "F_3.mcap", ended(demo_messages(TASK, Rig(episode=3)), {"complete": False, "reason": "re-recorded"}))
+    vanished = write_mcap(tmp_path / "F_4.mcap", ended(demo_messages(TASK, Rig(episode=4)), None))
+    result = learned([*whole, retried, vanished])
+    assert result.report.incomplete == {str(retried): "re-recorded",
+                                        str(vanished): "no episode_end (the publisher stopped or vanished mid-episode)"}
+    assert [d.file for d in result.model.demos] == [str(p) for p in whole] and result.report.demos == 3
+    with pytest.raises(LearnerError, match="no whole demonstration to learn from"):
+        learned([retried])
+    shown = teleop("learn", *whole, retried, "--out", tmp_path / "m.json", check=0).stdout
+    assert f"incomplete: 1 episode(s) that are no whole demonstration, not learned from:\n  {retried}: re-recorded" in shown
