@@ -121,8 +121,9 @@ def publish(endpoint: str, seconds: float, mode: str) -> None:
     session.close()
 
 
-def null_subscriber(endpoint: str) -> None:
-    """Counts samples until the episode_end event; prints {"received", "seconds"}."""
+def null_subscriber(endpoint: str, advanced: bool = False) -> None:
+    """Counts samples until the episode_end event; prints {"received", "seconds"}. ``advanced``:
+    through zenoh-ext's advanced subscriber, the recorder's (``--ceiling advanced``)."""
     session = _session(endpoint, listen=True)
     count, first, done = [0], [0.0], threading.Event()
 
@@ -135,7 +136,12 @@ def null_subscriber(endpoint: str) -> None:
             first[0] = time.monotonic()
         count[0] += 1
 
-    sub = session.declare_subscriber("teleop/**", on_sample)
+    if advanced:
+        from teleop_aog.recorder.delivery import subscribe
+
+        sub, _ = subscribe(session, "teleop/**", on_sample, lambda miss: None)
+    else:
+        sub = session.declare_subscriber("teleop/**", on_sample)
     print("ready", flush=True)
     cpu0 = time.process_time()
     finished = done.wait(600)
@@ -221,6 +227,9 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=3,
                         help="recorder/ceiling phase pairs, run alternately (default 3): on a shared "
                              "machine one pair can be off by a fifth")
+    parser.add_argument("--ceiling", choices=("plain", "advanced"), default="plain",
+                        help="the null subscriber: plain zenoh (default, the issue's ceiling) or zenoh-ext's "
+                             "advanced subscriber (what the recorder subscribes with), to tell its cost apart")
     parser.add_argument("--pure-python", action="store_true",
                         help="the recorder without its C parts (what an install without a compiler runs)")
     args = parser.parse_args()
@@ -242,7 +251,7 @@ def main() -> None:
                   f"recorded {rec['recorded']} in {rec['span_s']:.2f} s = {rate:,.0f} msg/s, "
                   f"loss {pub['sent'] - rec['recorded']}, drops {rec['drops']}, invalid {rec['invalid']}, "
                   f"file {rec['bytes'] / 1e6:.1f} MB; process CPU {_us_per(rec['cpu_s'], rec['recorded'])} us a message")
-            pub2, null = _phase(["_null"], args.seconds, "full")
+            pub2, null = _phase(["_null", "1" if args.ceiling == "advanced" else "0"], args.seconds, "full")
             ceiling = null["received"] / null["seconds"]
             print(f"full speed -> null subscriber (ceiling): sent {pub2['sent']}, received {null['received']} "
                   f"= {ceiling:,.0f} msg/s, loss {pub2['sent'] - null['received']}; "
@@ -268,7 +277,7 @@ if __name__ == "__main__":
     if role == "_publish":
         publish(sys.argv[2], float(sys.argv[3]), sys.argv[4])
     elif role == "_null":
-        null_subscriber(sys.argv[2])
+        null_subscriber(sys.argv[2], len(sys.argv) > 3 and sys.argv[3] == "1")
     elif role == "_recorder":
         recorder(sys.argv[2], sys.argv[3], sys.argv[4] == "1", sys.argv[5] == "1")
     else:
