@@ -13,6 +13,7 @@ the paper's whole study (6 scenes x 30 demos = 180 episodes, one model per scene
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -37,6 +38,23 @@ def timed(fn, *args, **kw):
     return out, time.perf_counter() - t
 
 
+def distinct_paths(pool: list[Path], n: int, where: Path) -> list[Path]:
+    """``n`` paths to the pool's files, repeated under other names (hard links) past the pool's
+    size: recordings are found by path once each, so a repeated path would be read once."""
+    where.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i in range(n):
+        source = pool[i % len(pool)]
+        if i < len(pool):
+            out.append(source)
+            continue
+        link = where / f"{i:05d}_{source.name}"
+        if not link.exists():
+            os.link(source, link)
+        out.append(link)
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="30,300,3000", help="episode counts (default 30,300,3000)")
@@ -53,7 +71,7 @@ def main() -> int:
     print(f"{'episodes':>8} {'read s':>8} {'learn s':>8} {'total s':>8} {'ms/episode':>10}")
     model = None
     for n in sizes:
-        files = [pool[i % len(pool)] for i in range(n)]
+        files = distinct_paths(pool, n, data / "links")
         episodes, t_read = timed(load_episodes, files, workers=args.workers)
         model, t_learn = timed(learn_from_episodes, episodes, LearnOptions())
         total = t_read + t_learn
