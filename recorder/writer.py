@@ -194,8 +194,8 @@ class EpisodeWriter:
         self._gaps = 0  # this file's teleop.Gap messages (their own seq)
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}  # topic -> channel id
-        self._kinds: dict[str, tuple[str | None, Callable | None]] = {}  # key -> (schema, fast reader)
-        self._scene: dict | None = None
+        self._kinds: dict[str, tuple[str | None, Callable | None]] = {}  # key -> (schema, typed decoder)
+        self._scene = None  # the first valid teleop.SceneInfo (recorder.messages.SceneInfo)
         self._rig: str | None = None  # from the first teleop/<rig>/... key, if no SceneInfo says
         self._start_time_ns = time.time_ns()
         self._last_flush = time.monotonic()
