@@ -169,13 +169,13 @@ def log_replay(path: Path, model: Model, driver: Driver, planned, spans, states:
     return Path(path)
 
 
-def log_teleop_replay(path: Path, episode, driver: Driver, segments, states: list[RobotState], report) -> Path:
-    """Write a teleop replay to ``path`` (.rrd): the world and the hand targets the arms were
-    given (segment by segment, in sim time). Returns ``path``."""
+def log_teleop_replay(path: Path, episode, driver: Driver, tracks, states: list[RobotState], report, boundaries_s=()) -> Path:
+    """Write a teleop replay to ``path`` (.rrd): the world and the hands' targets the arms
+    followed (``tracks``: :class:`replay.teleop_replay.HandTrack` per arm, drawn as lines);
+    ``boundaries_s`` the sim times of the grip changes (R is sampled there too). Returns ``path``."""
     with ReplayLog(path, app_id="teleop-aog teleop replay") as log:
-        _log_world(log, driver, states, [s.t0_s for s in segments])
-        for arm in segments[0].paths:
-            pts = np.concatenate([seg.paths[arm] for seg in segments])
-            log.log_line(f"world/hand_targets/{arm}", pts, color=HAND_TARGET_COLOR)
+        _log_world(log, driver, states, boundaries_s)
+        for arm, track in tracks.items():
+            log.log_line(f"world/hand_targets/{arm}", track.targets, color=HAND_TARGET_COLOR)
         log.log_document("replay", f"```\n{report.summary()}\n```")
     return Path(path)

@@ -1,26 +1,29 @@
-"""``teleop replay FILE.mcap``: drive the simulated Baxter from a recorded teleop session.
+"""``teleop replay FILE.mcap``: drive the simulated Baxter from a recorded teleop session, at the
+person's pace wherever Baxter's limits allow.
 
-The mapping (documented for users in README "teleop replay"):
+The mapping (README "teleop replay", :mod:`replay.hands`):
 
 - **Hands -> arms.** Each hand's position is taken through the recorded calibration
   (``vr_world -> table -> garment``, :func:`learner.episode.load_episode`) into the garment
   frame, then onto the robot's garment (:attr:`robot.workspace.Workspace.world_from_garment`): the
   robot's hand is where the person's hand was *relative to the garment*, so a grasp on the
-  virtual sleeve is a grasp on the simulated one. The left hand drives the left arm.
+  virtual sleeve is a grasp on the simulated one. The left hand drives the left arm. Targets
+  are clamped to each arm's box over the table (:class:`replay.hands.WorkspaceBounds`).
 - **Grip = gripper.** The debounced grip signal (:func:`learner.segment.grip_intervals`, the
   learner's segmentation) closes and opens the gripper.
-- **No relative clutch.** DROID and GELLO teleoperate *live* with a clutch: the robot follows
-  the controller's motion relative to where it was when the clutch was pressed. A recording
-  made in a calibrated rig needs none: the calibration already registers the hand to the
-  garment, and a relative clutch would leave the arm wherever it stood until the first grasp,
-  which would then close on air. So replay maps absolutely; the clutch's safety role (no jump
-  when the robot starts following) is taken by the safe start below.
-- **Workspace bounds.** Targets are clamped to a box over the table (each arm its own half,
-  fingertip between the grasp height and ``max_height`` above the top).
-- **Smoothing and a safe start.** Motion is cut at every grip change into grip spans
-  (:class:`GripSpan`); each is a Cartesian path through IK and ruckig (jerk-limited, within
-  Baxter's joint limits), timed by the recording (``--rate``); the first span starts from the
-  robot's current pose with a joint-space transfer, so there is no jump.
+- **No relative clutch.** A calibrated recording needs none: the calibration registers the
+  hand to the garment. Live teleoperation has one (:mod:`replay.live`).
+- **The follower.** The same online follower as live teleoperation
+  (:class:`robot.follow.Follower`): every control cycle the fingertip aims at the recording a
+  ``horizon_s`` ahead on the playback clock, IK, ruckig online within Baxter's limits.
+- **The person's pace.** The playback clock runs at the recording's speed (``rate``) while the
+  fingertips keep within ``slow_error_m`` of the recorded hands; where they fall behind (the
+  limits bind), the clock slows (down to ``min_rate``) until they catch up, then recovers over
+  ``recover_s``. At every grip change the clock waits until that hand's fingertip is within
+  ``arrive_m`` of where the grasp or release happens (at most ``max_wait_s``). The start is a
+  wait too: the arms move from where they are onto the first targets (jerk-limited, no jump).
+  The report lists every stretch that ran slower and every wait, and the overall time ratio
+  (simulated / recorded seconds).
 """
 
 from __future__ import annotations
@@ -34,172 +37,398 @@ import numpy as np
 from teleop_aog.learner.episode import Episode
 from teleop_aog.learner.segment import SegmentConfig, grip_intervals
 from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.hands import WorkspaceBounds, clamp_to_workspace
 from teleop_aog.robot import metrics
-from teleop_aog.robot.driver import ARMS, CartesianPath, Driver
-from teleop_aog.robot.errors import RobotError
+from teleop_aog.robot.driver import ARMS, Driver
+from teleop_aog.robot.follow import Aim, FollowConfig, Follower
+from teleop_aog.robot.motion import MotionLimits, path_rates
 
 
 @dataclass(frozen=True)
 class TeleopReplayOptions:
-    """``rate`` playback speed (2 = twice as fast); ``start_offset_s`` skip the first seconds;
-    ``control_hz`` how densely hand paths are sampled; heights in m above the table top;
-    ``workspace_x`` world x range of the fingertips, m; ``centre_margin`` how far an arm may
-    cross the table's centre line, m; ``rrd`` the rerun file (None: no logging); ``log_hz`` how
-    often the robot and cloth state is logged, Hz."""
+    """How to replay a recording (module docstring).
+
+    ``rate`` playback speed (2 = twice as fast); ``start_offset_s`` skip the first seconds;
+    ``bounds`` the fingertips' box; ``follow`` the follower's settings; ``slow_error_m``,
+    ``min_rate``, ``recover_s``, ``arrive_m``, ``max_wait_s`` the playback clock's (module
+    docstring; m, fraction of ``rate``, s, m, s); ``rrd`` the rerun file (None: no logging);
+    ``log_hz`` how often the robot and cloth state is logged, Hz.
+    """
 
     rate: float = 1.0
     start_offset_s: float = 0.0
-    control_hz: float = 20.0
-    min_height: float = 0.012
-    max_height: float = 0.35
-    workspace_x: tuple[float, float] = (0.30, 0.85)
-    centre_margin: float = 0.05
+    bounds: WorkspaceBounds = field(default_factory=WorkspaceBounds)
+    follow: FollowConfig = field(default_factory=FollowConfig)
+    pace_fraction: float = 0.8
+    pace_jerk_fraction: float = 2.0
+    slow_error_m: float = 0.02
+    min_rate: float = 0.05
+    recover_s: float = 0.5
+    arrive_m: float = 0.005
+    max_wait_s: float = 5.0
     rrd: Path | None = None
     log_hz: float = 20.0
 
 
 @dataclass(frozen=True)
-class GripSpan:
-    """A stretch of the recording with no grip change, from ``t0_s`` to ``t1_s`` (s since the
-    recording's first hand pose): per-arm fingertip targets (K, 3) in the world, m, and the grip
-    state of each arm at its end (True = closed)."""
+class HandTrack:
+    """One hand of a recording on the robot: ``times_s`` (N,) since the recording's first hand
+    pose, ``targets`` (N, 3) clamped world fingertip targets (m), and the closed intervals of
+    its gripper ``grips`` [(t0_s, t1_s)]."""
+
+    times_s: np.ndarray
+    targets: np.ndarray
+    grips: tuple[tuple[float, float], ...]
+
+    def __post_init__(self) -> None:
+        from scipy.interpolate import CubicSpline
+
+        object.__setattr__(self, "_spline", CubicSpline(self.times_s, self.targets, axis=0, bc_type="natural"))
+
+    def at(self, t_s: float) -> np.ndarray:
+        """The target (3,) at ``t_s``: a cubic spline through the samples (continuous velocity
+        and acceleration: a linear interpolation's velocity steps at every sample would ask
+        the arm for accelerations far beyond its limits), held outside them."""
+        return self._spline(float(np.clip(t_s, self.times_s[0], self.times_s[-1])))
+
+    def closed(self, t_s: float) -> bool:
+        return any(a <= t_s < b for a, b in self.grips)
+
+
+@dataclass(frozen=True)
+class GripChange:
+    """A grip change of ``hand`` at ``t_s`` (recording time): closing (True) or opening."""
+
+    t_s: float
+    hand: str
+    closed: bool
+
+
+def hand_tracks(episode: Episode, to_world, table_z: float, bounds: WorkspaceBounds,
+                smooth_s: float = 0.02) -> dict[str, HandTrack]:
+    """Each hand of ``episode`` on the robot (pure): ``to_world`` maps garment-frame points
+    (N, 3) to the robot's world; the positions are smoothed first (zero-phase Gaussian, sigma
+    ``smooth_s`` s: the tracker's sub-millimetre jitter, not the hand's motion)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    hands = [h for h in ARMS if h in episode.positions and len(episode.positions[h]) > 1]
+    if not hands:
+        raise ReplayError(f"{episode.source}: no hand poses to replay")
+    t_first = min(int(episode.positions[h].times_ns[0]) for h in hands)
+    out = {}
+    for h in hands:
+        track = episode.positions[h]
+        times = (track.times_ns.astype(np.int64) - t_first) / 1e9
+        keep = np.concatenate([[True], np.diff(times) > 0])  # a spline needs increasing times
+        times, xyz = times[keep], np.asarray(track.values[keep, :3], dtype=float)
+        if smooth_s > 0 and len(times) > 2:
+            xyz = gaussian_filter1d(xyz, smooth_s / float(np.median(np.diff(times))), axis=0, mode="nearest")
+        targets = clamp_to_workspace(to_world(xyz), h, table_z, bounds)
+        ivs = grip_intervals(episode.grips[h], SegmentConfig()) if h in episode.grips else []
+        out[h] = HandTrack(times, targets, tuple(((a - t_first) / 1e9, (b - t_first) / 1e9) for a, b in ivs))
+    return out
+
+
+def grip_changes(tracks: dict[str, HandTrack], t_start: float, t_end: float) -> list[GripChange]:
+    """Every grip change inside ``(t_start, t_end)``, in time order (pure)."""
+    changes = [GripChange(t, h, closed) for h, tr in tracks.items() for a, b in tr.grips
+               for t, closed in ((a, True), (b, False)) if t_start < t < t_end]
+    return sorted(changes, key=lambda c: (c.t_s, c.hand))
+
+
+#: Why a stretch ran slower than the recording: the joint velocity, acceleration or jerk limit
+#: (the pace plan), or the fingertips falling behind anyway (the clock's feedback).
+SLOW_REASONS = ("velocity", "acceleration", "jerk", "tracking")
+
+
+@dataclass
+class Stretch:
+    """A stretch of the recording that ran slower than ``rate``: recording time ``t0_s`` ..
+    ``t1_s`` played in ``sim_s`` simulated seconds (``ratio`` = sim_s / (recorded span /
+    rate)); ``why`` is ``limits`` (the fingertips fell behind), or ``grasp`` / ``release`` /
+    ``start`` for a wait."""
 
     t0_s: float
     t1_s: float
-    paths: dict[str, np.ndarray]
-    grip_after: dict[str, bool]
+    sim_s: float
+    why: str
+
+    @property
+    def ratio(self) -> float | None:
+        span = self.t1_s - self.t0_s
+        return None if span <= 0 else self.sim_s / span
+
+    def to_json(self) -> dict:
+        r = self.ratio
+        return {"t0_s": round(self.t0_s, 3), "t1_s": round(self.t1_s, 3), "sim_s": round(self.sim_s, 3),
+                "ratio": None if r is None else round(r, 3), "why": self.why}
 
 
 @dataclass
 class TeleopReplayReport:
-    """What the replay did: ``segments`` the number of grip spans, those ``skipped`` (unreachable),
-    grasps per arm, the largest fingertip deviation (m), cloth area (m^2), times (s)."""
+    """What the replay did.
+
+    ``recording_s`` the recorded span replayed, ``playback_s`` the simulated time it took
+    (start wait excluded), ``time_ratio`` their ratio at ``rate`` 1 (1 = the person's pace),
+    ``start_s`` the simulated time of the safe start; ``slowdowns`` the stretches slower than
+    the recording and the waits (:class:`Stretch`); ``grasps`` per arm; ``tracking_mm`` the
+    fingertip-to-hand distance's p50 / p95 / max (mm); ``limit_use`` the largest commanded
+    joint velocity, acceleration and jerk as a fraction of Baxter's limits; ``unreachable``
+    control cycles whose target the IK could not reach; cloth areas (m^2), times (s).
+    """
 
     source: str
     garment: str
-    segments: int
-    skipped: list[str] = field(default_factory=list)
+    rate: float = 1.0
+    recording_s: float = 0.0
+    playback_s: float = 0.0
+    start_s: float = 0.0
+    slowdowns: list[Stretch] = field(default_factory=list)
     grasps: dict[str, int] = field(default_factory=dict)
-    max_deviation_m: float = 0.0
+    tracking_mm: dict[str, float] = field(default_factory=dict)
+    limit_use: dict[str, float] = field(default_factory=dict)
+    unreachable: int = 0
     area_initial: float = 0.0
     area_final: float = 0.0
-    recording_s: float = 0.0
     sim_seconds: float = 0.0
     wall_seconds: float = 0.0
     rrd: str | None = None
+
+    @property
+    def time_ratio(self) -> float:
+        """Simulated playback seconds per recorded second at the requested rate (1 = on time)."""
+        return self.playback_s * self.rate / self.recording_s if self.recording_s > 0 else float("nan")
 
     @property
     def size_reduction(self) -> float:
         return metrics.size_reduction(self.area_initial, self.area_final)
 
     def to_json(self) -> dict:
-        out = {k: v for k, v in self.__dict__.items()}
+        out = {k: v for k, v in self.__dict__.items() if k != "slowdowns"}
+        out["slowdowns"] = [s.to_json() for s in self.slowdowns]
+        out["time_ratio"] = round(self.time_ratio, 4)
         out["size_reduction"] = round(self.size_reduction, 6)
+        for k in ("recording_s", "playback_s", "start_s", "sim_seconds", "wall_seconds", "area_initial", "area_final"):
+            out[k] = round(out[k], 6)
         return out
 
     def summary(self) -> str:
+        slow = [s for s in self.slowdowns if s.why in SLOW_REASONS]
+        waits = [s for s in self.slowdowns if s.why in ("grasp", "release")]
         lines = [
-            f"{self.source}: {self.segments} segments over {self.recording_s:.1f} s of recording, "
+            f"{self.source}: {self.recording_s:.1f} s of recording played in {self.playback_s:.1f} s simulated "
+            f"(time ratio {self.time_ratio:.2f} at rate {self.rate:g}; start {self.start_s:.1f} s); "
             f"{self.sim_seconds:.1f} s simulated in {self.wall_seconds:.1f} s",
             "grasps: " + ", ".join(f"{arm} {n}" for arm, n in self.grasps.items()),
             f"cloth ({self.garment}): area {self.area_initial:.4f} -> {self.area_final:.4f} m2, R = {self.size_reduction:.3f}",
-            f"largest fingertip deviation from the requested path: {self.max_deviation_m * 1000:.1f} mm",
+            "fingertip to hand: " + ", ".join(f"{k} {v:.1f} mm" for k, v in self.tracking_mm.items())
+            + "; joint limits used: " + ", ".join(f"{k} {v:.0%}" for k, v in self.limit_use.items()),
         ]
-        lines += [f"skipped: {s}" for s in self.skipped]
+        if slow:
+            lines.append(f"slower than the recording ({len(slow)} stretch(es); the limit that binds):")
+            lines += [f"  {s.t0_s:6.2f}-{s.t1_s:6.2f} s: {s.sim_s:.2f} s simulated (x{s.ratio * self.rate:.2f}, {s.why})"
+                      for s in slow if s.ratio is not None]
+        if waits:
+            lines.append(f"waits at grip changes ({len(waits)}): "
+                         + ", ".join(f"{s.why} at {s.t0_s:.2f} s +{s.sim_s:.2f} s" for s in waits))
+        if self.unreachable:
+            lines.append(f"control cycles with an unreachable target (arm held its last reachable one): {self.unreachable}")
         return "\n".join(lines)
 
 
-def _closed_at(intervals: list[tuple[int, int]], t_ns: int) -> bool:
-    return any(a <= t_ns < b for a, b in intervals)
+@dataclass(frozen=True)
+class PacePlan:
+    """The playback speed the limits allow along the recording (:func:`plan_pace`): at the
+    recording times ``t_s`` (K,), ``rate`` (K,) (recording seconds per second, at most the
+    requested rate) and the limit that binds there (``binding``, :class:`robot.motion.PathRates`)."""
+
+    t_s: np.ndarray
+    rate: np.ndarray
+    binding: np.ndarray
+
+    def at(self, t: float) -> tuple[float, str]:
+        k = int(np.clip(np.searchsorted(self.t_s, t), 0, len(self.t_s) - 1))
+        return float(np.interp(t, self.t_s, self.rate)), str(self.binding[k])
 
 
-def clamp_to_workspace(points: np.ndarray, arm: str, table_z: float, options: TeleopReplayOptions) -> np.ndarray:
-    """World fingertip targets (N, 3) clamped to ``arm``'s workspace box over the table."""
-    p = np.array(points, dtype=float)
-    p[:, 0] = np.clip(p[:, 0], *options.workspace_x)
-    if arm == "left":
-        p[:, 1] = np.clip(p[:, 1], -options.centre_margin, 0.55)
-    else:
-        p[:, 1] = np.clip(p[:, 1], -0.55, options.centre_margin)
-    p[:, 2] = np.clip(p[:, 2], table_z + options.min_height, table_z + options.max_height)
-    return p
+def plan_pace(driver: Driver, tracks: dict[str, HandTrack], t_start: float, t_end: float, options: TeleopReplayOptions,
+              hz: float = 100.0) -> PacePlan:
+    """Where Baxter's limits let the replay keep the recording's pace: the hands' targets
+    sampled at ``hz`` on the recording's clock, each arm's joint path by the same warm IK the
+    follower runs, and the fastest playback of both arms' paths together within the limits
+    (:func:`robot.motion.path_rates`, capped at ``options.rate``)."""
+    t = np.arange(t_start, t_end, 1.0 / hz)
+    t = np.append(t, t_end) if t[-1] < t_end else t
+    columns, velocity, acceleration, jerk = [], [], [], []
+    for arm, track in tracks.items():
+        seed, q = None, np.empty((len(t), 7))
+        for k, tk in enumerate(t):
+            sol = driver.solve_ik(arm, track.at(tk), seed=seed)
+            q[k] = seed = sol.q
+        columns.append(q)
+        lim = driver.motion_limits(arm)
+        velocity.append(lim.velocity)
+        acceleration.append(lim.acceleration)
+        jerk.append(lim.jerk)
+    both = MotionLimits(np.concatenate(velocity), np.concatenate(acceleration), np.concatenate(jerk))
+    rates = path_rates(np.hstack(columns), t, both, fraction=options.pace_fraction,
+                       jerk_fraction=options.pace_jerk_fraction, cap=options.rate)
+    return PacePlan(t, rates.rate, rates.binding)
 
 
-def grip_spans(episode: Episode, to_world, table_z: float, options: TeleopReplayOptions) -> list[GripSpan]:
-    """Cut the recording at every grip change of either hand into :class:`GripSpan` s (pure).
+class _Clock:
+    """The playback clock (module docstring): the planned pace, slowed further by feedback
+    when the fingertips fall behind anyway; its account of the stretches slower than the
+    requested rate and of the waits."""
 
-    ``to_world`` maps garment-frame points (N, 3) to the robot's world.
-    """
-    hands = [h for h in ARMS if h in episode.positions and len(episode.positions[h]) > 1]
-    if not hands:
-        raise ReplayError(f"{episode.source}: no hand poses to replay")
-    intervals = {h: grip_intervals(episode.grips[h], SegmentConfig()) if h in episode.grips else [] for h in hands}
-    t_first = min(int(episode.positions[h].times_ns[0]) for h in hands)
-    t_last = max(int(episode.positions[h].times_ns[-1]) for h in hands)
-    t_start = t_first + int(options.start_offset_s * 1e9)
-    if t_start >= t_last:
-        raise ReplayError(f"{episode.source}: --start-offset {options.start_offset_s} s is past the end "
-                          f"({(t_last - t_first) / 1e9:.1f} s)")
-    cuts = sorted({t for ivs in intervals.values() for a, b in ivs for t in (a, b) if t_start < t < t_last})
-    bounds = [t_start] + cuts + [t_last]
-    step_ns = int(1e9 / options.control_hz)
-    out = []
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        times = np.arange(a, b, step_ns).tolist() + [b]
-        paths = {}
-        for h in hands:
-            track = episode.positions[h]
-            xyz = np.column_stack([np.interp(times, track.times_ns, track.values[:, k]) for k in range(3)])
-            paths[h] = clamp_to_workspace(to_world(xyz), h, table_z, options)
-        grip_after = {h: _closed_at(intervals[h], b) for h in hands}
-        out.append(GripSpan((a - t_first) / 1e9, (b - t_first) / 1e9, paths, grip_after))
-    return out
+    def __init__(self, t0: float, plan: PacePlan, options: TeleopReplayOptions, dt: float) -> None:
+        self.t, self.plan, self.options, self.dt = t0, plan, options, dt
+        self.feedback = 1.0
+        self.stretches: list[Stretch] = []
+        self._open: Stretch | None = None
+
+    @property
+    def rate(self) -> float:
+        """Recording seconds per simulated second now."""
+        planned, _ = self.plan.at(self.t)
+        return max(self.options.min_rate * self.options.rate, planned * self.feedback)
+
+    def advance(self, error_m: float) -> None:
+        """One control cycle: move the clock at the current rate, then adapt the feedback to
+        the fingertips' error."""
+        o = self.options
+        rate = self.rate
+        step = rate * self.dt
+        if rate < 0.999 * o.rate:
+            why = "tracking" if self.feedback < 0.999 else (self.plan.at(self.t)[1] or "limits")
+            if self._open is None or self._open.why != why:
+                self.close()
+                self._open = Stretch(self.t, self.t, 0.0, why)
+            self._open.t1_s = self.t + step
+            self._open.sim_s += self.dt
+        else:
+            self.close()
+        self.t += step
+        if error_m > o.slow_error_m:
+            self.feedback = max(o.min_rate, self.feedback * 0.95)
+        else:
+            self.feedback = min(1.0, self.feedback + self.dt / o.recover_s)
+
+    def close(self) -> None:
+        if self._open is not None:
+            self.stretches.append(self._open)
+            self._open = None
 
 
 def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOptions = TeleopReplayOptions()) -> TeleopReplayReport:
     """Drive a connected ``driver`` from a decoded recording (module docstring)."""
+    if not options.rate > 0:
+        raise ReplayError(f"--rate must be positive, got {options.rate}")
     table_z = driver.workspace.config.table_top_z
-    spans = grip_spans(episode, driver.workspace.world_from_garment.apply, table_z, options)
-    report = TeleopReplayReport(source=episode.source, garment=driver.garment.name, segments=len(spans),
-                                grasps={h: 0 for h in spans[0].paths})
+    tracks = hand_tracks(episode, driver.workspace.world_from_garment.apply, table_z, options.bounds)
+    t_first = 0.0
+    t_last = max(float(tr.times_s[-1]) for tr in tracks.values())
+    t_start = t_first + options.start_offset_s
+    if t_start >= t_last:
+        raise ReplayError(f"{episode.source}: --start-offset {options.start_offset_s} s is past the end ({t_last:.1f} s)")
+    changes = grip_changes(tracks, t_start, t_last)
+    report = TeleopReplayReport(source=episode.source, garment=driver.garment.name, rate=options.rate,
+                                grasps={h: 0 for h in tracks}, recording_s=t_last - t_start)
     start = driver.state(links=False)
     report.area_initial = metrics.projected_area(start.cloth_vertices, start.cloth_triangles)
-    report.recording_s = spans[-1].t1_s - spans[0].t0_s
-    closed = {h: False for h in spans[0].paths}
     states = []
     if options.rrd is not None:
         driver.add_observer(states.append, 1.0 / options.log_hz)
     wall0 = time.perf_counter()
-    for span in spans:
-        duration = max((span.t1_s - span.t0_s) / options.rate, 1e-3)
-        paths = {}
-        for arm, pts in span.paths.items():
-            length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) if len(pts) > 1 else 0.0
-            paths[arm] = CartesianPath(pts, speed=float(np.clip(length / duration, 0.02, 0.6)))
-        try:
-            move = driver.move(paths)
-            report.max_deviation_m = max([report.max_deviation_m] + [m.deviation() for m in move.arms.values()])
-        except RobotError as exc:  # unreachable: report it, hold still for the span (at most 1 s)
-            report.skipped.append(f"{span.t0_s:.1f}-{span.t1_s:.1f} s: {exc}")
-            driver.wait(min(duration, 1.0))
-        for arm, want in span.grip_after.items():
-            if want and not closed[arm]:
-                driver.grasp(arm)
-                report.grasps[arm] += 1
-            elif not want and closed[arm]:
-                driver.release(arm)
-            closed[arm] = want
+    follower = Follower(driver, options.follow, arms=tuple(tracks), record=False)
+    closed = {h: False for h in tracks}
+    for h, tr in tracks.items():  # a hand already holding at the start closes at once, in place
+        if tr.closed(t_start):
+            changes.insert(0, GripChange(t_start, h, True))
+    dt, horizon = driver.control_period, options.follow.horizon_s
+    errors: list[float] = []
+    sim0 = start.time_s
+
+    def aims(t: float, ahead: float) -> dict[str, Aim]:
+        return {h: Aim(tr.at(min(t + ahead, t_last))) for h, tr in tracks.items()}
+
+    def error(t: float, hands) -> float:
+        """How far the fingertips are from the hands at ``t``, less what is out of their reach."""
+        return max(float(np.linalg.norm(driver.tip(h) - tracks[h].at(t) + follower.residual[h])) for h in hands)
+
+    def wait_until_arrived(t: float, hands, why: str) -> Stretch:
+        waited = Stretch(t, t, 0.0, why)
+        limit = int(np.ceil(options.max_wait_s / dt))
+        for _ in range(limit):
+            if error(t, hands) <= options.arrive_m:
+                break
+            follower.cycle(aims(t, 0.0))
+            waited.sim_s += dt
+        return waited
+
+    plan = plan_pace(driver, tracks, t_start, t_last, options)
+    report.start_s = wait_until_arrived(t_start, tuple(tracks), "start").sim_s
+    playback0 = driver.state(links=False).time_s
+    boundaries = [playback0]
+    clock = _Clock(t_start, plan, options, dt)
+    pending = list(changes)
+    while clock.t < t_last:
+        while pending and pending[0].t_s <= clock.t + 1e-12:
+            change = pending.pop(0)
+            if change.t_s > t_start:
+                clock.close()
+                clock.stretches.append(wait_until_arrived(change.t_s, (change.hand,), "grasp" if change.closed else "release"))
+            _grip(driver, change, closed, report)
+            boundaries.append(driver.state(links=False).time_s)
+        follower.cycle(aims(clock.t, horizon * clock.rate))
+        t_next = min(clock.t + clock.rate * dt, t_last)
+        if pending:
+            t_next = min(t_next, pending[0].t_s)
+        e = error(t_next, tracks)
+        errors.append(e)
+        clock.advance(e)
+        if pending and clock.t > pending[0].t_s:
+            clock.t = pending[0].t_s
+    clock.close()
+    for change in pending:
+        _grip(driver, change, closed, report)
     for arm, is_closed in closed.items():
         if is_closed:
             driver.release(arm)
+            closed[arm] = False
+    report.playback_s = driver.state(links=False).time_s - playback0
+    follower.brake()
     if options.rrd is not None:
         driver.remove_observer(states.append)
     end = driver.state(links=False)
+    report.slowdowns = clock.stretches
+    report.unreachable = sum(tr.unreachable for tr in follower.trace.values())
+    report.tracking_mm = _percentiles_mm(errors)
+    report.limit_use = {k: round(v, 4) for k, v in follower.limit_use.items()}
     report.area_final = metrics.projected_area(end.cloth_vertices, end.cloth_triangles)
-    report.sim_seconds = end.time_s - start.time_s
+    report.sim_seconds = end.time_s - sim0
     report.wall_seconds = time.perf_counter() - wall0
     if options.rrd is not None:
         from teleop_aog.replay.replay_log import log_teleop_replay
 
-        report.rrd = str(log_teleop_replay(options.rrd, episode, driver, spans, states, report))
+        report.rrd = str(log_teleop_replay(options.rrd, episode, driver, tracks, states, report, boundaries))
     return report
+
+
+def _grip(driver: Driver, change: GripChange, closed: dict[str, bool], report: TeleopReplayReport) -> None:
+    if change.closed and not closed[change.hand]:
+        driver.grasp(change.hand)
+        report.grasps[change.hand] += 1
+    elif not change.closed and closed[change.hand]:
+        driver.release(change.hand)
+    closed[change.hand] = change.closed
+
+
+def _percentiles_mm(errors: list[float]) -> dict[str, float]:
+    if not errors:
+        return {}
+    e = 1000.0 * np.asarray(errors)
+    return {"p50": round(float(np.percentile(e, 50)), 2), "p95": round(float(np.percentile(e, 95)), 2),
+            "max": round(float(e.max()), 2)}
+
+

@@ -1,5 +1,7 @@
-"""The seam between "what to do" (scripted folds, replay of learned knowledge) and a robot:
-move an arm (or both together) along a Cartesian path, grasp, release, wait, read the state.
+"""The seam between "what to do" (scripted folds, replay of learned knowledge, live
+teleoperation) and a robot: move an arm (or both together) along a Cartesian path, grasp,
+release, wait, read the state; and, for online control, one control cycle at a time: joint
+commands (:meth:`Driver.servo`), inverse kinematics, the arm's limits.
 
 :class:`robot.sim.PybulletBaxter` implements it on the simulated Baxter; a real-robot driver
 would implement the same calls. Positions are in the robot's world frame (m); use
@@ -156,6 +158,47 @@ class Driver(ABC):
     @abstractmethod
     def state(self, links: bool = True) -> RobotState:
         """The current state (see :class:`RobotState`); ``links=False`` skips the link poses."""
+
+    # -- online control: one control cycle at a time (robot.follow drives these) ---------
+    @property
+    @abstractmethod
+    def control_period(self) -> float:
+        """The control cycle, s: :meth:`servo` advances the robot (and its world) by this much."""
+
+    @abstractmethod
+    def joint_state(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        """The commanded joint positions (7,) rad and velocities (7,) rad/s of ``arm``."""
+
+    @abstractmethod
+    def joint_limits(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` joint position limits (7,) of ``arm``, rad."""
+
+    @abstractmethod
+    def motion_limits(self, arm: str):
+        """The velocity, acceleration and jerk limits of ``arm`` (:class:`robot.motion.MotionLimits`)."""
+
+    @abstractmethod
+    def solve_ik(self, arm: str, position, seed: np.ndarray | None = None):
+        """Joint angles putting ``arm``'s fingertip at ``position`` (3,) world m, gripper down:
+        a :class:`robot.diffik.TrackSolution` (``q``; ``error``, m, how close it got; ``tip``, where).
+
+        With ``seed`` (7,) (warm: following, the last answer) the answer stays near it, in the
+        arm's gripper orientation, and is the closest reachable pose when the target is out of
+        reach; without (cold) the driver may search (other seeds, orientations).
+        """
+
+    @abstractmethod
+    def tip(self, arm: str) -> np.ndarray:
+        """The fingertip position (3,) of ``arm`` in the world now, m."""
+
+    @abstractmethod
+    def servo(self, commands: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
+        """One control cycle: command each named arm's joints to ``(q, dq)`` ((7,) rad, (7,)
+        rad/s; the other arms hold their commands) and advance one :attr:`control_period`.
+
+        The caller keeps the commands within :meth:`motion_limits` (robot.motion.OnlineStreamer
+        does); a driver for a real robot sends them at the control rate.
+        """
 
     # -- observers: sampled state while the robot runs (for logging, e.g. rerun) --------
     @property

@@ -321,3 +321,268 @@ class JointStreamer:
                 return
             if k > last + int(10.0 / dt):
                 raise RobotError("ruckig did not reach the end of a joint path within 10 s")
+
+
+class OnlineStreamer:
+    """ruckig's online interface for one 7-joint arm: a new target every control cycle.
+
+    :meth:`track` takes the target of this cycle (a joint position and, optionally, the
+    velocity it moves with) and returns the next commanded sample: the first cycle of ruckig's
+    time-optimal jerk-limited trajectory from the current commanded state to that target, so
+    every sample respects :class:`MotionLimits` whatever the targets do (a step, a stall, a
+    hand faster than the arm). :meth:`brake` is the safe stop: ruckig's velocity interface with
+    a zero target velocity and no synchronisation, each joint decelerating to rest as fast as
+    its acceleration and jerk limits allow (ruckig's stop trajectory, its example 06).
+
+    Parameters
+    ----------
+    q0 : ndarray, shape (7,)
+        The arm's joint positions at rest, rad.
+    config : MotionConfig
+        ``dt`` (the control period, s) and ``limits``.
+    lower, upper : ndarray, shape (7,), optional
+        Joint position limits, rad: a target is clipped into them (with ``margin``), so the
+        arm never commands a joint past its limit.
+    """
+
+    #: Share of the velocity limit a target velocity may ask for (the rest keeps ruckig feasible).
+    TARGET_VELOCITY_FRACTION = 0.9
+
+    def __init__(self, q0: np.ndarray, config: MotionConfig = MotionConfig(), lower: np.ndarray | None = None,
+                 upper: np.ndarray | None = None, margin: float = 1e-3):
+        from ruckig import InputParameter, OutputParameter, Ruckig
+
+        self.config = config
+        self._otg = Ruckig(7, config.dt)
+        self._inp = InputParameter(7)
+        self._out = OutputParameter(7)
+        lim = config.limits
+        self._inp.max_velocity = lim.velocity.tolist()
+        self._inp.max_acceleration = lim.acceleration.tolist()
+        self._inp.max_jerk = lim.jerk.tolist()
+        self.lower = None if lower is None else np.asarray(lower, dtype=float) + margin
+        self.upper = None if upper is None else np.asarray(upper, dtype=float) - margin
+        self.updates = 0
+        self.update_seconds = 0.0
+        self.fallbacks = 0
+        self.reset(q0)
+
+    def reset(self, q: np.ndarray) -> None:
+        """Set the commanded state to rest at ``q`` (7,) rad."""
+        self._inp.current_position = [float(v) for v in q]
+        self._inp.current_velocity = [0.0] * 7
+        self._inp.current_acceleration = [0.0] * 7
+
+    @property
+    def position(self) -> np.ndarray:
+        """The commanded joint positions (7,), rad."""
+        return np.array(self._inp.current_position)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """The commanded joint velocities (7,), rad/s."""
+        return np.array(self._inp.current_velocity)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        """The commanded joint accelerations (7,), rad/s^2."""
+        return np.array(self._inp.current_acceleration)
+
+    @property
+    def at_rest(self) -> bool:
+        """Whether the commanded velocity and acceleration are (numerically) zero."""
+        return bool(np.abs(self._inp.current_velocity).max() < 1e-6 and np.abs(self._inp.current_acceleration).max() < 1e-5)
+
+    def clip(self, q: np.ndarray) -> np.ndarray:
+        """``q`` (7,) clipped into the joint position limits (with the margin)."""
+        q = np.asarray(q, dtype=float)
+        if self.lower is None or self.upper is None:
+            return q
+        return np.clip(q, self.lower, self.upper)
+
+    def track(self, target_q: np.ndarray, target_dq: np.ndarray | None = None, target_ddq: np.ndarray | None = None,
+              horizon: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One control cycle toward the target state ``target_q`` (7,) rad, moving at
+        ``target_dq`` (7,) rad/s and accelerating at ``target_ddq`` (7,) rad/s^2, to be reached
+        no sooner than ``horizon`` s from now (ruckig's ``minimum_duration``; None:
+        time-optimally).
+
+        The target velocity is clipped to ``TARGET_VELOCITY_FRACTION`` of the velocity limit, the
+        acceleration to the acceleration limit, and both are zeroed on a joint whose target was
+        clipped into its position limits. Returns the commanded ``(q, dq, ddq)`` of the next
+        cycle (rad, rad/s, rad/s^2).
+        """
+        from ruckig import ControlInterface
+
+        goal = np.asarray(target_q, dtype=float)
+        clipped = self.clip(goal)
+        lim = self.config.limits
+        vel = np.zeros(7) if target_dq is None else np.asarray(target_dq, dtype=float)
+        acc = np.zeros(7) if target_ddq is None else np.asarray(target_ddq, dtype=float)
+        vmax = self.TARGET_VELOCITY_FRACTION * lim.velocity
+        inside = clipped == goal
+        vel = np.where(inside, np.clip(vel, -vmax, vmax), 0.0)
+        acc = np.where(inside, np.clip(acc, -lim.acceleration, lim.acceleration), 0.0)
+        self._inp.control_interface = ControlInterface.Position
+        self._inp.target_position = clipped.tolist()
+        self._inp.target_velocity = vel.tolist()
+        self._inp.target_acceleration = acc.tolist()
+        self._inp.minimum_duration = horizon
+        return self._cycle(fallback_to_rest=True)
+
+    def brake(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One control cycle of the safe stop (class docstring); at rest it holds still."""
+        from ruckig import ControlInterface, Synchronization
+
+        if self.at_rest:
+            self._inp.current_velocity = [0.0] * 7
+            self._inp.current_acceleration = [0.0] * 7
+            return self.position, np.zeros(7), np.zeros(7)
+        self._inp.control_interface = ControlInterface.Velocity
+        self._inp.synchronization = Synchronization.No
+        self._inp.target_velocity = [0.0] * 7
+        self._inp.target_acceleration = [0.0] * 7
+        try:
+            return self._cycle(fallback_to_rest=False)
+        finally:
+            self._inp.control_interface = ControlInterface.Position
+            self._inp.synchronization = Synchronization.Time
+
+    def _cycle(self, fallback_to_rest: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ruckig's update for the input as set; on a numerical corner where community ruckig
+        raises, aim at the target at rest, then without time synchronisation."""
+        import time
+
+        from ruckig import Result, RuckigError, Synchronization
+
+        t0 = time.perf_counter()
+        try:
+            try:
+                result = self._otg.update(self._inp, self._out)
+            except RuckigError:
+                if not fallback_to_rest:
+                    raise
+                self.fallbacks += 1
+                self._inp.minimum_duration = None
+                self._inp.target_velocity = [0.0] * 7
+                self._inp.target_acceleration = [0.0] * 7
+                self._inp.synchronization = Synchronization.No
+                try:
+                    result = self._otg.update(self._inp, self._out)
+                finally:
+                    self._inp.synchronization = Synchronization.Time
+        except RuckigError as exc:
+            raise RobotError(f"ruckig failed online: {exc}") from None
+        finally:
+            self.update_seconds += time.perf_counter() - t0
+            self.updates += 1
+        if result not in (Result.Working, Result.Finished):
+            raise RobotError(f"ruckig failed online ({result})")
+        self._out.pass_to_input(self._inp)
+        return np.array(self._out.new_position), np.array(self._out.new_velocity), np.array(self._out.new_acceleration)
+
+
+def stopping_time(velocity: np.ndarray, acceleration: np.ndarray, limits: MotionLimits) -> float:
+    """An upper bound (s) on how long a jerk-limited stop from ``velocity`` and ``acceleration``
+    (7,) takes within ``limits``, per joint ``|a| / j + (|v| + a^2 / (2 j)) / a_max + a_max / j``:
+    ramp the acceleration to zero, brake at the full deceleration, with a jerk ramp at each end
+    of it (docs/live.md).
+    """
+    v, a = np.abs(np.asarray(velocity, dtype=float)), np.abs(np.asarray(acceleration, dtype=float))
+    amax, jmax = limits.acceleration, limits.jerk
+    return float((a / jmax + (v + a * a / (2 * jmax)) / amax + amax / jmax).max())
+
+
+@dataclass(frozen=True)
+class PathRates:
+    """How fast a timed joint path can be played within the limits (:func:`path_rates`):
+    ``rate`` (N,) the largest playback speed at each sample (path seconds per second, at most
+    the cap), ``binding`` (N,) which limit sets it: ``"velocity"``, ``"acceleration"``,
+    ``"jerk"`` or ``""`` (none: the cap)."""
+
+    rate: np.ndarray
+    binding: np.ndarray
+
+
+def path_rates(q: np.ndarray, tau: np.ndarray, limits: MotionLimits, *, fraction: float = 0.8, jerk_fraction: float = 1.0,
+               cap: float = 1.0, smooth_s: float = 0.05) -> PathRates:
+    """The fastest playback of a joint path along its own clock within ``fraction`` of the
+    velocity and acceleration limits: time-optimal path parametrisation by the classic two
+    passes on the squared path speed.
+
+    Parameters
+    ----------
+    q : ndarray, shape (N, J)
+        Joint positions along the path (J joints, rad), e.g. both arms side by side.
+    tau : ndarray, shape (N,)
+        The path's own clock (the recording's seconds), increasing.
+    limits : MotionLimits
+        Per-joint limits; arrays of shape (J,) (``np.tile`` one arm's for two).
+    fraction, jerk_fraction : float
+        The share of the velocity and acceleration limits, and of the jerk limit, to plan for.
+    cap : float
+        The playback speed never exceeds this (1: the recording's own pace).
+    smooth_s : float
+        The joint path is smoothed (Gaussian, sigma in path seconds) before it is
+        differentiated: tracking noise would otherwise dominate its second derivative.
+
+    With ``r = dtau/dt`` and ``u = r^2``, joint velocity is ``q' r`` and acceleration
+    ``q'' u + q' u'/2`` (primes: d/dtau). The velocity limit bounds ``u <= (f v_j / |q'_j|)^2``
+    and holding still at the speed ``u`` needs ``u <= f a_j / |q''_j|`` (and ``u^(3/2) <= f j_j /
+    |q'''_j|`` for the jerk, which limits what ruckig can track); the acceleration
+    limit bounds ``w = u'/2`` per joint between ``-(f a_j + s_j q''_j u) / |q'_j|`` and
+    ``(f a_j - s_j q''_j u) / |q'_j|`` (``s_j = sign q'_j``). A forward pass accelerates as
+    fast as that allows, a backward pass brakes in time for every later bound; ``rate =
+    sqrt(u)``. Beyond that, jerk is left to ruckig, which tracks the result within its limit.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    q = np.asarray(q, dtype=float)
+    tau = np.asarray(tau, dtype=float)
+    n = len(tau)
+    if n < 3:
+        return PathRates(np.full(n, cap), np.full(n, "", dtype=object))
+    step = float(np.median(np.diff(tau)))
+    qs = gaussian_filter1d(q, max(smooth_s / step, 1e-6), axis=0, mode="nearest") if smooth_s > 0 else q
+    d1 = np.gradient(qs, tau, axis=0)
+    d2 = np.gradient(d1, tau, axis=0)
+    d3 = np.gradient(d2, tau, axis=0)
+    vmax = fraction * np.asarray(limits.velocity, dtype=float)
+    amax = fraction * np.asarray(limits.acceleration, dtype=float)
+    jmax = jerk_fraction * np.asarray(limits.jerk, dtype=float)
+    with np.errstate(divide="ignore"):
+        u_vel = np.min((vmax / np.maximum(np.abs(d1), 1e-12)) ** 2, axis=1)
+        u_acc = np.min(amax / np.maximum(np.abs(d2), 1e-12), axis=1)
+        u_jerk = np.min((jmax / np.maximum(np.abs(d3), 1e-12)) ** (2.0 / 3.0), axis=1)
+    u_cap = np.full(n, cap * cap)
+    u_lim = np.minimum(u_cap, np.minimum(np.minimum(u_vel, u_acc), u_jerk))
+    tightest = np.argmin(np.stack([u_vel, u_acc, u_jerk]), axis=0)
+    binding = np.where(u_lim >= u_cap, "", np.array(["velocity", "acceleration", "jerk"])[tightest]).astype(object)
+    moving = np.abs(d1) > 1e-9
+    sign = np.sign(d1)
+    speed = np.maximum(np.abs(d1), 1e-12)
+
+    def bounds(k: int, u: float) -> tuple[float, float]:
+        """The least and largest ``w = u'/2`` at sample ``k`` and squared speed ``u``."""
+        m = moving[k]
+        if not m.any():
+            return -np.inf, np.inf
+        upper = (amax[m] - sign[k, m] * d2[k, m] * u) / speed[k, m]
+        lower = -(amax[m] + sign[k, m] * d2[k, m] * u) / speed[k, m]
+        return float(lower.max()), float(upper.min())
+
+    u = u_lim.copy()
+    dtau = np.diff(tau)
+    for k in range(n - 1):  # forward: accelerate no faster than the limits allow
+        _, hi = bounds(k, u[k])
+        reach = max(0.0, u[k] + 2.0 * dtau[k] * hi)
+        if reach < u[k + 1]:
+            u[k + 1] = reach
+            binding[k + 1] = "acceleration"
+    for k in range(n - 2, -1, -1):  # backward: brake in time for what comes
+        lo, _ = bounds(k + 1, u[k + 1])
+        reach = max(0.0, u[k + 1] - 2.0 * dtau[k] * lo)
+        if reach < u[k]:
+            u[k] = reach
+            binding[k] = "acceleration"
+    return PathRates(np.sqrt(np.maximum(u, 0.0)), binding)

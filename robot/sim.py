@@ -28,6 +28,7 @@ from teleop_aog.robot import baxter as baxter_mod
 from teleop_aog.robot._quiet import quiet_output, quiet_stdout
 from teleop_aog.robot.cache import cache_dir
 from teleop_aog.robot.cloth import Cloth, ClothConfig
+from teleop_aog.robot.diffik import DifferentialIk, DiffIkConfig, TrackSolution
 from teleop_aog.robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.garments import garment, scaled
@@ -57,8 +58,10 @@ class SimConfig:
     ``world`` is ``"legacy"`` or ``"deformable"`` (see :mod:`robot.cloth`); ``dt`` the
     simulation step = control period, s; ``workspace`` where the table and the garment lie;
     ``lookahead`` samples ruckig aims ahead; ``grasp_radius`` xy radius of the nodes a closed
-    gripper holds, m; ``grasp_height`` fingertip height above the table top at a grasp, m;
-    ``check_every`` steps between blow-up checks; ``path_spacing`` the Cartesian resampling
+    gripper holds, m, of which at most ``grasp_max_nodes``, the closest to the fingertip;
+    ``grasp_height`` fingertip height above the table top at a grasp, m;
+    ``check_every`` steps between blow-up checks; ``follow_ik`` the IK of online control
+    (:meth:`PybulletBaxter.solve_ik`); ``path_spacing`` the Cartesian resampling
     step before IK, m; ``joint_smoothing`` / ``smoothing_tolerance`` see
     :meth:`PybulletBaxter._timed`; ``settle_s`` wait after connecting; ``release_s`` and
     ``rebuild_every_s`` the legacy world's release (:meth:`PybulletBaxter._release_legacy`);
@@ -76,8 +79,11 @@ class SimConfig:
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
     cloth: ClothConfig = field(default_factory=ClothConfig)
     ik: IkConfig = field(default_factory=lambda: IkConfig(tolerance=2e-4))
+    #: IK of online control (:meth:`PybulletBaxter.solve_ik`): one solve per arm and cycle.
+    follow_ik: DiffIkConfig = field(default_factory=DiffIkConfig)
     lookahead: int = 10
     grasp_radius: float = 0.04
+    grasp_max_nodes: int = 10
     grasp_height: float = 0.012
     check_every: int = 24
     path_spacing: float = 0.01
@@ -167,6 +173,7 @@ class PybulletBaxter(Driver):
             for link in [-1] + list(self.robot.links.values()):
                 p.setCollisionFilterGroupMask(self.robot.body, link, 0, 0, physicsClientId=c)
         self.ik = {arm: ArmIk(self.robot, arm, cfg.ik) for arm in ARMS}
+        self._follow_ik = {arm: DifferentialIk(self.robot, arm, self.ik[arm].neutral(), cfg.follow_ik) for arm in ARMS}
         self._q = {arm: self.ik[arm].neutral() for arm in ARMS}
         self._dq = {arm: np.zeros(7) for arm in ARMS}
         self._orientation = {arm: orientations_for(arm)[0] for arm in ARMS}
@@ -345,9 +352,12 @@ class PybulletBaxter(Driver):
             raise RobotError(f"{arm} gripper is already closed; release first")
         tip = self.tip(arm)
         v = self.cloth.vertices()
-        near = np.linalg.norm(v[:, :2] - tip[:2], axis=1) <= self.config.grasp_radius
-        near &= v[:, 2] <= tip[2] + 0.02
-        nodes = tuple(int(i) for i in np.flatnonzero(near))
+        flat = np.linalg.norm(v[:, :2] - tip[:2], axis=1)
+        near = np.flatnonzero((flat <= self.config.grasp_radius) & (v[:, 2] <= tip[2] + 0.02))
+        # the closest ones: over a stack of folded layers the disc holds a few dozen nodes, and
+        # pinning them all together tears the stack's springs apart (the cloth blows up)
+        near = near[np.argsort(np.linalg.norm(v[near] - tip, axis=1))[: self.config.grasp_max_nodes]]
+        nodes = tuple(sorted(int(i) for i in near))
         self._closed[arm] = True
         self._grasp_nodes[arm] = nodes
         if nodes:
@@ -402,6 +412,81 @@ class PybulletBaxter(Driver):
                 for other in ARMS:
                     if self._grasp_nodes[other]:
                         self._anchor(other, v)
+
+    # -- online control -------------------------------------------------------------------
+    @property
+    def control_period(self) -> float:
+        return self.config.dt
+
+    def joint_state(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        self._require()
+        return self._q[arm].copy(), self._dq[arm].copy()
+
+    def joint_limits(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        self._require()
+        return self.ik[arm].lower.copy(), self.ik[arm].upper.copy()
+
+    def motion_limits(self, arm: str):
+        return self.motion.limits
+
+    def solve_ik(self, arm: str, position, seed: np.ndarray | None = None):
+        """See :meth:`Driver.solve_ik`. With a ``seed`` (warm: the last answer, a control cycle
+        old) a few differential steps from it (:meth:`robot.diffik.DifferentialIk.track`, gripper
+        down, its yaw free; ``SimConfig.follow_ik``), the closest pose they reach when the target
+        is out of reach: the arm never jumps between IK branches while it follows. Without
+        one (cold) the same steps run to convergence from the commanded joints, then from the
+        neutral pose; failing both, the full solve of a path's first point (several seeds, every
+        orientation of :func:`robot.ik.orientations_for`)."""
+        self._require()
+        position = np.asarray(position, dtype=float)
+        ik = self._follow_ik[arm]
+        if seed is not None:
+            return ik.track(position, seed)
+        for start in (self._q[arm], ik.neutral):
+            sol = ik.track(position, start, iterations=300)
+            if sol.error <= self.config.ik.report_limit:
+                return sol
+        options = (self._orientation[arm],) + tuple(o for o in orientations_for(arm) if o != self._orientation[arm])
+        try:
+            path = self.ik[arm].solve_path(np.atleast_2d(position), seed=self._q[arm], orientations=options)
+        except RobotError:
+            return sol
+        self._orientation[arm] = (path.yaw, path.tilt)
+        tip = self.ik[arm].forward(path.q[0])
+        return TrackSolution(path.q[0], float(np.linalg.norm(tip - position)), 0, tip)
+
+    def servo(self, commands: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
+        self._require()
+        t0 = time.perf_counter()
+        for arm, (q, dq) in commands.items():
+            if arm not in ARMS:
+                raise RobotError(f"unknown arm {arm!r}; expected one of {ARMS}")
+            self._q[arm] = np.asarray(q, dtype=float)
+            self._dq[arm] = np.asarray(dq, dtype=float)
+        self._step()
+        self.wall_seconds += time.perf_counter() - t0
+
+    def drop(self, arm: str) -> tuple[int, ...]:
+        """Let the cloth slip out of ``arm``'s closed gripper (fault injection, replay.faults):
+        its anchors go, the gripper stays closed and knows nothing of it. Returns the nodes lost."""
+        self._require()
+        nodes = self._grasp_nodes[arm]
+        if self.config.world == "legacy":
+            raise RobotError("drop: only the deformable world can remove a grasp's anchors")
+        self.cloth.release(self._anchors[arm])
+        self._anchors[arm], self._grasp_nodes[arm] = [], ()
+        return nodes
+
+    def nudge(self, garment_from_moved) -> None:
+        """Move the whole cloth rigidly where it lies (fault injection, replay.faults):
+        ``garment_from_moved`` is a :class:`~scipy.spatial.transform.RigidTransform` in the garment
+        frame (a shift and a yaw on the table); the nodes are placed anew (pybullet's
+        ``resetMeshData``), anchors of closed grippers are kept."""
+        self._require()
+        ws = self.workspace.world_from_garment
+        v = self.cloth.vertices()
+        moved = (ws * garment_from_moved * ws.inv()).apply(v)
+        p.resetMeshData(self.cloth.body, vertices=moved.tolist(), physicsClientId=self.client)
 
     def anchors(self, arm: str) -> tuple[int, ...]:
         """pybullet constraint ids of ``arm``'s grasp anchors (empty when open)."""

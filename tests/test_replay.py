@@ -99,9 +99,18 @@ def test_replay_of_a_teleop_recording_drives_both_arms(tmp_path):
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["grasps"] == {"left": 1, "right": 1}  # the two-hand half fold
-    assert report["skipped"] == []
-    assert report["max_deviation_m"] < 0.01  # ruckig tracks the hand targets closely
     assert report["size_reduction"] > 0.2
+    assert report["tracking_mm"]["p50"] < 30  # the follower keeps the fingertips on the hands
+    assert all(v <= 1.0 + 1e-6 for k, v in report["limit_use"].items() if k != "jerk")
+    assert report["limit_use"]["jerk"] <= 1.0 + 1e-3  # ruckig's output: never past a limit
+    assert report["recording_s"] == pytest.approx(7.21, abs=0.05)
+    # at twice the person's pace Baxter's limits bind: the slower stretches are listed, and
+    # together with the waits they account for the whole playback time
+    slow = [s for s in report["slowdowns"] if s["why"] in ("velocity", "acceleration", "jerk", "tracking")]
+    assert slow and report["time_ratio"] > 1.0
+    on_time = report["recording_s"] - sum(s["t1_s"] - s["t0_s"] for s in slow)
+    accounted = on_time / 2.0 + sum(s["sim_s"] for s in report["slowdowns"] if s["why"] != "start")
+    assert accounted == pytest.approx(report["playback_s"], rel=0.05)
     rows = rrd_rows(rrd)
     assert rows["static:/world/hand_targets/left"] == 1 and rows["/world/cloth"] > 50
     assert {VIEW_OPERATOR, VIEW_ABOVE, "metrics", "replay"} <= set(blueprint_views(rrd))
