@@ -3,6 +3,8 @@ bring up the simulated Baxter with the right garment, run, return the report.
 
     report = replay_source(ReplayRequest(source=Path("out/model.json"), rrd=Path("out/replay.rrd")))
     print(format_replay(report))
+
+    report = live_replay(LiveOptions(clutch="off"), "towel", stop_event)   # until stop_event is set
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ class ReplayRequest:
     rate: float = 1.0
     start_offset_s: float = 0.0
     rrd: Path | None = None
+    #: A model: closed-loop execution (None: the default, closed loop), or open loop as planned.
+    closed_loop: bool | None = None
 
 
 def _check(request: ReplayRequest) -> str:
@@ -36,8 +40,12 @@ def _check(request: ReplayRequest) -> str:
         raise ReplayError(f"--start-offset must be >= 0, got {request.start_offset_s}")
     suffix = request.source.suffix.lower()
     if suffix == ".json":
+        if request.sample and request.closed_loop:
+            raise ReplayError("--sample draws a parse graph to execute as planned: it goes with --open-loop")
         return "model"
     if suffix == ".mcap":
+        if request.closed_loop is not None:
+            raise ReplayError("--closed-loop/--open-loop execute knowledge: they go with a model.json, not a recording")
         if request.sample or request.seed is not None:
             raise ReplayError("--sample/--seed choose a parse graph: they go with a model.json, not a recording")
         return "recording"
@@ -71,8 +79,13 @@ def replay_source(request: ReplayRequest):
 
         model = load_model(request.source)
         garment = _garment_name(request.garment, model.garment.get("type", ""))
-        options = ReplayOptions(sample=request.sample, seed=request.seed, rrd=request.rrd)
+        closed = request.closed_loop if request.closed_loop is not None else not request.sample
         with PybulletBaxter(SimConfig(garment=garment)) as driver:
+            if closed:
+                from teleop_aog.replay.closed_loop import ClosedLoopOptions, run_closed_loop
+
+                return run_closed_loop(model, driver, ClosedLoopOptions(rrd=request.rrd))
+            options = ReplayOptions(sample=request.sample, seed=request.seed, rrd=request.rrd)
             return replay_model(model, driver, options)
     from teleop_aog.learner.episode import load_episode
     from teleop_aog.replay.teleop_replay import TeleopReplayOptions, replay_recording
@@ -84,10 +97,44 @@ def replay_source(request: ReplayRequest):
         return replay_recording(episode, driver, options)
 
 
+def live_replay(options, garment: str | None, stop, on_start=None):
+    """``teleop replay --live``: the simulated Baxter (holding ``garment``, default the towel)
+    follows a live rig until ``stop`` (a ``threading.Event``) is set or ``options.duration_s``
+    passed (:func:`replay.live.run_live`); rerun goes to ``options.rrd`` and/or a served web
+    viewer. ``on_start(message)`` is told where the session listens and the viewer's URL.
+    Returns the :class:`replay.live.LiveReport`."""
+    from teleop_aog.recorder.bridge import listen_endpoints, open_session
+    from teleop_aog.replay.live import check_options, run_live
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+
+    check_options(options)
+    name = _garment_name(garment, "towel")
+    session = open_session(options.zenoh, listen_default=True)
+    log = None
+    try:
+        if options.rrd is not None or options.serve:
+            from teleop_aog.replay.rerun_log import ReplayLog
+
+            log = ReplayLog(options.rrd, app_id="teleop-aog live", serve=options.serve)
+        with PybulletBaxter(SimConfig(garment=name, dt=options.dt)) as driver:
+            if on_start is not None:
+                where = ", ".join(listen_endpoints(options.zenoh, listen_default=True)) or "its --connect endpoints"
+                viewer = f"; rerun web viewer: {log.url}" if log is not None and log.url else ""
+                on_start(f"following {options.rig or 'the first rig heard'} on {where} "
+                         f"({options.clutch} clutch){viewer}; Ctrl-C stops")
+            report = run_live(options, driver, stop, session=session, log=log)
+    finally:
+        session.close()
+        if log is not None:
+            log.close()
+    if log is not None:
+        report.rrd = None if options.rrd is None else str(options.rrd)
+        report.viewer = log.url
+    return report
+
+
 def format_replay(report) -> str:
     """What ``teleop replay`` prints for a report of :func:`replay_source`: a model's per-action
     table or a recording's summary, then the rerun recording's path if one was written."""
-    from teleop_aog.replay.execute import ReplayReport
-
-    text = report.table() if isinstance(report, ReplayReport) else report.summary()
+    text = report.table() if hasattr(report, "table") else report.summary()
     return text + (f"\nrerun recording: {report.rrd}" if report.rrd else "")
