@@ -24,7 +24,8 @@ def projected_area(points: np.ndarray, triangles: np.ndarray, cell: float = DEFA
     triangles : ndarray, shape (M, 3)
         Vertex indices.
     cell : float
-        Raster cell size, m: a cell counts when its centre is inside any triangle.
+        Raster cell size, m: a cell counts when its centre is inside any triangle (on its
+        border included), found row by row (a scanline per triangle and row, all at once).
     """
     xy = np.asarray(points, dtype=float)[:, :2]
     tri = np.asarray(triangles, dtype=np.int64)
@@ -34,17 +35,30 @@ def projected_area(points: np.ndarray, triangles: np.ndarray, cell: float = DEFA
         raise ValueError("projected_area: non-finite vertex positions")
     lo = xy.min(axis=0)
     shape = np.ceil((xy.max(axis=0) - lo) / cell).astype(int) + 1
-    covered = np.zeros(shape, dtype=bool)
-    a, b, c = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
-    tmin = np.floor((np.minimum(np.minimum(a, b), c) - lo) / cell).astype(int)
-    tmax = np.ceil((np.maximum(np.maximum(a, b), c) - lo) / cell).astype(int)
-    for k in range(len(tri)):
-        (i0, j0), (i1, j1) = tmin[k], np.minimum(tmax[k], shape - 1)
-        gx = lo[0] + (np.arange(i0, i1 + 1) + 0.5) * cell
-        gy = lo[1] + (np.arange(j0, j1 + 1) + 0.5) * cell
-        px, py = np.meshgrid(gx, gy, indexing="ij")
-        inside = _inside_triangle(px, py, a[k], b[k], c[k])
-        covered[i0 : i1 + 1, j0 : j1 + 1] |= inside
+    # Scanlines: for every triangle and every raster row whose cell centres it spans, the run of
+    # cells whose centre lies between its edges; the runs are summed into a difference array
+    # (+1 at a run's first cell, -1 past its last), whose running sum > 0 is the union.
+    v = (xy[tri] - lo) / cell - 0.5  # (M, 3, 2) in cell-centre units: centre of cell (i, j) at (i, j)
+    y0 = np.ceil(v[:, :, 1].min(axis=1)).astype(np.int64)
+    y1 = np.floor(v[:, :, 1].max(axis=1)).astype(np.int64)
+    rows = np.maximum(y1 - y0 + 1, 0)
+    k = np.repeat(np.arange(len(tri)), rows)
+    j = y0[k] + np.arange(rows.sum()) - np.repeat(np.cumsum(rows) - rows, rows)
+    p, q = v[k], np.roll(v[k], -1, axis=1)  # the three edges (p -> q) of each row's triangle
+    py, qy = p[:, :, 1], q[:, :, 1]
+    crossing = (np.minimum(py, qy) <= j[:, None]) & (j[:, None] <= np.maximum(py, qy))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(qy != py, p[:, :, 0] + (j[:, None] - py) * (q[:, :, 0] - p[:, :, 0]) / (qy - py), p[:, :, 0])
+    flat = qy == py  # a horizontal edge on the row: both of its ends bound the run
+    x_lo = np.where(crossing, np.where(flat, np.minimum(p[:, :, 0], q[:, :, 0]), x), np.inf).min(axis=1)
+    x_hi = np.where(crossing, np.where(flat, np.maximum(p[:, :, 0], q[:, :, 0]), x), -np.inf).max(axis=1)
+    i0 = np.clip(np.ceil(x_lo - 1e-12).astype(np.int64), 0, shape[0])
+    i1 = np.clip(np.floor(x_hi + 1e-12).astype(np.int64), -1, shape[0] - 1)
+    run = (i1 >= i0) & (j >= 0) & (j < shape[1])
+    diff = np.zeros((shape[0] + 1, shape[1]), dtype=np.int64)
+    np.add.at(diff, (i0[run], j[run]), 1)
+    np.add.at(diff, (i1[run] + 1, j[run]), -1)
+    covered = np.cumsum(diff, axis=0)[: shape[0]] > 0
     return float(covered.sum() * cell * cell)
 
 
