@@ -164,6 +164,12 @@ class Host:
         return subprocess.run(["ip", "netns", "exec", self.namespace, sys.executable, "-m", "teleop_aog", verb, *args],
                               capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
 
+    def sysctl(self, key: str, value: str) -> None:
+        """Set a kernel setting of this host's network namespace (``net.ipv4.tcp_retries2``)."""
+        path = "/proc/sys/" + key.replace(".", "/")
+        subprocess.run(["ip", "netns", "exec", self.namespace, sys.executable, "-c",
+                        f"open({path!r}, 'w').write({value!r})"], check=True, capture_output=True, timeout=COMMAND_TIMEOUT_S)
+
     def __repr__(self) -> str:
         return f"<host {self.name} ({self.namespace})>"
 

@@ -34,6 +34,8 @@ PORT = 7447
 TIMEOUT_S = 90
 #: A link outage longer than zenoh's lease (10 s): the sessions across it close.
 LEASE_S = 10
+#: Every host's net.ipv4.tcp_retries2 (docs/hosts.md "Outages"; Linux's default 15 retries for ~15 min).
+TCP_RETRIES = "5"
 #: How long a restarted recorder stays down.
 DOWN_S = 2
 RECORDER_TOPICS = "teleop/_recorder/"  # the recorder's own records (gaps, hand-marked events)
@@ -89,6 +91,8 @@ class Site:
         self.lab, self.certs = lab, certs
         self.links = lab.star("router", *leaves)
         self.router_host = lab.hosts["router"]
+        for host in lab.hosts.values():  # docs/hosts.md "Outages": TCP gives up on a dead link after ~13 s
+            host.sysctl("net.ipv4.tcp_retries2", TCP_RETRIES)
         self.router = self.start_router()
 
     def host(self, name: str) -> netns.Host:
@@ -190,15 +194,16 @@ def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_t
         assert "gaps" not in recorders[0].stdout()
 
 
-@pytest.mark.parametrize("outage_s,cache_s", [pytest.param(12, 3, id="12s-outage-3s-cache"),
-                                              pytest.param(120, 30, id="120s-outage-30s-cache", marks=pytest.mark.slow)])
-def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp_path, outage_s, cache_s):
+# tail_s: the rig goes on this long after the outage, for the recorder to reconnect and write the gap down
+@pytest.mark.parametrize("outage_s,cache_s,tail_s", [pytest.param(12, 3, 8, id="12s-outage-3s-cache"),
+                                                     pytest.param(120, 30, 15, id="120s-outage-30s-cache", marks=pytest.mark.slow)])
+def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp_path, outage_s, cache_s, tail_s):
     """rec1's link down longer than the rig's cache: what rec1 lacks is exactly what its
     teleop.Gap records say (per stream, seq ranges and counts), `teleop info` and the summary
     show them; rec2, never cut off, has everything."""
     assert outage_s > LEASE_S and outage_s > cache_s
     site = Site(lab, certs)
-    sent = _episode(tmp_path / "src.mcap", seconds=outage_s + 8)
+    sent = _episode(tmp_path / "src.mcap", seconds=outage_s + tail_s)
     recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
     site.wait_recorders_up(2)
     rig = site.rig(tmp_path / "src.mcap", "--cache", str(cache_s))
@@ -220,9 +225,10 @@ def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp
         in_gaps.setdefault(gap["stream"], set()).update(range(gap["first_seq"], gap["last_seq"] + 1))
     assert in_gaps == missing_seqs  # exactly the gap: no missing sample unreported, none reported twice
     assert sum(g["count"] for g in gaps) == sum(len(s) for s in missing_seqs.values())
-    # the 90 Hz streams lost about the outage less the cache (a cache of cache_s at 120 Hz holds 4/3 x cache_s at 90 Hz)
+    # the 90 Hz streams lost at least the outage less the cache (cache_s at 120 Hz holds 4/3 x cache_s at 90 Hz),
+    # at most the outage and the reconnection after it
     for topic, seqs in missing_seqs.items():
-        assert (outage_s - cache_s * 4 / 3 - 1) * 90 <= len(seqs) <= (outage_s + 5) * 90, (topic, len(seqs))
+        assert (outage_s - cache_s * 4 / 3 - 1) * 90 <= len(seqs) <= (outage_s + tail_s) * 90, (topic, len(seqs))
 
     shown = subprocess.run([sys.executable, "-m", "teleop_aog", "info", str(path)], capture_output=True, text=True, timeout=TIMEOUT_S)
     assert shown.returncode == 0, shown.stderr
@@ -294,6 +300,29 @@ def test_a_restarted_recorder_picks_up_again_through_history(lab, certs, tmp_pat
     assert rc == 1 and "recorder" in rig.stderr()  # the stopped recorders did not confirm the end: their files lack it
 
 
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "product bug: a publisher that stops while its link is down (the rig's Wi-Fi drops at the end of a demo) gives up on "
+    "the recorders within seconds (Publishers.finish: 3 end-of-data queries that fail at once without a route) and closes, "
+    "taking its cache with it: the tail is lost although the outage is shorter than the cache (the rig exits 1)"))
+def test_an_outage_over_the_end_of_the_data_loses_nothing(lab, certs, tmp_path):
+    """The rig's link down from mid-episode until after the rig sent its last message (past the
+    lease, within the cache): the rig waits for the recorders it was delivering to, they fetch
+    the tail from its cache when the link is back, and the rig exits 0."""
+    outage_s = LEASE_S + 4
+    site = Site(lab, certs)
+    sent = _episode(tmp_path / "src.mcap", seconds=outage_s - 4)  # its last message goes out while the link is down
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
+    _outage(site.links["rig"], outage_s)
+    rc = _finish(site, rig, *recorders)
+    for leaf in ("rec1", "rec2"):
+        got = _recorded(tmp_path / leaf)
+        assert Counter(got) == Counter(sent), f"{leaf} has {len(got)} of {len(sent)} messages; rig: {rig.stderr()[-500:]}"
+    assert rc == 0, site.logs()
+
+
 # -- security ---------------------------------------------------------------------------------
 
 
@@ -304,7 +333,7 @@ def test_a_host_without_the_labs_certificate_can_neither_publish_nor_subscribe(l
     with the lab's certificate does receive (the refusals are the certificates' doing)."""
     site = Site(lab, certs, leaves=("rig", "rec1", "intruder"))
     intruder = site.host("intruder")
-    sent = _episode(tmp_path / "src.mcap", seconds=20)
+    sent = _episode(tmp_path / "src.mcap", seconds=14)  # on while the intruders try
     _episode(tmp_path / "intruder.mcap", seconds=3, rig="intruder")
     other = tmp_path / "other-ca"
     made = intruder.teleop_run("certs", "--dir", str(other), "--names", "rig,recorder")
