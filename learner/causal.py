@@ -11,6 +11,11 @@ The garment state is the set of its parts already folded, a part being a grasped
 - ``effect``: the parts it folds.
 
 So "what must hold before this action" is read off as ``preconditions``.
+
+On the S-AOG (:mod:`learner.saog`) the same causality is stated on fluents
+(:func:`induce_fluent_causes`): which parts' states held before an action and which it changed,
+learned from the virtual garment's state before and after each demonstrated action; closed-loop
+execution (``replay.closed_loop``) checks them on the perceived cloth.
 """
 
 from __future__ import annotations
@@ -21,12 +26,15 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class CausalEntry:
-    """The C-AOG entry of one action (module docstring): what it folds, what precedes it, where it starts."""
+    """The C-AOG entry of one action (module docstring): what it folds, what precedes it, where
+    it starts; and ``fluents``, its preconditions and effects on the S-AOG's fluents
+    (:class:`FluentCause`, None for a model without an S-AOG)."""
 
     label: str
     effect: tuple[str, ...]
     preconditions: tuple[str, ...]
     pre_states: tuple[tuple[tuple[str, ...], float], ...]  # (folded parts, probability)
+    fluents: FluentCause | None = None
 
 
 def parts_of(label: str) -> tuple[str, ...]:
@@ -61,4 +69,72 @@ def induce_caog(sequences: list[list[str]], keypoints: dict[str, tuple[str, ...]
         total = sum(counter.values())
         pre_states = tuple(sorted(((s, c / total) for s, c in counter.items()), key=lambda kv: (-kv[1], kv[0])))
         out[label] = CausalEntry(label, parts(label), tuple(sorted(before[label] or ())), pre_states)
+    return out
+
+
+@dataclass(frozen=True)
+class FluentCause:
+    """An action's causality on the S-AOG's fluents (:mod:`learner.saog`), from the virtual
+    garment's state before and after it in every demonstration that contains it.
+
+    ``parts``: the parts it grasps (whose change is its principal effect). ``pre``: ``(part,
+    value)`` that held before it in every such demonstration, on the parts it grasps and the
+    parts earlier actions grasped in all of them (a part that lay flat untouched, or one an
+    earlier fold moved only by the way, is no evidence of a precondition). ``effect``:
+    ``(part, value, p)``, every fluent it changed and the value it took, ``p`` the share of its
+    demonstrations in which it did (at least ``min_share``); side effects included.
+    """
+
+    parts: tuple[str, ...]
+    pre: tuple[tuple[str, str], ...]
+    effect: tuple[tuple[str, str, float], ...]
+
+    @property
+    def principal(self) -> tuple[tuple[str, str, float], ...]:
+        """The effects on the parts the action grasps."""
+        return tuple(e for e in self.effect if e[0] in self.parts)
+
+    def broken(self, state: dict[str, str]) -> list[str]:
+        """The preconditions ``state`` ({part: value}) breaks, as ``part: wants V, is W``; a
+        folded precondition is met by the part folded onto any part (where it landed is the
+        low-level knowledge's business, and onto what a perceived cloth lies is noisy)."""
+        out = []
+        for part, value in self.pre:
+            have = state.get(part)
+            if have is not None and (value == "flat") != (have == "flat"):
+                out.append(f"{part}: wants {value}, is {have}")
+        return out
+
+
+def induce_fluent_causes(demos: list[list[tuple[str, tuple[str, ...], dict[str, str], dict[str, str]]]],
+                         min_share: float = 0.5) -> dict[str, FluentCause]:
+    """The fluent C-AOG (:class:`FluentCause` per action label) of demonstrations given as
+    lists of ``(label, grasped parts, fluents before, fluents after)``, fluents ``{part: value}``."""
+    pre: dict[str, dict[str, str]] = {}
+    earlier: dict[str, set[str]] = {}
+    grasped: dict[str, set[str]] = {}
+    changed: dict[str, Counter] = {}
+    seen: Counter = Counter()
+    for demo in demos:
+        done: set[str] = set()
+        for label, parts, before, after in demo:
+            seen[label] += 1
+            grasped.setdefault(label, set()).update(parts)
+            held = dict(before)
+            pre[label] = held if label not in pre else {k: v for k, v in pre[label].items() if held.get(k) == v}
+            earlier[label] = set(done) if label not in earlier else earlier[label] & done
+            counter = changed.setdefault(label, Counter())
+            for part, value in after.items():
+                if before.get(part) != value:
+                    counter[(part, value)] += 1
+            done.update(parts)
+    out = {}
+    for label, n in seen.items():
+        relevant = grasped[label] | earlier[label]
+        conditions = tuple(sorted((p, v) for p, v in pre[label].items() if p in relevant))
+        best: dict[str, tuple[str, str, float]] = {}
+        for (part, value), c in changed[label].items():  # one value per part: the most frequent
+            if c / n >= min_share and (part not in best or c / n > best[part][2]):
+                best[part] = (part, value, c / n)
+        out[label] = FluentCause(tuple(sorted(grasped[label])), conditions, tuple(sorted(best.values())))
     return out

@@ -26,12 +26,23 @@ import numpy as np
 from teleop_aog import __version__
 from teleop_aog.learner import atomic, evaluate
 from teleop_aog.learner.aog import END, InductionConfig, induce_grammar, memorising_baseline
-from teleop_aog.learner.causal import induce_caog, parts_of
+from teleop_aog.learner.causal import CausalEntry, induce_caog, induce_fluent_causes, parts_of
 from teleop_aog.learner.episode import Episode, load_episodes_of
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
 from teleop_aog.learner.model import ActionKnowledge, Demo, Model, PartKnowledge
 from teleop_aog.learner.pcfg import to_pcfg_text
+from teleop_aog.learner.saog import (
+    SAOG,
+    FluentConfig,
+    build_saog,
+    default_landing,
+    fluents,
+    grid_points,
+    outline_of,
+    states_of,
+    virtual_fold,
+)
 from teleop_aog.learner.segment import Action, Segmentation, SegmentConfig, segment_episode
 from teleop_aog.recorder.messages import SceneInfo
 
@@ -44,7 +55,8 @@ class LearnOptions:
     None for none; ``physical_source``: where it came from, kept in the model;
     ``carry_points``: the number of points of a straight or default-carry trajectory;
     ``holdout``: the share of demonstrations to hold out and evaluate on (0: none), drawn
-    with ``seed`` (:mod:`learner.evaluate`).
+    with ``seed`` (:mod:`learner.evaluate`); ``fluents`` / ``fluent_spacing``: how the
+    S-AOG's fluents are perceived on the virtual garment (:mod:`learner.saog`; grid spacing, m).
     """
 
     segment: SegmentConfig = field(default_factory=SegmentConfig)
@@ -54,6 +66,8 @@ class LearnOptions:
     carry_points: int = 21
     holdout: float = 0.0
     seed: int = 0
+    fluents: FluentConfig = field(default_factory=FluentConfig)
+    fluent_spacing: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -295,6 +309,9 @@ def _model(scene: str, episodes: list[Episode], segmented: list[list[Action]], a
         keypoints[label] = tuple(by_kp)
         parts = {kp: _part_knowledge(kp, garment.roles.get(kp), ps, kind, options) for kp, ps in by_kp.items()}
         actions[label] = ActionKnowledge(label, counts[label], counts[label] / len(sequences), parts, _features_used(features))
+    caog = induce_caog(sequences, keypoints)
+    saog, causes = demonstrated_fluents(garment, segmented, keypoints, options)
+    caog = {label: CausalEntry(e.label, e.effect, e.preconditions, e.pre_states, causes.get(label)) for label, e in caog.items()}
     model = Model(
         scene=scene,
         scene_info={
@@ -313,7 +330,8 @@ def _model(scene: str, episodes: list[Episode], segmented: list[list[Action]], a
         },
         aog=aog,
         pcfg=to_pcfg_text(aog),
-        caog=induce_caog(sequences, keypoints),
+        caog=caog,
+        saog=saog,
         actions=actions,
         created_by=f"teleop-aog {__version__}",
         demos=[Demo(ep.source, ep.scene.subject, ep.scene.episode, tuple(acts)) for ep, acts in zip(episodes, segmented)],
@@ -321,6 +339,52 @@ def _model(scene: str, episodes: list[Episode], segmented: list[list[Action]], a
     if options.physical is not None:
         model.ketf = compute_ketf(model, options.physical, options.physical_source)
     return model
+
+
+def demonstrated_fluents(garment, segmented: list[list[Action]], keypoints: dict[str, tuple[str, ...]],
+                         options: LearnOptions) -> tuple[SAOG, dict]:
+    """The S-AOG of the demonstrated garment and the fluent C-AOG (learner.saog,
+    learner.causal.induce_fluent_causes): each demonstration replayed on the virtual garment
+    (points on an ``options.fluent_spacing`` grid of its outline; each action folds the part on
+    its grasp side over the line its grasp and landing points define, or, without points (scene
+    A), the named area over the garment's centre line), its fluents perceived before and after
+    every action. The S-AOG keeps the fluent values seen and the goal: the folded parts at the
+    end of every demonstration (their most frequent value)."""
+    outline = outline_of(garment.size, garment.outline if garment.outline else None)
+    saog = build_saog(garment.type, dict(garment.keypoints), dict(garment.roles), outline)
+    rest = grid_points(outline, options.fluent_spacing)
+    demos, seen, finals = [], Counter(), []
+    for acts in segmented:
+        now = np.column_stack([rest, np.zeros(len(rest))])
+        state = states_of(fluents(saog, rest, now, config=options.fluents))
+        seen.update(state.items())
+        rows = []
+        for a in acts:
+            grasps = [(p.start, p.end) for p in a.parts if p.start is not None and p.end is not None]
+            if not grasps:
+                grasps = [(np.asarray(garment.keypoints[k]), default_landing(garment.keypoints[k]))
+                          for k in keypoints.get(a.label, parts_of(a.label)) if k in garment.keypoints]
+            if grasps:
+                try:
+                    now = virtual_fold(now, grasps)
+                except ValueError:  # the action moved nothing
+                    pass
+            after = states_of(fluents(saog, rest, now, config=options.fluents))
+            seen.update(after.items())
+            rows.append((a.label, tuple(keypoints.get(a.label, parts_of(a.label))), state, after))
+            state = after
+        demos.append(rows)
+        finals.append(state)
+    states: dict[str, dict[str, int]] = {}
+    for (part, value), n in sorted(seen.items()):
+        states.setdefault(part, {})[value] = n
+    goal = {}
+    for part in saog.parts:
+        ends = [f.get(part, "flat") for f in finals]
+        if ends and all(v != "flat" for v in ends):
+            goal[part] = Counter(ends).most_common(1)[0][0]
+    saog = SAOG(saog.garment, saog.parts, saog.relations, saog.keypoints, states, goal, options.fluents)
+    return saog, induce_fluent_causes(demos)
 
 
 def compute_ketf(model: Model, physical: dict, source: str = "physical garment") -> dict:

@@ -2,7 +2,7 @@
 
 :class:`Model` is the learner's product and replay's input, plain dataclasses; positions are
 in the garment frame of the demonstrated (virtual) garment, m. On disk it is versioned,
-human-readable JSON (``"format": "teleop-aog.model"``, ``"version": 2``), documented in
+human-readable JSON (``"format": "teleop-aog.model"``, ``"version": 3``), documented in
 docs/model.md and checked by the JSON Schema ``learner/model.schema.json``.
 
 :func:`save_model` writes it (atomically: a temporary file then a rename, so a failed run
@@ -30,12 +30,14 @@ import numpy as np
 
 from teleop_aog.learner.aog import AOG, END, Node
 from teleop_aog.learner.atomic import Gaussian2
-from teleop_aog.learner.causal import CausalEntry
+from teleop_aog.learner.causal import CausalEntry, FluentCause
 from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.saog import SAOG, FluentConfig, Relation
+from teleop_aog.learner.saog import Part as SPart
 from teleop_aog.learner.segment import Action, Part
 
 FORMAT = "teleop-aog.model"
-VERSION = 2
+VERSION = 3
 SCHEMA_FILE = "model.schema.json"  # beside this module (package data)
 
 
@@ -105,6 +107,7 @@ class Model:
     demos: list[Demo]
     ketf: dict | None = None
     created_by: str = ""
+    saog: SAOG | None = None  # the S-AOG and the fluents' goal (learner.saog)
 
 
 # ---- writing --------------------------------------------------------------------------------
@@ -146,6 +149,28 @@ def _part_json(pk: PartKnowledge) -> dict:
     }
 
 
+def _fluents_json(cause: FluentCause | None) -> dict | None:
+    if cause is None:
+        return None
+    return {"parts": list(cause.parts), "pre": dict(cause.pre),
+            "effect": {part: {"value": value, "p": round(p, 6)} for part, value, p in cause.effect}}
+
+
+def _saog_json(saog: SAOG | None) -> dict | None:
+    if saog is None:
+        return None
+    return {
+        "garment": saog.garment,
+        "parts": {n: {"keypoint": p.keypoint, "role": p.role, "centre": [round(p.centre[0], 6), round(p.centre[1], 6)],
+                      "area": round(p.area, 6)} for n, p in saog.parts.items()},
+        "relations": [{"kind": r.kind, "a": r.a, "b": r.b} for r in saog.relations],
+        "states": {part: dict(values) for part, values in saog.states.items()},
+        "goal": dict(saog.goal),
+        "fluent": {"move_m": saog.fluent.move_m, "folded_share": saog.fluent.folded_share,
+                   "under_m": saog.fluent.under_m, "layer_m": saog.fluent.layer_m},
+    }
+
+
 def _demo_json(demo: Demo) -> dict:
     def part(p: Part) -> dict:
         return {"keypoint": p.keypoint, "hand": p.hand, "start": _array_json(p.start), "end": _array_json(p.end), "path": _array_json(p.path)}
@@ -170,9 +195,11 @@ def model_to_json(model: Model) -> dict:
                 "effect": list(e.effect),
                 "preconditions": list(e.preconditions),
                 "pre_states": [{"folded": list(s), "p": round(p, 6)} for s, p in e.pre_states],
+                "fluents": _fluents_json(e.fluents),
             }
             for label, e in sorted(model.caog.items())
         },
+        "saog": _saog_json(model.saog),
         "actions": {
             label: {
                 "count": ak.count,
@@ -376,6 +403,7 @@ def model_from_json(obj, where: str) -> Model:
             tuple(e["effect"]),
             tuple(e["preconditions"]),
             tuple((tuple(s["folded"]), float(s["p"])) for s in e["pre_states"]),
+            _fluent_cause(e["fluents"]),
         )
         for label, e in obj["caog"].items()
     }
@@ -390,7 +418,38 @@ def model_from_json(obj, where: str) -> Model:
         demos=demos,
         ketf=obj["ketf"],
         created_by=obj["created_by"],
+        saog=_saog(obj["saog"], obj["garment"].get("keypoints") or {}, where),
     )
+
+
+def _fluent_cause(obj: dict | None) -> FluentCause | None:
+    if obj is None:
+        return None
+    effect = tuple(sorted((part, e["value"], float(e["p"])) for part, e in obj["effect"].items()))
+    return FluentCause(tuple(obj["parts"]), tuple(sorted(obj["pre"].items())), effect)
+
+
+def _saog(obj: dict | None, keypoints: dict, where: str) -> SAOG | None:
+    """The S-AOG of ``obj``, its parts' keypoints located by the garment's ``keypoints``; every
+    part named by a relation, a state or the goal must be a part, and every part's keypoint a
+    keypoint of the garment."""
+    if obj is None:
+        return None
+    for name, p in obj["parts"].items():
+        if p["keypoint"] not in keypoints:
+            raise LearnerError(f"{where}: saog.parts.{name}.keypoint: {p['keypoint']!r} is not a keypoint of the garment")
+    parts = {n: SPart(n, p["keypoint"], p["role"], (float(p["centre"][0]), float(p["centre"][1])), float(p["area"]))
+             for n, p in obj["parts"].items()}
+    for field, names in (("relations", [n for r in obj["relations"] for n in (r["a"], r["b"])]),
+                         ("states", list(obj["states"])), ("goal", list(obj["goal"]))):
+        unknown = sorted(set(names) - set(parts))
+        if unknown:
+            raise LearnerError(f"{where}: saog.{field}: {unknown[0]!r} is not a part of the S-AOG")
+    f = obj["fluent"]
+    return SAOG(obj["garment"], parts, tuple(Relation(r["kind"], r["a"], r["b"]) for r in obj["relations"]),
+                {p.keypoint: (float(keypoints[p.keypoint][0]), float(keypoints[p.keypoint][1])) for p in parts.values()},
+                {part: {v: int(c) for v, c in values.items()} for part, values in obj["states"].items()},
+                dict(obj["goal"]), FluentConfig(float(f["move_m"]), float(f["folded_share"]), float(f["under_m"]), float(f["layer_m"])))
 
 
 def _refuse_constant(token: str):

@@ -2,7 +2,8 @@
 
 :func:`aog_tree` draws the T-AOG as an indented tree with Or-branch probabilities;
 :func:`knowledge_lines` lists the per-action knowledge (Gaussians, trajectory, theta inputs,
-preconditions, KETF); :func:`summary` is what ``teleop learn`` prints for a model, and
+preconditions, the C-AOG on the S-AOG's fluents) and then the S-AOG (:func:`saog_lines`);
+:func:`ketf_lines` the KETF; :func:`summary` is what ``teleop learn`` prints for a model, and
 :func:`learn_report_lines` what it prints of the learning itself (slips, deviations, the
 held-out comparison).
 """
@@ -84,6 +85,10 @@ def knowledge_lines(model: Model) -> list[str]:
         c = model.caog.get(label)
         if c is not None:
             lines.append(f"  preconditions: {', '.join(c.preconditions) or '(none)'}; folds: {', '.join(c.effect)}")
+            if c.fluents is not None:
+                pre = ", ".join(f"{p} {v}" for p, v in c.fluents.pre) or "(none)"
+                lines.append(f"  C-AOG on the S-AOG's fluents: before: {pre}")
+                lines.append("    effect: " + (", ".join(f"{p} {v} ({q:.0%})" for p, v, q in c.fluents.effect) or "(none)"))
         for kp, pk in ak.parts.items():
             hands = ", ".join(f"{h} {n}" for h, n in sorted(pk.hands.items())) or "-"
             lines.append(f"  part {kp} (role {pk.role}, hands: {hands})")
@@ -98,6 +103,24 @@ def knowledge_lines(model: Model) -> list[str]:
             lines.append(f"    trajectory {pk.trajectory_kind}, {n_pts} points (garment frame)")
             if pk.virtual_scale is not None:
                 lines.append(f"    theta input q^V,scale {_fmt(pk.virtual_scale)} m")
+    return lines + saog_lines(model)
+
+
+def saog_lines(model: Model) -> list[str]:
+    """The S-AOG: garment -> parts -> keypoints, the parts' relations, the fluent values seen
+    in the demonstrations and the goal (learner.saog); one line saying so for a model without."""
+    s = model.saog
+    if s is None:
+        return ["S-AOG: none in this model"]
+    lines = [f"S-AOG: {s.garment} -> {len(s.parts)} parts -> keypoints (a part: the flat garment nearest its keypoint); "
+             f"fluents flat | on:<part> (displaced > {s.fluent.move_m * 100:.0f} cm over >= {s.fluent.folded_share:.0%} "
+             "of its area)"]
+    for name, part in s.parts.items():
+        near = sorted({r.b if r.a == name else r.a for r in s.relations if r.kind == "adjacent" and name in (r.a, r.b)})
+        seen = ", ".join(f"{v} {n}x" for v, n in sorted(s.states.get(name, {}).items(), key=lambda kv: -kv[1]))
+        lines.append(f"  part {name} (keypoint {part.keypoint}, role {part.role}, {part.area * 1e4:.0f} cm2 at "
+                     f"{_fmt(part.centre)}): next to {', '.join(near) or '-'}; seen {seen or '-'}")
+    lines.append("  goal (every demonstration ends so): " + (", ".join(f"{p} {v}" for p, v in s.goal.items()) or "(none)"))
     return lines
 
 

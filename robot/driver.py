@@ -91,6 +91,17 @@ class RobotState:
     grasped: dict[str, tuple[int, ...]]
 
 
+@dataclass(frozen=True)
+class ClothModel:
+    """The cloth's flat layout, what perception compares the cloth with: ``rest_xy`` (N, 2) each
+    node on the flat garment (garment frame, m), ``triangles`` (M, 3), ``keypoints`` {name:
+    node index} (the node at each keypoint)."""
+
+    rest_xy: np.ndarray
+    triangles: np.ndarray
+    keypoints: dict[str, int]
+
+
 def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
     """Distance (N,) of each of ``points`` (N, 3) to the polyline (K, 3), m."""
     pts = np.asarray(points, dtype=float)
@@ -158,6 +169,10 @@ class Driver(ABC):
     @abstractmethod
     def state(self, links: bool = True) -> RobotState:
         """The current state (see :class:`RobotState`); ``links=False`` skips the link poses."""
+
+    @abstractmethod
+    def cloth_model(self) -> ClothModel:
+        """The cloth's flat layout (:class:`ClothModel`); its nodes are ``state().cloth_vertices``'."""
 
     # -- online control: one control cycle at a time (robot.follow drives these) ---------
     @property

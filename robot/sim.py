@@ -29,7 +29,7 @@ from teleop_aog.robot._quiet import quiet_output, quiet_stdout
 from teleop_aog.robot.cache import cache_dir
 from teleop_aog.robot.cloth import Cloth, ClothConfig
 from teleop_aog.robot.diffik import DifferentialIk, DiffIkConfig, TrackSolution
-from teleop_aog.robot.driver import ARMS, ArmMotion, CartesianPath, Driver, MoveReport, RobotState
+from teleop_aog.robot.driver import ARMS, ArmMotion, CartesianPath, ClothModel, Driver, MoveReport, RobotState
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.garments import garment, scaled
 from teleop_aog.robot.ik import ArmIk, IkConfig, orientations_for
@@ -412,6 +412,10 @@ class PybulletBaxter(Driver):
                 for other in ARMS:
                     if self._grasp_nodes[other]:
                         self._anchor(other, v)
+
+    def cloth_model(self) -> ClothModel:
+        self._require()
+        return ClothModel(self.mesh.vertices.copy(), self.mesh.triangles.copy(), dict(self.mesh.keypoints))
 
     # -- online control -------------------------------------------------------------------
     @property

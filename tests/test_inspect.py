@@ -272,7 +272,7 @@ def model_json() -> dict:
              {"id": "t_end", "kind": "terminal", "label": END}]
     arc = [[-0.3, -0.2, 0.0], [-0.2, -0.05, 0.05], [-0.1, 0.05, 0.05], [0.0, 0.1, 0.0]]
     return {
-        "format": "teleop-aog.model", "version": 2, "created_by": "test", "scene": "F",
+        "format": "teleop-aog.model", "version": 3, "created_by": "test", "scene": "F",
         "scene_info": {"physics": "high", "interaction": "high", "alpha": 1.0, "beta": 1.0,
                        "features": {"procedure": True, "grasp_point": True, "trajectory": "full"}},
         "garment": {"type": "towel", "size": [0.6, 0.4], "keypoints": {"bottom_left": [-0.3, -0.2]},
@@ -280,6 +280,7 @@ def model_json() -> dict:
         "taog": {"root": "S", "end_symbol": END, "nodes": nodes},
         "pcfg": "S -> O '<end>' [1.0]",
         "caog": {},
+        "saog": None,
         "actions": {
             "bottom_left": {"count": 3, "mean_count": 1.0, "features_used": ["grasp_point", "trajectory"],
                             "parts": {"bottom_left": _part([-0.3, -0.2], [0.0, 0.1], arc, role="bottom_left")}},

@@ -92,7 +92,7 @@ def test_round_trip(model_f, tmp_path):
 def test_the_schema_is_draft_2020_12_and_accepts_what_is_written(model_f):
     jsonschema.Draft202012Validator.check_schema(schema())
     jsonschema.validate(model_to_json(model_f), schema(), cls=jsonschema.Draft202012Validator)
-    assert schema()["properties"]["version"]["const"] == model_to_json(model_f)["version"] == 2
+    assert schema()["properties"]["version"]["const"] == model_to_json(model_f)["version"] == 3
 
 
 def _pixels(paths):
@@ -139,7 +139,7 @@ def _or_node(o):
     "edit,message",
     [
         (lambda o: o.update(version=99), "model version 99 is not supported"),
-        (lambda o: o.update(version=1), "model version 1 is not supported .expected 2."),
+        (lambda o: o.update(version=2), "model version 2 is not supported .expected 3."),
         (lambda o: o.update(format="x"), "not a teleop-aog model"),
         (lambda o: o["taog"]["nodes"][0]["children"].append("NOPE"), "taog: node 'S' has unknown child 'NOPE'"),
         (lambda o: o["taog"].update(root="ZZ"), "taog.root: root 'ZZ' is not a node"),
