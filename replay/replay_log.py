@@ -179,3 +179,33 @@ def log_teleop_replay(path: Path, episode, driver: Driver, tracks, states: list[
             log.log_line(f"world/hand_targets/{arm}", track.targets, color=HAND_TARGET_COLOR)
         log.log_document("replay", f"```\n{report.summary()}\n```")
     return Path(path)
+
+
+def log_closed_loop(path: Path, model: Model, driver: Driver, spans, states: list[RobotState], fluent_log, report) -> Path:
+    """Write a closed-loop run to ``path`` (.rrd): what :func:`log_replay` shows (the world,
+    the learned Gaussians, the AOG with the executed actions marked), the S-AOG's fluents over
+    time (one plot per part: 0 flat, 1 folded; the value, ``on:<part>``, as the action text),
+    and per step the predicted distribution, the choice, the effect observed and the attempts.
+    ``fluent_log`` holds ``(sim time s, {part: value})`` at every perception. Returns ``path``."""
+    with ReplayLog(path, app_id="teleop-aog closed loop") as log:
+        planned = [step for _, _, step in spans]
+        grasped = {kp for step in planned if step.action is not None for kp in step.mapping.values()}
+        _log_world(log, driver, states, [t for span in spans for t in span[:2]], grasped)
+        _log_gaussians(log, model, driver, planned, _cloth_top(driver, states) + ELLIPSE_CLEARANCE)
+        _log_plan(log, model, spans)
+        if fluent_log:
+            times = np.array([t for t, _ in fluent_log])
+            for part in fluent_log[0][1]:
+                values = np.array([0.0 if state.get(part, "flat") == "flat" else 1.0 for _, state in fluent_log])
+                log.log_scalars(f"fluents/{part}", times, values)
+            for (t, state), (_, previous) in zip(fluent_log[1:], fluent_log[:-1]):
+                changed = {p: v for p, v in state.items() if previous.get(p) != v}
+                if changed:
+                    log.log_action(t, "fluents: " + ", ".join(f"{p} {v}" for p, v in changed.items()))
+        for (t0, _, _), step in zip(spans, report.steps):
+            top = ", ".join(f"{a} {p:.2f}" for a, p in sorted(step.predicted.items(), key=lambda kv: -kv[1])[:3])
+            attempts = "; ".join(f"{a.kind} {'ok' if a.ok else 'failed'}" for a in step.attempts)
+            log.log_action(t0, f"chose {step.label} (predicted {top}; end {step.p_end:.2f}): {attempts or step.skipped}",
+                           level="INFO" if step.achieved else "WARN")
+        log.log_document("replay", f"```\n{report.table()}\n```")
+    return Path(path)

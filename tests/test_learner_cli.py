@@ -46,7 +46,7 @@ def test_synth_learn_predict_show(synth_dir, tmp_path):
     assert sorted(p.name for p in figs.iterdir()) == ["F_aog.png", "F_grasp_points.png", "F_trajectories.png"]
     obj = json.loads(model.read_text())
     assert obj["format"] == "teleop-aog.model" and obj["scene"] == "F" and len(obj["demos"]) == 6
-    assert obj["version"] == 2 and all(p["path"] for d in obj["demos"] for a in d["actions"] for p in a["parts"])  # F records paths
+    assert obj["version"] == 3 and all(p["path"] for d in obj["demos"] for a in d["actions"] for p in a["parts"])  # F records paths
     first = json.loads(teleop("predict", model, "--json", check=0).stdout)
     assert set(first) == {"next", "end"}
     assert sum(first["next"].values()) + first["end"] == pytest.approx(1.0)

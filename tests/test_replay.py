@@ -41,9 +41,26 @@ def towel_model(tmp_path_factory) -> Path:
     return out
 
 
-def test_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel_model, tmp_path):
-    rrd = tmp_path / "replay.rrd"
+def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tmp_path):
+    rrd = tmp_path / "closed.rrd"
     done = teleop("replay", str(towel_model), "--json", "--rrd", str(rrd))
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["mode"] == "closed-loop" and report["sequence"] == ["bottom_left+bottom_right"]
+    step = report["steps"][0]
+    assert step["predicted"] == {"bottom_left+bottom_right": 1.0} and step["achieved"]
+    assert report["completed"] and report["retries"] == 0 and report["stopped"].startswith("P(end)")
+    assert report["size_reduction"] >= 0.4 and report["fold_error_m"] < 0.06
+    rows = rrd_rows(rrd)
+    assert rows["/world/cloth"] >= 100
+    assert {e for e in rows if e.startswith("/plots/fluents/")} == {f"/plots/fluents/{k}" for k in (
+        "bottom_left", "bottom_right", "left_edge", "right_edge", "top_left", "top_right")}
+    check_replay_layout(rrd, fluents=True)
+
+
+def test_open_loop_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel_model, tmp_path):
+    rrd = tmp_path / "replay.rrd"
+    done = teleop("replay", str(towel_model), "--open-loop", "--json", "--rrd", str(rrd))
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert [a["label"] for a in report["actions"]] == ["bottom_left+bottom_right"]
@@ -67,12 +84,14 @@ def test_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel_model, tm
     check_replay_layout(rrd)
 
 
-def check_replay_layout(rrd: Path) -> None:
-    """What a person sees on opening a knowledge replay (issue 19), read back from the file."""
+def check_replay_layout(rrd: Path, fluents: bool = False) -> None:
+    """What a person sees on opening a knowledge replay (issue 19), read back from the file;
+    a closed-loop run adds the S-AOG's fluents over time."""
     views = blueprint_views(rrd)
     assert {n: v["class"] for n, v in views.items()} == {
         VIEW_OPERATOR: "3D", VIEW_ABOVE: "3D", VIEW_AOG: "Graph", "metrics": "TimeSeries",
-        "joints position": "TimeSeries", "joints velocity": "TimeSeries", "actions": "TextLog", "replay": "TextDocument"}
+        "joints position": "TimeSeries", "joints velocity": "TimeSeries", "actions": "TextLog", "replay": "TextDocument",
+        **({"fluents": "TimeSeries"} if fluents else {})}
     op, above = views[VIEW_OPERATOR], views[VIEW_ABOVE]
     assert op["position"][0] > 1.0 and op["position"][2] > op["look_target"][2]  # beyond the table's far edge, above it
     np.testing.assert_allclose(above["look_target"][:2], [0.52, 0.0], atol=1e-6)  # the garment's centre
