@@ -193,7 +193,7 @@ def open_session(options: ZenohOptions, *, listen_default: bool, mode: str | Non
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
-        where = _describe(options, listen_default)
+        where = describe(options, listen_default=listen_default, mode=mode)
         raise RecorderError(f"{where}: cannot open zenoh session: {zenoh_reason(exc)}") from None
 
 
@@ -258,13 +258,15 @@ def _load_config_file(path: Path) -> zenoh.Config:
         raise RecorderError(f"{path}: not a valid zenoh config: {zenoh_reason(exc)}") from None
 
 
-def _describe(options: ZenohOptions, listen_default: bool) -> str:
+def describe(options: ZenohOptions, *, listen_default: bool, mode: str | None = None) -> str:
+    """Where a session of ``options`` listens and connects, for messages ("listen tcp/...,
+    connect tcp/..."); a client's default connect included. Raises ``RecorderError`` for
+    options :func:`build_config` refuses, so a verb can check them before its banner."""
+    config = build_config(options, listen_default=listen_default, mode=mode)
     if options.config_file is not None and not (options.listen or options.connect):
-        return str(options.config_file)
-    listen = options.listen or ((DEFAULT_ENDPOINT,) if listen_default and options.config_file is None else ())
-    connect = options.connect or ((DEFAULT_ENDPOINT,) if not listen_default and options.config_file is None else ())
-    parts = [f"listen {' '.join(listen)}"] if listen else []
-    parts += [f"connect {' '.join(connect)}"] if connect else []
+        return f"zenoh config {options.config_file}"
+    parts = [f"{side} {' '.join(endpoints)}" for side in ("listen", "connect")
+             if (endpoints := json.loads(config.get_json(f"{side}/endpoints")))]
     return ", ".join(parts) or "zenoh"
 
 

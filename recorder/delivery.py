@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -35,7 +36,9 @@ from teleop_aog.recorder.errors import RecorderError
 #: The samples a second a publisher's cache is sized for: a Quest's fastest frame rate.
 RATE_BOUND_HZ = 120
 #: Seconds of samples each publisher keeps for recorders that missed them (a full rig: 5
-#: streams x 120 Hz x 60 s = 36,000 samples, about 7 MB of 200-byte poses; bench/net.py).
+#: streams x 120 Hz x 60 s = 36,000 samples, 18.5 MB measured by bench/net.py: ~540 bytes a
+#: cached sample with zenoh's own overhead). Also how long a finishing publisher waits for a
+#: recorder it lost (:meth:`Publishers.finish`).
 DEFAULT_CACHE_S = 60.0
 #: How often an advanced publisher tells subscribers its last sequence number, s.
 HEARTBEAT_S = 0.5
@@ -68,22 +71,25 @@ class Delivery:
     """How a session's data reached the recorders: ``seen`` (ids of the recorders that were up
     at some point), ``confirmed`` (answered the end-of-data query), ``finished`` (stopped on
     their own at a limit of theirs, such as ``--episodes``: they have what they wanted, id ->
-    why) and ``failed`` (stopped on their own because they could not go on, such as a full
-    disk, id -> why)."""
+    why), ``failed`` (stopped on their own because they could not go on, such as a full disk,
+    id -> why) and ``stopped`` (stopped by their operator, id -> why)."""
 
     seen: set[str] = field(default_factory=set)
     confirmed: set[str] = field(default_factory=set)
     finished: dict[str, str] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)
+    stopped: dict[str, str] = field(default_factory=dict)
 
     @property
     def unconfirmed(self) -> set[str]:
-        """Recorders delivered to that neither confirmed the end, nor finished, nor failed."""
-        return self.seen - self.confirmed - set(self.finished) - set(self.failed)
+        """Recorders delivered to that neither confirmed the end, nor finished, failed or were stopped."""
+        return self.seen - self.confirmed - set(self.finished) - set(self.failed) - set(self.stopped)
 
     def problem(self) -> str | None:
         """One line for a publisher to print and exit non-zero on, or None when all is well."""
         lines = [f"recorder {r} stopped: {why}" for r, why in sorted(self.failed.items())]
+        lines += [f"recorder {r} was stopped ({why}) before the end of the data: its file lacks the tail"
+                  for r, why in sorted(self.stopped.items()) if r not in self.confirmed]
         if self.unconfirmed:
             lines.append(f"{len(self.unconfirmed)} recorder(s) did not confirm the end of the data "
                          f"({', '.join(sorted(self.unconfirmed))}): their files may lack the tail")
@@ -108,6 +114,7 @@ class Publishers:
         self._session = session
         self._keys = list(keys)
         self._cache = cache_samples(cache_s)
+        self._cache_s = cache_s
         self._publishers: dict = {}
         self._probes: dict = {}
         self._declared: list = []
@@ -206,21 +213,43 @@ class Publishers:
         recorder = str(sample.key_expr).rsplit("/", 1)[-1]
         try:
             word = json.loads(sample.payload.to_bytes())
-            why, complete = str(word["why"]), bool(word["complete"])
+            why, complete, stopped = str(word["why"]), bool(word["complete"]), bool(word.get("stopped", False))
         except (ValueError, KeyError, TypeError):
-            why, complete = "stopped (an unreadable word)", False
-        (self.delivery.finished if complete else self.delivery.failed)[recorder] = why
+            why, complete, stopped = "stopped (an unreadable word)", False, False
+        (self.delivery.stopped if stopped else self.delivery.finished if complete else self.delivery.failed)[recorder] = why
 
-    def finish(self, timeout_s: float = SYNC_TIMEOUT_S, attempts: int = 3) -> Delivery:
+    def finish(self, timeout_s: float = SYNC_TIMEOUT_S, attempts: int = 3, *, patient: bool = True,
+               on_wait=None) -> Delivery:
         """Ask every recorder listening to confirm it has all that was published (module
         docstring), again for those that have not answered yet (a recorder that joined a moment
         ago may not be reachable by query yet), up to ``attempts`` times; the session's
-        :class:`Delivery`."""
+        :class:`Delivery`.
+
+        A recorder delivered to that is out of reach (its link is down: the rig's Wi-Fi dropped
+        at the end of a demo) may come back and fetch the tail from this publisher's cache, which
+        lives as long as the publisher. So, ``patient``, the publisher keeps asking, once a
+        second, for as long as its cache spans (``--cache``): a recorder away for longer has
+        lost samples anyway. A recorder that said it stopped is not waited for.
+        ``on_wait(unconfirmed, seconds)`` is called once when that wait begins (default: a line
+        on stderr).
+        """
         for _ in range(attempts):
             self.delivery.confirmed |= sync_with_recorders(self._session, timeout_s)
             if not self.delivery.unconfirmed:
-                break
+                return self.delivery
+        deadline = time.monotonic() + (self._cache_s if patient else 0.0)
+        if self.delivery.unconfirmed and time.monotonic() < deadline:
+            (on_wait or _say_waiting)(sorted(self.delivery.unconfirmed), self._cache_s)
+        while self.delivery.unconfirmed and (left := deadline - time.monotonic()) > 0:
+            asked = time.monotonic()
+            self.delivery.confirmed |= sync_with_recorders(self._session, min(timeout_s, left))
+            time.sleep(max(0.0, min(1.0 - (time.monotonic() - asked), deadline - time.monotonic())))
         return self.delivery
+
+
+def _say_waiting(unconfirmed: list[str], seconds: float) -> None:
+    print(f"teleop: {len(unconfirmed)} recorder(s) out of reach ({', '.join(unconfirmed)}): waiting up to {seconds:g} s "
+          "for them to fetch the tail from the cache (a second Ctrl-C quits now)", file=sys.stderr, flush=True)
 
 
 def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
@@ -282,10 +311,12 @@ class RecorderPresence:
         except Exception:  # a raising zenoh callback is only printed; the publisher times out instead
             pass
 
-    def say_done(self, why: str, *, complete: bool) -> None:
-        """Tell publishers this recorder stopped on its own: ``complete`` at a limit of its own
-        (``why``: "3 episode(s) recorded"), not ``complete`` when it could not go on (a full disk)."""
-        self._session.put(f"{RECORDER_DONE}/{self.id}", json.dumps({"why": why, "complete": complete}).encode())
+    def say_done(self, why: str, *, complete: bool, stopped: bool = False) -> None:
+        """Tell publishers this recorder stopped: on its own, ``complete`` at a limit of its own
+        (``why``: "3 episode(s) recorded"), not ``complete`` when it could not go on (a full
+        disk); or ``stopped`` by its operator (a signal), so publishers do not wait for it."""
+        word = {"why": why, "complete": complete, "stopped": stopped}
+        self._session.put(f"{RECORDER_DONE}/{self.id}", json.dumps(word).encode())
 
     def undeclare(self) -> None:
         self._queryable.undeclare()

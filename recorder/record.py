@@ -550,6 +550,8 @@ def record(
             if presence is not None:
                 if result.failure or not stop.is_set():  # it stopped on its own: publishers should know
                     presence.say_done(result.failure or result.stopped_by, complete=not result.failure)
+                else:  # its operator stopped it: publishers should not wait for it
+                    presence.say_done(result.stopped_by or "stopped", complete=False, stopped=True)
                 presence.undeclare()
         finally:
             with intake.lock:

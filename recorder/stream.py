@@ -119,7 +119,7 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
             finally:
                 result.duration_s = time.monotonic() - started
                 result.interrupted = stop.is_set()
-                result.delivery = publishers.finish()
+                result.delivery = publishers.finish(patient=not stop.is_set())
             return result
     finally:
         if own_session:

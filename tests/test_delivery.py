@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from helpers_mcap import small_episode, write_recording
 
 from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
@@ -60,24 +61,32 @@ def test_a_late_recorder_gets_the_publishers_history_and_confirms_the_end(tmp_pa
     assert file.drops == {} and not file.gaps
 
 
-def test_a_publisher_exits_1_when_a_recorder_it_delivered_to_vanished(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_a_publisher_exits_1_when_a_recorder_it_delivered_to_vanished(tmp_path, sig):
+    """Killed, the recorder leaves no word: the stream waits for it as long as its cache spans
+    (--cache 3), then says so; stopped by its operator, it says so and is not waited for."""
     src = tmp_path / "src.mcap"
     write_recording(src, small_episode(8.0))
     endpoint = loopback_endpoint(free_port())
     recorder = subprocess.Popen([sys.executable, "-m", "teleop_aog", "record", "--out", str(tmp_path / "rec"),
                                  "--listen", endpoint, "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     stream = subprocess.Popen([sys.executable, "-m", "teleop_aog", "stream", str(src), "--rate", "2", "--connect", endpoint,
-                               "--wait", "30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               "--wait", "30", "--cache", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_until(lambda: any(p.stat().st_size > 2000 for p in (tmp_path / "rec").glob("*.mcap")), TIMEOUT, "recording")
-        recorder.send_signal(signal.SIGKILL)
+        recorder.send_signal(sig)
         recorder.wait(TIMEOUT)
         stdout, stderr = stream.communicate(timeout=TIMEOUT)
     finally:
         recorder.kill()
         stream.kill()
     assert stream.returncode == 1, stderr
-    assert "1 recorder(s) did not confirm the end of the data" in stderr and "Traceback" not in stderr
+    assert "Traceback" not in stderr
+    if sig == signal.SIGKILL:
+        assert "waiting up to 3 s for them to fetch the tail" in stderr
+        assert "1 recorder(s) did not confirm the end of the data" in stderr
+    else:
+        assert "waiting up to" not in stderr and "was stopped (signal)" in stderr and "before the end of the data" in stderr
 
 
 def test_a_recorder_at_its_own_limit_is_not_a_delivery_problem():
@@ -85,3 +94,7 @@ def test_a_recorder_at_its_own_limit_is_not_a_delivery_problem():
     assert delivery.problem() == "1 recorder(s) did not confirm the end of the data (c): their files may lack the tail"
     delivery.failed["c"] = "sessions/x: only 12 MB free, below --min-free 100 MB: recording stopped"
     assert delivery.problem() == "recorder c stopped: sessions/x: only 12 MB free, below --min-free 100 MB: recording stopped"
+    delivery.stopped["a"] = "SIGTERM"  # after it had confirmed: it has everything
+    assert "recorder a" not in delivery.problem()
+    delivery.stopped["c"] = "SIGTERM"
+    assert delivery.unconfirmed == set()

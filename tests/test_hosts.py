@@ -259,6 +259,7 @@ def test_the_router_restarts_and_recording_goes_on(lab, certs, tmp_path):
         assert all(info(p).gaps == [] for p in (tmp_path / leaf).glob("*.mcap"))
 
 
+@pytest.mark.slow  # a known zenoh-ext bug, kept to show when it is fixed (25 s)
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "product bug (zenoh-ext 1.10 advanced subscriber): a recorder that joins while the rig is live loses the publisher's "
     "history of some streams, silently: the per-publisher query its recovery starts outlives the global history query, and "
@@ -300,10 +301,6 @@ def test_a_restarted_recorder_picks_up_again_through_history(lab, certs, tmp_pat
     assert rc == 1 and "recorder" in rig.stderr()  # the stopped recorders did not confirm the end: their files lack it
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "product bug: a publisher that stops while its link is down (the rig's Wi-Fi drops at the end of a demo) gives up on "
-    "the recorders within seconds (Publishers.finish: 3 end-of-data queries that fail at once without a route) and closes, "
-    "taking its cache with it: the tail is lost although the outage is shorter than the cache (the rig exits 1)"))
 def test_an_outage_over_the_end_of_the_data_loses_nothing(lab, certs, tmp_path):
     """The rig's link down from mid-episode until after the rig sent its last message (past the
     lease, within the cache): the rig waits for the recorders it was delivering to, they fetch

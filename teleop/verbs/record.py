@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from teleop_aog.recorder.bridge import DEFAULT_ENDPOINT, ZenohOptions
+    from teleop_aog.recorder.bridge import ZenohOptions, describe
     from teleop_aog.recorder.record import Controls, RecordOptions, SplitPolicy, check_free_space, record
     from teleop_aog.recorder.status import LogControls, TerminalControls, format_summary
     from teleop_aog.stopping import StopSignals
@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         min_free_mb=args.min_free,
     )
     check_free_space(options)  # before the banner: a refusal is the only line
+    where = describe(options.zenoh, listen_default=True)
     interactive = sys.stdin.isatty() and sys.stdout.isatty()
     if args.quiet:
         controls = Controls()
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         controls = LogControls()
     if not args.quiet:
-        print(f"recording {' '.join(options.keys)} ({_where(args, DEFAULT_ENDPOINT)}) into {out}/ -- "
+        print(f"recording {' '.join(options.keys)} ({where}) into {out}/ -- "
               f"{'q or ' if interactive else ''}Ctrl-C to stop", file=sys.stderr, flush=True)
     with StopSignals("record") as stopping:
         result = record(options, stop=stopping.event, controls=controls)
@@ -79,10 +80,3 @@ def run(args: argparse.Namespace) -> int:
         return 1
     return stopping.exit_code(runs_until_stopped=args.duration is None and args.episodes is None)
 
-
-def _where(args: argparse.Namespace, default: str) -> str:
-    parts = [f"zenoh config {args.zenoh_config}"] if args.zenoh_config else []
-    listen = args.listen or ([] if args.zenoh_config or args.connect else [default])
-    parts += [f"listening on {' '.join(listen)}"] if listen else []
-    parts += [f"connecting to {' '.join(args.connect)}"] if args.connect else []
-    return ", ".join(parts)
