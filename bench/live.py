@@ -166,6 +166,9 @@ def main() -> None:
     if reach:
         print(f"  step of {args.step * 100:.0f} cm reached within 1 cm: p50 {np.percentile(reach, 50):.0f} ms, "
               f"p99 {np.percentile(reach, 99):.0f} ms over {len(reach)} steps")
+    if report.tracking_mm:
+        t = report.tracking_mm
+        print(f"  fingertip to target while engaged (after catching up): p50 {t['p50']:.1f} mm, p99 {t['p99']:.1f} mm")
     print(f"  stream stalls: {len(report.stalls)}; engagements {report.engagements}; joint limits used {report.limit_use}")
 
 

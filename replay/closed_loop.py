@@ -1,6 +1,6 @@
 """``teleop replay model.json`` closed-loop: the learned task run as the paper intends.
 
-One step at a time (docs/robot.md "Closed-loop execution"):
+One step at a time (docs/replay.md "Closed-loop execution"):
 
 1. **Perceive** the cloth (:func:`robot.perception.perceive`): where the garment lies now (a
    garment pushed across the table is registered, not mistaken for folded), its area, its

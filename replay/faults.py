@@ -1,5 +1,5 @@
 """Fault injection in simulation, and the evaluation of open-loop against closed-loop execution
-under it (README "Faults").
+under it (docs/replay.md "Faults").
 
 :class:`FaultyDriver` wraps the simulated Baxter behind the same :class:`robot.driver.Driver`
 seam, so neither executor knows it is there. Faults (:class:`FaultConfig`, seeded):

@@ -43,6 +43,8 @@ from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
 
 CLUTCHES = ("grip", "button", "off")
+#: An engaged arm tracks its hand once its fingertip first came this close to the target, m.
+CAUGHT_UP_M = 0.02
 GRIPPERS = ("trigger", "grip")
 
 
@@ -218,7 +220,8 @@ def extrapolated(samples: list[PoseSample], now_ns: int, limit_s: float) -> tupl
 @dataclass
 class HandState:
     """One hand's clutch and gripper: ``engaged``, the captured ``offset`` (3,) world m, the
-    debounced signals, whether its stream is live, and the newest sample number used."""
+    debounced signals, whether its stream is live, the newest sample number used, and whether
+    the arm has caught up with the hand since it engaged."""
 
     clutch: Hysteresis = field(default_factory=Hysteresis)
     gripper: Hysteresis = field(default_factory=Hysteresis)
@@ -229,6 +232,7 @@ class HandState:
     live: bool = False
     closed: bool = False
     used: int = -1
+    caught_up: bool = False
 
 
 @dataclass
@@ -252,8 +256,12 @@ class LiveReport:
     """What a live run did: the rig followed, samples received per key, control cycles and
     times (sim and wall, s; the real-time factor), overruns (cycles that ended after their
     deadline), latencies (ms: ``publish_to_command`` and ``receive_to_command`` p50 / p99 /
-    max, over every sample a command was built from), engagements and grasps per arm, the
-    stalls, the joint limits used (fraction), and ignored / invalid samples."""
+    max, over every sample a command was built from), ``tracking_mm`` (p50 / p99 / max of the
+    fingertip's distance from the hand's mapped target, every cycle an arm was engaged after
+    it first came within ``CAUGHT_UP_M`` of it: the approach from where the arm was at
+    engagement is not tracking),
+    engagements and grasps per arm, the stalls, the joint limits used (fraction), and ignored /
+    invalid samples."""
 
     rig: str | None = None
     clutch: str = ""
@@ -264,6 +272,7 @@ class LiveReport:
     wall_seconds: float = 0.0
     overruns: int = 0
     latency_ms: dict[str, dict[str, float]] = field(default_factory=dict)
+    tracking_mm: dict[str, float] = field(default_factory=dict)
     engagements: dict[str, int] = field(default_factory=dict)
     grasps: dict[str, int] = field(default_factory=dict)
     stalls: list[Stall] = field(default_factory=list)
@@ -296,6 +305,9 @@ class LiveReport:
         lines.append("samples: " + (", ".join(f"{k} {n}" for k, n in sorted(self.received.items())) or "none"))
         for name, figures in self.latency_ms.items():
             lines.append(f"latency {name.replace('_', ' ')}: " + ", ".join(f"{k} {v:.1f} ms" for k, v in figures.items()))
+        if self.tracking_mm:
+            lines.append("fingertip to target while engaged: " + ", ".join(
+                f"{k} {v:.1f} mm" for k, v in self.tracking_mm.items() if k != "n"))
         lines.append("engaged: " + ", ".join(f"{a} {n}x" for a, n in self.engagements.items())
                      + "; grasps: " + ", ".join(f"{a} {n}" for a, n in self.grasps.items()))
         if self.stalls:
@@ -334,6 +346,7 @@ class LiveFollower:
         self.stalls: list[Stall] = []
         self.latency_publish: list[float] = []
         self.latency_receive: list[float] = []
+        self.tracking_m: list[float] = []
         self.engagements = {h: 0 for h in ARMS}
         self.grasps = {h: 0 for h in ARMS}
         self.targets: dict[str, list[tuple[float, np.ndarray]]] = {h: [] for h in ARMS}
@@ -382,6 +395,7 @@ class LiveFollower:
         t_sim = self.follower.cycles * self.driver.control_period
         aims: dict[str, Aim | None] = {}
         used: dict[str, PoseSample] = {}
+        targets: dict[str, np.ndarray] = {}
         for hand, st in self.hands.items():
             samples = poses[hand]
             live = bool(samples) and (now - samples[-1].received_ns) <= self.options.stall_s * 1e9
@@ -406,16 +420,24 @@ class LiveFollower:
             world = mapping.world_from_vr.apply(position)
             world_velocity = mapping.world_from_vr.rotation.apply(velocity)
             if not st.engaged:
-                st.engaged = True
+                st.engaged, st.caught_up = True, False
                 self.engagements[hand] += 1
                 st.offset = np.zeros(3) if self.options.clutch == "off" else self.driver.tip(hand) - world
             ahead = world + st.offset + world_velocity * min(self.options.follow.horizon_s, self.options.extrapolate_s)
             aim = clamp_to_workspace(ahead, hand, self.table_z, self.options.bounds)
             aims[hand] = Aim(aim, world_velocity)
+            target = clamp_to_workspace(world + st.offset, hand, self.table_z, self.options.bounds)
             if self.record_targets:
-                self.targets[hand].append((t_sim, clamp_to_workspace(world + st.offset, hand, self.table_z, self.options.bounds)))
+                self.targets[hand].append((t_sim, target))
             used[hand] = samples[-1]
+            targets[hand] = target
         issued = self.follower.cycle(aims)
+        for hand, target in targets.items():
+            error = float(np.linalg.norm(self.driver.tip(hand) - target))
+            st = self.hands[hand]
+            st.caught_up = st.caught_up or error <= CAUGHT_UP_M
+            if st.caught_up:
+                self.tracking_m.append(error)
         for hand, sample in used.items():
             st = self.hands[hand]
             if sample.number != st.used:  # the first command built from this sample
@@ -456,6 +478,7 @@ class LiveFollower:
             overruns=overruns,
             latency_ms={k: v for k, v in (("publish_to_command", _percentiles(self.latency_publish)),
                                           ("receive_to_command", _percentiles(self.latency_receive))) if v},
+            tracking_mm=_percentiles([1000.0 * d for d in self.tracking_m]),
             engagements=dict(self.engagements), grasps=dict(self.grasps), stalls=list(self.stalls),
             limit_use={k: round(v, 4) for k, v in self.follower.limit_use.items()},
             unreachable=sum(tr.unreachable for tr in self.follower.trace.values()),
