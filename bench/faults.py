@@ -34,7 +34,12 @@ def _trial(args: tuple) -> dict:
     from teleop_aog.learner.model import load_model
     from teleop_aog.replay.faults import FaultConfig, run_trial
 
-    return run_trial(load_model(model_path), FaultConfig(kind=kind, seed=seed, slip_p=slip_p), mode).to_json()
+    try:
+        return run_trial(load_model(model_path), FaultConfig(kind=kind, seed=seed, slip_p=slip_p), mode).to_json()
+    except Exception as exc:  # a bug in one trial is a figure of the table (its errors column), not the end of the run
+        from teleop_aog.replay.faults import TrialResult
+
+        return TrialResult(kind, seed, mode, error=f"{type(exc).__name__}: {exc}").to_json()
 
 
 def main() -> None:

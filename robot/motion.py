@@ -231,47 +231,46 @@ class JointStreamer:
         return np.array(self._inp.current_velocity)
 
     def _update(self):
-        """One ruckig cycle; on the numerical corners community ruckig raises for, fall back
-        to easier targets (time-optimal, then without the target acceleration and at 0.8 x
-        the target velocity, then at rest, then at rest without time synchronization); None
-        when even that fails within 0.1 mrad of the target (the caller holds the arm there)."""
-        from ruckig import RuckigError
+        """One ruckig cycle; on the numerical corners community ruckig raises for (or answers
+        with a non-finite sample), fall back to easier targets (time-optimal, then without the
+        target acceleration and at 0.8 x the target velocity, then at rest, then at rest
+        without time synchronization); None when even that fails within 0.1 mrad of the target
+        (the caller holds the arm there)."""
+        from ruckig import RuckigError, Synchronization
 
-        try:
-            return self._otg.update(self._inp, self._out)
-        except RuckigError:
-            pass
+        def attempt():
+            try:
+                result = self._otg.update(self._inp, self._out)
+            except RuckigError:
+                return None
+            finite = np.isfinite(self._out.new_position).all() and np.isfinite(self._out.new_velocity).all()
+            return result if finite else None
+
+        if (result := attempt()) is not None:
+            return result
         self._inp.minimum_duration = None
-        try:
-            return self._otg.update(self._inp, self._out)
-        except RuckigError:
-            pass
+        if (result := attempt()) is not None:
+            return result
         # An infeasible reference (faster than the limits): aim at it with reduced speed.
         self._inp.target_acceleration = [0.0] * 7
         self._inp.target_velocity = (0.8 * np.array(self._inp.target_velocity)).tolist()
-        try:
-            return self._otg.update(self._inp, self._out)
-        except RuckigError:
-            pass
+        if (result := attempt()) is not None:
+            return result
         self._inp.target_velocity = [0.0] * 7
-        try:
-            return self._otg.update(self._inp, self._out)
-        except RuckigError:
-            pass
+        if (result := attempt()) is not None:
+            return result
         # Time synchronization itself can fail ("error in step 2 ... for t sync", e.g. 0.5 mrad
         # from a target at rest): let each joint arrive on its own time, this cycle only.
-        from ruckig import Synchronization
-
         self._inp.synchronization = Synchronization.No
         try:
-            return self._otg.update(self._inp, self._out)
-        except RuckigError:
+            if (result := attempt()) is not None:
+                return result
             # Degenerate near-zero-length profile (at the target already): hold still. Up to
             # 0.1 mrad (0.1 mm at the fingertip) the snap onto the target is far inside every
             # limit (0.016 rad/s over one cycle at 160 Hz).
             gap = np.abs(np.subtract(self._inp.target_position, self._inp.current_position)).max()
             if gap > 1e-4:
-                raise RobotError(f"ruckig failed {gap:.2e} rad from its target") from None
+                raise RobotError(f"ruckig failed {gap:.2e} rad from its target")
             return None
         finally:
             self._inp.synchronization = Synchronization.Time
