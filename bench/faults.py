@@ -3,7 +3,7 @@ faults (replay.faults), over seeded trials. Prints the table the README quotes a
 trial to a JSON file; note the machine's load with it.
 
     python bench/faults.py                                 # t-shirt scene F, 20 trials per fault
-    python bench/faults.py --garment towel --trials 5 --faults slip
+    python bench/faults.py --garment towel --trials 5 --faults slip,landing --after 1
     python bench/faults.py --workers 2 --out out/faults.json
 
 The model is learned from the committed fixtures of the garment (scene ``--scene``). Each
@@ -30,12 +30,12 @@ def _load() -> str:
 
 
 def _trial(args: tuple) -> dict:
-    model_path, kind, seed, mode, slip_p = args
+    model_path, kind, seed, mode, slip_p, after = args
     from teleop_aog.learner.model import load_model
     from teleop_aog.replay.faults import FaultConfig, run_trial
 
     try:
-        return run_trial(load_model(model_path), FaultConfig(kind=kind, seed=seed, slip_p=slip_p), mode).to_json()
+        return run_trial(load_model(model_path), FaultConfig(kind=kind, seed=seed, slip_p=slip_p, after=after), mode).to_json()
     except Exception as exc:  # a bug in one trial is a figure of the table (its errors column), not the end of the run
         from teleop_aog.replay.faults import TrialResult
 
@@ -49,6 +49,8 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--faults", default="none,slip,nudge,landing", help="comma-separated (default all)")
     parser.add_argument("--slip-p", type=float, default=0.5, help="slip probability per grasp (default 0.5)")
+    parser.add_argument("--after", default="1,2", help="which execution (nudge) or carry (landing) the fault follows, "
+                        "drawn per trial (default 1,2; a one-action garment such as the towel: 1)")
     parser.add_argument("--workers", type=int, default=1, help="trials run in parallel (default 1)")
     parser.add_argument("--out", type=Path, default=Path("out/faults.json"))
     args = parser.parse_args()
@@ -61,7 +63,8 @@ def main() -> None:
     files = [p for p in recordings(args.garment) if p.name.startswith(f"{args.scene}_")]
     model_path = args.out.with_suffix(".model.json")
     save_model(learn(files), model_path)
-    jobs = [(str(model_path), kind, seed, mode, args.slip_p) for kind in args.faults.split(",")
+    after = tuple(int(k) for k in args.after.split(","))
+    jobs = [(str(model_path), kind, seed, mode, args.slip_p, after) for kind in args.faults.split(",")
             for seed in range(args.trials) for mode in ("open", "closed")]
     load0, t0 = _load(), time.perf_counter()
     results = []
@@ -73,7 +76,7 @@ def main() -> None:
             print(f"{done['fault']:<8} seed {done['seed']:>2} {done['mode']:<6} R {done['reduction']:.3f} "
                   f"complete {done['completed']!s:<5} retries {done['retries']} ({done['wall_seconds']:.0f} s)", flush=True)
     print(f"\n{args.garment} scene {args.scene}, {len(files)} demos; {args.trials} trials per fault and mode, "
-          f"slip p {args.slip_p:g}; {time.perf_counter() - t0:.0f} s wall; {load0} before, {_load()} after")
+          f"slip p {args.slip_p:g}, after {args.after}; {time.perf_counter() - t0:.0f} s wall; {load0} before, {_load()} after")
     print(fault_table([TrialResult(**r) for r in results]))
 
 

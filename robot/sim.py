@@ -354,8 +354,12 @@ class PybulletBaxter(Driver):
         v = self.cloth.vertices()
         flat = np.linalg.norm(v[:, :2] - tip[:2], axis=1)
         near = np.flatnonzero((flat <= self.config.grasp_radius) & (v[:, 2] <= tip[2] + 0.02))
-        # the closest ones: over a stack of folded layers the disc holds a few dozen nodes, and
-        # pinning them all together tears the stack's springs apart (the cloth blows up)
+        # the top layer only, and the closest of it: over a stack of folded layers the disc holds
+        # nodes of every layer, and pinning layers together tears the stack's springs apart (the
+        # cloth blows up). A folded layer lies 1.5-5 cm over the one beneath (the towel's half
+        # fold), a flat cloth's nodes within a few mm of each other (up to 6 in the legacy world)
+        if len(near):
+            near = near[v[near, 2] >= v[near, 2].max() - self.config.cloth.collision_margin]
         near = near[np.argsort(np.linalg.norm(v[near] - tip, axis=1))[: self.config.grasp_max_nodes]]
         nodes = tuple(sorted(int(i) for i in near))
         self._closed[arm] = True

@@ -167,3 +167,26 @@ def test_blow_up_guard_names_the_problem(sim):
     bad[5] += [0.0, 0.0, 5.0]
     with pytest.raises(RobotError, match="ran 5.0. m away"):
         sim.cloth.check(bad)
+
+
+def test_a_grasp_over_a_folded_stack_holds_the_top_layer_only():
+    """A re-grasp of a corner laid over the other half (closed-loop recovery): the gripper holds
+    nodes of the top layer only; pinning both layers together tore the cloth apart."""
+    from teleop_aog.robot.fold import execute, scripted_action
+
+    with PybulletBaxter(SimConfig(garment="towel")) as s:
+        (fold,) = s.garment.folds
+        execute(s, scripted_action(s, s.garment, fold))
+        v = s.cloth.vertices()
+        table = v[:, 2].min()
+        top, bottom = np.flatnonzero(v[:, 2] > table + 0.012), np.flatnonzero(v[:, 2] < table + 0.003)
+        # a node of the folded half with the other half under it, on the right arm's side
+        gap = np.linalg.norm(v[top, None, :2] - v[None, bottom, :2], axis=2).min(axis=1)
+        stacked = top[(gap < 0.01) & (v[top, 1] < 0)]
+        point = v[stacked[np.argmin(v[stacked, 2])]]
+        s.move({"right": CartesianPath(np.array([point + [0, 0, 0.08], point + [0, 0, 0.005]]))})
+        nodes = s.grasp("right")
+        z = s.cloth.vertices()[list(nodes), 2]
+        assert len(nodes) >= 2 and (z > table + 0.008).all(), z - table
+        s.move({"right": CartesianPath(np.array([s.tip("right"), s.tip("right") + [0.03, 0.0, 0.06]]))})
+        s.cloth.check(s.cloth.vertices())  # no blow-up
