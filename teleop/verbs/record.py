@@ -79,4 +79,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"teleop record: {result.failure}", file=sys.stderr)
         return 1
     return stopping.exit_code(runs_until_stopped=args.duration is None and args.episodes is None)
-
