@@ -78,9 +78,10 @@ class FluentCause:
     garment's state before and after it in every demonstration that contains it.
 
     ``parts``: the parts it grasps (whose change is its principal effect). ``pre``: ``(part,
-    value)`` that held before it in every such demonstration, on the parts it grasps and the
-    parts earlier actions grasped in all of them (a part that lay flat untouched, or one an
-    earlier fold moved only by the way, is no evidence of a precondition). ``effect``:
+    value)`` that held before it in every such demonstration (flat every time, or folded every
+    time: then its most frequent value), on the parts it grasps and the parts earlier actions
+    grasped in all of them (a part that lay flat untouched, or one an earlier fold moved only by
+    the way, is no evidence of a precondition). ``effect``:
     ``(part, value, p)``, every fluent it changed and the value it took, ``p`` the share of its
     demonstrations in which it did (at least ``min_share``); side effects included.
     """
@@ -110,7 +111,7 @@ def induce_fluent_causes(demos: list[list[tuple[str, tuple[str, ...], dict[str, 
                          min_share: float = 0.5) -> dict[str, FluentCause]:
     """The fluent C-AOG (:class:`FluentCause` per action label) of demonstrations given as
     lists of ``(label, grasped parts, fluents before, fluents after)``, fluents ``{part: value}``."""
-    pre: dict[str, dict[str, str]] = {}
+    pre: dict[str, dict[str, list[str]]] = {}
     earlier: dict[str, set[str]] = {}
     grasped: dict[str, set[str]] = {}
     changed: dict[str, Counter] = {}
@@ -120,8 +121,11 @@ def induce_fluent_causes(demos: list[list[tuple[str, tuple[str, ...], dict[str, 
         for label, parts, before, after in demo:
             seen[label] += 1
             grasped.setdefault(label, set()).update(parts)
-            held = dict(before)
-            pre[label] = held if label not in pre else {k: v for k, v in pre[label].items() if held.get(k) == v}
+            if label not in pre:
+                pre[label] = {k: [v] for k, v in before.items()}
+            else:  # still held: flat again, or folded again (onto whatever)
+                pre[label] = {k: vs + [before[k]] for k, vs in pre[label].items()
+                              if k in before and (before[k] == "flat") == (vs[0] == "flat")}
             earlier[label] = set(done) if label not in earlier else earlier[label] & done
             counter = changed.setdefault(label, Counter())
             for part, value in after.items():
@@ -131,7 +135,7 @@ def induce_fluent_causes(demos: list[list[tuple[str, tuple[str, ...], dict[str, 
     out = {}
     for label, n in seen.items():
         relevant = grasped[label] | earlier[label]
-        conditions = tuple(sorted((p, v) for p, v in pre[label].items() if p in relevant))
+        conditions = tuple(sorted((p, Counter(vs).most_common(1)[0][0]) for p, vs in pre[label].items() if p in relevant))
         best: dict[str, tuple[str, str, float]] = {}
         for (part, value), c in changed[label].items():  # one value per part: the most frequent
             if c / n >= min_share and (part not in best or c / n > best[part][2]):

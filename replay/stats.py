@@ -19,7 +19,16 @@ inputs they cannot take and formats the results the paper's way (no pybullet).
 
   divided by the tie correction ``1 - \\sum (t^3 - t) / (n (k^3 - k))``, ``df = k - 1``,
   ``p`` from the chi-square distribution.
-- :func:`paper_tests`: the paper's eight tests on a ``{scene: utilities}`` table.
+- :func:`paper_tests`: the paper's eight tests on a ``{scene: scores}`` table (the study
+  passes one score per replication: the mean of its trials), each with an effect size and its
+  bootstrap 95 % CI (:func:`effect_size`) and, for the Wilcoxon tests, the exact p.
+- Effect sizes: :func:`paired_difference` (the mean paired difference, ``y - x``),
+  :func:`rank_biserial` (the matched-pairs rank-biserial correlation
+  ``r = (W^+ - W^-) / (n(n+1)/2)``, in [-1, 1]), :func:`kendall_w` (Kendall's coefficient of
+  concordance for the Friedman test, ``W = chi^2 / (n (k - 1))``, in [0, 1]); confidence
+  intervals by :func:`bootstrap_ci` (``scipy.stats.bootstrap``, BCa, 9,999 resamples, seeded;
+  resampling the pairs or blocks, i.e. the replications).
+- :func:`spearman`: Spearman's rho with its p and a bootstrap CI (the KETF against the outcome).
 - :func:`fit_landscape`: the Fig. 8a surface, ``U = c0 + c1 alpha + c2 beta + c3 alpha beta``
   by least squares over the scene means.
 
@@ -192,19 +201,210 @@ def friedman(samples: dict[str, np.ndarray] | list, groups: tuple[str, ...] | No
     return StatResult("friedman", tuple(groups), n, n, float(res.statistic), None, k - 1, float(res.pvalue), means)
 
 
-def paper_tests(utilities: dict[str, list[float]]) -> list[tuple[StatResult, str]]:
-    """The paper's eight tests (:data:`PLAN`) on ``{scene: per-trial utilities}``, each with
-    what it asks; a test whose scenes are not all present is left out."""
+@dataclass(frozen=True)
+class Effect:
+    """An effect size ``estimate`` with its bootstrap 95 % CI ``(low, high)``; ``kind`` names
+    it (``mean difference``, ``Kendall's W``, ...); ``note`` says when the CI is degenerate."""
+
+    kind: str
+    estimate: float
+    low: float
+    high: float
+    note: str = ""
+
+    def text(self, digits: int = 2) -> str:
+        return f"{self.estimate:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "estimate": _r(self.estimate), "low": _r(self.low), "high": _r(self.high), "note": self.note}
+
+
+@dataclass(frozen=True)
+class TestRow:
+    """One of the paper's tests on our data: the test, what it asks, its effect size (the mean
+    paired difference for a Wilcoxon pair, Kendall's W for a Friedman triple), the
+    rank-biserial r (Wilcoxon) and the exact p (Wilcoxon, when scipy can compute it: None
+    otherwise)."""
+
+    result: StatResult
+    question: str
+    effect: Effect
+    rank_biserial: float | None = None
+    p_exact: float | None = None
+
+    def to_json(self) -> dict:
+        return {**self.result.to_json(), "question": self.question, "effect": self.effect.to_json(),
+                "rank_biserial": None if self.rank_biserial is None else _r(self.rank_biserial),
+                "p_exact": None if self.p_exact is None else _r(self.p_exact, 8)}
+
+
+def bootstrap_ci(samples, statistic, *, paired: bool = True, vectorized: bool = False, confidence: float = 0.95,
+                 n_resamples: int = 9999, seed: int = 0) -> tuple[float, float, str]:
+    """BCa bootstrap confidence interval of ``statistic`` (``scipy.stats.bootstrap``).
+
+    ``samples`` is a tuple of 1-D arrays of equal length, resampled together when ``paired``
+    (the pairs or blocks stay intact); ``vectorized``: ``statistic`` takes an ``axis`` keyword
+    (much faster). Returns ``(low, high, note)``. Fewer than 3 values, or a statistic that
+    does not vary over the resamples (BCa divides by its spread), give the point estimate as
+    both ends and a note instead of NaN; where BCa cannot be computed the percentile interval
+    is used, and the note says so.
+    """
+    import warnings
+
+    arrays = tuple(np.asarray(a, dtype=float) for a in samples)
+    point = float(statistic(*arrays, axis=-1)) if vectorized else float(statistic(*arrays))
+    n = len(arrays[0])
+    if n < 3:
+        return point, point, f"only {n} values: no interval"
+    note = ""
+    for method in ("BCa", "percentile"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # BCa's degenerate cases end as NaN, handled below
+            try:
+                res = st.bootstrap(arrays, statistic, paired=paired, vectorized=vectorized, confidence_level=confidence,
+                                   n_resamples=n_resamples, method=method, random_state=np.random.default_rng(seed))
+            except ValueError as exc:  # scipy refuses a degenerate sample
+                return point, point, f"no interval ({exc})"
+        low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
+        if np.isfinite(low) and np.isfinite(high):
+            return low, high, note
+        note = "percentile interval (BCa undefined)"
+    return point, point, "the statistic does not vary over the resamples: no interval"
+
+
+def _mean(x, axis=-1):
+    return np.mean(x, axis=axis)
+
+
+def paired_difference(x, y, seed: int = 0) -> Effect:
+    """The mean of ``y - x`` over the pairs, with its BCa bootstrap 95 % CI."""
+    x, y = _paired(x, y)
+    d = y - x
+    if np.all(d == d[0]):
+        return Effect("mean difference", float(d[0]), float(d[0]), float(d[0]), "every difference equal: no interval")
+    low, high, note = bootstrap_ci((d,), _mean, vectorized=True, seed=seed)
+    return Effect("mean difference", float(d.mean()), low, high, note)
+
+
+def rank_biserial(x, y) -> float:
+    """Matched-pairs rank-biserial correlation of ``y - x``: ``(W^+ - W^-) / (n (n + 1) / 2)``
+    over the non-zero differences (ranks of ``|d|``, ties averaged); 0 when every pair is equal."""
+    x, y = _paired(x, y)
+    d = (y - x)[y != x]
+    if len(d) == 0:
+        return 0.0
+    ranks = st.rankdata(np.abs(d))
+    return float((ranks[d > 0].sum() - ranks[d < 0].sum()) / (len(d) * (len(d) + 1) / 2))
+
+
+def kendall_w(*groups, axis: int | None = None):
+    """Kendall's W of k >= 3 related groups (blocks = the elements of each group): the
+    tie-corrected Friedman chi-square over ``n (k - 1)``, i.e.
+
+    .. math:: W = \\frac{12 \\sum_j R_j^2 - 3 n^2 k (k+1)^2}{n^2 k (k^2 - 1) - n \\sum (t^3 - t)}
+
+    with ``R_j`` the rank sums (ranks within each block, ties averaged) and ``t`` the sizes of
+    tied groups within the blocks; 0 when every block is tied. With ``axis`` (the bootstrap's
+    vectorized call) the blocks run along that axis of each group and W is computed for every
+    index of the others."""
+    data = np.stack([np.asarray(g, dtype=float) for g in groups], axis=-1)  # (..., n, k)
+    if axis is not None and axis not in (-1, data.ndim - 2):
+        data = np.moveaxis(data, axis, -2)
+    n, k = data.shape[-2], data.shape[-1]
+    ranks = st.rankdata(data, axis=-1)
+    rank_sums = ranks.sum(axis=-2)
+    # tie correction: sum over blocks of (t^3 - t) = sum over blocks of (sum_j c_j^2 ... ) via sorted runs
+    srt = np.sort(data, axis=-1)
+    ties = np.zeros(data.shape[:-1])
+    run = np.ones(data.shape[:-1])
+    for j in range(1, k):
+        same = srt[..., j] == srt[..., j - 1]
+        run = np.where(same, run + 1, 1.0)
+        # a run of length t adds t^3 - t in total: add the increment (t^3 - t) - ((t-1)^3 - (t-1)) = 3 t^2 - 3 t
+        ties += np.where(same, 3.0 * run**2 - 3.0 * run, 0.0)
+    denom = n**2 * k * (k**2 - 1) - n * ties.sum(axis=-1)
+    num = 12.0 * (rank_sums**2).sum(axis=-1) - 3.0 * n**2 * k * (k + 1) ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(denom > 0, num / np.where(denom > 0, denom, 1.0), 0.0)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def effect_size(test: str, samples: list, seed: int = 0) -> Effect:
+    """The effect size reported beside a test: for ``wilcoxon`` the mean paired difference of
+    the second group minus the first, for ``friedman`` Kendall's W (both with BCa 95 % CIs)."""
+    if test == "wilcoxon":
+        return paired_difference(samples[0], samples[1], seed)
+    data = [np.asarray(g, dtype=float) for g in samples]
+    w = kendall_w(*data)
+    if np.all(np.column_stack(data) == np.column_stack(data)[:, :1]):
+        return Effect("Kendall's W", w, w, w, "every block tied: no interval")
+    low, high, note = bootstrap_ci(tuple(data), kendall_w, vectorized=True, seed=seed)
+    return Effect("Kendall's W", w, low, high, note)
+
+
+def exact_wilcoxon_p(x, y) -> float | None:
+    """Two-sided exact p of the Wilcoxon signed-rank test of ``y - x`` (scipy's exact null
+    distribution: no zero differences and no ties), else None."""
+    x, y = _paired(x, y)
+    d = y - x
+    if np.any(d == 0) or len(np.unique(np.abs(d))) < len(d) or len(d) > 50:
+        return None
+    return float(st.wilcoxon(y, x, method="exact").pvalue)
+
+
+def paper_tests(scores: dict[str, list[float]], seed: int = 0) -> list[TestRow]:
+    """The paper's eight tests (:data:`PLAN`) on ``{scene: paired scores}`` (the study's: one
+    mean utility per replication, in replication order), each with what it asks and its
+    effect size; a test whose scenes are not all present is left out."""
     out = []
     for test, groups, question in PLAN:
-        if not all(g in utilities for g in groups):
+        if not all(g in scores for g in groups):
             continue
+        samples = [scores[g] for g in groups]
         if test == "wilcoxon":
-            res = wilcoxon_signed_rank(utilities[groups[0]], utilities[groups[1]], groups)
+            res = wilcoxon_signed_rank(samples[0], samples[1], groups)
+            row = TestRow(res, question, effect_size(test, samples, seed), rank_biserial(*samples), exact_wilcoxon_p(*samples))
         else:
-            res = friedman({g: utilities[g] for g in groups})
-        out.append((res, question))
+            row = TestRow(friedman({g: scores[g] for g in groups}), question, effect_size(test, samples, seed))
+        out.append(row)
     return out
+
+
+@dataclass(frozen=True)
+class Correlation:
+    """Spearman's ``rho`` over ``n`` points, its two-sided ``p`` and a bootstrap 95 % CI of rho."""
+
+    rho: float
+    p: float
+    n: int
+    low: float
+    high: float
+    note: str = ""
+
+    def text(self) -> str:
+        return f"ρ = {self.rho:+.2f} [{self.low:+.2f}, {self.high:+.2f}], {format_p(self.p)}, n = {self.n}"
+
+    def to_json(self) -> dict:
+        return {"rho": _r(self.rho), "p": _r(self.p, 8), "n": self.n, "low": _r(self.low), "high": _r(self.high), "note": self.note}
+
+
+def spearman(x, y, seed: int = 0) -> Correlation | None:
+    """Spearman's rank correlation of ``x`` and ``y`` (``scipy.stats.spearmanr``) with a
+    percentile bootstrap 95 % CI over the pairs; None with fewer than 3 pairs or a constant side."""
+    x, y = _paired(x, y)
+    if len(x) < 3 or np.all(x == x[0]) or np.all(y == y[0]):
+        return None
+    res = st.spearmanr(x, y)
+
+    def rho(a, b):
+        if np.all(a == a[0]) or np.all(b == b[0]):
+            return 0.0  # a resample of one repeated point has no ranking
+        return float(st.spearmanr(a, b).statistic)
+
+    boot = st.bootstrap((x, y), rho, paired=True, vectorized=False, n_resamples=9999, method="percentile",
+                        random_state=np.random.default_rng(seed))
+    return Correlation(float(res.statistic), float(res.pvalue), len(x), float(boot.confidence_interval.low),
+                       float(boot.confidence_interval.high), "percentile interval")
 
 
 def wilcoxon_min_p(n: int) -> float:

@@ -1,25 +1,35 @@
 """The ``teleop study`` engine: the paper's six-scene experiment (Section V) and its
-generalization test, in simulation.
+generalization test, in simulation, replicated (docs/study.md).
 
-Per scene A-F: synthetic demonstrations (:mod:`fixtures.synth`, or a folder of recordings),
-the scene's knowledge (:func:`learner.learn.learn_per_scene`, with its KETF against the
-physical t-shirt), then ``trials`` executions on the simulated Baxter
-(:func:`replay.execute.replay_model`). Between trials the physical garment's pose (xy offset,
-yaw) and size (uniform scale) are perturbed, seeded, and trial ``i`` gets the *same*
-perturbation in every scene: a within-subject design like the paper's 14 raters, which makes
-the paired tests of :mod:`replay.stats` meaningful (a trial plays the part of a subject).
+A study is ``replications`` independent replications. Replication ``r`` has its own seed
+(:func:`replication_seed`), and with it its own subjects, virtual garment asset and
+demonstrations (:mod:`fixtures.synth`: per scene, a virtual human folds the scene's virtual
+cloth, simulated at the scene's physics fidelity) and its own learned knowledge
+(:func:`learner.learn.learn_per_scene`). Nested in each replication, ``trials`` executions per
+scene on the simulated Baxter (:func:`replay.execute.replay_model`): trial ``i`` of
+replication ``r`` moves, turns and resizes the physical t-shirt and draws the parse graph from
+the scene's T-AOG with seeds of ``(r, i)`` only, so the scenes of a replication pair up. With
+``ablation_trials`` the first trials of each replication also run with the fallback alone (the
+scene's procedure executed by the robot's scripted fold, :mod:`replay.plan`), paired with the
+learned runs.
 
 Each trial is scored (:func:`score`): size reduction R (Fig. 10a), mean fold error, sequence
 correctness under the ground-truth task grammar (``fixtures/task.json``: the executed
 sequence's probability, and its edit distance to the nearest sequence the task can produce),
-and a utility that stands in for the paper's human rating (:func:`utility`).
+a utility that stands in for the paper's human rating (:func:`utility`), and a top view of
+the final cloth rendered from pybullet (:func:`robot.render.render_cloth`).
 
-Generalization (Fig. 9-10): the scene-F knowledge executed once, unperturbed, on the t-shirt
-and on each unseen garment (trousers, shorts, dress, towel).
+Each replication's knowledge of each scene is summarised (:func:`model_summary`), with its
+KETF over the parse graph (:func:`learner.ketf.parse_graph_ketf`) and what its virtual cloth
+did (:class:`replay.study_results.VirtualStats`).
 
-Trials run in ``workers`` spawned processes, each trial with its own pybullet client; the
-models reach the workers as ``model.json`` files (JSON on disk, no pickle). The options and
-results are the plain types of :mod:`replay.study_results`.
+Generalization (Fig. 9-10): replication 0's scene-F knowledge executed once, unperturbed, on
+the t-shirt and on each unseen garment (trousers, shorts, dress, towel).
+
+Demonstrations, learning and trials run in ``workers`` spawned processes, each trial with its
+own pybullet client; the models reach the workers as ``model.json`` files (JSON on disk, no
+pickle). The options and results are the plain types of :mod:`replay.study_results`; the
+statistics and the report are :mod:`replay.stats` and :mod:`replay.study_report`.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -37,11 +48,13 @@ import numpy as np
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import physical_description
 from teleop_aog.replay.study_results import (
+    CONDITIONS,
     FORMAT,
     SCENE_ORDER,
+    VERSION,
+    ModelSummary,
     Perturbation,
     PerturbationConfig,
-    SceneSummary,
     SimSettings,
     StudyConfig,
     StudyResults,
@@ -49,18 +62,26 @@ from teleop_aog.replay.study_results import (
     TrialOutcome,
     TrialResult,
     UtilityConfig,
+    VirtualStats,
 )
 
 TRAINING_GARMENT = "t-shirt"
+#: Size of each trial's top view, px, and the height of table it shows, m.
+IMAGE_SIZE = (160, 120)
+IMAGE_SPAN_M = 0.5
 
 
 def validate_study_config(cfg: StudyConfig) -> None:
-    """Validate ``cfg`` (pure); ReplayError naming the option if bad."""
+    """Validate ``cfg`` (pure but for looking at ``--from``); ReplayError naming the option if bad."""
     unknown = [s for s in cfg.scenes if s not in SCENE_ORDER]
     if unknown or not cfg.scenes:
         raise ReplayError(f"--scenes: unknown scene {','.join(unknown) or '(none)'}; expected some of A-F")
-    if cfg.trials < 2:
-        raise ReplayError(f"--trials must be at least 2 (paired tests), got {cfg.trials}")
+    if cfg.trials < 1:
+        raise ReplayError(f"--trials must be at least 1, got {cfg.trials}")
+    if not 0 <= cfg.ablation_trials <= cfg.trials:
+        raise ReplayError(f"--ablation-trials must be between 0 and --trials ({cfg.trials}), got {cfg.ablation_trials}")
+    if cfg.replications < 2:
+        raise ReplayError(f"--replications must be at least 2 (the tests pair replications), got {cfg.replications}")
     if cfg.demos < 1:
         raise ReplayError(f"--demos must be at least 1, got {cfg.demos}")
     if cfg.workers < 1:
@@ -74,16 +95,37 @@ def validate_study_config(cfg: StudyConfig) -> None:
     bad = [g for g in cfg.garments if g not in GARMENTS]
     if bad:  # before the run, not at its first generalization trial
         raise ReplayError(f"--garments: unknown garment {','.join(bad)}; expected some of {', '.join(sorted(GARMENTS))}")
-    if cfg.from_dir is not None and not Path(cfg.from_dir).is_dir():
-        raise ReplayError(f"{cfg.from_dir}: --from is not a directory")
+    if cfg.from_dir is not None:
+        replication_dirs(cfg)
 
 
-# -- perturbations -------------------------------------------------------------------------
+def replication_dirs(cfg: StudyConfig) -> list[Path]:
+    """The demonstration folder of each replication: ``<demos>/rep<r>`` (``out/demos``, or
+    ``--from`` laid out the same way); ReplayError if ``--from`` lacks one."""
+    base = Path(cfg.from_dir) if cfg.from_dir is not None else Path(cfg.out) / "demos"
+    dirs = [base / f"rep{r}" for r in range(cfg.replications)]
+    if cfg.from_dir is not None:
+        if not base.is_dir():
+            raise ReplayError(f"{base}: --from is not a directory")
+        missing = [d.name for d in dirs if not d.is_dir()]
+        if missing:
+            raise ReplayError(f"{base}: --from has no {', '.join(missing)} (one folder of .mcap files per replication, "
+                              f"rep0 .. rep{cfg.replications - 1})")
+    return dirs
 
 
-def perturbations(seed: int, trials: int, config: PerturbationConfig = PerturbationConfig()) -> list[Perturbation]:
-    """The ``trials`` perturbations of a study, seeded by ``seed`` only (the same in every scene)."""
-    rng = np.random.default_rng([seed, 707])
+# -- seeds ---------------------------------------------------------------------------------
+
+
+def replication_seed(seed: int, replication: int) -> int:
+    """The seed of replication ``replication`` of a study seeded ``seed``: independent streams
+    (numpy ``SeedSequence`` of the pair), a non-negative 31-bit int for ``teleop synth``."""
+    return int(np.random.SeedSequence([seed, replication]).generate_state(1)[0] % (2**31))
+
+
+def perturbations(seed: int, replication: int, trials: int, config: PerturbationConfig = PerturbationConfig()) -> list[Perturbation]:
+    """The ``trials`` perturbations of one replication, the same in every scene."""
+    rng = np.random.default_rng([seed, replication, 707])
     out = []
     for _ in range(trials):
         dx, dy = rng.uniform(-config.xy_m, config.xy_m, 2)
@@ -91,6 +133,11 @@ def perturbations(seed: int, trials: int, config: PerturbationConfig = Perturbat
         scale = 1.0 + rng.uniform(-config.scale, config.scale)
         out.append(Perturbation(float(dx), float(dy), yaw, float(scale)))
     return out
+
+
+def parse_seeds(seed: int, replication: int, trials: int) -> list[int]:
+    """The seeds with which trial ``i`` of a replication samples its parse graph (every scene alike)."""
+    return [int(s) for s in np.random.default_rng([seed, replication, 709]).integers(0, 2**31, trials)]
 
 
 def size_perturbation_supported() -> bool:
@@ -115,25 +162,15 @@ class SequenceCorrectness:
     edit_distance: int
 
 
-def sequence_correctness(executed: list[str], valid: dict[tuple[str, ...], float]) -> SequenceCorrectness:
-    """Sequence correctness (Fig. 10b) against a task grammar's sequences.
+def edit_distance(a, b) -> int:
+    """Levenshtein distance between two label sequences (nltk's, whole labels as symbols)."""
+    import nltk
 
-    Parameters
-    ----------
-    executed : list of str
-        The labels of the actions the robot carried out, in order.
-    valid : dict
-        ``{sequence: probability}`` of every sequence the task produces
-        (:func:`fixtures.grammar.sequence_probabilities`).
+    return int(nltk.edit_distance(list(a), list(b)))
 
-    Returns
-    -------
-    SequenceCorrectness
-        The edit distance is Levenshtein's over whole labels (insert, delete, substitute: 1
-        each; ``nltk.edit_distance``, no transpositions).
-    """
-    from nltk import edit_distance
 
+def sequence_correctness(executed, valid: dict[tuple[str, ...], float]) -> SequenceCorrectness:
+    """``executed`` against the task's ``valid`` sequences (sequence -> probability)."""
     seq = tuple(executed)
     nearest = min(valid, key=lambda s: (edit_distance(seq, s), -valid[s]))
     return SequenceCorrectness(float(valid.get(seq, 0.0)), seq in valid, tuple(nearest), edit_distance(seq, nearest))
@@ -193,19 +230,129 @@ def score(report: dict, valid: dict[tuple[str, ...], float], config: UtilityConf
     )
 
 
-# -- trials (run in worker processes) ------------------------------------------------------
+# -- the virtual world's record (pure) -----------------------------------------------------
+
+
+def virtual_stats(demos) -> VirtualStats:
+    """:class:`VirtualStats` of ``demos`` (``fixtures.demonstrator.Demo`` s, or anything with
+    ``actions`` of ``ActionTruth`` s)."""
+    errors, drags, lifts, blow_ups, n = [], [], [], 0, 0
+    for demo in demos:
+        for a in demo.actions:
+            n += 1
+            blow_ups += a.blew_up is not None
+            errors += [float(np.linalg.norm(np.subtract(land, target))) for land, target in zip(a.landed, a.target)]
+            if a.landed:
+                drags.append(float(a.drag))
+                lifts.append(float(a.lift))
+    return VirtualStats(actions=n, landing_error_m=round(float(np.mean(errors)), 6) if errors else None,
+                        drag_m=round(float(np.mean(drags)), 6) if drags else 0.0,
+                        lift=round(float(np.mean(lifts)), 6) if lifts else 1.0, blow_ups=blow_ups)
+
+
+# -- jobs (run in worker processes) --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SynthJob:
+    """One replication's demonstrations of one scene."""
+
+    replication: int
+    scene: str
+    seed: int
+    demos: int
+    out: str
+
+
+def run_synth(job: SynthJob) -> tuple[int, str, VirtualStats, float]:
+    """Synthesize one :class:`SynthJob` (a worker's entry point): its virtual-world record and wall time."""
+    from teleop_aog.fixtures.synth import SynthConfig, write_episodes
+
+    t0 = time.perf_counter()
+    demos = []
+    write_episodes(SynthConfig(scenes=(job.scene,), demos=job.demos, seed=job.seed, out=Path(job.out), quiet=True),
+                   on_demo=demos.append)
+    return job.replication, job.scene, virtual_stats(demos), round(time.perf_counter() - t0, 2)
+
+
+@dataclass(frozen=True)
+class LearnJob:
+    """One replication's learning: every scene of ``scenes`` from the files in ``demos``."""
+
+    replication: int
+    scenes: tuple[str, ...]
+    demos: str
+    models: str
+    figures: str | None  # where the knowledge figures go (replication 0 only), else None
+    study_out: str
+
+
+def run_learn(job: LearnJob) -> list[ModelSummary]:
+    """Learn one :class:`LearnJob` (a worker's entry point): writes ``model_<S>.json`` and the
+    figures, returns the summaries. ReplayError when a scene has no demonstrations."""
+    from teleop_aog.learner.figures import write_figures
+    from teleop_aog.learner.learn import LearnOptions, learn_per_scene
+    from teleop_aog.learner.model import save_model
+    from teleop_aog.robot.garments import garment
+
+    physical = physical_description(garment(TRAINING_GARMENT))
+    models = learn_per_scene([job.demos], LearnOptions(physical=physical, physical_source=f"robot.garments {TRAINING_GARMENT}"))
+    missing = [s for s in job.scenes if s not in models]
+    if missing:
+        raise ReplayError(f"{job.demos}: no demonstrations of scene(s) {','.join(missing)} (found {','.join(models) or 'none'})")
+    out = []
+    for s in job.scenes:
+        save_model(models[s], Path(job.models) / f"model_{s}.json")
+        figures: tuple[str, ...] = ()
+        if job.figures is not None:
+            figures = tuple(str(p.relative_to(job.study_out)) for p in write_figures(models[s], Path(job.figures)))
+        out.append(dataclasses.replace(model_summary(models[s], job.replication, physical), figures=figures))
+    return out
+
+
+def model_summary(model, replication: int, physical: dict) -> ModelSummary:
+    """What the report needs of a scene's knowledge: fidelities, features, parse graph, the
+    KETF over the parse graph against ``physical`` (plain data, ``replay.plan.physical_description``)
+    and ``model.json``'s own KETF (no figures or virtual record: the study adds them)."""
+    from teleop_aog.learner.aog import most_probable_parse
+    from teleop_aog.learner.ketf import parse_graph_ketf, physical_from_dict
+    from teleop_aog.learner.pcfg import language
+
+    labels, p = most_probable_parse(model.aog)
+    info = model.scene_info
+    parts = {label: {kp: {"start": None if pk.start is None else {"mean": pk.start.mean, "cov": pk.start.cov},
+                          "end": None if pk.end is None else {"mean": pk.end.mean, "cov": pk.end.cov}}
+                     for kp, pk in ak.parts.items()}
+             for label, ak in model.actions.items()}
+    k = parse_graph_ketf(parts, language(model.aog), model.garment["roles"], tuple(model.garment["size"]),
+                         physical_from_dict(physical))
+    return ModelSummary(
+        replication=replication, scene=model.scene, alpha=info["alpha"], beta=info["beta"], physics=info["physics"],
+        interaction=info["interaction"], features=info["features"], demos=len(model.demos), actions=tuple(sorted(model.actions)),
+        parse=tuple(labels), parse_probability=round(float(p), 6), ketf=round(k.total, 6),
+        ketf_per_action={a: round(float(v), 6) for a, v in k.per_action.items()},
+        ketf_model=None if model.ketf is None else round(float(model.ketf["total"]), 6),
+    )
 
 
 @dataclass(frozen=True)
 class TrialSpec:
-    """One robot execution: ``kind`` ``scene`` (a study trial) or ``generalization``."""
+    """One robot execution: ``kind`` ``scene`` (a study trial, in ``condition`` ``learned`` or
+    ``fallback``) or ``generalization``; ``parse_seed`` None takes the most probable parse
+    graph; ``image`` where to write the final cloth's top view (absolute), ``image_rel`` the
+    same relative to the study's folder (what ``results.json`` keeps)."""
 
     kind: str
+    condition: str
     scene: str
+    replication: int
     trial: int
     garment: str
     model_path: str
     perturbation: Perturbation
+    parse_seed: int | None
+    image: str | None = None
+    image_rel: str | None = None
     utility: UtilityConfig = UtilityConfig()
     sim: SimSettings = SimSettings()
 
@@ -245,8 +392,30 @@ def task_sequences(garment_name: str) -> dict[tuple[str, ...], float]:
     return sequence_probabilities(packaged_task(garment(garment_name)))
 
 
+def _image(driver, path: str) -> bool:
+    """Render the driver's final cloth from above into ``path`` (PNG); False if it could not be."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from teleop_aog.robot.render import render_cloth
+
+    try:
+        ws = driver.workspace.world_from_garment
+        img = render_cloth(driver.client, driver.cloth.vertices(), driver.cloth.triangles, ws.apply([0.0, 0.0, 0.0]),
+                           ws.rotation.apply([0.0, 1.0, 0.0]), span_m=IMAGE_SPAN_M, size=IMAGE_SIZE,
+                           hide=(driver.robot.body, driver.cloth.body))
+    except Exception:  # noqa: BLE001 - a picture must never fail a trial
+        return False
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    plt.imsave(path, img)
+    return True
+
+
 def run_trial(spec: TrialSpec) -> TrialResult:
-    """Execute one trial on a fresh simulated Baxter and score it (a worker's entry point).
+    """Execute one trial on a fresh simulated Baxter, score it and picture its end (a worker's
+    entry point).
 
     A robot or replay failure (unreachable, the cloth blew up) is a failed trial (utility 0)
     with its message, not an error of the study; so is any other exception (status
@@ -254,22 +423,31 @@ def run_trial(spec: TrialSpec) -> TrialResult:
     """
     from teleop_aog.learner.errors import LearnerError
     from teleop_aog.replay.execute import ReplayOptions, replay_model
+    from teleop_aog.replay.plan import LEARNED_PARTS, PlanConfig
     from teleop_aog.robot.errors import RobotError
     from teleop_aog.robot.fold import FoldConfig
     from teleop_aog.robot.sim import PybulletBaxter
 
     t0 = time.perf_counter()
+    image = None
     try:
         model = _model(spec.model_path)
+        options = ReplayOptions(sample=spec.parse_seed is not None, seed=spec.parse_seed,
+                                fold=FoldConfig(home_after=spec.sim.home_after),
+                                plan=PlanConfig(learned=() if spec.condition == "fallback" else LEARNED_PARTS))
         with PybulletBaxter(sim_config(spec.garment, spec.perturbation, spec.sim)) as driver:
-            report = replay_model(model, driver, ReplayOptions(fold=FoldConfig(home_after=spec.sim.home_after)))
+            try:
+                report = replay_model(model, driver, options)
+            finally:
+                if spec.image is not None and _image(driver, spec.image):
+                    image = spec.image_rel
         outcome = score(report.to_json(), task_sequences(spec.garment), spec.utility)
     except (RobotError, ReplayError, LearnerError) as exc:
         outcome = _failed("failed", exc)
     except Exception as exc:  # noqa: BLE001 - one broken trial must not sink the study
         outcome = _failed("error", exc)
-    return TrialResult(spec.kind, spec.scene, spec.trial, spec.garment, spec.perturbation, outcome,
-                       round(time.perf_counter() - t0, 3))
+    return TrialResult(spec.kind, spec.condition, spec.scene, spec.replication, spec.trial, spec.garment, spec.perturbation,
+                       spec.parse_seed, outcome, round(time.perf_counter() - t0, 3), image)
 
 
 def _failed(status: str, exc: Exception) -> TrialOutcome:
@@ -278,15 +456,25 @@ def _failed(status: str, exc: Exception) -> TrialOutcome:
     return TrialOutcome(status, error=message.splitlines()[0][:300])
 
 
-def trial_specs(cfg: StudyConfig, model_paths: dict[str, Path]) -> list[TrialSpec]:
-    """Every execution of the study: scenes x trials, then the generalization runs."""
-    perturbs = perturbations(cfg.seed, cfg.trials, cfg.perturb)
-    specs = [TrialSpec("scene", s, i, TRAINING_GARMENT, str(model_paths[s]), perturbs[i], cfg.utility, cfg.sim)
-             for i in range(cfg.trials) for s in cfg.scenes]
-    if cfg.generalize_scene in model_paths:
-        path = str(model_paths[cfg.generalize_scene])
+def trial_specs(cfg: StudyConfig, model_paths: dict[tuple[int, str], Path]) -> list[TrialSpec]:
+    """Every execution of the study: per replication and trial, each condition and scene;
+    then the generalization runs of replication 0's ``generalize_scene``."""
+    out = Path(cfg.out)
+    specs = []
+    for r in range(cfg.replications):
+        perturbs, seeds = perturbations(cfg.seed, r, cfg.trials, cfg.perturb), parse_seeds(cfg.seed, r, cfg.trials)
+        for i in range(cfg.trials):
+            for c in CONDITIONS if i < cfg.ablation_trials else CONDITIONS[:1]:
+                for s in cfg.scenes:
+                    rel = f"figures/trials/{c}/r{r}_t{i}_{s}.png"
+                    specs.append(TrialSpec("scene", c, s, r, i, TRAINING_GARMENT, str(model_paths[(r, s)]), perturbs[i], seeds[i],
+                                           str(out / rel), rel, cfg.utility, cfg.sim))
+    if (0, cfg.generalize_scene) in model_paths:
+        path = str(model_paths[(0, cfg.generalize_scene)])
         for g in (TRAINING_GARMENT, *cfg.garments):
-            specs.append(TrialSpec("generalization", cfg.generalize_scene, 0, g, path, Perturbation(), cfg.utility, cfg.sim))
+            rel = f"figures/trials/generalization/{g}.png"
+            specs.append(TrialSpec("generalization", "learned", cfg.generalize_scene, 0, 0, g, path, Perturbation(), None,
+                                   str(out / rel), rel, cfg.utility, cfg.sim))
     return specs
 
 
@@ -294,8 +482,8 @@ class Progress:
     """A one-line progress display on stderr (``\\r``-updated on a terminal, a line per
     update otherwise); silent when ``quiet``."""
 
-    def __init__(self, total: int, quiet: bool = False):
-        self.total, self.done, self.quiet = total, 0, quiet
+    def __init__(self, total: int, quiet: bool = False, what: str = "study"):
+        self.total, self.done, self.quiet, self.what = total, 0, quiet, what
         self.t0 = time.perf_counter()
         self.tty = sys.stderr.isatty()
 
@@ -305,7 +493,7 @@ class Progress:
             return
         elapsed = time.perf_counter() - self.t0
         eta = elapsed / self.done * (self.total - self.done)
-        line = f"study: {self.done}/{self.total} {what}  elapsed {_mmss(elapsed)}, eta {_mmss(eta)}"
+        line = f"{self.what}: {self.done}/{self.total} {what}  elapsed {_mmss(elapsed)}, eta {_mmss(eta)}"
         end = "\n" if (not self.tty or self.done == self.total) else ""
         print(("\r\x1b[K" if self.tty else "") + line, end=end, file=sys.stderr, flush=True)
 
@@ -315,37 +503,61 @@ def _mmss(seconds: float) -> str:
 
 
 def _init_worker() -> None:
-    """Load pybullet in a fresh worker, once, before its first trial."""
+    """Load pybullet in a fresh worker, once, before its first job."""
     # The module, not pybullet itself: importing robot.sim imports pybullet with its build
     # banner silenced, which would otherwise land in the study's output.
     import teleop_aog.robot.sim  # noqa: F401
 
 
 def _progress_line(result: TrialResult) -> str:
-    tag = f"{result.scene}#{result.trial}" if result.kind == "scene" else f"{result.scene}->{result.garment}"
+    if result.kind == "scene":
+        tag = f"{result.scene} r{result.replication}#{result.trial}{' fallback' if result.condition == 'fallback' else ''}"
+    else:
+        tag = f"{result.scene}->{result.garment}"
     return f"{tag} {result.outcome.status} U={result.outcome.utility:.2f} ({result.wall_s:.0f} s)"
+
+
+class _Pool:
+    """``workers`` spawned processes (in-process for 1) that map a job function over jobs,
+    keeping the jobs' order, with a progress line per finished job."""
+
+    def __init__(self, workers: int):
+        self.workers, self.pool = workers, None
+
+    def __enter__(self) -> _Pool:
+        if self.workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_init_worker)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+
+    def map(self, fn, jobs: list, progress: Progress, describe) -> list:
+        if self.pool is None:
+            out = []
+            for job in jobs:
+                out.append(fn(job))
+                progress.update(describe(out[-1]))
+            return out
+        from concurrent.futures import as_completed
+
+        done: list = [None] * len(jobs)
+        futures = {self.pool.submit(fn, job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            done[futures[fut]] = fut.result()
+            progress.update(describe(done[futures[fut]]))
+        return done
 
 
 def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[TrialResult]:
     """Run ``specs`` over ``workers`` spawned processes (in-process for 1); results in spec order."""
-    progress = Progress(len(specs), quiet)
-    if workers <= 1:
-        results = []
-        for spec in specs:
-            results.append(run_trial(spec))
-            progress.update(_progress_line(results[-1]))
-        return results
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    done: list[TrialResult | None] = [None] * len(specs)
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker) as pool:
-        futures = {pool.submit(run_trial, spec): i for i, spec in enumerate(specs)}
-        for fut in as_completed(futures):
-            done[futures[fut]] = fut.result()
-            progress.update(_progress_line(done[futures[fut]]))
-    return done  # type: ignore[return-value]
+    with _Pool(workers) as pool:
+        return pool.map(run_trial, specs, Progress(len(specs), quiet), _progress_line)
 
 
 # -- the study -----------------------------------------------------------------------------
@@ -356,51 +568,38 @@ def _say(cfg: StudyConfig, line: str) -> None:
         print(f"study: {line}", file=sys.stderr, flush=True)
 
 
-def demonstrations(cfg: StudyConfig) -> Path:
-    """The folder of demonstrations: ``--from`` as given, else synthesized into ``out/demos``."""
+#: Relative cost of one demonstration by physics fidelity: the order the synthesis jobs are
+#: handed out in, longest first, so that the workers finish together.
+_SYNTH_COST = {"high": 3, "median": 1, "low": 0}
+
+
+def synthesize(cfg: StudyConfig, pool: _Pool) -> dict[tuple[int, str], VirtualStats]:
+    """Every replication's demonstrations into ``out/demos/rep<r>`` (``--from``: nothing to do,
+    and no virtual record)."""
     if cfg.from_dir is not None:
-        return Path(cfg.from_dir)
-    from teleop_aog.fixtures.synth import SynthConfig, write_episodes
+        return {}
+    from teleop_aog.fixtures.fidelity import SCENES
 
-    out = Path(cfg.out) / "demos"
-    for old in out.glob("*.mcap"):  # a previous run's files must not mix in
-        old.unlink()
-    t0 = time.perf_counter()
-    paths = write_episodes(SynthConfig(scenes=tuple(cfg.scenes), demos=cfg.demos, seed=cfg.seed, out=out, quiet=True))
-    _say(cfg, f"{len(paths)} demonstrations synthesized in {time.perf_counter() - t0:.0f} s -> {out}")
-    return out
-
-
-def learn_scenes(cfg: StudyConfig, demo_dir: Path) -> dict:
-    """Learn every scene's knowledge from ``demo_dir`` (KETF against the physical t-shirt)."""
-    from teleop_aog.learner.learn import LearnOptions, learn_per_scene
-    from teleop_aog.robot.garments import garment
-
-    t0 = time.perf_counter()
-    options = LearnOptions(physical=physical_description(garment(TRAINING_GARMENT)), physical_source="robot.garments t-shirt")
-    models = learn_per_scene([demo_dir], options)
-    missing = [s for s in cfg.scenes if s not in models]
-    if missing:
-        raise ReplayError(f"{demo_dir}: no demonstrations of scene(s) {','.join(missing)} (found {','.join(models) or 'none'})")
-    _say(cfg, f"learned scenes {','.join(cfg.scenes)} in {time.perf_counter() - t0:.0f} s")
-    return {s: models[s] for s in cfg.scenes}
+    dirs = replication_dirs(cfg)
+    for d in dirs:
+        for old in d.glob("*.mcap"):  # a previous run's files must not mix in
+            old.unlink()
+    jobs = [SynthJob(r, s, replication_seed(cfg.seed, r), cfg.demos, str(dirs[r]))
+            for r in range(cfg.replications) for s in cfg.scenes]
+    jobs.sort(key=lambda j: -_SYNTH_COST[SCENES[j.scene].physics])
+    done = pool.map(run_synth, jobs, Progress(len(jobs), cfg.quiet, "demonstrations"),
+                    lambda r: f"r{r[0]} {r[1]}: {cfg.demos} demos in {r[3]:.0f} s")
+    return {(r, s): stats for r, s, stats, _ in done}
 
 
-def model_summary(model) -> SceneSummary:
-    """What the report needs of a scene's knowledge: fidelities, features, KETF, parse graph
-    (no figures: the study adds their paths)."""
-    from teleop_aog.learner.aog import most_probable_parse
-
-    labels, p = most_probable_parse(model.aog)
-    info = model.scene_info
-    ketf = model.ketf
-    return SceneSummary(
-        alpha=info["alpha"], beta=info["beta"], physics=info["physics"], interaction=info["interaction"],
-        features=info["features"], demos=len(model.demos), actions=tuple(sorted(model.actions)),
-        parse=tuple(labels), parse_probability=round(float(p), 6),
-        ketf=None if ketf is None else round(float(ketf["total"]), 6),
-        ketf_per_action=None if ketf is None else {k: round(float(v), 6) for k, v in ketf["per_action"].items()},
-    )
+def learn_all(cfg: StudyConfig, pool: _Pool) -> list[ModelSummary]:
+    """Every replication's knowledge of every scene, into ``out/models/rep<r>``."""
+    out = Path(cfg.out)
+    jobs = [LearnJob(r, tuple(cfg.scenes), str(d), str(out / "models" / f"rep{r}"),
+                     str(out / "figures" / "knowledge") if r == 0 else None, str(out))
+            for r, d in enumerate(replication_dirs(cfg))]
+    done = pool.map(run_learn, jobs, Progress(len(jobs), cfg.quiet, "learning"), lambda ms: f"r{ms[0].replication} learned")
+    return [m for ms in done for m in ms]
 
 
 def load_results(path: Path) -> StudyResults:
@@ -414,6 +613,9 @@ def load_results(path: Path) -> StudyResults:
         raise ReplayError(f"{path}: not a readable JSON results file ({exc})") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise ReplayError(f"{path}: not a teleop study results file (format {doc.get('format') if isinstance(doc, dict) else None!r})")
+    if doc.get("version") != VERSION:
+        raise ReplayError(f"{path}: study results version {doc.get('version')!r}, this teleop reads version {VERSION} "
+                          "(replicated studies); run the study again")
     try:
         return StudyResults.from_json(doc, path.parent)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -423,36 +625,39 @@ def load_results(path: Path) -> StudyResults:
 def run_study(cfg: StudyConfig) -> StudyResults:
     """The whole study: demonstrations, knowledge, trials, statistics, ``report.md``.
 
-    Writes into ``cfg.out``: ``demos/`` (unless ``--from``), ``models/model_<S>.json``,
-    ``figures/``, ``results.json`` (every trial, plain JSON) and ``report.md``. Returns the
-    results.
+    Writes into ``cfg.out``: ``demos/rep<r>/`` (unless ``--from``), ``models/rep<r>/model_<S>.json``,
+    ``figures/``, ``report.md`` and ``results.json`` (every trial, plain JSON; its timing also
+    counts the report, which states the time before it). Returns the results.
     """
-    from teleop_aog.learner.figures import write_figures
-    from teleop_aog.learner.model import save_model
     from teleop_aog.replay.study_report import write_report
 
     validate_study_config(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    models = learn_scenes(cfg, demonstrations(cfg))
-    model_paths = {s: save_model(m, out / "models" / f"model_{s}.json") for s, m in models.items()}
-    scenes = {}
-    for s, m in models.items():
-        figures = tuple(str(p.relative_to(out)) for p in write_figures(m, out / "figures" / "knowledge"))
-        scenes[s] = dataclasses.replace(model_summary(m), figures=figures)
-    t_prep = time.perf_counter() - t0
-    specs = trial_specs(cfg, model_paths)
-    _say(cfg, f"{len(specs)} robot executions on {cfg.workers} worker(s)")
-    trials = run_trials(specs, cfg.workers, cfg.quiet)
-    t_trials = time.perf_counter() - t0 - t_prep
-    timing = StudyTiming(prepare_s=round(t_prep, 1), trials_s=round(t_trials, 1),
-                         trial_wall_s_mean=round(float(np.mean([t.wall_s for t in trials])), 2) if trials else None,
-                         total_s=round(time.perf_counter() - t0, 1))
-    results = StudyResults(config=cfg, size_perturbed=size_perturbation_supported(), scenes=scenes,
+    with _Pool(cfg.workers) as pool:
+        virtual = synthesize(cfg, pool)
+        t_synth = time.perf_counter() - t0
+        summaries = [dataclasses.replace(m, virtual=virtual.get((m.replication, m.scene))) for m in learn_all(cfg, pool)]
+        t_learn = time.perf_counter() - t0 - t_synth
+        model_paths = {(m.replication, m.scene): out / "models" / f"rep{m.replication}" / f"model_{m.scene}.json" for m in summaries}
+        specs = trial_specs(cfg, model_paths)
+        _say(cfg, f"{len(specs)} robot executions on {cfg.workers} worker(s)")
+        trials = pool.map(run_trial, specs, Progress(len(specs), cfg.quiet), _progress_line)
+    t_trials = time.perf_counter() - t0 - t_synth - t_learn
+    results = StudyResults(config=cfg, size_perturbed=size_perturbation_supported(), models=tuple(summaries),
                            trials=tuple(t for t in trials if t.kind == "scene"),
-                           generalization=tuple(t for t in trials if t.kind == "generalization"), timing=timing)
-    (out / "results.json").write_text(json.dumps(results.to_json(), indent=1) + "\n")
+                           generalization=tuple(t for t in trials if t.kind == "generalization"),
+                           timing=StudyTiming(round(t_synth, 1), round(t_learn, 1), round(t_trials, 1),
+                                              round(float(np.mean([t.wall_s for t in trials])), 2) if trials else None,
+                                              0.0, round(time.perf_counter() - t0, 1), (round(load0, 2), round(os.getloadavg()[0], 2))))
+    (out / "results.json").write_text(json.dumps(results.to_json(), indent=1) + "\n")  # kept should the report fail
+    t_report = time.perf_counter()
     write_report(results, out)
+    timing = dataclasses.replace(results.timing, report_s=round(time.perf_counter() - t_report, 1),
+                                 total_s=round(time.perf_counter() - t0, 1), load=(round(load0, 2), round(os.getloadavg()[0], 2)))
+    results = dataclasses.replace(results, timing=timing)
+    (out / "results.json").write_text(json.dumps(results.to_json(), indent=1) + "\n")
     _say(cfg, f"report: {out / 'report.md'}")
     return results

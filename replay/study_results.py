@@ -1,12 +1,15 @@
 """The study's plain types and their JSON: the options a study runs with (:class:`StudyConfig`
-and its parts) and what it produces (a :class:`TrialResult` per robot execution, the
-:class:`StudyResults` of the whole run), as :mod:`replay.study` writes them to ``results.json``
-and :mod:`replay.study_report` reads them.
+and its parts) and what it produces (a :class:`TrialResult` per robot execution, a
+:class:`ModelSummary` per replication and scene, the :class:`StudyResults` of the whole run),
+as :mod:`replay.study` writes them to ``results.json`` and :mod:`replay.study_report` reads
+them.
 
-``results.json`` (``"format": "teleop-aog.study"``, ``"version": 1``) is plain JSON: ``config``
-(the options and ``size_perturbed``), ``scenes`` (:class:`SceneSummary` per scene), ``trials``
-and ``generalization`` (one flat object per execution: :class:`TrialResult`'s fields with its
-:class:`TrialOutcome`'s beside them, ``R`` for the size reduction) and ``timing`` (s).
+``results.json`` (``"format": "teleop-aog.study"``, ``"version": 2``) is plain JSON: ``config``
+(the options and ``size_perturbed``), ``models`` (one :class:`ModelSummary` per replication
+and scene), ``trials`` and ``generalization`` (one flat object per execution:
+:class:`TrialResult`'s fields with its :class:`TrialOutcome`'s beside them, ``R`` for the size
+reduction) and ``timing`` (s). Version 1 files (one replication, no conditions) are refused
+with a message saying so.
 """
 
 from __future__ import annotations
@@ -16,14 +19,19 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from teleop_aog.robot.cloth_world import ClothWorldConfig
+
 FORMAT = "teleop-aog.study"
-VERSION = 1
+VERSION = 2
 SCENE_ORDER = ("A", "B", "C", "D", "E", "F")
 UNSEEN_GARMENTS = ("trousers", "shorts", "dress", "towel")
+#: Trial conditions: the knowledge as learned (the fallback only where it lacks a part), or
+#: the fallback alone (the ablation: the scene's procedure with the robot's scripted fold).
+CONDITIONS = ("learned", "fallback")
 
-#: What the robot ran with in results files older than a setting: no ``sim`` (the robot's own
-#: cloth and rate), no ``home_after`` (the arms sent home after every action).
-_OLDER_SIM = {"nodes": None, "hz": None, "home_after": True}
+#: The robot's cloth of every trial: the model the high physics fidelity's virtual cloth is
+#: (fixtures.fidelity.PHYSICS["high"]).
+_ROBOT_CLOTH = ClothWorldConfig()
 
 
 # -- the options ---------------------------------------------------------------------------
@@ -52,53 +60,61 @@ class UtilityConfig:
 
 @dataclass(frozen=True)
 class SimSettings:
-    """The simulated robot of every trial: ``nodes`` target mesh nodes, ``hz`` simulation
-    (= control) rate, None keeping ``robot.sim.SimConfig``'s default (a finer cloth at a higher
-    rate: the study's are coarser, to keep its many executions short). ``home_after``: send
-    the arms home after each action as ``teleop replay`` does, or (the study's default) go
-    straight on to the next grasp."""
+    """The simulated robot of every trial: ``nodes`` target mesh nodes and ``hz`` simulation
+    (= control) rate, by default those of :class:`robot.cloth_world.ClothWorldConfig` (the
+    high-fidelity virtual cloth is the robot's cloth), None keeping ``robot.sim.SimConfig``'s;
+    ``home_after``: send the arms home after each action as ``teleop replay`` does, or (the
+    study's default) go straight on to the next grasp."""
 
-    nodes: int | None = 120
-    hz: float | None = 120.0
+    nodes: int | None = _ROBOT_CLOTH.nodes
+    hz: float | None = round(1.0 / _ROBOT_CLOTH.dt, 6)
     home_after: bool = False
 
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """Options of one study run (see ``teleop study --help``). ``trials`` defaults to the
-    paper's N = 14; 5 is the fewest with which a Wilcoxon test can reach p < .05."""
+    """Options of one study run (see ``teleop study --help`` and docs/study.md).
+
+    ``replications`` independent seeds (each its own subjects, virtual asset, demonstrations
+    and learning), ``trials`` robot executions per scene and replication (nested in it),
+    ``demos`` demonstrations per scene and replication; ``ablation_trials`` of each
+    replication's trials (the first ones) also run with the fallback alone (0: none);
+    ``quick`` records that ``--quick`` chose the sizes.
+    """
 
     out: Path
     demos: int = 30
-    trials: int = 14
+    trials: int = 2
+    replications: int = 6
     seed: int = 0
     scenes: tuple[str, ...] = SCENE_ORDER
     from_dir: Path | None = None
     workers: int = 2
     generalize_scene: str = "F"
     garments: tuple[str, ...] = UNSEEN_GARMENTS
+    ablation_trials: int = 1
     perturb: PerturbationConfig = field(default_factory=PerturbationConfig)
     utility: UtilityConfig = field(default_factory=UtilityConfig)
     sim: SimSettings = field(default_factory=SimSettings)
+    quick: bool = False
     quiet: bool = False
 
     def to_json(self) -> dict:
         """The options as ``results.json`` records them (``out`` and ``quiet`` are not)."""
-        return {"demos": self.demos, "trials": self.trials, "seed": self.seed, "scenes": list(self.scenes),
-                "from": None if self.from_dir is None else str(self.from_dir), "workers": self.workers,
-                "generalize_scene": self.generalize_scene, "garments": list(self.garments),
-                "perturbation": dataclasses.asdict(self.perturb), "utility": dataclasses.asdict(self.utility),
-                "sim": dataclasses.asdict(self.sim)}
+        return {"demos": self.demos, "trials": self.trials, "replications": self.replications, "seed": self.seed,
+                "scenes": list(self.scenes), "from": None if self.from_dir is None else str(self.from_dir),
+                "workers": self.workers, "generalize_scene": self.generalize_scene, "garments": list(self.garments),
+                "ablation_trials": self.ablation_trials, "perturbation": dataclasses.asdict(self.perturb),
+                "utility": dataclasses.asdict(self.utility), "sim": dataclasses.asdict(self.sim), "quick": self.quick}
 
     @classmethod
     def from_json(cls, doc: dict, out: str | Path) -> StudyConfig:
-        """The options of a recorded run whose files are in ``out``; a file older than a
-        setting gets what that version ran with (:data:`_OLDER_SIM`)."""
-        return cls(out=Path(out), demos=doc["demos"], trials=doc["trials"], seed=doc["seed"], scenes=tuple(doc["scenes"]),
-                   from_dir=None if doc["from"] is None else Path(doc["from"]), workers=doc["workers"],
-                   generalize_scene=doc["generalize_scene"], garments=tuple(doc["garments"]),
-                   perturb=PerturbationConfig(**doc["perturbation"]), utility=UtilityConfig(**doc["utility"]),
-                   sim=SimSettings(**{**_OLDER_SIM, **doc.get("sim", {})}))
+        """The options of a recorded run whose files are in ``out``."""
+        return cls(out=Path(out), demos=doc["demos"], trials=doc["trials"], replications=doc["replications"],
+                   seed=doc["seed"], scenes=tuple(doc["scenes"]), from_dir=None if doc["from"] is None else Path(doc["from"]),
+                   workers=doc["workers"], generalize_scene=doc["generalize_scene"], garments=tuple(doc["garments"]),
+                   ablation_trials=doc["ablation_trials"], perturb=PerturbationConfig(**doc["perturbation"]),
+                   utility=UtilityConfig(**doc["utility"]), sim=SimSettings(**doc["sim"]), quick=doc["quick"])
 
 
 # -- one trial -----------------------------------------------------------------------------
@@ -106,7 +122,7 @@ class StudyConfig:
 
 @dataclass(frozen=True)
 class Perturbation:
-    """How trial ``i``'s physical garment differs from the nominal one: centre offset
+    """How a trial's physical garment differs from the nominal one: centre offset
     ``(dx_m, dy_m)`` in the table frame (m), ``yaw_rad`` added to its yaw, ``scale`` its size."""
 
     dx_m: float = 0.0
@@ -179,40 +195,76 @@ class TrialOutcome:
 
 @dataclass(frozen=True)
 class TrialResult:
-    """One robot execution: ``kind`` ``scene`` (trial ``trial`` of a scene's knowledge on the
-    t-shirt under ``perturbation``) or ``generalization`` (the knowledge on ``garment``,
-    unperturbed); its ``outcome``; ``wall_s`` the wall time it took (s)."""
+    """One robot execution: ``kind`` ``scene`` (trial ``trial`` of replication
+    ``replication``'s scene knowledge on the t-shirt under ``perturbation``, with the parse
+    graph drawn with ``parse_seed``, in ``condition`` ``learned`` or ``fallback``) or
+    ``generalization`` (the knowledge on ``garment``, unperturbed, its most probable parse
+    graph: ``parse_seed`` None); its ``outcome``; ``wall_s`` the wall time it took (s);
+    ``image`` the final cloth state rendered from pybullet (a path relative to the study's
+    folder, None if it could not be made)."""
 
     kind: str
+    condition: str
     scene: str
+    replication: int
     trial: int
     garment: str
     perturbation: Perturbation
+    parse_seed: int | None
     outcome: TrialOutcome
     wall_s: float
+    image: str | None = None
 
     def to_json(self) -> dict:
         """One flat object: the trial's fields with the outcome's beside them."""
-        return {"kind": self.kind, "scene": self.scene, "trial": self.trial, "garment": self.garment,
-                "perturbation": self.perturbation.to_json(), **self.outcome.to_json(), "wall_s": self.wall_s}
+        return {"kind": self.kind, "condition": self.condition, "scene": self.scene, "replication": self.replication,
+                "trial": self.trial, "garment": self.garment, "perturbation": self.perturbation.to_json(),
+                "parse_seed": self.parse_seed, **self.outcome.to_json(), "wall_s": self.wall_s, "image": self.image}
 
     @classmethod
     def from_json(cls, doc: dict) -> TrialResult:
-        return cls(doc["kind"], doc["scene"], doc["trial"], doc["garment"], Perturbation.from_json(doc["perturbation"]),
-                   TrialOutcome.from_json(doc), doc["wall_s"])
+        return cls(doc["kind"], doc["condition"], doc["scene"], doc["replication"], doc["trial"], doc["garment"],
+                   Perturbation.from_json(doc["perturbation"]), doc["parse_seed"], TrialOutcome.from_json(doc),
+                   doc["wall_s"], doc["image"])
 
 
-# -- the whole study -----------------------------------------------------------------------
+# -- the knowledge of one replication and scene --------------------------------------------
 
 
 @dataclass(frozen=True)
-class SceneSummary:
-    """What the report needs of a scene's knowledge (:func:`replay.study.model_summary`): its
-    fidelities ``alpha``, ``beta`` (and their names), the features learned, the number of
-    demonstrations, the action labels, the most probable parse graph and its probability, the
-    KETF against the physical t-shirt (nats, total and per action; None without one) and the
-    knowledge figures (paths relative to the study's folder)."""
+class VirtualStats:
+    """What the scene's virtual cloth did in its demonstrations (the demonstrator's own record,
+    never seen by the learner): ``actions`` folds done, the mean distance from where the
+    subjects meant a grasped point to land to where it did (``landing_error_m``; over the
+    folds that held cloth), the mean drag of the part meant to stay (``drag_m``), the mean
+    lift gain (``lift``) and the folds the simulator lost (``blow_ups``)."""
 
+    actions: int
+    landing_error_m: float | None
+    drag_m: float
+    lift: float
+    blow_ups: int
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, doc: dict) -> VirtualStats:
+        return cls(**doc)
+
+
+@dataclass(frozen=True)
+class ModelSummary:
+    """What the report needs of one replication's knowledge of one scene
+    (:func:`replay.study.model_summary`): its fidelities ``alpha``, ``beta`` (and their names),
+    the features learned, the number of demonstrations, the action labels, the most probable
+    parse graph and its probability, the KETF over the parse graph with the variance floor
+    (``ketf``, nats; :func:`learner.ketf.parse_graph_ketf`) and per action, ``model.json``'s own
+    per-model KETF (``ketf_model``), the virtual world's record (``virtual``) and the knowledge
+    figures (paths relative to the study's folder, replication 0 only)."""
+
+    replication: int
+    scene: str
     alpha: float
     beta: float
     physics: str
@@ -224,57 +276,72 @@ class SceneSummary:
     parse_probability: float
     ketf: float | None
     ketf_per_action: dict[str, float] | None
+    ketf_model: float | None
+    virtual: VirtualStats | None = None
     figures: tuple[str, ...] = ()
 
     def to_json(self) -> dict:
-        return {"alpha": self.alpha, "beta": self.beta, "physics": self.physics, "interaction": self.interaction,
-                "features": self.features, "demos": self.demos, "actions": list(self.actions), "parse": list(self.parse),
-                "parse_probability": self.parse_probability, "ketf": self.ketf, "ketf_per_action": self.ketf_per_action,
-                "figures": list(self.figures)}
+        return {"replication": self.replication, "scene": self.scene, "alpha": self.alpha, "beta": self.beta,
+                "physics": self.physics, "interaction": self.interaction, "features": self.features, "demos": self.demos,
+                "actions": list(self.actions), "parse": list(self.parse), "parse_probability": self.parse_probability,
+                "ketf": self.ketf, "ketf_per_action": self.ketf_per_action, "ketf_model": self.ketf_model,
+                "virtual": None if self.virtual is None else self.virtual.to_json(), "figures": list(self.figures)}
 
     @classmethod
-    def from_json(cls, doc: dict) -> SceneSummary:
-        return cls(doc["alpha"], doc["beta"], doc["physics"], doc["interaction"], doc["features"], doc["demos"],
-                   tuple(doc["actions"]), tuple(doc["parse"]), doc["parse_probability"], doc["ketf"], doc["ketf_per_action"],
-                   tuple(doc["figures"]))
+    def from_json(cls, doc: dict) -> ModelSummary:
+        return cls(doc["replication"], doc["scene"], doc["alpha"], doc["beta"], doc["physics"], doc["interaction"],
+                   doc["features"], doc["demos"], tuple(doc["actions"]), tuple(doc["parse"]), doc["parse_probability"],
+                   doc["ketf"], doc["ketf_per_action"], doc["ketf_model"],
+                   None if doc["virtual"] is None else VirtualStats.from_json(doc["virtual"]), tuple(doc["figures"]))
+
+
+# -- the whole study -----------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class StudyTiming:
-    """Wall times, s: demonstrations + learning, the robot executions, the mean execution
-    (None without any) and the whole run."""
+    """Wall times, s: synthesizing the demonstrations, learning, the robot executions, the
+    mean execution (None without any), the report and the whole run; ``load`` the 1-minute
+    load average when the run started and ended (other work on the machine slows it)."""
 
-    prepare_s: float
+    synth_s: float
+    learn_s: float
     trials_s: float
     trial_wall_s_mean: float | None
+    report_s: float
     total_s: float
+    load: tuple[float, float] = (0.0, 0.0)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        return {**dataclasses.asdict(self), "load": list(self.load)}
 
     @classmethod
     def from_json(cls, doc: dict) -> StudyTiming:
-        return cls(doc["prepare_s"], doc["trials_s"], doc["trial_wall_s_mean"], doc["total_s"])
+        return cls(doc["synth_s"], doc["learn_s"], doc["trials_s"], doc["trial_wall_s_mean"], doc["report_s"],
+                   doc["total_s"], tuple(doc["load"]))
 
 
 @dataclass(frozen=True)
 class StudyResults:
     """Everything a study produced (``results.json``): the options it ran with, whether the
-    simulator could resize the garment (``size_perturbed``), each scene's knowledge, the scene
-    trials (in spec order: trial by trial, the scenes within each), the generalization runs
-    and the timing."""
+    simulator could resize the garment (``size_perturbed``), each replication's knowledge of
+    each scene, the scene trials (in spec order: replication, trial, condition, scene), the
+    generalization runs and the timing."""
 
     config: StudyConfig
     size_perturbed: bool
-    scenes: dict[str, SceneSummary]
+    models: tuple[ModelSummary, ...]
     trials: tuple[TrialResult, ...]
     generalization: tuple[TrialResult, ...]
     timing: StudyTiming
 
+    def model(self, replication: int, scene: str) -> ModelSummary | None:
+        return next((m for m in self.models if m.replication == replication and m.scene == scene), None)
+
     def to_json(self) -> dict:
         return {"format": FORMAT, "version": VERSION,
                 "config": {**self.config.to_json(), "size_perturbed": self.size_perturbed},
-                "scenes": {s: v.to_json() for s, v in self.scenes.items()},
+                "models": [m.to_json() for m in self.models],
                 "trials": [t.to_json() for t in self.trials],
                 "generalization": [t.to_json() for t in self.generalization],
                 "timing": self.timing.to_json()}
@@ -282,9 +349,10 @@ class StudyResults:
     @classmethod
     def from_json(cls, doc: dict, out: str | Path) -> StudyResults:
         """The results document ``doc`` of a study whose files are in ``out`` (KeyError or
-        TypeError if a part is missing or of the wrong kind; the format is the caller's check)."""
+        TypeError if a part is missing or of the wrong kind; format and version are the
+        caller's checks)."""
         return cls(config=StudyConfig.from_json(doc["config"], out), size_perturbed=doc["config"]["size_perturbed"],
-                   scenes={s: SceneSummary.from_json(v) for s, v in doc["scenes"].items()},
+                   models=tuple(ModelSummary.from_json(m) for m in doc["models"]),
                    trials=tuple(TrialResult.from_json(t) for t in doc["trials"]),
                    generalization=tuple(TrialResult.from_json(t) for t in doc["generalization"]),
                    timing=StudyTiming.from_json(doc["timing"]))

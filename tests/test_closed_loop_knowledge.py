@@ -93,8 +93,10 @@ def test_model_json_holds_the_s_aog_and_the_fluent_c_aog(model_f, tmp_path):
     assert {"left_sleeve", "right_sleeve", "left_hem", "right_hem"} <= set(saog.goal)
     hem = model_f.caog["left_hem+right_hem"].fluents
     assert set(hem.parts) == {"left_hem", "right_hem"}
-    assert {p for p, _ in hem.pre} >= {"left_hem", "right_hem", "left_sleeve", "right_sleeve"}  # sleeves first, always
-    assert dict(hem.pre)["left_hem"] == FLAT and dict(hem.pre)["left_sleeve"] != FLAT
+    # the sleeves were folded first in every demonstration; the right sleeve's fold line moved
+    # part of the right hem in two of them, so its state before the hem fold is no precondition
+    assert {p for p, _ in hem.pre} == {"left_hem", "left_sleeve", "right_sleeve"}
+    assert dict(hem.pre)["left_hem"] == FLAT and dict(hem.pre)["left_sleeve"] != FLAT != dict(hem.pre)["right_sleeve"]
     back = load_model(save_model(model_f, tmp_path / "m.json"))
     assert back.saog.goal == saog.goal and back.saog.relations == saog.relations and back.saog.fluent == saog.fluent
     assert back.caog["left_hem+right_hem"].fluents.pre == hem.pre

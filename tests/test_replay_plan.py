@@ -1,5 +1,6 @@
-"""Replay planning: parse-graph choice and the mapping of learned knowledge onto a physical
-garment (Eq. 12, 16; role mapping for generalization). Pure: no pybullet."""
+"""Replay planning: parse-graph choice, the one executor's mapping of learned knowledge onto a
+physical garment (Eq. 12, 16; role mapping for generalization) and its one fallback for what
+the knowledge lacks. Pure: no pybullet."""
 
 from __future__ import annotations
 
@@ -13,13 +14,19 @@ from teleop_aog.learner.atomic import Gaussian2, straight_trajectory
 from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import (
+    LEARNED_PARTS,
+    PlanConfig,
+    anchored,
     choose_parse_graph,
     counterpart,
-    default_landing,
+    fallback_heights,
+    fallback_landing,
+    parts_learned,
     physical_description,
     plan,
     plan_action,
 )
+from teleop_aog.robot.fold import FoldConfig, carry_arc
 from teleop_aog.robot.garments import TROUSERS, TSHIRT, scaled
 
 
@@ -107,15 +114,65 @@ def test_an_action_without_counterpart_is_skipped_with_the_reason():
     assert step.action is None and "middle_left" in step.skipped
 
 
-def test_scene_a_knowledge_without_grasp_points_uses_the_default_fold():
+def test_scene_a_knowledge_without_grasp_points_is_the_robots_scripted_fold():
+    # procedure only: every part comes from the one fallback, the robot's scripted fold
     knowledge = ActionKnowledge("left_sleeve", 10, 1.0, {"left_sleeve": PartKnowledge("left_sleeve", "left_side", {"left": 10})}, [])
     model = _model([["left_sleeve"]], {"left_sleeve": knowledge})
     step = plan_action(model, knowledge, TSHIRT, _arm)
     stroke = step.action.strokes[0]
-    assert step.source == {"left_sleeve": "default"}
-    np.testing.assert_allclose(stroke.grasp, TSHIRT.keypoints["left_sleeve"])
-    np.testing.assert_allclose(stroke.release, default_landing(np.array(TSHIRT.keypoints["left_sleeve"])))
-    np.testing.assert_allclose(default_landing(np.array([-0.19, -0.24])), [-0.19, 0.24])  # a hem corner goes up
+    assert step.source == {"left_sleeve": dict.fromkeys(LEARNED_PARTS, "fallback")} and step.theta == {}
+    kp = np.array(TSHIRT.keypoints["left_sleeve"])
+    fold = TSHIRT.fold_for("left_sleeve")
+    np.testing.assert_allclose(stroke.grasp, kp)
+    # the scripted fold lands the sleeve mirrored about x = -0.10, FoldConfig.landing_offset short of it
+    mirror = np.array(fold.landing(tuple(kp)))
+    np.testing.assert_allclose(mirror, [0.10, 0.165])
+    np.testing.assert_allclose(stroke.release, mirror + FoldConfig().landing_offset * np.array([1.0, 0.0]), atol=1e-12)
+    # and carries it on the scripted half-ellipse: the same heights as robot.fold.carry_arc
+    cfg = FoldConfig()
+    arc = carry_arc(kp, stroke.release, cfg.arc_height_ratio, 40, cfg.grasp_height)
+    assert stroke.waypoints[:, 2].max() == pytest.approx(arc[:, 2].max(), rel=0.01)
+    np.testing.assert_allclose(stroke.waypoints[:, 1], 0.165, atol=1e-12)  # straight over the table
+
+
+def test_fallback_pieces_by_hand():
+    fold = TSHIRT.fold_for("left_hem+right_hem")  # the line y = 0
+    np.testing.assert_allclose(fallback_landing((-0.19, -0.24), fold, -0.02), [-0.19, 0.22])
+    np.testing.assert_allclose(fallback_landing((-0.19, -0.24), fold, 0.0), [-0.19, 0.24])
+    h = fallback_heights(np.array([0.0, 0.5, 1.0]), span=0.4, ratio=0.5, base=0.012)
+    np.testing.assert_allclose(h, [0.012, 0.012 + 0.5 * 0.2, 0.012])
+    # a learned path bent onto other end points; unchanged when they already match
+    path = np.column_stack([np.linspace(0, 1, 11), np.zeros(11)])
+    np.testing.assert_allclose(anchored(path, (0, 0), (1, 0)), path)
+    bent = anchored(path, (0, 0.1), (1, -0.1))
+    np.testing.assert_allclose(bent[[0, 5, -1]], [[0, 0.1], [0.5, 0.0], [1, -0.1]], atol=1e-12)
+
+
+def test_what_each_scene_can_learn():
+    assert parts_learned({"grasp_point": False, "trajectory": "none"}) == ()
+    assert parts_learned({"grasp_point": True, "trajectory": "none"}) == ("grasp", "landing")
+    assert parts_learned({"grasp_point": True, "trajectory": "predefined"}) == ("grasp", "landing", "path")
+    assert parts_learned({"grasp_point": True, "trajectory": "estimated"}) == ("grasp", "landing", "path")
+    assert parts_learned({"grasp_point": True, "trajectory": "full"}) == LEARNED_PARTS
+
+
+def test_the_ablation_switches_learned_parts_off():
+    model = _sleeve_model(virtual_factor=1.0)
+    knowledge = model.actions["left_sleeve"]
+    # demonstrated landing 3 cm past the mirror: used as learned, ignored by the fallback
+    part = knowledge.parts["left_sleeve"]
+    part.end = Gaussian2(part.end.mean + np.array([0.03, 0.0]), part.end.cov, 10)
+    part.virtual_scale = np.array([*(part.end.mean - part.start.mean), 0.0])
+    learned = plan_action(model, knowledge, TSHIRT, _arm).action.strokes[0]
+    fallback = plan_action(model, knowledge, TSHIRT, _arm, PlanConfig(learned=())).action.strokes[0]
+    landing_only = plan_action(model, knowledge, TSHIRT, _arm, PlanConfig(learned=("grasp", "landing")))
+    theta = TSHIRT.fold_for("left_sleeve").landing(TSHIRT.keypoints["left_sleeve"])[0] - TSHIRT.keypoints["left_sleeve"][0]
+    theta /= (part.end.mean - part.start.mean)[0]
+    np.testing.assert_allclose(learned.release, theta * part.end.mean, atol=1e-9)  # Eq. 16
+    np.testing.assert_allclose(fallback.release, (0.10 - 0.02, 0.165), atol=1e-9)
+    assert landing_only.source["left_sleeve"] == {"grasp": "learned", "landing": "learned", "path": "fallback", "height": "fallback"}
+    with pytest.raises(ReplayError, match="unknown part"):
+        PlanConfig(learned=("grasp", "lift"))
 
 
 def test_two_hands_on_one_side_cannot_be_planned():

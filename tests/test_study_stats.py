@@ -1,5 +1,6 @@
 """replay.stats: the tests (run by scipy.stats) computed by hand on paper-sized inputs, the
-paper's own printed numbers reproduced, and the guards for what scipy cannot take."""
+paper's own printed numbers reproduced, the effect sizes and their bootstrap intervals, and
+the guards for what scipy cannot take."""
 
 from __future__ import annotations
 
@@ -11,12 +12,19 @@ import pytest
 from teleop_aog.replay.stats import (
     PAPER,
     PLAN,
+    bootstrap_ci,
+    effect_size,
+    exact_wilcoxon_p,
     fit_landscape,
     format_p,
     friedman,
     friedman_min_p,
+    kendall_w,
     landscape,
+    paired_difference,
     paper_tests,
+    rank_biserial,
+    spearman,
     wilcoxon_min_p,
     wilcoxon_signed_rank,
 )
@@ -127,10 +135,11 @@ def test_friedman_all_tied_and_bad_input():
 
 def test_every_trial_failed_is_no_difference_not_nan():
     # all utilities 0 (every trial failed): scipy's statistics are 0 / 0 there, ours p = 1
-    results = paper_tests({s: [0.0] * 14 for s in "ABCDEF"})
-    assert len(results) == len(PLAN)
-    assert all(r.p == 1.0 and r.statistic == 0.0 and "no difference" in r.note for r, _ in results)
-    assert all(math.isfinite(v) for r, _ in results for v in (r.p, r.statistic, r.z or 0.0))
+    rows = paper_tests({s: [0.0] * 6 for s in "ABCDEF"})
+    assert len(rows) == len(PLAN)
+    assert all(r.result.p == 1.0 and r.result.statistic == 0.0 and "no difference" in r.result.note for r in rows)
+    assert all(math.isfinite(v) for r in rows for v in (r.result.p, r.result.statistic, r.result.z or 0.0))
+    assert all(r.effect.estimate == r.effect.low == r.effect.high == 0.0 and r.effect.note for r in rows)
 
 
 def test_format_p_is_paper_style():
@@ -141,13 +150,23 @@ def test_format_p_is_paper_style():
 
 def test_paper_tests_run_the_plan():
     rng = np.random.default_rng(7)
-    util = {s: list(rng.normal(i, 1, 14)) for i, s in enumerate("ABCDEF")}
-    results = paper_tests(util)
-    assert [(r.test, r.groups) for r, _ in results] == [(t, g) for t, g, _ in PLAN]
+    util = {s: list(rng.normal(i, 1, 8)) for i, s in enumerate("ABCDEF")}
+    rows = paper_tests(util)
+    assert [(r.result.test, r.result.groups) for r in rows] == [(t, g) for t, g, _ in PLAN]
     assert set(PAPER) == {(t, g) for t, g, _ in PLAN}
-    assert all(r.n == 14 for r, _ in results)
+    assert all(r.result.n == 8 for r in rows)
+    for r in rows:  # each test carries its effect size: a paired mean difference or Kendall's W
+        kind = "mean difference" if r.result.test == "wilcoxon" else "Kendall's W"
+        assert r.effect.kind == kind and r.effect.low <= r.effect.estimate <= r.effect.high
+        assert (r.rank_biserial is None) == (r.result.test == "friedman")
+    ad = rows[0]
+    assert ad.effect.estimate == pytest.approx(np.mean(np.subtract(util["D"], util["A"])))
+    assert ad.p_exact == pytest.approx(exact_wilcoxon_p(util["A"], util["D"]))
     # a subset of scenes runs only the tests it can
-    assert [r.groups for r, _ in paper_tests({"A": util["A"], "D": util["D"]})] == [("A", "D")]
+    assert [r.result.groups for r in paper_tests({"A": util["A"], "D": util["D"]})] == [("A", "D")]
+    # the same scores and seed give the same intervals
+    again = paper_tests(util)
+    assert [r.effect for r in again] == [r.effect for r in rows]
 
 
 def test_landscape_recovers_a_bilinear_surface():
@@ -164,3 +183,64 @@ def test_smallest_reachable_p():
     assert wilcoxon_min_p(4) > 0.05 > wilcoxon_min_p(5)
     data = {"A": [1, 1, 1], "B": [2, 2, 2], "C": [3, 3, 3]}
     assert friedman_min_p(3, 3) == pytest.approx(friedman(data).p)
+
+
+def test_rank_biserial_by_hand():
+    # d = [1, -2, 3, 4]: ranks of |d| 1, 2, 3, 4; W+ = 8, W- = 2, n (n + 1) / 2 = 10
+    assert rank_biserial([0, 0, 0, 0], [1, -2, 3, 4]) == pytest.approx((8 - 2) / 10)
+    assert rank_biserial([0, 0, 0], [1, 2, 3]) == 1.0 and rank_biserial([1, 2, 3], [0, 0, 0]) == -1.0
+    assert rank_biserial([1, 2], [1, 2]) == 0.0  # no difference
+
+
+def test_kendall_w_by_hand():
+    # every block ranks A < B < C: perfect concordance, W = 1; the Friedman chi2 is n (k - 1)
+    assert kendall_w([1, 1, 1, 1], [2, 2, 2, 2], [3, 3, 3, 3]) == pytest.approx(1.0)
+    # 2 blocks that disagree exactly (ranks 1 2 3 and 3 2 1): rank sums 4, 4, 4, W = 0
+    assert kendall_w([1, 3], [2, 2], [3, 1]) == pytest.approx(0.0)
+    # 3 blocks, rank sums R = (4, 5, 9): chi2 = 12 / (3 * 3 * 4) * (16 + 25 + 81) - 3 * 3 * 4 = 4.667, W = chi2 / 6
+    assert kendall_w([1, 2, 1], [2, 1, 2], [3, 3, 3]) == pytest.approx((12 / 36 * 122 - 36) / 6)
+
+
+def test_paired_difference_and_its_interval():
+    x = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    y = x + np.array([0.5, 1.5, 1.0, 2.0, 0.0, 1.0])
+    e = paired_difference(x, y, seed=3)
+    assert e.estimate == pytest.approx(1.0) and e.low < 1.0 < e.high and e.high - e.low < 2.0
+    assert e == paired_difference(x, y, seed=3)  # seeded
+    flat = paired_difference(x, x + 2.0)  # every difference equal: the interval is the point
+    assert (flat.estimate, flat.low, flat.high) == (2.0, 2.0, 2.0) and "equal" in flat.note
+
+
+def test_bootstrap_interval_covers_the_mean_at_about_its_level():
+    # 200 samples of 8 from N(0, 1): the BCa 95 % interval of the mean should cover 0 in
+    # roughly 95 % of them (BCa is a little liberal at n = 8: accept 82-99 %)
+    rng = np.random.default_rng(11)
+    covered = 0
+    for k in range(200):
+        v = rng.normal(0.0, 1.0, 8)
+        low, high, _ = bootstrap_ci((v,), np.mean, n_resamples=999, seed=k)
+        covered += low <= 0.0 <= high
+    assert 0.82 <= covered / 200 <= 0.99, covered
+    low, high, note = bootstrap_ci((np.array([1.0, 2.0]),), np.mean)
+    assert low == high == 1.5 and "only 2" in note
+
+
+def test_effect_size_of_a_friedman_triple():
+    rng = np.random.default_rng(5)
+    groups = [rng.normal(m, 0.3, 8) for m in (0.0, 1.0, 2.0)]
+    e = effect_size("friedman", groups)
+    assert e.kind == "Kendall's W" and e.estimate == pytest.approx(kendall_w(*groups)) and 0 <= e.low <= e.estimate <= e.high <= 1
+
+
+def test_exact_wilcoxon_p():
+    # n = 6 differences of one sign, no ties: the exact two-sided p is 2 / 2^6
+    assert exact_wilcoxon_p(np.zeros(6), np.arange(1.0, 7.0)) == pytest.approx(2 / 64)
+    assert exact_wilcoxon_p(np.zeros(3), [1.0, 1.0, 2.0]) is None  # a tie: no exact distribution
+    assert exact_wilcoxon_p(np.zeros(3), [0.0, 1.0, 2.0]) is None  # a zero difference
+
+
+def test_spearman():
+    x = np.arange(10.0)
+    r = spearman(x, -x**3)
+    assert r.rho == pytest.approx(-1.0) and r.p < 0.001 and r.n == 10 and r.low <= r.rho <= r.high
+    assert spearman(x, np.ones(10)) is None and spearman([1.0, 2.0], [2.0, 1.0]) is None
