@@ -489,7 +489,8 @@ def _statistics_section(tests: list[stats.TestRow], n: int) -> list[str]:
     return lines + [_power_line(n), ""] + (notes + [""] if notes else [])
 
 
-def _claims_section(tests: list[stats.TestRow], correlation: stats.Correlation | None) -> list[str]:
+def _claims_section(tests: list[stats.TestRow], correlation: stats.Correlation | None, rows: list[SceneRow],
+                    n: int) -> list[str]:
     lines = ["## The paper's claims, checked", ""]
     lines += _table(["claim", "in this simulation", "evidence"], [list(c) for c in claim_verdicts(tests, correlation)])
     lines += ["*supported*: significant (p < .05) in the paper's direction; *not supported*: no significant difference "
@@ -497,7 +498,47 @@ def _claims_section(tests: list[stats.TestRow], correlation: stats.Correlation |
               "Why a claim fares as it does is in the ablation below (what was learned and what the fallback supplied) and "
               "in the virtual-world record above (what each scene's virtual cloth did to the demonstrations); docs/study.md "
               "discusses it.", ""]
-    return lines
+    return lines + _why_lines(rows, n)
+
+
+def _why_lines(rows: list[SceneRow], n: int) -> list[str]:
+    """Why the claims fare as they do, from this run's own numbers: what each interaction
+    level lets the robot take from the knowledge, what each physics level's virtual cloth did
+    to the demonstrations, what the ablation measured, and what N allows."""
+    by = {r.scene: r for r in rows}
+    lines = ["### Why", ""]
+    pairs = [(lo, hi) for lo, hi in (("A", "D"), ("B", "E"), ("C", "F")) if lo in by and hi in by]
+    if pairs:
+        parts = "; ".join(f"{lo} uses {', '.join(parts_learned(by[lo].features)) or 'nothing low-level'}, "
+                          f"{hi} adds {', '.join(p for p in parts_learned(by[hi].features) if p not in parts_learned(by[lo].features)) or 'nothing'}"
+                          for lo, hi in pairs)
+        lines.append(f"- **Interaction (β).** What a scene's knowledge gives the robot, the rest coming from the one fallback: {parts}. "
+                     "D's and E's learned path is the straight line between their learned points, which is the fallback's path too, "
+                     "so between B and E (and between A and D, whose grasp and landing points are the animation's) what differs is "
+                     "where the demonstrations put the points, not the carry.")
+    levels: dict[str, list[str]] = {lv: [] for lv in ("low", "median", "high")}
+    for r in rows:
+        if r.landing_error_m is not None:
+            levels.setdefault(r.physics, []).append(f"{r.scene} {_cm(r.landing_error_m)} (drag {_cm(r.drag_m)})")
+    levels = {lv: v for lv, v in levels.items() if v}
+    if levels:
+        lines.append("- **Physics (α).** How far from where the subjects meant it their virtual cloth laid a grasped point: "
+                     + "; ".join(f"{lv}: {', '.join(v)}" for lv, v in levels.items())
+                     + ". The low level's kinematic sheet lands every point exactly on its geometric mirror image, the "
+                     "target the robot's scripted fold also aims at, so low-physics knowledge is the geometry; the simulated "
+                     "cloths land points off it and the subjects correct their aim for what their cloth does, so their knowledge "
+                     "carries those corrections, useful to the robot only as far as the virtual cloth behaves like the robot's "
+                     "(the high level is the robot's own cloth model; the median one is coarser, stiffer and more slippery).")
+    ab = [r for r in rows if r.fallback and len(r.fallback) == len(r.paired)]
+    if ab:
+        lines.append("- **What was learned** (learned − fallback alone, mean over replications): "
+                     + ", ".join(f"{r.scene} {np.mean(np.subtract(r.paired, r.fallback)):+.2f}" for r in ab)
+                     + ". A difference near 0 means the scene's knowledge added nothing the robot's own fold lacked.")
+    w, exact = stats.wilcoxon_min_p(n), (2.0 / 2**n if n >= 1 else 1.0)
+    if min(w, exact) >= SIGNIFICANCE:
+        lines.append(f"- **N.** With {n} replications no Wilcoxon test can reach p < .05 (smallest p {min(w, exact):.3f}): "
+                     "a claim is then untestable here, not refuted; read the effect sizes and their intervals.")
+    return lines + [""]
 
 
 def _ablation_section(rows: list[SceneRow]) -> list[str]:
@@ -614,7 +655,8 @@ def write_report(results: StudyResults, out: str | Path) -> Path:
     correlation = stats.spearman(kx, ky, seed=results.config.seed) if len(kx) >= 3 else None
     coef = landscape_figure(rows, fig_dir / "utility_landscape.png") if any(r.scores for r in rows) else None
     scores_figure(results, rows, fig_dir / "scene_scores.png")
-    ablation_figure(rows, fig_dir / "ablation.png")
+    if any(r.fallback for r in rows):  # the ablation ran (its section shows the figure)
+        ablation_figure(rows, fig_dir / "ablation.png")
     ketf_figure(results, fig_dir / "ketf_vs_utility.png")
     fold_sequence_figure(results.generalization, fig_dir / "fold_sequence.png")
     sheets = [f"figures/contact_sheet_{c}.png" for c in ("learned", "fallback")
@@ -623,7 +665,7 @@ def write_report(results: StudyResults, out: str | Path) -> Path:
                                                 "ketf_vs_utility": None if correlation is None else correlation.to_json()},
                                                indent=1) + "\n")
     lines = [*_intro(results), *_knowledge_section(results, rows), *_transfer_section(rows),
-             *_statistics_section(tests, results.config.replications), *_claims_section(tests, correlation),
+             *_statistics_section(tests, results.config.replications), *_claims_section(tests, correlation, rows, results.config.replications),
              *_ablation_section(rows), *_ketf_section(correlation, rows)]
     if coef is not None:
         lines += _landscape_section(coef)

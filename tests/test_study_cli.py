@@ -1,8 +1,10 @@
-"""``teleop study`` as a real subprocess: a small study end to end (slow: real pybullet trials),
-the report rebuilt from a results table, and the bad-input cases (exit 2, one line)."""
+"""``teleop study`` as a real subprocess: a small replicated study end to end (slow: real
+virtual cloth and pybullet trials), the report rebuilt from a results table, the options
+``--quick`` sets, and the bad-input cases (exit 2, one line)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -11,37 +13,66 @@ import pytest
 from test_study_report import results_table
 
 
-def teleop(*args, timeout=900):
+def teleop(*args, timeout=1200):
     return subprocess.run([sys.executable, "-m", "teleop_aog", *map(str, args)], capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.mark.slow
 def test_small_study_end_to_end(tmp_path):
     out = tmp_path / "study"
-    done = teleop("study", "--scenes", "A,F", "--demos", "3", "--trials", "2", "--garments", "towel",
-                  "--nodes", "80", "--sim-hz", "100", "--seed", "1", "--out", out)
+    done = teleop("study", "--scenes", "A,F", "--replications", "2", "--demos", "3", "--trials", "1", "--ablation-trials", "1",
+                  "--garments", "towel", "--seed", "1", "--out", out)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "wilcoxon A-D" not in done.stdout  # scenes B-E absent: only what can be tested
     results = json.loads((out / "results.json").read_text())
-    assert [(r["scene"], r["trial"]) for r in results["trials"]] == [("A", 0), ("F", 0), ("A", 1), ("F", 1)]
+    assert [(r["replication"], r["condition"], r["scene"]) for r in results["trials"]] == [
+        (0, "learned", "A"), (0, "learned", "F"), (0, "fallback", "A"), (0, "fallback", "F"),
+        (1, "learned", "A"), (1, "learned", "F"), (1, "fallback", "A"), (1, "fallback", "F")]
     assert [r["garment"] for r in results["generalization"]] == ["t-shirt", "towel"]
-    assert results["trials"][0]["perturbation"] == results["trials"][1]["perturbation"]  # paired: same trial, same garment pose
-    assert results["trials"][0]["perturbation"] != results["trials"][2]["perturbation"]
+    first, second = results["trials"][0], results["trials"][4]
+    assert first["perturbation"] == results["trials"][1]["perturbation"]  # paired: same trial, same garment pose
+    assert first["perturbation"] != second["perturbation"]  # replications draw their own
     for row in results["trials"] + results["generalization"]:
         assert row["status"] in ("ok", "failed", "error")
         if row["status"] == "ok":
             assert 0.0 <= row["utility"] <= 10.0 and row["executed"] and len(row["areas"]) == len(row["executed"]) + 1
+            assert row["image"] and (out / row["image"]).stat().st_size > 500  # the final cloth, rendered
     assert any(r["status"] == "ok" for r in results["trials"])  # the robot folded at least once
-    assert all(results["scenes"][s]["ketf"] > 0 for s in "AF")  # KETF against the physical t-shirt
+    assert all(m["ketf"] > 0 for m in results["models"])  # KETF against the physical t-shirt
+    virtual_f = [m["virtual"] for m in results["models"] if m["scene"] == "F"]
+    assert all(v["actions"] >= 3 * 3 and v["landing_error_m"] is not None for v in virtual_f)  # the cloth was simulated
     report = (out / "report.md").read_text()
     assert "## Generalization to unseen garments" in report and "| towel |" in report
-    assert sorted(p.name for p in (out / "models").iterdir()) == ["model_A.json", "model_F.json"]
-    assert len(list((out / "demos").glob("*.mcap"))) == 6
-    assert "study: 6/6" in done.stderr  # the progress line reached the end
+    assert "## The paper's claims, checked" in report and "## Ablation" in report
+    assert (out / "figures" / "contact_sheet_learned.png").stat().st_size > 5000
+    assert (out / "figures" / "utility_landscape.png").exists() and (out / "stats.json").exists()
+    assert sorted(p.name for p in (out / "models" / "rep1").iterdir()) == ["model_A.json", "model_F.json"]
+    assert len(list((out / "demos" / "rep0").glob("*.mcap"))) == 6
+    assert "study: 10/10" in done.stderr  # the progress line reached the end
+
+
+def _config(*argv):
+    from teleop_aog.verbs import study as verb
+
+    parser = argparse.ArgumentParser()
+    verb.add_arguments(parser)
+    return verb.config_from_args(parser.parse_args([*argv, "--out", "o"]))
+
+
+def test_quick_sets_the_small_sizes():
+    default, quick = _config(), _config("--quick")
+    assert (default.replications, default.demos, default.trials, default.ablation_trials) == (6, 30, 2, 1)
+    assert default.garments == ("trousers", "shorts", "dress", "towel") and default.generalize_scene == "F"
+    assert (quick.replications, quick.demos, quick.trials, quick.ablation_trials, quick.quick) == (2, 5, 1, 0, True)
+    assert quick.garments == () and quick.generalize_scene == ""  # no generalization runs
+    assert quick.scenes == default.scenes == tuple("ABCDEF")
+    # the robot's cloth is the high-fidelity virtual cloth's unless asked otherwise; 0 keeps robot.sim's own
+    assert (default.sim.nodes, default.sim.hz) == (120, 120.0)
+    assert (_config("--nodes", "0", "--sim-hz", "0").sim.nodes, _config("--nodes", "0").sim.hz) == (None, 120.0)
 
 
 def test_report_only_rebuilds_the_report(tmp_path):
-    (tmp_path / "results.json").write_text(json.dumps(results_table().to_json()))
+    (tmp_path / "results.json").write_text(json.dumps(results_table(replications=3).to_json()))
     done = teleop("study", "--report-only", "--out", tmp_path)
     assert done.returncode == 0, done.stderr
     text = (tmp_path / "report.md").read_text()
@@ -50,7 +81,8 @@ def test_report_only_rebuilds_the_report(tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--scenes", "A,G"], "--scenes: unknown scene G"),
-    (["--trials", "1"], "--trials must be at least 2"),
+    (["--replications", "1"], "--replications must be at least 2"),
+    (["--ablation-trials", "3"], "--ablation-trials must be between 0 and --trials (2), got 3"),
     (["--garments", "hat"], "--garments: unknown garment hat"),
     (["--from", "/nonexistent/dir"], "--from is not a directory"),
     (["--report-only"], "results.json: no such file"),
@@ -65,11 +97,14 @@ def test_from_dir_without_the_scene_is_exit_2(tmp_path):
     from teleop_aog.fixtures import recordings
 
     src = tmp_path / "demos"
-    src.mkdir()
-    for p in recordings("t-shirt")[:1]:  # one scene-A file only
-        (src / p.name).write_bytes(p.read_bytes())
-    done = teleop("study", "--from", src, "--scenes", "A,F", "--out", tmp_path / "o", "--quiet")
+    for r in range(2):
+        (src / f"rep{r}").mkdir(parents=True)
+        for p in recordings("t-shirt")[:1]:  # one scene-A file only
+            (src / f"rep{r}" / p.name).write_bytes(p.read_bytes())
+    done = teleop("study", "--from", src, "--replications", "2", "--scenes", "A,F", "--out", tmp_path / "o", "--quiet")
     assert done.returncode == 2 and "no demonstrations of scene(s) F" in done.stderr, done.stderr
+    missing = teleop("study", "--from", src, "--replications", "3", "--out", tmp_path / "o", "--quiet")
+    assert missing.returncode == 2 and "--from has no rep2" in missing.stderr, missing.stderr
 
 
 def test_results_file_that_is_not_one_is_exit_2(tmp_path):

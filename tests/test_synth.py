@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from teleop_aog.fixtures.fidelity import SCENES, attribute_kl, virtual_garment
+from teleop_aog.fixtures.demonstrator import HAND_ABOVE
+from teleop_aog.fixtures.fidelity import SCENES
 from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
 from teleop_aog.fixtures.synth import SynthConfig, check_config, seeded_start_ns, session_messages, write_episodes
 from teleop_aog.recorder.messages import schema_name_for_key
@@ -83,42 +84,45 @@ def ns(e) -> int:
 
 
 @pytest.fixture(scope="module")
-def many_e():
-    """240 demos of scene E by 6 subjects: the statistics' sample (messages not decoded)."""
-    return sessions("E", 240, subjects=6, seed=3)
+def many_d():
+    """240 demos of scene D by 6 subjects: the statistics' sample (messages not decoded). Scene
+    D's tracked hand grasps with the subject's own precision, and its virtual cloth is the
+    kinematic sheet, so a large sample costs no cloth simulation."""
+    return sessions("D", 240, subjects=6, seed=3)
 
 
 # -- statistics ------------------------------------------------------------------------------
-def test_fold_orders_follow_the_task_grammar(many_e):
+def test_fold_orders_follow_the_task_grammar(many_d):
     task = packaged_task(GARMENTS["t-shirt"])
     expected = sequence_probabilities(task)
-    counts = Counter(d.labels for d, _ in many_e)
-    n = len(many_e)
+    counts = Counter(d.labels for d, _ in many_d)
+    n = len(many_d)
     assert set(counts) <= set(expected)
     chi2 = sum((counts.get(seq, 0) - n * p) ** 2 / (n * p) for seq, p in expected.items())
     assert chi2 < 16.3, (chi2, counts)  # chi-square, 3 dof, p = 0.001
     left_first = sum(c for seq, c in counts.items() if seq[0] == "left_sleeve") / n
     assert abs(left_first - 0.7) < 0.1
     # and the recorded events say the same: the first grasp is by the hand of that sleeve
-    for demo, m in many_e[:40]:
+    for demo, m in many_d[:40]:
         first = actions_of(decoded(m, "/events"))[0][0]
         assert first == ("left" if demo.labels[0] == "left_sleeve" else "right")
 
 
-def test_grasp_points_scatter_around_keypoints_with_subject_precision(many_e):
+def test_grasp_points_scatter_around_the_aim_with_subject_precision(many_d):
     residuals = []  # per axis, divided by the subject's precision
     nearest_ok = 0
     total = 0
-    for demo, m in many_e:
+    for demo, m in many_d:
         msgs = decoded(m, "/events", "/scene")
         info = stream(msgs, "/scene")[0][1]
         kp = {k: np.array(v) for k, v in info["garment"]["keypoints"].items()}
-        truth = {(h, t): k for a in demo.actions for h, t, k in zip(a.hands, a.grasp_ns, a.keypoints)}
+        # where each hand aimed: the keypoint, or the nearest cloth once its part was folded away
+        truth = {(h, t): (k, aim) for a in demo.actions for h, t, k, aim in zip(a.hands, a.grasp_ns, a.keypoints, a.aimed)}
         for hand, grasp, _ in actions_of(msgs):
             point = np.array(grasp["data"]["point"])
-            key = truth[(hand, ns(grasp))]
+            key, aim = truth[(hand, ns(grasp))]
             xy = vr_to_garment(point, info)[:2]
-            residuals.append((xy - kp[key]) / demo.spec.subject.precision)
+            residuals.append((xy - aim) / demo.spec.subject.precision)
             nearest = min(kp, key=lambda k: np.linalg.norm(kp[k] - xy))
             nearest_ok += nearest == key
             total += 1
@@ -128,9 +132,9 @@ def test_grasp_points_scatter_around_keypoints_with_subject_precision(many_e):
     assert nearest_ok / total > 0.97  # the learner's nearest-keypoint labels are mostly right
 
 
-def test_pose_streams_are_90_hz_y_up_with_head_above_hands(many_e):
+def test_pose_streams_are_90_hz_y_up_with_head_above_hands(many_d):
     drops = samples = 0
-    for demo, m in many_e[:12]:
+    for demo, m in many_d[:12]:
         msgs = decoded(m)
         info = stream(msgs, "/scene")[0][1]
         head = stream(msgs, "head/pose")
@@ -280,14 +284,17 @@ def _hand_labels(demo):
     return out
 
 
-def test_scene_e_lines_go_from_grasp_to_a_scattered_release():
+def test_scene_e_records_points_of_a_lifted_carry_that_scatter():
+    # E's subject carries the simulated cloth as in F (a lift, carry-over and lay-down arc);
+    # what the scene records for learning is only the grasp and release points: the learner
+    # estimates the straight line between them (features.trajectory "estimated")
     ends: dict[str, list] = {}
     for demo, m in sessions("E", 6):
         msgs = decoded(m)
         info = stream(msgs, "/scene")[0][1]
         assert info["features"]["trajectory"] == "estimated"
         for (hand, grasp, release, path), label in zip(_carry_paths(msgs), _hand_labels(demo)):
-            assert _off_line(path) < 0.012
+            assert _off_line(path) > 0.03
             ends.setdefault((label, hand), []).append(vr_to_garment(np.array(release["data"]["point"]), info)[:2])
     assert max(np.std(np.array(p), axis=0).max() for p in ends.values()) > 0.005
 
@@ -299,26 +306,15 @@ def test_scene_f_records_the_lift_carry_and_lay_down_arc():
         assert info["features"] == {"procedure": True, "grasp_point": True, "trajectory": "full"}
         for hand, grasp, release, path in _carry_paths(msgs):
             lift = vr_to_table(path, info)[:, 2]
-            assert lift.max() - lift[0] > 0.05  # lifted well off the table ...
-            assert abs(lift[-1] - lift[0]) < 0.01  # ... and laid down again
+            laid = vr_to_table(np.array(release["data"]["point"]), info)[2]
+            assert lift.max() - max(lift[0], lift[-1]) > 0.03  # lifted well off the cloth ...
+            # ... and laid down again: the hand ends HAND_ABOVE the release point (the grasp may
+            # start higher, on a layer an earlier fold left lying loose)
+            assert abs(lift[-1] - laid - HAND_ABOVE) < 0.01
             assert _off_line(path) > 0.05
 
 
-# -- physics fidelity ------------------------------------------------------------------------------
-def test_kl_divergence_falls_as_physics_fidelity_rises():
-    shirt = GARMENTS["t-shirt"]
-    alphas = np.linspace(0.0, 1.0, 11)
-    kls = [attribute_kl(shirt, a) for a in alphas]
-    assert all(a > b for a, b in zip(kls, kls[1:-1])) and kls[-1] == pytest.approx(0.0, abs=1e-12)
-    # sampled virtual garments agree: their size error shrinks with alpha
-    errors = []
-    for alpha in (0.2, 0.6, 0.95):
-        rng = np.random.default_rng(1)
-        scales = [virtual_garment(shirt, alpha, rng).scale for _ in range(400)]
-        errors.append(np.mean(np.abs(np.array(scales) - 1.0)))
-    assert errors[0] > errors[1] > errors[2]
-
-
+# -- the scene's fidelity (its virtual cloth: tests/test_synth_physics.py) -------------------------
 def test_scene_info_carries_the_virtual_garment_and_fidelity():
     for scene in "AF":
         demo, m = sessions(scene, 1)[0]
