@@ -272,7 +272,7 @@ def contact_sheet(results: StudyResults, out: Path, condition: str, path: Path) 
                 ax.set_ylabel(s, rotation=0, labelpad=10, fontsize=9)
             if i == len(scenes) - 1:
                 ax.set_xlabel(f"r{r} t{k}", fontsize=6)
-    fig.suptitle(f"Final cloth of every trial ({condition}); blue: face up, orange: folded over (face down)", fontsize=8)
+    fig.suptitle(f"Final cloth of every trial ({condition}); blue: face up, magenta: folded over (face down)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -597,7 +597,7 @@ def _pictures_section(sheets: list[str]) -> list[str]:
         return []
     lines = ["## The final cloth of every trial", "",
              "Top views rendered from pybullet (its TinyRenderer) at the end of each trial; rows are scenes, columns "
-             "replication and trial. Blue triangles face up, orange ones were turned face-down by a fold.", ""]
+             "replication and trial. Blue triangles face up, magenta ones were turned face-down by a fold.", ""]
     return lines + [f"![{Path(s).stem}]({s})" for s in sheets] + [""]
 
 

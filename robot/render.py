@@ -16,9 +16,10 @@ import numpy as np
 
 from teleop_aog.robot._quiet import quiet_output
 
-#: Colours (RGBA) of the cloth's face-up and face-down triangles.
-FACE_UP = (0.20, 0.45, 0.85, 1.0)
-FACE_DOWN = (0.95, 0.55, 0.15, 1.0)
+#: Colours (RGBA) of the cloth's face-up and face-down triangles: a blue and a magenta, both
+#: far in hue from the simulated table's tan (0.6, 0.45, 0.3) under the renderer's shading.
+FACE_UP = (0.20, 0.50, 0.95, 1.0)
+FACE_DOWN = (0.90, 0.10, 0.55, 1.0)
 #: Height the drawn mesh is raised above the simulated one (m), so the table never hides it.
 LIFT = 0.004
 _FOV_DEG = 40.0
