@@ -54,10 +54,11 @@ physical garment only through a robot that places it, and perceives the garment,
 ``sigma_m``; two attribute distributions closer than that are indistinguishable in the
 physical world. Without the floor a scene whose points are pre-defined (scene D's landings:
 every demonstration the same point, a covariance of the learner's 1 mm^2 regulariser) has a
-KL of ``d^2 / (2 mm^2)`` for a small offset ``d``, thousands of nats that measure the
-regulariser, not the transfer; with it every term is bounded by roughly
-``d^2 / (4 sigma_m^2) + ln 2`` for a narrow ``p^V`` and barely changed for a broad one, so the
-numbers mean the same thing in every scene.
+KL of about ``d^2 / (2 mm^2) + 94`` nats for an offset ``d`` (against a 1 cm physical spread):
+hundreds to thousands of nats that measure the regulariser, not the transfer. With the floor a
+narrow ``p^V`` (``Sigma_V << sigma_m^2``) gives ``d^2 / (2 sigma_m^2)``, the squared offset in
+units of the robot's own precision, and a broad one is barely changed, so the numbers mean the
+same thing in every scene.
 
 The physical side is **plain data** (:func:`physical_from_dict`), so the learner never imports
 ``robot/``: ``{"name", "keypoints": {name: [x, y]}, "roles": {name: role}, "folds": [{"grasp":

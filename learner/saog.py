@@ -269,7 +269,9 @@ def virtual_fold(now: np.ndarray, grasps: Sequence[tuple[np.ndarray, np.ndarray]
 def default_landing(point) -> np.ndarray:
     """Where an area is laid when the demonstration recorded no points (scene A): mirrored over
     the garment's centre line across its larger offset from the centre (a sleeve across the
-    body, a hem corner up): replay's default carry (``replay.plan.default_landing``)."""
+    body, a hem corner up). The learner's own stand-in, used only to follow the S-AOG's fluents
+    through a scene-A demonstration (the recording names no fold line); the robot's fallback
+    lands a point by the physical fold's line instead (``replay.plan.fallback_landing``)."""
     p = np.asarray(point, dtype=float)[:2].copy()
     axis = 0 if abs(p[0]) >= abs(p[1]) else 1
     p[axis] = -p[axis]

@@ -131,3 +131,48 @@ def test_caog_preconditions_and_states():
     assert caog["a"].preconditions == ()
     states = dict(caog["b"].pre_states)
     assert states[("a",)] == pytest.approx(2 / 3) and states[()] == pytest.approx(1 / 3)
+
+
+def test_parse_graph_ketf_with_its_variance_floor():
+    from teleop_aog.learner.ketf import floored, parse_graph_ketf
+
+    phys = physical_from_dict(PHYSICAL)
+    roles = {"left_hem": "bottom_left"}
+    # a pre-defined point (the learner's 1 mm^2 regulariser) 1 cm off the physical landing (0.2, 0.2)
+    narrow = {"left_hem": {"left_hem": {"start": {"mean": [0.2, -0.2], "cov": 1e-6 * np.eye(2)},
+                                        "end": {"mean": [0.21, 0.2], "cov": 1e-6 * np.eye(2)}}}}
+    unfloored = parse_graph_ketf(narrow, {("left_hem",): 1.0}, roles, (0.5, 0.5), phys, floor_m=1e-12)
+    k = parse_graph_ketf(narrow, {("left_hem",): 1.0}, roles, (0.5, 0.5), phys)
+    # floored: Sigma_V + sigma^2 I ~ sigma^2 I, so each term is |d|^2 / (2 sigma^2) + the small covariance terms
+    start_term = kl_gaussian(np.array([0.2, -0.2]), 1e-4 * np.eye(2), np.array([0.2, -0.2]), floored(1e-6 * np.eye(2), 0.01))
+    end_term = kl_gaussian(np.array([0.2, 0.2]), 1e-4 * np.eye(2), np.array([0.21, 0.2]), floored(1e-6 * np.eye(2), 0.01))
+    assert k.total == pytest.approx(start_term + end_term) and k.floor_m == 0.01 and not k.stateful
+    assert end_term == pytest.approx(0.5, abs=0.02)  # (1 cm)^2 / (2 (1 cm)^2)
+    assert unfloored.total > 100 * k.total  # the regulariser, not the transfer
+    # the expectation over parse graphs: each parse graph's sum over its actions, weighted (renormalised)
+    two = parse_graph_ketf(narrow, {("left_hem",): 0.2, ("left_hem", "left_hem"): 0.6}, roles, (0.5, 0.5), phys)
+    assert two.total == pytest.approx(0.25 * k.total + 0.75 * 2 * k.total) and two.mean_actions == pytest.approx(1.75)
+    assert two.per_action["left_hem"] == pytest.approx(two.total)
+    with pytest.raises(LearnerError, match="no complete parse graph"):
+        parse_graph_ketf(narrow, {}, roles, (0.5, 0.5), phys)
+    with pytest.raises(LearnerError, match="'right_hem', which has no knowledge"):
+        parse_graph_ketf(narrow, {("right_hem",): 1.0}, roles, (0.5, 0.5), phys)
+
+
+def test_parse_graph_ketf_follows_the_folded_garment():
+    from teleop_aog.learner.ketf import fold_pieces, grasp_point, parse_graph_ketf
+
+    square = np.array([[-0.25, -0.25], [0.25, -0.25], [0.25, 0.25], [-0.25, 0.25]])
+    fold = physical_from_dict(PHYSICAL).folds[0]  # the line y = 0
+    pieces = fold_pieces([square], fold, (0.2, -0.2))
+    assert len(pieces) == 2 and all(np.all(p[:, 1] >= -1e-12) for p in pieces)  # the bottom half went on top
+    np.testing.assert_allclose(grasp_point(pieces, (0.2, 0.1)), (0.2, 0.1))  # cloth lies there: the point itself
+    np.testing.assert_allclose(grasp_point(pieces, (0.2, -0.2)), (0.2, 0.0), atol=1e-12)  # folded away: the nearest cloth, 20 cm off
+    np.testing.assert_allclose(grasp_point(pieces, (0.2, -0.02)), (0.2, -0.02))  # within 3 cm of the cloth: as aimed
+    phys = physical_from_dict({**PHYSICAL, "outline": square.tolist()})
+    parts = {"left_hem": {"left_hem": {"start": {"mean": [0.2, -0.2], "cov": 1e-4 * np.eye(2)}, "end": None}}}
+    once = parse_graph_ketf(parts, {("left_hem",): 1.0}, {"left_hem": "bottom_left"}, (0.5, 0.5), phys)
+    twice = parse_graph_ketf(parts, {("left_hem", "left_hem"): 1.0}, {"left_hem": "bottom_left"}, (0.5, 0.5), phys)
+    # the second time the corner lies on the fold line: its grasp is 20 cm from the learned one,
+    # about (20 cm)^2 / (2 * 2 (1 cm)^2) = 100 nats more (the floored virtual variance is 2 (1 cm)^2)
+    assert once.stateful and 90 < twice.total - 2 * once.total < 110
