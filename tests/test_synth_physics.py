@@ -12,7 +12,15 @@ import pytest
 
 from teleop_aog.fixtures.demonstrator import DRAG_TOLERANCE, LIFT_STEP, MAX_OFFSET, Adaptation
 from teleop_aog.fixtures.fidelity import ASSET_SIZE_SD, PHYSICS, SCENES
-from teleop_aog.fixtures.physics import FoldOutcome, KinematicSheet, PinchTrack, SimulatedCloth, grasp_target, staying, virtual_cloth
+from teleop_aog.fixtures.physics import (
+    FoldOutcome,
+    KinematicSheet,
+    PinchTrack,
+    SimulatedCloth,
+    grasp_target,
+    staying,
+    virtual_cloth,
+)
 from teleop_aog.fixtures.synth import scene_asset
 from teleop_aog.robot.cloth_world import ClothWorldConfig
 from teleop_aog.robot.garments import TSHIRT
