@@ -1,7 +1,8 @@
 """Garment definitions: the physical truth of every garment, as pure data.
 
 Nothing here imports pybullet: the synthetic demonstrator (``fixtures/``) reads these
-definitions to build its virtual garment (distorted by the scene's physics fidelity), the
+definitions to build its virtual garment (the same garment a few per cent off in size, one
+asset per replication, folded as a cloth simulated at the scene's physics fidelity), the
 learner sees them only through the recording's SceneInfo, and ``robot/`` meshes them into
 soft bodies.
 
