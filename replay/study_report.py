@@ -256,7 +256,8 @@ def contact_sheet(results: StudyResults, out: Path, condition: str, path: Path) 
     cells = {(t.scene, t.replication, t.trial): t for t in results.trials if t.condition == condition}
     if not any(t.image for t in cells.values()):
         return False
-    fig, axes = plt.subplots(len(scenes), len(cols), figsize=(1.35 * len(cols) + 0.4, 1.15 * len(scenes) + 0.5), squeeze=False)
+    fig, axes = plt.subplots(len(scenes), len(cols), figsize=(max(4.5, 1.35 * len(cols) + 0.4), 1.15 * len(scenes) + 0.6),
+                             squeeze=False)
     for i, s in enumerate(scenes):
         for j, (r, k) in enumerate(cols):
             ax = axes[i][j]
@@ -272,7 +273,7 @@ def contact_sheet(results: StudyResults, out: Path, condition: str, path: Path) 
                 ax.set_ylabel(s, rotation=0, labelpad=10, fontsize=9)
             if i == len(scenes) - 1:
                 ax.set_xlabel(f"r{r} t{k}", fontsize=6)
-    fig.suptitle(f"Final cloth of every trial ({condition}); blue: face up, magenta: folded over (face down)", fontsize=8)
+    fig.suptitle(f"Final cloth of every trial ({condition})\nblue: face up, magenta: folded over (face down)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
