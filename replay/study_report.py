@@ -515,8 +515,15 @@ def _why_lines(rows: list[SceneRow], n: int) -> list[str]:
                           for lo, hi in pairs)
         lines.append(f"- **Interaction (β).** What a scene's knowledge gives the robot, the rest coming from the one fallback: {parts}. "
                      "D's and E's learned path is the straight line between their learned points, which is the fallback's path too, "
-                     "so between B and E (and between A and D, whose grasp and landing points are the animation's) what differs is "
-                     "where the demonstrations put the points, not the carry.")
+                     "so between B and E (and between A and D: D's landings are the animation's fixed ends, A has no points) what "
+                     "differs is where the demonstrations put the points, not the carry.")
+        spread = [(lo, hi, np.subtract(by[hi].scores, by[lo].scores)) for lo, hi in pairs
+                  if by[lo].scores and len(by[lo].scores) == len(by[hi].scores)]
+        if spread and len(spread[0][2]) > 1:
+            lines.append("- **Effect against spread.** Paired differences over the replications, mean (SD): "
+                         + ", ".join(f"{hi} − {lo} {d.mean():+.2f} ({d.std(ddof=1):.2f})" for lo, hi, d in spread)
+                         + ". A difference smaller than its SD needs many more replications than this study has to be "
+                         "told from none.")
     levels: dict[str, list[str]] = {lv: [] for lv in ("low", "median", "high")}
     for r in rows:
         if r.landing_error_m is not None:

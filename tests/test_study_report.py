@@ -105,7 +105,8 @@ def test_report_has_every_table_and_figure(tmp_path):
                     "## Transfer: utility per scene (Fig. 7b)", "## Statistics (Section V-D-2) on the replications",
                     "## The paper's claims, checked", "## Ablation: what was learned and what was assumed",
                     "## KETF against the outcome (Eq. 10)", "## Utility landscape (Fig. 8)",
-                    "## Generalization to unseen garments (Fig. 9, 10)", "## Every replication", "## Failed trials"):
+                    "## Generalization to unseen garments (Fig. 9, 10)", "## Every replication", "## Failed trials",
+                    "### Why", "- **Effect against spread.**", "- **What was learned** (learned − fallback alone"):
         assert heading in text, heading
     for paper in stats.PAPER.values():  # the paper's numbers quoted beside ours
         assert paper in text
