@@ -74,6 +74,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleop_aog.learner.errors import LearnerError
+from teleop_aog.learner.saog import points_in_polygon
 
 DEFAULT_SIGMA_M = 0.01
 #: A grasp aims at the keypoint while the garment lies within this distance of it (m), else
@@ -271,16 +272,6 @@ def fold_pieces(pieces: list[np.ndarray], fold: PhysicalFold, grasp) -> list[np.
     return out
 
 
-def _inside(point: np.ndarray, polygon: np.ndarray) -> bool:
-    x, y = point
-    x0, y0 = polygon[:, 0], polygon[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-    crosses = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return bool(np.count_nonzero(crosses & (x < xi)) % 2)
-
-
 def _nearest_on_boundary(point: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     a, b = polygon, np.roll(polygon, -1, axis=0)
     ab = b - a
@@ -293,7 +284,7 @@ def grasp_point(pieces: list[np.ndarray], keypoint, radius: float = SNAP_RADIUS)
     """Where ``keypoint`` is picked up on the garment ``pieces``: the keypoint while the garment
     lies within ``radius`` of it, else the nearest point of the garment."""
     kp = np.asarray(keypoint, dtype=float)
-    if any(_inside(kp, piece) for piece in pieces):
+    if any(points_in_polygon(np.asarray(kp, dtype=float).reshape(1, 2), piece)[0] for piece in pieces):
         return kp
     nearest = [_nearest_on_boundary(kp, piece) for piece in pieces]
     best = min(nearest, key=lambda q: float(np.linalg.norm(q - kp)))

@@ -99,11 +99,12 @@ def grid_points(outline: np.ndarray, spacing: float) -> np.ndarray:
     xs = np.arange(lo[0] + spacing / 2, hi[0], spacing)
     ys = np.arange(lo[1] + spacing / 2, hi[1], spacing)
     grid = np.array(np.meshgrid(xs, ys)).reshape(2, -1).T
-    return grid[_inside(grid, outline)]
+    return grid[points_in_polygon(grid, outline)]
 
 
-def _inside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """Even-odd rule: which of ``points`` (N, 2) lie inside ``polygon`` (K, 2)."""
+def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Even-odd rule: which of ``points`` (N, 2) lie inside ``polygon`` (K, 2). The learner's
+    own copy of ``robot.mesh.points_in_polygon`` (the learner imports nothing of robot/)."""
     x, y = points[:, 0:1], points[:, 1:2]
     x0, y0 = polygon[:, 0], polygon[:, 1]
     x1, y1 = np.roll(x0, -1), np.roll(y0, -1)

@@ -198,10 +198,11 @@ def _derivatives(reference: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarr
     return vel, acc
 
 
-class JointStreamer:
-    """ruckig streaming for one 7-joint arm: keeps the commanded state between moves."""
+class _RuckigArm:
+    """One 7-joint arm's ruckig state within ``config.limits``: what the offline
+    (:class:`JointStreamer`) and the online (:class:`OnlineStreamer`) interfaces share."""
 
-    def __init__(self, q0: np.ndarray, config: MotionConfig = MotionConfig()):
+    def __init__(self, q0: np.ndarray, config: MotionConfig = MotionConfig()) -> None:
         from ruckig import InputParameter, OutputParameter, Ruckig
 
         self.config = config
@@ -212,9 +213,9 @@ class JointStreamer:
         self._inp.max_velocity = lim.velocity.tolist()
         self._inp.max_acceleration = lim.acceleration.tolist()
         self._inp.max_jerk = lim.jerk.tolist()
-        self.reset(q0)
         self.update_seconds = 0.0
         self.updates = 0
+        self.reset(q0)
 
     def reset(self, q: np.ndarray) -> None:
         """Set the commanded state to rest at ``q`` (7,) rad."""
@@ -224,11 +225,17 @@ class JointStreamer:
 
     @property
     def position(self) -> np.ndarray:
+        """The commanded joint positions (7,), rad."""
         return np.array(self._inp.current_position)
 
     @property
     def velocity(self) -> np.ndarray:
+        """The commanded joint velocities (7,), rad/s."""
         return np.array(self._inp.current_velocity)
+
+
+class JointStreamer(_RuckigArm):
+    """ruckig streaming for one 7-joint arm: keeps the commanded state between moves."""
 
     def _update(self):
         """One ruckig cycle; on the numerical corners community ruckig raises for (or answers
@@ -322,7 +329,7 @@ class JointStreamer:
                 raise RobotError("ruckig did not reach the end of a joint path within 10 s")
 
 
-class OnlineStreamer:
+class OnlineStreamer(_RuckigArm):
     """ruckig's online interface for one 7-joint arm: a new target every control cycle.
 
     :meth:`track` takes the target of this cycle (a joint position and, optionally, the
@@ -349,38 +356,10 @@ class OnlineStreamer:
 
     def __init__(self, q0: np.ndarray, config: MotionConfig = MotionConfig(), lower: np.ndarray | None = None,
                  upper: np.ndarray | None = None, margin: float = 1e-3):
-        from ruckig import InputParameter, OutputParameter, Ruckig
-
-        self.config = config
-        self._otg = Ruckig(7, config.dt)
-        self._inp = InputParameter(7)
-        self._out = OutputParameter(7)
-        lim = config.limits
-        self._inp.max_velocity = lim.velocity.tolist()
-        self._inp.max_acceleration = lim.acceleration.tolist()
-        self._inp.max_jerk = lim.jerk.tolist()
         self.lower = None if lower is None else np.asarray(lower, dtype=float) + margin
         self.upper = None if upper is None else np.asarray(upper, dtype=float) - margin
-        self.updates = 0
-        self.update_seconds = 0.0
         self.fallbacks = 0
-        self.reset(q0)
-
-    def reset(self, q: np.ndarray) -> None:
-        """Set the commanded state to rest at ``q`` (7,) rad."""
-        self._inp.current_position = [float(v) for v in q]
-        self._inp.current_velocity = [0.0] * 7
-        self._inp.current_acceleration = [0.0] * 7
-
-    @property
-    def position(self) -> np.ndarray:
-        """The commanded joint positions (7,), rad."""
-        return np.array(self._inp.current_position)
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """The commanded joint velocities (7,), rad/s."""
-        return np.array(self._inp.current_velocity)
+        super().__init__(q0, config)
 
     @property
     def acceleration(self) -> np.ndarray:

@@ -13,15 +13,6 @@ from teleop_aog.robot.ik import ArmIk
 from teleop_aog.robot.motion import JointStreamer, MotionConfig, sample_path, smooth_joint_path, time_path
 
 
-@pytest.fixture(scope="module")
-def robot():
-    client = p.connect(p.DIRECT)
-    try:
-        yield baxter.load(client)
-    finally:
-        p.disconnect(physicsClientId=client)
-
-
 def _tip(robot, arm, q):
     for joint, angle in zip(robot.arm_joints[arm], q):
         p.resetJointState(robot.body, joint.index, float(angle), physicsClientId=robot.client)

@@ -3,10 +3,7 @@ stop, the time-optimal pace of a path (path_rates), differential IK (ArmIk.track
 Cartesian follower on the real simulated Baxter (robot.follow)."""
 
 import numpy as np
-import pybullet as p
-import pytest
 
-from teleop_aog.robot import baxter
 from teleop_aog.robot.diffik import DifferentialIk
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
 from teleop_aog.robot.ik import ArmIk
@@ -92,15 +89,6 @@ def test_path_rates_slow_a_path_exactly_where_a_limit_binds():
         t_tau += dt * np.interp(t_tau, tau, rates.rate)
     v, a, _ = _derivatives(np.array(played)[:, None], dt)
     assert np.abs(v).max() <= 1.0 * 1.01 and np.abs(a).max() <= 4.0 * 1.05
-
-
-@pytest.fixture(scope="module")
-def robot():
-    client = p.connect(p.DIRECT)
-    try:
-        yield baxter.load(client)
-    finally:
-        p.disconnect(physicsClientId=client)
 
 
 def test_differential_ik_follows_a_path_smoothly_and_restores_the_state(robot):
