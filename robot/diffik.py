@@ -60,6 +60,8 @@ class DifferentialIk:
         self._joints = robot.arm_joints[arm]
         self.lower, self.upper = robot.limits(arm)
         self.neutral = np.asarray(neutral, dtype=float)
+        self._indices = [j.index for j in self._joints]
+        self._links = self._indices + [robot.ee_link[arm]]
         self._axes = np.array([p.getJointInfo(robot.body, j.index, physicsClientId=robot.client)[13] for j in self._joints],
                               dtype=float)
         self.calls = 0
@@ -67,27 +69,31 @@ class DifferentialIk:
     def _set(self, q: np.ndarray) -> None:
         import pybullet as p
 
-        for joint, angle in zip(self._joints, q):
-            p.resetJointState(self.robot.body, joint.index, float(angle), physicsClientId=self.robot.client)
+        p.resetJointStatesMultiDof(self.robot.body, self._indices, [[float(angle)] for angle in q],
+                                   physicsClientId=self.robot.client)
 
     def _current(self) -> np.ndarray:
         import pybullet as p
 
-        states = p.getJointStates(self.robot.body, [j.index for j in self._joints], physicsClientId=self.robot.client)
+        states = p.getJointStates(self.robot.body, self._indices, physicsClientId=self.robot.client)
         return np.array([s[0] for s in states])
 
     def _frames(self, q: np.ndarray):
         """For joint angles ``q``: the joints' world origins (7, 3) and axes (7, 3), the fingertip
-        (3,) and the gripper's approach axis (3,), the fingertip link's +z, in the world."""
+        (3,) and the gripper's approach axis (3,), the fingertip link's +z, in the world.
+
+        The links' orientations are read as pybullet's own matrices (``getMatrixFromQuaternion``,
+        row-major) and the joints set in one call: this runs up to ``iterations`` times per
+        arm and control cycle, and scipy's ``Rotation`` objects plus one ``resetJointState``
+        per joint cost ~0.4 ms a pass against ~0.1 ms (docs/replay.md "Live teleoperation")."""
         import pybullet as p
-        from scipy.spatial.transform import Rotation
 
         self._set(q)
-        links = [j.index for j in self._joints] + [self.robot.ee_link[self.arm]]
-        states = p.getLinkStates(self.robot.body, links, computeForwardKinematics=True, physicsClientId=self.robot.client)
+        c = self.robot.client
+        states = p.getLinkStates(self.robot.body, self._links, computeForwardKinematics=True, physicsClientId=c)
         pos = np.array([s[4] for s in states])
-        rots = Rotation.from_quat(np.array([s[5] for s in states]))
-        return pos[:7], rots[:7].apply(self._axes), pos[7], rots[7].apply([0.0, 0.0, 1.0])
+        rot = np.array([p.getMatrixFromQuaternion(s[5], physicsClientId=c) for s in states]).reshape(-1, 3, 3)
+        return pos[:7], np.einsum("kij,kj->ki", rot[:7], self._axes), pos[7], rot[7][:, 2]
 
     def approach_axis(self, q: np.ndarray) -> np.ndarray:
         """The gripper's approach axis (3,), unit, in the world for joint angles ``q`` (the
@@ -136,12 +142,12 @@ class DifferentialIk:
                 pos, z, tip, approach = self._frames(q)
                 e_p = target - tip
                 err = float(np.linalg.norm(e_p))
-                e_a = np.cross(approach, down)
+                e_a = _cross(approach, down)
                 tilt = float(np.linalg.norm(e_a))
                 if k == n or (k > 0 and err <= cfg.tolerance and tilt <= cfg.approach_tolerance):
                     break
                 off_axis = np.eye(3) - np.outer(approach, approach)
-                jac = np.vstack([np.cross(z, tip - pos).T, cfg.approach_weight * (off_axis @ z.T)])
+                jac = np.vstack([_cross(z, tip - pos).T, cfg.approach_weight * (off_axis @ z.T)])
                 e = np.concatenate([e_p * min(1.0, STEP_M / max(err, 1e-12)),
                                     cfg.approach_weight * e_a * min(1.0, STEP_RAD / max(tilt, 1e-12))])
                 posture = cfg.posture_gain * (self.neutral - q) if k == 0 else None
@@ -153,6 +159,14 @@ class DifferentialIk:
             return TrackSolution(q, err, k, tip)
         finally:
             self._set(saved)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis (3,): ``np.cross``'s axis handling costs more than the
+    product for these (7, 3) and (3,) operands, once or twice per IK pass."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def clamped_step(jac: np.ndarray, e: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
