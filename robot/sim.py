@@ -7,7 +7,9 @@ trajectory says and the cloth reacts to it. A grasp pins the cloth nodes under t
 (within ``grasp_radius`` in xy) to a body that follows the fingertip: in the deformable world
 (``SimConfig.world``'s default) the gripper link itself, in the legacy soft-body world (faster,
 kept for experiments; docs/robot.md) a collision-free maximal-coordinates proxy sphere moved to
-the fingertip each step.
+the fingertip each step. A third world, ``kinematic``, holds Baxter alone (no table, no cloth,
+no physics step): the controller's model of a world stepped in another process
+(:mod:`robot.sim_process`).
 
 Importing this module imports pybullet with its build banner silenced (C-level output that
 would land in a verb's one-line error or ``--json``), so a process that wants pybullet loaded
@@ -55,7 +57,8 @@ class SimConfig:
     ``garment_scale`` scales the garment uniformly (outline, keypoints, fold lines; 0.5-1.5:
     a physical garment of another size than the demonstrated one, the paper's theta);
     ``spacing`` cloth node spacing, m (default: from ``nodes``, the target node count);
-    ``world`` is ``"legacy"`` or ``"deformable"`` (see :mod:`robot.cloth`); ``dt`` the
+    ``world`` is ``"legacy"`` or ``"deformable"`` (see :mod:`robot.cloth`), or ``"kinematic"``
+    (Baxter alone: the arms move, nothing is simulated, a grasp holds nothing); ``dt`` the
     simulation step = control period, s; ``workspace`` where the table and the garment lie;
     ``lookahead`` samples ruckig aims ahead; ``grasp_radius`` xy radius of the nodes a closed
     gripper holds, m, of which at most ``grasp_max_nodes``, the closest to the fingertip;
@@ -98,6 +101,7 @@ class SimConfig:
     table_friction: float = 1.5
 
 
+WORLDS = ("deformable", "legacy", "kinematic")
 #: A smoothed joint path is taken only when its timing is at most this fraction of the raw's.
 SMOOTHING_GAIN = 0.8
 
@@ -112,8 +116,8 @@ class PybulletBaxter(Driver):
     """
 
     def __init__(self, config: SimConfig = SimConfig()):
-        if config.world not in ("legacy", "deformable"):
-            raise RobotError(f"SimConfig.world: expected 'legacy' or 'deformable', got {config.world!r}")
+        if config.world not in WORLDS:
+            raise RobotError(f"SimConfig.world: expected one of {', '.join(WORLDS)}, got {config.world!r}")
         self.config = config
         base = garment(config.garment)
         if not 0.5 <= config.garment_scale <= 1.5:
@@ -156,16 +160,10 @@ class PybulletBaxter(Driver):
             p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(cfg.dt, physicsClientId=c)
-        centre, half = self.workspace.table_box()
-        self.table = p.createMultiBody(
-            0, p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c),
-            p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.6, 0.45, 0.3, 1], physicsClientId=c),
-            basePosition=centre.tolist(),
-            # A rigid body, not a one-link multibody: cloth-table contact, most of a step's
-            # cost, is cheaper against a btRigidBody (docs/robot.md "Benchmark figures").
-            useMaximalCoordinates=True, physicsClientId=c,
-        )
-        p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
+        self.mesh = triangulate(self.garment, cfg.spacing or spacing_for(self.garment, cfg.nodes))
+        self.cloth: Cloth | None = None
+        if cfg.world != "kinematic":
+            self._build_table()
         self.robot = baxter_mod.load(c)
         if not cfg.robot_collides:
             # The arms are placed kinematically: a link teleported into the cloth would inject
@@ -182,13 +180,26 @@ class PybulletBaxter(Driver):
         self._grasp_nodes: dict[str, tuple[int, ...]] = {arm: () for arm in ARMS}
         self._anchors: dict[str, list[int]] = {arm: [] for arm in ARMS}
         self._apply()
-        self.mesh = triangulate(self.garment, cfg.spacing or spacing_for(self.garment, cfg.nodes))
-        obj = cached_obj(self.mesh, cache_dir("robot"), self.garment.name)
-        self.cloth = Cloth(c, self.mesh, obj, self.workspace.world_from_garment,
-                           cfg.cloth.collision_margin + 0.002, cfg.cloth)
+        if cfg.world != "kinematic":
+            obj = cached_obj(self.mesh, cache_dir("robot"), self.garment.name)
+            self.cloth = Cloth(c, self.mesh, obj, self.workspace.world_from_garment,
+                               cfg.cloth.collision_margin + 0.002, cfg.cloth)
         self._proxies: dict[str, list[tuple[int, np.ndarray]]] = {arm: [] for arm in ARMS}
         self._tip_prev = {arm: self.tip(arm) for arm in ARMS}
         self.wait(cfg.settle_s)
+
+    def _build_table(self) -> None:
+        c, cfg = self.client, self.config
+        centre, half = self.workspace.table_box()
+        self.table = p.createMultiBody(
+            0, p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c),
+            p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.6, 0.45, 0.3, 1], physicsClientId=c),
+            basePosition=centre.tolist(),
+            # A rigid body, not a one-link multibody: cloth-table contact, most of a step's
+            # cost, is cheaper against a btRigidBody (docs/robot.md "Benchmark figures").
+            useMaximalCoordinates=True, physicsClientId=c,
+        )
+        p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
 
     def _proxy(self, position: np.ndarray) -> int:
         """A tiny collision-free sphere that carries one grasp anchor (legacy world)."""
@@ -230,9 +241,10 @@ class PybulletBaxter(Driver):
                                                   physicsClientId=self.client)
                 p.resetBaseVelocity(body, vel, [0, 0, 0], physicsClientId=self.client)
         self._tip_prev = tips
-        p.stepSimulation(physicsClientId=self.client)
+        if self.cloth is not None:
+            p.stepSimulation(physicsClientId=self.client)
         self.steps += 1
-        if self.steps % self.config.check_every == 0:
+        if self.cloth is not None and self.steps % self.config.check_every == 0:
             self.cloth.check()
         self._notify(self.time_s)
 
@@ -351,6 +363,9 @@ class PybulletBaxter(Driver):
         if self._closed[arm]:
             raise RobotError(f"{arm} gripper is already closed; release first")
         tip = self.tip(arm)
+        if self.cloth is None:
+            self._closed[arm] = True
+            return ()
         v = self.cloth.vertices()
         flat = np.linalg.norm(v[:, :2] - tip[:2], axis=1)
         near = np.flatnonzero((flat <= self.config.grasp_radius) & (v[:, 2] <= tip[2] + 0.02))
@@ -380,7 +395,8 @@ class PybulletBaxter(Driver):
     def release(self, arm: str) -> tuple[int, ...]:
         self._require()
         nodes = self._grasp_nodes[arm]
-        self.cloth.release(self._anchors[arm])
+        if self.cloth is not None:
+            self.cloth.release(self._anchors[arm])
         self._anchors[arm], self._grasp_nodes[arm] = [], ()
         self._closed[arm] = False
         if self.config.world == "legacy" and nodes:
@@ -479,7 +495,7 @@ class PybulletBaxter(Driver):
         its anchors go, the gripper stays closed and knows nothing of it. Returns the nodes lost."""
         self._require()
         nodes = self._grasp_nodes[arm]
-        if self.config.world == "legacy":
+        if self.config.world != "deformable":
             raise RobotError("drop: only the deformable world can remove a grasp's anchors")
         self.cloth.release(self._anchors[arm])
         self._anchors[arm], self._grasp_nodes[arm] = [], ()
@@ -491,6 +507,8 @@ class PybulletBaxter(Driver):
         frame (a shift and a yaw on the table); the nodes are placed anew (pybullet's
         ``resetMeshData``), anchors of closed grippers are kept."""
         self._require()
+        if self.cloth is None:
+            raise RobotError("nudge: the kinematic world has no cloth")
         ws = self.workspace.world_from_garment
         v = self.cloth.vertices()
         moved = (ws * garment_from_moved * ws.inv()).apply(v)
@@ -518,8 +536,8 @@ class PybulletBaxter(Driver):
             link_names=names if links else (),
             link_poses=poses,
             tips={arm: self.tip(arm) for arm in ARMS},
-            cloth_vertices=self.cloth.vertices(),
-            cloth_triangles=self.cloth.triangles.copy(),
+            cloth_vertices=np.zeros((0, 3)) if self.cloth is None else self.cloth.vertices(),
+            cloth_triangles=np.zeros((0, 3), dtype=int) if self.cloth is None else self.cloth.triangles.copy(),
             grasped=dict(self._grasp_nodes),
         )
 
