@@ -10,7 +10,9 @@ A child process plays the rig: both hands at ``--hz`` through the project's adva
 publishers (as ``teleop stream`` / ``teleop xr`` publish), swaying 5 cm at 0.4 Hz and jumping
 ``--step`` m every ``--every`` s, grip held (the clutch engaged), each pose stamped with the
 wall clock. This process runs ``teleop replay --live``'s loop (replay.live.run_live) on the
-simulated Baxter holding a garment, paced to the wall clock.
+simulated Baxter holding a garment, paced to the wall clock, with the world (the cloth) stepped
+in a process of its own as ``teleop replay --live`` does (robot.sim_process); ``--world-here``
+steps it in this process instead, the way it was first built, to compare.
 """
 
 from __future__ import annotations
@@ -121,6 +123,8 @@ def main() -> None:
     parser.add_argument("--every", type=float, default=2.0, help="seconds between steps (default 2)")
     parser.add_argument("--garment", default="towel")
     parser.add_argument("--nodes", type=int, default=None, help="cloth nodes (default: the simulator's)")
+    parser.add_argument("--world-here", action="store_true",
+                        help="step the world in the controller's process (default: in its own, as teleop replay --live)")
     parser.add_argument("--control-hz", type=float, default=None, help="control rate = sim step rate (default: live's, 120)")
     args = parser.parse_args()
 
@@ -129,6 +133,7 @@ def main() -> None:
     from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
     from teleop_aog.replay.live import LiveOptions, run_live
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.sim_process import ProcessBaxter
 
     endpoint = loopback_endpoint(free_port())
     load0 = _load()
@@ -145,16 +150,18 @@ def main() -> None:
         samples.append((time.time_ns(), {h: live.driver.tip(h) for h in ("left", "right")}, targets))
 
     stop = threading.Event()
-    with PybulletBaxter(sim) as driver:
+    world = PybulletBaxter if args.world_here else ProcessBaxter
+    with world(sim) as driver:
         child.start()
         options = LiveOptions(rig=RIG, clutch="grip", gripper="trigger", duration_s=args.seconds + 3.0)
         report = run_live(options, driver, stop, session=session, on_cycle=on_cycle, record=True)
-        nodes = len(driver.cloth.vertices())
+        nodes = len(driver.cloth_model().rest_xy)
     child.join(10)
     session.close()
     steps_ns = steps.get(timeout=10) if not steps.empty() else []
     reach = step_responses(samples, steps_ns)
-    print(f"live follow: {args.garment} ({nodes} nodes), dt {driver.control_period * 1e3:.2f} ms, "
+    where = "in the controller's process" if args.world_here else "in its own process"
+    print(f"live follow: {args.garment} ({nodes} nodes, the world stepped {where}), dt {driver.control_period * 1e3:.2f} ms, "
           f"input {args.hz:g} Hz for {args.seconds:g} s; {load0} before, {_load()} after")
     print(f"  samples received: {sum(v for k, v in report.received.items() if k.endswith('/pose'))} poses; "
           f"cycles {report.cycles}, late {report.overruns} ({100 * report.overruns / max(report.cycles, 1):.1f}%)")

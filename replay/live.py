@@ -256,7 +256,8 @@ class LiveReport:
     """What a live run did: the rig followed, samples received per key, control cycles and
     times (sim and wall, s; the real-time factor), overruns (cycles that ended after their
     deadline), latencies (ms: ``publish_to_command`` and ``receive_to_command`` p50 / p99 /
-    max, over every sample a command was built from), ``tracking_mm`` (p50 / p99 / max of the
+    max, over every sample a command was built from; ``compute`` the controller's own part, from a
+    cycle's start to its commands, IK and ruckig for both arms), ``tracking_mm`` (p50 / p99 / max of the
     fingertip's distance from the hand's mapped target, every cycle an arm was engaged after
     it first came within ``CAUGHT_UP_M`` of it: the approach from where the arm was at
     engagement is not tracking),
@@ -346,6 +347,7 @@ class LiveFollower:
         self.stalls: list[Stall] = []
         self.latency_publish: list[float] = []
         self.latency_receive: list[float] = []
+        self.compute: list[float] = []
         self.tracking_m: list[float] = []
         self.engagements = {h: 0 for h in ARMS}
         self.grasps = {h: 0 for h in ARMS}
@@ -432,6 +434,7 @@ class LiveFollower:
             used[hand] = samples[-1]
             targets[hand] = target
         issued = self.follower.cycle(aims)
+        self.compute.append((issued - now) / 1e6)
         for hand, target in targets.items():
             error = float(np.linalg.norm(self.driver.tip(hand) - target))
             st = self.hands[hand]
@@ -477,7 +480,8 @@ class LiveFollower:
             sim_seconds=self.follower.cycles * self.driver.control_period, wall_seconds=wall_seconds,
             overruns=overruns,
             latency_ms={k: v for k, v in (("publish_to_command", _percentiles(self.latency_publish)),
-                                          ("receive_to_command", _percentiles(self.latency_receive))) if v},
+                                          ("receive_to_command", _percentiles(self.latency_receive)),
+                                          ("compute", _percentiles(self.compute))) if v},
             tracking_mm=_percentiles([1000.0 * d for d in self.tracking_m]),
             engagements=dict(self.engagements), grasps=dict(self.grasps), stalls=list(self.stalls),
             limit_use={k: round(v, 4) for k, v in self.follower.limit_use.items()},
@@ -561,6 +565,8 @@ class LiveLog:
         self.states = []
         self._last_flush = time.perf_counter()
         self._sent_targets = {h: 0 for h in ARMS}
+        # the driver's clock at the follower's cycle 0: one step per cycle from here on
+        self._offset = driver.state(links=False).time_s - live.follower.cycles * driver.control_period
         log.frame(workspace_framing(driver))
         log.log_robot_model()
         centre, half = driver.workspace.table_box()
@@ -581,10 +587,9 @@ class LiveLog:
             self.log.log_cloth(t, np.array([s.cloth_vertices for s in states]), states[0].cloth_triangles)
             for arm in states[0].tips:
                 self.log.log_path(f"world/robot/tip_paths/{arm}", t, np.array([s.tips[arm] for s in states]))
-        offset = self.driver.state(links=False).time_s - self.live.follower.cycles * self.driver.control_period
         for hand, rows in self.live.targets.items():
             new = rows[self._sent_targets[hand]:]
             self._sent_targets[hand] = len(rows)
             if new:
-                self.log.log_path(f"world/hand_targets/{hand}", np.array([t for t, _ in new]) + offset,
+                self.log.log_path(f"world/hand_targets/{hand}", np.array([t for t, _ in new]) + self._offset,
                                   np.array([p for _, p in new]), color=(255, 200, 0, 255))

@@ -105,7 +105,8 @@ def live_replay(options, garment: str | None, stop, on_start=None):
     Returns the :class:`replay.live.LiveReport`."""
     from teleop_aog.recorder.bridge import listen_endpoints, open_session
     from teleop_aog.replay.live import check_options, run_live
-    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.sim import SimConfig
+    from teleop_aog.robot.sim_process import ProcessBaxter
 
     check_options(options)
     name = _garment_name(garment, "towel")
@@ -116,7 +117,7 @@ def live_replay(options, garment: str | None, stop, on_start=None):
             from teleop_aog.replay.rerun_log import ReplayLog
 
             log = ReplayLog(options.rrd, app_id="teleop-aog live", serve=options.serve)
-        with PybulletBaxter(SimConfig(garment=name, dt=options.dt)) as driver:
+        with ProcessBaxter(SimConfig(garment=name, dt=options.dt)) as driver:
             if on_start is not None:
                 where = ", ".join(listen_endpoints(options.zenoh, listen_default=True)) or "its --connect endpoints"
                 viewer = f"; rerun web viewer: {log.url}" if log is not None and log.url else ""
