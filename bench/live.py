@@ -122,7 +122,7 @@ def main() -> None:
     parser.add_argument("--step", type=float, default=0.10, help="step size, m (default 0.10)")
     parser.add_argument("--every", type=float, default=2.0, help="seconds between steps (default 2)")
     parser.add_argument("--garment", default="towel")
-    parser.add_argument("--nodes", type=int, default=None, help="cloth nodes (default: the simulator's)")
+    parser.add_argument("--nodes", type=int, default=None, help="cloth nodes to aim at (default: live's, replay.live.LIVE_NODES)")
     parser.add_argument("--world-here", action="store_true",
                         help="step the world in the controller's process (default: in its own, as teleop replay --live)")
     parser.add_argument("--control-hz", type=float, default=None, help="control rate = sim step rate (default: live's, 120)")
@@ -132,6 +132,7 @@ def main() -> None:
 
     from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
     from teleop_aog.replay.live import LiveOptions, run_live
+    from teleop_aog.robot.driver import CartesianPath
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
     from teleop_aog.robot.sim_process import ProcessBaxter
 
@@ -142,7 +143,7 @@ def main() -> None:
     steps = ctx.Queue()
     child = ctx.Process(target=publish, args=(endpoint, args.seconds, args.hz, args.step, args.every, steps), daemon=True)
     dt = 1.0 / args.control_hz if args.control_hz else LiveOptions.dt
-    sim = SimConfig(garment=args.garment, dt=dt) if args.nodes is None else SimConfig(garment=args.garment, dt=dt, nodes=args.nodes)
+    sim = SimConfig(garment=args.garment, dt=dt, nodes=args.nodes or LiveOptions.nodes)
     samples: list = []
 
     def on_cycle(live) -> None:
@@ -152,6 +153,11 @@ def main() -> None:
     stop = threading.Event()
     world = PybulletBaxter if args.world_here else ProcessBaxter
     with world(sim) as driver:
+        # the arms start 12 cm over the garment's halves, inside the workspace bounds, so the
+        # hands' sway and steps map onto targets the clamp leaves alone
+        ws = driver.workspace.world_from_garment
+        start = {"left": ws.apply([-0.12, 0.0, 0.12]), "right": ws.apply([0.12, 0.0, 0.12])}
+        driver.move({arm: CartesianPath(np.array([driver.tip(arm), start[arm]])) for arm in start})
         child.start()
         options = LiveOptions(rig=RIG, clutch="grip", gripper="trigger", duration_s=args.seconds + 3.0)
         report = run_live(options, driver, stop, session=session, on_cycle=on_cycle, record=True)

@@ -43,6 +43,10 @@ from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
 
 CLUTCHES = ("grip", "button", "off")
+#: The live cloth's target node count (131 on the towel): its step (5.1 ms on this machine's
+#: cores) fits the 1/120 s control cycle, the offline default's (252 nodes, 9.2 ms) does not
+#: (docs/replay.md "Live teleoperation").
+LIVE_NODES = 120
 #: An engaged arm tracks its hand once its fingertip first came this close to the target, m.
 CAUGHT_UP_M = 0.02
 GRIPPERS = ("trigger", "grip")
@@ -60,7 +64,7 @@ class LiveOptions:
     region; ``follow`` the follower's settings; ``rrd`` / ``serve`` where rerun goes (a file, a
     loopback web viewer); ``log_hz`` how often the state is logged, Hz of sim time; ``zenoh``
     the session's endpoints (the subscriber side: it listens on the loopback default); ``dt``
-    the control period.
+    the control period; ``nodes`` the cloth's target node count (:data:`LIVE_NODES`).
     """
 
     rig: str | None = None
@@ -78,6 +82,7 @@ class LiveOptions:
     #: The simulator's step = control period of a live run, s: 1/120 (the cloth is stable
     #: there, docs/robot.md) leaves room in each cycle for IK, ruckig and the samples' arrival.
     dt: float = 1.0 / 120.0
+    nodes: int = LIVE_NODES
 
     @property
     def gripper_signal(self) -> str:
@@ -96,6 +101,8 @@ def check_options(options: LiveOptions) -> None:
         raise ReplayError(f"--stall {options.stall_s}: must be > 0 seconds")
     if options.duration_s is not None and not options.duration_s > 0:
         raise ReplayError(f"--duration {options.duration_s}: must be > 0 seconds")
+    if not 20 <= options.nodes <= 2000:
+        raise ReplayError(f"--nodes {options.nodes}: expected 20..2000 cloth nodes")
 
 
 # -- what arrives ------------------------------------------------------------------------------

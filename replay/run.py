@@ -117,7 +117,7 @@ def live_replay(options, garment: str | None, stop, on_start=None):
             from teleop_aog.replay.rerun_log import ReplayLog
 
             log = ReplayLog(options.rrd, app_id="teleop-aog live", serve=options.serve)
-        with ProcessBaxter(SimConfig(garment=name, dt=options.dt)) as driver:
+        with ProcessBaxter(SimConfig(garment=name, dt=options.dt, nodes=options.nodes)) as driver:
             if on_start is not None:
                 where = ", ".join(listen_endpoints(options.zenoh, listen_default=True)) or "its --connect endpoints"
                 viewer = f"; rerun web viewer: {log.url}" if log is not None and log.url else ""

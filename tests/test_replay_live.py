@@ -44,3 +44,16 @@ def test_live_run_follows_a_streamed_recording_and_stops_within_the_limits_when_
     assert all(s["to_rest_s"] is not None and s["to_rest_s"] < 1.0 for s in report["stalls"]), report["stalls"]
     assert all(v <= 1.0 + 1e-3 for v in report["limit_use"].values()), report["limit_use"]
     assert stream.returncode in (0, 1), stream.stderr  # 1: the live follower is no recorder to confirm the end
+
+
+def test_live_option_errors_are_one_line_and_exit_2():
+    cases = [
+        (["--nodes", "5"], "--nodes 5: expected 20..2000 cloth nodes"),
+        (["--stall", "0"], "--stall 0.0: must be > 0 seconds"),
+        (["--clutch", "grip", "--gripper", "grip"], "the grip cannot both engage the arm and close the gripper"),
+    ]
+    for args, message in cases:
+        res = subprocess.run([sys.executable, "-m", "teleop_aog", "replay", "--live", "--listen",
+                              loopback_endpoint(free_port()), *args], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2, (args, res.stderr)
+        assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr

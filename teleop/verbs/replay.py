@@ -29,7 +29,7 @@ HELP = "run model.json (learned knowledge), FILE.mcap (a teleop session) or --li
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from teleop_aog.recorder.bridge import add_zenoh_arguments
-    from teleop_aog.replay.live import CLUTCHES, GRIPPERS
+    from teleop_aog.replay.live import CLUTCHES, GRIPPERS, LIVE_NODES
 
     parser.add_argument("source", metavar="model.json|FILE.mcap", nargs="?", help="learned knowledge or a recording")
     parser.add_argument("--garment", help="physical garment to fold (default: the demonstrated one; --live: towel)")
@@ -54,6 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="what closes the gripper (default: the trigger with --clutch grip, else the grip)")
     live.add_argument("--stall", type=float, default=0.1, metavar="S",
                       help="stop an arm (decelerate to rest) when its stream is silent this long (default: 0.1)")
+    live.add_argument("--nodes", type=int, default=LIVE_NODES, metavar="N",
+                      help=f"cloth nodes to aim at (default {LIVE_NODES}: a cloth whose step keeps real time on 2 cores)")
     live.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     live.add_argument("--serve", action="store_true", help="stream to a loopback rerun web viewer (its URL is printed)")
     parser.add_argument("--rrd", type=Path, help="rerun recording to write (default: out/replay/<stem>.rrd; --live: none)")
@@ -97,7 +99,7 @@ def _run_live(args: argparse.Namespace) -> int:
     if args.source is not None:
         raise ReplayError(f"--live follows a rig: it takes no {args.source!r} (stream a recording with teleop stream)")
     options = LiveOptions(rig=args.rig, clutch=args.clutch, gripper=args.gripper, stall_s=args.stall,
-                          duration_s=args.duration, rrd=None if args.no_rrd else args.rrd, serve=args.serve,
+                          duration_s=args.duration, nodes=args.nodes, rrd=None if args.no_rrd else args.rrd, serve=args.serve,
                           zenoh=ZenohOptions.from_args(args))
 
     def started(message: str) -> None:
