@@ -58,6 +58,7 @@ def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tm
     check_replay_layout(rrd, fluents=True)
 
 
+@pytest.mark.slow  # 26 s; the default (closed-loop) replay is above, open loop also runs in test_closed_loop's slip test
 def test_open_loop_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel_model, tmp_path):
     rrd = tmp_path / "replay.rrd"
     done = teleop("replay", str(towel_model), "--open-loop", "--json", "--rrd", str(rrd))

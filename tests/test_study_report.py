@@ -168,6 +168,7 @@ def test_claims_are_judged_from_the_tests():
     assert verdict[1] == "contradicted" and claim_verdicts([], None)[0][1] == "untested"
 
 
+@pytest.mark.slow  # 14 s: a variant of the report test above
 def test_report_says_when_size_was_not_perturbed(tmp_path):
     results = dataclasses.replace(results_table(replications=3), size_perturbed=False)
     text = write_report(results, tmp_path).read_text()
