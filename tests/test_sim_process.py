@@ -7,6 +7,7 @@ import signal
 import numpy as np
 import pytest
 
+from teleop_aog.robot.driver import CartesianPath
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.follow import Aim, Follower
 from teleop_aog.robot.sim import PybulletBaxter, SimConfig
@@ -81,11 +82,12 @@ def test_observers_get_the_childs_states_at_their_period_and_errors_come_back():
         times = np.array([s.time_s for s in states])
         assert len(states) == 11 and np.allclose(np.diff(times), 0.1, atol=1e-6)
         assert all(len(s.cloth_vertices) == len(d.cloth_model().rest_xy) for s in states)
-        d.grasp("left")
-        with pytest.raises(RobotError, match="already closed"):  # raised in the child
-            d.grasp("left")
-        d.release("left")
-        d.wait(0.05)  # still answers after an error
+        tip = d.tip("left")
+        far = CartesianPath(np.array([[2.0, 0.6, 0.0], [2.1, 0.6, 0.0]]))
+        with pytest.raises(RobotError, match="reach"):  # the move is planned, and refused, in the child
+            d.move({"left": far})
+        d.wait(0.05)  # still answers after an error, the arm where it was
+        assert np.allclose(d.state(links=False).tips["left"], tip, atol=1e-3) and np.array_equal(d.tip("left"), tip)
 
 
 def test_a_world_process_that_dies_is_an_error_naming_its_exit_code_and_ignores_ctrl_c():
