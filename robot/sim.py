@@ -101,6 +101,7 @@ class SimConfig:
     table_friction: float = 1.5
 
 
+#: The choices of ``SimConfig.world``.
 WORLDS = ("deformable", "legacy", "kinematic")
 #: A smoothed joint path is taken only when its timing is at most this fraction of the raw's.
 SMOOTHING_GAIN = 0.8
