@@ -85,7 +85,8 @@ class DifferentialIk:
         The links' orientations are read as pybullet's own matrices (``getMatrixFromQuaternion``,
         row-major) and the joints set in one call: this runs up to ``iterations`` times per
         arm and control cycle, and scipy's ``Rotation`` objects plus one ``resetJointState``
-        per joint cost ~0.4 ms a pass against ~0.1 ms (docs/replay.md "Live teleoperation")."""
+        per joint made a pass 2.5-4x slower, with the same answers to 1e-13 rad (0.75-1.3 ms
+        against 0.3 ms on a loaded core; docs/replay.md "Live teleoperation")."""
         import pybullet as p
 
         self._set(q)
