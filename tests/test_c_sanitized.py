@@ -51,7 +51,7 @@ def test_c_extensions_are_clean_under_asan_and_ubsan(tmp_path):
                            cwd=tmp_path, env=env, capture_output=True, text=True)
     assert where.returncode == 0, where.stderr
     assert where.stdout.strip().startswith(str(package)), where.stdout
-    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider", "-m", "not slow",
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider", "-m", "not slow", "-n", "0",
                           *(str(ROOT / t) for t in TESTS)],
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     tail = (run.stdout + run.stderr)[-3000:]
