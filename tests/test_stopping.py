@@ -262,3 +262,24 @@ def test_xr(tmp_path, zenoh_session, zenoh_endpoint, signum):
     assert proc.returncode == 0 and took < EXIT_WITHIN_S, (proc.returncode, took, stderr)
     _assert_clean(stderr, "xr", signum)
     assert any(line.startswith("published ") for line in lines), lines
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_replay_live(signum):
+    """The live follower and its world process (robot.sim_process) both go, the report printed."""
+    import select
+
+    from teleop_aog.recorder.bridge import free_port, loopback_endpoint
+
+    proc = _teleop("replay", "--live", "--listen", loopback_endpoint(free_port()))
+    ready, _, _ = select.select([proc.stderr], [], [], START_TIMEOUT_S)
+    assert ready, "teleop replay --live did not start"
+    started = proc.stderr.readline()
+    assert started.startswith("following the first rig heard"), started
+    assert _descendants(proc.pid), "no world process"
+    time.sleep(1.0)  # a second of control cycles with no rig heard
+    code, stdout, stderr, took = _stop(proc, signum)
+    assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "replay", signum)
+    assert "followed rig (none heard)" in stdout and f"; stopped by {signal.Signals(signum).name}" in stdout, stdout
+    assert int(stdout.split(" control cycles")[0].rsplit(" ", 1)[1]) > 60, stdout  # it ran, at ~120 Hz

@@ -108,6 +108,8 @@ def _run_live(args: argparse.Namespace) -> int:
 
     with StopSignals("replay") as stopping:
         report = live_replay(options, args.garment, stopping.event, on_start=started)
+    if stopping.received is not None:
+        report.stopped_by = stopping.received.name
     if args.json:
         print(json.dumps(report.to_json(), indent=1))
     elif not args.quiet:
