@@ -284,7 +284,7 @@ def grasp_point(pieces: list[np.ndarray], keypoint, radius: float = SNAP_RADIUS)
     """Where ``keypoint`` is picked up on the garment ``pieces``: the keypoint while the garment
     lies within ``radius`` of it, else the nearest point of the garment."""
     kp = np.asarray(keypoint, dtype=float)
-    if any(points_in_polygon(np.asarray(kp, dtype=float).reshape(1, 2), piece)[0] for piece in pieces):
+    if any(points_in_polygon(kp.reshape(1, 2), piece)[0] for piece in pieces):
         return kp
     nearest = [_nearest_on_boundary(kp, piece) for piece in pieces]
     best = min(nearest, key=lambda q: float(np.linalg.norm(q - kp)))

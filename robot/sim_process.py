@@ -42,8 +42,8 @@ CONNECT_TIMEOUT_S = 120.0
 def _serve(config: SimConfig, conn) -> None:
     """The child: build the world, then run each request ``(name, args)`` on it and answer
     ``("ok", result, states)`` or ``("error", exception, states)`` until ``close`` or the
-    pipe's end. ``states`` are the states sampled since the last answer for the observers
-    (period ``observe``; none before it is set)."""
+    pipe's end. ``states`` are the states sampled since the last answer for the observers,
+    at the one period ``observe`` last set (none before)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     states: list[RobotState] = []
     driver = PybulletBaxter(config)
@@ -63,7 +63,8 @@ def _serve(config: SimConfig, conn) -> None:
                 conn.send(("ok", None, []))
                 return
             try:
-                if name == "observe":
+                if name == "observe":  # one sampler: a new period replaces the old
+                    driver.remove_observer(states.append)
                     driver.add_observer(states.append, *args)
                     result = None
                 else:
@@ -98,7 +99,7 @@ class ProcessBaxter(Driver):
     """:class:`robot.sim.PybulletBaxter` with the world in a child process (module docstring).
 
     The same :class:`SimConfig`; ``garment``, ``workspace`` and the IK are the model's, which
-    share the child's config. ``steps`` and ``time_s`` count the control cycles handed over.
+    share the child's config; ``state().time_s`` is the world's clock.
     """
 
     def __init__(self, config: SimConfig = SimConfig()):
@@ -252,7 +253,8 @@ class ProcessBaxter(Driver):
 
     # -- observers: the child samples, this process calls back ----------------------------------
     def add_observer(self, callback, period_s: float) -> None:
-        """As :meth:`Driver.add_observer`; the child samples states at the shortest period asked."""
+        """As :meth:`Driver.add_observer`; the child samples states at the shortest period asked,
+        and a step's state reaches the observers with the child's next answer (one cycle late)."""
         super().add_observer(callback, period_s)
         if self._observe_s is None or period_s < self._observe_s:
             self._observe_s = period_s

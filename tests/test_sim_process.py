@@ -82,6 +82,16 @@ def test_observers_get_the_childs_states_at_their_period_and_errors_come_back():
         times = np.array([s.time_s for s in states])
         assert len(states) == 11 and np.allclose(np.diff(times), 0.1, atol=1e-6)
         assert all(len(s.cloth_vertices) == len(d.cloth_model().rest_xy) for s in states)
+        slow, fast = [], []  # a faster observer beside a slower one: each at its own period
+        d.add_observer(slow.append, 0.1)
+        d.add_observer(fast.append, 0.05)
+        for _ in range(60):
+            d.servo({"right": (q, np.zeros(7))})
+        d.remove_observer(fast.append)  # the last step's state comes with the next answer
+        d.remove_observer(slow.append)
+        for got, period in ((slow, 0.1), (fast, 0.05)):
+            assert np.allclose(np.diff([s.time_s for s in got]), period, atol=1e-6), (period, [s.time_s for s in got])
+        assert len(fast) == 11 and len(slow) == 6
         tip = d.tip("left")
         far = CartesianPath(np.array([[2.0, 0.6, 0.0], [2.1, 0.6, 0.0]]))
         with pytest.raises(RobotError, match="reach"):  # the move is planned, and refused, in the child
