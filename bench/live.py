@@ -39,7 +39,6 @@ def publish(endpoint: str, seconds: float, hz: float, step_m: float, every_s: fl
     steps go back through ``steps`` (a queue)."""
     import threading
 
-    from teleop_aog.recorder.bridge import ZenohOptions, open_session
     from teleop_aog.recorder.delivery import Publishers
     from teleop_aog.recorder.messages import (
         Buttons,
@@ -54,6 +53,7 @@ def publish(endpoint: str, seconds: float, hz: float, step_m: float, every_s: fl
         encode,
         stream_key,
     )
+    from teleop_aog.recorder.session import ZenohOptions, open_session
 
     session = open_session(ZenohOptions(connect=(endpoint,)), listen_default=False)
     keys = {(h, k): stream_key(RIG, k, h) for h in ("left", "right") for k in ("pose", "input")}
@@ -130,11 +130,12 @@ def main() -> None:
 
     import threading
 
-    from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
+    from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint, open_session
     from teleop_aog.replay.live import LiveOptions, run_live
     from teleop_aog.robot.driver import CartesianPath
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
     from teleop_aog.robot.sim_process import ProcessBaxter
+    from teleop_aog.utils.ports import free_port
 
     endpoint = loopback_endpoint(free_port())
     load0 = _load()

@@ -77,7 +77,7 @@ HEAD, EVENTS, OCULUS_KEYS, STAMP = loopback.HEAD, loopback.EVENTS, loopback.OCUL
 
 
 def _options(endpoint: str, tls: bool, certs: str, listen: bool):
-    from teleop_aog.recorder.bridge import ZenohOptions
+    from teleop_aog.recorder.session import ZenohOptions
 
     side = {"listen": (endpoint,)} if listen else {"connect": (endpoint,)}
     return ZenohOptions(**side, certs_dir=Path(certs), tls_name="recorder" if listen else "rig", insecure=not tls)
@@ -100,8 +100,8 @@ def publish(endpoint: str, tls: bool, certs: str, seconds: float, mode: str, kin
     """The publisher process (``kind`` plain or advanced); prints {"sent", "seconds"}."""
     import zenoh
 
-    from teleop_aog.recorder.bridge import open_session
     from teleop_aog.recorder.delivery import Publishers
+    from teleop_aog.recorder.session import open_session
 
     session = open_session(_options(endpoint, tls, certs, listen=False), listen_default=False)
     keys = [HEAD] if mode == "full" else OCULUS_KEYS
@@ -169,8 +169,8 @@ def _latency_ns(data: bytes, now_ns: int) -> int | None:
 def counting(endpoint: str, tls: bool, certs: str, kind: str, every: int) -> None:
     """A subscriber that counts (``kind`` plain or advanced) and times one sample in ``every``
     (0: none) until episode_end; prints {"received", "seconds", "cpu_s", latency}."""
-    from teleop_aog.recorder.bridge import open_session
     from teleop_aog.recorder.delivery import subscribe
+    from teleop_aog.recorder.session import open_session
 
     session = open_session(_options(endpoint, tls, certs, listen=True), listen_default=True)
     count, first, done, lat_ns = [0], [0.0], threading.Event(), []
@@ -246,8 +246,9 @@ def _rss_mb() -> float:
 def cache_memory(cache_s: float, seconds_of_samples: float) -> None:
     """RSS of a publisher with a ``cache_s`` cache on the 5 Oculus keys before and after
     ``seconds_of_samples`` x 120 Hz puts a key (no subscriber: the puts only fill the cache)."""
-    from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
     from teleop_aog.recorder.delivery import RATE_BOUND_HZ, Publishers, cache_samples
+    from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint, open_session
+    from teleop_aog.utils.ports import free_port
 
     session = open_session(ZenohOptions(listen=(loopback_endpoint(free_port()),)), listen_default=True)
     with Publishers(session, OCULUS_KEYS, cache_s=cache_s) as publishers:

@@ -56,7 +56,7 @@ STAMP = re.compile(rb'"sec":(\d+),"nsec":(\d+)')
 
 
 def _session(endpoint: str, listen: bool):
-    from teleop_aog.recorder.bridge import ZenohOptions, open_session
+    from teleop_aog.recorder.session import ZenohOptions, open_session
 
     options = ZenohOptions(listen=(endpoint,)) if listen else ZenohOptions(connect=(endpoint,))
     return open_session(options, listen_default=listen)
@@ -161,8 +161,8 @@ def _use_pure_python() -> None:
 
 def recorder(endpoint: str, out_dir: str, latency: bool, pure_python: bool) -> None:
     """The recorder engine until one episode ended; prints its figures as JSON."""
-    from teleop_aog.recorder.bridge import ZenohOptions
     from teleop_aog.recorder.record import RecordOptions, SplitPolicy, record
+    from teleop_aog.recorder.session import ZenohOptions
 
     if pure_python:
         _use_pure_python()
@@ -197,7 +197,8 @@ def _spawn(*args: str) -> subprocess.Popen:
 
 
 def _phase(subscriber_args: list[str], seconds: float, mode: str) -> tuple[dict, dict]:
-    from teleop_aog.recorder.bridge import free_port, loopback_endpoint
+    from teleop_aog.recorder.session import loopback_endpoint
+    from teleop_aog.utils.ports import free_port
 
     endpoint = loopback_endpoint(free_port())
     sub = _spawn(*subscriber_args[:1], endpoint, *subscriber_args[1:])

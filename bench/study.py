@@ -41,8 +41,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from teleop_aog.fixtures.fidelity import SCENES
-    from teleop_aog.replay.study import _Pool, learn_all, run_trials, synthesize, trial_specs
-    from teleop_aog.replay.study_results import StudyConfig
+    from teleop_aog.study.experiment import _Pool, learn_all, run_trials, synthesize, trial_specs
+    from teleop_aog.study.results import StudyConfig
 
     cfg = StudyConfig(out=args.out, demos=args.demos, trials=args.trials, replications=1, seed=args.seed,
                       workers=args.workers, ablation_trials=args.ablation_trials, garments=(), generalize_scene="", quiet=True)

@@ -35,7 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from teleop_aog.recorder.bridge import ZenohOptions, free_port, open_session
+from teleop_aog.recorder.session import ZenohOptions, open_session
+from teleop_aog.utils.ports import free_port
 
 RIG = "bench"
 TOKEN = "bench-token-0123456789"

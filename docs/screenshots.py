@@ -10,7 +10,7 @@ What it does, with the project's own code and rerun's own viewer:
 
 1. takes the demo's replay (``replay.rrd``), and writes two more recordings with the library
    ``teleop inspect`` calls: the learned ``model.json`` and the first recorded episode;
-2. serves each on loopback with the rerun CLI (:class:`teleop_aog.replay.rerun_log.WebViewer`);
+2. serves each on loopback with the rerun CLI (:class:`teleop_aog.viewer.rerun_log.WebViewer`);
 3. opens the web viewer in headless Chromium (no GPU: WebGL on SwiftShader, the viewer's
    ``renderer=webgl``), driven over the DevTools protocol on a pipe
    (``--remote-debugging-pipe``: no port, no extra Python package);
@@ -25,7 +25,7 @@ nothing but loopback: host names do not resolve and every other address goes to 
 port as its proxy.
 
 A script beside the pictures it makes rather than a test: it needs Chromium, takes a minute or
-two, and its result is judged by looking at it. ``tests/test_rerun_log.py`` checks the same
+two, and its result is judged by looking at it. ``tests/viewer/test_rerun_log.py`` checks the same
 layout by reading the ``.rrd`` back.
 """
 
@@ -149,7 +149,7 @@ class Browser:
     and reaps it (SIGKILL to its process group, which it leads, after 5 s)."""
 
     def __init__(self, size: tuple[int, int], *, executable: str = "chromium") -> None:
-        from teleop_aog.recorder.bridge import free_port
+        from teleop_aog.utils.ports import free_port
 
         self.size = size
         self.profile = tempfile.mkdtemp(prefix="teleop-shots-")
@@ -346,7 +346,7 @@ def _seconds(column) -> list[float]:
 
 def inspect_rrd(source: Path, out: Path) -> Path:
     """``teleop inspect SOURCE --out OUT``, through the library function it calls."""
-    from teleop_aog.replay.inspect import InspectOptions, inspect_file, open_log
+    from teleop_aog.viewer.inspect import InspectOptions, inspect_file, open_log
 
     with open_log(InspectOptions(source=source, out=out)) as log:
         inspect_file(source, log)
@@ -359,7 +359,7 @@ def demo_outputs(demo: Path | None, work: Path) -> Path:
         if not (demo / "replay.rrd").is_file():
             raise SystemExit(f"{demo}: no replay.rrd (run `teleop demo --out {demo}` first)")
         return demo
-    from teleop_aog.replay.demo import DemoOptions, run_demo
+    from teleop_aog.study.demo import DemoOptions, run_demo
 
     print("running teleop demo (synth -> record -> learn -> replay), about a minute ...", flush=True)
     run_demo(DemoOptions(out=work / "demo", quiet=True))
@@ -368,7 +368,7 @@ def demo_outputs(demo: Path | None, work: Path) -> Path:
 
 def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str) -> list[Path]:
     """Serve each recording, open it in the browser, move the cursor, capture; the files written."""
-    from teleop_aog.replay.rerun_log import SIM_TIME, WebViewer
+    from teleop_aog.viewer.rerun_log import SIM_TIME, WebViewer
 
     written = []
     with Browser(size, executable=chromium) as browser:

@@ -30,7 +30,7 @@ grasp to the last release; :attr:`Segmentation.slips` counts them. Defaults from
 data: in the 150 demos above, a hand's next grasp after a release comes 2.06 s later at the
 soonest (median 3.5 s) and at least 0.063 m from the release point (0.35 m from the previous
 grasp); a re-grasp after a slip is a visual reaction (~0.25 s) plus a short re-reach and
-press: the slip recordings of ``tests/test_learner_recordings.py`` re-grasp 0.5 s after the
+press: the slip recordings of ``tests/learner/test_learner_recordings.py`` re-grasp 0.5 s after the
 cloth drops, which the segmenter sees as 0.50-0.51 s and at most 6 mm at 72-120 Hz, with
 events, without points or from the grip alone. Set either threshold to 0 to keep every grasp.
 

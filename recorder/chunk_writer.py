@@ -8,12 +8,12 @@ dataclass and serialises it field by field (3.8 us a message here), which was mo
 recorder's cost per message. Here the chunk in progress is a ``ChunkBuffer``: the C one of
 ``recorder._chunk`` (~0.2 us a message), or :class:`_PyChunkBuffer`, the same in Python
 (~0.8 us; the reference, and what runs where the extension was not built). Given the same
-calls, either writes the same bytes as mcap's ``Writer`` (tests/test_chunk_writer.py).
+calls, either writes the same bytes as mcap's ``Writer`` (tests/recorder/test_chunk_writer.py).
 
 Only the message path is the project's own: every other record (header, schema, channel,
 chunk index, statistics, metadata, footer) is built by ``mcap.records`` and mcap's
 ``RecordBuilder``, once per file or per chunk. The files are read back by mcap's reader,
-TypeScript's ``@mcap/core`` and ``teleop recover`` in the tests (tests/test_chunk_writer.py).
+TypeScript's ``@mcap/core`` and ``teleop recover`` in the tests (tests/recorder/test_chunk_writer.py).
 
 MCAP format: https://mcap.dev/spec (record layouts cited below by opcode).
 """

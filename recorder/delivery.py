@@ -30,8 +30,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from teleop_aog.recorder.bridge import zenoh_reason
 from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.session import zenoh_reason
 
 #: The samples a second a publisher's cache is sized for: a Quest's fastest frame rate.
 RATE_BOUND_HZ = 120

@@ -39,9 +39,10 @@ import threading
 
 import pytest
 
-from teleop_aog.recorder.bridge import ZenohOptions, free_port, loopback_endpoint, open_session
 from teleop_aog.recorder.reader import find_recordings
+from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint, open_session
 from teleop_aog.recorder.stream import StreamOptions, StreamResult, stream
+from teleop_aog.utils.ports import free_port
 
 
 class StreamHandle:

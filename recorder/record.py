@@ -38,10 +38,10 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from teleop_aog.recorder.bridge import ZenohOptions, open_session
 from teleop_aog.recorder.delivery import RecorderPresence, subscribe
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import Event, InvalidMessage, Time, decode, encode
+from teleop_aog.recorder.session import ZenohOptions, open_session
 from teleop_aog.recorder.writer import EpisodeWriter, StreamMemory, WriterConfig, WriterStats
 
 RECORDER_EVENTS_KEY = "teleop/_recorder/events"

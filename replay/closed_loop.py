@@ -506,7 +506,7 @@ def run_closed_loop(model: Model, driver: Driver, options: ClosedLoopOptions = C
         sequence_probability=sequence_probability(model.aog, [s.label for s in loop.steps]) if loop.steps else 0.0,
     )
     if options.rrd is not None:
-        from teleop_aog.replay.replay_log import log_closed_loop
+        from teleop_aog.viewer.replay_log import log_closed_loop
 
         report.rrd = str(log_closed_loop(options.rrd, model, driver, loop.spans, states, loop.fluent_log, report))
     return report

@@ -2,4 +2,4 @@
 
 
 class ReplayError(Exception):
-    """Bad input to replay, inspection or the study."""
+    """Bad input to replay: a model it cannot execute, a recording it cannot follow, bad options."""

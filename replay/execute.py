@@ -179,7 +179,7 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
         sim_seconds=end.time_s - start.time_s, wall_seconds=time.perf_counter() - wall0,
     )
     if options.rrd is not None:
-        from teleop_aog.replay.replay_log import log_replay
+        from teleop_aog.viewer.replay_log import log_replay
 
         report.rrd = str(log_replay(options.rrd, model, driver, planned, spans, states.states, report))
     return report

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_aog.recorder.bridge import ZenohOptions
+from teleop_aog.recorder.session import ZenohOptions
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.hands import HandMapping, Hysteresis, WorkspaceBounds, clamp_to_workspace, hand_mapping
 from teleop_aog.robot.driver import ARMS, Driver
@@ -516,7 +516,7 @@ def run_live(options: LiveOptions, driver: Driver, stop: threading.Event, *, ses
     owns it). ``on_cycle(live_follower)`` is called after every cycle (tests, the bench);
     ``record`` keeps every cycle (:class:`LiveFollower`).
     """
-    from teleop_aog.recorder.bridge import open_session
+    from teleop_aog.recorder.session import open_session
 
     check_options(options)
     inbox = Inbox(options.rig)
@@ -566,7 +566,7 @@ class LiveLog:
     and sent in batches twice a second of wall time."""
 
     def __init__(self, log, driver: Driver, live: LiveFollower, hz: float) -> None:
-        from teleop_aog.replay.replay_log import workspace_framing
+        from teleop_aog.viewer.replay_log import workspace_framing
 
         self.log, self.driver, self.live = log, driver, live
         self.states = []

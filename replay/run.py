@@ -103,7 +103,7 @@ def live_replay(options, garment: str | None, stop, on_start=None):
     passed (:func:`replay.live.run_live`); rerun goes to ``options.rrd`` and/or a served web
     viewer. ``on_start(message)`` is told where the session listens and the viewer's URL.
     Returns the :class:`replay.live.LiveReport`."""
-    from teleop_aog.recorder.bridge import listen_endpoints, open_session
+    from teleop_aog.recorder.session import listen_endpoints, open_session
     from teleop_aog.replay.live import check_options, run_live
     from teleop_aog.robot.sim import SimConfig
     from teleop_aog.robot.sim_process import ProcessBaxter
@@ -114,7 +114,7 @@ def live_replay(options, garment: str | None, stop, on_start=None):
     log = None
     try:
         if options.rrd is not None or options.serve:
-            from teleop_aog.replay.rerun_log import ReplayLog
+            from teleop_aog.viewer.rerun_log import ReplayLog
 
             log = ReplayLog(options.rrd, app_id="teleop-aog live", serve=options.serve)
         with ProcessBaxter(SimConfig(garment=name, dt=options.dt, nodes=options.nodes)) as driver:

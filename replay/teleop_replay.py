@@ -409,7 +409,7 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
     report.sim_seconds = end.time_s - sim0
     report.wall_seconds = time.perf_counter() - wall0
     if options.rrd is not None:
-        from teleop_aog.replay.replay_log import log_teleop_replay
+        from teleop_aog.viewer.replay_log import log_teleop_replay
 
         report.rrd = str(log_teleop_replay(options.rrd, episode, driver, tracks, states, report, boundaries))
     return report

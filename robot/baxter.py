@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog.robot._quiet import quiet_stdout
-from teleop_aog.robot.cache import cache_dir
 from teleop_aog.robot.driver import ARMS
 from teleop_aog.robot.errors import RobotError
+from teleop_aog.utils.cache import cache_dir
 
 PACKAGE = "example-robot-data"
 _PACKAGE_URI = "package://example-robot-data/robots/baxter_description/"

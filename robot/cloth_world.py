@@ -26,11 +26,11 @@ import numpy as np
 from scipy.spatial.transform import RigidTransform
 
 from teleop_aog.robot._quiet import quiet_output, quiet_stdout
-from teleop_aog.robot.cache import cache_dir
 from teleop_aog.robot.cloth import Cloth, ClothConfig
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.garments import Garment
 from teleop_aog.robot.mesh import ClothMesh, cached_obj, spacing_for, triangulate
+from teleop_aog.utils.cache import cache_dir
 
 #: Half-extents of the table-top box, m (its top face is the garment frame's z = 0).
 _TABLE_HALF = (0.8, 0.8, 0.025)

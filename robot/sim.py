@@ -28,7 +28,6 @@ import numpy as np
 
 from teleop_aog.robot import baxter as baxter_mod
 from teleop_aog.robot._quiet import quiet_output, quiet_stdout
-from teleop_aog.robot.cache import cache_dir
 from teleop_aog.robot.cloth import Cloth, ClothConfig
 from teleop_aog.robot.diffik import DifferentialIk, DiffIkConfig, TrackSolution
 from teleop_aog.robot.driver import ARMS, ArmMotion, CartesianPath, ClothModel, Driver, MoveReport, RobotState
@@ -38,6 +37,7 @@ from teleop_aog.robot.ik import ArmIk, IkConfig, orientations_for
 from teleop_aog.robot.mesh import cached_obj, spacing_for, triangulate
 from teleop_aog.robot.motion import JointStreamer, MotionConfig, equalize, sample_path, smooth_joint_path, time_path
 from teleop_aog.robot.workspace import Workspace, WorkspaceConfig
+from teleop_aog.utils.cache import cache_dir
 
 with quiet_output():  # pybullet's build banner (C-level stderr) would corrupt one-line errors
     import pybullet as p

@@ -11,7 +11,7 @@ table, Baxter, cloth), and this process a model of Baxter alone (``SimConfig.wor
 hands cycle k's joint commands to the child and returns at once; the child steps while this
 process builds cycle k+1; the next call waits for step k first. So the steps run in the
 order and with the commands a :class:`PybulletBaxter` would get (the cloth ends where it would,
-``tests/test_sim_process.py``), on two cores, and the controller is free between cycles.
+``tests/robot/test_sim_process.py``), on two cores, and the controller is free between cycles.
 
 Everything that reads the world (:meth:`grasp`, :meth:`release`, :meth:`state`,
 :meth:`cloth_model`) or moves it in blocking calls (:meth:`move`, :meth:`home`, :meth:`wait`)

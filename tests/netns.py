@@ -1,7 +1,7 @@
 """Test hosts on one machine: Linux network namespaces joined by veth pairs (REFERENCE.md "zenoh
 across hosts and outages").
 
-    with Lab() as lab:                                   # or the ``lab`` fixture of tests/test_hosts.py
+    with Lab() as lab:                                   # or the ``lab`` fixture of tests/recorder/test_hosts.py
         rig, router = lab.host("rig"), lab.host("router")
         link = lab.link(rig, router)                     # 10.77.1.1 (router side) <-> 10.77.1.2 (rig)
         proc = rig.teleop("stream", "a.mcap", "--connect", f"tls/{link.address(router)}:7447", ...)

@@ -1,1 +1,0 @@
-"""One module per ``teleop`` verb (see ``teleop/__init__.py`` for the contract)."""

@@ -1,0 +1,99 @@
+"""The paper's experiment in simulation, replicated: scenes A-F, robot trials, statistics, figures, report.md.
+
+    teleop study --out /tmp/study                     # defaults: 6 replications x 30 demos x 2 trials, A-F, ablation
+    teleop study --quick --out /tmp/quick             # 2 replications x 5 demos x 1 trial, no ablation or generalization
+    teleop study --scenes A,F --replications 2 --demos 4 --trials 1 --out /tmp/small
+    teleop study --from /tmp/study/demos --replications 6 --out /tmp/study2   # reuse rep0..rep5 of a run
+    teleop study --report-only --out /tmp/study       # rebuild report.md and the figures from results.json
+
+Per replication (its own seed: subjects, virtual garment, demonstrations, learning) and scene:
+demonstrations by virtual humans folding the scene's virtual cloth (simulated at its physics
+fidelity), the learned knowledge, then --trials executions on the simulated Baxter with the
+garment's pose and size and the parse graph drawn anew per trial (alike in every scene of the
+replication); with the ablation the first trial(s) also run with the robot's scripted fallback alone.
+The paper's Wilcoxon and Friedman tests run on the replications' mean utilities, with effect
+sizes and bootstrap 95 % CIs; replication 0's scene-F knowledge is also tried on trousers,
+shorts, dress and towel. Writes OUT/report.md, OUT/results.json, OUT/stats.json, OUT/figures/,
+OUT/models/, OUT/demos/ (docs/study.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "the paper's six-scene experiment in simulation, replicated (Wilcoxon/Friedman, effect sizes, figures, report.md)"
+
+#: What --quick sets (the rest as given or defaulted).
+QUICK = {"replications": 2, "demos": 5, "trials": 1, "ablation_trials": 0, "generalization": False}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--replications", type=int, default=6, metavar="K",
+                        help="independent replications (default 6; the tests run on their K paired scores)")
+    parser.add_argument("--demos", type=int, default=30, metavar="N", help="demonstrations per scene and replication (default 30)")
+    parser.add_argument("--trials", type=int, default=2, metavar="N", help="robot trials per scene and replication (default 2)")
+    parser.add_argument("--quick", action="store_true",
+                        help="2 replications x 5 demos x 1 trial, no ablation, no generalization (a few minutes on 2 "
+                             "cores; too few replications for the tests: a check that everything runs)")
+    parser.add_argument("--seed", type=int, default=0, help="the study's seed; replication r derives its own (default 0)")
+    parser.add_argument("--scenes", default="A,B,C,D,E,F", help="comma-separated scenes (default A,B,C,D,E,F)")
+    parser.add_argument("--from", dest="from_dir", metavar="DIR",
+                        help="take demonstrations from DIR/rep0, DIR/rep1, ... (.mcap) instead of synthesizing")
+    parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    parser.add_argument("--ablation-trials", type=int, default=1, metavar="N",
+                        help="how many of each replication's trials also run with the fallback alone (default 1; 0: none)")
+    parser.add_argument("--nodes", type=int, default=None,
+                        help="robot cloth mesh nodes (default: the high-fidelity virtual cloth's, 120; 0: the robot's default)")
+    parser.add_argument("--sim-hz", type=float, default=None,
+                        help="robot simulation rate, Hz (default: the high-fidelity virtual cloth's, 120; 0: the robot's default)")
+    parser.add_argument("--garments", default="trousers,shorts,dress,towel",
+                        help="unseen garments for the generalization runs (default trousers,shorts,dress,towel)")
+    parser.add_argument("--no-generalization", action="store_true", help="skip the generalization runs")
+    parser.add_argument("--report-only", action="store_true", help="rebuild OUT/report.md and figures from OUT/results.json")
+    parser.add_argument("--out", required=True, metavar="DIR", help="where to write report.md and the rest")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The :class:`replay.study_results.StudyConfig` the options ask for (pure)."""
+    from pathlib import Path
+
+    from teleop_aog.study.results import SimSettings, StudyConfig
+
+    quick = QUICK if args.quick else {}
+    replications = quick.get("replications", args.replications)
+    demos, trials = quick.get("demos", args.demos), quick.get("trials", args.trials)
+    ablation = quick.get("ablation_trials", args.ablation_trials)
+    generalize = quick.get("generalization", True) and not args.no_generalization
+    default = SimSettings()
+    nodes = default.nodes if args.nodes is None else (args.nodes or None)
+    hz = default.hz if args.sim_hz is None else (args.sim_hz or None)
+    return StudyConfig(
+        out=Path(args.out), demos=demos, trials=trials, replications=replications, seed=args.seed,
+        scenes=tuple(s.strip().upper() for s in args.scenes.split(",") if s.strip()),
+        from_dir=Path(args.from_dir) if args.from_dir else None, workers=args.workers,
+        garments=tuple(g.strip() for g in args.garments.split(",") if g.strip()) if generalize else (),
+        generalize_scene="F" if generalize else "", ablation_trials=ablation, quick=args.quick, quiet=args.quiet,
+        sim=SimSettings(nodes=nodes, hz=hz),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from teleop_aog.study import stats
+    from teleop_aog.study.experiment import load_results, run_study
+    from teleop_aog.study.report import scene_scores, write_report
+
+    if args.report_only:
+        results = load_results(Path(args.out) / "results.json")
+        print(write_report(results, args.out))
+        return 0
+    results = run_study(config_from_args(args))
+    for row in stats.paper_tests(scene_scores(results), seed=results.config.seed):
+        res = row.result
+        print(f"{res.test:<8} {'-'.join(res.groups):<6} {res.text():<30} {row.effect.kind} {row.effect.text():<22} "
+              f"paper: {stats.PAPER[(res.test, res.groups)]:<34} ({row.question})")
+    print(f"wall time {results.timing.total_s:.0f} s, load average {results.timing.load[0]:.2f} -> {results.timing.load[1]:.2f}")
+    print(Path(args.out) / "report.md")
+    return 0

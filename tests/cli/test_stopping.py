@@ -1,0 +1,286 @@
+"""Every long-running verb stops cleanly however it is stopped (teleop_aog.utils.stopping).
+
+Each verb runs as a real subprocess doing real work (zenoh on loopback, MCAP files, the rerun
+web viewer); then SIGINT, SIGTERM or SIGHUP. It must exit within 5 s with the documented code,
+leave no child process behind, leave complete files, and print our one line, not a traceback or
+a library's ERROR. A second signal while finishing ends it at once, and its file is recoverable.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from helpers_mcap import small_episode, write_recording
+
+from teleop_aog.recorder.reader import find_recordings, info
+from teleop_aog.recorder.recover import recover
+
+SIGNALS = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
+EXIT_WITHIN_S = 5.0
+START_TIMEOUT_S = 60
+
+
+def _teleop(*args: str) -> subprocess.Popen:
+    """The verb in a process group of its own, as a shell runs a command in a terminal."""
+    return subprocess.Popen([sys.executable, "-m", "teleop_aog", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+def _send(proc: subprocess.Popen, signum: int) -> None:
+    """SIGINT as a terminal's Ctrl-C sends it, to the whole foreground group; the others to the
+    process, as ``kill`` or a supervisor does."""
+    if signum == signal.SIGINT:
+        os.killpg(proc.pid, signum)
+    else:
+        proc.send_signal(signum)
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every process below ``pid`` (from /proc's children lists)."""
+    found, todo = set(), [pid]
+    while todo:
+        parent = todo.pop()
+        for task in Path(f"/proc/{parent}/task").glob("*"):
+            try:
+                children = (task / "children").read_text().split()
+            except OSError:
+                continue
+            for child in map(int, children):
+                if child not in found:
+                    found.add(child)
+                    todo.append(child)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _wait_until(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+def _stop(proc: subprocess.Popen, signum: int) -> tuple[int, str, str, float]:
+    """Send ``signum``; returns (exit code, stdout, stderr, seconds to exit)."""
+    children = _descendants(proc.pid)
+    sent = time.monotonic()
+    _send(proc, signum)
+    try:
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    took = time.monotonic() - sent
+    _wait_until(lambda: not any(_alive(c) for c in children), 5, f"children {children} of {proc.pid} to go")
+    return proc.returncode, stdout, stderr, took
+
+
+def _assert_clean(stderr: str, verb: str, signum: int) -> None:
+    assert "Traceback" not in stderr and "ERROR" not in stderr, stderr
+    assert f"teleop {verb}: {signal.Signals(signum).name}: finishing" in stderr, stderr
+
+
+@pytest.fixture
+def source(tmp_path) -> Path:
+    path = tmp_path / "src.mcap"
+    write_recording(path, small_episode(1.0))
+    return path
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_record(tmp_path, source, zenoh_endpoint, fixture_stream, signum):
+    out = tmp_path / "out"
+    proc = _teleop("record", "--out", str(out), "--connect", zenoh_endpoint)
+    fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
+    _wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
+    code, stdout, stderr, took = _stop(proc, signum)
+    assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "record", signum)
+    assert f"stopped: {signal.Signals(signum).name}" in stdout
+    files = find_recordings(out)
+    assert sum(info(path).messages for path in files) > 0  # every file complete: info raises otherwise
+
+
+def test_record_cut_short_by_a_signal_exits_128_plus_n(tmp_path, source, zenoh_endpoint, fixture_stream):
+    out = tmp_path / "out"
+    proc = _teleop("record", "--out", str(out), "--connect", zenoh_endpoint, "--duration", "600")
+    fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
+    _wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
+    code, _, stderr, took = _stop(proc, signal.SIGTERM)
+    assert code == 128 + signal.SIGTERM and took < EXIT_WITHIN_S, (code, stderr)
+    assert all(info(path).messages > 0 for path in find_recordings(out))
+
+
+def test_a_second_signal_stops_at_once_and_leaves_a_recoverable_file(tmp_path, source, zenoh_endpoint, fixture_stream):
+    out = tmp_path / "out"
+    proc = _teleop("record", "--out", str(out), "--connect", zenoh_endpoint)
+    fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
+    _wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
+    os.kill(proc.pid, signal.SIGTERM)
+    os.kill(proc.pid, signal.SIGINT)
+    proc.communicate(timeout=30)
+    assert proc.returncode in (-signal.SIGINT, -signal.SIGTERM, 0), proc.returncode
+    salvaged = 0
+    for path in out.glob("*.mcap"):
+        report = recover(path, tmp_path / f"{path.stem}.recovered.mcap")
+        salvaged += report.messages
+    assert salvaged > 0
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_stream_loop(source, zenoh_session, zenoh_endpoint, signum):
+    got = []
+    sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
+    try:
+        proc = _teleop("stream", str(source), "--loop", "--rate", "4", "--connect", zenoh_endpoint)
+        _wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "streamed messages")
+        code, stdout, stderr, took = _stop(proc, signum)
+    finally:
+        sub.undeclare()
+    assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "stream", signum)
+    assert stdout.startswith(f"{source}: interrupted after ")
+
+
+def test_a_single_pass_cut_short_exits_128_plus_n(tmp_path, zenoh_session, zenoh_endpoint):
+    long = tmp_path / "long.mcap"
+    write_recording(long, small_episode(30.0))
+    got = []
+    sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
+    try:
+        proc = _teleop("stream", str(long), "--connect", zenoh_endpoint)
+        _wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "streamed messages")
+        code, _, stderr, took = _stop(proc, signal.SIGINT)
+    finally:
+        sub.undeclare()
+    assert code == 128 + signal.SIGINT and took < EXIT_WITHIN_S, (code, stderr)
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_synth_publish(zenoh_session, zenoh_endpoint, signum):
+    got = []
+    sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
+    try:
+        proc = _teleop("synth", "--scene", "F", "--demos", "3", "--publish", "--connect", zenoh_endpoint, "--quiet")
+        _wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "published messages")
+        code, stdout, stderr, took = _stop(proc, signum)
+    finally:
+        sub.undeclare()
+    assert code == 128 + signum and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "synth", signum)
+    assert stdout.startswith("interrupted after ")
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_router(signum):
+    from teleop_aog.utils.ports import free_port
+
+    proc = _teleop("router", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    _wait_until(lambda: _listening(proc.pid), START_TIMEOUT_S, "the router to listen")
+    code, _, stderr, took = _stop(proc, signum)
+    assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "router", signum)
+
+
+def _listening(pid: int) -> bool:
+    """Whether process ``pid`` has a listening TCP socket (its inodes against /proc/net/tcp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").glob("*"):
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    lines = Path("/proc/net/tcp").read_text().splitlines()[1:]
+    return any(line.split()[3] == "0A" and line.split()[9] in inodes for line in lines)
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_inspect_serve(tmp_path, source, signum):
+    proc = _teleop("inspect", str(source), "--serve", "--quiet")
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
+    _wait_until(lambda: any(line.startswith("web viewer: ") for line in lines) or proc.poll() is not None,
+                START_TIMEOUT_S, "the viewer's URL")
+    viewers = _descendants(proc.pid)
+    assert viewers, "no viewer process was started"
+    children = _descendants(proc.pid)
+    sent = time.monotonic()
+    _send(proc, signum)
+    try:
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    took = time.monotonic() - sent
+    reader.join(5)
+    stderr = proc.stderr.read()
+    assert proc.returncode == 0 and took < EXIT_WITHIN_S, (proc.returncode, took, stderr)
+    _wait_until(lambda: not any(_alive(c) for c in children), 5, "the viewer to go")
+    _assert_clean(stderr, "inspect", signum)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_xr(tmp_path, zenoh_session, zenoh_endpoint, signum):
+    from websockets.sync.client import connect
+
+    proc = _teleop("xr", "--port", "0", "--connect", zenoh_endpoint, "--calibration", str(tmp_path / "calibration.json"))
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
+    _wait_until(lambda: any(line.startswith("http://") for line in lines) or proc.poll() is not None,
+                START_TIMEOUT_S, "the page's URL")
+    url = next(line.strip() for line in lines if line.startswith("http://"))
+    host, token = url.split("//", 1)[1].split("/", 1)[0], url.split("token=", 1)[1]
+    with connect(f"ws://{host}/ws?token={token}", open_timeout=10) as page:  # a page streaming when the signal comes
+        page.send('{"type": "frame", "n": 1, "t": 1.0}')
+        page.recv(timeout=10)
+        sent = time.monotonic()
+        _send(proc, signum)
+        try:
+            proc.wait(timeout=30)
+        finally:
+            proc.kill()
+    took = time.monotonic() - sent
+    reader.join(5)
+    stderr = proc.stderr.read()
+    assert proc.returncode == 0 and took < EXIT_WITHIN_S, (proc.returncode, took, stderr)
+    _assert_clean(stderr, "xr", signum)
+    assert any(line.startswith("published ") for line in lines), lines
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_replay_live(signum):
+    """The live follower and its world process (robot.sim_process) both go, the report printed."""
+    import select
+
+    from teleop_aog.recorder.session import loopback_endpoint
+    from teleop_aog.utils.ports import free_port
+
+    proc = _teleop("replay", "--live", "--listen", loopback_endpoint(free_port()))
+    ready, _, _ = select.select([proc.stderr], [], [], START_TIMEOUT_S)
+    assert ready, "teleop replay --live did not start"
+    started = proc.stderr.readline()
+    assert started.startswith("following the first rig heard"), started
+    assert _descendants(proc.pid), "no world process"
+    time.sleep(1.0)  # a second of control cycles with no rig heard
+    code, stdout, stderr, took = _stop(proc, signum)
+    assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "replay", signum)
+    assert "followed rig (none heard)" in stdout and f"; stopped by {signal.Signals(signum).name}" in stdout, stdout
+    assert int(stdout.split(" control cycles")[0].rsplit(" ", 1)[1]) > 60, stdout  # it ran, at ~120 Hz

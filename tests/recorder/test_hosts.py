@@ -1,0 +1,394 @@
+"""Recording across real test hosts (issue 14): network namespaces joined by veth pairs
+(tests/netns.py), every party a `teleop` process on its own host, zenoh over mutual TLS.
+
+The lab: a router host linked to each other host (a star):
+
+    rig (teleop stream --rate 1) ---- router (teleop router) ---- rec1 (teleop record)
+                                              |
+                                              +------------------ rec2 (teleop record)
+
+Parties reach each other through the router, so they run ``--mode client --connect
+tls/<router>:7447`` with certificates from ``teleop certs`` (``--certs``, ``--tls-name``).
+Outages are links set down (``tc netem`` is not available): longer than zenoh's 10 s lease, so
+sessions really close. Without root, ``ip`` or CAP_SYS_ADMIN these tests skip and say why.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import netns
+import pytest
+from helpers_mcap import small_episode, write_recording
+
+from teleop_aog.recorder.reader import info, read_messages
+
+PORT = 7447
+#: How long a party may take to start, finish or show something; generous on a busy 2-core machine.
+TIMEOUT_S = 90
+#: A link outage longer than zenoh's lease (10 s): the sessions across it close.
+LEASE_S = 10
+#: Every host's net.ipv4.tcp_retries2 (docs/hosts.md "Outages"; Linux's default 15 retries for ~15 min).
+TCP_RETRIES = "5"
+#: How long a restarted recorder stays down.
+DOWN_S = 2
+RECORDER_TOPICS = "teleop/_recorder/"  # the recorder's own records (gaps, hand-marked events)
+
+#: Waits (in a host) until N recorders hold their liveliness token, i.e. have subscribed.
+RECORDERS_UP = """
+import sys, time
+from pathlib import Path
+from teleop_aog.recorder.session import ZenohOptions, open_session
+from teleop_aog.recorder.delivery import RECORDER_ALIVE
+endpoint, certs, wanted, timeout = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+session = open_session(ZenohOptions(connect=(endpoint,), mode="client", certs_dir=certs, tls_name="router"), listen_default=False)
+deadline = time.monotonic() + timeout
+while True:
+    alive = {str(r.ok.key_expr) for r in session.liveliness().get(RECORDER_ALIVE + "/*", timeout=2) if r.ok is not None}
+    if len(alive) >= wanted:
+        break
+    if time.monotonic() > deadline:
+        sys.exit(f"{len(alive)} of {wanted} recorder(s) up after {timeout:g} s")
+    time.sleep(0.1)
+session.close()
+"""
+
+
+# -- the lab ----------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def lab(tmp_path):
+    """A fresh set of test hosts (tests/netns.py), always torn down; logs under tmp_path/logs."""
+    reason = netns.unavailable()
+    if reason is not None:
+        pytest.skip(f"test hosts unavailable: {reason}")
+    with netns.Lab(tmp_path / "logs") as made:
+        yield made
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory):
+    """The lab's CA and certificates (``teleop certs``), made once for the module."""
+    directory = tmp_path_factory.mktemp("certs")
+    made = subprocess.run([sys.executable, "-m", "teleop_aog", "certs", "--dir", str(directory),
+                           "--names", "rig,router,recorder,recorder2,intruder"],
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert made.returncode == 0, made.stderr
+    return directory
+
+
+class Site:
+    """The star of the module docstring, with a TLS router running: hosts, links, endpoints."""
+
+    def __init__(self, lab: netns.Lab, certs: Path, leaves: tuple[str, ...] = ("rig", "rec1", "rec2")) -> None:
+        self.lab, self.certs = lab, certs
+        self.links = lab.star("router", *leaves)
+        self.router_host = lab.hosts["router"]
+        for host in lab.hosts.values():  # docs/hosts.md "Outages": TCP gives up on a dead link after ~13 s
+            host.sysctl("net.ipv4.tcp_retries2", TCP_RETRIES)
+        self.router = self.start_router()
+
+    def host(self, name: str) -> netns.Host:
+        return self.lab.hosts[name]
+
+    def endpoint(self, leaf: str) -> str:
+        """The router's TLS endpoint as seen from ``leaf``."""
+        return f"tls/{self.links[leaf].address(self.router_host)}:{PORT}"
+
+    def client_args(self, leaf: str, tls_name: str) -> list[str]:
+        return ["--mode", "client", "--connect", self.endpoint(leaf), "--certs", str(self.certs), "--tls-name", tls_name]
+
+    def start_router(self) -> netns.Process:
+        router = self.router_host.teleop("router", "--listen", f"tls/0.0.0.0:{PORT}", "--certs", str(self.certs))
+        netns.wait_for(lambda: "listening" in router.stderr() or router.poll() is not None, TIMEOUT_S, "the router")
+        assert router.poll() is None, router.stderr()
+        return router
+
+    def recorder(self, leaf: str, out: Path, *extra: str) -> netns.Process:
+        name = "recorder" if leaf == "rec1" else "recorder2"
+        return self.host(leaf).teleop("record", "--out", str(out), *extra, *self.client_args(leaf, name))
+
+    def rig(self, recording: Path, *extra: str) -> netns.Process:
+        return self.host("rig").teleop("stream", str(recording), "--rate", "1", "--wait", str(TIMEOUT_S), *extra,
+                                       *self.client_args("rig", "rig"))
+
+    def wait_recorders_up(self, wanted: int) -> None:
+        """Until ``wanted`` recorders have subscribed (their liveliness tokens, seen from the router host)."""
+        probe = self.router_host.python("-c", RECORDERS_UP, f"tls/127.0.0.1:{PORT}", str(self.certs), str(wanted), str(TIMEOUT_S),
+                                        name="probe")
+        assert probe.wait(TIMEOUT_S + 30) == 0, probe.stderr()
+
+    def logs(self) -> str:
+        """Every process's stderr tail, for assertion messages."""
+        return "\n".join(f"--- {p.name} (rc {p.poll()}):\n{p.stderr()[-1500:]}" for p in self.lab.processes)
+
+
+def _episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, bytes]]:
+    """Write a recording of one episode (5 streams at 90 Hz, events, scene, tf); its messages."""
+    write_recording(path, small_episode(seconds, rig=rig))
+    return [(m.topic, m.data) for m in read_messages(path)]
+
+
+def _recorded(directory: Path) -> list[tuple[str, bytes]]:
+    """The rig's messages in every file of a recorder's directory (not the recorder's own records)."""
+    return [(m.topic, m.data) for path in sorted(directory.glob("*.mcap")) for m in read_messages(path)
+            if not m.topic.startswith(RECORDER_TOPICS)]
+
+
+def _seqs(messages: list[tuple[str, bytes]]) -> dict[str, set[int]]:
+    seqs: dict[str, set[int]] = {}
+    for topic, data in messages:
+        seqs.setdefault(topic, set()).add(json.loads(data)["seq"])
+    return seqs
+
+
+def _recording_started(*directories: Path) -> bool:
+    """Whether each directory holds a file with flushed messages (past the MCAP header)."""
+    return all(any(p.stat().st_size > 2000 for p in d.glob("*.mcap")) for d in directories)
+
+
+def _outage(link: netns.Link, seconds: float) -> None:
+    """The link down for ``seconds`` (the wait is the outage itself), then up again."""
+    link.down()
+    try:
+        time.sleep(seconds)
+    finally:
+        link.up()
+
+
+def _finish(site: Site, rig: netns.Process, *recorders: netns.Process) -> int:
+    """Wait for the rig to end, then stop the recorders cleanly (SIGTERM: exit 0); the rig's exit code."""
+    rc = rig.wait(TIMEOUT_S * 3)
+    for recorder in recorders:
+        assert recorder.stop(TIMEOUT_S) == 0, site.logs()
+    return rc
+
+
+# -- delivery ---------------------------------------------------------------------------------
+
+
+def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_the_same(lab, certs, tmp_path):
+    """The rig's link down 15 s mid-episode (past the 10 s lease, within the 60 s cache): both
+    recorders' files hold every message the rig sent, once, and no gap; the rig exits 0."""
+    outage_s = LEASE_S + 5
+    site = Site(lab, certs)
+    sent = _episode(tmp_path / "src.mcap", seconds=outage_s + 9)
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
+    _outage(site.links["rig"], outage_s)
+    assert _finish(site, rig, *recorders) == 0, site.logs()
+    assert "all received by 2 recorder(s)" in rig.stdout()
+    for leaf in ("rec1", "rec2"):
+        assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"  # everything, nothing twice
+        for path in (tmp_path / leaf).glob("*.mcap"):
+            assert info(path).gaps == [] and info(path).drops == 0
+        assert "gaps" not in recorders[0].stdout()
+
+
+# tail_s: the rig goes on this long after the outage, for the recorder to reconnect and write the gap down
+@pytest.mark.parametrize("outage_s,cache_s,tail_s", [pytest.param(12, 3, 8, id="12s-outage-3s-cache"),
+                                                     pytest.param(120, 30, 15, id="120s-outage-30s-cache", marks=pytest.mark.slow)])
+def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp_path, outage_s, cache_s, tail_s):
+    """rec1's link down longer than the rig's cache: what rec1 lacks is exactly what its
+    teleop.Gap records say (per stream, seq ranges and counts), `teleop info` and the summary
+    show them; rec2, never cut off, has everything."""
+    assert outage_s > LEASE_S and outage_s > cache_s
+    site = Site(lab, certs)
+    sent = _episode(tmp_path / "src.mcap", seconds=outage_s + tail_s)
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap", "--cache", str(cache_s))
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
+    _outage(site.links["rec1"], outage_s)
+    _finish(site, rig, *recorders)
+
+    assert Counter(_recorded(tmp_path / "rec2")) == Counter(sent), site.logs()
+    got = _recorded(tmp_path / "rec1")
+    assert len(got) == len(set(got)) and set(got) <= set(sent)
+    missing_seqs = {topic: seqs - _seqs(got).get(topic, set()) for topic, seqs in _seqs(sent).items()}
+    missing_seqs = {topic: seqs for topic, seqs in missing_seqs.items() if seqs}
+    (path,) = (tmp_path / "rec1").glob("*.mcap")
+    gaps = info(path).gaps
+    assert gaps, f"an outage of {outage_s} s past a {cache_s} s cache left no gap: {site.logs()}"
+    in_gaps: dict[str, set[int]] = {}
+    for gap in gaps:
+        assert gap["count"] == gap["last_seq"] - gap["first_seq"] + 1
+        in_gaps.setdefault(gap["stream"], set()).update(range(gap["first_seq"], gap["last_seq"] + 1))
+    assert in_gaps == missing_seqs  # exactly the gap: no missing sample unreported, none reported twice
+    assert sum(g["count"] for g in gaps) == sum(len(s) for s in missing_seqs.values())
+    # the 90 Hz streams lost at least the outage less the cache (cache_s at 120 Hz holds 4/3 x cache_s at 90 Hz),
+    # at most the outage and the reconnection after it
+    for topic, seqs in missing_seqs.items():
+        assert (outage_s - cache_s * 4 / 3 - 1) * 90 <= len(seqs) <= (outage_s + tail_s) * 90, (topic, len(seqs))
+
+    shown = subprocess.run([sys.executable, "-m", "teleop_aog", "info", str(path)], capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert shown.returncode == 0, shown.stderr
+    for gap in gaps:
+        assert f"gap: {gap['count']} samples of {gap['stream']} lost (seq {gap['first_seq']}-{gap['last_seq']}" in shown.stdout
+    as_json = subprocess.run([sys.executable, "-m", "teleop_aog", "info", str(path), "--json"], capture_output=True, text=True,
+                             timeout=TIMEOUT_S)
+    assert json.loads(as_json.stdout)["files"][0]["gaps"] == gaps
+    summary = recorders[0].stdout()
+    assert f"gaps: {sum(g['count'] for g in gaps)} samples in {len(gaps)} gap(s) could not be recovered" in summary
+    assert "gaps" not in recorders[1].stdout()
+
+
+def test_the_router_restarts_and_recording_goes_on(lab, certs, tmp_path):
+    """The router killed mid-episode (SIGKILL) and started again: the parties reconnect, the
+    recorders fetch what was sent meanwhile, and both files are complete."""
+    site = Site(lab, certs)
+    sent = _episode(tmp_path / "src.mcap", seconds=12)
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
+    site.router.kill()
+    site.router = site.start_router()
+    assert _finish(site, rig, *recorders) == 0, site.logs()
+    for leaf in ("rec1", "rec2"):
+        assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
+        assert all(info(p).gaps == [] for p in (tmp_path / leaf).glob("*.mcap"))
+
+
+@pytest.mark.slow  # a known zenoh-ext bug, kept to show when it is fixed (25 s)
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "product bug (zenoh-ext 1.10 advanced subscriber): a recorder that joins while the rig is live loses the publisher's "
+    "history of some streams, silently: the per-publisher query its recovery starts outlives the global history query, and "
+    "a live sample arriving in between is delivered first, so the cached samples before it are dropped as old"))
+def test_a_restarted_recorder_picks_up_again_through_history(lab, certs, tmp_path):
+    """Each recorder stopped mid-episode (SIGTERM) and started again into a new directory, three
+    times in all: every new file holds what was sent while its recorder was down (from the
+    rig's cache, which holds the whole session), and each recorder's files together hold every
+    message."""
+    site = Site(lab, certs)
+    sent = _episode(tmp_path / "src.mcap", seconds=22)
+    dirs = {"rec1": [tmp_path / "rec1-a"], "rec2": [tmp_path / "rec2-a"]}
+    running = {leaf: site.recorder(leaf, dirs[leaf][0]) for leaf in dirs}
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(dirs["rec1"][0], dirs["rec2"][0]), TIMEOUT_S, "both recorders writing")
+    restarted: list[Path] = []  # the new directories
+    for leaf, letter in (("rec1", "b"), ("rec2", "b"), ("rec1", "c")):
+        assert running[leaf].stop(TIMEOUT_S) == 0, site.logs()
+        time.sleep(DOWN_S)  # the recorder is down: the rig goes on sending
+        new = tmp_path / f"{leaf}-{letter}"
+        running[leaf] = site.recorder(leaf, new)
+        netns.wait_for(lambda: _recording_started(new), TIMEOUT_S, f"{leaf} writing again")
+        restarted.append(new)
+        dirs[leaf].append(new)
+    rc = _finish(site, rig, *running.values())
+
+    # the session is shorter than the rig's cache: through history, each new file holds every
+    # stream from its first sample on (what was sent while its recorder was down included)
+    sent_set, late = set(sent), []
+    for new in restarted:
+        for topic, seqs in _seqs(_recorded(new)).items():
+            if seqs != set(range(max(seqs) + 1)):
+                late.append(f"{new.name}: {topic} from seq {min(seqs)}, {max(seqs) + 1 - len(seqs)} missing")
+    assert not late, "history missing in restarted recorders' files: " + "; ".join(late)
+    for leaf, directories in dirs.items():
+        assert set().union(*(set(_recorded(d)) for d in directories)) == sent_set
+        assert all(info(p).gaps == [] for d in directories for p in d.glob("*.mcap"))
+    assert rc == 1 and "recorder" in rig.stderr()  # the stopped recorders did not confirm the end: their files lack it
+
+
+def test_an_outage_over_the_end_of_the_data_loses_nothing(lab, certs, tmp_path):
+    """The rig's link down from mid-episode until after the rig sent its last message (past the
+    lease, within the cache): the rig waits for the recorders it was delivering to, they fetch
+    the tail from its cache when the link is back, and the rig exits 0."""
+    outage_s = LEASE_S + 4
+    site = Site(lab, certs)
+    sent = _episode(tmp_path / "src.mcap", seconds=outage_s - 4)  # its last message goes out while the link is down
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
+    _outage(site.links["rig"], outage_s)
+    rc = _finish(site, rig, *recorders)
+    for leaf in ("rec1", "rec2"):
+        got = _recorded(tmp_path / leaf)
+        assert Counter(got) == Counter(sent), f"{leaf} has {len(got)} of {len(sent)} messages; rig: {rig.stderr()[-500:]}"
+    assert rc == 0, site.logs()
+
+
+# -- security ---------------------------------------------------------------------------------
+
+
+def test_a_host_without_the_labs_certificate_can_neither_publish_nor_subscribe(lab, certs, tmp_path):
+    """From another test host, while the rig records: no client certificate, a certificate of
+    another CA (trusting the lab's CA, or not) or plain TCP cannot open a session to the
+    router, so nothing of theirs reaches the recording and they receive nothing. The same host
+    with the lab's certificate does receive (the refusals are the certificates' doing)."""
+    site = Site(lab, certs, leaves=("rig", "rec1", "intruder"))
+    intruder = site.host("intruder")
+    sent = _episode(tmp_path / "src.mcap", seconds=14)  # on while the intruders try
+    _episode(tmp_path / "intruder.mcap", seconds=3, rig="intruder")
+    other = tmp_path / "other-ca"
+    made = intruder.teleop_run("certs", "--dir", str(other), "--names", "rig,recorder")
+    assert made.returncode == 0, made.stderr
+    foreign = tmp_path / "foreign"  # the lab's CA certificate (public), a certificate of its own
+    foreign.mkdir()
+    shutil.copy(certs / "ca.pem", foreign / "ca.pem")
+    for name in ("rig.pem", "rig.key", "recorder.pem", "recorder.key"):
+        shutil.copy(other / name, foreign / name)
+    no_certificate = tmp_path / "no-certificate.json5"
+    no_certificate.write_text(json.dumps({
+        "mode": "client", "connect": {"endpoints": [site.endpoint("intruder")]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tls": {"root_ca_certificate": str(certs / "ca.pem")}}}}))
+    endpoint, address = site.endpoint("intruder"), site.links["intruder"].address(site.router_host)
+    attempts = {
+        "no certificate": lambda name: ["--zenoh-config", str(no_certificate)],
+        "another CA's certificate": lambda name: ["--mode", "client", "--connect", endpoint, "--certs", str(foreign),
+                                                  "--tls-name", name],
+        "another CA altogether": lambda name: ["--mode", "client", "--connect", endpoint, "--certs", str(other), "--tls-name", name],
+        "plain tcp": lambda name: ["--mode", "client", "--connect", f"tcp/{address}:{PORT}", "--insecure"],
+    }
+
+    recorder = site.recorder("rec1", tmp_path / "rec1")
+    site.wait_recorders_up(1)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1"), TIMEOUT_S, "the recorder writing")
+    control = intruder.teleop_run("record", "--out", str(tmp_path / "control"), "--duration", "3",
+                                  *site.client_args("intruder", "intruder"), timeout=TIMEOUT_S)
+    assert control.returncode == 0, control.stderr
+    assert set(_recorded(tmp_path / "control")) <= set(sent) and _recorded(tmp_path / "control")
+    for what, args in attempts.items():
+        publish = intruder.teleop_run("stream", str(tmp_path / "intruder.mcap"), "--wait", "5", *args("rig"), timeout=TIMEOUT_S)
+        assert publish.returncode != 0 and "cannot open zenoh session" in publish.stderr, (what, publish.stderr)
+        out = tmp_path / f"intruder-{what.replace(' ', '-')}"
+        listen = intruder.teleop_run("record", "--out", str(out), "--duration", "3", *args("recorder"), timeout=TIMEOUT_S)
+        assert listen.returncode != 0 and "cannot open zenoh session" in listen.stderr, (what, listen.stderr)
+        assert not out.is_dir() or _recorded(out) == []
+        assert "Traceback" not in publish.stderr + listen.stderr
+    assert _finish(site, rig, recorder) == 0, site.logs()
+    assert Counter(_recorded(tmp_path / "rec1")) == Counter(sent)  # the rig's messages, and nobody else's
+
+
+@pytest.mark.parametrize("verb", ["router", "record"])
+def test_a_plain_listen_beyond_loopback_is_refused_in_one_line(lab, tmp_path, verb):
+    """`--listen tcp/<the host's address>` without --insecure: exit 2 and one line saying to use
+    tls/ (or --insecure); with --insecure it listens, with a warning."""
+    links = lab.star("router", "rig")
+    host, address = lab.hosts["router"], links["rig"].address(lab.hosts["router"])
+    out = ["--out", str(tmp_path / "out"), "--quiet"] if verb == "record" else []  # --quiet: no "recording ..." line first
+    refused = host.teleop_run(verb, "--listen", f"tcp/{address}:{PORT}", *out, timeout=TIMEOUT_S)
+    assert refused.returncode == 2
+    assert refused.stderr.splitlines() == [
+        f"teleop {verb}: --listen tcp/{address}:{PORT}: beyond loopback zenoh must be encrypted and authenticated: "
+        f"use tls/{address}:{PORT} with certificates from `teleop certs` (or --insecure to allow plain traffic)"]
+    allowed = host.teleop(verb, "--listen", f"tcp/{address}:{PORT}", "--insecure", *out)
+    netns.wait_for(lambda: "neither encrypted nor authenticated" in allowed.stderr() or allowed.poll() is not None, TIMEOUT_S,
+                   "the insecure warning")
+    assert allowed.poll() is None, allowed.stderr()
+    assert allowed.stop(TIMEOUT_S) == 0
+    assert "Traceback" not in allowed.stderr()

@@ -1,0 +1,60 @@
+"""`teleop replay --live` end to end, as a user runs it: the simulated Baxter (real pybullet and
+ruckig) follows `teleop stream` of a committed recording over a real zenoh session on loopback,
+and comes to rest within its limits when the stream stops."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from teleop_aog.fixtures import recordings
+from teleop_aog.recorder.session import loopback_endpoint
+from teleop_aog.utils.ports import free_port
+
+TOWEL = recordings("towel")[0]  # 7.2 s: both hands grasp the near corners and fold the towel in half
+
+
+def test_live_run_follows_a_streamed_recording_and_stops_within_the_limits_when_it_stalls(tmp_path):
+    endpoint = loopback_endpoint(free_port())
+    live = subprocess.Popen(
+        [sys.executable, "-m", "teleop_aog", "replay", "--live", "--clutch", "off", "--garment", "towel",
+         "--listen", endpoint, "--duration", "22", "--json", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        stream = subprocess.run(
+            [sys.executable, "-m", "teleop_aog", "stream", str(TOWEL), "--rate", "0.5", "--connect", endpoint, "--wait", "60"],
+            capture_output=True, text=True, timeout=120)
+        stdout, stderr = live.communicate(timeout=180)
+    finally:
+        live.kill()
+    assert live.returncode == 0, stderr
+    report = json.loads(stdout)
+    assert report["rig"] == "synth" and report["stopped_by"] == "--duration 22 s", report
+    assert report["invalid"] == 0 and report["received"]["teleop/synth/left/pose"] >= 600  # 90 Hz for 7.2 s
+    # the absolute clutch engages each arm through the streamed calibration (again after a stall
+    # of a loaded machine), and the grip closes each gripper once: the two-hand half fold
+    assert report["engagements"]["left"] >= 1 <= report["engagements"]["right"] and report["grasps"] == {"left": 1, "right": 1}
+    # once an arm has caught up with its hand (from where it was at engagement), its fingertip
+    # follows the recorded hand, mapped onto the robot's table (the stream at half speed; paced
+    # to the wall clock, the figure depends on the machine's load: 2-5 cm p50 seen on 2 cores;
+    # bench/live.py measures the person's own pace)
+    assert report["tracking_mm"]["p50"] < 80 and report["tracking_mm"]["n"] > 500, report["tracking_mm"]
+    # the stream ended after 14.4 s: each arm noticed the silence and braked to rest, jerk-limited
+    assert {s["hand"] for s in report["stalls"]} == {"left", "right"}, report["stalls"]
+    assert all(s["to_rest_s"] is not None and s["to_rest_s"] < 1.0 for s in report["stalls"]), report["stalls"]
+    assert all(v <= 1.0 + 1e-3 for v in report["limit_use"].values()), report["limit_use"]
+    assert stream.returncode in (0, 1), stream.stderr  # 1: the live follower is no recorder to confirm the end
+
+
+def test_live_option_errors_are_one_line_and_exit_2():
+    cases = [
+        (["--nodes", "5"], "--nodes 5: expected 20..2000 cloth nodes"),
+        (["--stall", "0"], "--stall 0.0: must be > 0 seconds"),
+        (["--clutch", "grip", "--gripper", "grip"], "the grip cannot both engage the arm and close the gripper"),
+    ]
+    for args, message in cases:
+        res = subprocess.run([sys.executable, "-m", "teleop_aog", "replay", "--live", "--listen",
+                              loopback_endpoint(free_port()), *args], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2, (args, res.stderr)
+        assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
