@@ -34,10 +34,10 @@ def test_c_extensions_are_clean_under_asan_and_ubsan(tmp_path):
     if None in runtimes:
         pytest.skip("gcc has no AddressSanitizer / UndefinedBehaviorSanitizer runtime here")
     root = tmp_path / "teleop_aog"  # cwd first on sys.path: this copy is the teleop_aog imported
-    shutil.copytree(ROOT / "teleop", root, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "teleop_aog", root, ignore=shutil.ignore_patterns("__pycache__"))
     package = root / "recorder"
     shutil.copytree(ROOT / "recorder", package, ignore=shutil.ignore_patterns("*.so", "__pycache__"))
-    for stage in ("learner", "robot", "replay", "fixtures"):
+    for stage in ("utils", "rig", "learner", "robot", "fixtures", "viewer", "replay", "study"):
         (root / stage).symlink_to(ROOT / stage)
     (tmp_path / "fixtures").symlink_to(ROOT / "fixtures")  # the tests open fixtures by relative path
     suffix = sysconfig.get_config_var("EXT_SUFFIX")
