@@ -47,6 +47,9 @@ SYNC_TIMEOUT_S = 5.0
 #: Once one key matched, how long the others may take to match before streaming starts anyway.
 MATCH_GRACE_S = 1.0
 
+#: The recorders' control namespace: presence, end-of-data barriers, "done" words. Traffic
+#: between recorders and publishers, not a rig's data: a recorder writes none of it it receives.
+RECORDER_CONTROL_PREFIX = "teleop/_recorder/"
 #: Every recorder answers queries here; a publisher's round trip to it is an end-of-data barrier.
 RECORDER_SYNC_KEY = "teleop/_recorder/sync"
 RECORDER_ALIVE = "teleop/_recorder/alive"

@@ -38,7 +38,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from teleop_aog.recorder.delivery import RecorderPresence, subscribe
+from teleop_aog.recorder.delivery import RECORDER_CONTROL_PREFIX, RecorderPresence, subscribe
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import Event, InvalidMessage, Time, decode, encode
 from teleop_aog.recorder.session import ZenohOptions, open_session
@@ -186,6 +186,7 @@ class RecordResult:
     after_close: int = 0  # samples delivered after the files were closed (not written)
     missed: int = 0  # samples zenoh reported it could not recover (each gap is in its file too)
     failure: str = ""  # why recording could not go on (a full disk), else ""
+    control: int = 0  # other recorders' control messages received (teleop/_recorder/...), not written
 
     def _sum(self, attr: str) -> dict[str, int]:
         total: dict[str, int] = {}
@@ -253,7 +254,12 @@ class Recorder:
 
     # -- data ---------------------------------------------------------------------------
     def write(self, key: str, data: bytes, arrival_ns: int) -> None:
-        """Route one received sample: events and SceneInfo steer the files; all is written."""
+        """Route one received sample: events and SceneInfo steer the files; all is written but
+        other recorders' control traffic (``teleop/_recorder/...``), which is counted in
+        ``RecordResult.control``."""
+        if key.startswith(RECORDER_CONTROL_PREFIX):
+            self.result.control += 1
+            return
         received = self.received
         received[key] = received.get(key, 0) + 1
         if not key.endswith(_STEERING):  # the 90 Hz streams: straight to the open file

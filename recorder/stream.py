@@ -23,13 +23,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, Delivery, Publishers
+from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, RECORDER_CONTROL_PREFIX, Delivery, Publishers
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import INVALID_PREFIX
 from teleop_aog.recorder.session import ZenohOptions, open_session
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
-SKIPPED_PREFIXES = (INVALID_PREFIX, "teleop/_recorder/")
+SKIPPED_PREFIXES = (INVALID_PREFIX, RECORDER_CONTROL_PREFIX)
 
 
 @dataclass(frozen=True)

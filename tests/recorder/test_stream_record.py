@@ -17,7 +17,7 @@ from helpers_mcap import T0_NS, pose_payload, scene_payload, small_episode, writ
 
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.reader import find_recordings, info, read_messages
-from teleop_aog.recorder.record import RECORDER_EVENTS_KEY, BackgroundRecorder, Recorder, RecordOptions, SplitPolicy
+from teleop_aog.recorder.record import RECORDER_EVENTS_KEY, BackgroundRecorder, Controls, Recorder, RecordOptions, SplitPolicy
 from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint
 from teleop_aog.recorder.status import LogControls, format_summary
 from teleop_aog.recorder.stream import StreamOptions, stream
@@ -490,3 +490,41 @@ def test_committed_fixture_streams_through_the_recorder_unchanged(tmp_path):
     got = _by_topic(read_messages(done.files[0].path))
     for topic, sent in _by_topic(original).items():
         assert [m.data for m in got[topic]] == [m.data for m in sent], topic
+
+
+def test_two_recorders_write_the_same_data_and_none_of_each_others_control_traffic(tmp_path):
+    """Two recorders of one session, side by side: each has every sample; the one that stops
+    at its own limit says so on ``teleop/_recorder/done/<id>``, which the other receives (it is
+    counted) and keeps out of its files, like every other recorder control key."""
+    msgs = small_episode(0.5)
+    src = tmp_path / "src.mcap"
+    write_recording(src, msgs)
+    heard = threading.Event()
+
+    class Hears(Controls):  # the session loop's periodic look, under the recorder's lock
+        def tick(self, recorder):
+            if recorder.result.control:
+                heard.set()
+            return ()
+
+    with InProcess({"out_dir": tmp_path / "a"}, controls=Hears()) as first:
+        second_endpoint = loopback_endpoint(free_port())
+        second = BackgroundRecorder(RecordOptions(zenoh=ZenohOptions(listen=(second_endpoint,), connect=(first.endpoint,)),
+                                                  out_dir=tmp_path / "b", episodes=1))
+        with second:
+            sent = stream(StreamOptions(paths=(src,), zenoh=ZenohOptions(connect=(first.endpoint, second_endpoint)),
+                                        match_timeout_s=20, rate=0))
+            second_result = second.finish(TIMEOUT, wait=True)
+        assert heard.wait(TIMEOUT), "the second recorder's done word never reached the first"
+        first_result = first.finish()
+    assert sent.total == len(msgs)
+    assert first_result.control >= 1  # the other recorder's "done" arrived ...
+    files = [f.path for f in first_result.files]
+    topics = {m.topic for path in files for m in read_messages(path)}
+    assert not any(t.startswith("teleop/_recorder/done") for t in topics), topics  # ... and was not written
+
+    def data(result):
+        return sorted((m.topic, m.data) for f in result.files for m in read_messages(f.path)
+                      if not m.topic.startswith("teleop/_recorder/"))
+
+    assert data(first_result) == data(second_result) == sorted((k, p) for k, p, _ in msgs)
