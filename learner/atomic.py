@@ -187,7 +187,7 @@ def default_carry(start: np.ndarray, end: np.ndarray, n: int = 21, lift_ratio: f
 
     A straight line ``start -> end`` in the table plane, lifted by a half-sine of height
     ``lift_ratio * |end - start|`` (0.25: half the fold radius, the flat half-ellipse that
-    folded cloth without dragging it in REFERENCE.md).
+    folded cloth without dragging it, docs/robot.md "Cloth").
     """
     line = straight_trajectory(start, end, n)
     if line.shape[1] < 3:

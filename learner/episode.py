@@ -8,14 +8,14 @@ message-like objects (``.topic``, ``.log_time_ns``, ``.data`` bytes) into an :cl
 events. Everything after this module
 (segmentation, induction, statistics) works on Episodes, which tests can also build directly.
 
-What a recording must hold (DESIGN.md "Wire and record format"; any rig name in
+What a recording must hold (docs/design.md "Wire and record format"; any rig name in
 ``teleop/<rig>/...``, any sample rate): a ``teleop.SceneInfo`` (or one given with
 ``--scene-info``, :func:`load_scene_info`), and per hand either ``grasp``/``release``
 events or the ``input`` grip, plus the hand's ``pose`` wherever an event carries no
 ``data.point``. One rig per file: the episode is the streams of the rig that sent the
 SceneInfo.
 
-Frames (DESIGN.md "Frames and units", docs/ARCHITECTURE.md "Messages"): hand poses and
+Frames (docs/design.md "Frames and units" and "Messages"): hand poses and
 event points arrive in ``vr_world`` (OpenXR, +y up); SceneInfo carries ``table`` in
 ``vr_world`` (``calibration.table_in_vr_world``) and the garment frame in ``table``
 (``garment.pose``). A point goes vr_world -> garment by
@@ -77,7 +77,7 @@ class Episode:
     ``scene`` is the episode's first ``teleop.SceneInfo`` as decoded (``recorder.messages``),
     or the one given for a recording made without one; ``positions[hand]`` is a
     :class:`Track` of (N, 3) positions, ``aims[hand]`` of (N, 3) unit vectors along the
-    controller's aim (its -z axis, DESIGN.md; NaN where the quaternion is zero),
+    controller's aim (its -z axis, docs/design.md; NaN where the quaternion is zero),
     ``grips[hand]`` of (N,) grip values in [0, 1]; ``events`` are in time order. ``rig`` is
     the rig whose streams these are. An event whose ``data.point`` is not three numbers keeps
     ``point`` None (the grasp is then located from the hand) and is counted in ``bad_points``.
@@ -109,7 +109,7 @@ class Episode:
 # --------------------------------------------------------------------------------------
 # Decoding
 
-#: The controller's aim in its own frame: -z (OpenXR grip/aim pose convention, DESIGN.md).
+#: The controller's aim in its own frame: -z (OpenXR grip/aim pose convention, docs/design.md).
 AIM_AXIS = np.array([0.0, 0.0, -1.0])
 
 NO_SCENE_HINT = "a recording made without one needs --scene-info FILE, a teleop.SceneInfo JSON"

@@ -8,7 +8,7 @@ returns a :class:`LearnReport`: the slips merged, the deviating demonstrations (
 low-probability branches, or set aside below the minimum support) and, with a held-out share,
 the held-out comparison with the memorising baseline (docs/learning.md).
 
-Each scene uses only the features its recording has (SceneInfo.features, DESIGN.md): scene A
+Each scene uses only the features its recording has (SceneInfo.features, docs/design.md "Scenes"): scene A
 gives the procedure only; B and C the grasp and landing Gaussians and a default carry; D and
 E a straight line between the Gaussian means; F the Eq. 15 weighted mean of the recorded
 hand paths.
@@ -107,7 +107,7 @@ class Learned:
     report: LearnReport
 
 
-#: How each scene's trajectory is obtained, by SceneInfo.features.trajectory (DESIGN.md table).
+#: How each scene's trajectory is obtained, by SceneInfo.features.trajectory (docs/design.md "Scenes").
 TRAJECTORY_KINDS = {
     "none": "default_carry",  # B, C: grasp points only -> straight line with a default lift
     "predefined": "straight",  # D: the pre-defined straight line start-mean -> end-mean

@@ -22,7 +22,7 @@ probability of ``nltk.ViterbiParser``'s parse (:func:`viterbi_probability`).
 Prediction (:func:`predict_next`), as in the paper (IV-A-3): the candidate next actions are
 found by an Earley chart (NLTK's incremental chart parser with the plain top-down predictor:
 stock ``EarleyChartParser`` drops predictions that start with a terminal at the end of the
-input, REFERENCE.md), and each candidate's probability is the exact conditional
+input, docs/dependencies.md "nltk"), and each candidate's probability is the exact conditional
 
     P(next = x | w) = P_prefix(w x) / P_prefix(w)
 

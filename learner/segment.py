@@ -1,11 +1,11 @@
 """Segmentation of an :class:`~learner.episode.Episode` into labelled atomic actions.
 
-DESIGN.md "Knowledge": an atomic action is one hand's grasp .. release. The grasp intervals
+docs/design.md "Knowledge": an atomic action is one hand's grasp .. release. The grasp intervals
 come from ``grasp``/``release`` events when the episode has them, else from the grip signal
 alone, so a live rig without events segments the same way:
 
 - the hand closes when grip rises above ``grip_on`` = 0.6 and opens when it falls below
-  ``grip_off`` = 0.4: hysteresis of +-0.1 around the 0.5 of DESIGN.md, wider than the
+  ``grip_off`` = 0.4: hysteresis of +-0.1 around the 0.5 of docs/design.md, wider than the
   synthetic demonstrator's hold flicker (grip never below 0.59 inside its holds in 150 demos,
   scenes B-F, seed 21) and its 0.01 noise;
 - openings shorter than ``merge_gap_ns`` = 150 ms are flicker and are bridged;

@@ -1,4 +1,4 @@
-"""Delivery over zenoh (DESIGN.md "Delivery guarantees"): publishers, recorders, and the proof
+"""Delivery over zenoh (docs/design.md "Delivery guarantees"): publishers, recorders, and the proof
 that a recorder has everything.
 
 Publishers (:class:`Publishers`, what ``teleop stream`` and ``teleop synth --publish`` send

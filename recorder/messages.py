@@ -4,7 +4,7 @@ Every reader and writer of teleop messages goes through this module: the recorde
 (verdict, stamp and ``seq`` of each payload), ``teleop info``, the learner, ``teleop inspect``
 and the publishers in ``fixtures/``. Nobody else parses a key or a payload.
 
-Keys (DESIGN.md "Wire and record format"): ``teleop/<rig>/<part>/<kind>`` for the 90 Hz
+Keys (docs/design.md "Wire and record format"): ``teleop/<rig>/<part>/<kind>`` for the 90 Hz
 streams (part ``head``, ``left`` or ``right``; kind ``pose`` or ``input``) and
 ``teleop/<rig>/<kind>`` for ``events``, ``scene`` and ``tf``; the recorder's own records are
 under ``teleop/_recorder/`` (``events``, and ``gaps``: :class:`Gap`). A payload that fails its
@@ -275,7 +275,7 @@ class Event(Struct, **_STRUCT):
 
 
 class Features(Struct, **_STRUCT):
-    """What a scene's recording lets the learner use (DESIGN.md, the paper's Table I)."""
+    """What a scene's recording lets the learner use (docs/design.md "Scenes", the paper's Table I)."""
 
     procedure: bool
     grasp_point: bool
@@ -316,7 +316,7 @@ class SceneInfo(Struct, **_STRUCT):
     episode: Count
 
     def garment_from_vr(self) -> RigidTransform:
-        """``vr_world`` -> ``garment`` (DESIGN.md frames): the inverse of
+        """``vr_world`` -> ``garment`` (docs/design.md "Frames and units"): the inverse of
         ``vr_from_table * table_from_garment``."""
         vr_from_table = self.calibration.table_in_vr_world.transform()
         table_from_garment = self.garment.pose.transform()

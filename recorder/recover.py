@@ -1,7 +1,7 @@
 """Salvaging a crashed or truncated recording into a valid, indexed MCAP file.
 
 A recorder killed mid-write leaves a file with no summary, index or footer; readers that rely
-on the index see nothing (REFERENCE.md "mcap"). :func:`recover` reads it front to back with
+on the index see nothing (docs/dependencies.md "mcap"). :func:`recover` reads it front to back with
 mcap's ``StreamReader`` (every complete, CRC-valid chunk) until the end of the data or the
 first damaged record, and writes what it got (schemas, channels, messages with their times
 and sequence numbers, metadata, attachments) into a new file with summary and index.

@@ -1,6 +1,6 @@
 """The JSON Schemas: the files, their bytes, and the full validation of a payload.
 
-The JSON Schema files live in ``recorder/schemas/<name>.json`` (DESIGN.md "Wire and record
+The JSON Schema files live in ``recorder/schemas/<name>.json`` (docs/design.md "Wire and record
 format"): Foxglove's published ``foxglove.PoseInFrame`` and ``foxglove.FrameTransform`` (plus
 the optional teleop-aog ``seq`` property), and the project's ``teleop.ControllerInput``,
 ``teleop.Event`` and ``teleop.SceneInfo``, and ``teleop.Gap``, the recorder's own record of

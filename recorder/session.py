@@ -1,6 +1,6 @@
 """The zenoh bridge: how every session of the project is configured and opened.
 
-Defaults (DESIGN.md "Zenoh defaults"): peer mode, multicast and gossip scouting off, loopback
+Defaults (docs/design.md "Zenoh defaults and security"): peer mode, multicast and gossip scouting off, loopback
 only. The subscriber side (``teleop record``) listens on ``tcp/127.0.0.1:7447``; publishers
 (``teleop stream``, ``teleop synth --publish``) connect to it and listen nowhere; ``teleop
 router`` is a session in router mode that peers on several hosts connect to. Anything wider is

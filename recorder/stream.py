@@ -1,6 +1,6 @@
 """Streaming a recording over zenoh: the engine behind ``teleop stream``.
 
-Every message of the recording is published on its key (the MCAP topic is the key, DESIGN.md)
+Every message of the recording is published on its key (the MCAP topic is the key, docs/design.md)
 with its payload bytes unchanged, at its original timing: the gaps between log times, divided
 by ``rate`` (``rate=0`` sends as fast as the link takes them). Topics under ``_invalid/`` (what
 the recorder kept of malformed messages) and ``teleop/_recorder/`` (the recorder's own episode

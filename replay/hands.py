@@ -2,7 +2,7 @@
 how a grip or trigger signal becomes a gripper state. Shared by the replay of a recording
 (:mod:`replay.teleop_replay`) and live teleoperation (:mod:`replay.live`).
 
-Frames (DESIGN.md): a hand pose arrives in ``vr_world``; the rig's SceneInfo registers
+Frames (docs/design.md): a hand pose arrives in ``vr_world``; the rig's SceneInfo registers
 ``vr_world`` to the demonstrated garment (``garment_from_vr``); the robot's garment lies at
 ``world_from_garment`` (:class:`robot.workspace.Workspace`). So a hand maps to
 ``world_from_garment * garment_from_vr``: the robot's fingertip is where the hand is *relative
@@ -40,7 +40,7 @@ class WorkspaceBounds:
     min_height: float = 0.012
     max_height: float = 0.35
     #: Above ``near_height`` the near x limit recedes by ``near_slope`` m per m of height: a
-    #: gripper pointing down reaches the table's near edge only low over it (REFERENCE.md).
+    #: gripper pointing down reaches the table's near edge only low over it (docs/dependencies.md "pybullet").
     near_height: float = 0.05
     near_slope: float = 0.5
 
@@ -81,7 +81,7 @@ def hand_mapping(world_from_garment: RigidTransform, garment_from_vr: RigidTrans
 
 
 class Hysteresis:
-    """A debounced on/off signal: on above ``on``, off below ``off`` (DESIGN.md: 0.5 means
+    """A debounced on/off signal: on above ``on``, off below ``off`` (docs/design.md: 0.5 means
     holding; the learner's segmentation uses the same 0.6 / 0.4 band)."""
 
     def __init__(self, on: float = 0.6, off: float = 0.4) -> None:

@@ -1,4 +1,4 @@
-"""The page's frames as the rig's zenoh streams (DESIGN.md "Wire and record format").
+"""The page's frames as the rig's zenoh streams (docs/design.md "Wire and record format").
 
 :class:`Bridge` publishes exactly what the synthetic rig (``fixtures/messages.py``) does, on
 ``teleop/<rig>/...``: ``head/pose``, ``left|right/pose`` (``foxglove.PoseInFrame``, frame

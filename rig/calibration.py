@@ -1,6 +1,6 @@
 """The table frame from three touched corners, kept in a file; the garment's place on it.
 
-Frames (DESIGN.md "Frames and units"): ``vr_world`` is WebXR ``local-floor`` (+y up, -z
+Frames (docs/design.md "Frames and units"): ``vr_world`` is WebXR ``local-floor`` (+y up, -z
 forward); ``table`` has its origin at a corner of the table top and +z up; ``garment`` is on
 the table. Names say direction: ``vr_from_table`` maps table coordinates to ``vr_world``
 (``p_vr = vr_from_table.apply(p_table)``), which is SceneInfo's ``table_in_vr_world``.

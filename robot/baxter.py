@@ -2,7 +2,7 @@
 ``package://`` path resolved into a cache directory, load it into a pybullet client with a
 fixed base, and give the arm joint table (names, indices, limits from the URDF).
 
-Frame (REFERENCE.md): the torso origin is the pybullet world origin, +x forward, +z up; the
+Frame (docs/robot.md "Frames"): the torso origin is the pybullet world origin, +x forward, +z up; the
 pedestal is part of the URDF. End-effector links ``left_gripper`` / ``right_gripper`` sit at
 the fingertips with the approach axis +z.
 """
@@ -23,7 +23,7 @@ from teleop_aog.utils.cache import cache_dir
 PACKAGE = "example-robot-data"
 _PACKAGE_URI = "package://example-robot-data/robots/baxter_description/"
 ARM_JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
-#: Baxter's rated joint speeds (rad/s): shoulder and elbow 1.5, wrist 4.0 (DESIGN.md).
+#: Baxter's rated joint speeds (rad/s): shoulder and elbow 1.5, wrist 4.0 (docs/design.md).
 VELOCITY_LIMITS = np.array([1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0])
 
 

@@ -9,7 +9,7 @@ same lateral friction, and the same grasp rule (every node within ``grasp_radius
 the pinch and at most 2 cm above it is anchored to it). The robot's arm, IK and ruckig are not
 part of it.
 
-Frame: the ``garment`` frame of DESIGN.md, with the table top at z = 0 (the cloth is laid
+Frame: the ``garment`` frame of docs/design.md, with the table top at z = 0 (the cloth is laid
 there flat, its centre at the origin), so positions in and out are garment-frame metres.
 
 A pinch is a static (zero-mass), collision-free sphere moved by

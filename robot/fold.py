@@ -11,7 +11,7 @@ is one action with two strokes). Metrics (Fig. 10) are taken before and after.
 run the garment's folds through :func:`execute`, and report (:class:`FoldReport`, the JSON
 ``teleop fold --json`` prints).
 
-The scripted carry is the half-ellipse REFERENCE.md found to work: from the grasp point to its
+The scripted carry is the half-ellipse that worked (docs/robot.md "Cloth"): from the grasp point to its
 mirror image about the fold line, height ~0.5 x the fold radius (a semicircle keeps the cloth
 taut and drags it).
 """

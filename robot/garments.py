@@ -6,7 +6,7 @@ asset per replication, folded as a cloth simulated at the scene's physics fideli
 learner sees them only through the recording's SceneInfo, and ``robot/`` meshes them into
 soft bodies.
 
-Frame ``garment`` (DESIGN.md): origin at the garment's centre on the table, +x along its
+Frame ``garment`` (docs/design.md): origin at the garment's centre on the table, +x along its
 width, +y from hem (or cuffs) to collar (or waist). "Left" means -x: the left of the garment
 as drawn, seen from above with the collar away from the viewer. Units are metres.
 
@@ -56,7 +56,7 @@ class Fold:
 
     @property
     def label(self) -> str:
-        """The action label DESIGN.md gives this fold: grasped keypoints, sorted, joined by +."""
+        """The action label docs/design.md gives this fold: grasped keypoints, sorted, joined by +."""
         return "+".join(sorted(self.grasp))
 
     def landing(self, point: Point) -> Point:

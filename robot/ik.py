@@ -2,8 +2,8 @@
 position with the gripper pointing down (approach axis -z of the world) at a chosen yaw.
 
 pybullet's damped-least-squares IK (``calculateInverseKinematics``) ignores joint limits and
-stops short of the target from far seeds; REFERENCE.md measured that an outer loop of passes
-(reset the arm to the last answer, solve again) reaches ~0.05 mm. Here each pass also clips the
+stops short of the target from far seeds; an outer loop of passes (reset the arm to
+the last answer, solve again) converges (docs/robot.md "Motion"). Here each pass also clips the
 answer to the URDF limits, so the loop converges inside them or reports how far off it stays.
 A warm start (the previous waypoint's answer) makes a path cheap: one or two passes a point.
 """
@@ -234,6 +234,6 @@ class PathSolution:
 
 def orientations_for(arm: str) -> tuple[tuple[float, float], ...]:
     """Gripper orientations tried in order: vertical at four yaws, then tilted ~14 degrees
-    (the tilt extends the reach at the near and far table edges, REFERENCE.md)."""
+    (the tilt extends the reach at the near and far table edges, docs/robot.md "Motion")."""
     yaws = (0.0, np.pi / 2, np.pi, -np.pi / 2)
     return tuple((y, 0.0) for y in yaws) + tuple((y, t) for t in (0.25, -0.25) for y in (0.0, np.pi))

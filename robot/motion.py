@@ -5,7 +5,7 @@ A Cartesian path becomes a joint path by IK (:mod:`robot.ik`); :func:`time_path`
 smooth time law slow enough for Baxter's joint speeds; :func:`sample_path` samples it at the
 control rate; :class:`JointStreamer` then streams it through ruckig one control cycle at a
 time, each cycle aiming ``lookahead`` samples ahead with that much ``minimum_duration``
-(REFERENCE.md: aiming at the next sample lags ~0.14 rad, ~20 samples ahead tracks ~0.01 rad;
+(aiming at the next sample lags, docs/dependencies.md "ruckig";
 aiming 10 samples ahead at the reference's position, velocity and acceleration tracks a
 feasible reference within 0.1 mrad, measured in docs/robot.md).
 Every commanded sample is ruckig's output, so it respects the limits below by construction.
@@ -16,7 +16,7 @@ Limits (per arm, joints s0, s1, e0, e1, w0, w1, w2):
 - acceleration: 4 rad/s^2 shoulder/elbow, 8 rad/s^2 wrist: full speed in ~0.4-0.5 s, gentle
   enough that a grasped cloth is not whipped, fast enough that a fold takes a few seconds;
 - jerk: 40 rad/s^3 shoulder/elbow, 80 rad/s^3 wrist: the acceleration ramps in 0.1 s
-  (REFERENCE.md's 4 / 40 kept every joint within limits on a fold path).
+  (4 / 40 on every joint already kept a fold path within limits, docs/robot.md "Motion").
 """
 
 from __future__ import annotations

@@ -2,12 +2,12 @@
 garment's place on it (the ``garment`` frame), as rigid transforms into the pybullet world.
 Pure numpy and scipy; :mod:`robot.sim` builds the pybullet bodies from it.
 
-Frames (DESIGN.md), all right-handed, +z up, metres:
+Frames (docs/design.md, docs/robot.md), all right-handed, +z up, metres:
 
 - ``world``: pybullet's, origin at Baxter's torso, +x forward, +y to the robot's left.
 - ``table``: origin at the table top's near right corner (seen by the robot), axes along the
   world's. The table top is the box x in [0.20, 1.00], y in [-0.60, 0.60] at z = -0.15
-  (REFERENCE.md: front edge at x >= 0.20 clears the pedestal; z = -0.15 suits the reach).
+  (the front edge at x >= 0.20 clears Baxter's pedestal, docs/dependencies.md; z = -0.15 suits the reach).
 - ``garment``: origin at the garment's centre on the table top, +x along its width, +y from
   hem to collar. The garment lies collar away from the robot: garment +y = world +x, garment
   +x = world -y, so the garment's left (-x) is on the robot's left arm's side. Its centre is at

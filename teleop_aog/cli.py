@@ -1,6 +1,6 @@
 """``teleop``: parse the command line, run one verb, turn errors into exit codes.
 
-Exit codes (DESIGN.md): 0 success, 2 bad input (one line naming the file and the problem, no
+Exit codes (docs/design.md): 0 success, 2 bad input (one line naming the file and the problem, no
 traceback), 1 anything else. Every stage package has one error root; an instance of any of them
 is "bad input". An ``OSError`` is the environment (a full disk, a permission): one line naming
 the file, exit 1. Anything else is a bug: one line, exit 1, and the traceback only with

@@ -1,5 +1,5 @@
-"""Debian's chromium, headless, driven over the DevTools protocol (REFERENCE.md "WebXR in a
-real browser"), for the browser test of ``teleop xr`` and ``bench/xr.py``.
+"""Debian's chromium, headless, driven over the DevTools protocol (docs/xr.md "Testing
+without a headset"), for the browser test of ``teleop xr`` and ``bench/xr.py``.
 
 :class:`Chromium` starts the browser on a private profile with remote debugging on a free
 loopback port, and opens one page target; :class:`Page` sends DevTools commands over its

@@ -1,5 +1,5 @@
-"""Test hosts on one machine: Linux network namespaces joined by veth pairs (REFERENCE.md "zenoh
-across hosts and outages").
+"""Test hosts on one machine: Linux network namespaces joined by veth pairs (docs/hosts.md "Test
+hosts").
 
     with Lab() as lab:                                   # or the ``lab`` fixture of tests/recorder/test_hosts.py
         rig, router = lab.host("rig"), lab.host("router")

@@ -11,7 +11,7 @@ A recording becomes, in the ``table`` frame (+z up; the rerun ``world`` entity):
 - ``scene``: the first SceneInfo and the file's metadata as a document.
 
 Poses arrive in ``vr_world`` (OpenXR: +y up, -z forward). A point goes vr_world -> table by the
-inverse of ``SceneInfo.calibration.table_in_vr_world`` (ARCHITECTURE.md); without a SceneInfo,
+inverse of ``SceneInfo.calibration.table_in_vr_world`` (docs/design.md); without a SceneInfo,
 the ``vr_world -> table`` FrameTransform is used, and without either the poses are shown in
 vr_world, rotated so +y is up, and the ``events`` log says so.
 

@@ -9,7 +9,7 @@
 In the headset: Enter VR; click the right thumbstick and touch three table corners with the
 right controller's tip (trigger at each) to calibrate (kept in --calibration and reused); A
 starts and ends an episode, B records it again; squeeze grasps. Streams: teleop/<rig>/head,
-left, right pose and input, events, scene and tf, as DESIGN.md documents them; docs/xr.md has
+left, right pose and input, events, scene and tf, as docs/design.md documents them; docs/xr.md has
 the details. Ctrl-C, SIGTERM or SIGHUP stop it (exit 0); an episode in progress then ends as
 incomplete.
 """

@@ -1,4 +1,4 @@
-"""One import namespace (DESIGN.md): everything installs under ``teleop_aog``, nothing bare.
+"""One import namespace (docs/ARCHITECTURE.md): everything installs under ``teleop_aog``, nothing bare.
 
 The wheel is built from a copy of the checkout and installed into a fresh venv beside PyPI's
 ``fixtures`` (the test dependency whose name our ``fixtures/`` folder would otherwise take);

@@ -1,6 +1,6 @@
 """Episode decoding (frames) and segmentation on built episodes with realistic noise.
 
-The builder here (``episode_messages``) writes the messages ARCHITECTURE.md fixes, from a label
+The builder here (``episode_messages``) writes the messages docs/design.md fixes, from a label
 sequence, with its own frame math (scipy's Rotation, independent of learner.episode); the
 other learner tests import it.
 """

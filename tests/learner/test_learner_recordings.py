@@ -1,7 +1,7 @@
 """The learner on recordings it did not make: another tool's files in the documented format.
 
 The builder here writes with ``mcap``'s own ``Writer`` (not the project's writer, not
-``fixtures/``): the keys and JSON Schemas of DESIGN.md ("Wire and record format", the schema
+``fixtures/``): the keys and JSON Schemas of docs/design.md ("Wire and record format", the schema
 texts from ``recorder/schemas/``), its own garment and fold landings, its own frame math
 (scipy's ``Rotation``), a rig name of its own. Its hand does what a live rig reports: poses and
 grip at any rate, grasp/release events with or without ``data.point`` (or none at all), a
@@ -40,7 +40,7 @@ LANDING = {
 }
 ROLES = {"left_sleeve": "left_side", "right_sleeve": "right_side", "left_hem": "bottom", "right_hem": "bottom", "collar": "top"}
 HAND_ABOVE = 0.04  # the controller's grip pose above the pinched cloth, m
-FIDELITY = {  # scene: physics, interaction, features (DESIGN.md, the paper's Table I)
+FIDELITY = {  # scene: physics, interaction, features (docs/design.md, the paper's Table I)
     "A": ("low", "low", {"procedure": True, "grasp_point": False, "trajectory": "none"}),
     "B": ("median", "low", {"procedure": True, "grasp_point": True, "trajectory": "none"}),
     "C": ("high", "low", {"procedure": True, "grasp_point": True, "trajectory": "none"}),

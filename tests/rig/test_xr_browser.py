@@ -1,5 +1,5 @@
 """``teleop xr`` in a real browser: Debian's chromium, headless, with Meta's iwer emulating a
-Quest 3 and its Touch Plus controllers (REFERENCE.md "WebXR in a real browser").
+Quest 3 and its Touch Plus controllers (docs/xr.md "Testing without a headset").
 
 The emulator is installed from outside, by a DevTools script that runs before the page loads
 (tests/xr/emulate.js after iwer's build); the test clicks the page's real "Enter VR" button

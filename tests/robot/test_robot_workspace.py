@@ -1,5 +1,5 @@
 """The workspace frames (robot.workspace): world <- table <- garment as scipy rigid transforms,
-checked against the layout DESIGN.md and docs/robot.md describe, with seeded round trips."""
+checked against the layout docs/design.md and docs/robot.md describe, with seeded round trips."""
 
 import numpy as np
 import pytest
