@@ -1,5 +1,5 @@
 """Fault evaluation: open-loop against closed-loop execution of learned knowledge under injected
-faults (replay.faults), over seeded trials. Prints the table the README quotes and writes every
+faults (replay.faults), over seeded trials. Prints the table docs/benchmarks.md quotes and writes every
 trial to a JSON file; note the machine's load with it.
 
     python bench/faults.py                                 # t-shirt scene F, 20 trials per fault

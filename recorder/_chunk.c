@@ -6,8 +6,8 @@
  *   add_message(channel_id, log_time, data, publish_time, sequence)
  *       append one Message record (opcode 0x05: u8 opcode, u64 length, u16 channel, u32
  *       sequence, u64 log_time, u64 publish_time, data), index it at its offset, then call
- *       on_full() if the records pass chunk_size bytes. The recorder's per-message path: about
- *       0.2 us where the same in Python takes 0.8.
+ *       on_full() if the records pass chunk_size bytes. The recorder's per-message path, a
+ *       few times cheaper than the same in Python (docs/benchmarks.md).
  *   extend(record)      append a record that is not a message (schema, channel)
  *   take()              (records, start, end, [(channel_id, n, entries), ...]) and empty the
  *                       buffer; entries are the n (log_time, offset) pairs as u64 little-endian,

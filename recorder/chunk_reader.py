@@ -2,8 +2,8 @@
 records walked with ``struct.unpack_from``.
 
 The counterpart of :mod:`recorder.chunk_writer`, for the read side's hot path: mcap's reader
-builds a record object per message through a stream wrapper (about 4 us a message here),
-which made reading most of the learner's time; this walks the same bytes at ~1 us a message.
+builds a record object per message through a stream wrapper, which makes reading most of the
+learner's time; this walks the same bytes several times faster (docs/benchmarks.md).
 It reads what the MCAP spec allows in a data section (https://mcap.dev/spec): chunked or
 not, zstd, lz4 (when the ``lz4`` package is there) or uncompressed chunks, schemas and channels
 anywhere before their first use. Indexes and the summary are not needed for a full read and

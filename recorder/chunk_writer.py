@@ -4,10 +4,10 @@
 its default indexes (schemas and channels in the chunk that first uses them and repeated in
 the summary, one message index per channel per chunk, chunk/metadata indexes, statistics,
 summary offsets, footer CRC). It exists because mcap's ``add_message`` builds a ``Message``
-dataclass and serialises it field by field (3.8 us a message here), which was most of the
-recorder's cost per message. Here the chunk in progress is a ``ChunkBuffer``: the C one of
-``recorder._chunk`` (~0.2 us a message), or :class:`_PyChunkBuffer`, the same in Python
-(~0.8 us; the reference, and what runs where the extension was not built). Given the same
+dataclass and serialises it field by field, which would be most of the recorder's cost per
+message. Here the chunk in progress is a ``ChunkBuffer``: the C one of ``recorder._chunk``, or
+:class:`_PyChunkBuffer`, the same in Python (the reference, and what runs where the extension
+was not built; their costs: docs/benchmarks.md "The recorder's per-message costs"). Given the same
 calls, either writes the same bytes as mcap's ``Writer`` (tests/recorder/test_chunk_writer.py).
 
 Only the message path is the project's own: every other record (header, schema, channel,

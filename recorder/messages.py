@@ -12,7 +12,7 @@ schema is recorded on ``_invalid/<key>``.
 
 Messages are ``msgspec`` structs that mirror the JSON Schemas in ``recorder/schemas/``
 field for field, with the schemas' ranges as constraints. Decoding a payload is one call of a
-compiled ``msgspec`` decoder (about 0.6 us for a pose; ``json.loads`` alone takes 5 us), which
+compiled ``msgspec`` decoder (cheaper than ``json.loads`` alone; docs/benchmarks.md), which
 also validates. The schema stays the judge: a payload ``msgspec`` rejects is checked against
 the JSON Schema (:func:`recorder.schemas.validate`), so a valid payload that ``msgspec``'s
 stricter typing refuses (``"sec": 1.0`` for an integer) is still valid and is converted

@@ -33,7 +33,7 @@ from teleop_aog.recorder.writer import SESSION_METADATA, SeqTracker, WriterStats
 
 class Message(NamedTuple):
     """One recorded message; ``schema_name`` is None on schemaless channels. (A NamedTuple:
-    a learner run reads millions of them, and a frozen dataclass costs 1 us more each.)"""
+    a learner run reads millions of them, and a frozen dataclass costs more each.)"""
 
     topic: str
     schema_name: str | None

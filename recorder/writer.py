@@ -23,8 +23,8 @@ out when it holds messages and the last flush is ``flush_interval_s`` (0.5 s) ol
 calls it periodically (``teleop record``: every session tick, 50 ms), so after a SIGKILL
 nothing older than ~0.55 s was only in memory (``teleop recover`` salvages the rest). The file
 object is flushed to the OS, not fsynced: a killed process loses nothing the OS has; a power
-cut is not covered. A thread of its own flushing under a lock cost ~0.1 us a message in the
-lock alone, on the recorder's 100k msg/s path.
+cut is not covered. No thread of its own flushes: it would need a lock on the recorder's
+per-message path (docs/benchmarks.md "The recorder's per-message costs").
 
 Threads: none of its own and no lock: the caller serialises all calls (the recorder holds
 :attr:`recorder.record.Intake.lock`).
@@ -220,7 +220,7 @@ class EpisodeWriter:
             kind = self._kinds[key] = (name, FAST_DECODE.get(name))
         name, fast = kind
         try:
-            message = fast(data)  # valid (recorder.messages): the 100k msg/s path
+            message = fast(data)  # valid (recorder.messages): the per-message hot path
         except _REFUSED:
             topic, name, message, seq = self._route(key, name, data)
             if publish_time_ns is None:

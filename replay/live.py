@@ -43,9 +43,9 @@ from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
 
 CLUTCHES = ("grip", "button", "off")
-#: The live cloth's target node count (131 on the towel): its step (5.1 ms on this machine's
-#: cores) fits the 1/120 s control cycle, the offline default's (252 nodes, 9.2 ms) does not
-#: (docs/replay.md "Live teleoperation").
+#: The live cloth's target node count (131 on the towel): a cloth whose step fits the 1/120 s
+#: control cycle, which the offline default's (252 nodes) does not (the step times:
+#: docs/benchmarks.md "Robot and live control", docs/replay.md "Live teleoperation").
 LIVE_NODES = 120
 #: An engaged arm tracks its hand once its fingertip first came this close to the target, m.
 CAUGHT_UP_M = 0.02

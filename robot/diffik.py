@@ -85,8 +85,8 @@ class DifferentialIk:
         The links' orientations are read as pybullet's own matrices (``getMatrixFromQuaternion``,
         row-major) and the joints set in one call: this runs up to ``iterations`` times per
         arm and control cycle, and scipy's ``Rotation`` objects plus one ``resetJointState``
-        per joint made a pass 2.5-4x slower, with the same answers to 1e-13 rad (0.75-1.3 ms
-        against 0.3 ms on a loaded core; docs/replay.md "Live teleoperation")."""
+        per joint cost several times as much for the same answers (to 1e-13 rad; the figures:
+        docs/benchmarks.md "Robot and live control")."""
         import pybullet as p
 
         self._set(q)

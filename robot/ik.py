@@ -48,7 +48,7 @@ def down_orientation(yaw: float, tilt: float = 0.0) -> tuple[float, float, float
     ``tilt`` (rad) leans the approach axis about the world y axis (positive: toward the robot).
     The rotation is extrinsic x-y-z Euler angles ``(pi, tilt, yaw)``, converted by pybullet's
     own ``getQuaternionFromEuler`` (the same as scipy's ``Rotation.from_euler("xyz", ...)``):
-    it runs once per IK solve, where it takes 0.35 us and scipy's 23 us.
+    it runs once per IK solve, where pybullet's is far cheaper (docs/benchmarks.md).
     """
     import pybullet as p
 

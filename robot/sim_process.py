@@ -2,9 +2,9 @@
 behind the controller: :class:`ProcessBaxter`, for online control at the wall clock
 (``teleop replay --live``).
 
-Why: pybullet holds Python's GIL through ``stepSimulation``. With the 252-node towel a step
-takes most of a 1/120 s control cycle on this machine's cores, and while it runs no zenoh
-callback and no IK can run in that process (docs/replay.md "Live teleoperation" has the
+Why: pybullet holds Python's GIL through ``stepSimulation``. A cloth's step can take most of
+a 1/120 s control cycle, and while it runs no zenoh callback and no IK can run in that process
+(docs/benchmarks.md "Robot and live control" and docs/replay.md "Live teleoperation" have the
 measurements). Here a child process owns the whole world (:class:`robot.sim.PybulletBaxter`:
 table, Baxter, cloth), and this process a model of Baxter alone (``SimConfig.world =
 "kinematic"``) for the IK, the fingertips and the commanded joints. :meth:`ProcessBaxter.servo`

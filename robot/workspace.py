@@ -11,8 +11,9 @@ Frames (docs/design.md, docs/robot.md), all right-handed, +z up, metres:
 - ``garment``: origin at the garment's centre on the table top, +x along its width, +y from
   hem to collar. The garment lies collar away from the robot: garment +y = world +x, garment
   +x = world -y, so the garment's left (-x) is on the robot's left arm's side. Its centre is at
-  world (0.52, 0): the t-shirt then spans x 0.27-0.77, y +-0.32, inside both arms' reach (a
-  sleeve laid across the centre line at x 0.715 was 3 mm out of the left arm's reach at 0.55).
+  world (0.52, 0): the t-shirt then spans x 0.27-0.77, y +-0.32, inside both arms' reach (with
+  the centre at 0.55, a sleeve laid across the centre line at x 0.715 is 3 mm out of the left
+  arm's reach).
 
 Naming: ``a_from_b`` is the :class:`~scipy.spatial.transform.RigidTransform` taking b-frame
 coordinates to a-frame coordinates, so ``world_from_garment.apply(p_garment)`` is ``p_world``,

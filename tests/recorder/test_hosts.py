@@ -30,7 +30,7 @@ from helpers_mcap import small_episode, write_recording
 from teleop_aog.recorder.reader import info, read_messages
 
 PORT = 7447
-#: How long a party may take to start, finish or show something; generous on a busy 2-core machine.
+#: How long a party may take to start, finish or show something; generous for a busy machine.
 TIMEOUT_S = 90
 #: A link outage longer than zenoh's lease (10 s): the sessions across it close.
 LEASE_S = 10

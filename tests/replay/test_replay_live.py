@@ -37,7 +37,7 @@ def test_live_run_follows_a_streamed_recording_and_stops_within_the_limits_when_
     assert report["engagements"]["left"] >= 1 <= report["engagements"]["right"] and report["grasps"] == {"left": 1, "right": 1}
     # once an arm has caught up with its hand (from where it was at engagement), its fingertip
     # follows the recorded hand, mapped onto the robot's table (the stream at half speed; paced
-    # to the wall clock, the figure depends on the machine's load: 2-5 cm p50 seen on 2 cores;
+    # to the wall clock, the figure depends on the machine's load, hence the loose bound;
     # bench/live.py measures the person's own pace)
     assert report["tracking_mm"]["p50"] < 80 and report["tracking_mm"]["n"] > 500, report["tracking_mm"]
     # the stream ended after 14.4 s: each arm noticed the silence and braked to rest, jerk-limited

@@ -277,7 +277,7 @@ def test_a_quest_session_in_chromium_is_recorded_as_documented(chromium, tmp_pat
     counts = {name: len(v) for name, v in inside.items()}
     assert set(counts.values()) == {end0.data["frames"]}, counts
     rate = (end0.data["frames"] - 1) / ((t1 - t0) / 1e9)
-    # (software rendering on a loaded 2-core machine has run the page at 28 Hz: the rate is the
+    # (software rendering on a loaded machine runs the page far below 60 Hz: the rate is the
     # page's own, whatever it is; bench/xr.py measures it)
     assert rate > 10 and abs(rate - seen["page_hz"]) / seen["page_hz"] < 0.15, (rate, seen["page_hz"])
     assert end0.data["late"] == 0 and end0.data["skipped"] == 0
