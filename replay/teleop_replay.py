@@ -1,7 +1,7 @@
 """``teleop replay FILE.mcap``: drive the simulated Baxter from a recorded teleop session, at the
 person's pace wherever Baxter's limits allow.
 
-The mapping (README "teleop replay", :mod:`replay.hands`):
+The mapping (docs/cli.md "Robot and replay", :mod:`replay.hands`):
 
 - **Hands -> arms.** Each hand's position is taken through the recorded calibration
   (``vr_world -> table -> garment``, :func:`learner.episode.load_episode`) into the garment

@@ -9,7 +9,7 @@ while it finishes ends the process at once (the signal's default action, so even
 stuck in a library call cannot delay it); the files then lack their footer but keep every
 flushed chunk, which ``teleop recover`` gets back (the writer flushes every 0.5 s).
 
-Exit codes (README "Commands"): 0 when the verb finished its job, or when it is one that runs
+Exit codes (docs/cli.md "Exit codes and stopping"): 0 when the verb finished its job, or when it is one that runs
 until stopped (``record`` without ``--duration``/``--episodes``, ``stream --loop``,
 ``inspect --serve``) and was stopped; 128 + the signal's number (130 SIGINT, 143 SIGTERM,
 129 SIGHUP) when a job with an end of its own was cut short; killed by that signal (the shell
