@@ -418,13 +418,6 @@ def _integral_floats_as_ints(value: Any) -> Any:
     return value
 
 
-def decode_key(key: str, payload: bytes) -> TeleopMessage | None:
-    """The typed message of a payload received on ``key``; None for a key without a schema.
-    Raises :class:`InvalidMessage` as :func:`decode`."""
-    name = schema_name_for_key(key)
-    return None if name is None else decode(name, payload)
-
-
 class _SeqOnly(Struct, gc=False):
     seq: Any = None
 

@@ -62,15 +62,6 @@ def projected_area(points: np.ndarray, triangles: np.ndarray, cell: float = DEFA
     return float(covered.sum() * cell * cell)
 
 
-def _inside_triangle(px, py, a, b, c) -> np.ndarray:
-    d1 = (px - b[0]) * (a[1] - b[1]) - (a[0] - b[0]) * (py - b[1])
-    d2 = (px - c[0]) * (b[1] - c[1]) - (b[0] - c[0]) * (py - c[1])
-    d3 = (px - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (py - a[1])
-    neg = (d1 < 0) | (d2 < 0) | (d3 < 0)
-    pos = (d1 > 0) | (d2 > 0) | (d3 > 0)
-    return ~(neg & pos)
-
-
 def size_reduction(area_before: float, area_after: float) -> float:
     """Size reduction R = 1 - A_after / A_before (Fig. 10): 0.5 for a perfect half fold."""
     if area_before <= 0.0:
