@@ -74,7 +74,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleop_aog.learner.errors import LearnerError
-from teleop_aog.learner.saog import points_in_polygon
+from teleop_aog.utils.geometry import points_in_polygon
 
 DEFAULT_SIGMA_M = 0.01
 #: A grasp aims at the keypoint while the garment lies within this distance of it (m), else

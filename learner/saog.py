@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from teleop_aog.utils.geometry import points_in_polygon
+
 FLAT = "flat"
 ON_TABLE = "on:table"
 
@@ -100,18 +102,6 @@ def grid_points(outline: np.ndarray, spacing: float) -> np.ndarray:
     ys = np.arange(lo[1] + spacing / 2, hi[1], spacing)
     grid = np.array(np.meshgrid(xs, ys)).reshape(2, -1).T
     return grid[points_in_polygon(grid, outline)]
-
-
-def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """Even-odd rule: which of ``points`` (N, 2) lie inside ``polygon`` (K, 2). The learner's
-    own copy of ``robot.mesh.points_in_polygon`` (the learner imports nothing of robot/)."""
-    x, y = points[:, 0:1], points[:, 1:2]
-    x0, y0 = polygon[:, 0], polygon[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-    crosses = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return (crosses & (x < xi)).sum(axis=1) % 2 == 1
 
 
 def outline_of(size: Sequence[float], outline: Sequence | None) -> np.ndarray:

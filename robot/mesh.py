@@ -19,6 +19,7 @@ from scipy.spatial import Delaunay
 
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.garments import Garment
+from teleop_aog.utils.geometry import points_in_polygon
 
 #: Default node spacing of :func:`triangulate`, m (~350-450 nodes on the project's garments);
 #: the simulator picks its spacing from a node count instead (:func:`spacing_for`, robot.sim.SIM_NODES).
@@ -57,17 +58,6 @@ def spacing_for(garment: Garment, nodes: int) -> float:
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-
-def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """Even-odd rule: which of ``points`` (N, 2) lie inside ``polygon`` (K, 2). Returns (N,) bool."""
-    x, y = points[:, 0:1], points[:, 1:2]
-    x0, y0 = polygon[:, 0], polygon[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-    crosses = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return (crosses & (x < xi)).sum(axis=1) % 2 == 1
 
 
 def distance_to_outline(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:

@@ -5,7 +5,8 @@ import pytest
 
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.garments import GARMENTS
-from teleop_aog.robot.mesh import DEFAULT_SPACING, distance_to_outline, points_in_polygon, triangulate, write_obj
+from teleop_aog.robot.mesh import DEFAULT_SPACING, distance_to_outline, triangulate, write_obj
+from teleop_aog.utils.geometry import points_in_polygon
 
 
 @pytest.mark.parametrize("name", sorted(GARMENTS))
