@@ -5,9 +5,10 @@ come from ``grasp``/``release`` events when the episode has them, else from the 
 alone, so a live rig without events segments the same way:
 
 - the hand closes when grip rises above ``grip_on`` = 0.6 and opens when it falls below
-  ``grip_off`` = 0.4: hysteresis of +-0.1 around the 0.5 of docs/design.md, wider than the
-  synthetic demonstrator's hold flicker (grip never below 0.59 inside its holds in 150 demos,
-  scenes B-F, seed 21) and its 0.01 noise;
+  ``grip_off`` = 0.4 (``utils/hysteresis.py``, the rule the rig's grasp events follow):
+  hysteresis of +-0.1 around the 0.5 of docs/design.md, wider than the synthetic
+  demonstrator's hold flicker (grip never below 0.59 inside its holds in 150 demos, scenes
+  B-F, seed 21) and its 0.01 noise;
 - openings shorter than ``merge_gap_ns`` = 150 ms are flicker and are bridged;
 - closures shorter than ``min_duration_ns`` = 150 ms are dropped (an accidental squeeze: the
   same 150 demos' shortest hold is 0.72 s).
@@ -52,14 +53,15 @@ import numpy as np
 
 from teleop_aog.learner.episode import HANDS, Episode, Track
 from teleop_aog.learner.errors import LearnerError
+from teleop_aog.utils.hysteresis import OFF_BELOW, ON_ABOVE, hysteresis
 
 
 @dataclass(frozen=True)
 class SegmentConfig:
     """Thresholds of the segmentation (module docstring; durations in ns, distances in m)."""
 
-    grip_on: float = 0.6
-    grip_off: float = 0.4
+    grip_on: float = ON_ABOVE
+    grip_off: float = OFF_BELOW
     merge_gap_ns: int = 150_000_000
     min_duration_ns: int = 150_000_000
     bimanual_overlap: float = 0.5
@@ -113,16 +115,13 @@ class _Interval:
 
 def grip_intervals(track: Track, config: SegmentConfig) -> list[tuple[int, int]]:
     """Closed-hand intervals ``[(start_ns, end_ns)]`` of a grip track, debounced (module doc)."""
-    raw: list[list[int]] = []
-    closed = False
-    for t, g in zip(track.times_ns.tolist(), track.values.tolist()):
-        if not closed and g > config.grip_on:
-            closed = True
-            raw.append([t, t])
-        elif closed:
-            if g < config.grip_off:
-                closed = False
-            raw[-1][1] = t
+    closed = hysteresis(track.values, config.grip_on, config.grip_off)
+    before = np.zeros_like(closed)  # the state before each sample
+    before[1:] = closed[:-1]
+    times = track.times_ns.tolist()
+    # a closure runs from the sample that closes the hand to the one that opens it (or the last)
+    ends = np.flatnonzero(before & ~closed).tolist() + [len(times) - 1]
+    raw = [[times[a], times[b]] for a, b in zip(np.flatnonzero(closed & ~before).tolist(), ends)]
     merged: list[list[int]] = []
     for iv in raw:
         if merged and iv[0] - merged[-1][1] < config.merge_gap_ns:

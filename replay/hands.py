@@ -1,6 +1,7 @@
-"""The operator's hands on the robot: how a controller position becomes a fingertip target, and
-how a grip or trigger signal becomes a gripper state. Shared by the replay of a recording
-(:mod:`replay.teleop_replay`) and live teleoperation (:mod:`replay.live`).
+"""The operator's hands on the robot: how a controller position becomes a fingertip target.
+Shared by the replay of a recording (:mod:`replay.teleop_replay`) and live teleoperation
+(:mod:`replay.live`); a grip or trigger signal becomes a gripper state by
+:class:`utils.hysteresis.Hysteresis`.
 
 Frames (docs/design.md): a hand pose arrives in ``vr_world``; the rig's SceneInfo registers
 ``vr_world`` to the demonstrated garment (``garment_from_vr``); the robot's garment lies at
@@ -79,20 +80,3 @@ def hand_mapping(world_from_garment: RigidTransform, garment_from_vr: RigidTrans
     g = DEFAULT_GARMENT_FROM_VR if garment_from_vr is None else garment_from_vr
     return HandMapping(world_from_garment * g, table_z, bounds)
 
-
-class Hysteresis:
-    """A debounced on/off signal: on above ``on``, off below ``off`` (docs/design.md: 0.5 means
-    holding; the learner's segmentation uses the same 0.6 / 0.4 band)."""
-
-    def __init__(self, on: float = 0.6, off: float = 0.4) -> None:
-        if not 0.0 <= off < on <= 1.0:
-            raise ValueError(f"Hysteresis: expected 0 <= off < on <= 1, got off={off}, on={on}")
-        self.on, self.off = on, off
-        self.state = False
-
-    def update(self, value: float) -> bool:
-        if not self.state and value > self.on:
-            self.state = True
-        elif self.state and value < self.off:
-            self.state = False
-        return self.state

@@ -38,9 +38,10 @@ import numpy as np
 
 from teleop_aog.recorder.session import ZenohOptions
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.hands import HandMapping, Hysteresis, WorkspaceBounds, clamp_to_workspace, hand_mapping
+from teleop_aog.replay.hands import HandMapping, WorkspaceBounds, clamp_to_workspace, hand_mapping
 from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
+from teleop_aog.utils.hysteresis import Hysteresis
 
 CLUTCHES = ("grip", "button", "off")
 #: The live cloth's target node count (131 on the towel): a cloth whose step fits the 1/120 s

@@ -22,7 +22,8 @@ or ends an episode; B (right secondary) ends the episode in progress as incomple
 {"complete": false, "reason": "re-recorded"}``) and starts it again under the same number;
 the right thumbstick's click starts a calibration (three trigger pulls at three table
 corners, :mod:`.calibration`). ``grasp`` and ``release`` come from the grip (squeeze, or a
-pinch) with hysteresis, as ``learner.segment`` reads it: closed above 0.6, open below 0.4.
+pinch) with hysteresis, as ``learner.segment`` reads it (``utils/hysteresis.py``): closed
+above 0.6, open below 0.4; a trigger pull is the trigger closing by the same rule.
 An episode starts only once the table is calibrated (SceneInfo needs it), and ends, as
 incomplete, when the page goes away or its XR session ends.
 
@@ -39,7 +40,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
@@ -69,8 +70,8 @@ from teleop_aog.recorder.messages import (
 from teleop_aog.rig import calibration as cal
 from teleop_aog.rig.clock import ClockOffset, ClockSample
 from teleop_aog.rig.protocol import Frame, Hand, Pose7
+from teleop_aog.utils.hysteresis import Hysteresis
 
-GRIP_ON, GRIP_OFF = 0.6, 0.4
 PINCH_CLOSED_M, PINCH_OPEN_M = 0.015, 0.05
 SCENE_PERIOD_NS = 1_000_000_000
 #: Published positions are rounded to 10 um, quaternions to 1e-6 (far below tracking noise).
@@ -136,8 +137,8 @@ class _HandState:
     """Edge detection per controller over one page connection."""
 
     buttons: tuple[bool, ...] | None = None  # pressed, per xr-standard index, last frame
-    holding: bool = False  # grip hysteresis (grasp/release events)
-    trigger_closed: bool = False  # trigger hysteresis (calibration touches)
+    grip: Hysteresis = field(default_factory=Hysteresis)  # grasp/release events
+    trigger: Hysteresis = field(default_factory=Hysteresis)  # calibration touches
 
 
 @dataclass
@@ -374,14 +375,14 @@ class Bridge:
         self._scene_and_tf(stamp)
         self.notice = f"episode {self.episode} started"
         for h in HANDS:  # a hand already closed holds from the start
-            if self._hands[h].holding:
+            if self._hands[h].grip.state:
                 self._event(stamp, "grasp", self.episode, h, grip=1.0)
 
     def _end_episode(self, stamp: int, *, complete: bool, reason: str = "") -> None:
         c = self.counts
         published, late, skipped = (now - then for now, then in zip((c.published, c.late, c.skipped), self._episode_counts))
         for h in HANDS:
-            if self._hands[h].holding:
+            if self._hands[h].grip.state:
                 self._event(stamp, "release", self.episode, h, grip=0.0)
         data = {"complete": complete, "frames": published, "late": late, "skipped": skipped}
         if reason:
@@ -401,24 +402,16 @@ class Bridge:
         self.notice = f"episode {episode}: recording it again"
 
     def _grip_events(self, hand: str, stamp: int, grip: float) -> None:
-        state = self._hands[hand]
-        if not state.holding and grip > GRIP_ON:
-            state.holding = True
-            if self.episode is not None:
-                self._event(stamp, "grasp", self.episode, hand, grip=grip)
-        elif state.holding and grip < GRIP_OFF:
-            state.holding = False
-            if self.episode is not None:
-                self._event(stamp, "release", self.episode, hand, grip=grip)
+        held = self._hands[hand].grip
+        was = held.state
+        if held.update(grip) != was and self.episode is not None:
+            self._event(stamp, "grasp" if held.state else "release", self.episode, hand, grip=grip)
 
     # -- calibration ------------------------------------------------------------------------
     def _calibration_touch(self, right: _Sample) -> None:
-        state = self._hands["right"]
-        pulled = not state.trigger_closed and right.trigger > GRIP_ON
-        if pulled:
-            state.trigger_closed = True
-        elif state.trigger_closed and right.trigger < GRIP_OFF:
-            state.trigger_closed = False
+        trigger = self._hands["right"].trigger
+        was = trigger.state
+        pulled = trigger.update(right.trigger) and not was
         if not pulled or self.corners is None or self.episode is not None or right.tip is None:
             return
         self.corners.append(right.tip)

@@ -19,6 +19,7 @@ from teleop_aog.learner.episode import Track, decode_messages
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.segment import SegmentConfig, grip_intervals, segment
 from teleop_aog.robot.garments import TSHIRT
+from teleop_aog.utils.hysteresis import Hysteresis
 
 RATE_HZ = 90
 FEATURES = {
@@ -190,6 +191,26 @@ def test_short_blips_are_dropped_and_hysteresis_holds():
     g[20:50] = 0.9
     g[35] = 0.45  # between the thresholds: still holding
     assert grip_intervals(Track(t, g), SegmentConfig()) == [(t[20], t[50])]
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_grip_intervals_are_the_hysteresis_state_machines_closures(seed):
+    """Each raw closure runs from the sample that closes the hand to the one that opens it (or
+    the last sample), as :class:`utils.hysteresis.Hysteresis` steps through the grip."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 300))
+    t = np.cumsum(rng.integers(5_000_000, 20_000_000, n)).astype(np.int64)
+    g = np.clip(0.5 + np.cumsum(rng.normal(0, 0.08, n)) * rng.choice([1, -1]), 0, 1)
+    g[rng.random(n) < 0.05] = rng.choice([0.4, 0.6])
+    expected, machine = [], Hysteresis()
+    for k, value in enumerate(g.tolist()):
+        was = machine.state
+        if machine.update(value) and not was:
+            expected.append((int(t[k]), int(t[k])))
+        elif was:
+            expected[-1] = (expected[-1][0], int(t[k]))
+    raw = SegmentConfig(merge_gap_ns=0, min_duration_ns=0)
+    assert grip_intervals(Track(t, g), raw) == expected
 
 
 def test_scene_a_uses_action_events_and_no_points():
