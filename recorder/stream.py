@@ -27,6 +27,7 @@ from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, RECORDER_CONTROL_PREFI
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import INVALID_PREFIX
 from teleop_aog.recorder.session import ZenohOptions, open_session
+from teleop_aog.utils.pacing import Pacer
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
 SKIPPED_PREFIXES = (INVALID_PREFIX, RECORDER_CONTROL_PREFIX)
@@ -138,26 +139,19 @@ def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: 
 
 
 def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sent: dict, stop) -> None:
-    """One file at its original timing: message i goes out at t0 + (log_i - log_0 - offset) / rate,
-    log_0 being the file's first message."""
+    """One file at its original timing (:class:`utils.pacing.Pacer`): message i goes out at
+    t0 + (log_i - log_0 - offset) / rate, log_0 being the file's first message."""
     from teleop_aog.recorder.reader import read_messages
 
     offset_ns = int(options.start_offset_s * 1e9)
-    first_ns = None
-    wall0 = 0.0
+    first_ns, pacer = None, None
     for message in read_messages(path):
         if first_ns is None:  # the file's start, whatever the topic filter keeps
             first_ns = message.log_time_ns
-            wall0 = time.monotonic()
-        elapsed_ns = message.log_time_ns - first_ns
-        if elapsed_ns < offset_ns or not _wanted(message.topic, topic_filter):
+            pacer = Pacer(first_ns + offset_ns, options.rate)
+        if message.log_time_ns - first_ns < offset_ns or not _wanted(message.topic, topic_filter):
             continue
-        if options.rate > 0:
-            due = wall0 + (elapsed_ns - offset_ns) / 1e9 / options.rate
-            delay = due - time.monotonic()
-            if delay > 0 and stop.wait(delay):
-                return
-        elif stop.is_set():
+        if pacer.wait_for(message.log_time_ns, stop):
             return
         publishers.put(message.topic, message.data)
         sent[message.topic] += 1

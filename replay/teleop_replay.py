@@ -276,10 +276,14 @@ def plan_pace(driver: Driver, tracks: dict[str, HandTrack], t_start: float, t_en
     return PacePlan(t, rates.rate, rates.binding)
 
 
-class _Clock:
+class _PlaybackClock:
     """The playback clock (module docstring): the planned pace, slowed further by feedback
     when the fingertips fall behind anyway; its account of the stretches slower than the
-    requested rate and of the waits."""
+    requested rate and of the waits.
+
+    Not a pacer against the wall clock (``utils/pacing.py``): it never sleeps. Each simulated
+    control cycle it decides how much recording time that cycle covers, from the pace plan and
+    the fingertips' error, so the recording is replayed at the pace the robot can follow."""
 
     def __init__(self, t0: float, plan: PacePlan, options: TeleopReplayOptions, dt: float) -> None:
         self.t, self.plan, self.options, self.dt = t0, plan, options, dt
@@ -370,7 +374,7 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
     report.start_s = wait_until_arrived(t_start, tuple(tracks), "start").sim_s
     playback0 = driver.state(links=False).time_s
     boundaries = [playback0]
-    clock = _Clock(t_start, plan, options, dt)
+    clock = _PlaybackClock(t_start, plan, options, dt)
     pending = list(changes)
     while clock.t < t_last:
         while pending and pending[0].t_s <= clock.t + 1e-12:
