@@ -1,5 +1,8 @@
-"""Certificates for zenoh's TLS off loopback: a certificate authority of the lab's own, and one
-certificate each for the rig, the router, the recorders and the robot (``teleop certs``).
+"""Every certificate the project makes or loads (the ``cryptography`` library): for zenoh's TLS
+off loopback, a certificate authority of the lab's own and one certificate each for the rig, the
+router, the recorders and the robot (``teleop certs``); for the headset page over Wi-Fi, the
+self-signed HTTPS certificate :mod:`rig.tls` keeps (:func:`self_signed_server`,
+:func:`write_pair`, :func:`fingerprint`).
 
 Every party proves it holds a certificate of that CA (mutual TLS, zenoh's ``enable_mtls``), so
 nobody without one can publish into a recording or subscribe to it, and the traffic is
@@ -28,9 +31,14 @@ DEFAULT_NAMES = ("rig", "router", "recorder", "robot")
 VALID_DAYS = 825  # the longest validity browsers and TLS stacks accept for a leaf certificate
 
 
-def default_certs_dir() -> Path:
+def config_dir(name: str) -> Path:
+    """``$XDG_CONFIG_HOME/teleop-aog/<name>``, else ``~/.config/teleop-aog/<name>`` (not created)."""
     base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
-    return Path(base) / "teleop-aog" / "certs"
+    return Path(base) / "teleop-aog" / name
+
+
+def default_certs_dir() -> Path:
+    return config_dir("certs")
 
 
 @dataclass(frozen=True)
@@ -78,18 +86,53 @@ def make_certificates(certs_dir: Path, names: tuple[str, ...] = DEFAULT_NAMES, h
         made.kept += [ca_cert, ca_key]
     else:
         authority = _new_authority(days)
-        _write(ca_cert, ca_key, *authority, made)
+        write_pair(ca_cert, ca_key, *authority)
+        made.written += [ca_cert, ca_key]
     for name in names:
         cert, key = certs_dir / f"{name}.pem", certs_dir / f"{name}.key"
         if cert.exists() and key.exists():
             made.kept += [cert, key]
             continue
-        _write(cert, key, *_new_leaf(name, hosts, authority, days), made)
+        write_pair(cert, key, *_new_leaf(name, hosts, authority, days))
+        made.written += [cert, key]
     return made
 
 
+def self_signed_server(common_name: str, hosts: list[str], days: int = VALID_DAYS):
+    """A new self-signed server certificate and its EC P-256 key, ``(certificate, key)``: not a
+    CA, for server authentication, its subject alternative names ``hosts`` in that order (IP
+    addresses or DNS names), valid from five minutes ago for ``days``."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    subject = _name(common_name)
+    cert = _sign(subject, subject, key.public_key(), key, days, [
+        (x509.BasicConstraints(ca=False, path_length=None), True),
+        (x509.SubjectAlternativeName(_alternative_names(hosts)), False),
+        (x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), False),
+    ])
+    return cert, key
+
+
+def write_pair(cert_path: Path, key_path: Path, cert, key) -> None:
+    """``cert`` and ``key`` as PEM (the key PKCS#8, unencrypted, mode 0600), the directory made
+    if missing."""
+    from cryptography.hazmat.primitives import serialization
+
+    cert_path.parent.mkdir(parents=True, exist_ok=True)
+    key_bytes = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                  serialization.NoEncryption())
+    fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(key_bytes)
+    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+
+
 def fingerprint(path: Path) -> str:
-    """SHA-256 fingerprint of a PEM certificate, as browsers show it (AA:BB:...)."""
+    """SHA-256 fingerprint of a PEM certificate, as browsers show it (AA:BB:...); ValueError if
+    the file is not one."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
 
@@ -108,60 +151,64 @@ def _name(common_name: str):
                       x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
 
 
-def _new_authority(days: int):
+def _alternative_names(hosts):
+    """Each of ``hosts`` as an IP address if it parses as one, else as a DNS name."""
+    from cryptography import x509
+
+    names = []
+    for host in hosts:
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(host)))
+        except ValueError:
+            names.append(x509.DNSName(host))
+    return names
+
+
+def _sign(subject, issuer, public_key, signing_key, days: int, extensions):
+    """A certificate of ``public_key`` for ``subject`` by ``issuer``, signed (SHA-256) with
+    ``signing_key``, valid from five minutes ago for ``days``; ``extensions`` as
+    ``(extension, critical)``."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    builder = (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer).public_key(public_key)
+               .serial_number(x509.random_serial_number())
+               .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=days)))
+    for extension, critical in extensions:
+        builder = builder.add_extension(extension, critical=critical)
+    return builder.sign(signing_key, hashes.SHA256())
+
+
+def _new_authority(days: int):
+    from cryptography import x509
     from cryptography.hazmat.primitives.asymmetric import ec
 
     key = ec.generate_private_key(ec.SECP256R1())
-    now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (x509.CertificateBuilder().subject_name(_name("teleop-aog CA")).issuer_name(_name("teleop-aog CA"))
-            .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
-                                         key_encipherment=False, data_encipherment=False, key_agreement=False,
-                                         encipher_only=False, decipher_only=False), critical=True)
-            .sign(key, hashes.SHA256()))
+    cert = _sign(_name("teleop-aog CA"), _name("teleop-aog CA"), key.public_key(), key, days, [
+        (x509.BasicConstraints(ca=True, path_length=0), True),
+        (x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
+                       key_encipherment=False, data_encipherment=False, key_agreement=False,
+                       encipher_only=False, decipher_only=False), True),
+    ])
     return cert, key
 
 
 def _new_leaf(name: str, hosts: tuple[str, ...], authority, days: int):
     from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID
 
     ca_cert, ca_key = authority
     key = ec.generate_private_key(ec.SECP256R1())
-    now = datetime.datetime.now(datetime.timezone.utc)
-    alternative = [x509.DNSName(name), x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
-    for host in hosts:
-        try:
-            alternative.append(x509.IPAddress(ipaddress.ip_address(host)))
-        except ValueError:
-            alternative.append(x509.DNSName(host))
-    cert = (x509.CertificateBuilder().subject_name(_name(name)).issuer_name(ca_cert.subject)
-            .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.SubjectAlternativeName(alternative), critical=False)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                           critical=False)
-            .sign(ca_key, hashes.SHA256()))
+    # the party's name is always a DNS name, even one that reads as an address
+    alternative = [x509.DNSName(name), *_alternative_names(("localhost", "127.0.0.1", *hosts))]
+    cert = _sign(_name(name), ca_cert.subject, key.public_key(), ca_key, days, [
+        (x509.BasicConstraints(ca=False, path_length=None), True),
+        (x509.SubjectAlternativeName(alternative), False),
+        (x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), False),
+    ])
     return cert, key
-
-
-def _write(cert_path: Path, key_path: Path, cert, key, made: MadeCertificates) -> None:
-    from cryptography.hazmat.primitives import serialization
-
-    key_bytes = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                  serialization.NoEncryption())
-    fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(key_bytes)
-    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    made.written += [cert_path, key_path]
 
 
 def _load(cert_path: Path, key_path: Path):

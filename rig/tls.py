@@ -7,27 +7,24 @@ first use and keeps it: ``xr/https.pem`` and ``xr/https.key`` (mode 0600) in the
 directory (``$XDG_CONFIG_HOME/teleop-aog``, else ``~/.config/teleop-aog``). The user accepts it
 once in the headset's browser, after checking that the SHA-256 fingerprint the browser shows
 is the one ``teleop xr`` printed. Its names are ``localhost``, 127.0.0.1, the host's name and
-the addresses given when it was made; delete the two files to make a new one.
+the addresses given when it was made; delete the two files to make a new one. The certificate
+itself is made, written and read by ``recorder/certs.py``, as every certificate of the project.
 """
 
 from __future__ import annotations
 
-import datetime
 import ipaddress
-import os
 import socket
 import ssl
 from dataclasses import dataclass
 from pathlib import Path
 
+from teleop_aog.recorder import certs
 from teleop_aog.rig.errors import RigError
-
-VALID_DAYS = 825  # the longest validity browsers accept for a leaf certificate
 
 
 def default_dir() -> Path:
-    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
-    return Path(base) / "teleop-aog" / "xr"
+    return certs.config_dir("xr")
 
 
 @dataclass(frozen=True)
@@ -48,51 +45,18 @@ class ServerCertificate:
 
 def server_certificate(directory: Path | None = None, hosts: tuple[str, ...] = ()) -> ServerCertificate:
     """The kept certificate in ``directory`` (default :func:`default_dir`), made now if absent."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
-
     directory = directory or default_dir()
     cert_path, key_path = directory / "https.pem", directory / "https.key"
     made = not (cert_path.is_file() and key_path.is_file())
     if made:
-        _make(cert_path, key_path, hosts)
+        names = {"localhost", "127.0.0.1", socket.gethostname(), *hosts}
+        cert, key = certs.self_signed_server(f"teleop xr on {socket.gethostname()}", sorted(names))
+        certs.write_pair(cert_path, key_path, cert, key)
     try:
-        cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+        fingerprint = certs.fingerprint(cert_path)
     except ValueError as exc:
         raise RigError(f"{cert_path}: not a PEM certificate ({exc}); delete it and {key_path.name} to make new ones")
-    digest = cert.fingerprint(hashes.SHA256())
-    return ServerCertificate(cert_path, key_path, ":".join(f"{b:02X}" for b in digest), made)
-
-
-def _make(cert_path: Path, key_path: Path, hosts: tuple[str, ...]) -> None:
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
-
-    key = ec.generate_private_key(ec.SECP256R1())
-    names = {"localhost", "127.0.0.1", socket.gethostname(), *hosts}
-    alternative = []
-    for host in sorted(names):
-        try:
-            alternative.append(x509.IPAddress(ipaddress.ip_address(host)))
-        except ValueError:
-            alternative.append(x509.DNSName(host))
-    subject = x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "teleop-aog"),
-                         x509.NameAttribute(NameOID.COMMON_NAME, f"teleop xr on {socket.gethostname()}")])
-    now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (x509.CertificateBuilder().subject_name(subject).issuer_name(subject).public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.SubjectAlternativeName(alternative), critical=False)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
-            .sign(key, hashes.SHA256()))
-    cert_path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()))
-    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    return ServerCertificate(cert_path, key_path, fingerprint, made)
 
 
 def local_addresses() -> list[str]:

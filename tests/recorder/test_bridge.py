@@ -203,3 +203,26 @@ def test_certificates_are_made_once_and_signed_by_the_ca(tmp_path):
     x509.load_pem_x509_certificate((tmp_path / "recorder2.pem").read_bytes()).verify_directly_issued_by(ca)
     with pytest.raises(RecorderError, match="--names 'ca'"):
         make_certificates(tmp_path, ("ca",))
+
+
+def test_the_ca_signs_only_certificates_and_each_party_authenticates_both_ways(tmp_path):
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    from teleop_aog.recorder.certs import make_certificates
+
+    make_certificates(tmp_path, ("robot",), days=30)
+    ca = x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes())
+    robot = x509.load_pem_x509_certificate((tmp_path / "robot.pem").read_bytes())
+    assert ca.issuer == ca.subject and ca.subject.rfc4514_string() == "CN=teleop-aog CA,O=teleop-aog"
+    constraints = ca.extensions.get_extension_for_class(x509.BasicConstraints)
+    assert constraints.critical and constraints.value.ca and constraints.value.path_length == 0
+    usage = ca.extensions.get_extension_for_class(x509.KeyUsage).value
+    assert usage.key_cert_sign and usage.crl_sign and usage.digital_signature and not usage.key_encipherment
+    assert robot.issuer == ca.subject and robot.subject.rfc4514_string() == "CN=robot,O=teleop-aog"
+    assert not robot.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    assert list(robot.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value) == [
+        ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+    names = robot.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert names.get_values_for_type(x509.DNSName) == ["robot", "localhost"]
+    assert all((c.not_valid_after_utc - c.not_valid_before_utc).days == 30 for c in (ca, robot))

@@ -543,6 +543,28 @@ def test_https_off_loopback_serves_the_kept_certificate(tmp_path):
         served.close()
 
 
+def test_the_headset_certificate_is_self_signed_for_its_names_and_a_damaged_one_is_named(tmp_path, monkeypatch):
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+    assert tls.default_dir() == tmp_path / "config" / "teleop-aog" / "xr"
+    made = tls.server_certificate(hosts=("10.1.2.3", "lab-host.local"))
+    assert made.made and made.certificate == tmp_path / "config" / "teleop-aog" / "xr" / "https.pem"
+    cert = x509.load_pem_x509_certificate(made.certificate.read_bytes())
+    assert cert.issuer == cert.subject and cert.subject.rfc4514_string() == f"CN=teleop xr on {socket.gethostname()},O=teleop-aog"
+    cert.verify_directly_issued_by(cert)
+    assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    assert list(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value) == [ExtendedKeyUsageOID.SERVER_AUTH]
+    names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert [str(ip) for ip in names.get_values_for_type(x509.IPAddress)] == ["10.1.2.3", "127.0.0.1"]
+    assert set(names.get_values_for_type(x509.DNSName)) == {"localhost", "lab-host.local", socket.gethostname()}
+    assert (cert.not_valid_after_utc - cert.not_valid_before_utc).days == 825
+    made.certificate.write_text("not a certificate")
+    with pytest.raises(RigError, match=r"https.pem: not a PEM certificate .*; delete it and https.key to make new ones"):
+        tls.server_certificate()
+
+
 # -- the command ---------------------------------------------------------------------------
 
 
