@@ -1,6 +1,8 @@
 """Helpers every package may import, at the bottom of the house: stopping a long-running verb
 (:mod:`.stopping`), owning a child process (:mod:`.child_process`), free ports (:mod:`.ports`),
-the cache directory (:mod:`.cache`).
+the cache directory (:mod:`.cache`), pacing output at a rate against the wall clock
+(:mod:`.pacing`), debouncing a grip or trigger into closed or open (:mod:`.hysteresis`), and
+which points lie inside a polygon (:mod:`.geometry`).
 
 Imports nothing of the project.
 """
