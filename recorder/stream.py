@@ -85,7 +85,7 @@ def compile_topic_filter(pattern: str | None) -> re.Pattern | None:
 
 def validate_options(options: StreamOptions) -> None:
     """Refuse options that cannot work, naming the flag (pure, no I/O)."""
-    if options.rate < 0:
+    if not options.rate >= 0:  # NaN too: the pacer takes no NaN rate
         raise RecorderError(f"--rate {options.rate}: must be >= 0 (0 = as fast as possible)")
     if options.start_offset_s < 0:
         raise RecorderError(f"--start-offset {options.start_offset_s}: must be >= 0")
