@@ -234,6 +234,7 @@ def test_bad_stream_input_is_exit_2(tmp_path):
         ([str(src), "--topics", "("], "--topics '(': not a regular expression"),
         ([str(src), "--topics", "nothing-matches"], "no messages to stream matching --topics 'nothing-matches'"),
         ([str(src), "--rate", "-1"], "--rate -1.0: must be >= 0"),
+        ([str(src), "--rate", "nan"], "--rate nan: must be >= 0"),
         ([str(slash)], "/tf: not a zenoh key expression (Invalid Key Expr `/tf`: empty chunks are forbidden"),
     ]
     for args, message in cases:
