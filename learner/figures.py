@@ -28,11 +28,11 @@ def _ellipse(ax, mean, cov, color, n_sd=2.0) -> None:
 
 
 def _garment_outline(ax, model: Model) -> None:
-    outline = model.garment.get("outline")
+    outline = model.garment.outline
     if outline:
-        pts = np.array(outline + [outline[0]])
+        pts = np.array(list(outline) + [outline[0]])
         ax.plot(pts[:, 0], pts[:, 1], color="0.6", lw=1)
-    for name, (x, y) in model.garment["keypoints"].items():
+    for name, (x, y) in model.garment.keypoints.items():
         ax.plot(x, y, "k+", ms=6)
         ax.annotate(name, (x, y), fontsize=6, color="0.3")
 

@@ -30,7 +30,16 @@ from teleop_aog.learner.causal import CausalEntry, induce_caog, induce_fluent_ca
 from teleop_aog.learner.episode import Episode, load_episodes_of
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.ketf import action_ketf, physical_from_dict, total_ketf
-from teleop_aog.learner.model import ActionKnowledge, Demo, Model, PartKnowledge
+from teleop_aog.learner.model import (
+    ActionKnowledge,
+    Demo,
+    Model,
+    ModelKetf,
+    PartKnowledge,
+    SceneConditions,
+    SceneFeatures,
+    VirtualGarment,
+)
 from teleop_aog.learner.pcfg import to_pcfg_text
 from teleop_aog.learner.saog import (
     SAOG,
@@ -212,12 +221,12 @@ def _part_knowledge(keypoint: str, role: str | None, parts: list, kind: str, opt
     return pk
 
 
-def _features_used(features: dict) -> list[str]:
+def _features_used(features: SceneFeatures) -> list[str]:
     used = ["procedure"]
-    if features.get("grasp_point"):
+    if features.grasp_point:
         used.append("grasp_point")
-    if features.get("trajectory", "none") != "none" and features.get("grasp_point"):
-        used.append(f"trajectory:{features['trajectory']}")
+    if features.trajectory != "none" and features.grasp_point:
+        used.append(f"trajectory:{features.trajectory}")
     return used
 
 
@@ -290,11 +299,11 @@ def learn_episodes(episodes: list[Episode], options: LearnOptions = LearnOptions
 def _model(scene: str, episodes: list[Episode], segmented: list[list[Action]], aog, options: LearnOptions) -> Model:
     """The :class:`Model` of the demonstrations learned from and their T-AOG."""
     first = episodes[0].scene
-    features = {"procedure": first.features.procedure, "grasp_point": first.features.grasp_point, "trajectory": first.features.trajectory}
+    features = SceneFeatures(first.features.procedure, first.features.grasp_point, first.features.trajectory)
     sequences = [[a.label for a in acts] for acts in segmented]
     garment = first.garment
     counts = Counter(label for seq in sequences for label in seq)
-    kind = TRAJECTORY_KINDS.get(features["trajectory"], "default_carry") if features["grasp_point"] else "none"
+    kind = TRAJECTORY_KINDS.get(features.trajectory, "default_carry") if features.grasp_point else "none"
     actions: dict[str, ActionKnowledge] = {}
     keypoints: dict[str, tuple[str, ...]] = {}
     for label in sorted(counts):
@@ -314,20 +323,14 @@ def _model(scene: str, episodes: list[Episode], segmented: list[list[Action]], a
     caog = {label: CausalEntry(e.label, e.effect, e.preconditions, e.pre_states, causes.get(label)) for label, e in caog.items()}
     model = Model(
         scene=scene,
-        scene_info={
-            "physics": first.physics,
-            "interaction": first.interaction,
-            "alpha": first.alpha,
-            "beta": first.beta,
-            "features": features,
-        },
-        garment={
-            "type": garment.type,
-            "size": list(garment.size),
-            "keypoints": {k: list(v) for k, v in garment.keypoints.items()},
-            "roles": dict(garment.roles),
-            "outline": [list(p) for p in garment.outline] if garment.outline else None,
-        },
+        scene_info=SceneConditions(first.physics, first.interaction, float(first.alpha), float(first.beta), features),
+        garment=VirtualGarment(
+            type=garment.type,
+            size=(float(garment.size[0]), float(garment.size[1])),
+            keypoints={k: (float(v[0]), float(v[1])) for k, v in garment.keypoints.items()},
+            roles=dict(garment.roles),
+            outline=tuple((float(p[0]), float(p[1])) for p in garment.outline) if garment.outline else None,
+        ),
         aog=aog,
         pcfg=to_pcfg_text(aog),
         caog=caog,
@@ -387,10 +390,10 @@ def demonstrated_fluents(garment, segmented: list[list[Action]], keypoints: dict
     return saog, induce_fluent_causes(demos)
 
 
-def compute_ketf(model: Model, physical: dict, source: str = "physical garment") -> dict:
-    """KETF of ``model`` against a plain-data physical garment (learner.ketf), as JSON data."""
+def compute_ketf(model: Model, physical: dict, source: str = "physical garment") -> ModelKetf:
+    """KETF of ``model`` against a plain-data physical garment (learner.ketf)."""
     garment = physical_from_dict(physical, source or "physical garment")
-    size = tuple(model.garment["size"])
+    size = model.garment.size
     per_action = {}
     for label, ak in model.actions.items():
         parts = {
@@ -400,17 +403,17 @@ def compute_ketf(model: Model, physical: dict, source: str = "physical garment")
             }
             for kp, pk in ak.parts.items()
         }
-        per_action[label] = action_ketf(label, parts, model.garment["roles"], size, garment)
+        per_action[label] = action_ketf(label, parts, model.garment.roles, size, garment)
     values = {a: r.value for a, r in per_action.items()}
-    return {
-        "physical": garment.name,
-        "source": source,
-        "sigma_m": garment.sigma_m,
-        "per_action": values,
-        "terms": {a: r.terms for a, r in per_action.items()},
-        "unmatched": {a: list(r.unmatched) for a, r in per_action.items() if r.unmatched},
-        "total": total_ketf(values, {a: ak.mean_count for a, ak in model.actions.items()}),
-    }
+    return ModelKetf(
+        physical=garment.name,
+        source=source,
+        sigma_m=garment.sigma_m,
+        per_action=values,
+        terms={a: dict(r.terms) for a, r in per_action.items()},
+        unmatched={a: tuple(r.unmatched) for a, r in per_action.items() if r.unmatched},
+        total=total_ketf(values, {a: ak.mean_count for a, ak in model.actions.items()}),
+    )
 
 
 def learn(paths: list[str | Path], options: LearnOptions = LearnOptions()) -> Model:

@@ -16,7 +16,6 @@ demonstrated labels among the actions). No pickle.
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 from dataclasses import dataclass
@@ -93,19 +92,115 @@ class Demo:
         return [a.label for a in self.actions]
 
 
+@dataclass(frozen=True)
+class SceneFeatures:
+    """Which knowledge the scene's demonstrations carry (``scene_info.features``):
+    ``procedure`` the action order, ``grasp_point`` grasp and landing points, ``trajectory``
+    how much of the hand's path (``none | predefined | estimated | full``)."""
+
+    procedure: bool
+    grasp_point: bool
+    trajectory: str
+
+    def to_json(self) -> dict:
+        return {"procedure": self.procedure, "grasp_point": self.grasp_point, "trajectory": self.trajectory}
+
+    @classmethod
+    def from_json(cls, obj: dict) -> SceneFeatures:
+        return cls(bool(obj["procedure"]), bool(obj["grasp_point"]), str(obj["trajectory"]))
+
+
+@dataclass(frozen=True)
+class SceneConditions:
+    """The conditions the scene's demonstrations were made under (``scene_info``): the
+    virtual garment's ``physics`` and the rig's ``interaction`` fidelity (``low | median |
+    high``), the fidelity weights ``alpha`` and ``beta`` (unitless, in [0, 1]) and the
+    :class:`SceneFeatures` recorded. The scene's letter is :attr:`Model.scene`."""
+
+    physics: str
+    interaction: str
+    alpha: float
+    beta: float
+    features: SceneFeatures
+
+    def to_json(self) -> dict:
+        return {"physics": self.physics, "interaction": self.interaction, "alpha": self.alpha, "beta": self.beta,
+                "features": self.features.to_json()}
+
+    @classmethod
+    def from_json(cls, obj: dict) -> SceneConditions:
+        return cls(str(obj["physics"]), str(obj["interaction"]), float(obj["alpha"]), float(obj["beta"]),
+                   SceneFeatures.from_json(obj["features"]))
+
+
+@dataclass(frozen=True)
+class VirtualGarment:
+    """The demonstrated (virtual) garment (``garment``), in its garment frame: ``type`` its
+    name, ``size`` ``(width, length)`` in m, ``keypoints`` name -> ``(x, y)`` in m, ``roles``
+    keypoint -> role (the vocabulary of ``robot.garments.ROLES``), ``outline`` its flat
+    outline, ``(x, y)`` points in m, or None (then the ``size`` rectangle stands in)."""
+
+    type: str
+    size: tuple[float, float]
+    keypoints: dict[str, tuple[float, float]]
+    roles: dict[str, str]
+    outline: tuple[tuple[float, float], ...] | None = None
+
+    def to_json(self) -> dict:
+        return {"type": self.type, "size": list(self.size), "keypoints": {k: list(v) for k, v in self.keypoints.items()},
+                "roles": dict(self.roles), "outline": None if self.outline is None else [list(p) for p in self.outline]}
+
+    @classmethod
+    def from_json(cls, obj: dict) -> VirtualGarment:
+        return cls(str(obj["type"]), (float(obj["size"][0]), float(obj["size"][1])),
+                   {str(k): (float(v[0]), float(v[1])) for k, v in obj["keypoints"].items()},
+                   {str(k): str(v) for k, v in obj["roles"].items()},
+                   None if obj["outline"] is None else tuple((float(p[0]), float(p[1])) for p in obj["outline"]))
+
+
+@dataclass(frozen=True)
+class ModelKetf:
+    """The model's KETF against a physical garment (``ketf``, Eq. 7-10, :mod:`learner.ketf`):
+    ``physical`` that garment's name and ``source`` where its description came from;
+    ``sigma_m`` the physical attributes' standard deviation, m; ``per_action`` label -> K_a,
+    nats; ``terms`` label -> ``"<keypoint>.start"`` / ``"<keypoint>.end"`` -> KL, nats;
+    ``unmatched`` label -> its keypoints without a physical counterpart (only labels that have
+    some); ``total`` K, the expected KETF of one parse graph, nats."""
+
+    physical: str
+    source: str
+    sigma_m: float
+    per_action: dict[str, float]
+    terms: dict[str, dict[str, float]]
+    unmatched: dict[str, tuple[str, ...]]
+    total: float
+
+    def to_json(self) -> dict:
+        return {"physical": self.physical, "source": self.source, "sigma_m": self.sigma_m,
+                "per_action": dict(self.per_action), "terms": {a: dict(t) for a, t in self.terms.items()},
+                "unmatched": {a: list(kps) for a, kps in self.unmatched.items()}, "total": self.total}
+
+    @classmethod
+    def from_json(cls, obj: dict) -> ModelKetf:
+        return cls(str(obj["physical"]), str(obj["source"]), float(obj["sigma_m"]),
+                   {str(a): float(v) for a, v in obj["per_action"].items()},
+                   {str(a): {str(k): float(v) for k, v in t.items()} for a, t in obj["terms"].items()},
+                   {str(a): tuple(str(k) for k in kps) for a, kps in obj["unmatched"].items()}, float(obj["total"]))
+
+
 @dataclass
 class Model:
     """The bi-level knowledge of one scene (docs/model.md)."""
 
     scene: str
-    scene_info: dict  # physics, interaction, alpha, beta, features
-    garment: dict  # type, size, keypoints, roles, outline (virtual, garment frame)
+    scene_info: SceneConditions
+    garment: VirtualGarment
     aog: AOG
     pcfg: str
     caog: dict[str, CausalEntry]
     actions: dict[str, ActionKnowledge]
     demos: list[Demo]
-    ketf: dict | None = None
+    ketf: ModelKetf | None = None
     created_by: str = ""
     saog: SAOG | None = None  # the S-AOG and the fluents' goal (learner.saog)
 
@@ -186,8 +281,8 @@ def model_to_json(model: Model) -> dict:
         "version": VERSION,
         "created_by": model.created_by,
         "scene": model.scene,
-        "scene_info": copy.deepcopy(model.scene_info),
-        "garment": copy.deepcopy(model.garment),
+        "scene_info": model.scene_info.to_json(),
+        "garment": model.garment.to_json(),
         "taog": _taog_json(model.aog),
         "pcfg": model.pcfg,
         "caog": {
@@ -209,7 +304,7 @@ def model_to_json(model: Model) -> dict:
             }
             for label, ak in sorted(model.actions.items())
         },
-        "ketf": copy.deepcopy(model.ketf),
+        "ketf": None if model.ketf is None else model.ketf.to_json(),
         "demos": [_demo_json(d) for d in model.demos],
     }
 
@@ -409,14 +504,14 @@ def model_from_json(obj, where: str) -> Model:
     }
     return Model(
         scene=obj["scene"],
-        scene_info=obj["scene_info"],
-        garment=obj["garment"],
+        scene_info=SceneConditions.from_json(obj["scene_info"]),
+        garment=VirtualGarment.from_json(obj["garment"]),
         aog=aog,
         pcfg=obj["pcfg"],
         caog=caog,
         actions=actions,
         demos=demos,
-        ketf=obj["ketf"],
+        ketf=None if obj["ketf"] is None else ModelKetf.from_json(obj["ketf"]),
         created_by=obj["created_by"],
         saog=_saog(obj["saog"], obj["garment"].get("keypoints") or {}, where),
     )

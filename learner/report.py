@@ -126,23 +126,23 @@ def saog_lines(model: Model) -> list[str]:
 
 def ketf_lines(model: Model) -> list[str]:
     """KETF per action and total, or why there is none."""
-    if not model.ketf:
+    if model.ketf is None:
         return ["KETF: not computed (give the physical garment: teleop learn --physical GARMENT.json)"]
     k = model.ketf
-    lines = [f"KETF against {k.get('physical') or k.get('source')} (sigma {k['sigma_m']} m): total {k['total']:.3f} nats"]
-    for a, v in sorted(k["per_action"].items()):
+    lines = [f"KETF against {k.physical or k.source} (sigma {k.sigma_m} m): total {k.total:.3f} nats"]
+    for a, v in sorted(k.per_action.items()):
         lines.append(f"  {a}: {v:.3f}")
-    for a, missing in sorted((k.get("unmatched") or {}).items()):
+    for a, missing in sorted(k.unmatched.items()):
         lines.append(f"  {a}: no physical counterpart for {', '.join(missing)}")
     return lines
 
 
 def summary(model: Model, path: str) -> str:
     """What ``teleop learn`` prints for one model."""
-    f = model.scene_info.get("features", {})
+    f = model.scene_info.features
     head = [
-        f"scene {model.scene}: {len(model.demos)} demos of a {model.garment['type']}, "
-        f"features: grasp_point={f.get('grasp_point')}, trajectory={f.get('trajectory')} -> {path}",
+        f"scene {model.scene}: {len(model.demos)} demos of a {model.garment.type}, "
+        f"features: grasp_point={f.grasp_point}, trajectory={f.trajectory} -> {path}",
         "actions found: " + ", ".join(f"{a} ({ak.count})" for a, ak in sorted(model.actions.items())),
         "T-AOG:",
     ]

@@ -249,7 +249,7 @@ def run_trial(model, fault: FaultConfig, mode: str, sim=None) -> TrialResult:
         raise ReplayError(f"mode {mode!r}: expected open or closed")
     result = TrialResult(fault.kind, fault.seed, mode)
     wall0 = time.perf_counter()
-    inner = PybulletBaxter(sim or SimConfig(garment=model.garment["type"]))
+    inner = PybulletBaxter(sim or SimConfig(garment=model.garment.type))
     try:
         with inner:
             driver = FaultyDriver(inner, fault)

@@ -150,7 +150,7 @@ def counterpart(model: Model, garment: Garment, keypoint: str, role: str | None)
     Same garment type and the keypoint exists: itself. Otherwise the keypoint with the same
     role (None if the garment has none).
     """
-    if model.garment.get("type") == garment.name and keypoint in garment.keypoints:
+    if model.garment.type == garment.name and keypoint in garment.keypoints:
         return keypoint, True
     if role is None:
         return None, False

@@ -78,7 +78,7 @@ def replay_source(request: ReplayRequest):
         from teleop_aog.replay.execute import ReplayOptions, replay_model
 
         model = load_model(request.source)
-        garment = _garment_name(request.garment, model.garment.get("type", ""))
+        garment = _garment_name(request.garment, model.garment.type)
         closed = request.closed_loop if request.closed_loop is not None else not request.sample
         with PybulletBaxter(SimConfig(garment=garment)) as driver:
             if closed:

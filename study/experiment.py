@@ -324,14 +324,14 @@ def model_summary(model, replication: int, physical: dict) -> ModelSummary:
                           "end": None if pk.end is None else {"mean": pk.end.mean, "cov": pk.end.cov}}
                      for kp, pk in ak.parts.items()}
              for label, ak in model.actions.items()}
-    k = parse_graph_ketf(parts, language(model.aog), model.garment["roles"], tuple(model.garment["size"]),
+    k = parse_graph_ketf(parts, language(model.aog), model.garment.roles, model.garment.size,
                          physical_from_dict(physical))
     return ModelSummary(
-        replication=replication, scene=model.scene, alpha=info["alpha"], beta=info["beta"], physics=info["physics"],
-        interaction=info["interaction"], features=info["features"], demos=len(model.demos), actions=tuple(sorted(model.actions)),
+        replication=replication, scene=model.scene, alpha=info.alpha, beta=info.beta, physics=info.physics,
+        interaction=info.interaction, features=info.features.to_json(), demos=len(model.demos), actions=tuple(sorted(model.actions)),
         parse=tuple(labels), parse_probability=round(float(p), 6), ketf=round(k.total, 6),
         ketf_per_action={a: round(float(v), 6) for a, v in k.per_action.items()},
-        ketf_model=None if model.ketf is None else round(float(model.ketf["total"]), 6),
+        ketf_model=None if model.ketf is None else round(model.ketf.total, 6),
     )
 
 

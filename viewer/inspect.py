@@ -37,6 +37,7 @@ import json
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgspec
 import numpy as np
@@ -46,6 +47,9 @@ from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.robot.garments import ROLES
 from teleop_aog.viewer.errors import ViewerError
 from teleop_aog.viewer.rerun_log import Framing, ReplayLog, TreeNode
+
+if TYPE_CHECKING:
+    from teleop_aog.learner.model import VirtualGarment
 
 POSE_PARTS = ("head", "left", "right")
 INPUT_AXES = ("trigger", "grip")
@@ -351,7 +355,8 @@ def _log_garment(garment, log: ReplayLog) -> None:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         return table_from_garment.apply(np.hstack([xy, np.zeros((len(xy), 1))]))
 
-    _log_garment_shape(msgspec.to_builtins(garment), log, to_table)
+    shape = msgspec.to_builtins(garment)
+    _log_garment_shape(shape.get("outline") or [], shape.get("keypoints") or {}, shape.get("roles") or {}, log, to_table)
 
 
 # ---- colours ------------------------------------------------------------------------------
@@ -540,7 +545,7 @@ def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
     nodes, _ = aog_tree(model)
     log.log_aog(nodes)
     counts = {"actions": len(model.actions), "gaussians": 0, "trajectories": 0, "aog nodes": len(model.aog.nodes)}
-    roles = model.garment.get("roles") or {}
+    roles = model.garment.roles
     include = []
     for label, action in sorted(model.actions.items()):
         for keypoint, part in sorted(action.parts.items()):
@@ -560,23 +565,20 @@ def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
                 counts["trajectories"] += 1
     _log_model_garment(model.garment, log)
     log.log_document("scene", _model_document(Path(path), model))
-    size = model.garment.get("size") or [0.5, 0.5]
+    size = model.garment.size
     log.frame(Framing((0.0, 0.0, 0.0), (float(size[0]), float(size[1])), (0.0, -1.0), tuple(map(tuple, include))))
     return InspectSummary(Path(path), "model", counts=counts, calibrated=True)
 
 
-def _log_model_garment(garment: dict, log: ReplayLog) -> None:
-    _log_garment_shape(garment, log, _xyz)
+def _log_model_garment(garment: VirtualGarment, log: ReplayLog) -> None:
+    _log_garment_shape(list(garment.outline or ()), garment.keypoints, garment.roles, log, _xyz)
 
 
-def _log_garment_shape(garment: dict, log: ReplayLog, to_xyz) -> None:
-    """The garment's outline and labelled keypoints, each in its role's colour; ``to_xyz``
-    maps garment-frame (x, y) points into the entity's frame."""
-    outline = garment.get("outline") or []
+def _log_garment_shape(outline: list, keypoints: dict, roles: dict, log: ReplayLog, to_xyz) -> None:
+    """The garment's ``outline`` and labelled ``keypoints`` (garment frame, m), each in its
+    role's colour (``roles``); ``to_xyz`` maps garment-frame (x, y) points into the entity's frame."""
     if len(outline) >= 2:
         log.log_line("world/garment/outline", to_xyz(list(outline) + [outline[0]]), color=(120, 120, 120))
-    keypoints = garment.get("keypoints") or {}
-    roles = garment.get("roles") or {}
     if keypoints:
         names = sorted(keypoints)
         log.log_points("world/garment/keypoints", to_xyz([keypoints[n] for n in names]), labels=names,
@@ -584,11 +586,11 @@ def _log_garment_shape(garment: dict, log: ReplayLog, to_xyz) -> None:
 
 
 def _model_document(path: Path, model) -> str:
-    lines = [f"# {path.name}", "", f"- **scene**: {model.scene}", f"- **garment**: {model.garment.get('type')}",
+    lines = [f"# {path.name}", "", f"- **scene**: {model.scene}", f"- **garment**: {model.garment.type}",
              f"- **created by**: {model.created_by}", f"- **demonstrations**: {len(model.demos)}", ""]
     for label, action in sorted(model.actions.items()):
         lines.append(f"- action **{label}**: seen {action.count} times, features {', '.join(action.features_used)}")
     lines += ["", "## PCFG", "", "```", model.pcfg.strip(), "```"]
-    if model.ketf:
-        lines += ["", "## KETF", "", "```json", json.dumps(model.ketf, indent=2, sort_keys=True), "```"]
+    if model.ketf is not None:
+        lines += ["", "## KETF", "", "```json", json.dumps(model.ketf.to_json(), indent=2, sort_keys=True), "```"]
     return "\n".join(lines)

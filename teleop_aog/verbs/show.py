@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     g = model.garment
-    print(f"model {args.model}: scene {model.scene}, {len(model.demos)} demos, garment {g['type']} {g['size']} m")
+    print(f"model {args.model}: scene {model.scene}, {len(model.demos)} demos, garment {g.type} {list(g.size)} m")
     print("T-AOG (Or-branch probabilities by MLE):")
     for line in aog_tree(model.aog):
         print("  " + line)

@@ -167,16 +167,25 @@ def test_any_label_string_is_safe():
 
 
 def test_labels_survive_model_json(tmp_path):
-    from teleop_aog.learner.model import ActionKnowledge, Demo, Model, PartKnowledge, load_model, save_model
+    from teleop_aog.learner.model import (
+        ActionKnowledge,
+        Demo,
+        Model,
+        PartKnowledge,
+        SceneConditions,
+        SceneFeatures,
+        VirtualGarment,
+        load_model,
+        save_model,
+    )
     from teleop_aog.learner.segment import Action
 
     data = [["S", "OR1", "EMPTY"], ["OR1", "S", "EMPTY"], ["S", "OR1"]] * 3
     aog = induce(data)
     actions = {x: ActionKnowledge(x, 1, 1.0, {x: PartKnowledge(x, None, {})}, ["procedure"]) for x in ("S", "OR1", "EMPTY")}
     demos = [Demo(f"d{i}", "s", i, tuple(Action(x, 0, 1) for x in seq)) for i, seq in enumerate(data)]
-    model = Model("A", {"physics": "low", "interaction": "low", "alpha": 0.2, "beta": 0.2,
-                        "features": {"procedure": True, "grasp_point": False, "trajectory": "none"}},
-                  {"type": "t", "size": [1.0, 1.0], "keypoints": {}, "roles": {}, "outline": None},
+    model = Model("A", SceneConditions("low", "low", 0.2, 0.2, SceneFeatures(True, False, "none")),
+                  VirtualGarment("t", (1.0, 1.0), {}, {}, None),
                   aog, to_pcfg_text(aog), {}, actions, demos)
     loaded = load_model(save_model(model, tmp_path / "m.json"))
     assert loaded.aog == aog and sequence_probability(loaded.aog, ["S", "OR1"]) == pytest.approx(1 / 3)

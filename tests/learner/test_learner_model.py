@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import random
 
 import jsonschema
 import matplotlib.image
@@ -14,7 +15,16 @@ from test_learner_episodes import SEQ, build_episode, landing
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.learner.figures import write_figures
 from teleop_aog.learner.learn import LearnOptions, learn_from_episodes
-from teleop_aog.learner.model import load_model, model_to_json, save_model, schema
+from teleop_aog.learner.model import (
+    ModelKetf,
+    SceneConditions,
+    SceneFeatures,
+    VirtualGarment,
+    load_model,
+    model_to_json,
+    save_model,
+    schema,
+)
 from teleop_aog.learner.pcfg import predict_next
 from teleop_aog.robot.garments import TSHIRT
 
@@ -49,8 +59,8 @@ def test_scene_f_knowledge(model_f):
     p = predict_next(m.aog, [])
     assert p.next == {"left_sleeve": pytest.approx(0.5), "right_sleeve": pytest.approx(0.5)}
     # the demos grasp the physical keypoints within 1 cm: a small KETF, one term per point
-    assert set(m.ketf["terms"]["left_sleeve"]) == {"left_sleeve.start", "left_sleeve.end"}
-    assert 0 < m.ketf["total"] < 200
+    assert set(m.ketf.terms["left_sleeve"]) == {"left_sleeve.start", "left_sleeve.end"}
+    assert 0 < m.ketf.total < 200
 
 
 @pytest.mark.parametrize("scene,kind", [("A", "none"), ("B", "default_carry"), ("D", "straight"), ("E", "straight")])
@@ -69,7 +79,7 @@ def test_each_scene_uses_only_its_features(scene, kind):
 
 def test_scene_a_ketf_is_larger_than_scene_f(model_f):
     a = learn_from_episodes(_episodes("A"), LearnOptions(physical=PHYSICAL))
-    assert a.ketf["total"] > model_f.ketf["total"]
+    assert a.ketf.total > model_f.ketf.total
 
 
 def test_round_trip(model_f, tmp_path):
@@ -87,6 +97,60 @@ def test_round_trip(model_f, tmp_path):
     np.testing.assert_allclose(p1.start, p0.start, atol=1e-6)
     np.testing.assert_allclose(p1.path, p0.path, atol=1e-6)
     assert len(p1.path) > 60
+
+
+def _name(rng: random.Random) -> str:
+    return "".join(rng.choice("abcdefghij_") for _ in range(rng.randint(1, 8)))
+
+
+def _point(rng: random.Random) -> tuple[float, float]:
+    return (rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0))
+
+
+def _typed_parts(rng: random.Random) -> tuple[SceneConditions, VirtualGarment, ModelKetf | None]:
+    """Random scene conditions, virtual garment and KETF, as wide as the schema allows."""
+    levels = ("low", "median", "high")
+    scene = SceneConditions(rng.choice(levels), rng.choice(levels), rng.random(), rng.random(),
+                            SceneFeatures(rng.random() < 0.5, rng.random() < 0.5,
+                                          rng.choice(("none", "predefined", "estimated", "full"))))
+    keypoints = {_name(rng): _point(rng) for _ in range(rng.randint(0, 6))}
+    garment = VirtualGarment(_name(rng), (rng.uniform(0.01, 2.0), rng.uniform(0.01, 2.0)), keypoints,
+                             {k: _name(rng) for k in keypoints if rng.random() < 0.7},
+                             None if rng.random() < 0.3 else tuple(_point(rng) for _ in range(rng.randint(0, 8))))
+    if rng.random() < 0.2:
+        return scene, garment, None
+    labels = [_name(rng) for _ in range(rng.randint(0, 4))]
+    ketf = ModelKetf(_name(rng), _name(rng), rng.uniform(1e-4, 0.1), {a: rng.uniform(0.0, 50.0) for a in labels},
+                     {a: {f"{_name(rng)}.start": rng.uniform(0.0, 9.0)} for a in labels},
+                     {a: tuple(_name(rng) for _ in range(rng.randint(1, 3))) for a in labels if rng.random() < 0.5},
+                     rng.uniform(0.0, 200.0))
+    return scene, garment, ketf
+
+
+def test_typed_parts_round_trip(model_f, tmp_path):
+    """Property: random scene conditions, garment and KETF -> save -> load -> equal, and saving
+    what was loaded writes the same file (seeded)."""
+    rng = random.Random(23)
+    for i in range(30):
+        scene, garment, ketf = _typed_parts(rng)
+        # no S-AOG: its parts name keypoints of the learned garment, not of a random one
+        model = dataclasses.replace(model_f, scene_info=scene, garment=garment, ketf=ketf, saog=None, demos=model_f.demos[:1])
+        path = save_model(model, tmp_path / f"m{i}.json")
+        back = load_model(path)
+        assert (back.scene_info, back.garment, back.ketf) == (scene, garment, ketf), i
+        assert model_to_json(back) == model_to_json(model) == json.loads(path.read_text())
+        assert save_model(back, tmp_path / f"again{i}.json").read_text() == path.read_text()
+
+
+def test_the_typed_parts_are_frozen_and_read_as_attributes(model_f):
+    info, g, k = model_f.scene_info, model_f.garment, model_f.ketf
+    assert (info.features.grasp_point, info.features.trajectory) == (True, "full")
+    assert g.type == "t-shirt" and g.keypoints["left_sleeve"] == pytest.approx(TSHIRT.keypoints["left_sleeve"])
+    assert k.physical == TSHIRT.name and k.source == "tshirt.json" and k.total == pytest.approx(sum(
+        k.per_action[a] * model_f.actions[a].mean_count for a in k.per_action))
+    for part in (info, info.features, g, k):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            part.type = "x"  # any field: none can be set
 
 
 def test_the_schema_is_draft_2020_12_and_accepts_what_is_written(model_f):

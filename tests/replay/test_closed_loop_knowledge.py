@@ -89,7 +89,7 @@ def model_f(tmp_path_factory):
 
 def test_model_json_holds_the_s_aog_and_the_fluent_c_aog(model_f, tmp_path):
     saog = model_f.saog
-    assert set(saog.parts) == set(model_f.garment["keypoints"])
+    assert set(saog.parts) == set(model_f.garment.keypoints)
     assert {"left_sleeve", "right_sleeve", "left_hem", "right_hem"} <= set(saog.goal)
     hem = model_f.caog["left_hem+right_hem"].fluents
     assert set(hem.parts) == {"left_hem", "right_hem"}

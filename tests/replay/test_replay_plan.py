@@ -11,7 +11,7 @@ import pytest
 
 from teleop_aog.learner.aog import induce
 from teleop_aog.learner.atomic import Gaussian2, straight_trajectory
-from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge
+from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge, SceneConditions, SceneFeatures, VirtualGarment
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import (
     LEARNED_PARTS,
@@ -48,7 +48,8 @@ def _part(keypoint: str, role: str, start, end, hand: str) -> PartKnowledge:
 
 def _model(sequences, parts: dict[str, ActionKnowledge], garment_type="t-shirt") -> Model:
     return Model(
-        scene="F", scene_info={}, garment={"type": garment_type}, aog=induce(sequences), pcfg="",
+        scene="F", scene_info=SceneConditions("high", "high", 1.0, 1.0, SceneFeatures(True, True, "full")),
+        garment=VirtualGarment(garment_type, (0.5, 0.5), {}, {}), aog=induce(sequences), pcfg="",
         caog={}, actions=parts, demos=[],
     )
 
