@@ -42,6 +42,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -64,6 +65,9 @@ from teleop_aog.study.results import (
     UtilityConfig,
     VirtualStats,
 )
+
+if TYPE_CHECKING:
+    from teleop_aog.replay.execute import ActionOutcome, ReplayReport
 
 TRAINING_GARMENT = "t-shirt"
 #: Size of each trial's top view, px, and the height of table it shows, m.
@@ -197,36 +201,46 @@ def utility(size_reduction: float | None, fold_error_m: float | None, edit_dist:
     return float(config.top * q * max(0.0, r - config.fold_error_per_m * e))
 
 
-def executed_labels(actions: list[dict]) -> list[str]:
+def executed_labels(actions: list[ActionOutcome]) -> list[str]:
     """The physical fold labels of the actions that ran (skipped and unreachable ones left out)."""
-    return [a["target"] or a["label"] for a in actions if a["skipped"] is None and a["ik_ok"]]
+    return [a.target or a.label for a in actions if a.skipped is None and a.ik_ok]
 
 
-def score(report: dict, valid: dict[tuple[str, ...], float], config: UtilityConfig = UtilityConfig()) -> TrialOutcome:
-    """Score one replay, given as its JSON (``ReplayReport.to_json()``: the rounded figures that
-    ``results.json`` keeps), against the task's valid sequences. Nothing executed is a failed
-    trial."""
-    executed = executed_labels(report["actions"])
+def score(report: ReplayReport, valid: dict[tuple[str, ...], float], config: UtilityConfig = UtilityConfig()) -> TrialOutcome:
+    """Score one open-loop replay (:class:`replay.execute.ReplayReport`) against the task's
+    valid sequences. Nothing executed is a failed trial.
+
+    The figures kept are rounded as the report's JSON form rounds them (R, the fold error and
+    the areas to 1e-6, the probability to 1e-6, the simulated time to 1 ms), and the utility is
+    computed from the rounded ones, so that a trial scores the same from a report as from
+    ``results.json``; ``actions`` keeps the rows in their JSON form (``ActionOutcome.to_json()``)
+    for ``results.json``. (A closed-loop run, :class:`replay.closed_loop.ClosedLoopReport`,
+    is scored by :func:`replay.faults.run_fault_trial` on task completion instead.)
+    """
+    done = [a for a in report.actions if a.skipped is None and a.ik_ok]
+    executed = [a.target or a.label for a in done]
     seq = sequence_correctness(executed, valid)
     ok = bool(executed)
-    areas = [report["area_initial"]] + [a["area_after"] for a in report["actions"] if a["skipped"] is None and a["ik_ok"]]
+    reduction = round(report.size_reduction, 6)
+    fold_error = None if report.fold_error_m is None else round(report.fold_error_m, 6)
+    areas = [report.area_initial] + [a.area_after for a in done]
     return TrialOutcome(
         status="ok" if ok else "failed",
         error=None if ok else "no action could be executed",
-        size_reduction=report["size_reduction"],
-        fold_error_m=report["fold_error_m"],
-        planned=tuple(report["sequence"]),
+        size_reduction=reduction,
+        fold_error_m=fold_error,
+        planned=tuple(report.labels),
         executed=tuple(executed),
-        p_aog=report["sequence_probability"],
+        p_aog=round(report.sequence_probability, 6),
         p_task=seq.p_task,
         valid=seq.valid,
         nearest=seq.nearest,
         edit_distance=seq.edit_distance,
-        shrinks_every_step=report["shrinks_every_step"],
+        shrinks_every_step=report.shrinks_every_step,
         areas=tuple(round(float(a), 6) for a in areas),
-        utility=utility(report["size_reduction"], report["fold_error_m"], seq.edit_distance, len(seq.nearest), ok, config),
-        actions=tuple(report["actions"]),
-        sim_s=report["sim_seconds"],
+        utility=utility(reduction, fold_error, seq.edit_distance, len(seq.nearest), ok, config),
+        actions=tuple(a.to_json() for a in report.actions),
+        sim_s=round(report.sim_seconds, 3),
     )
 
 
@@ -442,7 +456,7 @@ def run_trial(spec: TrialSpec) -> TrialResult:
             finally:
                 if spec.image is not None and _image(driver, spec.image):
                     image = spec.image_rel
-        outcome = score(report.to_json(), task_sequences(spec.garment), spec.utility)
+        outcome = score(report, task_sequences(spec.garment), spec.utility)
     except (RobotError, ReplayError, LearnerError) as exc:
         outcome = _failed("failed", exc)
     except Exception as exc:  # noqa: BLE001 - one broken trial must not sink the study

@@ -225,21 +225,47 @@ def test_utility():
     assert utility(1.7, None, 0, 3, True, cfg) == 10.0  # R clipped to 1
 
 
+def _replay_report(areas=(0.2, 0.16, 0.12)):
+    from teleop_aog.replay.execute import ActionOutcome, ReplayReport
+
+    actions, before = [], 0.25
+    for label, after in zip(TSHIRT, areas):
+        actions.append(ActionOutcome(label, label, True, None, duration_s=5.0, area_before=before, area_after=after,
+                                     size_reduction=1 - after / before, fold_error_m=0.02, theta={"left": 1.0}))
+        before = after
+    return ReplayReport(scene="F", garment="t-shirt", labels=list(TSHIRT), sequence_probability=0.7, actions=actions,
+                        area_initial=0.25, area_final=areas[-1], sim_seconds=20.0, wall_seconds=3.0)
+
+
 def test_score_of_a_replay_report():
-    report = {"sequence": TSHIRT, "sequence_probability": 0.7, "area_initial": 0.25, "area_final": 0.12,
-              "size_reduction": 0.52, "fold_error_m": 0.02, "shrinks_every_step": True, "sim_seconds": 20.0,
-              "actions": [{"label": l, "target": l, "ik_ok": True, "skipped": None, "area_after": a}
-                          for l, a in zip(TSHIRT, (0.2, 0.16, 0.12))]}
+    report = _replay_report()
     valid = sequence_probabilities(packaged_task(garment("t-shirt")))
     row = score(report, valid)
     assert row.status == "ok" and row.executed == tuple(TSHIRT) and row.areas == (0.25, 0.2, 0.16, 0.12)
+    assert row.size_reduction == pytest.approx(0.52) and row.fold_error_m == pytest.approx(0.02)
     assert row.utility == pytest.approx(10 * (0.52 - 0.1))
-    report["actions"][1]["skipped"] = "IK: unreachable"
+    assert row.planned == tuple(TSHIRT) and row.p_aog == 0.7 and row.shrinks_every_step and row.sim_s == 20.0
+    # the rows are kept as results.json keeps them
+    assert row.actions == tuple(a.to_json() for a in report.actions) and json.dumps(row.to_json())
+    report.actions[1].skipped = "IK: unreachable"
     row = score(report, valid)
     assert row.executed == (TSHIRT[0], TSHIRT[2]) and row.edit_distance == 1 and not row.valid
-    report["actions"] = [dict(a, ik_ok=False) for a in report["actions"]]
+    for a in report.actions:
+        a.ik_ok = False
     row = score(report, valid)  # nothing executed: a failed trial
     assert row.status == "failed" and row.utility == 0.0 and row.areas == (0.25,)
+
+
+def test_score_keeps_the_figures_of_the_reports_json_form():
+    """The outcome of a report is what the report's JSON form (rounded) says: the same R, fold
+    error, areas, probability and time as results.json keeps them."""
+    report = _replay_report(areas=(0.2000004, 0.1612345678, 0.1234567891))
+    report.sequence_probability, report.sim_seconds = 0.123456789, 20.00049
+    row = score(report, sequence_probabilities(packaged_task(garment("t-shirt"))))
+    doc = report.to_json()
+    assert (row.size_reduction, row.fold_error_m, row.p_aog, row.sim_s) == (
+        doc["size_reduction"], doc["fold_error_m"], doc["sequence_probability"], doc["sim_seconds"])
+    assert row.areas == (doc["area_initial"], *(a["area_after"] for a in doc["actions"]))
 
 
 def test_physical_description_feeds_ketf():
