@@ -3,8 +3,9 @@ study's wall time extrapolated from it (docs/study.md "Runtime"). Note the machi
 
     python bench/study.py --out /tmp/bench-study                    # the defaults: 30 demos, 2 trials, 1 ablation trial
     python bench/study.py --demos 5 --trials 1 --ablation-trials 0 --workers 2 --out /tmp/b
+    python bench/study.py --quick --out /tmp/b                      # the sizes of teleop study --quick
 
-It runs replication 0 of ``teleop study`` exactly as the study does (``replay.study``'s
+It runs replication 0 of ``teleop study`` exactly as the study does (``study.experiment``'s
 ``synthesize``, ``learn_all`` and ``run_trials`` with one replication; the study itself
 refuses fewer than 2), records each job's own wall time, and extrapolates: K replications cost
 K times the demonstrations, learning and trials of one (each replication draws its own, of
@@ -16,6 +17,7 @@ so that a measurement on a shared machine can be read for an idle one.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -30,9 +32,10 @@ def _cpu_s() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--demos", type=int, default=30)
-    ap.add_argument("--trials", type=int, default=2)
-    ap.add_argument("--ablation-trials", type=int, default=1)
+    ap.add_argument("--demos", type=int, default=None, help="demonstrations per scene (default: the study's, 30)")
+    ap.add_argument("--trials", type=int, default=None, help="robot trials per scene (default: the study's, 2)")
+    ap.add_argument("--ablation-trials", type=int, default=None, help="of them also with the fallback alone (default: the study's, 1)")
+    ap.add_argument("--quick", action="store_true", help="start from the sizes of teleop study --quick (StudyConfig.quick_preset)")
     ap.add_argument("--replications", type=int, default=6, help="the study size to extrapolate to (default 6)")
     ap.add_argument("--garments", type=int, default=5, help="generalization runs of the extrapolated study (default 5)")
     ap.add_argument("--workers", type=int, default=2)
@@ -44,8 +47,10 @@ def main() -> None:
     from teleop_aog.study.experiment import _Pool, learn_all, run_trials, synthesize, trial_specs
     from teleop_aog.study.results import StudyConfig
 
-    cfg = StudyConfig(out=args.out, demos=args.demos, trials=args.trials, replications=1, seed=args.seed,
-                      workers=args.workers, ablation_trials=args.ablation_trials, garments=(), generalize_scene="", quiet=True)
+    base = StudyConfig.quick_preset(args.out) if args.quick else StudyConfig(out=args.out)
+    sizes = {k: v for k in ("demos", "trials", "ablation_trials") if (v := getattr(args, k)) is not None}
+    cfg = dataclasses.replace(base, **sizes, replications=1, seed=args.seed, workers=args.workers, garments=(),
+                              generalize_scene="", quiet=True)
     load0 = os.getloadavg()
     stages, cpu0 = {}, _cpu_s()
     with _Pool(args.workers) as pool:
@@ -68,7 +73,7 @@ def main() -> None:
     mean_trial = sum(per_trial) / len(per_trial)
     estimate = args.replications * one + args.garments * mean_trial / args.workers
     doc = {
-        "sizes": {"demos": args.demos, "trials": args.trials, "ablation_trials": args.ablation_trials, "workers": args.workers},
+        "sizes": {"demos": cfg.demos, "trials": cfg.trials, "ablation_trials": cfg.ablation_trials, "workers": args.workers},
         "one_replication_s": {k: round(v, 1) for k, v in stages.items()}, "robot_executions": len(trials),
         "trial_wall_s_mean": round(mean_trial, 1), "trial_wall_s_by_scene": by_scene,
         "cpu_s": round(cpu, 1), "load_average": [round(load0[0], 2), round(os.getloadavg()[0], 2)],

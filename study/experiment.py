@@ -21,15 +21,15 @@ the final cloth rendered from pybullet (:func:`robot.render.render_cloth`).
 
 Each replication's knowledge of each scene is summarised (:func:`model_summary`), with its
 KETF over the parse graph (:func:`learner.ketf.parse_graph_ketf`) and what its virtual cloth
-did (:class:`replay.study_results.VirtualStats`).
+did (:class:`study.results.VirtualStats`).
 
 Generalization (Fig. 9-10): replication 0's scene-F knowledge executed once, unperturbed, on
 the t-shirt and on each unseen garment (trousers, shorts, dress, towel).
 
 Demonstrations, learning and trials run in ``workers`` spawned processes, each trial with its
 own pybullet client; the models reach the workers as ``model.json`` files (JSON on disk, no
-pickle). The options and results are the plain types of :mod:`replay.study_results`; the
-statistics and the report are :mod:`replay.stats` and :mod:`replay.study_report`.
+pickle). The options and results are the plain types of :mod:`study.results`; the
+statistics and the report are :mod:`study.stats` and :mod:`study.report`.
 """
 
 from __future__ import annotations

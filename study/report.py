@@ -1,11 +1,11 @@
 """The study's ``report.md`` and figures, from its results alone (:class:`StudyResults`, as
-:mod:`replay.study` returns them or reads them back from ``results.json``): numpy, scipy (via
-:mod:`replay.stats`) and matplotlib (Agg); no pybullet, so a report can be rebuilt from a saved
+:mod:`study.experiment` returns them or reads them back from ``results.json``): numpy, scipy (via
+:mod:`study.stats`) and matplotlib (Agg); no pybullet, so a report can be rebuilt from a saved
 table.
 
 The unit of analysis is the replication: a scene's score in a replication is the mean utility
 of its trials there (:func:`scene_scores`), and the paper's tests, the effect sizes and their
-bootstrap CIs run on those K paired scores (:func:`replay.stats.paper_tests`).
+bootstrap CIs run on those K paired scores (:func:`study.stats.paper_tests`).
 
 Figures (``figures/``): ``utility_landscape.png`` (Fig. 8a-c: the bilinear surface fitted to the
 scene means with every replication's score and the means' 95 % CIs), ``scene_scores.png``

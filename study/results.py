@@ -1,7 +1,7 @@
 """The study's plain types and their JSON: the options a study runs with (:class:`StudyConfig`
 and its parts) and what it produces (a :class:`TrialResult` per robot execution, a
 :class:`ModelSummary` per replication and scene, the :class:`StudyResults` of the whole run),
-as :mod:`replay.study` writes them to ``results.json`` and :mod:`replay.study_report` reads
+as :mod:`study.experiment` writes them to ``results.json`` and :mod:`study.report` reads
 them.
 
 ``results.json`` (``"format": "teleop-aog.study"``, ``"version": 2``) is plain JSON: ``config``
@@ -50,7 +50,7 @@ class PerturbationConfig:
 
 @dataclass(frozen=True)
 class UtilityConfig:
-    """The rating stand-in (:func:`replay.study.utility`): ``fold_error_per_m`` R lost per metre
+    """The rating stand-in (:func:`study.experiment.utility`): ``fold_error_per_m`` R lost per metre
     of mean fold error; ``top`` the score of a perfect fold (the paper's raters scored, higher
     better)."""
 
@@ -99,6 +99,14 @@ class StudyConfig:
     quick: bool = False
     quiet: bool = False
 
+    @classmethod
+    def quick_preset(cls, out: str | Path, **changes) -> StudyConfig:
+        """What ``teleop study --quick`` runs: 2 replications x 5 demonstrations x 1 trial, no
+        ablation and no generalization runs (a check that everything runs: too few
+        replications for the tests); ``changes`` replace any other option."""
+        return dataclasses.replace(cls(out=Path(out), replications=2, demos=5, trials=1, ablation_trials=0, garments=(),
+                                       generalize_scene="", quick=True), **changes)
+
     def to_json(self) -> dict:
         """The options as ``results.json`` records them (``out`` and ``quiet`` are not)."""
         return {"demos": self.demos, "trials": self.trials, "replications": self.replications, "seed": self.seed,
@@ -142,7 +150,7 @@ class Perturbation:
 
 @dataclass(frozen=True)
 class TrialOutcome:
-    """How one robot execution went (:func:`replay.study.score`).
+    """How one robot execution went (:func:`study.experiment.score`).
 
     ``status`` ``ok``, ``failed`` (nothing executed, or the robot or the replay refused: with
     ``error`` its one-line message) or ``error`` (an unexpected exception); a trial that did
@@ -256,7 +264,7 @@ class VirtualStats:
 @dataclass(frozen=True)
 class ModelSummary:
     """What the report needs of one replication's knowledge of one scene
-    (:func:`replay.study.model_summary`): its fidelities ``alpha``, ``beta`` (and their names),
+    (:func:`study.experiment.model_summary`): its fidelities ``alpha``, ``beta`` (and their names),
     the features learned, the number of demonstrations, the action labels, the most probable
     parse graph and its probability, the KETF over the parse graph with the variance floor
     (``ketf``, nats; :func:`learner.ketf.parse_graph_ketf`) and per action, ``model.json``'s own

@@ -23,10 +23,6 @@ import argparse
 
 HELP = "the paper's six-scene experiment in simulation, replicated (Wilcoxon/Friedman, effect sizes, figures, report.md)"
 
-#: What --quick sets (the rest as given or defaulted).
-QUICK = {"replications": 2, "demos": 5, "trials": 1, "ablation_trials": 0, "generalization": False}
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replications", type=int, default=6, metavar="K",
                         help="independent replications (default 6; the tests run on their K paired scores)")
@@ -55,26 +51,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    """The :class:`replay.study_results.StudyConfig` the options ask for (pure)."""
+    """The :class:`study.results.StudyConfig` the options ask for (pure): ``--quick`` takes the
+    sizes of :meth:`StudyConfig.quick_preset <study.results.StudyConfig.quick_preset>`."""
+    import dataclasses
     from pathlib import Path
 
     from teleop_aog.study.results import SimSettings, StudyConfig
 
-    quick = QUICK if args.quick else {}
-    replications = quick.get("replications", args.replications)
-    demos, trials = quick.get("demos", args.demos), quick.get("trials", args.trials)
-    ablation = quick.get("ablation_trials", args.ablation_trials)
-    generalize = quick.get("generalization", True) and not args.no_generalization
+    out = Path(args.out)
+    if args.quick:
+        base = StudyConfig.quick_preset(out)
+    else:
+        base = StudyConfig(out=out, demos=args.demos, trials=args.trials, replications=args.replications,
+                           ablation_trials=args.ablation_trials)
+    generalize = bool(base.generalize_scene) and not args.no_generalization
     default = SimSettings()
     nodes = default.nodes if args.nodes is None else (args.nodes or None)
     hz = default.hz if args.sim_hz is None else (args.sim_hz or None)
-    return StudyConfig(
-        out=Path(args.out), demos=demos, trials=trials, replications=replications, seed=args.seed,
-        scenes=tuple(s.strip().upper() for s in args.scenes.split(",") if s.strip()),
+    return dataclasses.replace(
+        base, seed=args.seed, scenes=tuple(s.strip().upper() for s in args.scenes.split(",") if s.strip()),
         from_dir=Path(args.from_dir) if args.from_dir else None, workers=args.workers,
         garments=tuple(g.strip() for g in args.garments.split(",") if g.strip()) if generalize else (),
-        generalize_scene="F" if generalize else "", ablation_trials=ablation, quick=args.quick, quiet=args.quiet,
-        sim=SimSettings(nodes=nodes, hz=hz),
+        generalize_scene=base.generalize_scene if generalize else "", quiet=args.quiet, sim=SimSettings(nodes=nodes, hz=hz),
     )
 
 

@@ -8,6 +8,7 @@ import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from test_study_report import results_table
@@ -69,6 +70,19 @@ def test_quick_sets_the_small_sizes():
     # the robot's cloth is the high-fidelity virtual cloth's unless asked otherwise; 0 keeps robot.sim's own
     assert (default.sim.nodes, default.sim.hz) == (120, 120.0)
     assert (_config("--nodes", "0", "--sim-hz", "0").sim.nodes, _config("--nodes", "0").sim.hz) == (None, 120.0)
+
+
+def test_the_quick_preset_is_the_quick_flag():
+    from teleop_aog.study.experiment import validate_study_config
+    from teleop_aog.study.results import StudyConfig
+
+    quick = StudyConfig.quick_preset("o")
+    assert quick == _config("--quick") == _config("--quick", "--replications", "9", "--demos", "40")  # the preset's sizes win
+    assert quick.out == Path("o") and StudyConfig.quick_preset("o", workers=1, scenes=("A",)).scenes == ("A",)
+    validate_study_config(quick)  # a study that runs
+    assert StudyConfig.from_json(quick.to_json(), "o") == quick and quick.to_json()["quick"] is True
+    # the full study's sizes are the dataclass's defaults, as the flags' are
+    assert _config() == StudyConfig(out=Path("o"))
 
 
 def test_report_only_rebuilds_the_report(tmp_path):
