@@ -44,7 +44,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from teleop_aog.fixtures.fidelity import SCENES
-    from teleop_aog.study.experiment import _Pool, learn_all, run_trials, synthesize, trial_specs
+    from teleop_aog.study.experiment import JobPool, learn_all, run_trials, synthesize, trial_specs
     from teleop_aog.study.results import StudyConfig
 
     base = StudyConfig.quick_preset(args.out) if args.quick else StudyConfig(out=args.out)
@@ -53,7 +53,7 @@ def main() -> None:
                               generalize_scene="", quiet=True)
     load0 = os.getloadavg()
     stages, cpu0 = {}, _cpu_s()
-    with _Pool(args.workers) as pool:
+    with JobPool(args.workers) as pool:
         t0 = time.perf_counter()
         synthesize(cfg, pool)
         stages["demonstrations"] = time.perf_counter() - t0

@@ -157,11 +157,10 @@ def load_episodes(paths: list[str | Path], workers: int | None = None, progress=
             report(i + 1, len(files))
         return out
     import functools
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
 
-    context = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    from teleop_aog.utils.pool import worker_pool
+
+    with worker_pool(workers) as pool:
         load = functools.partial(load_episodes_of, scene=scene)
         for i, episodes in enumerate(pool.map(load, files, chunksize=max(1, len(files) // (8 * workers)))):
             out += episodes

@@ -16,10 +16,11 @@ seam, so neither executor knows it is there. Faults (:class:`FaultConfig`, seede
   ``after``) lands ``landing_m`` off, in a random direction in the table plane: the offset is
   blended in along the carry (0 at the grasp, all of it at the release).
 
-:func:`run_trial` runs one seeded trial of a model on a fresh simulated garment, open-loop
+:func:`run_fault_trial` runs one seeded trial of a model on a fresh simulated garment, open-loop
 (:func:`replay.execute.replay_model`) or closed-loop (:func:`replay.closed_loop.run_closed_loop`),
 and scores both the same way: R, the mean fold error, and task completion (the S-AOG's goal
-fluents perceived on the cloth at the end). :func:`fault_table` summarises many.
+fluents perceived on the cloth at the end), into a :class:`FaultTrialResult`;
+:func:`fault_table` summarises many.
 """
 
 from __future__ import annotations
@@ -214,7 +215,7 @@ class FaultyDriver(Driver):
 
 
 @dataclass
-class TrialResult:
+class FaultTrialResult:
     """One trial: the fault and its seed, the mode (``open`` or ``closed``), R, the mean fold
     error (m), whether the task completed, the retries (closed loop), the actions executed,
     what was injected, times (s), and an error if the run failed."""
@@ -236,7 +237,7 @@ class TrialResult:
         return dict(self.__dict__)
 
 
-def run_trial(model, fault: FaultConfig, mode: str, sim=None) -> TrialResult:
+def run_fault_trial(model, fault: FaultConfig, mode: str, sim=None) -> FaultTrialResult:
     """One seeded trial of ``model`` (module docstring) on a fresh simulated Baxter (``sim``: a
     :class:`robot.sim.SimConfig`, default the model's garment)."""
     from teleop_aog.replay.closed_loop import ClosedLoopOptions, perceived, physical_parts, run_closed_loop, task_complete
@@ -247,7 +248,7 @@ def run_trial(model, fault: FaultConfig, mode: str, sim=None) -> TrialResult:
 
     if mode not in ("open", "closed"):
         raise ReplayError(f"mode {mode!r}: expected open or closed")
-    result = TrialResult(fault.kind, fault.seed, mode)
+    result = FaultTrialResult(fault.kind, fault.seed, mode)
     wall0 = time.perf_counter()
     inner = PybulletBaxter(sim or SimConfig(garment=model.garment.type))
     try:
@@ -275,7 +276,7 @@ def run_trial(model, fault: FaultConfig, mode: str, sim=None) -> TrialResult:
     return result
 
 
-def fault_table(results: list[TrialResult]) -> str:
+def fault_table(results: list[FaultTrialResult]) -> str:
     """Per fault, open against closed loop: trials, R (mean +- sd), fold error (mean, cm), task
     completion (%), retries per trial (closed loop), failed runs."""
     head = f"{'fault':<8} {'mode':<7} {'trials':>6} {'R':>13} {'fold error':>11} {'complete':>9} {'retries':>8} {'errors':>6}"

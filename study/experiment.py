@@ -26,7 +26,7 @@ did (:class:`study.results.VirtualStats`).
 Generalization (Fig. 9-10): replication 0's scene-F knowledge executed once, unperturbed, on
 the t-shirt and on each unseen garment (trousers, shorts, dress, towel).
 
-Demonstrations, learning and trials run in ``workers`` spawned processes, each trial with its
+Demonstrations, learning and trials run in ``workers`` processes (:class:`JobPool`), each trial with its
 own pybullet client; the models reach the workers as ``model.json`` files (JSON on disk, no
 pickle). The options and results are the plain types of :mod:`study.results`; the
 statistics and the report are :mod:`study.stats` and :mod:`study.report`.
@@ -434,6 +434,11 @@ def run_trial(spec: TrialSpec) -> TrialResult:
     A robot or replay failure (unreachable, the cloth blew up) is a failed trial (utility 0)
     with its message, not an error of the study; so is any other exception (status
     ``error``), so that one broken trial does not lose the others.
+
+    A study trial is perturbed but fault-free, open-loop, and scored against the task grammar
+    (:func:`score`); :func:`replay.faults.run_fault_trial` is the other kind of trial: a fault
+    injected, open- or closed-loop, scored on the S-AOG's goal (its own
+    :class:`replay.faults.FaultTrialResult`).
     """
     from teleop_aog.learner.errors import LearnerError
     from teleop_aog.replay.errors import ReplayError
@@ -518,7 +523,7 @@ def _mmss(seconds: float) -> str:
 
 
 def _init_worker() -> None:
-    """Load pybullet in a fresh worker, once, before its first job."""
+    """Load pybullet in a worker, once, before its first job."""
     # The module, not pybullet itself: importing robot.sim imports pybullet with its build
     # banner silenced, which would otherwise land in the study's output.
     import teleop_aog.robot.sim  # noqa: F401
@@ -532,20 +537,18 @@ def _progress_line(result: TrialResult) -> str:
     return f"{tag} {result.outcome.status} U={result.outcome.utility:.2f} ({result.wall_s:.0f} s)"
 
 
-class _Pool:
-    """``workers`` spawned processes (in-process for 1) that map a job function over jobs,
-    keeping the jobs' order, with a progress line per finished job."""
+class JobPool:
+    """``workers`` processes (:func:`utils.pool.worker_pool`; in-process for 1) that map a job
+    function over jobs, keeping the jobs' order, with a progress line per finished job."""
 
     def __init__(self, workers: int):
         self.workers, self.pool = workers, None
 
-    def __enter__(self) -> _Pool:
+    def __enter__(self) -> JobPool:
         if self.workers > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+            from teleop_aog.utils.pool import worker_pool
 
-            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_init_worker)
+            self.pool = worker_pool(self.workers, initializer=_init_worker)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -570,8 +573,8 @@ class _Pool:
 
 
 def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[TrialResult]:
-    """Run ``specs`` over ``workers`` spawned processes (in-process for 1); results in spec order."""
-    with _Pool(workers) as pool:
+    """Run ``specs`` over ``workers`` processes (in-process for 1); results in spec order."""
+    with JobPool(workers) as pool:
         return pool.map(run_trial, specs, Progress(len(specs), quiet), _progress_line)
 
 
@@ -588,7 +591,7 @@ def _say(cfg: StudyConfig, line: str) -> None:
 _SYNTH_COST = {"high": 3, "median": 1, "low": 0}
 
 
-def synthesize(cfg: StudyConfig, pool: _Pool) -> dict[tuple[int, str], VirtualStats]:
+def synthesize(cfg: StudyConfig, pool: JobPool) -> dict[tuple[int, str], VirtualStats]:
     """Every replication's demonstrations into ``out/demos/rep<r>`` (``--from``: nothing to do,
     and no virtual record)."""
     if cfg.from_dir is not None:
@@ -607,7 +610,7 @@ def synthesize(cfg: StudyConfig, pool: _Pool) -> dict[tuple[int, str], VirtualSt
     return {(r, s): stats for r, s, stats, _ in done}
 
 
-def learn_all(cfg: StudyConfig, pool: _Pool) -> list[ModelSummary]:
+def learn_all(cfg: StudyConfig, pool: JobPool) -> list[ModelSummary]:
     """Every replication's knowledge of every scene, into ``out/models/rep<r>``."""
     out = Path(cfg.out)
     jobs = [LearnJob(r, tuple(cfg.scenes), str(d), str(out / "models" / f"rep{r}"),
@@ -651,7 +654,7 @@ def run_study(cfg: StudyConfig) -> StudyResults:
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    with _Pool(cfg.workers) as pool:
+    with JobPool(cfg.workers) as pool:
         virtual = synthesize(cfg, pool)
         t_synth = time.perf_counter() - t0
         summaries = [dataclasses.replace(m, virtual=virtual.get((m.replication, m.scene))) for m in learn_all(cfg, pool)]

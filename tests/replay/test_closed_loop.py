@@ -12,7 +12,7 @@ from teleop_aog.fixtures import recordings
 from teleop_aog.learner.learn import learn
 from teleop_aog.learner.saog import FLAT
 from teleop_aog.replay.closed_loop import choose_next
-from teleop_aog.replay.faults import FaultConfig, run_trial
+from teleop_aog.replay.faults import FaultConfig, run_fault_trial
 from teleop_aog.robot.sim import SimConfig
 
 
@@ -30,8 +30,8 @@ def test_closed_loop_recovers_an_injected_slip_that_open_loop_does_not(towel_mod
     # both arms' first grasps slip (the cloth drops out 3-5 cm into the carry), later ones hold
     fault = FaultConfig(kind="slip", seed=0, slip_first=2, slip_p=0.0, slip_after_m=(0.03, 0.05))
     sim = SimConfig(garment="towel")
-    open_loop = run_trial(towel_model, fault, "open", sim)
-    closed = run_trial(towel_model, fault, "closed", sim)
+    open_loop = run_fault_trial(towel_model, fault, "open", sim)
+    closed = run_fault_trial(towel_model, fault, "closed", sim)
     assert open_loop.error is None and closed.error is None
     assert sum("slipped" in e for e in open_loop.events) == 2 == sum("slipped" in e for e in closed.events)
     assert not open_loop.completed and open_loop.reduction < 0.15  # the towel lies (nearly) flat
