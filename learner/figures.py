@@ -109,7 +109,7 @@ def tree_layout(aog: AOG) -> list[tuple[str, float, float, int | None, float | N
     rows, leaves one unit apart, each parent above the mean of its children, depth down.
 
     A node shared by several parents (a reused sub-task) is drawn under each of them. The
-    figure here and the rerun AOG view (``replay.inspect.aog_tree``) both use it.
+    figure here and the rerun AOG view (``viewer.inspect.aog_graph_nodes``) both use it.
     """
     rows: list = []
     next_x = [0.0]

@@ -1,6 +1,6 @@
 """Text renderings of a :class:`~learner.model.Model` for a terminal.
 
-:func:`aog_tree` draws the T-AOG as an indented tree with Or-branch probabilities;
+:func:`aog_text_lines` draws the T-AOG as an indented tree with Or-branch probabilities;
 :func:`knowledge_lines` lists the per-action knowledge (Gaussians, trajectory, theta inputs,
 preconditions, the C-AOG on the S-AOG's fluents) and then the S-AOG (:func:`saog_lines`);
 :func:`ketf_lines` the KETF; :func:`summary` is what ``teleop learn`` prints for a model, and
@@ -43,8 +43,12 @@ def repeat_counts(aog: AOG, nid: str) -> list[int] | None:
     return counts if max(counts) > 1 else None
 
 
-def aog_tree(aog: AOG) -> list[str]:
-    """The AOG as indented lines: ``AND``/``OR`` nodes, ``p=`` on Or-branches, shared nodes once."""
+def aog_text_lines(aog: AOG) -> list[str]:
+    """The AOG as indented lines: ``AND``/``OR`` nodes, ``p=`` on Or-branches, shared nodes once.
+
+    A node shared by several parents is written out once, later copies say ``(as above)``: a
+    tree for a terminal, not the unfolded one :func:`learner.figures.tree_layout` draws (and the
+    rerun view, ``viewer.inspect.aog_graph_nodes``, logs)."""
     lines: list[str] = []
     expanded: set[str] = set()
 
@@ -146,7 +150,7 @@ def summary(model: Model, path: str) -> str:
         "actions found: " + ", ".join(f"{a} ({ak.count})" for a, ak in sorted(model.actions.items())),
         "T-AOG:",
     ]
-    return "\n".join(head + ["  " + l for l in aog_tree(model.aog)] + knowledge_lines(model) + ketf_lines(model))
+    return "\n".join(head + ["  " + l for l in aog_text_lines(model.aog)] + knowledge_lines(model) + ketf_lines(model))
 
 
 def _by_file(counts: dict[str, int], limit: int = 10) -> str:

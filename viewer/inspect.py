@@ -21,7 +21,7 @@ otherwise.
 
 A model (``model.json``, read with ``learner.model.load_model``) becomes, static, in the
 ``garment`` frame (the ``world`` entity): ``aog``, the T-AOG drawn as the tree of the learner's
-figure (:func:`aog_tree`; Or-branches labelled with their probabilities);
+figure (:func:`aog_graph_nodes`; Or-branches labelled with their probabilities);
 ``world/actions/<label>/<keypoint>/{start,end}``, the grasp-point Gaussians (Eq. 13) as 2-sigma
 ellipses, ``.../move`` an arrow from the start mean to the end mean, ``.../trajectory`` the mean
 trajectory (Eq. 14-15), all in the keypoint's role colour; ``world/garment``, the demonstrated
@@ -422,7 +422,7 @@ def part_colors(rest_xy, keypoints: dict, roles: dict, *, only=None) -> np.ndarr
 # ---- the AOG --------------------------------------------------------------------------------
 
 
-def aog_tree(model) -> tuple[list[TreeNode], dict[str, str]]:
+def aog_graph_nodes(model) -> tuple[list[TreeNode], dict[str, str]]:
     """The T-AOG as the tree the learner's figure draws (``learner.figures``: leaves one unit
     apart, a parent above the mean of its children, one level per depth; a node shared by
     several parents drawn under each), for :meth:`ReplayLog.log_aog`.
@@ -542,7 +542,7 @@ def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
     from teleop_aog.learner.model import load_model
 
     model = load_model(path)
-    nodes, _ = aog_tree(model)
+    nodes, _ = aog_graph_nodes(model)
     log.log_aog(nodes)
     counts = {"actions": len(model.actions), "gaussians": 0, "trajectories": 0, "aog nodes": len(model.aog.nodes)}
     roles = model.garment.roles

@@ -19,7 +19,7 @@ from teleop_aog.learner.model import Model
 from teleop_aog.robot import metrics
 from teleop_aog.robot.driver import Driver, RobotState
 from teleop_aog.robot.workspace import on_table
-from teleop_aog.viewer.inspect import aog_tree, executed_path, lighter, part_colors, role_color
+from teleop_aog.viewer.inspect import aog_graph_nodes, executed_path, lighter, part_colors, role_color
 from teleop_aog.viewer.rerun_log import Framing, ReplayLog
 
 #: How often R (a raster of the cloth per sample) is computed for its plot, Hz of sim time; the
@@ -132,7 +132,7 @@ def _r_samples(times: np.ndarray, boundaries_s) -> np.ndarray:
 def _log_plan(log: ReplayLog, model: Model, spans) -> None:
     """The AOG at 0 (the parse graph to execute marked), at each action's start (it current,
     those before it done) and at the end (all done), and one text line per action."""
-    nodes, source = aog_tree(model)
+    nodes, source = aog_graph_nodes(model)
     parse = executed_path(model, nodes, source, [step.label for _, _, step in spans])
     if parse is None:
         log.log_action(0.0, "the executed actions are no parse graph of the AOG: drawn without a path", level="WARN")

@@ -16,13 +16,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from teleop_aog.learner.model import load_model
-    from teleop_aog.learner.report import aog_tree, ketf_lines, knowledge_lines
+    from teleop_aog.learner.report import aog_text_lines, ketf_lines, knowledge_lines
 
     model = load_model(args.model)
     g = model.garment
     print(f"model {args.model}: scene {model.scene}, {len(model.demos)} demos, garment {g.type} {list(g.size)} m")
     print("T-AOG (Or-branch probabilities by MLE):")
-    for line in aog_tree(model.aog):
+    for line in aog_text_lines(model.aog):
         print("  " + line)
     print("Knowledge per action (garment frame, m):")
     for line in knowledge_lines(model):

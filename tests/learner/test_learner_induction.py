@@ -22,7 +22,7 @@ from teleop_aog.learner.pcfg import (
     to_pcfg_text,
     viterbi_probability,
 )
-from teleop_aog.learner.report import aog_tree, repeat_counts
+from teleop_aog.learner.report import aog_text_lines, repeat_counts
 
 
 def or_nodes(aog):
@@ -133,7 +133,7 @@ def test_repetition_is_a_counted_repeat_of_one_shared_unit():
     unit_ors = [n for n in or_nodes(aog) if set(branch_probs(aog, n)) == {("a", "b"), ("c",)}]
     assert len(unit_ors) == 1
     assert sequence_probability(aog, ["c", "a", "b", "c", "d"]) > 0.0
-    assert any("a counted repeat: 1x, 2x, 3x" in line for line in aog_tree(aog))
+    assert any("a counted repeat: 1x, 2x, 3x" in line for line in aog_text_lines(aog))
     # without the repeat the same data would need one branch per demonstrated sequence
     assert len(or_nodes(aog)) <= 3 and len(set(map(tuple, data))) == 13
 

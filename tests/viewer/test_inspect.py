@@ -20,7 +20,7 @@ from teleop_aog.viewer.errors import ViewerError
 from teleop_aog.viewer.inspect import (
     CLOTH_COLOR,
     InspectOptions,
-    aog_tree,
+    aog_graph_nodes,
     executed_path,
     inspect_file,
     open_log,
@@ -340,7 +340,7 @@ def test_the_tree_is_the_learner_figures_tree(tmp_path):
     path = tmp_path / "model.json"
     path.write_text(json.dumps(model_json()))
     model = load_model(path)
-    nodes, source = aog_tree(model)
+    nodes, source = aog_graph_nodes(model)
     assert [(source[n.id], n.x, -n.y) for n in nodes] == [(nid, x, y) for nid, x, y, _, _ in tree_layout(model.aog)]
 
 
@@ -350,7 +350,7 @@ def test_the_executed_parse_graph_on_the_tree(tmp_path):
     path = tmp_path / "model.json"
     path.write_text(json.dumps(model_json()))
     model = load_model(path)
-    nodes, source = aog_tree(model)
+    nodes, source = aog_graph_nodes(model)
     parse = executed_path(model, nodes, source, ["bottom_right+top_right", "bottom_left"])
     assert parse.terminals == ["t_b#1", "t_a#1", "t_end"]  # the second order, under "ba"
     assert parse.nodes == sorted(["S", "O", "ba", "t_b#1", "t_a#1", "t_end"])
@@ -410,7 +410,7 @@ def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
         summary = inspect_file(tmp_path / "model.json", log)
     data = read_rrd(tmp_path / "m.rrd")
     assert summary.kind == "model" and summary.counts["actions"] == len(model.actions)
-    _, source = aog_tree(model)
+    _, source = aog_graph_nodes(model)
     assert [source[i] for i in data["/aog"]["GraphNodes:node_ids"][0]] == [row[0] for row in tree_layout(model.aog)]
     assert set(source.values()) == set(model.aog.nodes)  # every AOG node drawn
     for label, action in model.actions.items():
