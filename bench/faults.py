@@ -28,17 +28,17 @@ def _load() -> str:
         return "load average n/a"
 
 
-def _trial(args: tuple) -> dict:
+def _trial(args: tuple):
     model_path, kind, seed, mode, slip_p, after = args
     from teleop_aog.learner.model import load_model
     from teleop_aog.replay.faults import FaultConfig, run_fault_trial
 
     try:
-        return run_fault_trial(load_model(model_path), FaultConfig(kind=kind, seed=seed, slip_p=slip_p, after=after), mode).to_json()
+        return run_fault_trial(load_model(model_path), FaultConfig(kind=kind, seed=seed, slip_p=slip_p, after=after), mode)
     except Exception as exc:  # a bug in one trial is a figure of the table (its errors column), not the end of the run
         from teleop_aog.replay.faults import FaultTrialResult
 
-        return FaultTrialResult(kind, seed, mode, error=f"{type(exc).__name__}: {exc}").to_json()
+        return FaultTrialResult(kind, seed, mode, error=f"{type(exc).__name__}: {exc}")
 
 
 def main() -> None:
@@ -57,7 +57,7 @@ def main() -> None:
     from teleop_aog.fixtures import recordings
     from teleop_aog.learner.learn import learn
     from teleop_aog.learner.model import save_model
-    from teleop_aog.replay.faults import FaultTrialResult, fault_table
+    from teleop_aog.replay.faults import fault_table
     from teleop_aog.utils.pool import worker_pool
 
     files = [p for p in recordings(args.garment) if p.name.startswith(f"{args.scene}_")]
@@ -72,12 +72,13 @@ def main() -> None:
     with worker_pool(args.workers) as pool:
         for done in pool.map(_trial, jobs):
             results.append(done)
-            args.out.write_text(json.dumps({"garment": args.garment, "scene": args.scene, "trials": results}, indent=1))
-            print(f"{done['fault']:<8} seed {done['seed']:>2} {done['mode']:<6} R {done['reduction']:.3f} "
-                  f"complete {done['completed']!s:<5} retries {done['retries']} ({done['wall_seconds']:.0f} s)", flush=True)
+            args.out.write_text(json.dumps({"garment": args.garment, "scene": args.scene,
+                                            "trials": [r.to_json() for r in results]}, indent=1))
+            print(f"{done.fault:<8} seed {done.seed:>2} {done.mode:<6} R {done.reduction:.3f} "
+                  f"complete {done.completed!s:<5} retries {done.retries} ({done.wall_seconds:.0f} s)", flush=True)
     print(f"\n{args.garment} scene {args.scene}, {len(files)} demos; {args.trials} trials per fault and mode, "
           f"slip p {args.slip_p:g}, after {args.after}; {time.perf_counter() - t0:.0f} s wall; {load0} before, {_load()} after")
-    print(fault_table([FaultTrialResult(**r) for r in results]))
+    print(fault_table(results))
 
 
 if __name__ == "__main__":
