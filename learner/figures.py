@@ -28,11 +28,11 @@ def _ellipse(ax, mean, cov, color, n_sd=2.0) -> None:
 
 
 def _garment_outline(ax, model: Model) -> None:
-    outline = model.garment.get("outline")
+    outline = model.garment.outline
     if outline:
-        pts = np.array(outline + [outline[0]])
+        pts = np.array(list(outline) + [outline[0]])
         ax.plot(pts[:, 0], pts[:, 1], color="0.6", lw=1)
-    for name, (x, y) in model.garment["keypoints"].items():
+    for name, (x, y) in model.garment.keypoints.items():
         ax.plot(x, y, "k+", ms=6)
         ax.annotate(name, (x, y), fontsize=6, color="0.3")
 
@@ -109,7 +109,7 @@ def tree_layout(aog: AOG) -> list[tuple[str, float, float, int | None, float | N
     rows, leaves one unit apart, each parent above the mean of its children, depth down.
 
     A node shared by several parents (a reused sub-task) is drawn under each of them. The
-    figure here and the rerun AOG view (``replay.inspect.aog_tree``) both use it.
+    figure here and the rerun AOG view (``viewer.inspect.aog_graph_nodes``) both use it.
     """
     rows: list = []
     next_x = [0.0]

@@ -1,6 +1,6 @@
 """Text renderings of a :class:`~learner.model.Model` for a terminal.
 
-:func:`aog_tree` draws the T-AOG as an indented tree with Or-branch probabilities;
+:func:`aog_text_lines` draws the T-AOG as an indented tree with Or-branch probabilities;
 :func:`knowledge_lines` lists the per-action knowledge (Gaussians, trajectory, theta inputs,
 preconditions, the C-AOG on the S-AOG's fluents) and then the S-AOG (:func:`saog_lines`);
 :func:`ketf_lines` the KETF; :func:`summary` is what ``teleop learn`` prints for a model, and
@@ -43,8 +43,12 @@ def repeat_counts(aog: AOG, nid: str) -> list[int] | None:
     return counts if max(counts) > 1 else None
 
 
-def aog_tree(aog: AOG) -> list[str]:
-    """The AOG as indented lines: ``AND``/``OR`` nodes, ``p=`` on Or-branches, shared nodes once."""
+def aog_text_lines(aog: AOG) -> list[str]:
+    """The AOG as indented lines: ``AND``/``OR`` nodes, ``p=`` on Or-branches, shared nodes once.
+
+    A node shared by several parents is written out once, later copies say ``(as above)``: a
+    tree for a terminal, not the unfolded one :func:`learner.figures.tree_layout` draws (and the
+    rerun view, ``viewer.inspect.aog_graph_nodes``, logs)."""
     lines: list[str] = []
     expanded: set[str] = set()
 
@@ -126,27 +130,27 @@ def saog_lines(model: Model) -> list[str]:
 
 def ketf_lines(model: Model) -> list[str]:
     """KETF per action and total, or why there is none."""
-    if not model.ketf:
+    if model.ketf is None:
         return ["KETF: not computed (give the physical garment: teleop learn --physical GARMENT.json)"]
     k = model.ketf
-    lines = [f"KETF against {k.get('physical') or k.get('source')} (sigma {k['sigma_m']} m): total {k['total']:.3f} nats"]
-    for a, v in sorted(k["per_action"].items()):
+    lines = [f"KETF against {k.physical or k.source} (sigma {k.sigma_m} m): total {k.total:.3f} nats"]
+    for a, v in sorted(k.per_action.items()):
         lines.append(f"  {a}: {v:.3f}")
-    for a, missing in sorted((k.get("unmatched") or {}).items()):
+    for a, missing in sorted(k.unmatched.items()):
         lines.append(f"  {a}: no physical counterpart for {', '.join(missing)}")
     return lines
 
 
 def summary(model: Model, path: str) -> str:
     """What ``teleop learn`` prints for one model."""
-    f = model.scene_info.get("features", {})
+    f = model.scene_info.features
     head = [
-        f"scene {model.scene}: {len(model.demos)} demos of a {model.garment['type']}, "
-        f"features: grasp_point={f.get('grasp_point')}, trajectory={f.get('trajectory')} -> {path}",
+        f"scene {model.scene}: {len(model.demos)} demos of a {model.garment.type}, "
+        f"features: grasp_point={f.grasp_point}, trajectory={f.trajectory} -> {path}",
         "actions found: " + ", ".join(f"{a} ({ak.count})" for a, ak in sorted(model.actions.items())),
         "T-AOG:",
     ]
-    return "\n".join(head + ["  " + l for l in aog_tree(model.aog)] + knowledge_lines(model) + ketf_lines(model))
+    return "\n".join(head + ["  " + l for l in aog_text_lines(model.aog)] + knowledge_lines(model) + ketf_lines(model))
 
 
 def _by_file(counts: dict[str, int], limit: int = 10) -> str:

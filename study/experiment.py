@@ -21,15 +21,15 @@ the final cloth rendered from pybullet (:func:`robot.render.render_cloth`).
 
 Each replication's knowledge of each scene is summarised (:func:`model_summary`), with its
 KETF over the parse graph (:func:`learner.ketf.parse_graph_ketf`) and what its virtual cloth
-did (:class:`replay.study_results.VirtualStats`).
+did (:class:`study.results.VirtualStats`).
 
 Generalization (Fig. 9-10): replication 0's scene-F knowledge executed once, unperturbed, on
 the t-shirt and on each unseen garment (trousers, shorts, dress, towel).
 
-Demonstrations, learning and trials run in ``workers`` spawned processes, each trial with its
+Demonstrations, learning and trials run in ``workers`` processes (:class:`JobPool`), each trial with its
 own pybullet client; the models reach the workers as ``model.json`` files (JSON on disk, no
-pickle). The options and results are the plain types of :mod:`replay.study_results`; the
-statistics and the report are :mod:`replay.stats` and :mod:`replay.study_report`.
+pickle). The options and results are the plain types of :mod:`study.results`; the
+statistics and the report are :mod:`study.stats` and :mod:`study.report`.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -64,6 +65,9 @@ from teleop_aog.study.results import (
     UtilityConfig,
     VirtualStats,
 )
+
+if TYPE_CHECKING:
+    from teleop_aog.replay.execute import ActionOutcome, ReplayReport
 
 TRAINING_GARMENT = "t-shirt"
 #: Size of each trial's top view, px, and the height of table it shows, m.
@@ -197,36 +201,46 @@ def utility(size_reduction: float | None, fold_error_m: float | None, edit_dist:
     return float(config.top * q * max(0.0, r - config.fold_error_per_m * e))
 
 
-def executed_labels(actions: list[dict]) -> list[str]:
+def executed_labels(actions: list[ActionOutcome]) -> list[str]:
     """The physical fold labels of the actions that ran (skipped and unreachable ones left out)."""
-    return [a["target"] or a["label"] for a in actions if a["skipped"] is None and a["ik_ok"]]
+    return [a.target or a.label for a in actions if a.skipped is None and a.ik_ok]
 
 
-def score(report: dict, valid: dict[tuple[str, ...], float], config: UtilityConfig = UtilityConfig()) -> TrialOutcome:
-    """Score one replay, given as its JSON (``ReplayReport.to_json()``: the rounded figures that
-    ``results.json`` keeps), against the task's valid sequences. Nothing executed is a failed
-    trial."""
-    executed = executed_labels(report["actions"])
+def score(report: ReplayReport, valid: dict[tuple[str, ...], float], config: UtilityConfig = UtilityConfig()) -> TrialOutcome:
+    """Score one open-loop replay (:class:`replay.execute.ReplayReport`) against the task's
+    valid sequences. Nothing executed is a failed trial.
+
+    The figures kept are rounded as the report's JSON form rounds them (R, the fold error and
+    the areas to 1e-6, the probability to 1e-6, the simulated time to 1 ms), and the utility is
+    computed from the rounded ones, so that a trial scores the same from a report as from
+    ``results.json``; ``actions`` keeps the rows in their JSON form (``ActionOutcome.to_json()``)
+    for ``results.json``. (A closed-loop run, :class:`replay.closed_loop.ClosedLoopReport`,
+    is scored by :func:`replay.faults.run_fault_trial` on task completion instead.)
+    """
+    done = [a for a in report.actions if a.skipped is None and a.ik_ok]
+    executed = [a.target or a.label for a in done]
     seq = sequence_correctness(executed, valid)
     ok = bool(executed)
-    areas = [report["area_initial"]] + [a["area_after"] for a in report["actions"] if a["skipped"] is None and a["ik_ok"]]
+    reduction = round(report.size_reduction, 6)
+    fold_error = None if report.fold_error_m is None else round(report.fold_error_m, 6)
+    areas = [report.area_initial] + [a.area_after for a in done]
     return TrialOutcome(
         status="ok" if ok else "failed",
         error=None if ok else "no action could be executed",
-        size_reduction=report["size_reduction"],
-        fold_error_m=report["fold_error_m"],
-        planned=tuple(report["sequence"]),
+        size_reduction=reduction,
+        fold_error_m=fold_error,
+        planned=tuple(report.labels),
         executed=tuple(executed),
-        p_aog=report["sequence_probability"],
+        p_aog=round(report.sequence_probability, 6),
         p_task=seq.p_task,
         valid=seq.valid,
         nearest=seq.nearest,
         edit_distance=seq.edit_distance,
-        shrinks_every_step=report["shrinks_every_step"],
+        shrinks_every_step=report.shrinks_every_step,
         areas=tuple(round(float(a), 6) for a in areas),
-        utility=utility(report["size_reduction"], report["fold_error_m"], seq.edit_distance, len(seq.nearest), ok, config),
-        actions=tuple(report["actions"]),
-        sim_s=report["sim_seconds"],
+        utility=utility(reduction, fold_error, seq.edit_distance, len(seq.nearest), ok, config),
+        actions=tuple(a.to_json() for a in report.actions),
+        sim_s=round(report.sim_seconds, 3),
     )
 
 
@@ -324,14 +338,14 @@ def model_summary(model, replication: int, physical: dict) -> ModelSummary:
                           "end": None if pk.end is None else {"mean": pk.end.mean, "cov": pk.end.cov}}
                      for kp, pk in ak.parts.items()}
              for label, ak in model.actions.items()}
-    k = parse_graph_ketf(parts, language(model.aog), model.garment["roles"], tuple(model.garment["size"]),
+    k = parse_graph_ketf(parts, language(model.aog), model.garment.roles, model.garment.size,
                          physical_from_dict(physical))
     return ModelSummary(
-        replication=replication, scene=model.scene, alpha=info["alpha"], beta=info["beta"], physics=info["physics"],
-        interaction=info["interaction"], features=info["features"], demos=len(model.demos), actions=tuple(sorted(model.actions)),
+        replication=replication, scene=model.scene, alpha=info.alpha, beta=info.beta, physics=info.physics,
+        interaction=info.interaction, features=info.features.to_json(), demos=len(model.demos), actions=tuple(sorted(model.actions)),
         parse=tuple(labels), parse_probability=round(float(p), 6), ketf=round(k.total, 6),
         ketf_per_action={a: round(float(v), 6) for a, v in k.per_action.items()},
-        ketf_model=None if model.ketf is None else round(float(model.ketf["total"]), 6),
+        ketf_model=None if model.ketf is None else round(model.ketf.total, 6),
     )
 
 
@@ -420,6 +434,11 @@ def run_trial(spec: TrialSpec) -> TrialResult:
     A robot or replay failure (unreachable, the cloth blew up) is a failed trial (utility 0)
     with its message, not an error of the study; so is any other exception (status
     ``error``), so that one broken trial does not lose the others.
+
+    A study trial is perturbed but fault-free, open-loop, and scored against the task grammar
+    (:func:`score`); :func:`replay.faults.run_fault_trial` is the other kind of trial: a fault
+    injected, open- or closed-loop, scored on the S-AOG's goal (its own
+    :class:`replay.faults.FaultTrialResult`).
     """
     from teleop_aog.learner.errors import LearnerError
     from teleop_aog.replay.errors import ReplayError
@@ -442,7 +461,7 @@ def run_trial(spec: TrialSpec) -> TrialResult:
             finally:
                 if spec.image is not None and _image(driver, spec.image):
                     image = spec.image_rel
-        outcome = score(report.to_json(), task_sequences(spec.garment), spec.utility)
+        outcome = score(report, task_sequences(spec.garment), spec.utility)
     except (RobotError, ReplayError, LearnerError) as exc:
         outcome = _failed("failed", exc)
     except Exception as exc:  # noqa: BLE001 - one broken trial must not sink the study
@@ -504,7 +523,7 @@ def _mmss(seconds: float) -> str:
 
 
 def _init_worker() -> None:
-    """Load pybullet in a fresh worker, once, before its first job."""
+    """Load pybullet in a worker, once, before its first job."""
     # The module, not pybullet itself: importing robot.sim imports pybullet with its build
     # banner silenced, which would otherwise land in the study's output.
     import teleop_aog.robot.sim  # noqa: F401
@@ -518,20 +537,18 @@ def _progress_line(result: TrialResult) -> str:
     return f"{tag} {result.outcome.status} U={result.outcome.utility:.2f} ({result.wall_s:.0f} s)"
 
 
-class _Pool:
-    """``workers`` spawned processes (in-process for 1) that map a job function over jobs,
-    keeping the jobs' order, with a progress line per finished job."""
+class JobPool:
+    """``workers`` processes (:func:`utils.pool.worker_pool`; in-process for 1) that map a job
+    function over jobs, keeping the jobs' order, with a progress line per finished job."""
 
     def __init__(self, workers: int):
         self.workers, self.pool = workers, None
 
-    def __enter__(self) -> _Pool:
+    def __enter__(self) -> JobPool:
         if self.workers > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+            from teleop_aog.utils.pool import worker_pool
 
-            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_init_worker)
+            self.pool = worker_pool(self.workers, initializer=_init_worker)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -556,8 +573,8 @@ class _Pool:
 
 
 def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[TrialResult]:
-    """Run ``specs`` over ``workers`` spawned processes (in-process for 1); results in spec order."""
-    with _Pool(workers) as pool:
+    """Run ``specs`` over ``workers`` processes (in-process for 1); results in spec order."""
+    with JobPool(workers) as pool:
         return pool.map(run_trial, specs, Progress(len(specs), quiet), _progress_line)
 
 
@@ -574,7 +591,7 @@ def _say(cfg: StudyConfig, line: str) -> None:
 _SYNTH_COST = {"high": 3, "median": 1, "low": 0}
 
 
-def synthesize(cfg: StudyConfig, pool: _Pool) -> dict[tuple[int, str], VirtualStats]:
+def synthesize(cfg: StudyConfig, pool: JobPool) -> dict[tuple[int, str], VirtualStats]:
     """Every replication's demonstrations into ``out/demos/rep<r>`` (``--from``: nothing to do,
     and no virtual record)."""
     if cfg.from_dir is not None:
@@ -593,7 +610,7 @@ def synthesize(cfg: StudyConfig, pool: _Pool) -> dict[tuple[int, str], VirtualSt
     return {(r, s): stats for r, s, stats, _ in done}
 
 
-def learn_all(cfg: StudyConfig, pool: _Pool) -> list[ModelSummary]:
+def learn_all(cfg: StudyConfig, pool: JobPool) -> list[ModelSummary]:
     """Every replication's knowledge of every scene, into ``out/models/rep<r>``."""
     out = Path(cfg.out)
     jobs = [LearnJob(r, tuple(cfg.scenes), str(d), str(out / "models" / f"rep{r}"),
@@ -637,7 +654,7 @@ def run_study(cfg: StudyConfig) -> StudyResults:
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    with _Pool(cfg.workers) as pool:
+    with JobPool(cfg.workers) as pool:
         virtual = synthesize(cfg, pool)
         t_synth = time.perf_counter() - t0
         summaries = [dataclasses.replace(m, virtual=virtual.get((m.replication, m.scene))) for m in learn_all(cfg, pool)]

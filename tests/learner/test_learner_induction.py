@@ -22,7 +22,7 @@ from teleop_aog.learner.pcfg import (
     to_pcfg_text,
     viterbi_probability,
 )
-from teleop_aog.learner.report import aog_tree, repeat_counts
+from teleop_aog.learner.report import aog_text_lines, repeat_counts
 
 
 def or_nodes(aog):
@@ -133,7 +133,7 @@ def test_repetition_is_a_counted_repeat_of_one_shared_unit():
     unit_ors = [n for n in or_nodes(aog) if set(branch_probs(aog, n)) == {("a", "b"), ("c",)}]
     assert len(unit_ors) == 1
     assert sequence_probability(aog, ["c", "a", "b", "c", "d"]) > 0.0
-    assert any("a counted repeat: 1x, 2x, 3x" in line for line in aog_tree(aog))
+    assert any("a counted repeat: 1x, 2x, 3x" in line for line in aog_text_lines(aog))
     # without the repeat the same data would need one branch per demonstrated sequence
     assert len(or_nodes(aog)) <= 3 and len(set(map(tuple, data))) == 13
 
@@ -167,16 +167,25 @@ def test_any_label_string_is_safe():
 
 
 def test_labels_survive_model_json(tmp_path):
-    from teleop_aog.learner.model import ActionKnowledge, Demo, Model, PartKnowledge, load_model, save_model
+    from teleop_aog.learner.model import (
+        ActionKnowledge,
+        Demo,
+        Model,
+        PartKnowledge,
+        SceneConditions,
+        SceneFeatures,
+        VirtualGarment,
+        load_model,
+        save_model,
+    )
     from teleop_aog.learner.segment import Action
 
     data = [["S", "OR1", "EMPTY"], ["OR1", "S", "EMPTY"], ["S", "OR1"]] * 3
     aog = induce(data)
     actions = {x: ActionKnowledge(x, 1, 1.0, {x: PartKnowledge(x, None, {})}, ["procedure"]) for x in ("S", "OR1", "EMPTY")}
     demos = [Demo(f"d{i}", "s", i, tuple(Action(x, 0, 1) for x in seq)) for i, seq in enumerate(data)]
-    model = Model("A", {"physics": "low", "interaction": "low", "alpha": 0.2, "beta": 0.2,
-                        "features": {"procedure": True, "grasp_point": False, "trajectory": "none"}},
-                  {"type": "t", "size": [1.0, 1.0], "keypoints": {}, "roles": {}, "outline": None},
+    model = Model("A", SceneConditions("low", "low", 0.2, 0.2, SceneFeatures(True, False, "none")),
+                  VirtualGarment("t", (1.0, 1.0), {}, {}, None),
                   aog, to_pcfg_text(aog), {}, actions, demos)
     loaded = load_model(save_model(model, tmp_path / "m.json"))
     assert loaded.aog == aog and sequence_probability(loaded.aog, ["S", "OR1"]) == pytest.approx(1 / 3)
