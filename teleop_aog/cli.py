@@ -27,6 +27,7 @@ _ERROR_ROOTS = (
     "teleop_aog.study.errors:StudyError",
     "teleop_aog.rig.errors:RigError",
     "teleop_aog.fixtures.errors:FixturesError",
+    "teleop_aog.export.errors:ExportError",
 )
 
 

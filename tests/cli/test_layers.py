@@ -15,7 +15,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 FOLDERS = {"teleop_aog": "cli", "utils": "utils", "recorder": "recorder", "rig": "rig", "learner": "learner",
-           "robot": "robot", "fixtures": "fixtures", "viewer": "viewer", "replay": "replay", "study": "study"}
+           "robot": "robot", "fixtures": "fixtures", "viewer": "viewer", "replay": "replay", "study": "study",
+           "export": "export"}
 BELOW = {
     "utils": set(),
     "recorder": {"utils"},
@@ -26,7 +27,8 @@ BELOW = {
     "viewer": {"learner", "recorder", "robot", "utils"},
     "replay": {"viewer", "learner", "recorder", "robot", "utils"},
     "study": {"replay", "viewer", "fixtures", "learner", "recorder", "robot", "utils"},
-    "cli": {"study", "replay", "viewer", "fixtures", "learner", "rig", "recorder", "robot", "utils"},
+    "export": {"learner", "recorder", "utils"},
+    "cli": {"export", "study", "replay", "viewer", "fixtures", "learner", "rig", "recorder", "robot", "utils"},
 }
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-BARE = ("teleop", "recorder", "rig", "learner", "robot", "replay", "fixtures", "viewer", "study", "utils")
+BARE = ("teleop", "recorder", "rig", "learner", "robot", "replay", "fixtures", "viewer", "study", "utils", "export")
 RECORDING = ROOT / "fixtures" / "recordings" / "t-shirt" / "F_000.mcap"
 
 

@@ -28,7 +28,7 @@ PYRIGHT_DIR = ROOT / "tests" / "pyright"
 PACKAGES = {"teleop_aog": "teleop_aog", "utils": "teleop_aog.utils", "recorder": "teleop_aog.recorder",
             "rig": "teleop_aog.rig", "learner": "teleop_aog.learner", "robot": "teleop_aog.robot",
             "fixtures": "teleop_aog.fixtures", "viewer": "teleop_aog.viewer", "replay": "teleop_aog.replay",
-            "study": "teleop_aog.study"}
+            "study": "teleop_aog.study", "export": "teleop_aog.export"}
 
 
 def _tracked_python() -> list[str]:

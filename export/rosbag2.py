@@ -1,0 +1,250 @@
+"""A recording as a rosbag2 directory: ``metadata.yaml`` and one MCAP file with ``ros2msg``
+schemas and CDR payloads, which ``ros2 bag``, ``rosbags`` and Foxglove read.
+
+One bag per recording file: a file is one episode (the recorder writes
+``<scene>_<episode>.mcap``), so a bag keeps that name and a session directory becomes a
+directory of bags with the same tree. One bag for a whole session would put every episode on
+the same topics one after the other, and ``ros2 bag play`` would replay the pauses between them.
+
+Messages are built and serialised with ``rosbags`` against its ROS 2 Jazzy typestore, and the
+bag is version 9 (``metadata.yaml`` as Jazzy's ``ros2 bag`` writes it). Jazzy is the current
+long-term release; the four message types used here have the same definitions (and so the same
+CDR bytes) in Humble.
+
+The mapping (docs/export.md "rosbag2"), for a key ``teleop/<rig>/...`` (its ROS 2 name is the key
+with a leading ``/``; a character ROS 2 names do not allow becomes ``_``):
+
+=================================  =================================  ==========================
+key                                topic                              type
+=================================  =================================  ==========================
+``teleop/<rig>/<part>/pose``       ``/teleop/<rig>/<part>/pose``      geometry_msgs/msg/PoseStamped
+``teleop/<rig>/<hand>/input``      ``/teleop/<rig>/<hand>/joy``       sensor_msgs/msg/Joy
+``teleop/<rig>/tf``                ``/tf_static`` (or ``/tf``)        tf2_msgs/msg/TFMessage
+``teleop/<rig>/events``            ``/teleop/<rig>/events``           std_msgs/msg/String (JSON)
+``teleop/<rig>/scene``             ``/teleop/<rig>/scene``            std_msgs/msg/String (JSON)
+``teleop/_recorder/<kind>``        ``/teleop/_recorder/<kind>``       std_msgs/msg/String (JSON)
+=================================  =================================  ==========================
+
+Every message is written at its recorded log time; a header's stamp is the message's own
+``timestamp`` (the rig's clock), or the log time where a pose has none. ``Joy.axes`` is
+``[trigger, grip, thumbstick.x, thumbstick.y]`` and ``Joy.buttons`` is ``[a, b, x, y,
+thumbstick, menu]`` (1 pressed), its ``frame_id`` the hand. The transforms go on ``/tf_static``
+(one message, latched: transient-local durability) when each parent/child pair keeps one value
+through the file, which the rig's calibration does, else every message on ``/tf``. JSON
+messages are the recorded payloads verbatim. Payloads that fail their schema and
+``_invalid/...`` topics are left out and counted.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from teleop_aog.export.errors import ExportError
+
+#: The bag format version: what Jazzy's ``ros2 bag`` writes.
+BAG_VERSION = 9
+#: The axes and buttons of ``sensor_msgs/msg/Joy``, in order.
+JOY_AXES = ("trigger", "grip", "thumbstick.x", "thumbstick.y")
+JOY_BUTTONS = ("a", "b", "x", "y", "thumbstick", "menu")
+POSE = "geometry_msgs/msg/PoseStamped"
+JOY = "sensor_msgs/msg/Joy"
+TF = "tf2_msgs/msg/TFMessage"
+STRING = "std_msgs/msg/String"
+
+_NOT_IN_A_NAME = re.compile(r"[^A-Za-z0-9_/]")
+
+
+@dataclass
+class BagSummary:
+    """What one export wrote: the bag directory, messages per topic, what was left out."""
+
+    source: Path
+    bag: Path
+    topics: dict[str, int] = field(default_factory=dict)
+    types: dict[str, str] = field(default_factory=dict)
+    #: payloads that fail their schema, ``_invalid/...`` and keys without a schema, by topic
+    skipped: dict[str, int] = field(default_factory=dict)
+    static_tf: bool = False
+
+    @property
+    def messages(self) -> int:
+        return sum(self.topics.values())
+
+
+def ros_name(key: str) -> str:
+    """The ROS 2 name of a key: a leading ``/``, and ``_`` for each character ROS 2 names do not
+    allow (a segment that starts with a digit gets a ``_`` before it)."""
+    segments = [_NOT_IN_A_NAME.sub("_", s) for s in key.split("/") if s]
+    return "/" + "/".join(f"_{s}" if s[:1].isdigit() else s for s in segments)
+
+
+def ros_topic(key: str, kind: str) -> str:
+    """The topic of a key's messages (module docstring); tf is handled by :func:`write_bag`."""
+    if kind == "input":
+        return ros_name(key.rsplit("/", 1)[0] + "/joy")
+    return ros_name(key)
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _latched_qos():
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, zero, zero,
+               QosLiveliness.AUTOMATIC, zero, False)
+
+
+class _Builder:
+    """Turns decoded teleop messages into rosbags message objects."""
+
+    def __init__(self, typestore):
+        self.ts = typestore
+        t = typestore.types
+        self.Time = t["builtin_interfaces/msg/Time"]
+        self.Header = t["std_msgs/msg/Header"]
+        self.Pose = t["geometry_msgs/msg/Pose"]
+        self.Point = t["geometry_msgs/msg/Point"]
+        self.Quat = t["geometry_msgs/msg/Quaternion"]
+        self.Vec = t["geometry_msgs/msg/Vector3"]
+        self.Transform = t["geometry_msgs/msg/Transform"]
+        self.TransformStamped = t["geometry_msgs/msg/TransformStamped"]
+        self.PoseStamped = t[POSE]
+        self.Joy = t[JOY]
+        self.TFMessage = t[TF]
+        self.String = t[STRING]
+
+    def header(self, stamp_ns: int, frame_id: str):
+        return self.Header(stamp=self.Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000),
+                           frame_id=frame_id)
+
+    def pose(self, m, log_time_ns: int):
+        p, q = m.pose.position, m.pose.orientation
+        stamp = m.timestamp.ns if m.timestamp.ns is not None else log_time_ns
+        return self.PoseStamped(header=self.header(stamp, m.frame_id),
+                                pose=self.Pose(position=self.Point(x=p.x, y=p.y, z=p.z),
+                                               orientation=self.Quat(x=q.x, y=q.y, z=q.z, w=q.w)))
+
+    def joy(self, m):
+        import numpy as np
+
+        b = m.buttons
+        axes = np.array([m.trigger, m.grip, m.thumbstick.x, m.thumbstick.y], dtype=np.float32)
+        buttons = np.array([b.a, b.b, b.x, b.y, b.thumbstick, b.menu], dtype=np.int32)
+        return self.Joy(header=self.header(m.timestamp.ns, m.hand), axes=axes, buttons=buttons)
+
+    def transform(self, m, log_time_ns: int):
+        t, r = m.translation, m.rotation
+        stamp = m.timestamp.ns if m.timestamp.ns is not None else log_time_ns
+        return self.TransformStamped(
+            header=self.header(stamp, m.parent_frame_id), child_frame_id=m.child_frame_id,
+            transform=self.Transform(translation=self.Vec(x=t.x, y=t.y, z=t.z),
+                                     rotation=self.Quat(x=r.x, y=r.y, z=r.z, w=r.w)))
+
+    def string(self, payload: bytes):
+        return self.String(data=payload.decode("utf-8"))
+
+
+def _decoded(path: Path):
+    """(message, decoded or None, kind) of every message of the recording, in log-time order."""
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.messages import InvalidMessage, decode, key_of_invalid, parse_key, schema_name_for_key
+    from teleop_aog.recorder.reader import read_messages
+
+    try:
+        for m in read_messages(path):
+            parsed = parse_key(m.topic)
+            schema = m.schema_name or schema_name_for_key(m.topic)
+            if parsed is None or key_of_invalid(m.topic) is not None or schema is None:
+                yield m, None, None
+                continue
+            try:
+                yield m, decode(schema, m.data), parsed.kind
+            except InvalidMessage:
+                yield m, None, None
+    except RecorderError as exc:
+        raise ExportError(str(exc)) from None
+
+
+def write_bag(path: str | Path, bag: str | Path) -> BagSummary:
+    """Write the recording ``path`` as the rosbag2 directory ``bag`` (which must not exist).
+
+    The bag is written beside its final name and renamed when complete, so a failed export
+    leaves nothing at ``bag``.
+
+    Raises
+    ------
+    ExportError
+        For a file the recorder cannot read (not MCAP, truncated, corrupt), a recording without
+        pose messages, or an existing ``bag``.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    path, bag = Path(path), Path(bag)
+    if bag.exists():
+        raise ExportError(f"{bag}: already exists; remove it or choose another --out")
+    messages = list(_decoded(path))
+    if not any(kind == "pose" for _, _, kind in messages):
+        raise ExportError(f"{path}: no pose messages (teleop/<rig>/{{head,left,right}}/pose): not an episode of a teleop recording")
+    ts = _typestore()
+    build = _Builder(ts)
+    summary = BagSummary(source=path, bag=bag)
+    skipped: Counter = Counter()
+
+    tfs = [(m, d) for m, d, kind in messages if kind == "tf"]
+    values: dict[tuple[str, str], set] = {}
+    for _, d in tfs:
+        values.setdefault((d.parent_frame_id, d.child_frame_id), set()).add(
+            (d.translation.x, d.translation.y, d.translation.z, d.rotation.x, d.rotation.y, d.rotation.z, d.rotation.w))
+    summary.static_tf = bool(tfs) and all(len(v) == 1 for v in values.values())
+
+    # Beside its final name, in a folder of its own: the storage file takes the bag's name.
+    scratch = bag.with_name(f".{bag.name}.partial")
+    if scratch.exists():
+        shutil.rmtree(scratch)
+    scratch.mkdir(parents=True)
+    partial = scratch / bag.name
+    try:
+        with Writer(partial, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP) as writer:
+            connections: dict[str, object] = {}
+
+            def write(topic: str, msgtype: str, log_time_ns: int, msg, latched: bool = False) -> None:
+                conn = connections.get(topic)
+                if conn is None:
+                    qos = (_latched_qos(),) if latched else ()
+                    conn = connections[topic] = writer.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=qos)
+                    summary.types[topic] = msgtype
+                writer.write(conn, log_time_ns, ts.serialize_cdr(msg, msgtype))
+                summary.topics[topic] = summary.topics.get(topic, 0) + 1
+
+            if summary.static_tf:  # one latched message: the first of each pair, at the first tf's log time
+                first: dict[tuple[str, str], tuple] = {}
+                for m, d in tfs:
+                    first.setdefault((d.parent_frame_id, d.child_frame_id), (m, d))
+                transforms = [build.transform(d, m.log_time_ns) for m, d in first.values()]
+                write("/tf_static", TF, tfs[0][0].log_time_ns, build.TFMessage(transforms=transforms), latched=True)
+            for m, d, kind in messages:
+                if d is None:
+                    skipped[m.topic] += 1
+                elif kind == "pose":
+                    write(ros_topic(m.topic, kind), POSE, m.log_time_ns, build.pose(d, m.log_time_ns))
+                elif kind == "input":
+                    write(ros_topic(m.topic, kind), JOY, m.log_time_ns, build.joy(d))
+                elif kind == "tf":
+                    if not summary.static_tf:
+                        write("/tf", TF, m.log_time_ns, build.TFMessage(transforms=[build.transform(d, m.log_time_ns)]))
+                else:  # events, scene, the recorder's own records: the payload as it was recorded
+                    write(ros_topic(m.topic, kind), STRING, m.log_time_ns, build.string(m.data))
+        partial.rename(bag)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    summary.skipped = dict(skipped)
+    return summary
