@@ -1,0 +1,154 @@
+"""The human's side of a recording as LeRobot episodes: the stand-in for a robot's data.
+
+A LeRobot policy learns a robot's actions from a robot's observations. Until a replay can write
+its robot side (joint states and commands, cameras: ``--robot-mcap``, issue 26), the export
+from a recording is the demonstrator's own: what the headset tracked, at ``fps`` frames a
+second (docs/export.md "LeRobot"):
+
+- ``observation.state`` (23): ``head``, ``left`` and ``right`` poses as recorded (frame
+  ``vr_world``), each ``x, y, z`` (m) and the quaternion ``qx, qy, qz, qw``, then
+  ``left.grip`` and ``right.grip`` in [0, 1];
+- ``action`` (16): the controllers' poses and grips of the next frame (the last frame's own),
+  ``left.*`` then ``right.*``: where the operator's hands went;
+- the subtask of a frame: the label of the atomic action (``learner.segment``: the garment
+  keypoints grasped, e.g. ``left_sleeve`` or ``left_hem+right_hem``) whose grasp..release span
+  holds it, ``idle`` between actions;
+- the task: ``fold the <garment>`` (the scene's garment), unless one is given.
+
+Frame k is at ``start + k / fps``, ``start`` the latest first sample of the three poses, up to
+the earliest last one; positions and grips are linearly interpolated, orientations spherically
+(``scipy``'s Slerp). Times are the messages' own stamps (the log time where one has none), as
+the learner reads them. No camera: a recording has none.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from teleop_aog.export.errors import ExportError
+from teleop_aog.export.lerobot import LeRobotEpisode
+
+PARTS = ("head", "left", "right")
+HANDS = ("left", "right")
+POSE_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw")
+STATE_NAMES = [f"{p}.{f}" for p in PARTS for f in POSE_FIELDS] + [f"{h}.grip" for h in HANDS]
+ACTION_NAMES = [f"{h}.{f}" for h in HANDS for f in POSE_FIELDS] + [f"{h}.grip" for h in HANDS]
+IDLE = "idle"
+DEFAULT_FPS = 30
+
+
+def _streams(path: Path, rig: str) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """The rig's poses ((N,) ns, (N, 7)) by part and grips ((N,) ns, (N,)) by hand, sorted by time."""
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.messages import InvalidMessage, parse_key
+    from teleop_aog.recorder.reader import read_messages
+
+    poses: dict[str, list] = {p: [] for p in PARTS}
+    grips: dict[str, list] = {h: [] for h in HANDS}
+    try:
+        for m in read_messages(path, log_time_order=False):
+            key = parse_key(m.topic)
+            if key is None or key.rig != rig or key.part not in PARTS or key.kind not in ("pose", "input"):
+                continue
+            try:
+                d = m.decode()
+            except InvalidMessage:
+                continue
+            t = d.timestamp.ns or m.log_time_ns
+            if key.kind == "pose":
+                p, q = d.pose.position, d.pose.orientation
+                poses[key.part].append((t, (p.x, p.y, p.z, q.x, q.y, q.z, q.w)))
+            elif key.part in HANDS:
+                grips[key.part].append((t, d.grip))
+    except RecorderError as exc:
+        raise ExportError(str(exc)) from None
+
+    def arrays(samples: list) -> tuple[np.ndarray, np.ndarray]:
+        samples.sort(key=lambda s: s[0])
+        return np.array([s[0] for s in samples], dtype=np.int64), np.array([s[1] for s in samples], dtype=float)
+
+    return ({p: arrays(s) for p, s in poses.items() if s}, {h: arrays(s) for h, s in grips.items() if s})
+
+
+def _interp_pose(times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    out = np.empty((len(at), 7))
+    for i in range(3):
+        out[:, i] = np.interp(at, times, values[:, i])
+    norm = np.linalg.norm(values[:, 3:], axis=1)
+    keep = np.isfinite(norm) & (norm > 1e-9)
+    keep[1:] &= np.diff(times) > 0  # Slerp needs strictly increasing times
+    t, q = times[keep], values[keep, 3:]
+    if len(t) == 0:
+        raise ExportError("no valid orientation")
+    if len(t) == 1:
+        out[:, 3:] = Rotation.from_quat(q[0]).as_quat()
+    else:
+        out[:, 3:] = Slerp(t, Rotation.from_quat(q))(np.clip(at, t[0], t[-1])).as_quat()
+    return out
+
+
+def _labels(actions, at: np.ndarray) -> list[str]:
+    labels = [IDLE] * len(at)
+    for a in reversed(actions):  # where spans overlap, the earlier action's label wins
+        inside = (at >= a.start_ns) & (at <= a.end_ns)
+        for k in np.flatnonzero(inside):
+            labels[k] = a.label
+    return labels
+
+
+def episodes_of(path: str | Path, *, fps: int = DEFAULT_FPS, task: str | None = None) -> list[LeRobotEpisode]:
+    """The episodes of the recording ``path`` as :class:`LeRobotEpisode` (module docstring).
+
+    Raises
+    ------
+    ExportError
+        For a file the recorder cannot read, a recording the learner cannot read (no scene),
+        or an episode without the head's and both controllers' poses.
+    """
+    from teleop_aog.learner.episode import load_episodes_of
+    from teleop_aog.learner.errors import LearnerError
+    from teleop_aog.learner.segment import segment
+
+    path = Path(path)
+    try:
+        learned = load_episodes_of(path)
+    except LearnerError as exc:
+        raise ExportError(str(exc)) from None
+    out = []
+    cache: dict[str, tuple] = {}
+    for ep in learned:
+        if ep.rig not in cache:
+            cache[ep.rig] = _streams(path, ep.rig)
+        poses, grips = cache[ep.rig]
+        missing = [p for p in PARTS if p not in poses] + [f"{h} input" for h in HANDS if h not in grips]
+        if missing or not all(h in ep.positions for h in HANDS):
+            what = ", ".join(missing) or "the controllers' poses inside the episode"
+            raise ExportError(f"{path}: an episode without poses ({what}): nothing to export")
+        hand_t = [ep.positions[h].times_ns for h in HANDS]
+        t0 = max(int(poses["head"][0][0]), *(int(t[0]) for t in hand_t))
+        t1 = min(int(poses["head"][0][-1]), *(int(t[-1]) for t in hand_t))
+        if t1 < t0:
+            raise ExportError(f"{path}: the head's and controllers' poses do not overlap in time")
+        n = int((t1 - t0) * fps // 1_000_000_000) + 1
+        at = t0 + (np.arange(n) * 1_000_000_000) // fps
+        try:
+            parts = {p: _interp_pose(*poses[p], at) for p in PARTS}
+        except ExportError as exc:
+            raise ExportError(f"{path}: {exc}") from None
+        grip = {h: np.interp(at, *grips[h]) for h in HANDS}
+        state = np.column_stack([parts[p] for p in PARTS] + [grip[h] for h in HANDS])
+        hands_now = np.column_stack([parts[h] for h in HANDS] + [grip[h] for h in HANDS])
+        action = np.concatenate([hands_now[1:], hands_now[-1:]])
+        try:
+            actions = segment(ep)
+        except LearnerError as exc:
+            raise ExportError(f"{path}: {exc}") from None
+        out.append(LeRobotEpisode(
+            fps=fps, timestamps=np.arange(n) / fps, state=state, state_names=STATE_NAMES, action=action,
+            action_names=ACTION_NAMES, task=task or f"fold the {ep.scene.garment.type}", subtasks=_labels(actions, at),
+            source=str(path)))
+    return out

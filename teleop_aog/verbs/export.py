@@ -1,0 +1,105 @@
+"""Export recordings as ROS 2 bags or a LeRobotDataset v3.0 (docs/export.md).
+
+    teleop export fixtures/recordings/t-shirt/F_000.mcap --format rosbag2 --out /tmp/bags
+    teleop export fixtures/recordings/t-shirt/ --format rosbag2 --out /tmp/bags --quiet
+    teleop export fixtures/recordings/t-shirt/ --format lerobot --out /tmp/tshirt-dataset --fps 30
+
+``--format rosbag2``: one rosbag2 directory (``metadata.yaml`` and MCAP storage with ros2msg
+schemas and CDR payloads) per recording file: ``DIR/<name>`` for a file, the same tree under
+``DIR`` for a directory or a session. Poses as geometry_msgs/PoseStamped, controller inputs as
+sensor_msgs/Joy, the table's transform on /tf_static, events and the scene as std_msgs/String
+JSON. A bad file in a directory is reported on one line after the others are written (exit 2).
+
+``--format lerobot``: every episode of PATH in one dataset at DIR. From a recording this is the
+HUMAN's data, a stand-in: observation.state = the head's and controllers' poses and the grips,
+action = the controllers' poses and grips of the next frame, and per frame the atomic action
+the learner's segmentation puts it in (``subtask_index``, meta/subtasks.parquet); no cameras.
+The robot-side export (Baxter's joint states and commands, its cameras, from a replay) comes
+with the replay's ``--robot-mcap``. Any bad file stops it before anything is written (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+HELP = "export recordings as ROS 2 bags (rosbag2) or a LeRobotDataset v3.0 (lerobot; the human's data for now)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("path", nargs="+", metavar="FILE|DIR", help="recordings, or directories searched for *.mcap")
+    parser.add_argument("--format", required=True, choices=("rosbag2", "lerobot"), help="what to write")
+    parser.add_argument("--out", required=True, metavar="DIR", type=Path,
+                        help="rosbag2: the folder for the bags; lerobot: the dataset's root (new or empty)")
+    parser.add_argument("--fps", type=int, default=30, help="lerobot: frames per second (default 30)")
+    parser.add_argument("--task", help='lerobot: the task of every episode (default "fold the <garment>")')
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def _bags(args: argparse.Namespace, say) -> int:
+    from teleop_aog.export.errors import ExportError
+    from teleop_aog.export.rosbag2 import write_bag
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.reader import find_recordings
+
+    jobs = []
+    for given in map(Path, args.path):
+        try:
+            files = find_recordings(given)
+        except RecorderError as exc:
+            raise ExportError(str(exc)) from None
+        for f in files:
+            rel = f.relative_to(given).with_suffix("") if given.is_dir() else Path(f.stem)
+            jobs.append((f, args.out / rel))
+    problems, written, messages = [], 0, 0
+    for i, (f, bag) in enumerate(jobs, 1):
+        t = time.monotonic()
+        try:
+            summary = write_bag(f, bag)
+        except ExportError as exc:
+            problems.append(str(exc))
+            continue
+        written += 1
+        messages += summary.messages
+        skipped = sum(summary.skipped.values())
+        say(f"[{i}/{len(jobs)}] {f} -> {bag}: {summary.messages} messages on {len(summary.topics)} topics"
+            f"{f', {skipped} left out' if skipped else ''} ({time.monotonic() - t:.1f} s)")
+    if written:
+        print(f"wrote {written} bag{'s' * (written != 1)} ({messages} messages) under {args.out}")
+    for problem in problems:
+        print(f"teleop export: {problem}", file=sys.stderr)
+    return 2 if problems else 0
+
+
+def _dataset(args: argparse.Namespace, say) -> int:
+    from teleop_aog.export.errors import ExportError
+    from teleop_aog.export.human import episodes_of
+    from teleop_aog.export.lerobot import write_dataset
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.reader import find_recordings
+
+    if args.fps <= 0:
+        raise ExportError(f"--fps {args.fps}: must be a positive number of frames per second")
+    try:
+        files = find_recordings(args.path)
+    except RecorderError as exc:
+        raise ExportError(str(exc)) from None
+    episodes = []
+    for i, f in enumerate(files, 1):
+        found = episodes_of(f, fps=args.fps, task=args.task)
+        episodes += found
+        say(f"[{i}/{len(files)}] {f}: {len(found)} episode{'s' * (len(found) != 1)}, {sum(map(len, found))} frames")
+    summary = write_dataset(args.out, episodes, progress=say)
+    print(f"wrote a LeRobotDataset v3.0 at {summary.root}: {summary.episodes} episodes, {summary.frames} frames "
+          f"at {args.fps} fps, {len(summary.tasks)} task{'s' * (len(summary.tasks) != 1)}, {len(summary.subtasks)} subtasks")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    def say(line: str) -> None:
+        if not args.quiet:
+            print(f"teleop export: {line}", file=sys.stderr, flush=True)
+
+    return _bags(args, say) if args.format == "rosbag2" else _dataset(args, say)
