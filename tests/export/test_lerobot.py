@@ -1,0 +1,237 @@
+"""The LeRobotDataset v3.0 export read back by readers this project did not write: pyarrow and
+Hugging Face ``datasets`` for the parquet files, pandas for the tasks as lerobot reads them,
+PyAV for every video frame; the stats recomputed from the parquet."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import av
+import datasets
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from helpers_mcap import RIG, T0_NS, event_payload, scene_payload, write_recording
+
+from teleop_aog.cli import main
+from teleop_aog.export.human import ACTION_NAMES, IDLE, STATE_NAMES, episodes_of
+from teleop_aog.export.lerobot import QUANTILES, LeRobotEpisode, write_dataset
+from teleop_aog.fixtures import recordings
+from teleop_aog.learner.episode import load_episodes_of
+from teleop_aog.learner.segment import segment
+
+SOURCES = [recordings("t-shirt")[0], recordings("t-shirt")[3], recordings("towel")[0]]  # A_000, B_000, towel F_000
+FPS = 30
+
+
+@pytest.fixture(scope="module")
+def human(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("lerobot") / "human"
+    assert main(["export", *map(str, SOURCES), "--format", "lerobot", "--out", str(root), "--quiet"]) == 0
+    return root
+
+
+def _gradient_frames(n: int, h: int, w: int, phase: int) -> np.ndarray:
+    """Smooth images (lossy H.264 keeps them close) with a flat blue of their own per frame
+    (which tells neighbours apart)."""
+    y, x = np.mgrid[0:h, 0:w]
+    frames = np.empty((n, h, w, 3), dtype=np.uint8)
+    for k in range(n):
+        frames[k, ..., 0] = x * 255 // (w - 1)
+        frames[k, ..., 1] = y * 255 // (h - 1)
+        frames[k, ..., 2] = (37 * k + phase) % 200 + 28
+    return frames
+
+
+@pytest.fixture(scope="module")
+def with_cameras(tmp_path_factory) -> tuple[Path, list[LeRobotEpisode]]:
+    rng = np.random.default_rng(7)
+    episodes = []
+    for e, n in enumerate((40, 25, 33)):
+        episodes.append(LeRobotEpisode(
+            fps=FPS, timestamps=np.arange(n) / FPS, state=rng.normal(size=(n, 4)), state_names=["j0", "j1", "j2", "g"],
+            action=rng.normal(size=(n, 2)), action_names=["a0", "a1"], task="fold the towel" if e != 1 else "fold it",
+            subtasks=["reach"] * 10 + ["grasp"] * (n - 10),
+            images={"head": _gradient_frames(n, 48, 64, 10 * e), "left_wrist": _gradient_frames(n, 32, 32, 7 * e)},
+            source=f"ep{e}"))
+    root = tmp_path_factory.mktemp("lerobot") / "cams"
+    write_dataset(root, episodes, robot_type="baxter")
+    return root, episodes
+
+
+def _data(root: Path) -> datasets.Dataset:
+    return datasets.Dataset.from_parquet(str(root / "data" / "chunk-000" / "file-000.parquet"))
+
+
+def _episodes(root: Path) -> datasets.Dataset:
+    return datasets.Dataset.from_parquet(str(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"))
+
+
+def test_the_layout_and_info(human):
+    info = json.loads((human / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0" and info["fps"] == FPS
+    assert info["total_episodes"] == 3 and info["total_tasks"] == 2 and info["splits"] == {"train": "0:3"}
+    assert info["features"]["observation.state"] == {"dtype": "float32", "shape": [23], "names": STATE_NAMES}
+    assert info["features"]["action"] == {"dtype": "float32", "shape": [16], "names": ACTION_NAMES}
+    assert info["features"]["subtask_index"]["dtype"] == "int64" and info["video_path"] is None
+    for rel in ("meta/stats.json", "meta/tasks.parquet", "meta/subtasks.parquet",
+                "meta/episodes/chunk-000/file-000.parquet", "data/chunk-000/file-000.parquet"):
+        assert (human / rel).is_file(), rel
+    table = pq.read_table(human / info["data_path"].format(chunk_index=0, file_index=0))
+    assert table.num_rows == info["total_frames"]
+    assert set(table.column_names) == {k for k, f in info["features"].items() if f["dtype"] != "video"}
+
+
+def test_frames_timestamps_and_episode_ranges(human):
+    data, eps = _data(human), _episodes(human)
+    assert data.features["observation.state"].length == 23 and data.features["action"].length == 16
+    ep_index = np.array(data["episode_index"])
+    assert len(data) == sum(eps["length"])
+    expected = [episodes_of(s)[0] for s in SOURCES]
+    assert eps["length"] == [len(e) for e in expected]
+    for row in eps:
+        i, lo, hi = row["episode_index"], row["dataset_from_index"], row["dataset_to_index"]
+        assert hi - lo == row["length"] and np.all(ep_index[lo:hi] == i) and ep_index.tolist().count(i) == row["length"]
+        frames = data.select(range(lo, hi))
+        k = np.arange(row["length"])
+        assert frames["frame_index"] == k.tolist() and frames["index"] == list(range(lo, hi))
+        assert np.array_equal(np.array(frames["timestamp"], dtype=np.float32), (k / FPS).astype(np.float32))
+        src = expected[i]
+        assert np.array_equal(np.array(frames["observation.state"]), src.state.astype(np.float32))
+        assert np.array_equal(np.array(frames["action"]), src.action.astype(np.float32))
+    assert eps["dataset_from_index"][0] == 0 and eps["dataset_to_index"][-1] == len(data)
+    assert all(a == b for a, b in zip(eps["dataset_to_index"][:-1], eps["dataset_from_index"][1:]))
+
+
+def test_tasks_and_subtasks_as_lerobot_reads_them(human):
+    data, eps = _data(human), _episodes(human)
+    tasks = pd.read_parquet(human / "meta" / "tasks.parquet")  # lerobot: tasks.iloc[task_index].name
+    subtasks = pd.read_parquet(human / "meta" / "subtasks.parquet")
+    assert list(tasks.index) == ["fold the t-shirt", "fold the towel"] and list(tasks["task_index"]) == [0, 1]
+    assert list(subtasks["subtask_index"]) == list(range(len(subtasks)))
+    assert eps["tasks"] == [["fold the t-shirt"], ["fold the t-shirt"], ["fold the towel"]]
+    names = np.array(subtasks.index)
+    for row in eps:
+        lo, hi = row["dataset_from_index"], row["dataset_to_index"]
+        frames = data.select(range(lo, hi))
+        assert {tasks.iloc[t].name for t in frames["task_index"]} == set(row["tasks"])
+        labels = names[np.array(frames["subtask_index"])]
+        source = SOURCES[row["episode_index"]]
+        (episode,) = load_episodes_of(source)
+        actions = segment(episode)
+        # Frame k is at the latest first sample of the poses + k/fps: each action's middle frame carries its label.
+        start_ns = max(int(episode.positions[h].times_ns[0]) for h in ("left", "right"))
+        for a in actions:
+            k = int(((a.start_ns + a.end_ns) // 2 - start_ns) * FPS // 1_000_000_000)
+            if 0 <= k < len(labels):
+                assert labels[k] == a.label, (source, a.label)
+        assert set(labels) == {a.label for a in actions} | {IDLE}
+
+
+def _recomputed(values: np.ndarray) -> dict[str, np.ndarray]:
+    v = values.reshape(len(values), -1).astype(np.float64)
+    return {"min": v.min(0), "max": v.max(0), "mean": v.mean(0), "std": v.std(0)}
+
+
+def test_stats_equal_the_data(human):
+    stats = json.loads((human / "meta" / "stats.json").read_text())
+    table = pq.read_table(human / "data" / "chunk-000" / "file-000.parquet")
+    eps = _episodes(human)
+    for key in table.column_names:
+        values = np.array(table[key].to_pylist())
+        want = _recomputed(values)
+        for name, value in want.items():
+            np.testing.assert_allclose(np.ravel(stats[key][name]), value, rtol=1e-9, atol=1e-12, err_msg=f"{key} {name}")
+        assert stats[key]["count"] == [len(values)]
+        for q in QUANTILES:
+            name = f"q{round(q * 100):02d}"
+            np.testing.assert_allclose(np.ravel(stats[key][name]), np.quantile(values.reshape(len(values), -1), q, axis=0))
+        for row in eps:  # and per episode, in the episodes file
+            part = values[row["dataset_from_index"]:row["dataset_to_index"]]
+            np.testing.assert_allclose(np.ravel(row[f"stats/{key}/mean"]), _recomputed(part)["mean"], rtol=1e-9, atol=1e-12)
+            assert row[f"stats/{key}/count"] == [len(part)]
+
+
+def test_every_video_frame_decodes_at_its_timestamp(with_cameras):
+    root, episodes = with_cameras
+    info = json.loads((root / "meta" / "info.json").read_text())
+    data, eps = _data(root), _episodes(root)
+    assert info["robot_type"] == "baxter" and info["total_frames"] == len(data) == sum(map(len, episodes))
+    for cam in ("head", "left_wrist"):
+        key = f"observation.images.{cam}"
+        ft = info["features"][key]
+        h, w = episodes[0].images[cam].shape[1:3]
+        assert ft["dtype"] == "video" and ft["shape"] == [h, w, 3] and ft["names"] == ["height", "width", "channels"]
+        assert ft["info"]["video.codec"] == "h264" and ft["info"]["video.pix_fmt"] == "yuv420p"
+        assert ft["info"]["video.fps"] == FPS and (ft["info"]["video.height"], ft["info"]["video.width"]) == (h, w)
+        path = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
+        with av.open(str(path)) as f:
+            decoded = [(float(fr.time), fr.to_ndarray(format="rgb24")) for fr in f.decode(video=0)]
+        assert len(decoded) == len(data)
+        source = np.concatenate([ep.images[cam] for ep in episodes])
+        for row in eps:
+            lo, frm = row["dataset_from_index"], row[f"videos/{key}/from_timestamp"]
+            assert row[f"videos/{key}/to_timestamp"] == pytest.approx(frm + row["length"] / FPS)
+            for k in range(row["length"]):  # lerobot looks a frame up at from_timestamp + timestamp
+                t, image = decoded[lo + k]
+                assert t == pytest.approx(frm + data[lo + k]["timestamp"], abs=1e-4)
+                errors = {j: np.abs(image.astype(int) - source[lo + j]).mean() for j in (k - 1, k, k + 1)
+                          if 0 <= j < row["length"]}
+                assert errors[k] < 6 and min(errors, key=errors.get) == k, "the frame of its own index"
+        stats = json.loads((root / "meta" / "stats.json").read_text())[key]
+        pixels = source.reshape(-1, 3) / 255.0
+        np.testing.assert_allclose(np.array(stats["mean"]).reshape(3), pixels.mean(0))
+        np.testing.assert_allclose(np.array(stats["std"]).reshape(3), pixels.std(0))
+        assert np.array(stats["min"]).shape == (3, 1, 1) and stats["count"] == [len(source)]
+
+
+def test_datasets_loads_the_whole_data_folder(with_cameras):
+    root, episodes = with_cameras
+    ds = datasets.load_dataset("parquet", data_dir=str(root / "data"), split="train")
+    assert len(ds) == sum(map(len, episodes))
+    assert ds.features["observation.state"].length == 4
+    assert sorted(set(ds["episode_index"])) == [0, 1, 2]
+    subtasks = pd.read_parquet(root / "meta" / "subtasks.parquet")
+    assert list(subtasks.index) == ["reach", "grasp"]
+
+
+def test_the_writer_refuses_what_lerobot_could_not_read(tmp_path):
+    from teleop_aog.export.errors import ExportError
+
+    good = LeRobotEpisode(fps=10, timestamps=np.arange(5) / 10, state=np.zeros((5, 2)), state_names=["a", "b"],
+                          action=np.zeros((5, 1)), action_names=["u"], task="t", source="ep")
+    with pytest.raises(ExportError, match="timestamp 4"):
+        write_dataset(tmp_path / "a", [LeRobotEpisode(**{**good.__dict__, "timestamps": np.array([0, .1, .2, .3, .5])})])
+    with pytest.raises(ExportError, match="NaN"):
+        write_dataset(tmp_path / "b", [LeRobotEpisode(**{**good.__dict__, "state": np.full((5, 2), np.nan)})])
+    with pytest.raises(ExportError, match="even H and W"):
+        write_dataset(tmp_path / "c", [LeRobotEpisode(**{**good.__dict__, "images": {"c": np.zeros((5, 3, 4, 3), np.uint8)}})])
+    with pytest.raises(ExportError, match="differ"):
+        write_dataset(tmp_path / "d", [good, LeRobotEpisode(**{**good.__dict__, "fps": 20})])
+
+
+def _one_error_line(capsys, *needles: str) -> None:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("teleop export: "), err
+    for needle in needles:
+        assert needle in err[0], err[0]
+
+
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n but no more")
+    assert main(["export", str(bad), "--format", "lerobot", "--out", str(tmp_path / "ds")]) == 2
+    _one_error_line(capsys, str(bad), "truncated")
+    empty = tmp_path / "F_000.mcap"
+    write_recording(empty, [(f"teleop/{RIG}/scene", scene_payload(0, T0_NS, rig=RIG), T0_NS),
+                            (f"teleop/{RIG}/events", event_payload(0, T0_NS, "episode_start"), T0_NS),
+                            (f"teleop/{RIG}/events", event_payload(1, T0_NS + 10**9, "episode_end"), T0_NS + 10**9)])
+    assert main(["export", str(empty), "--format", "lerobot", "--out", str(tmp_path / "ds")]) == 2
+    _one_error_line(capsys, str(empty), "without poses")
+    assert not (tmp_path / "ds").exists()
+    assert main(["export", str(SOURCES[0]), "--format", "lerobot", "--out", str(tmp_path), "--quiet"]) == 2
+    _one_error_line(capsys, str(tmp_path), "not an empty directory")
+    assert main(["export", str(SOURCES[0]), "--format", "lerobot", "--out", str(tmp_path / "z"), "--fps", "0"]) == 2
+    _one_error_line(capsys, "--fps 0")
