@@ -13,6 +13,10 @@ second (docs/export.md "LeRobot"):
 - the subtask of a frame: the label of the atomic action (``learner.segment``: the garment
   keypoints grasped, e.g. ``left_sleeve`` or ``left_hem+right_hem``) whose grasp..release span
   holds it, ``idle`` between actions;
+- ``observation.environment_state`` (3 per keypoint): where the garment's keypoints are, in
+  ``vr_world`` (from the scene's garment pose, keypoints and calibration; the same in every
+  frame of an episode), ``<keypoint>.x/y/z`` in the keypoints' sorted order: what ``lerobot``'s
+  ACT and diffusion policies need without a camera, so a dataset holds one garment;
 - the task: ``fold the <garment>`` (the scene's garment), unless one is given.
 
 Frame k is at ``start + k / fps``, ``start`` the latest first sample of the three poses, up to
@@ -147,8 +151,12 @@ def episodes_of(path: str | Path, *, fps: int = DEFAULT_FPS, task: str | None = 
             actions = segment(ep)
         except LearnerError as exc:
             raise ExportError(f"{path}: {exc}") from None
+        keypoints = sorted(ep.scene.garment.keypoints)
+        vr_from_garment = ep.scene.garment_from_vr().inv()
+        points = vr_from_garment.apply(np.array([(*ep.scene.garment.keypoints[k], 0.0) for k in keypoints]))
         out.append(LeRobotEpisode(
             fps=fps, timestamps=np.arange(n) / fps, state=state, state_names=STATE_NAMES, action=action,
             action_names=ACTION_NAMES, task=task or f"fold the {ep.scene.garment.type}", subtasks=_labels(actions, at),
-            source=str(path)))
+            source=str(path), env_state=np.tile(points.reshape(-1), (n, 1)),
+            env_state_names=[f"{k}.{c}" for k in keypoints for c in "xyz"]))
     return out

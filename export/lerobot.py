@@ -6,8 +6,8 @@ kind, which ``lerobot`` reads as it reads its own first file:
 
 - ``meta/info.json``: ``codebase_version`` ``v3.0``, fps, totals, the path templates and the
   features (dtype, shape, names; a video's encoding under ``info``);
-- ``data/chunk-000/file-000.parquet``: one row per frame: ``observation.state`` and ``action``
-  (fixed-size float32 lists), ``timestamp`` (float32, ``frame_index / fps``), ``frame_index``,
+- ``data/chunk-000/file-000.parquet``: one row per frame: ``observation.state``, ``action`` and,
+  if given, ``observation.environment_state`` (fixed-size float32 lists), ``timestamp`` (float32, ``frame_index / fps``), ``frame_index``,
   ``episode_index``, ``index`` (over the dataset), ``task_index`` and, with subtasks,
   ``subtask_index``;
 - ``meta/episodes/chunk-000/file-000.parquet``: one row per episode: ``episode_index``,
@@ -64,7 +64,9 @@ class LeRobotEpisode:
     ``timestamps`` (N,) seconds from the episode's start, each ``k / fps``; ``state`` (N, S) and
     ``action`` (N, A) with ``state_names`` and ``action_names``; ``images[camera]`` (N, H, W, 3)
     uint8 (H and W even: yuv420p halves them); ``subtasks`` N labels or None; ``task`` the
-    episode's task; ``source`` names where it came from, for errors.
+    episode's task; ``env_state`` (N, E) with ``env_state_names`` or None: what ``lerobot``
+    calls the environment state (object poses: its policies ACT and diffusion need it or a
+    camera); ``source`` names where it came from, for errors.
     """
 
     fps: int
@@ -77,6 +79,8 @@ class LeRobotEpisode:
     subtasks: Sequence[str] | None = None
     images: dict[str, np.ndarray] = field(default_factory=dict)
     source: str = ""
+    env_state: np.ndarray | None = None
+    env_state_names: Sequence[str] = ()
 
     def __len__(self) -> int:
         return len(self.timestamps)
@@ -109,8 +113,13 @@ def _check(episodes: Sequence[LeRobotEpisode]) -> None:
         if ep.state.shape != (n, len(ep.state_names)) or ep.action.shape != (n, len(ep.action_names)):
             raise ExportError(f"{where}: state {ep.state.shape} or action {ep.action.shape} do not match "
                               f"{n} frames and their names")
-        if not (np.isfinite(ep.state).all() and np.isfinite(ep.action).all()):
-            raise ExportError(f"{where}: state or action has a NaN or an infinity")
+        if (ep.env_state is None) != (first.env_state is None) or list(ep.env_state_names) != list(first.env_state_names):
+            raise ExportError(f"{where}: environment state names differ from the first episode's")
+        env = np.zeros((n, 0)) if ep.env_state is None else ep.env_state
+        if env.shape != (n, len(ep.env_state_names if ep.env_state is not None else ())):
+            raise ExportError(f"{where}: environment state {env.shape} does not match {n} frames and its names")
+        if not (np.isfinite(ep.state).all() and np.isfinite(ep.action).all() and np.isfinite(env).all()):
+            raise ExportError(f"{where}: state, action or environment state has a NaN or an infinity")
         off = np.abs(np.asarray(ep.timestamps, dtype=np.float64) - np.arange(n) / ep.fps)
         if off.max() > TOLERANCE_S:
             raise ExportError(f"{where}: timestamp {int(off.argmax())} is {off.max():.6f} s off k/fps")
@@ -230,6 +239,9 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
         "observation.state": {"dtype": "float32", "shape": [len(first.state_names)], "names": list(first.state_names)},
         "action": {"dtype": "float32", "shape": [len(first.action_names)], "names": list(first.action_names)},
     }
+    if first.env_state is not None:
+        features["observation.environment_state"] = {"dtype": "float32", "shape": [len(first.env_state_names)],
+                                                     "names": list(first.env_state_names)}
     for key in cameras:
         h, w, c = first.images[key].shape[1:]
         features[f"observation.images.{key}"] = {"dtype": "video", "shape": [h, w, c],
@@ -248,6 +260,8 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
     columns = {
         "observation.state": np.concatenate([ep.state for ep in episodes]).astype(np.float32),
         "action": np.concatenate([ep.action for ep in episodes]).astype(np.float32),
+        **({"observation.environment_state": np.concatenate([ep.env_state for ep in episodes]).astype(np.float32)}
+           if first.env_state is not None else {}),
         "timestamp": (frame_index / fps).astype(np.float32),
         "frame_index": frame_index,
         "episode_index": np.concatenate([np.full(n, i, dtype=np.int64) for i, n in enumerate(lengths)]),

@@ -12,8 +12,9 @@ JSON. A bad file in a directory is reported on one line after the others are wri
 
 ``--format lerobot``: every episode of PATH in one dataset at DIR. From a recording this is the
 HUMAN's data, a stand-in: observation.state = the head's and controllers' poses and the grips,
-action = the controllers' poses and grips of the next frame, and per frame the atomic action
-the learner's segmentation puts it in (``subtask_index``, meta/subtasks.parquet); no cameras.
+action = the controllers' poses and grips of the next frame, observation.environment_state =
+the garment's keypoints (one garment per dataset), and per frame the atomic action the
+learner's segmentation puts it in (``subtask_index``, meta/subtasks.parquet); no cameras.
 The robot-side export (Baxter's joint states and commands, its cameras, from a replay) comes
 with the replay's ``--robot-mcap``. Any bad file stops it before anything is written (exit 2).
 """
@@ -89,6 +90,9 @@ def _dataset(args: argparse.Namespace, say) -> int:
     episodes = []
     for i, f in enumerate(files, 1):
         found = episodes_of(f, fps=args.fps, task=args.task)
+        if episodes and found and list(found[0].env_state_names) != list(episodes[0].env_state_names):
+            raise ExportError(f"{f}: another garment than {files[0]}'s: a dataset holds one garment "
+                              "(its keypoints are the environment state)")
         episodes += found
         say(f"[{i}/{len(files)}] {f}: {len(found)} episode{'s' * (len(found) != 1)}, {sum(map(len, found))} frames")
     summary = write_dataset(args.out, episodes, progress=say)

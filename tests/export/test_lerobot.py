@@ -22,7 +22,7 @@ from teleop_aog.fixtures import recordings
 from teleop_aog.learner.episode import load_episodes_of
 from teleop_aog.learner.segment import segment
 
-SOURCES = [recordings("t-shirt")[0], recordings("t-shirt")[3], recordings("towel")[0]]  # A_000, B_000, towel F_000
+SOURCES = [recordings("t-shirt")[i] for i in (0, 3, 15)]  # A_000, B_000, F_000
 FPS = 30
 
 
@@ -72,9 +72,13 @@ def _episodes(root: Path) -> datasets.Dataset:
 def test_the_layout_and_info(human):
     info = json.loads((human / "meta" / "info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["fps"] == FPS
-    assert info["total_episodes"] == 3 and info["total_tasks"] == 2 and info["splits"] == {"train": "0:3"}
+    assert info["total_episodes"] == 3 and info["total_tasks"] == 1 and info["splits"] == {"train": "0:3"}
     assert info["features"]["observation.state"] == {"dtype": "float32", "shape": [23], "names": STATE_NAMES}
     assert info["features"]["action"] == {"dtype": "float32", "shape": [16], "names": ACTION_NAMES}
+    env = info["features"]["observation.environment_state"]
+    keypoints = sorted(load_episodes_of(SOURCES[0])[0].scene.garment.keypoints)
+    assert env["dtype"] == "float32" and env["names"] == [f"{k}.{c}" for k in keypoints for c in "xyz"]
+    assert env["shape"] == [3 * len(keypoints)] and "left_sleeve.x" in env["names"]
     assert info["features"]["subtask_index"]["dtype"] == "int64" and info["video_path"] is None
     for rel in ("meta/stats.json", "meta/tasks.parquet", "meta/subtasks.parquet",
                 "meta/episodes/chunk-000/file-000.parquet", "data/chunk-000/file-000.parquet"):
@@ -101,6 +105,7 @@ def test_frames_timestamps_and_episode_ranges(human):
         src = expected[i]
         assert np.array_equal(np.array(frames["observation.state"]), src.state.astype(np.float32))
         assert np.array_equal(np.array(frames["action"]), src.action.astype(np.float32))
+        assert np.array_equal(np.array(frames["observation.environment_state"]), src.env_state.astype(np.float32))
     assert eps["dataset_from_index"][0] == 0 and eps["dataset_to_index"][-1] == len(data)
     assert all(a == b for a, b in zip(eps["dataset_to_index"][:-1], eps["dataset_from_index"][1:]))
 
@@ -109,9 +114,9 @@ def test_tasks_and_subtasks_as_lerobot_reads_them(human):
     data, eps = _data(human), _episodes(human)
     tasks = pd.read_parquet(human / "meta" / "tasks.parquet")  # lerobot: tasks.iloc[task_index].name
     subtasks = pd.read_parquet(human / "meta" / "subtasks.parquet")
-    assert list(tasks.index) == ["fold the t-shirt", "fold the towel"] and list(tasks["task_index"]) == [0, 1]
+    assert list(tasks.index) == ["fold the t-shirt"] and list(tasks["task_index"]) == [0]
     assert list(subtasks["subtask_index"]) == list(range(len(subtasks)))
-    assert eps["tasks"] == [["fold the t-shirt"], ["fold the t-shirt"], ["fold the towel"]]
+    assert eps["tasks"] == [["fold the t-shirt"]] * 3
     names = np.array(subtasks.index)
     for row in eps:
         lo, hi = row["dataset_from_index"], row["dataset_to_index"]
@@ -195,6 +200,9 @@ def test_datasets_loads_the_whole_data_folder(with_cameras):
     assert sorted(set(ds["episode_index"])) == [0, 1, 2]
     subtasks = pd.read_parquet(root / "meta" / "subtasks.parquet")
     assert list(subtasks.index) == ["reach", "grasp"]
+    tasks = pd.read_parquet(root / "meta" / "tasks.parquet")
+    assert list(tasks.index) == ["fold the towel", "fold it"]
+    assert [tasks.iloc[t].name for t in sorted(set(ds["task_index"]))] == ["fold the towel", "fold it"]
 
 
 def test_the_writer_refuses_what_lerobot_could_not_read(tmp_path):
@@ -235,3 +243,6 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys):
     _one_error_line(capsys, str(tmp_path), "not an empty directory")
     assert main(["export", str(SOURCES[0]), "--format", "lerobot", "--out", str(tmp_path / "z"), "--fps", "0"]) == 2
     _one_error_line(capsys, "--fps 0")
+    towel = recordings("towel")[0]
+    assert main(["export", str(SOURCES[0]), str(towel), "--format", "lerobot", "--out", str(tmp_path / "z"), "--quiet"]) == 2
+    _one_error_line(capsys, str(towel), "one garment")
