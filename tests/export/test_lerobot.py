@@ -246,3 +246,32 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys):
     towel = recordings("towel")[0]
     assert main(["export", str(SOURCES[0]), str(towel), "--format", "lerobot", "--out", str(tmp_path / "z"), "--quiet"]) == 2
     _one_error_line(capsys, str(towel), "one garment")
+
+
+def _lerobot_features(info: dict) -> datasets.Features:
+    """``lerobot.datasets.utils.get_hf_features_from_features`` (0.4.x) for our dtypes."""
+    out = {}
+    for key, ft in info["features"].items():
+        if ft["dtype"] == "video":
+            continue
+        value = datasets.Value(dtype=ft["dtype"])
+        out[key] = value if ft["shape"] == [1] else datasets.Sequence(length=ft["shape"][0], feature=value)
+    return datasets.Features(out)
+
+
+@pytest.mark.parametrize("which", ["human", "with_cameras"])
+def test_the_data_loads_with_the_features_lerobot_builds_from_info(which, request):
+    """``LeRobotDataset.load_hf_dataset``: every data file through ``Dataset.from_parquet`` with
+    the features made from info.json; the episodes file without its stats columns."""
+    fixture = request.getfixturevalue(which)
+    root = fixture if isinstance(fixture, Path) else fixture[0]
+    info = json.loads((root / "meta" / "info.json").read_text())
+    paths = sorted(str(p) for p in (root / "data").glob("*/*.parquet"))
+    ds = datasets.Dataset.from_parquet(paths, features=_lerobot_features(info))
+    assert len(ds) == info["total_frames"]
+    eps = datasets.Dataset.from_parquet(sorted(str(p) for p in (root / "meta" / "episodes").glob("*/*.parquet")))
+    eps = eps.select_columns([k for k in eps.features if not k.startswith("stats/")])
+    assert len(eps) == info["total_episodes"] and eps[-1]["dataset_to_index"] == info["total_frames"]
+    for key in info["features"]:
+        if info["features"][key]["dtype"] == "video":
+            assert f"videos/{key}/from_timestamp" in eps.column_names
