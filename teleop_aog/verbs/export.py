@@ -96,7 +96,7 @@ def _dataset(args: argparse.Namespace, say) -> int:
         episodes += found
         say(f"[{i}/{len(files)}] {f}: {len(found)} episode{'s' * (len(found) != 1)}, {sum(map(len, found))} frames")
     summary = write_dataset(args.out, episodes, progress=say)
-    print(f"wrote a LeRobotDataset v3.0 at {summary.root}: {summary.episodes} episodes, {summary.frames} frames "
+    print(f"wrote a LeRobotDataset v3.0 at {summary.root}: {summary.episodes} episode{'s' * (summary.episodes != 1)}, {summary.frames} frames "
           f"at {args.fps} fps, {len(summary.tasks)} task{'s' * (len(summary.tasks) != 1)}, {len(summary.subtasks)} subtasks")
     return 0
 
