@@ -39,7 +39,9 @@ from __future__ import annotations
 
 import re
 import shutil
+import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,6 +56,8 @@ POSE = "geometry_msgs/msg/PoseStamped"
 JOY = "sensor_msgs/msg/Joy"
 TF = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
+#: Seconds between progress lines while a bag is written.
+PROGRESS_S = 2.0
 
 _NOT_IN_A_NAME = re.compile(r"[^A-Za-z0-9_/]")
 
@@ -153,6 +157,32 @@ class _Builder:
         return self.String(data=payload.decode("utf-8"))
 
 
+def _survey(path: Path) -> tuple[bool, list]:
+    """Whether the recording has poses, and its transforms ((message, decoded) in log-time
+    order): what must be known before the first message is written."""
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.messages import InvalidMessage, decode, parse_key
+    from teleop_aog.recorder.reader import read_messages
+
+    poses, tfs = False, []
+    try:
+        for m in read_messages(path, log_time_order=False):
+            key = parse_key(m.topic)
+            if key is None:
+                continue
+            if key.kind == "pose":
+                poses = True
+            elif key.kind == "tf":
+                try:
+                    tfs.append((m, decode("foxglove.FrameTransform", m.data)))
+                except InvalidMessage:
+                    pass
+    except RecorderError as exc:
+        raise ExportError(str(exc)) from None
+    tfs.sort(key=lambda md: md[0].log_time_ns)
+    return poses, tfs
+
+
 def _decoded(path: Path):
     """(message, decoded or None, kind) of every message of the recording, in log-time order."""
     from teleop_aog.recorder.errors import RecorderError
@@ -174,11 +204,11 @@ def _decoded(path: Path):
         raise ExportError(str(exc)) from None
 
 
-def write_bag(path: str | Path, bag: str | Path) -> BagSummary:
+def write_bag(path: str | Path, bag: str | Path, progress: Callable[[str], None] | None = None) -> BagSummary:
     """Write the recording ``path`` as the rosbag2 directory ``bag`` (which must not exist).
 
     The bag is written beside its final name and renamed when complete, so a failed export
-    leaves nothing at ``bag``.
+    leaves nothing at ``bag``. ``progress`` hears a line every :data:`PROGRESS_S` of writing.
 
     Raises
     ------
@@ -191,15 +221,14 @@ def write_bag(path: str | Path, bag: str | Path) -> BagSummary:
     path, bag = Path(path), Path(bag)
     if bag.exists():
         raise ExportError(f"{bag}: already exists; remove it or choose another --out")
-    messages = list(_decoded(path))
-    if not any(kind == "pose" for _, _, kind in messages):
+    has_poses, tfs = _survey(path)
+    if not has_poses:
         raise ExportError(f"{path}: no pose messages (teleop/<rig>/{{head,left,right}}/pose): not an episode of a teleop recording")
     ts = _typestore()
     build = _Builder(ts)
     summary = BagSummary(source=path, bag=bag)
     skipped: Counter = Counter()
 
-    tfs = [(m, d) for m, d, kind in messages if kind == "tf"]
     values: dict[tuple[str, str], set] = {}
     for _, d in tfs:
         values.setdefault((d.parent_frame_id, d.child_frame_id), set()).add(
@@ -231,7 +260,11 @@ def write_bag(path: str | Path, bag: str | Path) -> BagSummary:
                     first.setdefault((d.parent_frame_id, d.child_frame_id), (m, d))
                 transforms = [build.transform(d, m.log_time_ns) for m, d in first.values()]
                 write("/tf_static", TF, tfs[0][0].log_time_ns, build.TFMessage(transforms=transforms), latched=True)
-            for m, d, kind in messages:
+            shown = time.monotonic()
+            for m, d, kind in _decoded(path):
+                if progress is not None and time.monotonic() - shown > PROGRESS_S:
+                    shown = time.monotonic()
+                    progress(f"{path}: {sum(summary.topics.values())} messages written")
                 if d is None:
                     skipped[m.topic] += 1
                 elif kind == "pose":

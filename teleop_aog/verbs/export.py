@@ -58,7 +58,7 @@ def _bags(args: argparse.Namespace, say) -> int:
     for i, (f, bag) in enumerate(jobs, 1):
         t = time.monotonic()
         try:
-            summary = write_bag(f, bag)
+            summary = write_bag(f, bag, progress=say)
         except ExportError as exc:
             problems.append(str(exc))
             continue

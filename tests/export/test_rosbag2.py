@@ -232,3 +232,15 @@ def test_teleop_export_runs_as_a_command(tmp_path):
     assert out.stdout.startswith("wrote 1 bag (") and "teleop export: [1/1]" in out.stderr
     got, _ = _read_anyreader(tmp_path / "F_000")
     assert got == _expected(fixture)
+
+
+def test_a_long_write_says_how_far_it_got(tmp_path, monkeypatch):
+    from teleop_aog.export import rosbag2
+
+    monkeypatch.setattr(rosbag2, "PROGRESS_S", -1.0)
+    lines = []
+    write_recording(tmp_path / "a.mcap", small_episode(0.2))
+    summary = write_bag(tmp_path / "a.mcap", tmp_path / "bag", progress=lines.append)
+    counts = [int(line.removeprefix(f"{tmp_path / 'a.mcap'}: ").split()[0]) for line in lines]
+    assert len(counts) > 10 and counts == sorted(counts) and counts[-1] < summary.messages
+    assert lines[-1].endswith(" messages written")
