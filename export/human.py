@@ -104,8 +104,10 @@ def _labels(actions, at: np.ndarray) -> list[str]:
     return labels
 
 
-def episodes_of(path: str | Path, *, fps: int = DEFAULT_FPS, task: str | None = None) -> list[LeRobotEpisode]:
-    """The episodes of the recording ``path`` as :class:`LeRobotEpisode` (module docstring).
+def episodes_of(path: str | Path, *, fps: int = DEFAULT_FPS, task: str | None = None,
+                scene_info: str | Path | None = None) -> list[LeRobotEpisode]:
+    """The episodes of the recording ``path`` as :class:`LeRobotEpisode` (module docstring);
+    ``scene_info``: a ``teleop.SceneInfo`` JSON file for a recording made without one.
 
     Raises
     ------
@@ -113,13 +115,13 @@ def episodes_of(path: str | Path, *, fps: int = DEFAULT_FPS, task: str | None = 
         For a file the recorder cannot read, a recording the learner cannot read (no scene),
         or an episode without the head's and both controllers' poses.
     """
-    from teleop_aog.learner.episode import load_episodes_of
+    from teleop_aog.learner.episode import load_episodes_of, load_scene_info
     from teleop_aog.learner.errors import LearnerError
     from teleop_aog.learner.segment import segment
 
     path = Path(path)
     try:
-        learned = load_episodes_of(path)
+        learned = load_episodes_of(path, load_scene_info(scene_info) if scene_info is not None else None)
     except LearnerError as exc:
         raise ExportError(str(exc)) from None
     out = []

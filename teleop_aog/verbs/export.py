@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rosbag2: the folder for the bags; lerobot: the dataset's root (new or empty)")
     parser.add_argument("--fps", type=int, default=30, help="lerobot: frames per second (default 30)")
     parser.add_argument("--task", help='lerobot: the task of every episode (default "fold the <garment>")')
+    parser.add_argument("--scene-info", metavar="FILE",
+                        help="lerobot: a teleop.SceneInfo JSON for recordings made without one (as teleop learn takes)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
@@ -89,7 +91,7 @@ def _dataset(args: argparse.Namespace, say) -> int:
         raise ExportError(str(exc)) from None
     episodes = []
     for i, f in enumerate(files, 1):
-        found = episodes_of(f, fps=args.fps, task=args.task)
+        found = episodes_of(f, fps=args.fps, task=args.task, scene_info=args.scene_info)
         if episodes and found and list(found[0].env_state_names) != list(episodes[0].env_state_names):
             raise ExportError(f"{f}: another garment than {files[0]}'s: a dataset holds one garment "
                               "(its keypoints are the environment state)")

@@ -275,3 +275,18 @@ def test_the_data_loads_with_the_features_lerobot_builds_from_info(which, reques
     for key in info["features"]:
         if info["features"][key]["dtype"] == "video":
             assert f"videos/{key}/from_timestamp" in eps.column_names
+
+
+def test_a_recording_without_a_scene_needs_scene_info(tmp_path, capsys):
+    from helpers_mcap import small_episode
+
+    path = tmp_path / "F_000.mcap"
+    write_recording(path, [m for m in small_episode(1.0) if not m[0].endswith("/scene")])
+    assert main(["export", str(path), "--format", "lerobot", "--out", str(tmp_path / "a"), "--quiet"]) == 2
+    _one_error_line(capsys, str(path), "--scene-info")
+    scene = tmp_path / "scene.json"
+    scene.write_bytes(scene_payload(0, T0_NS, rig=RIG))
+    assert main(["export", str(path), "--format", "lerobot", "--out", str(tmp_path / "b"), "--quiet",
+                 "--scene-info", str(scene)]) == 0
+    info = json.loads((tmp_path / "b" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 1 and info["total_frames"] == 30
