@@ -47,13 +47,16 @@ def _bags(args: argparse.Namespace, say) -> int:
     from teleop_aog.recorder.errors import RecorderError
     from teleop_aog.recorder.reader import find_recordings
 
-    jobs = []
+    jobs, seen = [], set()
     for given in map(Path, args.path):
         try:
             files = find_recordings(given)
         except RecorderError as exc:
             raise ExportError(str(exc)) from None
         for f in files:
+            if f.resolve() in seen:  # named twice (a file and its directory): one bag
+                continue
+            seen.add(f.resolve())
             rel = f.relative_to(given).with_suffix("") if given.is_dir() else Path(f.stem)
             jobs.append((f, args.out / rel))
     problems, written, messages = [], 0, 0

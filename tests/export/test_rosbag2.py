@@ -174,7 +174,7 @@ def test_a_directory_keeps_its_tree_one_bag_per_file(tmp_path, capsys):
     src = tmp_path / "session"
     write_recording(src / "a" / "F_000.mcap", small_episode(0.5))
     write_recording(src / "F_001.mcap", small_episode(0.5, episode=1))
-    assert main(["export", str(src), "--format", "rosbag2", "--out", str(tmp_path / "out")]) == 0
+    assert main(["export", str(src), str(src / "F_001.mcap"), "--format", "rosbag2", "--out", str(tmp_path / "out")]) == 0
     out = capsys.readouterr()
     assert "wrote 2 bags" in out.out and "[2/2]" in out.err
     assert sorted(p.parent.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("metadata.yaml")) \
