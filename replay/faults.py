@@ -81,8 +81,8 @@ class FaultyDriver(Driver):
         return self.inner.garment
 
     @property
-    def config(self):
-        return self.inner.config
+    def grasp_radius(self) -> float:
+        return self.inner.grasp_radius
 
     @property
     def connected(self) -> bool:

@@ -174,6 +174,13 @@ class Driver(ABC):
     def cloth_model(self) -> ClothModel:
         """The cloth's flat layout (:class:`ClothModel`); its nodes are ``state().cloth_vertices``'."""
 
+    @property
+    def grasp_radius(self) -> float:
+        """How far from the fingertip, in x-y (m), a closing gripper takes hold of cloth: an
+        executor snaps a grasp point that strays further than this onto the cloth. A driver
+        whose gripper reaches otherwise says so; 0.04 m, :class:`robot.sim.SimConfig`'s, else."""
+        return 0.04
+
     # -- online control: one control cycle at a time (robot.follow drives these) ---------
     @property
     @abstractmethod

@@ -200,8 +200,7 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     sim0, wall0 = driver.state(links=False).time_s, time.perf_counter()
     before = driver.state(links=False)
     tri = before.cloth_triangles
-    radius = getattr(getattr(driver, "config", None), "grasp_radius", 0.04)
-    strokes = [_snap(driver, s, before.cloth_vertices, radius * 0.75) for s in action.strokes]
+    strokes = [_snap(driver, s, before.cloth_vertices, driver.grasp_radius * 0.75) for s in action.strokes]
     world_from_garment = driver.workspace.world_from_garment
     h0, h1 = config.grasp_height, config.approach_height
 

@@ -443,6 +443,10 @@ class PybulletBaxter(Driver):
     def control_period(self) -> float:
         return self.config.dt
 
+    @property
+    def grasp_radius(self) -> float:
+        return self.config.grasp_radius
+
     def joint_state(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         self._require()
         return self._q[arm].copy(), self._dq[arm].copy()

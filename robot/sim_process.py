@@ -236,6 +236,10 @@ class ProcessBaxter(Driver):
     def control_period(self) -> float:
         return self.model.control_period
 
+    @property
+    def grasp_radius(self) -> float:
+        return self.model.grasp_radius
+
     def joint_state(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         return self.model.joint_state(arm)
 

@@ -79,3 +79,17 @@ def test_a_nudged_garment_is_registered_before_the_next_action_is_planned(towel_
         assert (dx, dy) == pytest.approx((0.04, 0.02), abs=0.004) and np.degrees(yaw) == pytest.approx(6.0, abs=0.5)
         assert set(f.value for f in state.values()) == {FLAT}  # pushed, not folded
         assert after.area == pytest.approx(before.area, rel=0.03)
+
+
+def test_the_grasp_radius_comes_through_the_driver_seam_not_a_sim_config():
+    # robot.fold snaps strokes by Driver.grasp_radius: every driver answers it, the fault
+    # injector by asking the driver it wraps, with no sim config of its own to expose
+    from teleop_aog.replay.faults import FaultyDriver
+    from teleop_aog.robot.sim import PybulletBaxter
+    from teleop_aog.robot.sim_process import ProcessBaxter
+
+    config = SimConfig(garment="towel", grasp_radius=0.03)
+    sim, apart = PybulletBaxter(config), ProcessBaxter(config)
+    faulty = FaultyDriver(sim, FaultConfig())
+    assert sim.grasp_radius == apart.grasp_radius == faulty.grasp_radius == 0.03
+    assert not hasattr(faulty, "config")
