@@ -18,15 +18,15 @@ Everything that reads the world (:meth:`grasp`, :meth:`release`, :meth:`state`,
 waits for the step in flight, then runs in the child, and the arms' commanded joints come
 back into the model. Observers get the child's states, sampled there at their periods. An
 error in the child (a cloth blow-up) is raised here by the next call; a child that dies is a
-:class:`RobotError` naming its exit code. The child ignores SIGINT: Ctrl-C reaches the
-controller, which stops the child.
+:class:`RobotError` naming its exit code. The child is owned by a
+:class:`utils.child_process.ChildProcess`: a session of its own, SIGINT ignored (Ctrl-C reaches
+the controller, which stops the child), dead with its parent, always reaped.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import multiprocessing
-import signal
 from collections.abc import Mapping
 
 import numpy as np
@@ -34,9 +34,13 @@ import numpy as np
 from teleop_aog.robot.driver import ARMS, ClothModel, Driver, MoveReport, RobotState
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+from teleop_aog.utils.child_process import ChildProcess
 
 #: How long connecting (the child's world built and settled) may take, s.
 CONNECT_TIMEOUT_S = 120.0
+#: How long a closing child may take to answer and end by itself (then SIGTERM, and SIGKILL
+#: as long again later), s.
+CLOSE_GRACE_S = 10.0
 
 
 def _serve(config: SimConfig, conn) -> None:
@@ -44,7 +48,6 @@ def _serve(config: SimConfig, conn) -> None:
     ``("ok", result, states)`` or ``("error", exception, states)`` until ``close`` or the
     pipe's end. ``states`` are the states sampled since the last answer for the observers,
     at the one period ``observe`` last set (none before)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
     states: list[RobotState] = []
     driver = PybulletBaxter(config)
     try:
@@ -108,7 +111,7 @@ class ProcessBaxter(Driver):
         self.config = config
         self.model = PybulletBaxter(dataclasses.replace(config, world="kinematic", settle_s=0.0))
         self.garment, self.workspace = self.model.garment, self.model.workspace
-        self._process = None
+        self._child: ChildProcess | None = None
         self._conn = None
         self._pending = False
         self._observe_s: float | None = None
@@ -116,21 +119,18 @@ class ProcessBaxter(Driver):
     # -- lifecycle -----------------------------------------------------------------------
     @property
     def connected(self) -> bool:
-        return self._process is not None
+        return self._child is not None
 
     @property
     def pid(self) -> int | None:
         """The world process's id while connected."""
-        return None if self._process is None else self._process.pid
+        return None if self._child is None else self._child.pid
 
     def connect(self) -> None:
         if self.connected:
             return
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_serve, args=(self.config, child), daemon=True,
-                                    name="teleop-aog world")
-        self._process.start()
+        self._conn, child = multiprocessing.get_context("spawn").Pipe()
+        self._child = ChildProcess.spawn(_serve, (self.config, child), name="teleop-aog world", grace_s=CLOSE_GRACE_S)
         child.close()
         try:
             self.model.connect()
@@ -142,22 +142,20 @@ class ProcessBaxter(Driver):
             raise
 
     def disconnect(self) -> None:
-        if self._process is None:
+        if self._child is None:
             return
-        process, self._process = self._process, None
+        child, self._child = self._child, None
         try:
-            if process.is_alive():
+            if child.running:
                 self._pending = False
                 try:
                     self._conn.send(("close", ()))
-                    if self._conn.poll(10.0):
+                    if self._conn.poll(CLOSE_GRACE_S):
                         self._conn.recv()
                 except (OSError, EOFError):
                     pass
-            process.join(10.0)
-            if process.is_alive():
-                process.kill()
-                process.join()
+            child.wait(CLOSE_GRACE_S)  # asked to close: it disconnects its world and ends
+            child.stop()
         finally:
             self._conn.close()
             self.model.disconnect()
@@ -169,8 +167,7 @@ class ProcessBaxter(Driver):
         try:
             status, result, states = self._conn.recv()
         except (EOFError, OSError):
-            self._process.join(5.0)
-            raise RobotError(f"the simulation's world process died (exit code {self._process.exitcode})") from None
+            raise RobotError(f"the simulation's world process died (exit code {self._child.wait(5.0)})") from None
         for state in states:
             self._deliver(state)
         if status == "error":
