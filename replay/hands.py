@@ -11,9 +11,12 @@ to the garment*. Without a SceneInfo (an uncalibrated rig, clutched teleoperatio
 (OpenXR -z forward = garment +y, +x right = garment +x, +y up = +z), the garment's centre at
 the tracking origin.
 
-Every target is clamped to the arm's box over the table (:class:`WorkspaceBounds`): its own
-half of the table plus ``centre_margin`` across the centre line, between ``min_height`` and
-``max_height`` above the table top.
+A recording's hand positions come already in the garment frame (its calibration applied when
+it is loaded), so they map by ``world_from_garment`` alone. :class:`HandMapping` is the one
+mapping both use (:func:`rig_mapping`, :func:`garment_mapping`). Every target is clamped to the
+arm's box over the table (:class:`WorkspaceBounds`): its own half of the table plus
+``centre_margin`` across the centre line, between ``min_height`` and ``max_height`` above the
+table top.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import RigidTransform, Rotation
+
+from teleop_aog.robot.workspace import Workspace
 
 #: OpenXR (x right, y up, -z forward) -> garment (x along the width, y away from the operator,
 #: z up): a +90 degree turn about x.
@@ -62,22 +67,47 @@ def clamp_to_workspace(points: np.ndarray, arm: str, table_z: float, bounds: Wor
 
 @dataclass(frozen=True)
 class HandMapping:
-    """``world_from_vr`` (the rig's ``vr_world`` into the robot's world) and the bounds."""
+    """The one way a hand's position becomes a fingertip target (module docstring).
 
-    world_from_vr: RigidTransform
+    ``world_from_hand`` takes the frame the hand's positions are in into the robot's world: a
+    live rig's ``vr_world`` (:func:`rig_mapping`), or the garment frame of a recording whose
+    calibration was applied when it was loaded (:func:`garment_mapping`). Targets are clamped
+    to the arm's box over the table (``table_z``, the table top's world height, m; ``bounds``).
+    """
+
+    world_from_hand: RigidTransform
     table_z: float
     bounds: WorkspaceBounds
 
-    def target(self, arm: str, position_vr) -> np.ndarray:
-        """The clamped world fingertip target (3,) of a hand at ``position_vr`` (3,)."""
-        return clamp_to_workspace(self.world_from_vr.apply(np.asarray(position_vr, dtype=float)), arm, self.table_z, self.bounds)
+    def world(self, positions) -> np.ndarray:
+        """Hand positions (3,) or (N, 3) in the robot's world, m, not clamped."""
+        return self.world_from_hand.apply(np.asarray(positions, dtype=float))
+
+    def world_velocity(self, velocity) -> np.ndarray:
+        """A hand's velocity (3,) in the robot's world, m/s."""
+        return self.world_from_hand.rotation.apply(velocity)
+
+    def clamp(self, arm: str, points) -> np.ndarray:
+        """World points (3,) or (N, 3) clamped to ``arm``'s box over the table."""
+        return clamp_to_workspace(points, arm, self.table_z, self.bounds)
+
+    def target(self, arm: str, positions) -> np.ndarray:
+        """The clamped world fingertip targets (3,) or (N, 3) of ``arm``'s hand at ``positions``."""
+        return self.clamp(arm, self.world(positions))
 
 
-def hand_mapping(world_from_garment: RigidTransform, garment_from_vr: RigidTransform | None, table_z: float,
-                 bounds: WorkspaceBounds = WorkspaceBounds()) -> HandMapping:
-    """The mapping of a rig registered by ``garment_from_vr`` (None: :data:`DEFAULT_GARMENT_FROM_VR`)."""
+def rig_mapping(workspace: Workspace, garment_from_vr: RigidTransform | None,
+                bounds: WorkspaceBounds = WorkspaceBounds()) -> HandMapping:
+    """The mapping of a live rig's ``vr_world`` registered to the garment by ``garment_from_vr``
+    (its SceneInfo; None: :data:`DEFAULT_GARMENT_FROM_VR`) onto ``workspace``'s garment."""
     g = DEFAULT_GARMENT_FROM_VR if garment_from_vr is None else garment_from_vr
-    return HandMapping(world_from_garment * g, table_z, bounds)
+    return HandMapping(workspace.world_from_garment * g, workspace.config.table_top_z, bounds)
+
+
+def garment_mapping(workspace: Workspace, bounds: WorkspaceBounds = WorkspaceBounds()) -> HandMapping:
+    """The mapping of hand positions already in the garment frame (a loaded recording) onto
+    ``workspace``'s garment."""
+    return HandMapping(workspace.world_from_garment, workspace.config.table_top_z, bounds)
 
 
 class Hysteresis:

@@ -38,7 +38,7 @@ import numpy as np
 
 from teleop_aog.recorder.session import ZenohOptions
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.hands import HandMapping, Hysteresis, WorkspaceBounds, clamp_to_workspace, hand_mapping
+from teleop_aog.replay.hands import HandMapping, Hysteresis, WorkspaceBounds, rig_mapping
 from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
 
@@ -350,7 +350,6 @@ class LiveFollower:
         self.driver, self.options, self.inbox = driver, options, inbox
         self.follower = Follower(driver, options.follow, record=record)
         self.hands = {h: HandState() for h in ARMS}
-        self.table_z = driver.workspace.config.table_top_z
         self.stalls: list[Stall] = []
         self.latency_publish: list[float] = []
         self.latency_receive: list[float] = []
@@ -369,7 +368,6 @@ class LiveFollower:
         frame without one for a relative clutch, None while an absolute one waits for it."""
         if scene is not self._scene or self._mapping is None:
             self._scene = scene
-            world_from_garment = self.driver.workspace.world_from_garment
             if scene is not None:
                 try:
                     garment_from_vr = scene.garment_from_vr()
@@ -380,7 +378,7 @@ class LiveFollower:
             if garment_from_vr is None and self.options.clutch == "off":
                 self._mapping = None
             else:
-                self._mapping = hand_mapping(world_from_garment, garment_from_vr, self.table_z, self.options.bounds)
+                self._mapping = rig_mapping(self.driver.workspace, garment_from_vr, self.options.bounds)
         return self._mapping
 
     def _clutch_on(self, st: HandState, inp: InputSample | None) -> bool:
@@ -426,16 +424,15 @@ class LiveFollower:
                 aims[hand] = None
                 continue
             position, velocity = extrapolated(samples, now, self.options.extrapolate_s)
-            world = mapping.world_from_vr.apply(position)
-            world_velocity = mapping.world_from_vr.rotation.apply(velocity)
+            world = mapping.world(position)
+            world_velocity = mapping.world_velocity(velocity)
             if not st.engaged:
                 st.engaged, st.caught_up = True, False
                 self.engagements[hand] += 1
                 st.offset = np.zeros(3) if self.options.clutch == "off" else self.driver.tip(hand) - world
             ahead = world + st.offset + world_velocity * min(self.options.follow.horizon_s, self.options.extrapolate_s)
-            aim = clamp_to_workspace(ahead, hand, self.table_z, self.options.bounds)
-            aims[hand] = Aim(aim, world_velocity)
-            target = clamp_to_workspace(world + st.offset, hand, self.table_z, self.options.bounds)
+            aims[hand] = Aim(mapping.clamp(hand, ahead), world_velocity)
+            target = mapping.clamp(hand, world + st.offset)
             if self.record_targets:
                 self.targets[hand].append((t_sim, target))
             used[hand] = samples[-1]

@@ -37,7 +37,7 @@ import numpy as np
 from teleop_aog.learner.episode import Episode
 from teleop_aog.learner.segment import SegmentConfig, grip_intervals
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.hands import WorkspaceBounds, clamp_to_workspace
+from teleop_aog.replay.hands import HandMapping, WorkspaceBounds, garment_mapping
 from teleop_aog.robot import metrics
 from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
@@ -104,11 +104,11 @@ class GripChange:
     closed: bool
 
 
-def hand_tracks(episode: Episode, to_world, table_z: float, bounds: WorkspaceBounds,
-                smooth_s: float = 0.02) -> dict[str, HandTrack]:
-    """Each hand of ``episode`` on the robot (pure): ``to_world`` maps garment-frame points
-    (N, 3) to the robot's world; the positions are smoothed first (zero-phase Gaussian, sigma
-    ``smooth_s`` s: the tracker's sub-millimetre jitter, not the hand's motion)."""
+def hand_tracks(episode: Episode, mapping: HandMapping, smooth_s: float = 0.02) -> dict[str, HandTrack]:
+    """Each hand of ``episode`` on the robot (pure): ``mapping`` takes its garment-frame
+    positions to clamped targets (:func:`replay.hands.garment_mapping`); the positions are
+    smoothed first (zero-phase Gaussian, sigma ``smooth_s`` s: the tracker's sub-millimetre
+    jitter, not the hand's motion)."""
     from scipy.ndimage import gaussian_filter1d
 
     hands = [h for h in ARMS if h in episode.positions and len(episode.positions[h]) > 1]
@@ -123,7 +123,7 @@ def hand_tracks(episode: Episode, to_world, table_z: float, bounds: WorkspaceBou
         times, xyz = times[keep], np.asarray(track.values[keep, :3], dtype=float)
         if smooth_s > 0 and len(times) > 2:
             xyz = gaussian_filter1d(xyz, smooth_s / float(np.median(np.diff(times))), axis=0, mode="nearest")
-        targets = clamp_to_workspace(to_world(xyz), h, table_z, bounds)
+        targets = mapping.target(h, xyz)
         ivs = grip_intervals(episode.grips[h], SegmentConfig()) if h in episode.grips else []
         out[h] = HandTrack(times, targets, tuple(((a - t_first) / 1e9, (b - t_first) / 1e9) for a, b in ivs))
     return out
@@ -324,8 +324,7 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
     """Drive a connected ``driver`` from a decoded recording (module docstring)."""
     if not options.rate > 0:
         raise ReplayError(f"--rate must be positive, got {options.rate}")
-    table_z = driver.workspace.config.table_top_z
-    tracks = hand_tracks(episode, driver.workspace.world_from_garment.apply, table_z, options.bounds)
+    tracks = hand_tracks(episode, garment_mapping(driver.workspace, options.bounds))
     t_first = 0.0
     t_last = max(float(tr.times_s[-1]) for tr in tracks.values())
     t_start = t_first + options.start_offset_s
