@@ -506,7 +506,9 @@ def run_closed_loop(model: Model, driver: Driver, options: ClosedLoopOptions = C
         sequence_probability=sequence_probability(model.aog, [s.label for s in loop.steps]) if loop.steps else 0.0,
     )
     if options.rrd is not None:
-        from teleop_aog.viewer.replay_log import log_closed_loop
+        from teleop_aog.viewer.replay_log import ReplayTrace, log_replay
 
-        report.rrd = str(log_closed_loop(options.rrd, model, driver, loop.spans, states, loop.fluent_log, report))
+        trace = ReplayTrace("closed loop", driver, states, report.table(), model=model, spans=loop.spans,
+                            choices=report.steps, fluents=loop.fluent_log)
+        report.rrd = str(log_replay(options.rrd, trace))
     return report

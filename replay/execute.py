@@ -179,9 +179,10 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
         sim_seconds=end.time_s - start.time_s, wall_seconds=time.perf_counter() - wall0,
     )
     if options.rrd is not None:
-        from teleop_aog.viewer.replay_log import log_replay
+        from teleop_aog.viewer.replay_log import ReplayTrace, log_replay
 
-        report.rrd = str(log_replay(options.rrd, model, driver, planned, spans, states.states, report))
+        trace = ReplayTrace("replay", driver, states.states, report.table(), model=model, spans=spans)
+        report.rrd = str(log_replay(options.rrd, trace))
     return report
 
 

@@ -509,7 +509,7 @@ def run_live(options: LiveOptions, driver: Driver, stop: threading.Event, *, ses
     once and is counted).
 
     ``session``: an open zenoh session (default: one per ``options.zenoh``, the subscriber side,
-    closed at the end). ``log``: a :class:`replay.rerun_log.ReplayLog` to stream to (the caller
+    closed at the end). ``log``: a :class:`viewer.rerun_log.ReplayLog` to stream to (the caller
     owns it). ``on_cycle(live_follower)`` is called after every cycle (tests, the bench);
     ``record`` keeps every cycle (:class:`LiveFollower`).
     """
@@ -558,23 +558,22 @@ def run_live(options: LiveOptions, driver: Driver, stop: threading.Event, *, ses
 
 
 class LiveLog:
-    """Streams a live run to rerun (:class:`replay.rerun_log.ReplayLog`): the robot's joints,
-    the cloth and the hands' targets, sampled at ``hz`` of sim time (the driver's observer)
-    and sent in batches twice a second of wall time."""
+    """Streams a live run to rerun (:class:`viewer.rerun_log.ReplayLog`) through the world's one
+    logger (:class:`viewer.replay_log.WorldLog`): the robot's joints, the cloth and the
+    fingertip paths, sampled at ``hz`` of sim time (the driver's observer), and the hands'
+    targets, sent in batches twice a second of wall time."""
 
     def __init__(self, log, driver: Driver, live: LiveFollower, hz: float) -> None:
-        from teleop_aog.viewer.replay_log import workspace_framing
+        from teleop_aog.viewer.replay_log import WorldLog
 
         self.log, self.driver, self.live = log, driver, live
         self.states = []
         self._last_flush = time.perf_counter()
         self._sent_targets = {h: 0 for h in ARMS}
+        start = driver.state(links=False)
         # the driver's clock at the follower's cycle 0: one step per cycle from here on
-        self._offset = driver.state(links=False).time_s - live.follower.cycles * driver.control_period
-        log.frame(workspace_framing(driver))
-        log.log_robot_model()
-        centre, half = driver.workspace.table_box()
-        log.log_box("world/table", centre, half)
+        self._offset = start.time_s - live.follower.cycles * driver.control_period
+        self.world = WorldLog(log, driver, start.tips.values())
         log.send_layout()
         driver.add_observer(self.states.append, 1.0 / hz)
 
@@ -585,15 +584,9 @@ class LiveLog:
     def flush(self) -> None:
         self._last_flush = time.perf_counter()
         states, self.states[:] = list(self.states), []
-        if states:
-            t = np.array([s.time_s for s in states])
-            self.log.log_joint_positions(t, list(states[0].joint_names), np.array([s.joint_positions for s in states]))
-            self.log.log_cloth(t, np.array([s.cloth_vertices for s in states]), states[0].cloth_triangles)
-            for arm in states[0].tips:
-                self.log.log_path(f"world/robot/tip_paths/{arm}", t, np.array([s.tips[arm] for s in states]))
+        self.world.log_states(states)
         for hand, rows in self.live.targets.items():
             new = rows[self._sent_targets[hand]:]
             self._sent_targets[hand] = len(rows)
             if new:
-                self.log.log_path(f"world/hand_targets/{hand}", np.array([t for t, _ in new]) + self._offset,
-                                  np.array([p for _, p in new]), color=(255, 200, 0, 255))
+                self.world.log_hand_targets(hand, np.array([t for t, _ in new]) + self._offset, np.array([p for _, p in new]))

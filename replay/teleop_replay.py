@@ -408,9 +408,11 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
     report.sim_seconds = end.time_s - sim0
     report.wall_seconds = time.perf_counter() - wall0
     if options.rrd is not None:
-        from teleop_aog.viewer.replay_log import log_teleop_replay
+        from teleop_aog.viewer.replay_log import ReplayTrace, log_replay
 
-        report.rrd = str(log_teleop_replay(options.rrd, episode, driver, tracks, states, report, boundaries))
+        trace = ReplayTrace("teleop replay", driver, states, report.summary(), boundaries_s=boundaries,
+                            hand_targets={arm: track.targets for arm, track in tracks.items()})
+        report.rrd = str(log_replay(options.rrd, trace))
     return report
 
 

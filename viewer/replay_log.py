@@ -3,14 +3,20 @@ time coloured by part, fingertip paths, the learned grasp-point Gaussians mapped
 physical garment as ellipses on the table, the AOG as a tree with the executed parse graph
 marked and the current action highlighted, the action as text, and R as a time series.
 
-Everything timed is sent in bulk (``send_columns``) after the replay, from the states the
-driver's observer sampled, so logging costs the replay nothing while it runs. The views are
-framed on the garment from across the table (:func:`workspace_framing`).
+A replay hands its log one :class:`ReplayTrace` (what it ran on, what the driver's observer
+sampled, what it did); :func:`log_replay` writes it. Everything timed is sent in bulk
+(``send_columns``) after the replay, so logging costs the replay nothing while it runs.
+:class:`WorldLog` is the one way the robot's world is drawn: here, and in batches while live
+teleoperation runs (``replay/live.py``). The views are framed on the garment from across the
+table (:func:`workspace_framing`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import RigidTransform
@@ -97,28 +103,46 @@ def _cloth_colors(driver: Driver, state: RobotState, grasped) -> np.ndarray:
     return part_colors(rest[:, :2], driver.garment.keypoints, driver.garment.roles, only=set(grasped))
 
 
-def _log_world(log: ReplayLog, driver: Driver, states: list[RobotState], boundaries_s=(), grasped=None) -> None:
-    """The robot, the table, and everything the observer sampled: joints, the cloth (the parts
-    of the ``grasped`` keypoints coloured; None: every part), fingertip paths, R over time (at
-    :data:`R_HZ` and at ``boundaries_s``); framed with the fingertips' first positions in sight."""
-    log.frame(workspace_framing(driver, [tip for tip in states[0].tips.values()] if states else ()))
-    log.log_robot_model()
-    centre, half = driver.workspace.table_box()
-    log.log_box("world/table", centre, half)
-    if not states:
-        return
-    times = np.array([s.time_s for s in states])
-    log.log_joint_positions(times, list(states[0].joint_names), np.array([s.joint_positions for s in states]))
-    log.log_cloth(times, np.array([s.cloth_vertices for s in states]), states[0].cloth_triangles,
-                  vertex_colors=_cloth_colors(driver, states[0], driver.garment.keypoints if grasped is None else grasped))
-    for arm in states[0].tips:
-        log.log_path(f"world/robot/tip_paths/{arm}", times, np.array([s.tips[arm] for s in states]),
-                     color=TIP_PATH_COLORS.get(arm))
-    a0 = metrics.projected_area(states[0].cloth_vertices, states[0].cloth_triangles)
-    picked = _r_samples(times, boundaries_s)
-    r = [metrics.size_reduction(a0, metrics.projected_area(states[i].cloth_vertices, states[i].cloth_triangles))
-         for i in picked]
-    log.log_scalars("metrics/size_reduction", times[picked], np.array(r))
+class WorldLog:
+    """The robot's world on a :class:`ReplayLog`: framed on the workspace with the points
+    ``include`` (N, 3) in sight (a run's first fingertip positions), Baxter's model and the
+    table at once, then the sampled states batch by batch (:meth:`log_states`)."""
+
+    def __init__(self, log: ReplayLog, driver: Driver, include: Iterable = ()) -> None:
+        self.log, self.driver = log, driver
+        log.frame(workspace_framing(driver, list(include)))
+        log.log_robot_model()
+        centre, half = driver.workspace.table_box()
+        log.log_box("world/table", centre, half)
+
+    def log_states(self, states: Sequence[RobotState], *, vertex_colors=None) -> None:
+        """The joints, the cloth (``vertex_colors`` (N, 3) or (N, 4), 0-255; None: one colour)
+        and the fingertip paths of ``states`` (each batch draws its stretch of the paths)."""
+        if not states:
+            return
+        log = self.log
+        times = np.array([s.time_s for s in states])
+        log.log_joint_positions(times, list(states[0].joint_names), np.array([s.joint_positions for s in states]))
+        log.log_cloth(times, np.array([s.cloth_vertices for s in states]), states[0].cloth_triangles,
+                      vertex_colors=vertex_colors)
+        for arm in states[0].tips:
+            log.log_path(f"world/robot/tip_paths/{arm}", times, np.array([s.tips[arm] for s in states]),
+                         color=TIP_PATH_COLORS.get(arm))
+
+    def log_hand_targets(self, arm: str, times_s, points) -> None:
+        """The targets (T, 3) ``arm`` followed at ``times_s`` (T,), s of sim time, as a path."""
+        self.log.log_path(f"world/hand_targets/{arm}", times_s, points, color=HAND_TARGET_COLOR)
+
+    def log_size_reduction(self, states: Sequence[RobotState], boundaries_s=()) -> None:
+        """R over ``states`` (at :data:`R_HZ` and at ``boundaries_s``), from the first one's area."""
+        if not states:
+            return
+        times = np.array([s.time_s for s in states])
+        a0 = metrics.projected_area(states[0].cloth_vertices, states[0].cloth_triangles)
+        picked = _r_samples(times, boundaries_s)
+        r = [metrics.size_reduction(a0, metrics.projected_area(states[i].cloth_vertices, states[i].cloth_triangles))
+             for i in picked]
+        self.log.log_scalars("metrics/size_reduction", times[picked], np.array(r))
 
 
 def _r_samples(times: np.ndarray, boundaries_s) -> np.ndarray:
@@ -156,56 +180,75 @@ def _cloth_top(driver: Driver, states: list[RobotState]) -> float:
     return max(0.0, float(states[0].cloth_vertices[:, 2].max()) - driver.workspace.config.table_top_z)
 
 
-def log_replay(path: Path, model: Model, driver: Driver, planned, spans, states: list[RobotState], report) -> Path:
-    """Write a knowledge replay to ``path`` (.rrd): the world, the learned Gaussians, the AOG
-    with the parse graph and the action being executed marked, the actions as text. Returns
-    ``path``."""
-    with ReplayLog(path, app_id="teleop-aog replay") as log:
-        grasped = {kp for step in planned if step.action is not None for kp in step.mapping.values()}
-        _log_world(log, driver, states, [t for span in spans for t in span[:2]], grasped)
-        _log_gaussians(log, model, driver, planned, _cloth_top(driver, states) + ELLIPSE_CLEARANCE)
-        _log_plan(log, model, spans)
-        log.log_document("replay", f"```\n{report.table()}\n```")
-    return Path(path)
+@dataclass
+class ReplayTrace:
+    """What a replay hands to its rerun log (:func:`log_replay`), filled by the replay
+    (``replay/execute.py``, ``replay/closed_loop.py``, ``replay/teleop_replay.py``).
+
+    ``kind`` names it (the rerun application id is ``teleop-aog <kind>``); ``driver`` the robot
+    it ran on (its workspace and garment frame the views); ``states`` what the driver's
+    observer sampled; ``summary`` the report as text (the ``replay`` document). Learned
+    knowledge adds ``model`` and ``spans``, per action in order ``(t0, t1, step)`` (sim s; the
+    planned action: ``label``, ``action``, ``mapping``, ``theta``, ``skipped``); a closed loop
+    ``choices`` (its steps, one per span: ``label``, ``predicted``, ``p_end``, ``attempts``,
+    ``achieved``, ``skipped``) and ``fluents`` (``(sim s, {part: value})`` at every
+    perception); a teleop replay ``hand_targets`` (per arm, (N, 3) world targets the arm
+    followed) and ``boundaries_s`` (its grip changes, sim s). R is sampled at the boundaries
+    and at the spans' ends.
+    """
+
+    kind: str
+    driver: Driver
+    states: list[RobotState]
+    summary: str
+    model: Model | None = None
+    spans: list[tuple[float, float, Any]] = field(default_factory=list)
+    choices: list[Any] = field(default_factory=list)
+    fluents: list[tuple[float, dict[str, str]]] = field(default_factory=list)
+    hand_targets: dict[str, np.ndarray] = field(default_factory=dict)
+    boundaries_s: list[float] = field(default_factory=list)
 
 
-def log_teleop_replay(path: Path, episode, driver: Driver, tracks, states: list[RobotState], report, boundaries_s=()) -> Path:
-    """Write a teleop replay to ``path`` (.rrd): the world and the hands' targets the arms
-    followed (``tracks``: :class:`replay.teleop_replay.HandTrack` per arm, drawn as lines);
-    ``boundaries_s`` the sim times of the grip changes (R is sampled there too). Returns ``path``."""
-    with ReplayLog(path, app_id="teleop-aog teleop replay") as log:
-        _log_world(log, driver, states, boundaries_s)
-        for arm, track in tracks.items():
-            log.log_line(f"world/hand_targets/{arm}", track.targets, color=HAND_TARGET_COLOR)
-        log.log_document("replay", f"```\n{report.summary()}\n```")
-    return Path(path)
-
-
-def log_closed_loop(path: Path, model: Model, driver: Driver, spans, states: list[RobotState], fluent_log, report) -> Path:
-    """Write a closed-loop run to ``path`` (.rrd): what :func:`log_replay` shows (the world,
-    the learned Gaussians, the AOG with the executed actions marked), the S-AOG's fluents over
-    time (one plot per part: 0 flat, 1 folded; the value, ``on:<part>``, as the action text),
-    and per step the predicted distribution, the choice, the effect observed and the attempts.
-    ``fluent_log`` holds ``(sim time s, {part: value})`` at every perception. Returns ``path``."""
-    with ReplayLog(path, app_id="teleop-aog closed loop") as log:
-        planned = [step for _, _, step in spans]
-        grasped = {kp for step in planned if step.action is not None for kp in step.mapping.values()}
-        _log_world(log, driver, states, [t for span in spans for t in span[:2]], grasped)
-        _log_gaussians(log, model, driver, planned, _cloth_top(driver, states) + ELLIPSE_CLEARANCE)
-        _log_plan(log, model, spans)
-        if fluent_log:
-            times = np.array([t for t, _ in fluent_log])
-            for part in fluent_log[0][1]:
-                values = np.array([0.0 if state.get(part, "flat") == "flat" else 1.0 for _, state in fluent_log])
-                log.log_scalars(f"fluents/{part}", times, values)
-            for (t, state), (_, previous) in zip(fluent_log[1:], fluent_log[:-1]):
-                changed = {p: v for p, v in state.items() if previous.get(p) != v}
-                if changed:
-                    log.log_action(t, "fluents: " + ", ".join(f"{p} {v}" for p, v in changed.items()))
-        for (t0, _, _), step in zip(spans, report.steps):
+def log_replay(path: Path, trace: ReplayTrace) -> Path:
+    """Write a replay to ``path`` (.rrd): the world (the cloth's parts coloured: the grasped
+    keypoints' with learned knowledge, else every one; R over time); with learned knowledge,
+    the learned Gaussians, the AOG with the parse graph and the action being executed marked,
+    the actions as text; the hands' targets the arms followed (lines); a closed loop's fluents
+    over time (one plot per part: 0 flat, 1 folded; their changes as action text) and per step
+    the predicted distribution, the choice and the attempts; the report. Returns ``path``."""
+    driver, states = trace.driver, trace.states
+    with ReplayLog(path, app_id=f"teleop-aog {trace.kind}") as log:
+        planned = [step for _, _, step in trace.spans]
+        grasped = (driver.garment.keypoints if trace.model is None else
+                   {kp for step in planned if step.action is not None for kp in step.mapping.values()})
+        world = WorldLog(log, driver, states[0].tips.values() if states else ())
+        if states:
+            world.log_states(states, vertex_colors=_cloth_colors(driver, states[0], grasped))
+            world.log_size_reduction(states, list(trace.boundaries_s) + [t for span in trace.spans for t in span[:2]])
+        if trace.model is not None:
+            _log_gaussians(log, trace.model, driver, planned, _cloth_top(driver, states) + ELLIPSE_CLEARANCE)
+            _log_plan(log, trace.model, trace.spans)
+        for arm, targets in trace.hand_targets.items():
+            log.log_line(f"world/hand_targets/{arm}", targets, color=HAND_TARGET_COLOR)
+        _log_fluents(log, trace.fluents)
+        for (t0, _, _), step in zip(trace.spans, trace.choices):
             top = ", ".join(f"{a} {p:.2f}" for a, p in sorted(step.predicted.items(), key=lambda kv: -kv[1])[:3])
             attempts = "; ".join(f"{a.kind} {'ok' if a.ok else 'failed'}" for a in step.attempts)
             log.log_action(t0, f"chose {step.label} (predicted {top}; end {step.p_end:.2f}): {attempts or step.skipped}",
                            level="INFO" if step.achieved else "WARN")
-        log.log_document("replay", f"```\n{report.table()}\n```")
+        log.log_document("replay", f"```\n{trace.summary}\n```")
     return Path(path)
+
+
+def _log_fluents(log: ReplayLog, fluents) -> None:
+    """One plot per part (0 flat, 1 folded) and each change as action text."""
+    if not fluents:
+        return
+    times = np.array([t for t, _ in fluents])
+    for part in fluents[0][1]:
+        values = np.array([0.0 if state.get(part, "flat") == "flat" else 1.0 for _, state in fluents])
+        log.log_scalars(f"fluents/{part}", times, values)
+    for (t, state), (_, previous) in zip(fluents[1:], fluents[:-1]):
+        changed = {p: v for p, v in state.items() if previous.get(p) != v}
+        if changed:
+            log.log_action(t, "fluents: " + ", ".join(f"{p} {v}" for p, v in changed.items()))

@@ -58,3 +58,41 @@ def test_live_option_errors_are_one_line_and_exit_2():
                               loopback_endpoint(free_port()), *args], capture_output=True, text=True, timeout=60)
         assert res.returncode == 2, (args, res.stderr)
         assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
+def test_a_live_run_is_logged_by_the_worlds_one_logger_in_batches(tmp_path):
+    # the live follower driven in-process (no zenoh): both hands' samples fresh every cycle,
+    # the grip clutch engaged, the hands moving; LiveLog streams through viewer.replay_log.WorldLog
+    import time
+
+    import numpy as np
+    from helpers_rerun import read_rrd
+
+    from teleop_aog.replay.live import Inbox, InputSample, LiveFollower, LiveLog, LiveOptions, PoseSample
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.viewer.replay_log import HAND_TARGET_COLOR, TIP_PATH_COLORS
+    from teleop_aog.viewer.rerun_log import ReplayLog
+
+    rrd = tmp_path / "live.rrd"
+    inbox = Inbox("synth")
+    with PybulletBaxter(SimConfig(garment="towel", dt=1.0 / 120.0, nodes=80)) as driver, ReplayLog(rrd) as log:
+        live = LiveFollower(driver, LiveOptions(rig="synth"), inbox, record=True)
+        logger = LiveLog(log, driver, live, hz=15.0)
+        for k in range(60):
+            now = time.time_ns()
+            for n, hand in enumerate(("left", "right")):
+                inbox.poses[hand].append(PoseSample(np.array([0.2 * n - 0.1, 1.0, -0.3 - 0.002 * k]), now, None, k, now))
+                inbox.inputs[hand] = InputSample(0.0, 1.0, False, now)
+            live.cycle()
+            if k == 30:
+                logger.flush()  # two batches
+        logger.flush()
+    data = read_rrd(rrd)
+    states = len(data["/world/cloth"]["sim_time"])
+    assert states >= 7  # 15 Hz over 0.5 s of sim time, the start's too
+    assert len(data["/world/robot/tip_paths/left/now"]["sim_time"]) == states == len(data["/world/robot/joints/left_s0"]["sim_time"])
+    assert len(data["/world/hand_targets/left/now"]["sim_time"]) == len(live.targets["left"]) == 60
+    packed = {arm: int.from_bytes(bytes(c), "big") for arm, c in TIP_PATH_COLORS.items()}
+    assert data["/world/robot/tip_paths/left/now"]["Points3D:colors"][-1] == [packed["left"]]
+    assert data["/world/hand_targets/right/now"]["Points3D:colors"][-1] == [int.from_bytes(bytes(HAND_TARGET_COLOR), "big")]
+    assert any(e.startswith("/world/robot/baxter/") for e in data) and "/world/table" in data
