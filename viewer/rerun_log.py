@@ -226,7 +226,7 @@ class WebViewer:
     """The rerun web viewer and its gRPC proxy, served on loopback by the rerun CLI.
 
     The SDK's own ``serve_grpc``/``serve_web_viewer`` listen on every interface; the CLI takes
-    ``--bind``, so the server runs as a child process (:class:`replay.child_process.ChildProcess`)
+    ``--bind``, so the server runs as a child process (:class:`utils.child_process.ChildProcess`)
     bound to 127.0.0.1.
 
     Parameters
