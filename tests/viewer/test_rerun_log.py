@@ -528,3 +528,32 @@ def test_a_missing_description_is_reported(tmp_path, monkeypatch):
     with pytest.raises(RobotError, match="baxter.urdf"):
         meshes.rerun_urdf(tmp_path / "cache")
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())
+
+
+def test_a_replay_trace_is_written_as_one_recording(tmp_path):
+    # viewer.replay_log.log_replay takes one ReplayTrace: here a teleop-style one with a
+    # closed loop's fluents, on a driver that need not be connected (its workspace and garment
+    # frame the views), the states made by hand: a flat two-triangle cloth rising
+    from teleop_aog.robot.driver import RobotState
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.viewer.replay_log import HAND_TARGET_COLOR, ReplayTrace, log_replay
+
+    driver = PybulletBaxter(SimConfig(garment="towel"))
+    corners = driver.workspace.world_from_garment.apply([[-0.2, -0.2, 0.0], [0.2, -0.2, 0.0], [0.2, 0.2, 0.0], [-0.2, 0.2, 0.0]])
+    triangles = np.array([[0, 1, 2], [0, 2, 3]])
+    states = [RobotState(0.1 * k, tuple(ARM), np.full(14, 0.01 * k), np.zeros(14), (), np.zeros((0, 7)),
+                         {"left": corners[0] + [0, 0, 0.1], "right": corners[1] + [0, 0, 0.1]},
+                         corners + [0.0, 0.0, 0.01 * k], triangles, {"left": (), "right": ()}) for k in range(6)]
+    targets = {"left": corners[:2] + [0, 0, 0.05]}
+    trace = ReplayTrace("teleop replay", driver, states, "the report", hand_targets=targets, boundaries_s=[0.25],
+                        fluents=[(0.0, {"bottom": "flat"}), (0.3, {"bottom": "folded"})])
+    assert log_replay(tmp_path / "t.rrd", trace) == tmp_path / "t.rrd"
+    data = read_rrd(tmp_path / "t.rrd")
+    assert len(data["/world/cloth"]["sim_time"]) == 6 == len(data["/world/robot/tip_paths/left/now"]["sim_time"])
+    assert data["/world/hand_targets/left"]["LineStrips3D:colors"] == [[rgba_u32(HAND_TARGET_COLOR)]]
+    assert "/world/table" in data and any(e.startswith("/world/robot/baxter/") for e in data)
+    r_times = np.array(data["/plots/metrics/size_reduction"]["sim_time"]) / 1e9
+    assert np.allclose(r_times, [0.0, 0.3, 0.5])  # at 2 Hz, the end, and the boundary (0.25: the state at or after it)
+    assert len(data["/plots/fluents/bottom"]["sim_time"]) == 2
+    assert data["/replay"]["TextDocument:text"] == [["```\nthe report\n```"]]
+    assert "/world/knowledge/grasp_moves" not in data and "/aog" not in data  # no model: no knowledge, no AOG
