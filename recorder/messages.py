@@ -4,7 +4,7 @@ Every reader and writer of teleop messages goes through this module: the recorde
 (verdict, stamp and ``seq`` of each payload), ``teleop info``, the learner, ``teleop inspect``
 and the publishers in ``fixtures/``. Nobody else parses a key or a payload.
 
-Keys (DESIGN.md "Wire and record format"): ``teleop/<rig>/<part>/<kind>`` for the 90 Hz
+Keys (docs/design.md "Wire and record format"): ``teleop/<rig>/<part>/<kind>`` for the 90 Hz
 streams (part ``head``, ``left`` or ``right``; kind ``pose`` or ``input``) and
 ``teleop/<rig>/<kind>`` for ``events``, ``scene`` and ``tf``; the recorder's own records are
 under ``teleop/_recorder/`` (``events``, and ``gaps``: :class:`Gap`). A payload that fails its
@@ -12,7 +12,7 @@ schema is recorded on ``_invalid/<key>``.
 
 Messages are ``msgspec`` structs that mirror the JSON Schemas in ``recorder/schemas/``
 field for field, with the schemas' ranges as constraints. Decoding a payload is one call of a
-compiled ``msgspec`` decoder (about 0.6 us for a pose; ``json.loads`` alone takes 5 us), which
+compiled ``msgspec`` decoder (cheaper than ``json.loads`` alone; docs/benchmarks.md), which
 also validates. The schema stays the judge: a payload ``msgspec`` rejects is checked against
 the JSON Schema (:func:`recorder.schemas.validate`), so a valid payload that ``msgspec``'s
 stricter typing refuses (``"sec": 1.0`` for an integer) is still valid and is converted
@@ -275,7 +275,7 @@ class Event(Struct, **_STRUCT):
 
 
 class Features(Struct, **_STRUCT):
-    """What a scene's recording lets the learner use (DESIGN.md, the paper's Table I)."""
+    """What a scene's recording lets the learner use (docs/design.md "Scenes", the paper's Table I)."""
 
     procedure: bool
     grasp_point: bool
@@ -316,7 +316,7 @@ class SceneInfo(Struct, **_STRUCT):
     episode: Count
 
     def garment_from_vr(self) -> RigidTransform:
-        """``vr_world`` -> ``garment`` (DESIGN.md frames): the inverse of
+        """``vr_world`` -> ``garment`` (docs/design.md "Frames and units"): the inverse of
         ``vr_from_table * table_from_garment``."""
         vr_from_table = self.calibration.table_in_vr_world.transform()
         table_from_garment = self.garment.pose.transform()
@@ -416,13 +416,6 @@ def _integral_floats_as_ints(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _integral_floats_as_ints(v) for k, v in value.items()}
     return value
-
-
-def decode_key(key: str, payload: bytes) -> TeleopMessage | None:
-    """The typed message of a payload received on ``key``; None for a key without a schema.
-    Raises :class:`InvalidMessage` as :func:`decode`."""
-    name = schema_name_for_key(key)
-    return None if name is None else decode(name, payload)
 
 
 class _SeqOnly(Struct, gc=False):

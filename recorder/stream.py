@@ -1,6 +1,6 @@
 """Streaming a recording over zenoh: the engine behind ``teleop stream``.
 
-Every message of the recording is published on its key (the MCAP topic is the key, DESIGN.md)
+Every message of the recording is published on its key (the MCAP topic is the key, docs/design.md)
 with its payload bytes unchanged, at its original timing: the gaps between log times, divided
 by ``rate`` (``rate=0`` sends as fast as the link takes them). Topics under ``_invalid/`` (what
 the recorder kept of malformed messages) and ``teleop/_recorder/`` (the recorder's own episode
@@ -23,13 +23,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, Delivery, Publishers
+from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, RECORDER_CONTROL_PREFIX, Delivery, Publishers
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import INVALID_PREFIX
 from teleop_aog.recorder.session import ZenohOptions, open_session
+from teleop_aog.utils.pacing import Pacer
 
 #: Topics a stream never publishes (recorder annotations, not rig streams).
-SKIPPED_PREFIXES = (INVALID_PREFIX, "teleop/_recorder/")
+SKIPPED_PREFIXES = (INVALID_PREFIX, RECORDER_CONTROL_PREFIX)
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,7 @@ def compile_topic_filter(pattern: str | None) -> re.Pattern | None:
 
 def validate_options(options: StreamOptions) -> None:
     """Refuse options that cannot work, naming the flag (pure, no I/O)."""
-    if options.rate < 0:
+    if not options.rate >= 0:  # NaN too: the pacer takes no NaN rate
         raise RecorderError(f"--rate {options.rate}: must be >= 0 (0 = as fast as possible)")
     if options.start_offset_s < 0:
         raise RecorderError(f"--start-offset {options.start_offset_s}: must be >= 0")
@@ -138,26 +139,19 @@ def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: 
 
 
 def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sent: dict, stop) -> None:
-    """One file at its original timing: message i goes out at t0 + (log_i - log_0 - offset) / rate,
-    log_0 being the file's first message."""
+    """One file at its original timing (:class:`utils.pacing.Pacer`): message i goes out at
+    t0 + (log_i - log_0 - offset) / rate, log_0 being the file's first message."""
     from teleop_aog.recorder.reader import read_messages
 
     offset_ns = int(options.start_offset_s * 1e9)
-    first_ns = None
-    wall0 = 0.0
+    first_ns, pacer = None, None
     for message in read_messages(path):
         if first_ns is None:  # the file's start, whatever the topic filter keeps
             first_ns = message.log_time_ns
-            wall0 = time.monotonic()
-        elapsed_ns = message.log_time_ns - first_ns
-        if elapsed_ns < offset_ns or not _wanted(message.topic, topic_filter):
+            pacer = Pacer(first_ns + offset_ns, options.rate)
+        if message.log_time_ns - first_ns < offset_ns or not _wanted(message.topic, topic_filter):
             continue
-        if options.rate > 0:
-            due = wall0 + (elapsed_ns - offset_ns) / 1e9 / options.rate
-            delay = due - time.monotonic()
-            if delay > 0 and stop.wait(delay):
-                return
-        elif stop.is_set():
+        if pacer.wait_for(message.log_time_ns, stop):
             return
         publishers.put(message.topic, message.data)
         sent[message.topic] += 1

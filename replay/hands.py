@@ -1,8 +1,9 @@
-"""The operator's hands on the robot: how a controller position becomes a fingertip target, and
-how a grip or trigger signal becomes a gripper state. Shared by the replay of a recording
-(:mod:`replay.teleop_replay`) and live teleoperation (:mod:`replay.live`).
+"""The operator's hands on the robot: how a controller position becomes a fingertip target.
+Shared by the replay of a recording (:mod:`replay.teleop_replay`) and live teleoperation
+(:mod:`replay.live`); a grip or trigger signal becomes a gripper state by
+:class:`utils.hysteresis.Hysteresis`.
 
-Frames (DESIGN.md): a hand pose arrives in ``vr_world``; the rig's SceneInfo registers
+Frames (docs/design.md): a hand pose arrives in ``vr_world``; the rig's SceneInfo registers
 ``vr_world`` to the demonstrated garment (``garment_from_vr``); the robot's garment lies at
 ``world_from_garment`` (:class:`robot.workspace.Workspace`). So a hand maps to
 ``world_from_garment * garment_from_vr``: the robot's fingertip is where the hand is *relative
@@ -45,7 +46,7 @@ class WorkspaceBounds:
     min_height: float = 0.012
     max_height: float = 0.35
     #: Above ``near_height`` the near x limit recedes by ``near_slope`` m per m of height: a
-    #: gripper pointing down reaches the table's near edge only low over it (REFERENCE.md).
+    #: gripper pointing down reaches the table's near edge only low over it (docs/dependencies.md "pybullet").
     near_height: float = 0.05
     near_slope: float = 0.5
 
@@ -109,20 +110,3 @@ def garment_mapping(workspace: Workspace, bounds: WorkspaceBounds = WorkspaceBou
     ``workspace``'s garment."""
     return HandMapping(workspace.world_from_garment, workspace.config.table_top_z, bounds)
 
-
-class Hysteresis:
-    """A debounced on/off signal: on above ``on``, off below ``off`` (DESIGN.md: 0.5 means
-    holding; the learner's segmentation uses the same 0.6 / 0.4 band)."""
-
-    def __init__(self, on: float = 0.6, off: float = 0.4) -> None:
-        if not 0.0 <= off < on <= 1.0:
-            raise ValueError(f"Hysteresis: expected 0 <= off < on <= 1, got off={off}, on={on}")
-        self.on, self.off = on, off
-        self.state = False
-
-    def update(self, value: float) -> bool:
-        if not self.state and value > self.on:
-            self.state = True
-        elif self.state and value < self.off:
-            self.state = False
-        return self.state

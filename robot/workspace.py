@@ -2,17 +2,18 @@
 garment's place on it (the ``garment`` frame), as rigid transforms into the pybullet world.
 Pure numpy and scipy; :mod:`robot.sim` builds the pybullet bodies from it.
 
-Frames (DESIGN.md), all right-handed, +z up, metres:
+Frames (docs/design.md, docs/robot.md), all right-handed, +z up, metres:
 
 - ``world``: pybullet's, origin at Baxter's torso, +x forward, +y to the robot's left.
 - ``table``: origin at the table top's near right corner (seen by the robot), axes along the
   world's. The table top is the box x in [0.20, 1.00], y in [-0.60, 0.60] at z = -0.15
-  (REFERENCE.md: front edge at x >= 0.20 clears the pedestal; z = -0.15 suits the reach).
+  (the front edge at x >= 0.20 clears Baxter's pedestal, docs/dependencies.md; z = -0.15 suits the reach).
 - ``garment``: origin at the garment's centre on the table top, +x along its width, +y from
   hem to collar. The garment lies collar away from the robot: garment +y = world +x, garment
   +x = world -y, so the garment's left (-x) is on the robot's left arm's side. Its centre is at
-  world (0.52, 0): the t-shirt then spans x 0.27-0.77, y +-0.32, inside both arms' reach (a
-  sleeve laid across the centre line at x 0.715 was 3 mm out of the left arm's reach at 0.55).
+  world (0.52, 0): the t-shirt then spans x 0.27-0.77, y +-0.32, inside both arms' reach (with
+  the centre at 0.55, a sleeve laid across the centre line at x 0.715 is 3 mm out of the left
+  arm's reach).
 
 Naming: ``a_from_b`` is the :class:`~scipy.spatial.transform.RigidTransform` taking b-frame
 coordinates to a-frame coordinates, so ``world_from_garment.apply(p_garment)`` is ``p_world``,
