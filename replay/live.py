@@ -38,7 +38,7 @@ import numpy as np
 
 from teleop_aog.recorder.session import ZenohOptions
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.hands import HandMapping, WorkspaceBounds, clamp_to_workspace, hand_mapping
+from teleop_aog.replay.hands import HandMapping, WorkspaceBounds, rig_mapping
 from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
 from teleop_aog.utils.hysteresis import Hysteresis
@@ -351,7 +351,6 @@ class LiveFollower:
         self.driver, self.options, self.inbox = driver, options, inbox
         self.follower = Follower(driver, options.follow, record=record)
         self.hands = {h: HandState() for h in ARMS}
-        self.table_z = driver.workspace.config.table_top_z
         self.stalls: list[Stall] = []
         self.latency_publish: list[float] = []
         self.latency_receive: list[float] = []
@@ -370,7 +369,6 @@ class LiveFollower:
         frame without one for a relative clutch, None while an absolute one waits for it."""
         if scene is not self._scene or self._mapping is None:
             self._scene = scene
-            world_from_garment = self.driver.workspace.world_from_garment
             if scene is not None:
                 try:
                     garment_from_vr = scene.garment_from_vr()
@@ -381,7 +379,7 @@ class LiveFollower:
             if garment_from_vr is None and self.options.clutch == "off":
                 self._mapping = None
             else:
-                self._mapping = hand_mapping(world_from_garment, garment_from_vr, self.table_z, self.options.bounds)
+                self._mapping = rig_mapping(self.driver.workspace, garment_from_vr, self.options.bounds)
         return self._mapping
 
     def _clutch_on(self, st: HandState, inp: InputSample | None) -> bool:
@@ -427,16 +425,15 @@ class LiveFollower:
                 aims[hand] = None
                 continue
             position, velocity = extrapolated(samples, now, self.options.extrapolate_s)
-            world = mapping.world_from_vr.apply(position)
-            world_velocity = mapping.world_from_vr.rotation.apply(velocity)
+            world = mapping.world(position)
+            world_velocity = mapping.world_velocity(velocity)
             if not st.engaged:
                 st.engaged, st.caught_up = True, False
                 self.engagements[hand] += 1
                 st.offset = np.zeros(3) if self.options.clutch == "off" else self.driver.tip(hand) - world
             ahead = world + st.offset + world_velocity * min(self.options.follow.horizon_s, self.options.extrapolate_s)
-            aim = clamp_to_workspace(ahead, hand, self.table_z, self.options.bounds)
-            aims[hand] = Aim(aim, world_velocity)
-            target = clamp_to_workspace(world + st.offset, hand, self.table_z, self.options.bounds)
+            aims[hand] = Aim(mapping.clamp(hand, ahead), world_velocity)
+            target = mapping.clamp(hand, world + st.offset)
             if self.record_targets:
                 self.targets[hand].append((t_sim, target))
             used[hand] = samples[-1]
@@ -513,7 +510,7 @@ def run_live(options: LiveOptions, driver: Driver, stop: threading.Event, *, ses
     once and is counted).
 
     ``session``: an open zenoh session (default: one per ``options.zenoh``, the subscriber side,
-    closed at the end). ``log``: a :class:`replay.rerun_log.ReplayLog` to stream to (the caller
+    closed at the end). ``log``: a :class:`viewer.rerun_log.ReplayLog` to stream to (the caller
     owns it). ``on_cycle(live_follower)`` is called after every cycle (tests, the bench);
     ``record`` keeps every cycle (:class:`LiveFollower`).
     """
@@ -562,23 +559,22 @@ def run_live(options: LiveOptions, driver: Driver, stop: threading.Event, *, ses
 
 
 class LiveLog:
-    """Streams a live run to rerun (:class:`replay.rerun_log.ReplayLog`): the robot's joints,
-    the cloth and the hands' targets, sampled at ``hz`` of sim time (the driver's observer)
-    and sent in batches twice a second of wall time."""
+    """Streams a live run to rerun (:class:`viewer.rerun_log.ReplayLog`) through the world's one
+    logger (:class:`viewer.replay_log.WorldLog`): the robot's joints, the cloth and the
+    fingertip paths, sampled at ``hz`` of sim time (the driver's observer), and the hands'
+    targets, sent in batches twice a second of wall time."""
 
     def __init__(self, log, driver: Driver, live: LiveFollower, hz: float) -> None:
-        from teleop_aog.viewer.replay_log import workspace_framing
+        from teleop_aog.viewer.replay_log import WorldLog
 
         self.log, self.driver, self.live = log, driver, live
         self.states = []
         self._last_flush = time.perf_counter()
         self._sent_targets = {h: 0 for h in ARMS}
+        start = driver.state(links=False)
         # the driver's clock at the follower's cycle 0: one step per cycle from here on
-        self._offset = driver.state(links=False).time_s - live.follower.cycles * driver.control_period
-        log.frame(workspace_framing(driver))
-        log.log_robot_model()
-        centre, half = driver.workspace.table_box()
-        log.log_box("world/table", centre, half)
+        self._offset = start.time_s - live.follower.cycles * driver.control_period
+        self.world = WorldLog(log, driver, start.tips.values())
         log.send_layout()
         driver.add_observer(self.states.append, 1.0 / hz)
 
@@ -589,15 +585,9 @@ class LiveLog:
     def flush(self) -> None:
         self._last_flush = time.perf_counter()
         states, self.states[:] = list(self.states), []
-        if states:
-            t = np.array([s.time_s for s in states])
-            self.log.log_joint_positions(t, list(states[0].joint_names), np.array([s.joint_positions for s in states]))
-            self.log.log_cloth(t, np.array([s.cloth_vertices for s in states]), states[0].cloth_triangles)
-            for arm in states[0].tips:
-                self.log.log_path(f"world/robot/tip_paths/{arm}", t, np.array([s.tips[arm] for s in states]))
+        self.world.log_states(states)
         for hand, rows in self.live.targets.items():
             new = rows[self._sent_targets[hand]:]
             self._sent_targets[hand] = len(rows)
             if new:
-                self.log.log_path(f"world/hand_targets/{hand}", np.array([t for t, _ in new]) + self._offset,
-                                  np.array([p for _, p in new]), color=(255, 200, 0, 255))
+                self.world.log_hand_targets(hand, np.array([t for t, _ in new]) + self._offset, np.array([p for _, p in new]))
