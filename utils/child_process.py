@@ -31,15 +31,21 @@ def _die_with_parent() -> None:  # runs in the child: between fork and exec, or 
     libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def die_with_parent(parent_pid: int) -> None:
+    """Run in a child (a spawned one, a pool's worker): SIGTERM when the parent ``parent_pid``
+    dies, and exit at once if it already has (Linux; elsewhere nothing)."""
+    if _LINUX:
+        _die_with_parent()
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
 def _spawned_main(parent_pid: int, target: Callable, args: tuple) -> None:
     """A spawned child's entry: its own session, SIGINT ignored, dying with its parent (and
     gone at once if the parent died before it could ask), then ``target(*args)``."""
     os.setsid()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if _LINUX:
-        _die_with_parent()
-        if os.getppid() != parent_pid:
-            os._exit(1)
+    die_with_parent(parent_pid)
     target(*args)
 
 

@@ -26,3 +26,45 @@ def test_a_pool_runs_jobs_in_workers_started_one_way():
     assert [sq for sq, _, _ in out] == [x * x for x in range(6)]
     assert all(pid != os.getpid() for _, pid, _ in out)
     assert all(ready == [7] for _, _, ready in out)  # once per worker, before its jobs
+
+
+_OWNER = """
+import os, sys, time
+from teleop_aog.utils.pool import worker_pool
+
+def job(_):
+    print(os.getpid(), flush=True)
+    time.sleep(60)
+
+if __name__ == "__main__":
+    with worker_pool(2) as pool:
+        list(pool.map(job, range(2)))
+"""
+
+
+def test_workers_die_with_the_process_that_started_the_pool(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "owner.py"
+    script.write_text(_OWNER)
+    owner = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    workers = [int(owner.stdout.readline()) for _ in range(2)]  # both jobs running
+    owner.send_signal(signal.SIGKILL)
+    owner.wait(10)
+    deadline = time.monotonic() + 10
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        alive = [pid for pid in alive if _running(pid)]
+        time.sleep(0.05)
+    assert not alive, f"workers {alive} outlived their pool's owner"
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"  # a zombie has ended (its reaper is init)
+    except FileNotFoundError:
+        return False
