@@ -135,14 +135,13 @@ def main() -> None:
     from teleop_aog.robot.driver import CartesianPath
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
     from teleop_aog.robot.sim_process import ProcessBaxter
+    from teleop_aog.utils.child_process import ChildProcess
     from teleop_aog.utils.ports import free_port
 
     endpoint = loopback_endpoint(free_port())
     load0 = _load()
     session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=True)
-    ctx = multiprocessing.get_context("spawn")
-    steps = ctx.Queue()
-    child = ctx.Process(target=publish, args=(endpoint, args.seconds, args.hz, args.step, args.every, steps), daemon=True)
+    steps = multiprocessing.get_context("spawn").Queue()  # the rig child is spawned (utils.child_process)
     dt = 1.0 / args.control_hz if args.control_hz else LiveOptions.dt
     sim = SimConfig(garment=args.garment, dt=dt, nodes=args.nodes or LiveOptions.nodes)
     samples: list = []
@@ -159,11 +158,12 @@ def main() -> None:
         ws = driver.workspace.world_from_garment
         start = {"left": ws.apply([-0.12, 0.0, 0.12]), "right": ws.apply([0.12, 0.0, 0.12])}
         driver.move({arm: CartesianPath(np.array([driver.tip(arm), start[arm]])) for arm in start})
-        child.start()
+        child = ChildProcess.spawn(publish, (endpoint, args.seconds, args.hz, args.step, args.every, steps), name="bench-rig")
         options = LiveOptions(rig=RIG, clutch="grip", gripper="trigger", duration_s=args.seconds + 3.0)
         report = run_live(options, driver, stop, session=session, on_cycle=on_cycle, record=True)
         nodes = len(driver.cloth_model().rest_xy)
-    child.join(10)
+    child.wait(10)
+    child.stop()
     session.close()
     steps_ns = steps.get(timeout=10) if not steps.empty() else []
     reach = step_responses(samples, steps_ns)
