@@ -83,7 +83,7 @@ def main() -> None:
     parser.add_argument("--world", choices=("legacy", "deformable"))
     parser.add_argument("--spacing", type=float)
     args = parser.parse_args()
-    print(f"before: {_load()}  (2 cores shared with other engineers)")
+    print(f"before: {_load()}  ({os.cpu_count()} cores)")
     ik = bench_ik()
     print(f"IK: {ik['ik_cold_ms']:.2f} ms per cold solve (neutral seed, max err {ik['ik_cold_max_err_mm']:.2f} mm), "
           f"{ik['ik_warm_ms']:.2f} ms per warm path point (max err {ik['ik_path_max_err_mm']:.2f} mm)")
