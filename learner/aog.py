@@ -71,6 +71,8 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
+from teleop_aog.learner.defaults import MIN_SUPPORT
+
 #: The explicit end-of-task terminal appended to every demonstration.
 END = "<end>"
 
@@ -124,7 +126,7 @@ class InductionConfig:
 
     penalty: float = 1.0
     max_deviation: float = 0.2
-    min_support: float = 0.0
+    min_support: float = MIN_SUPPORT
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleop_aog.learner.defaults import SLIP_DISTANCE_M, SLIP_GAP_NS
 from teleop_aog.learner.episode import HANDS, Episode, Track
 from teleop_aog.learner.errors import LearnerError
 from teleop_aog.utils.hysteresis import OFF_BELOW, ON_ABOVE, hysteresis
@@ -65,8 +66,8 @@ class SegmentConfig:
     merge_gap_ns: int = 150_000_000
     min_duration_ns: int = 150_000_000
     bimanual_overlap: float = 0.5
-    slip_gap_ns: int = 1_000_000_000
-    slip_distance_m: float = 0.05
+    slip_gap_ns: int = SLIP_GAP_NS
+    slip_distance_m: float = SLIP_DISTANCE_M
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from teleop_aog.recorder.defaults import DEFAULT_MIN_FREE_MB
 from teleop_aog.recorder.delivery import RECORDER_CONTROL_PREFIX, RecorderPresence, subscribe
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import Event, InvalidMessage, Time, decode, encode
@@ -72,8 +73,6 @@ class SplitPolicy:
         raise RecorderError(f"--split {text}: expected none, episode, size:MB or duration:S (a number > 0)")
 
 
-#: Free space below which recording stops cleanly, MB (a full rig writes ~0.1 MB a second).
-DEFAULT_MIN_FREE_MB = 100.0
 #: How often the free space is looked at while recording, s.
 DISK_CHECK_S = 1.0
 

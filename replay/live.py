@@ -37,20 +37,15 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog.recorder.session import ZenohOptions
+from teleop_aog.replay.defaults import CLUTCHES, GRIPPERS, LIVE_NODES
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.hands import HandMapping, WorkspaceBounds, rig_mapping
 from teleop_aog.robot.driver import ARMS, Driver
 from teleop_aog.robot.follow import Aim, FollowConfig, Follower
 from teleop_aog.utils.hysteresis import Hysteresis
 
-CLUTCHES = ("grip", "button", "off")
-#: The live cloth's target node count (131 on the towel): a cloth whose step fits the 1/120 s
-#: control cycle, which the offline default's (252 nodes) does not (the step times:
-#: docs/benchmarks.md "Robot and live control", docs/replay.md "Live teleoperation").
-LIVE_NODES = 120
 #: An engaged arm tracks its hand once its fingertip first came this close to the target, m.
 CAUGHT_UP_M = 0.02
-GRIPPERS = ("trigger", "grip")
 
 
 @dataclass(frozen=True)

@@ -44,9 +44,9 @@ from teleop_aog.recorder.session import ZenohOptions
 from teleop_aog.rig import protocol
 from teleop_aog.rig.bridge import Bridge, BridgeConfig, Counts, rig_keys
 from teleop_aog.rig.calibration import TableCalibration
+from teleop_aog.rig.defaults import DEFAULT_PORT
 from teleop_aog.rig.errors import RigError
 
-DEFAULT_PORT = 8443
 HARD_LIMIT_BYTES = 1 << 20
 CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                  ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml", ".png": "image/png"}

@@ -44,10 +44,8 @@ def _non_negative(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from teleop_aog.learner.aog import InductionConfig
-    from teleop_aog.learner.segment import SegmentConfig
+    from teleop_aog.learner.defaults import MIN_SUPPORT, SLIP_DISTANCE_M, SLIP_GAP_NS
 
-    seg, ind = SegmentConfig(), InductionConfig()
     parser.add_argument("inputs", nargs="+", metavar="FILE_OR_DIR", help=".mcap episodes or directories of them")
     parser.add_argument("--out", required=True, metavar="model.json", help="where to write the model")
     parser.add_argument("--figures", metavar="DIR", help="also write Fig. 3/5-like PNGs into DIR")
@@ -61,13 +59,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--holdout", type=_fraction, metavar="FRACTION",
                         help="hold out this share of the demos, learn on the rest, report held-out figures against a memorising baseline")
     parser.add_argument("--seed", type=int, default=0, help="seed of the held-out draw (default 0)")
-    parser.add_argument("--min-support", type=_share, default=ind.min_support, metavar="SHARE",
+    parser.add_argument("--min-support", type=_share, default=MIN_SUPPORT, metavar="SHARE",
                         help="set aside deviating demos rarer than this share instead of keeping them as "
-                             f"low-probability branches (default {ind.min_support:g}: keep all)")
-    parser.add_argument("--slip-gap", type=_non_negative, default=seg.slip_gap_ns / 1e9, metavar="SECONDS",
-                        help=f"a re-grasp this soon after a release can be a slip (default {seg.slip_gap_ns / 1e9:g})")
-    parser.add_argument("--slip-distance", type=_non_negative, default=seg.slip_distance_m, metavar="METRES",
-                        help=f"... if this close to where the hand let go or first grasped (default {seg.slip_distance_m:g})")
+                             f"low-probability branches (default {MIN_SUPPORT:g}: keep all)")
+    parser.add_argument("--slip-gap", type=_non_negative, default=SLIP_GAP_NS / 1e9, metavar="SECONDS",
+                        help=f"a re-grasp this soon after a release can be a slip (default {SLIP_GAP_NS / 1e9:g})")
+    parser.add_argument("--slip-distance", type=_non_negative, default=SLIP_DISTANCE_M, metavar="METRES",
+                        help=f"... if this close to where the hand let go or first grasped (default {SLIP_DISTANCE_M:g})")
     parser.add_argument("--quiet", action="store_true", help="print only the written paths")
 
 

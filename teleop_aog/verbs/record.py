@@ -22,7 +22,7 @@ HELP = "record zenoh streams into MCAP files (live status, episode keys)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from teleop_aog.recorder.record import DEFAULT_MIN_FREE_MB
+    from teleop_aog.recorder.defaults import DEFAULT_MIN_FREE_MB
     from teleop_aog.recorder.session import add_zenoh_arguments
 
     parser.add_argument("--out", metavar="DIR", help="output directory (default sessions/<YYYYmmdd-HHMMSS>/)")

@@ -29,7 +29,7 @@ HELP = "run model.json (learned knowledge), FILE.mcap (a teleop session) or --li
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from teleop_aog.recorder.session import add_zenoh_arguments
-    from teleop_aog.replay.live import CLUTCHES, GRIPPERS, LIVE_NODES
+    from teleop_aog.replay.defaults import CLUTCHES, GRIPPERS, LIVE_NODES
 
     parser.add_argument("source", metavar="model.json|FILE.mcap", nargs="?", help="learned knowledge or a recording")
     parser.add_argument("--garment", help="physical garment to fold (default: the demonstrated one; --live: towel)")

@@ -24,7 +24,7 @@ HELP = "serve the WebXR page for a headset's browser; publish head, controllers,
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from teleop_aog.recorder.delivery import add_cache_argument
     from teleop_aog.recorder.session import add_zenoh_arguments
-    from teleop_aog.rig.server import DEFAULT_PORT
+    from teleop_aog.rig.defaults import DEFAULT_PORT
 
     parser.add_argument("--rig", default="xr", help="rig name, the <rig> of teleop/<rig>/... (default xr)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"the page's port (default {DEFAULT_PORT}; 0: any free one)")
