@@ -176,7 +176,7 @@ class FaultyDriver(Driver):
         return self.inner.release(arm)
 
     def move(self, paths: Mapping[str, CartesianPath]):
-        carrying = [arm for arm in paths if self._closed[arm]]
+        carrying = [arm for arm in paths if self._closed.get(arm)]  # an unknown arm: the inner driver's RobotError
         if carrying:
             self._carries += 1
             if self.fault.kind == "landing" and self._carries == self._k:

@@ -1,7 +1,85 @@
 """Shared test configuration. Zenoh and fixture-stream fixtures come from the project's own
-pytest plugin (``recorder.pytest_plugin``, registered through the ``pytest11`` entry point)."""
+pytest plugin (``recorder.pytest_plugin``, registered through the ``pytest11`` entry point).
+
+Here: ``teleop``, the one way a test runs the command line (a subprocess of the installed
+module, a long-running one as a ``Popen``, or in-process through ``teleop_aog.cli.main``), and
+``wait_until``, the one way a test waits for a state instead of sleeping a fixed time."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
 
 import pytest
+
+T = TypeVar("T")
+
+
+class Teleop:
+    """Runs ``teleop`` with the given arguments (each turned to ``str``, so paths and numbers
+    pass as they are). ``teleop(*args)`` runs it as a subprocess (``python -m teleop_aog``, the
+    installed command's code path) and returns the ``CompletedProcess``; ``popen`` starts one;
+    ``main`` runs ``teleop_aog.cli.main`` in this process, capturing stdout and stderr, and
+    returns the same ``CompletedProcess`` shape (an argparse error's ``SystemExit`` is its exit
+    code). ``check``, when given, is the exit code the run must have."""
+
+    command = (sys.executable, "-m", "teleop_aog")
+
+    def __call__(self, *args, timeout: float = 600, cwd: Path | None = None, env: dict | None = None,
+                 check: int | None = None) -> subprocess.CompletedProcess:
+        done = subprocess.run([*self.command, *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                              env=env)
+        _check(done, check)
+        return done
+
+    def popen(self, *args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text: bool = True,
+              **kwargs) -> subprocess.Popen:
+        return subprocess.Popen([*self.command, *map(str, args)], stdout=stdout, stderr=stderr, text=text, **kwargs)
+
+    def main(self, *args, check: int | None = None) -> subprocess.CompletedProcess:
+        from teleop_aog.cli import main
+
+        argv = [str(a) for a in args]
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        done = subprocess.CompletedProcess(["teleop", *argv], code, out.getvalue(), err.getvalue())
+        _check(done, check)
+        return done
+
+
+def _check(done: subprocess.CompletedProcess, check: int | None) -> None:
+    if check is not None:
+        assert done.returncode == check, f"{done.args}: exit {done.returncode}, not {check}\n{done.stderr}{done.stdout}"
+
+
+@pytest.fixture(scope="session")
+def teleop() -> Teleop:
+    """The command line, as a subprocess (``teleop(...)``, ``teleop.popen(...)``) or in-process
+    (``teleop.main(...)``)."""
+    return Teleop()
+
+
+def wait_until(condition: Callable[[], T], timeout: float = 30.0, interval: float = 0.02, what: str | None = None) -> T:
+    """Poll ``condition`` until it returns something true, and return that; fail the test after
+    ``timeout`` seconds, naming ``what`` (or the condition) it waited for."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what or getattr(condition, '__name__', 'a condition')}")
+        time.sleep(interval)
 
 
 @pytest.fixture(scope="module")
