@@ -1,8 +1,6 @@
 """recorder.bridge: loopback defaults, explicit endpoints, config files, one-line errors."""
 
 import json
-import subprocess
-import sys
 import threading
 
 import pytest
@@ -139,9 +137,9 @@ def test_zenoh_reason_strips_rust_locations():
 
 @pytest.mark.parametrize("verb", [["record", "--listen", "nope"], ["stream", "missing.mcap"],
                                   ["record", "--zenoh-config", "missing.json5"]])
-def test_verbs_turn_bad_zenoh_input_into_exit_2(tmp_path, verb):
-    res = subprocess.run([sys.executable, "-m", "teleop_aog", *verb, "--quiet"] + (["--out", str(tmp_path)] if verb[0] == "record" else []),
-                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+def test_verbs_turn_bad_zenoh_input_into_exit_2(tmp_path, monkeypatch, teleop, verb):
+    monkeypatch.chdir(tmp_path)
+    res = teleop.main(*verb, "--quiet", *(["--out", tmp_path] if verb[0] == "record" else []))
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"teleop {verb[0]}: "), res.stderr
@@ -152,7 +150,8 @@ def test_verbs_turn_bad_zenoh_input_into_exit_2(tmp_path, verb):
 def test_plain_endpoints_beyond_loopback_need_tls_or_insecure(flag, endpoint):
     with pytest.raises(RecorderError, match="beyond loopback zenoh must be encrypted and authenticated: use tls/"):
         build_config(ZenohOptions(**{flag: (endpoint,)}), listen_default=True)
-    build_config(ZenohOptions(**{flag: (endpoint,)}, insecure=True), listen_default=True)  # allowed, with a warning
+    allowed = build_config(ZenohOptions(**{flag: (endpoint,)}, insecure=True), listen_default=True)  # with a warning
+    assert endpoint in _get(allowed, f"{flag}/endpoints")
     from teleop_aog.recorder.session import insecure_warning
 
     assert "neither encrypted nor authenticated" in insecure_warning(ZenohOptions(**{flag: (endpoint,)}, insecure=True))
@@ -160,7 +159,8 @@ def test_plain_endpoints_beyond_loopback_need_tls_or_insecure(flag, endpoint):
 
 def test_loopback_needs_no_tls():
     for endpoint in ("tcp/127.0.0.1:7447", "tcp/127.9.9.9:1", "tcp/localhost:7447", "tcp/[::1]:7447"):
-        build_config(ZenohOptions(listen=(endpoint,)), listen_default=True)
+        config = build_config(ZenohOptions(listen=(endpoint,)), listen_default=True)
+        assert _get(config, "listen/endpoints") == [endpoint]
 
 
 def test_tls_endpoints_use_the_named_certificate_with_mutual_tls(tmp_path):

@@ -391,6 +391,7 @@ def test_tracked_hands_send_the_wrist_and_pinch_as_the_grip(chromium, tmp_path, 
         sub.undeclare()
         xr.stop()
     assert len(before) and np.allclose(before, before[0], atol=1e-6)
-    assert np.allclose(after - before[0], [0.1, 0, 0], atol=MM)  # the wrist follows the hand
+    assert len(after) == 3 and np.allclose(after - before[0], [0.1, 0, 0], atol=MM)  # the wrist follows the hand
+    assert len(pinched) == len(opened) == 3, (pinched, opened)  # inputs were heard after each change
     assert all(g > 0.9 for g in pinched) and all(g == 0.0 for g in opened), (pinched, opened)
-    assert not any(m["buttons"]["a"] for m in got["input"])
+    assert got["input"] and not any(m["buttons"]["a"] for m in got["input"])
