@@ -7,21 +7,12 @@ exit 2, one line on stderr, nothing written.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from test_learner_episodes import episode_messages
 
 from teleop_aog.recorder.writer import EpisodeWriter
-
-
-def teleop(*args, check=None):
-    proc = subprocess.run([sys.executable, "-m", "teleop_aog", *map(str, args)], capture_output=True, text=True, timeout=300)
-    if check is not None:
-        assert proc.returncode == check, proc.stderr + proc.stdout
-    return proc
 
 
 def write_episode(path: Path, msgs) -> Path:
@@ -32,13 +23,13 @@ def write_episode(path: Path, msgs) -> Path:
 
 
 @pytest.fixture(scope="module")
-def synth_dir(tmp_path_factory):
+def synth_dir(tmp_path_factory, teleop):
     out = tmp_path_factory.mktemp("synth")
     teleop("synth", "--scene", "B,F", "--demos", "6", "--seed", "3", "--out", out, "--quiet", check=0)
     return out
 
 
-def test_synth_learn_predict_show(synth_dir, tmp_path):
+def test_synth_learn_predict_show(synth_dir, tmp_path, teleop):
     model = tmp_path / "model.json"
     figs = tmp_path / "figs"
     done = teleop("learn", *sorted(synth_dir.glob("F_*.mcap")), "--out", model, "--figures", figs, check=0)
@@ -72,7 +63,7 @@ def test_synth_learn_predict_show(synth_dir, tmp_path):
     assert "AND S" in shown and "start mean" in shown and "weighted_mean" in shown
 
 
-def test_per_scene_and_physical(synth_dir, tmp_path):
+def test_per_scene_and_physical(synth_dir, tmp_path, teleop):
     garment = tmp_path / "tshirt.json"
     from teleop_aog.robot.garments import TSHIRT
 
@@ -88,15 +79,15 @@ def test_per_scene_and_physical(synth_dir, tmp_path):
         assert obj["scene"] == scene and obj["ketf"]["total"] > 0
 
 
-def test_mixed_scenes_without_per_scene_is_exit_2(synth_dir, tmp_path):
+def test_mixed_scenes_without_per_scene_is_exit_2(synth_dir, tmp_path, teleop):
     out = tmp_path / "model.json"
-    proc = teleop("learn", synth_dir, "--out", out, check=2)
+    proc = teleop.main("learn", synth_dir, "--out", out, check=2)
     assert "mix scenes B, F" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
 
 
 @pytest.mark.parametrize("kind", ["missing", "empty", "not_mcap", "no_actions", "empty_dir"])
-def test_bad_inputs_exit_2_and_write_nothing(tmp_path, kind):
+def test_bad_inputs_exit_2_and_write_nothing(tmp_path, kind, teleop):
     if kind == "missing":
         bad = tmp_path / "nope.mcap"
     elif kind == "empty":
@@ -111,32 +102,32 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path, kind):
         bad = tmp_path / "nothing_here"
         bad.mkdir()
     out = tmp_path / "model.json"
-    proc = teleop("learn", bad, "--out", out, check=2)
+    proc = teleop.main("learn", bad, "--out", out, check=2)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad.name) in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
     assert not out.exists()
 
 
-def test_predict_bad_input_exit_2(tmp_path):
+def test_predict_bad_input_exit_2(tmp_path, teleop):
     from teleop_aog.learner.learn import learn
     from teleop_aog.learner.model import save_model
 
     good = write_episode(tmp_path / "F_000.mcap", episode_messages(["left_sleeve", "right_sleeve"], scene="F"))
     model = save_model(learn([good]), tmp_path / "model.json")  # the verb's own writing is tested above
-    proc = teleop("predict", model, "left_sleeve", "fold_in_three", check=2)
+    proc = teleop.main("predict", model, "left_sleeve", "fold_in_three", check=2)
     assert "unknown action 'fold_in_three'" in proc.stderr and str(model) in proc.stderr
-    proc = teleop("predict", model, "right_sleeve", check=2)
+    proc = teleop.main("predict", model, "right_sleeve", check=2)
     assert "impossible" in proc.stderr
     junk = tmp_path / "junk.json"
     junk.write_text("[]")
-    proc = teleop("predict", junk, check=2)
+    proc = teleop.main("predict", junk, check=2)
     assert "not a teleop-aog model" in proc.stderr
-    assert teleop("show", tmp_path / "missing.json", check=2).stderr.count("\n") == 1
+    assert teleop.main("show", tmp_path / "missing.json", check=2).stderr.count("\n") == 1
 
 
 @pytest.mark.slow
-def test_learned_probabilities_match_the_demonstrators_task(tmp_path):
+def test_learned_probabilities_match_the_demonstrators_task(tmp_path, teleop):
     """300 scene-A demos of fixtures/task.json: orders 0.7/0.3, the optional step 0.4."""
     teleop("synth", "--scene", "A", "--demos", "300", "--seed", "9", "--out", tmp_path / "a", "--quiet", check=0)
     model = tmp_path / "a.json"
