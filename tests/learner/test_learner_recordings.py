@@ -13,8 +13,6 @@ process and through ``python -m teleop_aog``.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -278,13 +276,6 @@ def record(tmp: Path, name: str, sequence: list[str], rig: Rig = Rig(), **kw) ->
     return write_mcap(tmp / name, demo_messages(sequence, replace(rig, **kw)))
 
 
-def teleop(*args, check=None):
-    proc = subprocess.run([sys.executable, "-m", "teleop_aog", *map(str, args)], capture_output=True, text=True, timeout=300)
-    if check is not None:
-        assert proc.returncode == check, proc.stderr + proc.stdout
-    return proc
-
-
 def learned(files, **options):
     return learn_episodes(load_episodes(files, workers=1), LearnOptions(**options))
 
@@ -322,7 +313,7 @@ def test_grasps_without_points_are_located_from_the_tracked_hand(tmp_path, with_
     assert set(hem.parts) == {"left_hem", "right_hem"} and hem.parts["left_hem"].hands == {"left": 2}
 
 
-def test_live_rig_recordings_learn_and_predict_from_the_cli(tmp_path):
+def test_live_rig_recordings_learn_and_predict_from_the_cli(tmp_path, teleop):
     files = [record(tmp_path, f"live_{i}.mcap", s, events="bare", episode=i) for i, s in enumerate(SEQS)]
     model = tmp_path / "model.json"
     out = teleop("learn", *files, "--out", model, check=0).stdout
@@ -349,7 +340,7 @@ def test_a_slip_and_its_regrasp_are_one_action(tmp_path, events):
     assert strict.report.slips == {} and len(strict.report.labels[str(files[0])]) > len(TASK)
 
 
-def test_learn_reports_the_slips_it_merged(tmp_path):
+def test_learn_reports_the_slips_it_merged(tmp_path, teleop):
     files = [record(tmp_path, f"s{i}.mcap", TASK, events="none", slips=(1,) if i == 0 else (), episode=i) for i in range(2)]
     out = teleop("learn", *files, "--out", tmp_path / "m.json", "--slip-gap", "0.8", check=0).stdout
     assert f"1 slip re-grasp(s) merged ({files[0]}: 1)" in out and "right_sleeve (2)" in out
@@ -381,9 +372,9 @@ def test_hand_less_events_are_given_the_holding_hand(tmp_path):
     assert result.model.actions["right_sleeve"].parts["right_sleeve"].hands == {"right": 2}
 
 
-def test_no_scene_info_is_exit_2_naming_the_file_and_scene_info(tmp_path):
+def test_no_scene_info_is_exit_2_naming_the_file_and_scene_info(tmp_path, teleop):
     bare = record(tmp_path, "no_scene.mcap", TASK, scene_info=False, events="bare")
-    proc = teleop("learn", bare, "--out", tmp_path / "m.json", check=2)
+    proc = teleop.main("learn", bare, "--out", tmp_path / "m.json", check=2)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bare) in lines[0] and "--scene-info FILE" in lines[0] and "Traceback" not in proc.stderr
     assert not (tmp_path / "m.json").exists()
@@ -402,14 +393,14 @@ def test_no_scene_info_is_exit_2_naming_the_file_and_scene_info(tmp_path):
     assert [ep.scene.scene for ep in load_episodes([own, bare], workers=1, scene=given)] == ["F", "D"]
 
 
-def test_bad_scene_info_file_is_exit_2(tmp_path):
+def test_bad_scene_info_file_is_exit_2(tmp_path, teleop):
     from teleop_aog.learner.episode import load_scene_info
     from teleop_aog.learner.errors import LearnerError
 
     bare = record(tmp_path, "no_scene.mcap", TASK, scene_info=False)
     info = tmp_path / "scene.json"
     info.write_text('{"scene": "F"}')
-    proc = teleop("learn", bare, "--out", tmp_path / "m.json", "--scene-info", info, check=2)
+    proc = teleop.main("learn", bare, "--out", tmp_path / "m.json", "--scene-info", info, check=2)
     assert proc.stderr.count("\n") == 1 and f"{info}: not a valid teleop.SceneInfo" in proc.stderr
     for content, problem in ((None, "no such file"), ("{", "not a valid teleop.SceneInfo"), ("[]", "not a valid teleop.SceneInfo")):
         path = tmp_path / f"bad{len(problem)}{content is None}.json"
@@ -419,11 +410,11 @@ def test_bad_scene_info_file_is_exit_2(tmp_path):
             load_scene_info(path)
 
 
-def test_a_garment_without_keypoints_is_bad_input(tmp_path):
+def test_a_garment_without_keypoints_is_bad_input(tmp_path, teleop):
     msgs = [(t, w, dict(p, garment=dict(p["garment"], keypoints={}, roles={}))) if t.endswith("/scene") else (t, w, p)
             for t, w, p in demo_messages(TASK)]
     path = write_mcap(tmp_path / "nokp.mcap", msgs)
-    proc = teleop("learn", path, "--out", tmp_path / "m.json", check=2)
+    proc = teleop.main("learn", path, "--out", tmp_path / "m.json", check=2)
     assert proc.stderr.count("\n") == 1 and f"{path}: SceneInfo garment.keypoints is empty" in proc.stderr
 
 
@@ -463,7 +454,7 @@ def _predict(model: Path, *prefix: str) -> dict:
     return {"next": p.next, "end": p.end}
 
 
-def test_a_rare_deviating_demo_is_a_low_probability_branch_or_set_aside(thirty, tmp_path):
+def test_a_rare_deviating_demo_is_a_low_probability_branch_or_set_aside(thirty, tmp_path, teleop):
     files, _ = thirty
     model = tmp_path / "model.json"
     out = teleop("learn", *files, "--out", model, check=0).stdout
@@ -479,7 +470,7 @@ def test_a_rare_deviating_demo_is_a_low_probability_branch_or_set_aside(thirty, 
     assert _predict(model, "left_sleeve")["next"] == {"right_sleeve": pytest.approx(1.0)}
 
 
-def test_holdout_reports_the_grammar_against_the_memorising_baseline(thirty, tmp_path):
+def test_holdout_reports_the_grammar_against_the_memorising_baseline(thirty, tmp_path, teleop):
     files = thirty[0][:16]
     model = tmp_path / "model.json"
     out = teleop("learn", *files, "--out", model, "--holdout", "0.25", "--seed", "4", check=0).stdout
@@ -493,12 +484,12 @@ def test_holdout_reports_the_grammar_against_the_memorising_baseline(thirty, tmp
     ll = [float(line.split("mean log-likelihood")[1].split()[0]) for line in (model_line, memo_line)]
     assert ll[0] >= ll[1] and "accepts 4/4" in model_line
     assert len(json.loads(model.read_text())["demos"]) == 12
-    proc = teleop("learn", *files, "--out", model, "--holdout", "1.5", check=2)
+    proc = teleop.main("learn", *files, "--out", model, "--holdout", "1.5", check=2)
     assert "--holdout" in proc.stderr and "between 0 and 1" in proc.stderr
 
 
 
-def test_malformed_messages_are_counted_and_reported_not_fatal(tmp_path):
+def test_malformed_messages_are_counted_and_reported_not_fatal(tmp_path, teleop):
     """A grasp point that is no [x, y, z] is located from the hand instead; a pose that fails its
     schema is not used; both are counted and printed, and the labels are right."""
     out, broken_point, broken_pose = [], 0, 0
@@ -529,7 +520,7 @@ def test_a_file_of_several_episodes_is_learned_as_its_episodes(tmp_path):
     assert list(learned([single]).report.labels) == [str(single)]
 
 
-def test_incomplete_episodes_are_reported_and_not_learned_from(tmp_path):
+def test_incomplete_episodes_are_reported_and_not_learned_from(tmp_path, teleop):
     """An episode that started but never ended (the publisher vanished), or whose episode_end
     says ``complete: false`` (``teleop xr``'s re-recorded try, a lost page), is no whole
     demonstration: set aside and named."""
