@@ -15,15 +15,11 @@ from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.recover import default_output, recover
 
 
-def _teleop(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, cwd=cwd, timeout=60)
-
-
-def test_complete_file_recovers_everything_exit_0(tmp_path):
+def test_complete_file_recovers_everything_exit_0(tmp_path, teleop):
     src = tmp_path / "ep.mcap"
     msgs = small_episode(seconds=1.0)
     write_recording(src, msgs)
-    res = _teleop("recover", str(src))
+    res = teleop("recover", str(src))
     assert res.returncode == 0, res.stderr
     out = tmp_path / "ep.recovered.mcap"
     assert "complete, nothing lost" in res.stdout and f"kept {len(msgs)} messages" in res.stdout
@@ -33,7 +29,7 @@ def test_complete_file_recovers_everything_exit_0(tmp_path):
     assert meta["teleop.session"]["rig"] == "rig0" and meta["teleop.recovery"]["complete"] == "true"
 
 
-def test_truncated_file_keeps_complete_chunks_exit_3(tmp_path):
+def test_truncated_file_keeps_complete_chunks_exit_3(tmp_path, teleop):
     from teleop_aog.recorder.writer import WriterConfig
 
     src = tmp_path / "ep.mcap"
@@ -43,7 +39,7 @@ def test_truncated_file_keeps_complete_chunks_exit_3(tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
     out = tmp_path / "salvaged.mcap"
-    res = _teleop("recover", str(cut), "-o", str(out))
+    res = teleop("recover", str(cut), "-o", str(out))
     assert res.returncode == 3, res.stderr
     assert "truncated" in res.stdout
     got = list(reader.read_messages(out))
@@ -57,20 +53,20 @@ def test_truncated_file_keeps_complete_chunks_exit_3(tmp_path):
 
 
 @pytest.mark.parametrize("content", [b"", b"not an mcap file at all", None])
-def test_nothing_readable_exit_1_and_no_output(tmp_path, content):
+def test_nothing_readable_exit_1_and_no_output(tmp_path, content, teleop):
     src = tmp_path / "bad.mcap"
     if content is None:  # header only: killed before the first chunk reached the disk
         write_recording(tmp_path / "ok.mcap", small_episode(seconds=0.2))
         content = (tmp_path / "ok.mcap").read_bytes()[:40]
     src.write_bytes(content)
-    res = _teleop("recover", str(src))
+    res = teleop.main("recover", str(src))
     assert res.returncode == 1
     assert res.stderr.strip().count("\n") == 0 and str(src) in res.stderr and "nothing could be read" in res.stderr
     assert not default_output(src).exists()
 
 
-def test_missing_input_exit_2_and_output_must_differ(tmp_path):
-    res = _teleop("recover", str(tmp_path / "nope.mcap"))
+def test_missing_input_exit_2_and_output_must_differ(tmp_path, teleop):
+    res = teleop.main("recover", str(tmp_path / "nope.mcap"))
     assert res.returncode == 2 and "nope.mcap: no such file" in res.stderr
     src = tmp_path / "ep.mcap"
     write_recording(src, small_episode(seconds=0.1))

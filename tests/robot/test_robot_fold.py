@@ -2,8 +2,6 @@
 the ``teleop fold`` verb as a real subprocess; the t-shirt and other garments are slow."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -28,12 +26,8 @@ JSON_KEYS = ["garment", "world", "nodes", "area_initial", "area_final", "reducti
              "sim_seconds", "wall_seconds", "real_time_factor"]
 
 
-def _teleop(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, timeout=timeout)
-
-
-def test_towel_half_fold_via_the_verb():
-    run = _teleop("fold", "towel", "--json", "--quiet")
+def test_towel_half_fold_via_the_verb(teleop):
+    run = teleop("fold", "towel", "--json", "--quiet")
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout)
     assert list(out) == JSON_KEYS
@@ -47,8 +41,8 @@ def test_towel_half_fold_via_the_verb():
     assert action["max_deviation"] < 0.005
 
 
-def test_unknown_garment_is_exit_2_with_one_line():
-    run = _teleop("fold", "sock")
+def test_unknown_garment_is_exit_2_with_one_line(teleop):
+    run = teleop.main("fold", "sock")
     assert run.returncode == 2
     assert run.stderr.strip().count("\n") == 0 and "unknown garment 'sock'" in run.stderr
 
