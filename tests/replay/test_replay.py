@@ -4,8 +4,6 @@ the simulated Baxter (real pybullet and ruckig), the rerun recordings read back.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -20,10 +18,6 @@ from teleop_aog.viewer.rerun_log import SIM_TIME, VIEW_ABOVE, VIEW_AOG, VIEW_OPE
 TOWEL = recordings("towel")[0]
 
 
-def teleop(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, timeout=timeout)
-
-
 def rrd_rows(path: Path) -> Counter:
     """Timed rows per entity path in an .rrd file (static data, such as the cloth's triangle
     indices or the robot's meshes, counts once as ``static:<path>``)."""
@@ -34,14 +28,14 @@ def rrd_rows(path: Path) -> Counter:
 
 
 @pytest.fixture(scope="module")
-def towel_model(tmp_path_factory) -> Path:
+def towel_model(tmp_path_factory, teleop) -> Path:
     out = tmp_path_factory.mktemp("model") / "towel.json"
     done = teleop("learn", str(TOWEL), "--out", str(out), "--quiet")
     assert done.returncode == 0, done.stderr
     return out
 
 
-def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tmp_path):
+def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tmp_path, teleop):
     rrd = tmp_path / "closed.rrd"
     done = teleop("replay", str(towel_model), "--json", "--rrd", str(rrd))
     assert done.returncode == 0, done.stderr
@@ -59,7 +53,7 @@ def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tm
 
 
 @pytest.mark.slow  # 26 s; the default (closed-loop) replay is above, open loop also runs in test_closed_loop's slip test
-def test_open_loop_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel_model, tmp_path):
+def test_open_loop_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel_model, tmp_path, teleop):
     rrd = tmp_path / "replay.rrd"
     done = teleop("replay", str(towel_model), "--open-loop", "--json", "--rrd", str(rrd))
     assert done.returncode == 0, done.stderr
@@ -113,7 +107,7 @@ def check_replay_layout(rrd: Path, fluents: bool = False) -> None:
     np.testing.assert_array_equal(steps, np.round(times * 240))  # seconds and steps side by side
 
 
-def test_replay_of_a_teleop_recording_drives_both_arms(tmp_path):
+def test_replay_of_a_teleop_recording_drives_both_arms(tmp_path, teleop):
     rrd = tmp_path / "teleop.rrd"
     done = teleop("replay", str(TOWEL), "--rate", "2", "--json", "--rrd", str(rrd))
     assert done.returncode == 0, done.stderr
@@ -146,15 +140,15 @@ def test_replay_of_a_teleop_recording_drives_both_arms(tmp_path):
         ([str(TOWEL), "--garment", "sock"], "unknown garment 'sock'"),
     ],
 )
-def test_bad_replay_input_is_one_line_and_exit_2(args, message, tmp_path):
-    done = teleop("replay", *args, "--rrd", str(tmp_path / "x.rrd"))
+def test_bad_replay_input_is_one_line_and_exit_2(args, message, tmp_path, teleop):
+    done = teleop.main("replay", *args, "--rrd", str(tmp_path / "x.rrd"))
     assert done.returncode == 2
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.rrd").exists()
 
 
-def test_a_corrupt_model_is_bad_input(tmp_path):
+def test_a_corrupt_model_is_bad_input(tmp_path, teleop):
     bad = tmp_path / "model.json"
     bad.write_text('{"format": "teleop-aog.model", "version": 1')
-    done = teleop("replay", str(bad))
+    done = teleop.main("replay", str(bad))
     assert done.returncode == 2 and str(bad) in done.stderr

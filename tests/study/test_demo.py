@@ -4,8 +4,6 @@ recorder running in a thread while the synthetic demonstrator publishes into it 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -16,12 +14,8 @@ from teleop_aog.recorder.record import BackgroundRecorder, RecordOptions
 from teleop_aog.recorder.session import ZenohOptions
 
 
-def teleop(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "teleop_aog", *args], capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.mark.slow
-def test_demo_folds_the_tshirt_from_knowledge_learned_live(tmp_path):
+def test_demo_folds_the_tshirt_from_knowledge_learned_live(tmp_path, teleop):
     out = tmp_path / "demo"
     done = teleop("demo", "--out", str(out), "--demos", "4")
     assert done.returncode == 0, done.stderr
@@ -42,9 +36,9 @@ def test_demo_folds_the_tshirt_from_knowledge_learned_live(tmp_path):
     (["--demos", "0"], "--demos must be at least 1, got 0"),
     (["--rate", "0"], "--rate must be positive, got 0.0"),
 ])
-def test_bad_demo_options_are_one_line_and_exit_2(args, message, tmp_path):
+def test_bad_demo_options_are_one_line_and_exit_2(args, message, tmp_path, teleop):
     out = tmp_path / "demo"
-    done = teleop("demo", "--out", str(out), *args, timeout=60)
+    done = teleop.main("demo", "--out", str(out), *args)
     assert done.returncode == 2
     assert done.stderr.strip() == f"teleop demo: {message}"
     assert not out.exists()

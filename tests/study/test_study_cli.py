@@ -6,20 +6,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from test_study_report import results_table
 
 
-def teleop(*args, timeout=1200):
-    return subprocess.run([sys.executable, "-m", "teleop_aog", *map(str, args)], capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.mark.slow
-def test_small_study_end_to_end(tmp_path):
+def test_small_study_end_to_end(tmp_path, teleop):
     out = tmp_path / "study"
     done = teleop("study", "--scenes", "A,F", "--replications", "2", "--demos", "3", "--trials", "1", "--ablation-trials", "1",
                   "--garments", "towel", "--seed", "1", "--out", out)
@@ -85,9 +79,9 @@ def test_the_quick_preset_is_the_quick_flag():
     assert _config() == StudyConfig(out=Path("o"))
 
 
-def test_report_only_rebuilds_the_report(tmp_path):
+def test_report_only_rebuilds_the_report(tmp_path, teleop):
     (tmp_path / "results.json").write_text(json.dumps(results_table(replications=3).to_json()))
-    done = teleop("study", "--report-only", "--out", tmp_path)
+    done = teleop.main("study", "--report-only", "--out", tmp_path)
     assert done.returncode == 0, done.stderr
     text = (tmp_path / "report.md").read_text()
     assert "## Statistics (Section V-D-2)" in text and (tmp_path / "figures" / "utility_landscape.png").exists()
@@ -101,13 +95,13 @@ def test_report_only_rebuilds_the_report(tmp_path):
     (["--from", "/nonexistent/dir"], "--from is not a directory"),
     (["--report-only"], "results.json: no such file"),
 ])
-def test_bad_input_is_exit_2_one_line(tmp_path, args, message):
-    done = teleop("study", *args, "--out", tmp_path / "o")
+def test_bad_input_is_exit_2_one_line(tmp_path, args, message, teleop):
+    done = teleop.main("study", *args, "--out", tmp_path / "o")
     assert done.returncode == 2, done.stderr
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
 
 
-def test_from_dir_without_the_scene_is_exit_2(tmp_path):
+def test_from_dir_without_the_scene_is_exit_2(tmp_path, teleop):
     from teleop_aog.fixtures import recordings
 
     src = tmp_path / "demos"
@@ -115,13 +109,13 @@ def test_from_dir_without_the_scene_is_exit_2(tmp_path):
         (src / f"rep{r}").mkdir(parents=True)
         for p in recordings("t-shirt")[:1]:  # one scene-A file only
             (src / f"rep{r}" / p.name).write_bytes(p.read_bytes())
-    done = teleop("study", "--from", src, "--replications", "2", "--scenes", "A,F", "--out", tmp_path / "o", "--quiet")
+    done = teleop.main("study", "--from", src, "--replications", "2", "--scenes", "A,F", "--out", tmp_path / "o", "--quiet")
     assert done.returncode == 2 and "no demonstrations of scene(s) F" in done.stderr, done.stderr
-    missing = teleop("study", "--from", src, "--replications", "3", "--out", tmp_path / "o", "--quiet")
+    missing = teleop.main("study", "--from", src, "--replications", "3", "--out", tmp_path / "o", "--quiet")
     assert missing.returncode == 2 and "--from has no rep2" in missing.stderr, missing.stderr
 
 
-def test_results_file_that_is_not_one_is_exit_2(tmp_path):
+def test_results_file_that_is_not_one_is_exit_2(tmp_path, teleop):
     (tmp_path / "results.json").write_text('{"format": "other"}')
-    done = teleop("study", "--report-only", "--out", tmp_path)
+    done = teleop.main("study", "--report-only", "--out", tmp_path)
     assert done.returncode == 2 and "not a teleop study results file" in done.stderr

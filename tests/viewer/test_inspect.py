@@ -34,11 +34,6 @@ SECONDS = 2.0
 N = int(SECONDS * 90)
 
 
-def teleop(*args: str, cwd: Path | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "teleop_aog", "inspect", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout)
-
-
 def inspect_to(tmp_path: Path, messages, name: str = "ep", source: Path | None = None) -> tuple[dict, object]:
     mcap = source or tmp_path / f"{name}.mcap"
     if source is None:
@@ -154,19 +149,19 @@ def test_source_errors(tmp_path):
         source_kind(text)
 
 
-def test_cli_writes_the_default_file(tmp_path):
+def test_cli_writes_the_default_file(tmp_path, teleop):
     write_recording(tmp_path / "F_000.mcap", small_episode(seconds=1.0))
-    done = teleop("F_000.mcap", cwd=tmp_path)
+    done = teleop("inspect", "F_000.mcap", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     out = tmp_path / "out" / "inspect" / "F_000.rrd"
     assert f"wrote {Path('out/inspect/F_000.rrd')}" in done.stdout and "table frame" in done.stdout
     assert len(read_rrd(out)["/world/rig0/left"]["Transform3D:translation"]) == 90
 
 
-def test_cli_bad_input_is_one_line_and_exit_2(tmp_path):
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, teleop):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"\x89MCAP0\r\nno footer")
-    done = teleop(str(bad), "--out", str(tmp_path / "x.rrd"))
+    done = teleop.main("inspect", str(bad), "--out", str(tmp_path / "x.rrd"))
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "bad.mcap" in done.stderr and "truncated" in done.stderr
     assert not (tmp_path / "x.rrd").exists()
@@ -213,7 +208,7 @@ def _rows_saved(path: Path, entity: str, column: str) -> int:
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
-def test_cli_connect_streams_to_a_running_server(tmp_path):
+def test_cli_connect_streams_to_a_running_server(tmp_path, teleop):
     """A rerun server on loopback that saves what it receives stands in for a running viewer."""
     import socket
 
@@ -234,7 +229,7 @@ def test_cli_connect_streams_to_a_running_server(tmp_path):
                 break
             except OSError:
                 time.sleep(0.05)
-        done = teleop(str(tmp_path / "c.mcap"), "--connect", f"rerun+http://127.0.0.1:{port}/proxy", cwd=tmp_path)
+        done = teleop("inspect", str(tmp_path / "c.mcap"), "--connect", f"rerun+http://127.0.0.1:{port}/proxy", cwd=tmp_path)
         assert done.returncode == 0, done.stderr
         rows, deadline = 0, time.monotonic() + 20
         while rows < 45 and time.monotonic() < deadline:  # the server writes as it receives
@@ -294,10 +289,10 @@ def model_json() -> dict:
     }
 
 
-def test_model_becomes_a_tree_ellipses_arrows_and_trajectories(tmp_path):
+def test_model_becomes_a_tree_ellipses_arrows_and_trajectories(tmp_path, teleop):
     model = tmp_path / "model.json"
     model.write_text(json.dumps(model_json()))
-    done = teleop(str(model), "--out", str(tmp_path / "m.rrd"))
+    done = teleop("inspect", str(model), "--out", str(tmp_path / "m.rrd"))
     assert done.returncode == 0, done.stderr
     assert "model" in done.stdout and "gaussians 6" in done.stdout
     data = read_rrd(tmp_path / "m.rrd")
@@ -385,12 +380,12 @@ def test_a_recording_is_framed_from_the_demonstrators_side(episode, tmp_path):
     assert data["/world/rig0/grasps"]["Points3D:show_labels"] == [[False]]
 
 
-def test_bad_model_is_one_line_and_exit_2(tmp_path):
+def test_bad_model_is_one_line_and_exit_2(tmp_path, teleop):
     bad = model_json()
     bad["version"] = 99
     model = tmp_path / "model.json"
     model.write_text(json.dumps(bad))
-    done = teleop(str(model), "--out", str(tmp_path / "m.rrd"))
+    done = teleop.main("inspect", str(model), "--out", str(tmp_path / "m.rrd"))
     assert done.returncode == 2 and "model.json" in done.stderr and "version" in done.stderr
     assert not (tmp_path / "m.rrd").exists()
 
