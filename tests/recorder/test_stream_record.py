@@ -7,12 +7,11 @@ a test needs to see inside (options, split modes, episode bookkeeping).
 import io
 import json
 import re
-import subprocess
-import sys
 import threading
 import time
 
 import pytest
+from conftest import wait_until
 from helpers_mcap import T0_NS, pose_payload, scene_payload, small_episode, write_recording
 
 from teleop_aog.recorder.errors import RecorderError
@@ -25,10 +24,6 @@ from teleop_aog.recorder.writer import WriterConfig
 from teleop_aog.utils.ports import free_port
 
 TIMEOUT = 60
-
-
-def _teleop(*args):
-    return [sys.executable, "-m", "teleop_aog", *args]
 
 
 def _by_topic(messages):
@@ -92,17 +87,15 @@ class InProcess(BackgroundRecorder):
                                     match_timeout_s=20, **kw))
 
 
-def test_stream_to_record_in_two_processes_is_byte_identical(tmp_path, zenoh_endpoint):
+def test_stream_to_record_in_two_processes_is_byte_identical(tmp_path, zenoh_endpoint, teleop):
     src = tmp_path / "src.mcap"
     msgs = small_episode(2.0)
     write_recording(src, msgs)
     out = tmp_path / "session"
-    rec = subprocess.Popen(_teleop("record", "--out", str(out), "--listen", zenoh_endpoint, "--episodes", "1"),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rec = teleop.popen("record", "--out", str(out), "--listen", zenoh_endpoint, "--episodes", "1")
     try:
         started_ns = time.time_ns()
-        st = subprocess.run(_teleop("stream", str(src), "--connect", zenoh_endpoint, "--rate", "2", "--wait", "30"),
-                            capture_output=True, text=True, timeout=TIMEOUT)
+        st = teleop("stream", str(src), "--connect", zenoh_endpoint, "--rate", "2", "--wait", "30", timeout=TIMEOUT)
         assert st.returncode == 0, st.stderr
         assert f"sent {len(msgs)} messages on 8 topics" in st.stdout
         # No barrier check here: with --episodes 1 the recorder may finish on the episode_end
@@ -134,25 +127,23 @@ def test_stream_to_record_in_two_processes_is_byte_identical(tmp_path, zenoh_end
     assert info(files[0]).metadata["teleop.session"]["scene"] == "F"
 
 
-def test_stream_waits_for_a_subscriber_and_gives_up_clearly(tmp_path):
+def test_stream_waits_for_a_subscriber_and_gives_up_clearly(tmp_path, teleop):
     src = tmp_path / "src.mcap"
     write_recording(src, small_episode(0.2))
     endpoint = loopback_endpoint(free_port())
-    res = subprocess.run(_teleop("stream", str(src), "--connect", endpoint, "--wait", "0.5"),
-                         capture_output=True, text=True, timeout=TIMEOUT)
+    res = teleop("stream", str(src), "--connect", endpoint, "--wait", "0.5", timeout=TIMEOUT)
     assert res.returncode == 2
     assert res.stderr.strip().splitlines()[-1] == (
         "teleop stream: teleop/rig0/scene: no subscriber matched within 0.5 s "
         "(is `teleop record` running, and are --connect/--listen right?)")
 
 
-def test_stream_started_before_the_recorder_waits_for_it(tmp_path):
+def test_stream_started_before_the_recorder_waits_for_it(tmp_path, teleop):
     src = tmp_path / "src.mcap"
     msgs = small_episode(0.3)
     write_recording(src, msgs)
     endpoint = loopback_endpoint(free_port())
-    st = subprocess.Popen(_teleop("stream", str(src), "--connect", endpoint, "--rate", "0", "--wait", "30"),
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    st = teleop.popen("stream", str(src), "--connect", endpoint, "--rate", "0", "--wait", "30")
     try:
         # the stream is up and retrying its connection before anything listens
         assert st.stderr.readline().startswith("waiting for a subscriber")
@@ -219,7 +210,7 @@ def test_stream_loop_until_stopped_and_pacing(tmp_path):
     assert done.drops == {} and done.files[0].restarts["teleop/rig0/head/pose"] == result.passes
 
 
-def test_bad_stream_input_is_exit_2(tmp_path):
+def test_bad_stream_input_is_exit_2(tmp_path, teleop):
     empty_dir = tmp_path / "empty"
     empty_dir.mkdir()
     junk = tmp_path / "junk.mcap"
@@ -238,7 +229,7 @@ def test_bad_stream_input_is_exit_2(tmp_path):
         ([str(slash)], "/tf: not a zenoh key expression (Invalid Key Expr `/tf`: empty chunks are forbidden"),
     ]
     for args, message in cases:
-        res = subprocess.run(_teleop("stream", *args, "--quiet"), capture_output=True, text=True, timeout=TIMEOUT)
+        res = teleop.main("stream", *args, "--quiet")
         assert res.returncode == 2, (args, res.stderr)
         assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
@@ -345,7 +336,7 @@ def test_restart_only_discards_a_file_that_holds_just_the_episode(tmp_path):
     assert done.discarded == [] and done.messages == 2
 
 
-def test_record_option_errors(tmp_path):
+def test_record_option_errors(tmp_path, teleop):
     not_dir = tmp_path / "file"
     not_dir.write_text("x")
     cases = [
@@ -358,14 +349,13 @@ def test_record_option_errors(tmp_path):
     for args, message in cases:
         argv = ["record", "--quiet", "--listen", loopback_endpoint(free_port())]
         argv += args if args[0] == "--out" else ["--out", str(tmp_path / "o"), *args]
-        res = subprocess.run(_teleop(*argv), capture_output=True, text=True, timeout=TIMEOUT)
+        res = teleop.main(*argv)
         assert res.returncode == 2, (args, res.stderr)
         assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
-def test_record_duration_stops_by_itself_and_default_out_dir(tmp_path):
-    res = subprocess.run(_teleop("record", "--duration", "0.3", "--listen", loopback_endpoint(free_port())),
-                         capture_output=True, text=True, timeout=TIMEOUT, cwd=tmp_path)
+def test_record_duration_stops_by_itself_and_default_out_dir(tmp_path, teleop):
+    res = teleop("record", "--duration", "0.3", "--listen", loopback_endpoint(free_port()), timeout=TIMEOUT, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert "stopped: --duration 0.3 s reached" in res.stdout
     assert "recorded 0 messages in 0 file(s)" in res.stdout
@@ -395,10 +385,10 @@ def test_pytest_plugin_fixture_stream_into_own_subscriber(tmp_path, zenoh_sessio
     result = handle.wait()
     assert handle.done and handle.sent == result.sent == {"teleop/rig0/right/pose": 45}
     assert result.synced == 0  # a plain subscriber: no recorder to confirm, no wait
-    deadline = time.monotonic() + TIMEOUT
-    while len(poses) < 45 and time.monotonic() < deadline:
-        time.sleep(0.01)  # local delivery is asynchronous: poll the condition
-    sub.undeclare()
+    try:
+        wait_until(lambda: len(poses) >= 45, TIMEOUT, what="the 45 poses delivered")  # local delivery is asynchronous
+    finally:
+        sub.undeclare()
     assert [p["seq"] for p in poses] == list(range(45))
 
 
