@@ -69,7 +69,7 @@ def teleop() -> Teleop:
     return Teleop()
 
 
-def wait_until(condition: Callable[[], T], timeout: float = 30.0, interval: float = 0.02, what: str | None = None) -> T:
+def wait_until(condition: Callable[[], T], timeout: float = 30.0, what: str | None = None, interval: float = 0.02) -> T:
     """Poll ``condition`` until it returns something true, and return that; fail the test after
     ``timeout`` seconds, naming ``what`` (or the condition) it waited for."""
     deadline = time.monotonic() + timeout

@@ -1,7 +1,8 @@
 """Every long-running verb stops cleanly however it is stopped (teleop_aog.utils.stopping).
 
-Each verb runs as a real subprocess doing real work (zenoh on loopback, MCAP files, the rerun
-web viewer); then SIGINT, SIGTERM or SIGHUP. It must exit within 5 s with the documented code,
+Each verb runs as a real subprocess, in a process group of its own as a shell runs a command in a
+terminal, doing real work (zenoh on loopback, MCAP files, the rerun web viewer); then SIGINT,
+SIGTERM or SIGHUP. It must exit within 5 s with the documented code,
 leave no child process behind, leave complete files, and print our one line, not a traceback or
 a library's ERROR. A second signal while finishing ends it at once, and its file is recoverable.
 """
@@ -11,12 +12,12 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from conftest import wait_until
 from helpers_mcap import small_episode, write_recording
 
 from teleop_aog.recorder.reader import find_recordings, info
@@ -25,12 +26,6 @@ from teleop_aog.recorder.recover import recover
 SIGNALS = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
 EXIT_WITHIN_S = 5.0
 START_TIMEOUT_S = 60
-
-
-def _teleop(*args: str) -> subprocess.Popen:
-    """The verb in a process group of its own, as a shell runs a command in a terminal."""
-    return subprocess.Popen([sys.executable, "-m", "teleop_aog", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
 
 
 def _send(proc: subprocess.Popen, signum: int) -> None:
@@ -67,13 +62,6 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def _wait_until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
-
-
 def _stop(proc: subprocess.Popen, signum: int) -> tuple[int, str, str, float]:
     """Send ``signum``; returns (exit code, stdout, stderr, seconds to exit)."""
     children = _descendants(proc.pid)
@@ -84,7 +72,7 @@ def _stop(proc: subprocess.Popen, signum: int) -> tuple[int, str, str, float]:
     finally:
         proc.kill()
     took = time.monotonic() - sent
-    _wait_until(lambda: not any(_alive(c) for c in children), 5, f"children {children} of {proc.pid} to go")
+    wait_until(lambda: not any(_alive(c) for c in children), 5, f"children {children} of {proc.pid} to go")
     return proc.returncode, stdout, stderr, took
 
 
@@ -101,11 +89,11 @@ def source(tmp_path) -> Path:
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
-def test_record(tmp_path, source, zenoh_endpoint, fixture_stream, signum):
+def test_record(tmp_path, source, zenoh_endpoint, fixture_stream, signum, teleop):
     out = tmp_path / "out"
-    proc = _teleop("record", "--out", str(out), "--connect", zenoh_endpoint)
+    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, start_new_session=True)
     fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
-    _wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
+    wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
     code, stdout, stderr, took = _stop(proc, signum)
     assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
     _assert_clean(stderr, "record", signum)
@@ -114,21 +102,21 @@ def test_record(tmp_path, source, zenoh_endpoint, fixture_stream, signum):
     assert sum(info(path).messages for path in files) > 0  # every file complete: info raises otherwise
 
 
-def test_record_cut_short_by_a_signal_exits_128_plus_n(tmp_path, source, zenoh_endpoint, fixture_stream):
+def test_record_cut_short_by_a_signal_exits_128_plus_n(tmp_path, source, zenoh_endpoint, fixture_stream, teleop):
     out = tmp_path / "out"
-    proc = _teleop("record", "--out", str(out), "--connect", zenoh_endpoint, "--duration", "600")
+    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, "--duration", "600", start_new_session=True)
     fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
-    _wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
+    wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
     code, _, stderr, took = _stop(proc, signal.SIGTERM)
     assert code == 128 + signal.SIGTERM and took < EXIT_WITHIN_S, (code, stderr)
     assert all(info(path).messages > 0 for path in find_recordings(out))
 
 
-def test_a_second_signal_stops_at_once_and_leaves_a_recoverable_file(tmp_path, source, zenoh_endpoint, fixture_stream):
+def test_a_second_signal_stops_at_once_and_leaves_a_recoverable_file(tmp_path, source, zenoh_endpoint, fixture_stream, teleop):
     out = tmp_path / "out"
-    proc = _teleop("record", "--out", str(out), "--connect", zenoh_endpoint)
+    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, start_new_session=True)
     fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
-    _wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
+    wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
     os.kill(proc.pid, signal.SIGTERM)
     os.kill(proc.pid, signal.SIGINT)
     proc.communicate(timeout=30)
@@ -141,12 +129,12 @@ def test_a_second_signal_stops_at_once_and_leaves_a_recoverable_file(tmp_path, s
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
-def test_stream_loop(source, zenoh_session, zenoh_endpoint, signum):
+def test_stream_loop(source, zenoh_session, zenoh_endpoint, signum, teleop):
     got = []
     sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
     try:
-        proc = _teleop("stream", str(source), "--loop", "--rate", "4", "--connect", zenoh_endpoint)
-        _wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "streamed messages")
+        proc = teleop.popen("stream", str(source), "--loop", "--rate", "4", "--connect", zenoh_endpoint, start_new_session=True)
+        wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "streamed messages")
         code, stdout, stderr, took = _stop(proc, signum)
     finally:
         sub.undeclare()
@@ -155,14 +143,14 @@ def test_stream_loop(source, zenoh_session, zenoh_endpoint, signum):
     assert stdout.startswith(f"{source}: interrupted after ")
 
 
-def test_a_single_pass_cut_short_exits_128_plus_n(tmp_path, zenoh_session, zenoh_endpoint):
+def test_a_single_pass_cut_short_exits_128_plus_n(tmp_path, zenoh_session, zenoh_endpoint, teleop):
     long = tmp_path / "long.mcap"
     write_recording(long, small_episode(30.0))
     got = []
     sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
     try:
-        proc = _teleop("stream", str(long), "--connect", zenoh_endpoint)
-        _wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "streamed messages")
+        proc = teleop.popen("stream", str(long), "--connect", zenoh_endpoint, start_new_session=True)
+        wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "streamed messages")
         code, _, stderr, took = _stop(proc, signal.SIGINT)
     finally:
         sub.undeclare()
@@ -170,12 +158,12 @@ def test_a_single_pass_cut_short_exits_128_plus_n(tmp_path, zenoh_session, zenoh
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
-def test_synth_publish(zenoh_session, zenoh_endpoint, signum):
+def test_synth_publish(zenoh_session, zenoh_endpoint, signum, teleop):
     got = []
     sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
     try:
-        proc = _teleop("synth", "--scene", "F", "--demos", "3", "--publish", "--connect", zenoh_endpoint, "--quiet")
-        _wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "published messages")
+        proc = teleop.popen("synth", "--scene", "F", "--demos", "3", "--publish", "--connect", zenoh_endpoint, "--quiet", start_new_session=True)
+        wait_until(lambda: len(got) > 100, START_TIMEOUT_S, "published messages")
         code, stdout, stderr, took = _stop(proc, signum)
     finally:
         sub.undeclare()
@@ -185,11 +173,11 @@ def test_synth_publish(zenoh_session, zenoh_endpoint, signum):
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
-def test_router(signum):
+def test_router(signum, teleop):
     from teleop_aog.utils.ports import free_port
 
-    proc = _teleop("router", "--listen", f"tcp/127.0.0.1:{free_port()}")
-    _wait_until(lambda: _listening(proc.pid), START_TIMEOUT_S, "the router to listen")
+    proc = teleop.popen("router", "--listen", f"tcp/127.0.0.1:{free_port()}", start_new_session=True)
+    wait_until(lambda: _listening(proc.pid), START_TIMEOUT_S, "the router to listen")
     code, _, stderr, took = _stop(proc, signum)
     assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
     _assert_clean(stderr, "router", signum)
@@ -210,12 +198,12 @@ def _listening(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
-def test_inspect_serve(tmp_path, source, signum):
-    proc = _teleop("inspect", str(source), "--serve", "--quiet")
+def test_inspect_serve(tmp_path, source, signum, teleop):
+    proc = teleop.popen("inspect", str(source), "--serve", "--quiet", start_new_session=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
     reader.start()
-    _wait_until(lambda: any(line.startswith("web viewer: ") for line in lines) or proc.poll() is not None,
+    wait_until(lambda: any(line.startswith("web viewer: ") for line in lines) or proc.poll() is not None,
                 START_TIMEOUT_S, "the viewer's URL")
     viewers = _descendants(proc.pid)
     assert viewers, "no viewer process was started"
@@ -230,20 +218,20 @@ def test_inspect_serve(tmp_path, source, signum):
     reader.join(5)
     stderr = proc.stderr.read()
     assert proc.returncode == 0 and took < EXIT_WITHIN_S, (proc.returncode, took, stderr)
-    _wait_until(lambda: not any(_alive(c) for c in children), 5, "the viewer to go")
+    wait_until(lambda: not any(_alive(c) for c in children), 5, "the viewer to go")
     _assert_clean(stderr, "inspect", signum)
     assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
-def test_xr(tmp_path, zenoh_session, zenoh_endpoint, signum):
+def test_xr(tmp_path, zenoh_session, zenoh_endpoint, signum, teleop):
     from websockets.sync.client import connect
 
-    proc = _teleop("xr", "--port", "0", "--connect", zenoh_endpoint, "--calibration", str(tmp_path / "calibration.json"))
+    proc = teleop.popen("xr", "--port", "0", "--connect", zenoh_endpoint, "--calibration", str(tmp_path / "calibration.json"), start_new_session=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
     reader.start()
-    _wait_until(lambda: any(line.startswith("http://") for line in lines) or proc.poll() is not None,
+    wait_until(lambda: any(line.startswith("http://") for line in lines) or proc.poll() is not None,
                 START_TIMEOUT_S, "the page's URL")
     url = next(line.strip() for line in lines if line.startswith("http://"))
     host, token = url.split("//", 1)[1].split("/", 1)[0], url.split("token=", 1)[1]
@@ -265,14 +253,14 @@ def test_xr(tmp_path, zenoh_session, zenoh_endpoint, signum):
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
-def test_replay_live(signum):
+def test_replay_live(signum, teleop):
     """The live follower and its world process (robot.sim_process) both go, the report printed."""
     import select
 
     from teleop_aog.recorder.session import loopback_endpoint
     from teleop_aog.utils.ports import free_port
 
-    proc = _teleop("replay", "--live", "--listen", loopback_endpoint(free_port()))
+    proc = teleop.popen("replay", "--live", "--listen", loopback_endpoint(free_port()), start_new_session=True)
     ready, _, _ = select.select([proc.stderr], [], [], START_TIMEOUT_S)
     assert ready, "teleop replay --live did not start"
     started = proc.stderr.readline()

@@ -7,9 +7,9 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
+from conftest import wait_until
 from helpers_mcap import small_episode, write_recording
 
 from teleop_aog.recorder.delivery import Delivery, Publishers, cache_samples
@@ -19,13 +19,6 @@ from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint, open_se
 from teleop_aog.utils.ports import free_port
 
 TIMEOUT = 60
-
-
-def _wait_until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.02)
 
 
 def test_cache_holds_a_minute_of_a_quest_stream():
@@ -52,7 +45,7 @@ def test_a_late_recorder_gets_the_publishers_history_and_confirms_the_end(tmp_pa
                                     zenoh=ZenohOptions(connect=(endpoint,)))
             written = []
             with BackgroundRecorder(options, on_written=lambda s, _: written.append(s)) as recorder:
-                _wait_until(lambda: len(written) >= len(early), TIMEOUT, "the history")
+                wait_until(lambda: len(written) >= len(early), TIMEOUT, "the history")
                 for payload in late:
                     publishers.put(key, payload)
                 delivery = publishers.finish()
@@ -78,7 +71,7 @@ def test_a_publisher_exits_1_when_a_recorder_it_delivered_to_vanished(tmp_path, 
     stream = subprocess.Popen([sys.executable, "-m", "teleop_aog", "stream", str(src), "--rate", "2", "--connect", endpoint,
                                "--wait", "30", "--cache", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_until(lambda: any(p.stat().st_size > 2000 for p in (tmp_path / "rec").glob("*.mcap")), TIMEOUT, "recording")
+        wait_until(lambda: any(p.stat().st_size > 2000 for p in (tmp_path / "rec").glob("*.mcap")), TIMEOUT, "recording")
         recorder.send_signal(sig)
         recorder.wait(TIMEOUT)
         stdout, stderr = stream.communicate(timeout=TIMEOUT)

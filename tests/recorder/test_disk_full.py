@@ -7,7 +7,6 @@ from __future__ import annotations
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -38,22 +37,17 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(mount)], capture_output=True)
 
 
-def _teleop(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "teleop_aog", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-
-
 def _source(tmp_path: Path) -> Path:
     src = tmp_path / "src.mcap"
     write_recording(src, small_episode(30.0))
     return src
 
 
-def test_below_min_free_the_recorder_stops_cleanly_and_the_publisher_hears_it(tmp_path, small_disk):
+def test_below_min_free_the_recorder_stops_cleanly_and_the_publisher_hears_it(tmp_path, small_disk, teleop):
     endpoint = loopback_endpoint(free_port())
     out = small_disk / "session"
-    recorder = _teleop("record", "--out", str(out), "--listen", endpoint, "--min-free", "0.6", "--quiet")
-    stream = _teleop("stream", str(_source(tmp_path)), "--rate", "20", "--loop", "--connect", endpoint, "--wait", "30")
+    recorder = teleop.popen("record", "--out", str(out), "--listen", endpoint, "--min-free", "0.6", "--quiet")
+    stream = teleop.popen("stream", str(_source(tmp_path)), "--rate", "20", "--loop", "--connect", endpoint, "--wait", "30")
     try:
         rec_out, rec_err = recorder.communicate(timeout=TIMEOUT)
         stream.send_signal(signal.SIGINT)  # a looping stream runs until stopped
@@ -70,11 +64,11 @@ def test_below_min_free_the_recorder_stops_cleanly_and_the_publisher_hears_it(tm
     assert stream.returncode == 1 and "stopped:" in stream_err and "below --min-free" in stream_err, stream_err
 
 
-def test_a_full_disk_is_one_line_and_the_flushed_part_is_recovered(tmp_path, small_disk):
+def test_a_full_disk_is_one_line_and_the_flushed_part_is_recovered(tmp_path, small_disk, teleop):
     endpoint = loopback_endpoint(free_port())
     out = small_disk / "session"
-    recorder = _teleop("record", "--out", str(out), "--listen", endpoint, "--min-free", "0", "--quiet")
-    stream = _teleop("stream", str(_source(tmp_path)), "--rate", "20", "--loop", "--connect", endpoint, "--wait", "30")
+    recorder = teleop.popen("record", "--out", str(out), "--listen", endpoint, "--min-free", "0", "--quiet")
+    stream = teleop.popen("stream", str(_source(tmp_path)), "--rate", "20", "--loop", "--connect", endpoint, "--wait", "30")
     try:
         _, rec_err = recorder.communicate(timeout=TIMEOUT)
         stream.send_signal(signal.SIGINT)
@@ -92,9 +86,8 @@ def test_a_full_disk_is_one_line_and_the_flushed_part_is_recovered(tmp_path, sma
     assert salvaged > 0
 
 
-def test_too_little_space_to_start_is_refused(tmp_path, small_disk):
+def test_too_little_space_to_start_is_refused(tmp_path, small_disk, teleop):
     started = time.monotonic()
-    done = subprocess.run([sys.executable, "-m", "teleop_aog", "record", "--out", str(small_disk / "s"), "--min-free", "100"],
-                          capture_output=True, text=True, timeout=TIMEOUT)
+    done = teleop("record", "--out", small_disk / "s", "--min-free", "100", timeout=TIMEOUT)
     assert done.returncode == 1 and time.monotonic() - started < TIMEOUT
     assert done.stderr.strip() == f"teleop record: {small_disk / 's'}: only 1 MB free, below --min-free 100 MB"

@@ -13,6 +13,7 @@ import threading
 import time
 
 import pytest
+from conftest import wait_until
 from helpers_mcap import event_payload, pose_payload, small_episode, stamp, write_recording
 from mcap.reader import make_reader
 
@@ -56,13 +57,6 @@ def _publishers(session, keys, timeout=TIMEOUT, recorder=None):
                 why = recorder.communicate(timeout=10)[1]
             raise AssertionError(f"{key}: the recorder never subscribed; its stderr: {why!r}")
     return pubs, listeners
-
-
-def _wait_until(condition, timeout, what):
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.02)  # polling a condition, not a fixed delay
 
 
 def _pose_with(seq, t_ns, **pose_fields):
@@ -128,7 +122,7 @@ def test_signal_finishes_an_indexed_file_and_prints_a_summary(tmp_path, zenoh_en
     try:
         handle = fixture_stream(src, rate=4.0, loop=True, timeout=30)
         # wait for data on disk (the writer flushes twice a second)
-        _wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), TIMEOUT, "a flushed chunk")
+        wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), TIMEOUT, "a flushed chunk")
         rec.send_signal(signum)
         stdout, stderr = rec.communicate(timeout=TIMEOUT)
     finally:
@@ -177,7 +171,7 @@ def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_pat
 
         publisher = threading.Thread(target=publish_at_90_hz, daemon=True)
         publisher.start()
-        _wait_until(lambda: len(sent) >= 5 * 90 * 2.5, TIMEOUT, "2.5 s of streams")
+        wait_until(lambda: len(sent) >= 5 * 90 * 2.5, TIMEOUT, "2.5 s of streams")
         kill_ns = time.time_ns()
         rec.send_signal(signal.SIGKILL)
         rec.wait(TIMEOUT)
@@ -209,7 +203,7 @@ def test_looping_stream_stops_on_sigint_and_says_what_it_sent(tmp_path, zenoh_se
     st = subprocess.Popen([sys.executable, "-m", "teleop_aog", "stream", str(src), "--loop", "--rate", "4",
                            "--connect", zenoh_endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_until(lambda: len(got) > 2 * len(msgs), TIMEOUT, "two passes")
+        wait_until(lambda: len(got) > 2 * len(msgs), TIMEOUT, "two passes")
         st.send_signal(signal.SIGINT)
         stdout, stderr = st.communicate(timeout=TIMEOUT)
     finally:
@@ -218,6 +212,6 @@ def test_looping_stream_stops_on_sigint_and_says_what_it_sent(tmp_path, zenoh_se
     first = stdout.splitlines()[0]
     assert first.startswith(f"{src}: interrupted after ") and "full passes)" in first
     total = int(first.split("interrupted after ")[1].split()[0])
-    _wait_until(lambda: len(got) >= total, TIMEOUT, "the last messages")
+    wait_until(lambda: len(got) >= total, TIMEOUT, "the last messages")
     sub.undeclare()
     assert len(got) == total and total > 2 * len(msgs)

@@ -19,6 +19,7 @@ import time
 import msgspec
 import numpy as np
 import pytest
+from conftest import wait_until
 from scipy.spatial.transform import RigidTransform, Rotation
 
 from teleop_aog.recorder.messages import decode, parse_key
@@ -420,13 +421,6 @@ def served():
     s.close()
 
 
-def _until(condition, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
-
-
 def _frame(n: int) -> str:
     return json.dumps({"type": "frame", "n": n, "t": time.time_ns() / 1e6 + n, "head": [0, 1.6, 0, 0, 0, 0, 1]})
 
@@ -438,7 +432,7 @@ def test_bad_messages_are_counted_and_shown_and_the_socket_goes_on(served):
         ws.send(b"\x00binary")
         ws.send("x" * (64 * 1024 + 1))
         ws.send(_frame(1))
-        _until(lambda: bridge.counts.frames == 1)
+        wait_until(lambda: bridge.counts.frames == 1)
         assert (bridge.counts.bad, bridge.counts.oversize) == (2, 1)
         deadline = time.monotonic() + 5
         while True:  # the headset's status shows them
@@ -457,10 +451,10 @@ def test_a_message_past_the_hard_limit_closes_the_socket_and_a_new_one_works(ser
             while True:
                 ws.recv(timeout=5)
         assert closed.value.rcvd.code == 1009
-    _until(lambda: served.rig.bridge.counts.oversize == 1)
+    wait_until(lambda: served.rig.bridge.counts.oversize == 1)
     with served.ws() as ws:
         ws.send(_frame(2))
-        _until(lambda: served.rig.bridge.counts.frames == 1)
+        wait_until(lambda: served.rig.bridge.counts.frames == 1)
 
 
 def test_pings_are_answered_and_give_the_clock(served):
@@ -473,7 +467,7 @@ def test_pings_are_answered_and_give_the_clock(served):
             if message["type"] == "ping":
                 ws.send(json.dumps({"type": "pong", "id": message["id"], "t": time.time_ns() / 1e6}))
                 answered += 1
-        _until(lambda: len(bridge.clock.samples) == 3)
+        wait_until(lambda: len(bridge.clock.samples) == 3)
         assert abs(bridge.clock.offset_ns) < 5e6  # the same host clock
         assert bridge.clock.uncertainty_ns(time.time_ns()) < 5e6
 
@@ -482,14 +476,14 @@ def test_a_new_page_takes_over_and_the_old_one_is_told(served):
     from websockets.exceptions import ConnectionClosed
 
     with served.ws() as first:
-        _until(lambda: served.server._active is not None)
+        wait_until(lambda: served.server._active is not None)
         with served.ws() as second:
             with pytest.raises(ConnectionClosed) as closed:
                 while True:
                     first.recv(timeout=5)
             assert closed.value.rcvd.code == 4000
             second.send(_frame(1))
-            _until(lambda: served.rig.bridge.counts.frames == 1)
+            wait_until(lambda: served.rig.bridge.counts.frames == 1)
 
 
 def test_the_page_and_its_files_are_served_with_their_types(served):
@@ -538,7 +532,7 @@ def test_https_off_loopback_serves_the_kept_certificate(tmp_path):
         with connect(f"wss://127.0.0.2:{served.server.port}/ws?token=secret-token", ssl=context,
                      origin=f"https://127.0.0.2:{served.server.port}", open_timeout=5) as ws:
             ws.send(_frame(1))
-            _until(lambda: served.rig.bridge.counts.frames == 1)
+            wait_until(lambda: served.rig.bridge.counts.frames == 1)
     finally:
         served.close()
 

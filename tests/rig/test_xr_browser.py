@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import wait_until
 from helpers_xr import Chromium, chromium_path, emulator_script, ensure_iwer
 from scipy.spatial.transform import RigidTransform, Rotation
 
@@ -169,19 +170,12 @@ def _session(chromium, tmp_path, endpoint):
             page.wait_frames(10)
             seen["exceptions"] = list(page.exceptions)
             page.open("about:blank")
-            _wait_for(lambda: any("page left" in line for line in xr.stderr), "the bridge to see the page go")
+            wait_until(lambda: any("page left" in line for line in xr.stderr), 20, "the bridge to see the page go")
             seen["refusals"] = _refusals(xr.port)
     finally:
         seen["xr_code"] = xr.stop()
     seen["stdout"], seen["stderr"] = xr.stdout, xr.stderr
     return seen
-
-
-def _wait_for(condition, what: str, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
 
 
 def _refusals(port: int) -> dict[str, int]:
