@@ -5,8 +5,6 @@ and comes to rest within its limits when the stream stops."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 from teleop_aog.fixtures import recordings
 from teleop_aog.recorder.session import loopback_endpoint
@@ -15,16 +13,12 @@ from teleop_aog.utils.ports import free_port
 TOWEL = recordings("towel")[0]  # 7.2 s: both hands grasp the near corners and fold the towel in half
 
 
-def test_live_run_follows_a_streamed_recording_and_stops_within_the_limits_when_it_stalls(tmp_path):
+def test_live_run_follows_a_streamed_recording_and_stops_within_the_limits_when_it_stalls(tmp_path, teleop):
     endpoint = loopback_endpoint(free_port())
-    live = subprocess.Popen(
-        [sys.executable, "-m", "teleop_aog", "replay", "--live", "--clutch", "off", "--garment", "towel",
-         "--listen", endpoint, "--duration", "22", "--json", "--quiet"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    live = teleop.popen("replay", "--live", "--clutch", "off", "--garment", "towel", "--listen", endpoint, "--duration", "22",
+                        "--json", "--quiet")
     try:
-        stream = subprocess.run(
-            [sys.executable, "-m", "teleop_aog", "stream", str(TOWEL), "--rate", "0.5", "--connect", endpoint, "--wait", "60"],
-            capture_output=True, text=True, timeout=120)
+        stream = teleop("stream", TOWEL, "--rate", "0.5", "--connect", endpoint, "--wait", "60", timeout=120)
         stdout, stderr = live.communicate(timeout=180)
     finally:
         live.kill()
@@ -47,15 +41,14 @@ def test_live_run_follows_a_streamed_recording_and_stops_within_the_limits_when_
     assert stream.returncode in (0, 1), stream.stderr  # 1: the live follower is no recorder to confirm the end
 
 
-def test_live_option_errors_are_one_line_and_exit_2():
+def test_live_option_errors_are_one_line_and_exit_2(teleop):
     cases = [
         (["--nodes", "5"], "--nodes 5: expected 20..2000 cloth nodes"),
         (["--stall", "0"], "--stall 0.0: must be > 0 seconds"),
         (["--clutch", "grip", "--gripper", "grip"], "the grip cannot both engage the arm and close the gripper"),
     ]
     for args, message in cases:
-        res = subprocess.run([sys.executable, "-m", "teleop_aog", "replay", "--live", "--listen",
-                              loopback_endpoint(free_port()), *args], capture_output=True, text=True, timeout=60)
+        res = teleop.main("replay", "--live", "--listen", loopback_endpoint(free_port()), *args)
         assert res.returncode == 2, (args, res.stderr)
         assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 

@@ -11,8 +11,6 @@ import json
 import re
 import socket
 import ssl
-import subprocess
-import sys
 import threading
 import time
 
@@ -569,28 +567,24 @@ def test_the_headset_certificate_is_self_signed_for_its_names_and_a_damaged_one_
     (["--port", "70000"], "--port 70000: expected 0-65535"),
     (["--token", "short"], "--token: expected at least 8"),
 ])
-def test_bad_arguments_are_one_line_and_exit_2(tmp_path, args, words):
-    res = subprocess.run([sys.executable, "-m", "teleop_aog", "xr", "--calibration", str(tmp_path / "c.json"), *args],
-                         capture_output=True, text=True, timeout=60)
+def test_bad_arguments_are_one_line_and_exit_2(tmp_path, args, words, teleop):
+    res = teleop.main("xr", "--calibration", tmp_path / "c.json", *args)
     assert res.returncode == 2 and res.stderr.strip().count("\n") == 0 and words in res.stderr, res.stderr
 
 
-def test_a_broken_calibration_file_is_one_line(tmp_path):
+def test_a_broken_calibration_file_is_one_line(tmp_path, teleop):
     path = tmp_path / "c.json"
     path.write_text("[]")
-    res = subprocess.run([sys.executable, "-m", "teleop_aog", "xr", "--calibration", str(path)],
-                         capture_output=True, text=True, timeout=60)
+    res = teleop.main("xr", "--calibration", path)
     assert res.returncode == 2 and f"{path}: not a calibration file" in res.stderr, res.stderr
 
 
-def test_a_taken_port_is_one_line(tmp_path):
+def test_a_taken_port_is_one_line(tmp_path, teleop):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        res = subprocess.run([sys.executable, "-m", "teleop_aog", "xr", "--port", str(port),
-                              "--calibration", str(tmp_path / "c.json"), "--connect", "tcp/127.0.0.1:9"],
-                             capture_output=True, text=True, timeout=60)
+        res = teleop("xr", "--port", port, "--calibration", tmp_path / "c.json", "--connect", "tcp/127.0.0.1:9", timeout=60)
     assert res.returncode == 2 and "cannot serve the page" in res.stderr, res.stderr
 
 
