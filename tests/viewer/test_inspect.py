@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import wait_until
 from helpers_mcap import T0_NS, small_episode, write_recording
 from helpers_rerun import blueprint_views, read_rrd, rgba_u32
 
@@ -167,10 +167,9 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, teleop):
     assert not (tmp_path / "x.rrd").exists()
 
 
-def test_cli_serve_prints_a_loopback_url_until_interrupted(tmp_path):
+def test_cli_serve_prints_a_loopback_url_until_interrupted(tmp_path, teleop):
     write_recording(tmp_path / "s.mcap", small_episode(seconds=0.5))
-    proc = subprocess.Popen([sys.executable, "-m", "teleop_aog", "inspect", str(tmp_path / "s.mcap"), "--serve"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = teleop.popen("inspect", tmp_path / "s.mcap", "--serve")
     try:
         url = None
         deadline = time.monotonic() + 60
@@ -221,20 +220,21 @@ def test_cli_connect_streams_to_a_running_server(tmp_path, teleop):
     received = tmp_path / "received.rrd"
     server = subprocess.Popen([str(Path(rerun_cli.__file__).parent / "rerun"), "--bind", "127.0.0.1", "--port",
                                str(port), "--save", str(received)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    def listening() -> bool:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+            return True
+        except OSError:
+            return False
+
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                time.sleep(0.05)
+        wait_until(listening, 30, "the rerun server to listen")
         done = teleop("inspect", str(tmp_path / "c.mcap"), "--connect", f"rerun+http://127.0.0.1:{port}/proxy", cwd=tmp_path)
         assert done.returncode == 0, done.stderr
-        rows, deadline = 0, time.monotonic() + 20
-        while rows < 45 and time.monotonic() < deadline:  # the server writes as it receives
-            time.sleep(0.2)
-            rows = _rows_saved(received, "/world/rig0/head", "Transform3D:translation")
+        # the server writes as it receives: all 45 rows in the end, and never more
+        wait_until(lambda: _rows_saved(received, "/world/rig0/head", "Transform3D:translation") >= 45, 20,
+                   "the server to save the 45 head poses", interval=0.2)
+        rows = _rows_saved(received, "/world/rig0/head", "Transform3D:translation")
     finally:
         server.terminate()
         server.wait(timeout=10)
@@ -390,12 +390,11 @@ def test_bad_model_is_one_line_and_exit_2(tmp_path, teleop):
     assert not (tmp_path / "m.rrd").exists()
 
 
-def test_a_learned_model_from_synthetic_demonstrations(tmp_path):
+def test_a_learned_model_from_synthetic_demonstrations(tmp_path, teleop):
     """The real chain: the synthetic demonstrator's episodes -> teleop learn -> inspect."""
     for cmd in (["synth", "--scene", "F", "--demos", "3", "--seed", "2", "--out", str(tmp_path), "--quiet"],
                 ["learn", str(tmp_path), "--out", str(tmp_path / "model.json"), "--quiet"]):
-        done = subprocess.run([sys.executable, "-m", "teleop_aog", *cmd], capture_output=True, text=True, timeout=120)
-        assert done.returncode == 0, done.stderr
+        teleop(*cmd, timeout=120, check=0)
     from teleop_aog.learner.figures import tree_layout
     from teleop_aog.learner.model import load_model
 
