@@ -5,8 +5,6 @@ are in tests/recorder/test_hosts.py.)"""
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
 
 import pytest
 from conftest import wait_until
@@ -60,16 +58,14 @@ def test_a_late_recorder_gets_the_publishers_history_and_confirms_the_end(tmp_pa
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_a_publisher_exits_1_when_a_recorder_it_delivered_to_vanished(tmp_path, sig):
+def test_a_publisher_exits_1_when_a_recorder_it_delivered_to_vanished(tmp_path, sig, teleop):
     """Killed, the recorder leaves no word: the stream waits for it as long as its cache spans
     (--cache 3), then says so; stopped by its operator, it says so and is not waited for."""
     src = tmp_path / "src.mcap"
     write_recording(src, small_episode(8.0))
     endpoint = loopback_endpoint(free_port())
-    recorder = subprocess.Popen([sys.executable, "-m", "teleop_aog", "record", "--out", str(tmp_path / "rec"),
-                                 "--listen", endpoint, "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    stream = subprocess.Popen([sys.executable, "-m", "teleop_aog", "stream", str(src), "--rate", "2", "--connect", endpoint,
-                               "--wait", "30", "--cache", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    recorder = teleop.popen("record", "--out", tmp_path / "rec", "--listen", endpoint, "--quiet", text=False)
+    stream = teleop.popen("stream", src, "--rate", "2", "--connect", endpoint, "--wait", "30", "--cache", "3")
     try:
         wait_until(lambda: any(p.stat().st_size > 2000 for p in (tmp_path / "rec").glob("*.mcap")), TIMEOUT, "recording")
         recorder.send_signal(sig)

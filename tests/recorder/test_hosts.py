@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -74,13 +72,10 @@ def lab(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def certs(tmp_path_factory):
+def certs(tmp_path_factory, teleop):
     """The lab's CA and certificates (``teleop certs``), made once for the module."""
     directory = tmp_path_factory.mktemp("certs")
-    made = subprocess.run([sys.executable, "-m", "teleop_aog", "certs", "--dir", str(directory),
-                           "--names", "rig,router,recorder,recorder2,intruder"],
-                          capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert made.returncode == 0, made.stderr
+    teleop("certs", "--dir", directory, "--names", "rig,router,recorder,recorder2,intruder", timeout=TIMEOUT_S, check=0)
     return directory
 
 
@@ -197,7 +192,7 @@ def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_t
 # tail_s: the rig goes on this long after the outage, for the recorder to reconnect and write the gap down
 @pytest.mark.parametrize("outage_s,cache_s,tail_s", [pytest.param(12, 3, 8, id="12s-outage-3s-cache"),
                                                      pytest.param(120, 30, 15, id="120s-outage-30s-cache", marks=pytest.mark.slow)])
-def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp_path, outage_s, cache_s, tail_s):
+def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp_path, outage_s, cache_s, tail_s, teleop):
     """rec1's link down longer than the rig's cache: what rec1 lacks is exactly what its
     teleop.Gap records say (per stream, seq ranges and counts), `teleop info` and the summary
     show them; rec2, never cut off, has everything."""
@@ -230,12 +225,10 @@ def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp
     for topic, seqs in missing_seqs.items():
         assert (outage_s - cache_s * 4 / 3 - 1) * 90 <= len(seqs) <= (outage_s + tail_s) * 90, (topic, len(seqs))
 
-    shown = subprocess.run([sys.executable, "-m", "teleop_aog", "info", str(path)], capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert shown.returncode == 0, shown.stderr
+    shown = teleop("info", path, timeout=TIMEOUT_S, check=0)
     for gap in gaps:
         assert f"gap: {gap['count']} samples of {gap['stream']} lost (seq {gap['first_seq']}-{gap['last_seq']}" in shown.stdout
-    as_json = subprocess.run([sys.executable, "-m", "teleop_aog", "info", str(path), "--json"], capture_output=True, text=True,
-                             timeout=TIMEOUT_S)
+    as_json = teleop("info", path, "--json", timeout=TIMEOUT_S)
     assert json.loads(as_json.stdout)["files"][0]["gaps"] == gaps
     summary = recorders[0].stdout()
     assert f"gaps: {sum(g['count'] for g in gaps)} samples in {len(gaps)} gap(s) could not be recovered" in summary

@@ -7,8 +7,6 @@ pytest plugin: ``zenoh_session``, ``zenoh_endpoint``, ``fixture_stream``).
 import json
 import random
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -21,11 +19,6 @@ from teleop_aog.recorder.reader import read_messages
 
 TIMEOUT = 60
 RIG = "teleop/rig0"
-
-
-def _recorder(out, endpoint, *extra):
-    return subprocess.Popen([sys.executable, "-m", "teleop_aog", "record", "--out", str(out), "--connect", endpoint, *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _publishers(session, keys, timeout=TIMEOUT, recorder=None):
@@ -65,9 +58,9 @@ def _pose_with(seq, t_ns, **pose_fields):
     return json.dumps(obj).encode()
 
 
-def test_malformed_payloads_are_counted_kept_and_do_not_stop_it(tmp_path, zenoh_session, zenoh_endpoint):
+def test_malformed_payloads_are_counted_kept_and_do_not_stop_it(tmp_path, zenoh_session, zenoh_endpoint, teleop):
     out = tmp_path / "out"
-    rec = _recorder(out, zenoh_endpoint, "--episodes", "1")
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, "--episodes", "1")
     try:
         head, events, scene, weird = f"{RIG}/head/pose", f"{RIG}/events", f"{RIG}/scene", f"{RIG}/weird"
         pubs, _ = _publishers(zenoh_session, [head, events, scene, weird], recorder=rec)
@@ -114,11 +107,11 @@ def test_malformed_payloads_are_counted_kept_and_do_not_stop_it(tmp_path, zenoh_
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_signal_finishes_an_indexed_file_and_prints_a_summary(tmp_path, zenoh_endpoint, fixture_stream, signum):
+def test_signal_finishes_an_indexed_file_and_prints_a_summary(tmp_path, zenoh_endpoint, fixture_stream, signum, teleop):
     src = tmp_path / "src.mcap"
     write_recording(src, small_episode(1.0))
     out = tmp_path / "out"
-    rec = _recorder(out, zenoh_endpoint)
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint)
     try:
         handle = fixture_stream(src, rate=4.0, loop=True, timeout=30)
         # wait for data on disk (the writer flushes twice a second)
@@ -145,9 +138,9 @@ def test_signal_finishes_an_indexed_file_and_prints_a_summary(tmp_path, zenoh_en
     assert f"recorded {total} messages in {len(files)} file(s)" in stdout
 
 
-def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_path, zenoh_session, zenoh_endpoint):
+def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_path, zenoh_session, zenoh_endpoint, teleop):
     out = tmp_path / "out"
-    rec = _recorder(out, zenoh_endpoint, "--quiet")
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, "--quiet")
     keys = [f"{RIG}/{p}/pose" for p in ("head", "left", "right")] + [f"{RIG}/{h}/input" for h in ("left", "right")]
     sent, stop = [], threading.Event()
     try:
@@ -181,8 +174,7 @@ def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_pat
         rec.kill()
     (crashed,) = out.glob("*.mcap")
     salvaged = tmp_path / "salvaged.mcap"
-    res = subprocess.run([sys.executable, "-m", "teleop_aog", "recover", str(crashed), "-o", str(salvaged)],
-                         capture_output=True, text=True, timeout=TIMEOUT)
+    res = teleop("recover", crashed, "-o", salvaged, timeout=TIMEOUT)
     assert res.returncode == 3, res.stdout + res.stderr  # truncated: the tail was lost
     back = {(m.topic, m.data) for m in read_messages(salvaged)}
     sent_set = {(k, d) for k, d, _ in sent}
@@ -194,14 +186,13 @@ def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_pat
     assert not missing, f"{len(missing)} of {len(old)} messages older than 1 s were lost"
 
 
-def test_looping_stream_stops_on_sigint_and_says_what_it_sent(tmp_path, zenoh_session, zenoh_endpoint):
+def test_looping_stream_stops_on_sigint_and_says_what_it_sent(tmp_path, zenoh_session, zenoh_endpoint, teleop):
     src = tmp_path / "src.mcap"
     msgs = small_episode(0.5)
     write_recording(src, msgs)
     got = []
     sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(s.payload.to_bytes()))
-    st = subprocess.Popen([sys.executable, "-m", "teleop_aog", "stream", str(src), "--loop", "--rate", "4",
-                           "--connect", zenoh_endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    st = teleop.popen("stream", src, "--loop", "--rate", "4", "--connect", zenoh_endpoint)
     try:
         wait_until(lambda: len(got) > 2 * len(msgs), TIMEOUT, "two passes")
         st.send_signal(signal.SIGINT)

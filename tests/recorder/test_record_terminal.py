@@ -5,8 +5,6 @@ import os
 import pty
 import select
 import struct
-import subprocess
-import sys
 import termios
 import threading
 
@@ -56,7 +54,7 @@ class Screen:
         return self._text
 
 
-def test_space_r_q_in_a_terminal(tmp_path, zenoh_endpoint, fixture_stream):
+def test_space_r_q_in_a_terminal(tmp_path, zenoh_endpoint, fixture_stream, teleop):
     head = "teleop/rig0/head/pose"
     msgs = [("teleop/rig0/scene", scene_payload(0, T0_NS, scene="B"), T0_NS)]
     msgs += [(head, pose_payload(i, T0_NS + i * 11_111_111), T0_NS + i * 11_111_111) for i in range(90)]
@@ -68,8 +66,8 @@ def test_space_r_q_in_a_terminal(tmp_path, zenoh_endpoint, fixture_stream):
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 160, 0, 0))  # rows, columns
     before = termios.tcgetattr(slave)
     assert before[3] & termios.ICANON and before[3] & termios.ECHO
-    rec = subprocess.Popen([sys.executable, "-m", "teleop_aog", "record", "--out", str(out), "--connect", zenoh_endpoint],
-                           stdin=slave, stdout=slave, stderr=slave, start_new_session=True)
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, stdin=slave, stdout=slave, stderr=slave, text=False,
+                       start_new_session=True)
     screen = Screen(master)
     try:
         handle = fixture_stream(src, rate=1.0, loop=True, timeout=30)
