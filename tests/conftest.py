@@ -69,15 +69,18 @@ def teleop() -> Teleop:
     return Teleop()
 
 
-def wait_until(condition: Callable[[], T], timeout: float = 30.0, what: str | None = None, interval: float = 0.02) -> T:
+def wait_until(condition: Callable[[], T], timeout: float = 30.0, what: str | Callable[[], str] | None = None,
+               interval: float = 0.02) -> T:
     """Poll ``condition`` until it returns something true, and return that; fail the test after
-    ``timeout`` seconds, naming ``what`` (or the condition) it waited for."""
+    ``timeout`` seconds, naming ``what`` it waited for (a string, or a function giving one when
+    it fails: a process's output so far, say)."""
     deadline = time.monotonic() + timeout
     while True:
         value = condition()
         if value:
             return value
         if time.monotonic() > deadline:
+            what = what() if callable(what) else what
             pytest.fail(f"timed out after {timeout:g} s waiting for {what or getattr(condition, '__name__', 'a condition')}")
         time.sleep(interval)
 

@@ -84,12 +84,11 @@ class XRProcess:
             lines.append(line.rstrip("\n"))
 
     def _wait(self, find, what: str, timeout: float = 60.0):
-        deadline = time.monotonic() + timeout
-        while (found := find()) is None:
+        def found():
             assert self.proc.poll() is None, f"teleop xr exited {self.proc.returncode}: {self.stderr}"
-            assert time.monotonic() < deadline, f"timed out waiting for {what}: {self.stderr}"
-            time.sleep(0.05)
-        return found
+            return find()
+
+        return wait_until(found, timeout, lambda: f"{what}: {self.stderr}", interval=0.05)
 
     @property
     def port(self) -> int:
