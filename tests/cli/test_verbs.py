@@ -15,6 +15,7 @@ VERBS = sorted(p.stem for p in Path(teleop_aog.verbs.__file__).parent.glob("*.py
 BAD = {
     "certs": (("--days", "0", "--dir", "d"), "--days 0: must be at least 1"),
     "demo": (("--demos", "0", "--out", "d"), "--demos must be at least 1"),
+    "export": (("missing.mcap", "--format", "rosbag2", "--out", "d"), "missing.mcap: no such file"),
     "fold": (("sock",), "unknown garment 'sock'"),
     "info": (("missing.mcap",), "missing.mcap: no such file"),
     "inspect": (("missing.mcap",), "missing.mcap: no such file"),

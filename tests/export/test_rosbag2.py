@@ -5,8 +5,6 @@ equal its source (read with recorder.reader): positions, orientations, stamps, f
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -223,12 +221,10 @@ def test_an_existing_bag_is_refused(tmp_path, capsys):
     _one_error_line(capsys, "already exists")
 
 
-def test_teleop_export_runs_as_a_command(tmp_path):
+def test_teleop_export_runs_as_a_command(tmp_path, teleop):
     """One run of the installed entry point on a committed fixture."""
     fixture = recordings("towel")[0]
-    out = subprocess.run([sys.executable, "-m", "teleop_aog", "export", str(fixture), "--format", "rosbag2",
-                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
+    out = teleop("export", fixture, "--format", "rosbag2", "--out", tmp_path, timeout=120, check=0)
     assert out.stdout.startswith("wrote 1 bag (") and "teleop export: [1/1]" in out.stderr
     got, _ = _read_anyreader(tmp_path / "F_000")
     assert got == _expected(fixture)
