@@ -158,6 +158,10 @@ def test_grasp_holds_the_corner_it_lifts_and_release_lets_exactly_it_go(driver):
     assert driver.state(links=False).cloth_vertices[kp, 2] < corner[2] + 0.03  # it fell: nothing holds it
 
 
+def test_the_grasp_radius_is_the_worlds(driver):
+    assert driver.grasp_radius == CONFIG.grasp_radius > 0
+
+
 def test_a_grasp_over_the_bare_table_holds_nothing(driver):
     spot = driver.workspace.world_from_garment.apply([-0.30, 0.30, CONFIG.grasp_height])  # beside the towel
     driver.move({"left": CartesianPath(np.array([spot + [0.0, 0.0, 0.05], spot]))})

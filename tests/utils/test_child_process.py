@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import wait_until
 
 from teleop_aog.utils.child_process import ChildProcess
 
@@ -24,13 +25,6 @@ def _state(pid: int) -> str | None:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
     except OSError:
         return None
-
-
-def _wait_until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.02)
 
 
 def _echo(conn) -> None:
@@ -114,7 +108,7 @@ def test_the_child_dies_with_its_parent_even_a_sigkilled_one(kind):
         assert _state(pid) not in (None, "Z")
         parent.kill()  # no atexit, no cleanup: only the parent-death signal is left
         parent.wait(10)
-        _wait_until(lambda: _state(pid) in (None, "Z"), 10, f"child {pid} to die with its parent")
+        wait_until(lambda: _state(pid) in (None, "Z"), 10, f"child {pid} to die with its parent")
     finally:
         parent.kill()
         parent.wait()
