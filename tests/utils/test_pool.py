@@ -5,6 +5,8 @@ from __future__ import annotations
 import multiprocessing
 import os
 
+from conftest import wait_until
+
 from teleop_aog.utils.pool import START_METHOD, worker_pool
 
 _READY: list[int] = []
@@ -46,7 +48,6 @@ def test_workers_die_with_the_process_that_started_the_pool(tmp_path):
     import signal
     import subprocess
     import sys
-    import time
 
     script = tmp_path / "owner.py"
     script.write_text(_OWNER)
@@ -54,12 +55,8 @@ def test_workers_die_with_the_process_that_started_the_pool(tmp_path):
     workers = [int(owner.stdout.readline()) for _ in range(2)]  # both jobs running
     owner.send_signal(signal.SIGKILL)
     owner.wait(10)
-    deadline = time.monotonic() + 10
-    alive = workers
-    while alive and time.monotonic() < deadline:
-        alive = [pid for pid in alive if _running(pid)]
-        time.sleep(0.05)
-    assert not alive, f"workers {alive} outlived their pool's owner"
+    wait_until(lambda: not any(_running(pid) for pid in workers), 10,
+               lambda: f"workers {[pid for pid in workers if _running(pid)]} to die with their pool's owner", interval=0.05)
 
 
 def _running(pid: int) -> bool:
