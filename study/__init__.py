@@ -3,6 +3,6 @@ synthetic demonstrator, learned, executed on the simulated Baxter, and judged wi
 (:mod:`.experiment`, :mod:`.results`, :mod:`.stats`, :mod:`.report`); and ``teleop demo``, the
 whole pipeline on the embedded fixtures (:mod:`.demo`).
 
-Drives fixtures, recorder, learner, replay and the viewer from above; only the front door
+Drives fixtures, recorder, learner, robot and replay from above; only the front door
 imports it.
 """

@@ -4,8 +4,8 @@ The stage and subsystem folders install beneath it (``teleop_aog.recorder``, ``.
 ``.learner``, ``.robot``, ``.fixtures``, ``.viewer``, ``.replay``, ``.study``, ``.utils``;
 docs/ARCHITECTURE.md). This folder holds only the command line: each verb lives in
 ``teleop_aog/verbs/<verb>.py`` and defines ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``. Verb modules import their package inside ``run`` so that ``teleop info``
-never pays for importing pybullet.
+``run(args) -> int``. Verb modules import their package inside ``run``, so ``teleop --help``
+and every verb's ``--help`` load neither numpy, scipy, pybullet nor zenoh.
 """
 
 from importlib.metadata import PackageNotFoundError, version

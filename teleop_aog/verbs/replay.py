@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     live.add_argument("--stall", type=float, default=0.1, metavar="S",
                       help="stop an arm (decelerate to rest) when its stream is silent this long (default: 0.1)")
     live.add_argument("--nodes", type=int, default=LIVE_NODES, metavar="N",
-                      help=f"cloth nodes to aim at (default {LIVE_NODES}: a cloth whose step keeps real time on 2 cores)")
+                      help=f"cloth nodes to aim at (default {LIVE_NODES}: a cloth whose step fits the control cycle, docs/replay.md)")
     live.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     live.add_argument("--serve", action="store_true", help="stream to a loopback rerun web viewer (its URL is printed)")
     parser.add_argument("--rrd", type=Path, help="rerun recording to write (default: out/replay/<stem>.rrd; --live: none)")
