@@ -270,9 +270,9 @@ def test_a_quest_session_in_chromium_is_recorded_as_documented(chromium, tmp_pat
     counts = {name: len(v) for name, v in inside.items()}
     assert set(counts.values()) == {end0.data["frames"]}, counts
     rate = (end0.data["frames"] - 1) / ((t1 - t0) / 1e9)
-    # (software rendering on a loaded machine runs the page far below 60 Hz: the rate is the
-    # page's own, whatever it is; bench/xr.py measures it)
-    assert rate > 10 and abs(rate - seen["page_hz"]) / seen["page_hz"] < 0.15, (rate, seen["page_hz"])
+    # the recorded rate is the page's own, whatever the renderer gives it (software rendering
+    # under load was seen at 7 Hz; bench/xr.py measures it): a stream, not a trickle
+    assert rate > 1 and abs(rate - seen["page_hz"]) / seen["page_hz"] < 0.15, (rate, seen["page_hz"])
     assert end0.data["late"] == 0 and end0.data["skipped"] == 0
 
     # -- positions and frames: every pose where the emulator put it, to the millimetre
