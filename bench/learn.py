@@ -1,7 +1,7 @@
 """Learner benchmark: reading vs learning time for 30, 300 and 3000 episodes; prediction latency.
 
-    /work/venv/bin/python bench/learn.py                       # synthesises its data once
-    /work/venv/bin/python bench/learn.py --sizes 30,300 --data /tmp/bench-learn
+    .venv/bin/python bench/learn.py                       # synthesises its data once
+    .venv/bin/python bench/learn.py --sizes 30,300 --data /tmp/bench-learn
 
 Episodes are real files from the synthetic demonstrator (``teleop synth``, scene F: the
 largest recordings, with full hand paths), made once into ``--data``. For N larger than the

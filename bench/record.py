@@ -1,7 +1,7 @@
 """Recorder throughput and latency over zenoh on loopback, against a counting-only ceiling.
 
-    /work/venv/bin/python bench/record.py                 # 10 s per phase, ~90 s in all
-    /work/venv/bin/python bench/record.py --seconds 3     # a quick look
+    .venv/bin/python bench/record.py                 # 10 s per phase, ~90 s in all
+    .venv/bin/python bench/record.py --seconds 3     # a quick look
 
 Three kinds of phase, each a publisher process and a subscriber process on a free 127.0.0.1 port
 (1 and 2 run alternately `--pairs` times; the figures are the medians):
