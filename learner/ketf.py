@@ -64,7 +64,7 @@ The physical side is **plain data** (:func:`physical_from_dict`), so the learner
 ``robot/``: ``{"name", "keypoints": {name: [x, y]}, "roles": {name: role}, "folds": [{"grasp":
 [...], "line": [[x0, y0], [x1, y1]]}], "outline": [[x, y], ...] (optional), "sigma_m"}``
 (docs/model.md). ``teleop learn --physical GARMENT.json`` reads it from a file, the study builds
-it from the robot's garment (``replay.plan.physical_description``).
+it from the robot's garment (``replay.physical.physical_description``).
 """
 
 from __future__ import annotations

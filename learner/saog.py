@@ -261,8 +261,8 @@ def default_landing(point) -> np.ndarray:
     """Where an area is laid when the demonstration recorded no points (scene A): mirrored over
     the garment's centre line across its larger offset from the centre (a sleeve across the
     body, a hem corner up). The learner's own stand-in, used only to follow the S-AOG's fluents
-    through a scene-A demonstration (the recording names no fold line); the robot's fallback
-    lands a point by the physical fold's line instead (``replay.plan.fallback_landing``)."""
+    through a scene-A demonstration (the recording names no fold line); the robot's uninformed
+    default mirrors about the perceived cloth's centroid instead (``replay.plan.default_landings``)."""
     p = np.asarray(point, dtype=float)[:2].copy()
     axis = 0 if abs(p[0]) >= abs(p[1]) else 1
     p[axis] = -p[axis]

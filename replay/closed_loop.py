@@ -41,7 +41,8 @@ from teleop_aog.learner.model import Model
 from teleop_aog.learner.pcfg import predict_next, sequence_probability, to_pcfg
 from teleop_aog.learner.saog import FLAT, SAOG, Fluent, FluentConfig, build_saog, fluents
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.plan import PlanConfig, PlannedAction, counterpart, plan_action
+from teleop_aog.replay.execute import keypoint_positions
+from teleop_aog.replay.plan import PerceivedGarment, PlanConfig, PlannedAction, counterpart, plan_action
 from teleop_aog.robot import metrics
 from teleop_aog.robot.driver import Driver, RobotState
 from teleop_aog.robot.errors import RobotError
@@ -167,6 +168,7 @@ class ClosedLoopReport:
     wall_seconds: float
     sequence_probability: float = 0.0
     rrd: str | None = None
+    final_keypoints: dict[str, list[float]] = field(default_factory=dict)
 
     @property
     def labels(self) -> list[str]:
@@ -193,7 +195,7 @@ class ClosedLoopReport:
             "garment": self.garment,
             "sequence": self.labels,
             "sequence_probability": round(self.sequence_probability, 6),
-            "steps": [s.to_json() for s in self.steps],
+            "actions": [s.to_json() for s in self.steps],
             "stopped": self.stopped,
             "area_initial": round(self.area_initial, 6),
             "area_final": round(self.area_final, 6),
@@ -203,6 +205,7 @@ class ClosedLoopReport:
             "final": self.final,
             "completed": self.completed,
             "retries": sum(s.retries for s in self.steps),
+            "final_keypoints": self.final_keypoints,
             "sim_seconds": round(self.sim_seconds, 3),
             "wall_seconds": round(self.wall_seconds, 3),
             "rrd": self.rrd,
@@ -372,7 +375,7 @@ class _Loop:
         and its fluents as perceived after it."""
         opts = self.options
         planned = plan_action(self.model, self.model.actions[step.label], self.garment,
-                              lambda xy: arm_for(self.driver, xy), opts.plan)
+                              lambda xy: arm_for(self.driver, xy), opts.plan, PerceivedGarment.from_view(view))
         step.theta, step.shift = dict(planned.theta), view.shift
         t0 = self.driver.state(links=False).time_s
         before = self.driver.state(links=False)
@@ -504,6 +507,7 @@ def run_closed_loop(model: Model, driver: Driver, options: ClosedLoopOptions = C
         goal=goal, final={p: f.value for p, f in state.items()},
         sim_seconds=end.time_s - start.time_s, wall_seconds=time.perf_counter() - wall0,
         sequence_probability=sequence_probability(model.aog, [s.label for s in loop.steps]) if loop.steps else 0.0,
+        final_keypoints=keypoint_positions(view),
     )
     if options.rrd is not None:
         from teleop_aog.viewer.replay_log import ReplayTrace, log_replay

@@ -19,11 +19,12 @@ import numpy as np
 from teleop_aog.learner.model import Model
 from teleop_aog.learner.pcfg import sequence_probability
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.replay.plan import PlanConfig, PlannedAction, choose_parse_graph, plan
+from teleop_aog.replay.plan import PerceivedGarment, PlanConfig, PlannedAction, choose_parse_graph, plan
 from teleop_aog.robot import metrics
 from teleop_aog.robot.driver import Driver, RobotState
 from teleop_aog.robot.errors import RobotError
 from teleop_aog.robot.fold import FoldConfig, arm_for, execute
+from teleop_aog.robot.perception import ClothView, perceive
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,7 @@ class ReplayReport:
     sim_seconds: float
     wall_seconds: float
     rrd: str | None = None
+    final_keypoints: dict[str, list[float]] = field(default_factory=dict)
 
     @property
     def size_reduction(self) -> float:
@@ -100,6 +102,7 @@ class ReplayReport:
 
     def to_json(self) -> dict:
         return {
+            "mode": "open-loop",
             "scene": self.scene,
             "garment": self.garment,
             "sequence": self.labels,
@@ -110,6 +113,7 @@ class ReplayReport:
             "size_reduction": round(self.size_reduction, 6),
             "fold_error_m": None if self.fold_error_m is None else round(self.fold_error_m, 6),
             "shrinks_every_step": self.shrinks_every_step,
+            "final_keypoints": self.final_keypoints,
             "sim_seconds": round(self.sim_seconds, 3),
             "wall_seconds": round(self.wall_seconds, 3),
             "rrd": self.rrd,
@@ -137,6 +141,17 @@ class ReplayReport:
         return "\n".join(rows)
 
 
+def look(driver: Driver) -> ClothView:
+    """The cloth on ``driver`` as perceived now (:func:`robot.perception.perceive`)."""
+    return perceive(driver.state(links=False), driver.cloth_model(), driver.workspace.world_from_garment)
+
+
+def keypoint_positions(view: ClothView) -> dict[str, list[float]]:
+    """Every keypoint of ``view`` in the registered garment frame: name -> [x, y, z] (m, z the
+    height above the table), rounded to 0.1 mm (the reports' ``final_keypoints``)."""
+    return {k: [round(float(c), 4) for c in np.asarray(v, dtype=float)[:3]] for k, v in sorted(view.keypoints.items())}
+
+
 class _StateLog:
     """Robot and cloth states sampled during the replay, for rerun (plain numpy)."""
 
@@ -157,7 +172,8 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
     if not labels:
         raise ReplayError("the model's most probable parse graph has no actions")
     p_seq = sequence_probability(model.aog, labels)
-    planned = plan(model, labels, garment, lambda xy: arm_for(driver, xy), options.plan)
+    planned = plan(model, labels, garment, lambda xy: arm_for(driver, xy), options.plan,
+                   PerceivedGarment.from_view(look(driver)))
     states = _StateLog()
     if options.rrd is not None:
         driver.add_observer(states, 1.0 / options.log_hz)
@@ -177,6 +193,7 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
         area_initial=metrics.projected_area(start.cloth_vertices, start.cloth_triangles),
         area_final=metrics.projected_area(end.cloth_vertices, end.cloth_triangles),
         sim_seconds=end.time_s - start.time_s, wall_seconds=time.perf_counter() - wall0,
+        final_keypoints=keypoint_positions(look(driver)),
     )
     if options.rrd is not None:
         from teleop_aog.viewer.replay_log import ReplayTrace, log_replay

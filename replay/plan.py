@@ -1,47 +1,65 @@
 """From learned knowledge to robot fold actions: choose a parse graph of the T-AOG, then map
-each atomic action onto the physical garment. One executor for every scene.
+each atomic action onto the physical garment *as perceived*. One executor for every scene.
 
-Pure (numpy only): :mod:`replay.execute` runs the plan on a :class:`robot.driver.Driver`.
+Pure (numpy only): :mod:`replay.execute` (open loop) and :mod:`replay.closed_loop` run the plan
+on a :class:`robot.driver.Driver`. The plan executes what the model holds on what the robot
+perceives (:class:`PerceivedGarment`, from :func:`robot.perception.perceive`): it never reads a
+garment definition's fold lines, landings or arcs (``robot.garments.Garment.folds`` is the
+scripted fold of ``teleop fold``, an oracle, never a fallback).
 
 Per grasped keypoint (an action's *part*) the robot needs four things, :data:`LEARNED_PARTS`:
 where to grasp, where to lay the point down, the carry's path over the table, and its height
 profile. Each comes from the scene's knowledge when the knowledge has it, else from **the one
-fallback**, the robot's own scripted fold of the physical fold the action names
-(:func:`robot.fold.scripted_action`, :func:`fallback_landing`, :func:`fallback_heights`):
+uninformed default**, built from perception alone and the same for every scene and garment:
 
 ========== ============================================ ==============================================
-part       learned from (scenes that have it)           fallback
+part       learned from (scenes that have it)           uninformed default
 ========== ============================================ ==============================================
-grasp      the start Gaussian's mean, Eq. 13 (B-F)       the physical keypoint
-landing    the end Gaussian's mean, Eq. 13 (B-F)         the grasp mirrored about the physical fold line,
-                                                        ``FoldConfig.landing_offset`` short of it
+grasp      the start Gaussian's mean, Eq. 13 (B-F)       the physical keypoint as perceived
+landing    the end Gaussian's mean, Eq. 13 (B-F)         the grasp mirrored across the perceived
+                                                        garment's centre line (:func:`default_landings`)
 path       the learned trajectory's x-y: D's pre-        the straight line from grasp to landing
            defined line, E's estimated line, F's
            Eq. 15 mean of the hand paths
-height     F's recorded hand heights (Eq. 15)            the scripted half-ellipse: ``arc_height_ratio``
-                                                        x half the carry's length, over the grasp height
+height     F's recorded hand heights (Eq. 15)            a half-ellipse over the grasp height, its
+                                                        height :data:`DEFAULT_LIFT_RATIO` x half the
+                                                        carry's length (:func:`default_heights`)
 ========== ============================================ ==============================================
 
-So scene A (procedure only) executes the robot's scripted fold in the order its T-AOG gives,
-B and C fold from their learned grasp and landing points along the scripted carry, D and E
-add their straight line (the same line the fallback draws between those points, so their path
-adds nothing), F uses everything it recorded. :class:`PlanConfig` ``learned`` switches learned
-parts off (the study's ablation: ``()`` is the fallback alone); :attr:`PlannedAction.source`
-says, per part, which of the four came from where.
+**The default landing** (:func:`default_landings`): take the centroid ``c`` of the cloth as
+perceived (its nodes' area-weighted mean, registered garment frame) and the mean offset ``m``
+of the action's grasps from it; of the garment frame's two axes, the one along which ``|m|``
+is larger is the carry axis; every grasp is mirrored across the line through ``c``
+perpendicular to it (its coordinate on that axis ``a`` becomes ``2 c_a - a``). A side is folded
+onto the other side, a corner onto the corner beside it, both grasps of a two-arm action the
+same way. Nothing in it knows what the demonstrator did.
+
+So scene A (procedure only) executes its T-AOG's order with the default; B and C fold from
+their learned grasp and landing points with the default's carry; D and E add their straight
+line (the line the default draws between those points, so their path adds nothing); F uses
+everything it recorded. :class:`PlanConfig` ``learned`` switches learned parts off (the
+study's ablation: ``()`` is the default alone); :attr:`PlannedAction.source` says, per part,
+which of the four came from the knowledge (``learned``) and which from the default
+(``default``).
 
 Learned points map onto the physical garment by Section IV-B:
 
 - **Same garment** (the physical garment is of the demonstrated type and has the keypoint):
   Eq. 16, ``T^P = theta T^V`` in the garment frame, scaled about the garment's centre.
 - **Another garment** (generalization, the paper's Fig. 9): the part acts on the physical
-  keypoint with the same *role* (``robot.garments.ROLES``), which is also its grasp, and the
-  learned path is carried over relative to its start: ``q^{P,s} + theta (T^V - mu_start)``.
+  keypoint with the same *role* (``robot.garments.ROLES``), grasped where it is perceived, and
+  the learned path is carried over relative to its start: ``q^{P,s} + theta (T^V - mu_start)``.
 
-``theta`` is Eq. 12, ``L^{P,Proj} / L^{V,Proj}``, from the learned virtual scale vector
-(``mu_end - mu_start``) and the physical one (the physical fold's landing point minus its grasp
-keypoint). A learned path is bent at its ends onto the grasp and the landing the plan uses
-(:func:`anchored`), low-pass filtered (:func:`smooth_path`), and never lower than the grasp
-height (a path on the table plane would push the gripper into the table).
+``theta`` is Eq. 12, ``L^{P,Proj} / L^{V,Proj}`` (:func:`part_theta`): along the learned carry
+direction ``u`` (the unit ``mu_end - mu_start``), the physical garment's extent (its perceived
+flat layout) over the virtual garment's (the model's outline, else its size rectangle); so a
+garment 20 % wider folds its sides 20 % farther. A learned path is bent at its ends onto the
+grasp and the landing the plan uses (:func:`anchored`), low-pass filtered (:func:`smooth_path`),
+and never lower than the grasp height (a path on the table plane would push the gripper into
+the table).
+
+Each planned action carries the fold line its own strokes imply (:func:`implied_fold`: the
+perpendicular bisector of the mean carry), for the fold-error metric.
 """
 
 from __future__ import annotations
@@ -53,10 +71,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleop_aog.learner.aog import AOG, most_probable_parse, sample_parse
-from teleop_aog.learner.atomic import map_trajectory, scale_theta
+from teleop_aog.learner.atomic import map_trajectory
 from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge
 from teleop_aog.replay.errors import ReplayError
-from teleop_aog.robot.fold import ArmStroke, FoldAction, FoldConfig
+from teleop_aog.robot.fold import ArmStroke, FoldAction
 from teleop_aog.robot.garments import Fold, Garment
 
 #: What the robot needs per part, in the order the plan decides them (module docstring).
@@ -65,11 +83,13 @@ LEARNED_PARTS = ("grasp", "landing", "path", "height")
 #: that also recorded the carry's heights.
 PATH_KINDS = ("straight", "weighted_mean")
 HEIGHT_KINDS = ("weighted_mean",)
+#: The default carry's lift: a half-ellipse this many times half the carry's length high.
+DEFAULT_LIFT_RATIO = 0.5
 
 
 def parts_learned(features: dict) -> tuple[str, ...]:
     """Which of :data:`LEARNED_PARTS` a scene recording ``features`` (SceneInfo.features) can
-    supply; the fallback supplies the rest (module docstring's table)."""
+    supply; the uninformed default supplies the rest (module docstring's table)."""
     parts = []
     if features.get("grasp_point"):
         parts += ["grasp", "landing"]
@@ -95,15 +115,14 @@ class PlanConfig:
     ``smooth_m`` the arc length over which a learned path is low-pass filtered (the
     demonstrators' tremor and tracking noise survive the Eq. 15 mean of a few demos, and a
     jerk-limited arm slows down to follow them); ``learned`` the parts taken from the knowledge
-    where it has them (:data:`LEARNED_PARTS`; the rest from the fallback); ``fallback_arc_ratio``
-    and ``fallback_landing_offset`` the scripted fold's (``robot.fold.FoldConfig``)."""
+    where it has them (:data:`LEARNED_PARTS`; the rest from the uninformed default);
+    ``lift_ratio`` the default carry's lift (:data:`DEFAULT_LIFT_RATIO`)."""
 
     grasp_height: float = 0.012
     carry_points: int = 21
     smooth_m: float = 0.02
     learned: tuple[str, ...] = LEARNED_PARTS
-    fallback_arc_ratio: float = FoldConfig.arc_height_ratio
-    fallback_landing_offset: float = FoldConfig.landing_offset
+    lift_ratio: float = DEFAULT_LIFT_RATIO
 
     def __post_init__(self) -> None:
         unknown = [p for p in self.learned if p not in LEARNED_PARTS]
@@ -118,8 +137,8 @@ class PlannedAction:
     ``action`` is None when the action was skipped, with ``skipped`` saying why. ``mapping``
     names, per learned keypoint, the physical keypoint it acts on; ``theta`` the Eq. 12 scale
     per part (for parts with learned Gaussians); ``source`` per part which of
-    :data:`LEARNED_PARTS` came from the knowledge (``learned``) and which from the fallback
-    (``fallback``).
+    :data:`LEARNED_PARTS` came from the knowledge (``learned``) and which from the uninformed
+    default (``default``); ``action.fold`` the fold line the strokes imply (:func:`implied_fold`).
     """
 
     label: str
@@ -128,20 +147,6 @@ class PlannedAction:
     mapping: dict[str, str] = field(default_factory=dict)
     theta: dict[str, float] = field(default_factory=dict)
     source: dict[str, dict[str, str]] = field(default_factory=dict)
-
-
-def physical_description(garment: Garment, sigma_m: float = 0.01) -> dict:
-    """The physical garment as the plain data the learner's KETF takes (docs/model.md):
-    ``robot.garments.Garment`` field by field (its outline too, for the parse-graph KETF of
-    :func:`learner.ketf.parse_graph_ketf`), with the physical attributes' spread."""
-    return {
-        "name": garment.name,
-        "keypoints": {k: list(v) for k, v in garment.keypoints.items()},
-        "roles": dict(garment.roles),
-        "folds": [{"grasp": list(f.grasp), "line": [list(f.line[0]), list(f.line[1])]} for f in garment.folds],
-        "outline": [list(p) for p in garment.outline],
-        "sigma_m": sigma_m,
-    }
 
 
 def counterpart(model: Model, garment: Garment, keypoint: str, role: str | None) -> tuple[str | None, bool]:
@@ -157,22 +162,107 @@ def counterpart(model: Model, garment: Garment, keypoint: str, role: str | None)
     return garment.keypoint_for_role(role), False
 
 
-# -- the fallback (pure) -------------------------------------------------------------------
+# -- the uninformed default (pure) ----------------------------------------------------------
+
+@dataclass(frozen=True)
+class PerceivedGarment:
+    """The physical garment as the plan sees it, registered garment frame (m): ``keypoints``
+    name -> (x, y) where each keypoint is perceived now, ``centroid`` (x, y) of the cloth as it
+    lies, ``flat_xy`` (N, 2) its flat layout (for Eq. 12's physical extent)."""
+
+    keypoints: dict[str, np.ndarray]
+    centroid: np.ndarray
+    flat_xy: np.ndarray
+
+    @classmethod
+    def from_view(cls, view) -> PerceivedGarment:
+        """From a :class:`robot.perception.ClothView`."""
+        w = np.asarray(view.weights, dtype=float)
+        centroid = (w[:, None] * np.asarray(view.vertices)[:, :2]).sum(axis=0) / w.sum()
+        return cls({k: np.asarray(v, dtype=float)[:2] for k, v in view.keypoints.items()}, centroid,
+                   np.asarray(view.rest_xy, dtype=float))
+
+    @classmethod
+    def flat(cls, garment: Garment) -> PerceivedGarment:
+        """``garment`` lying flat where it was laid out (no perception at hand: the pure tests)."""
+        outline = np.asarray(garment.outline, dtype=float)
+        return cls({k: np.asarray(v, dtype=float) for k, v in garment.keypoints.items()},
+                   polygon_centroid(outline), outline)
 
 
-def fallback_landing(grasp, fold: Fold, offset: float = FoldConfig.landing_offset) -> np.ndarray:
-    """The scripted fold's lay-down point for a grasp at ``grasp`` (x, y): its mirror image
-    about ``fold``'s line, moved ``offset`` m along the carry (negative: short of it)."""
-    g = np.asarray(grasp, dtype=float)
-    mirror = np.asarray(fold.landing((float(g[0]), float(g[1]))), dtype=float)
-    span = float(np.linalg.norm(mirror - g))
-    return mirror if span == 0.0 else mirror + offset * (mirror - g) / span
+def polygon_centroid(polygon: np.ndarray) -> np.ndarray:
+    """The area centroid (2,) of a simple polygon (N, 2)."""
+    p = np.asarray(polygon, dtype=float)
+    q = np.roll(p, -1, axis=0)
+    cross = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
+    area = cross.sum() / 2.0
+    if abs(area) < 1e-12:
+        return p.mean(axis=0)
+    return np.array([((p[:, 0] + q[:, 0]) * cross).sum(), ((p[:, 1] + q[:, 1]) * cross).sum()]) / (6.0 * area)
 
 
-def fallback_heights(s: np.ndarray, span: float, ratio: float = FoldConfig.arc_height_ratio, base: float = 0.0) -> np.ndarray:
-    """The scripted carry's height profile (``robot.fold.carry_arc``): at the normalised arc
-    length ``s`` in [0, 1], ``base + ratio (span / 2) sin(pi s)`` for a carry ``span`` m long."""
+def default_landings(grasps: np.ndarray, centroid) -> np.ndarray:
+    """The uninformed default landings (K, 2) of an action's grasps (K, 2) (module docstring):
+    mirrored across the line through ``centroid`` perpendicular to the garment-frame axis along
+    which the grasps' mean lies farthest from it."""
+    g = np.atleast_2d(np.asarray(grasps, dtype=float))
+    c = np.asarray(centroid, dtype=float)
+    axis = int(np.argmax(np.abs(g.mean(axis=0) - c)))
+    out = g.copy()
+    out[:, axis] = 2.0 * c[axis] - g[:, axis]
+    return out
+
+
+def default_heights(s: np.ndarray, span: float, ratio: float = DEFAULT_LIFT_RATIO, base: float = 0.0) -> np.ndarray:
+    """The default carry's height profile: at the normalised arc length ``s`` in [0, 1],
+    ``base + ratio (span / 2) sin(pi s)`` for a carry ``span`` m long."""
     return base + ratio * (span / 2.0) * np.sin(np.pi * np.asarray(s, dtype=float))
+
+
+def extent(points: np.ndarray, direction) -> float:
+    """The extent (m) of ``points`` (N, 2) along the unit ``direction``."""
+    proj = np.asarray(points, dtype=float)[:, :2] @ np.asarray(direction, dtype=float)[:2]
+    return float(proj.max() - proj.min())
+
+
+def virtual_outline(model: Model) -> np.ndarray:
+    """The demonstrated garment's flat outline (N, 2): the model's, else its size rectangle."""
+    if model.garment.outline:
+        return np.asarray(model.garment.outline, dtype=float)
+    w, h = model.garment.size
+    return np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
+
+
+def part_theta(part: PartKnowledge, virtual_xy: np.ndarray, physical_xy: np.ndarray) -> float | None:
+    """Eq. 12 for a part with learned Gaussians (module docstring), None without them; 1 for a
+    learned action that did not move."""
+    if part.start is None or part.end is None:
+        return None
+    scale = np.asarray(part.end.mean, dtype=float)[:2] - np.asarray(part.start.mean, dtype=float)[:2]
+    n = float(np.linalg.norm(scale))
+    if n < 1e-6:
+        return 1.0
+    u = scale / n
+    lv = extent(virtual_xy, u)
+    return 1.0 if lv <= 0 else extent(physical_xy, u) / lv
+
+
+def implied_fold(grasp: tuple[str, ...], grasps: np.ndarray, landings: np.ndarray) -> Fold | None:
+    """The fold line the carries ``grasps`` -> ``landings`` (K, 2) imply: the perpendicular
+    bisector of their mean carry (normal: the mean carry direction; offset: the mean of the
+    carries' midpoints along it). None if nothing moves."""
+    g, lnd = np.atleast_2d(grasps), np.atleast_2d(landings)
+    d = lnd - g
+    norms = np.linalg.norm(d, axis=1, keepdims=True)
+    if (norms < 1e-6).any():
+        return None
+    n = (d / norms).mean(axis=0)
+    if np.linalg.norm(n) < 1e-6:
+        return None
+    n /= np.linalg.norm(n)
+    c = float((((g + lnd) / 2.0) @ n).mean())
+    foot, along = c * n, np.array([-n[1], n[0]])
+    return Fold(tuple(grasp), (tuple(map(float, foot - along)), tuple(map(float, foot + along))))
 
 
 def arc_parameter(xy: np.ndarray) -> np.ndarray:
@@ -227,24 +317,11 @@ def smooth_path(path: np.ndarray, smooth_m: float, n: int) -> np.ndarray:
 class PartPlan:
     """One arm's carry for one part, garment frame: ``path`` (N, 3) from the grasp to the
     landing (x, y, height above the table), ``theta`` (None without learned Gaussians) and
-    ``source`` (part -> ``learned`` | ``fallback``)."""
+    ``source`` (part -> ``learned`` | ``default``)."""
 
     path: np.ndarray
     theta: float | None
     source: dict[str, str]
-
-
-def _theta(part: PartKnowledge, phys_xy: np.ndarray, phys_fold: Fold | None) -> float | None:
-    """Eq. 12 for a part with learned Gaussians (1 when the physical side has no fold to compare)."""
-    if part.start is None or part.end is None:
-        return None
-    if phys_fold is None or part.virtual_scale is None:
-        return 1.0
-    physical_scale = np.subtract(phys_fold.landing(tuple(phys_xy)), phys_xy)
-    try:
-        return scale_theta(part.virtual_scale, physical_scale)
-    except ValueError:
-        return 1.0  # a learned action that did not move: keep its size
 
 
 def _mapped(points: np.ndarray, part: PartKnowledge, phys_xy: np.ndarray, same: bool, theta: float) -> np.ndarray:
@@ -259,30 +336,33 @@ def _mapped(points: np.ndarray, part: PartKnowledge, phys_xy: np.ndarray, same: 
     return origin + theta * (p - start)
 
 
-def plan_part(part: PartKnowledge, phys_xy, phys_fold: Fold | None, same: bool, config: PlanConfig = PlanConfig()) -> PartPlan:
-    """The carry of one part on the physical garment (module docstring's table).
-
-    Raises ReplayError when the fallback is needed for the landing but the physical garment
-    has no fold for the action (nothing says where the point should go).
-    """
+def part_grasp(part: PartKnowledge, phys_xy, same: bool, theta: float | None, config: PlanConfig = PlanConfig()) -> tuple[np.ndarray, str]:
+    """Where one part is grasped (x, y) and whence (``learned`` | ``default``)."""
     phys_xy = np.asarray(phys_xy, dtype=float)
-    theta = _theta(part, phys_xy, phys_fold)
+    if "grasp" in config.learned and part.start is not None and same:
+        return _mapped(np.atleast_2d(part.start.mean), part, phys_xy, same, theta)[0], "learned"
+    return phys_xy, "default"
+
+
+def plan_part(part: PartKnowledge, phys_xy, grasp, default_landing, same: bool, theta: float | None,
+              config: PlanConfig = PlanConfig(), grasp_source: str = "default") -> PartPlan:
+    """The carry of one part on the physical garment (module docstring's table): ``phys_xy``
+    the physical keypoint as perceived, ``grasp`` where it is grasped (:func:`part_grasp`),
+    ``default_landing`` the uninformed default's landing (:func:`default_landings`)."""
+    phys_xy = np.asarray(phys_xy, dtype=float)
+    grasp = np.asarray(grasp, dtype=float)
     use = set(config.learned)
-    source = dict.fromkeys(LEARNED_PARTS, "fallback")
-    grasp = phys_xy
-    if "grasp" in use and part.start is not None and same:
-        grasp, source["grasp"] = _mapped(np.atleast_2d(part.start.mean), part, phys_xy, same, theta)[0], "learned"
+    source = dict.fromkeys(LEARNED_PARTS, "default")
+    source["grasp"] = grasp_source
     if "landing" in use and part.end is not None:
         landing, source["landing"] = _mapped(np.atleast_2d(part.end.mean), part, phys_xy, same, theta)[0], "learned"
-    elif phys_fold is not None:
-        landing = fallback_landing(grasp, phys_fold, config.fallback_landing_offset)
     else:
-        raise ReplayError("no landing point: the scene did not learn one and the physical garment has no such fold")
+        landing = np.asarray(default_landing, dtype=float)
     traj = None if part.trajectory is None else np.asarray(part.trajectory, dtype=float)
     if traj is not None and traj.shape[1] == 2:
         traj = np.column_stack([traj, np.zeros(len(traj))])
-    if "path" in use and traj is not None and part.trajectory_kind in PATH_KINDS:
-        mapped = _mapped(traj, part, phys_xy, same, theta)
+    if "path" in use and traj is not None and part.trajectory_kind in PATH_KINDS and part.start is not None:
+        mapped = _mapped(traj, part, phys_xy, same, 1.0 if theta is None else theta)
         xy, source["path"] = anchored(mapped[:, :2], grasp, landing), "learned"
     else:
         mapped, xy = None, np.vstack([grasp, landing])
@@ -294,56 +374,63 @@ def plan_part(part: PartKnowledge, phys_xy, phys_fold: Fold | None, same: bool, 
         if source["path"] == "learned":
             xy = smooth_path(np.column_stack([xy, np.zeros(len(xy))]), config.smooth_m, config.carry_points)[:, :2]
         span = float(np.linalg.norm(landing - grasp))
-        path = np.column_stack([xy, fallback_heights(arc_parameter(xy), span, config.fallback_arc_ratio, config.grasp_height)])
+        path = np.column_stack([xy, default_heights(arc_parameter(xy), span, config.lift_ratio, config.grasp_height)])
     path[:, 2] = np.maximum(path[:, 2], config.grasp_height)
     return PartPlan(path, theta, source)
 
 
-def _physical_fold(garment: Garment, keypoints: list[str]) -> Fold | None:
-    return garment.fold_for("+".join(sorted(keypoints)))
-
-
 def plan_action(model: Model, knowledge: ActionKnowledge, garment: Garment,
-                arm_of: Callable[[tuple[float, float]], str], config: PlanConfig = PlanConfig()) -> PlannedAction:
-    """Map one learned action onto ``garment`` (module docstring). ``arm_of`` picks the arm
-    for a garment-frame point (each arm works its own half of the table)."""
+                arm_of: Callable[[tuple[float, float]], str], config: PlanConfig = PlanConfig(),
+                perceived: PerceivedGarment | None = None) -> PlannedAction:
+    """Map one learned action onto ``garment`` as ``perceived`` (default: lying flat where it
+    was laid out) (module docstring). ``arm_of`` picks the arm for a garment-frame point (each
+    arm works its own half of the table). Only the garment's keypoint names and roles are read."""
+    seen = PerceivedGarment.flat(garment) if perceived is None else perceived
     planned = PlannedAction(label=knowledge.label, action=None)
     targets: dict[str, tuple[str, bool]] = {}
     for name, part in knowledge.parts.items():
         phys, same = counterpart(model, garment, name, part.role)
-        if phys is None:
+        if phys is None or phys not in seen.keypoints:
             planned.skipped = f"{garment.name} has no keypoint with role {part.role!r} (for {name})"
             return planned
         targets[name] = (phys, same)
     planned.mapping = {name: phys for name, (phys, _) in targets.items()}
-    phys_fold = _physical_fold(garment, list(planned.mapping.values()))
-    strokes = []
-    for name, part in knowledge.parts.items():
+    virtual_xy = virtual_outline(model)
+    names = list(knowledge.parts)
+    thetas = {n: part_theta(knowledge.parts[n], virtual_xy, seen.flat_xy) for n in names}
+    grasps = {n: part_grasp(knowledge.parts[n], seen.keypoints[targets[n][0]], targets[n][1], thetas[n], config)
+              for n in names}
+    defaults = default_landings(np.array([grasps[n][0] for n in names]), seen.centroid)
+    strokes, g_all, l_all = [], [], []
+    for k, name in enumerate(names):
+        part = knowledge.parts[name]
         phys, same = targets[name]
-        try:
-            pp = plan_part(part, garment.keypoints[phys], phys_fold, same, config)
-        except ReplayError as exc:
-            planned.skipped = f"{knowledge.label} on {garment.name}: {exc}"
-            return planned
+        pp = plan_part(part, seen.keypoints[phys], grasps[name][0], defaults[k], same, thetas[name], config,
+                       grasp_source=grasps[name][1])
         if pp.theta is not None:
             planned.theta[name] = float(pp.theta)
         planned.source[name] = pp.source
         grasp, release = tuple(map(float, pp.path[0, :2])), tuple(map(float, pp.path[-1, :2]))
+        g_all.append(grasp)
+        l_all.append(release)
         strokes.append(ArmStroke(arm_of(grasp), grasp, pp.path[1:-1], release))
     arms = [s.arm for s in strokes]
     if len(set(arms)) != len(arms):
         planned.skipped = f"both grasp points of {knowledge.label} fall on the {arms[0]} arm's side"
         return planned
-    planned.action = FoldAction(label=knowledge.label, strokes=tuple(strokes), fold=phys_fold)
+    fold = implied_fold(tuple(planned.mapping.values()), np.array(g_all), np.array(l_all))
+    planned.action = FoldAction(label=knowledge.label, strokes=tuple(strokes), fold=fold)
     return planned
 
 
 def plan(model: Model, labels: list[str], garment: Garment,
-         arm_of: Callable[[tuple[float, float]], str], config: PlanConfig = PlanConfig()) -> list[PlannedAction]:
-    """Plan every action of the parse graph ``labels`` on ``garment``."""
+         arm_of: Callable[[tuple[float, float]], str], config: PlanConfig = PlanConfig(),
+         perceived: PerceivedGarment | None = None) -> list[PlannedAction]:
+    """Plan every action of the parse graph ``labels`` on ``garment`` as ``perceived`` (open
+    loop: the whole sequence from one look)."""
     out = []
     for label in labels:
         if label not in model.actions:
             raise ReplayError(f"the parse graph names {label!r}, which the model has no knowledge of")
-        out.append(plan_action(model, model.actions[label], garment, arm_of, config))
+        out.append(plan_action(model, model.actions[label], garment, arm_of, config, perceived))
     return out

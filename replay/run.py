@@ -61,6 +61,42 @@ def _garment_name(name: str | None, fallback: str) -> str:
     return chosen
 
 
+def model_garment(virtual):
+    """The physical garment for a demonstrated garment the robot library does not define: a
+    :class:`robot.garments.Garment` of the recording's own ``virtual`` garment (its type,
+    outline, else its size rectangle, keypoints and roles; a ``learner.model.VirtualGarment``
+    or a recording's SceneInfo garment) with no folds: nothing but what was demonstrated
+    says how it folds. ReplayError if it is not a garment the robot can mesh."""
+    from teleop_aog.robot.garments import Garment
+
+    outline = getattr(virtual, "outline", None)
+    if not outline:
+        w, h = virtual.size
+        outline = ((-w / 2, -h / 2), (w / 2, -h / 2), (w / 2, h / 2), (-w / 2, h / 2))
+    pts = [(float(x), float(y)) for x, y in outline]
+    if sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1])) < 0:
+        pts.reverse()  # robot.garments.Garment outlines are counter-clockwise
+    try:
+        return Garment(name=str(virtual.type), outline=tuple(pts),
+                       keypoints={k: (float(v[0]), float(v[1])) for k, v in virtual.keypoints.items()},
+                       roles=dict(virtual.roles), folds=())
+    except ValueError as exc:
+        raise ReplayError(f"the demonstrated garment {virtual.type!r} cannot be replayed: {exc}") from None
+
+
+def physical_garment(name: str | None, virtual):
+    """The garment to put on the simulated table: ``--garment NAME`` from the library (for
+    generalization), else the library's garment of the demonstrated type, else the
+    demonstrated garment itself (:func:`model_garment`)."""
+    from teleop_aog.robot.garments import GARMENTS
+
+    if name is not None:
+        return _garment_name(name, name)
+    if virtual.type in GARMENTS:
+        return virtual.type
+    return model_garment(virtual)
+
+
 def replay_source(request: ReplayRequest):
     """Run ``request`` on a simulated Baxter of its own.
 
@@ -78,7 +114,7 @@ def replay_source(request: ReplayRequest):
         from teleop_aog.replay.execute import ReplayOptions, replay_model
 
         model = load_model(request.source)
-        garment = _garment_name(request.garment, model.garment.type)
+        garment = physical_garment(request.garment, model.garment)
         closed = request.closed_loop if request.closed_loop is not None else not request.sample
         with PybulletBaxter(SimConfig(garment=garment)) as driver:
             if closed:
@@ -91,7 +127,7 @@ def replay_source(request: ReplayRequest):
     from teleop_aog.replay.teleop_replay import TeleopReplayOptions, replay_recording
 
     episode = load_episode(request.source)
-    garment = _garment_name(request.garment, episode.scene.garment.type)
+    garment = physical_garment(request.garment, episode.scene.garment)
     options = TeleopReplayOptions(rate=request.rate, start_offset_s=request.start_offset_s, rrd=request.rrd)
     with PybulletBaxter(SimConfig(garment=garment)) as driver:
         return replay_recording(episode, driver, options)

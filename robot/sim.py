@@ -32,7 +32,7 @@ from teleop_aog.robot.cloth import Cloth, ClothConfig
 from teleop_aog.robot.diffik import DifferentialIk, DiffIkConfig, TrackSolution
 from teleop_aog.robot.driver import ARMS, ArmMotion, CartesianPath, ClothModel, Driver, MoveReport, RobotState
 from teleop_aog.robot.errors import RobotError
-from teleop_aog.robot.garments import garment, scaled
+from teleop_aog.robot.garments import Garment, garment, scaled
 from teleop_aog.robot.ik import ArmIk, IkConfig, orientations_for
 from teleop_aog.robot.mesh import cached_obj, spacing_for, triangulate
 from teleop_aog.robot.motion import JointStreamer, MotionConfig, equalize, sample_path, smooth_joint_path, time_path
@@ -54,6 +54,8 @@ _PROXY_MASS = 0.01
 class SimConfig:
     """Everything the simulated robot needs; the defaults are the measured stable ones.
 
+    ``garment`` a garment of the library (:data:`robot.garments.GARMENTS`) by name, or any
+    flat :class:`robot.garments.Garment` (its outline is meshed; it needs no folds);
     ``garment_scale`` scales the garment uniformly (outline, keypoints, fold lines; 0.5-1.5:
     a physical garment of another size than the demonstrated one, the paper's theta);
     ``spacing`` cloth node spacing, m (default: from ``nodes``, the target node count);
@@ -72,7 +74,7 @@ class SimConfig:
     lateral friction coefficient.
     """
 
-    garment: str = "towel"
+    garment: str | Garment = "towel"
     garment_scale: float = 1.0
     spacing: float | None = None
     nodes: int = SIM_NODES
@@ -120,7 +122,7 @@ class PybulletBaxter(Driver):
         if config.world not in WORLDS:
             raise RobotError(f"SimConfig.world: expected one of {', '.join(WORLDS)}, got {config.world!r}")
         self.config = config
-        base = garment(config.garment)
+        base = config.garment if isinstance(config.garment, Garment) else garment(config.garment)
         if not 0.5 <= config.garment_scale <= 1.5:
             raise RobotError(f"SimConfig.garment_scale: expected 0.5..1.5, got {config.garment_scale}")
         self.garment = scaled(base, config.garment_scale)

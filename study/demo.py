@@ -189,7 +189,7 @@ def _learn(paths: DemoPaths, stages: _Stages) -> tuple[Model, list[Path]]:
     from teleop_aog.learner.figures import write_figures
     from teleop_aog.learner.learn import LearnOptions, learn_from_episodes, load_episodes
     from teleop_aog.learner.model import save_model
-    from teleop_aog.replay.plan import physical_description
+    from teleop_aog.replay.physical import physical_description
     from teleop_aog.robot.garments import garment
 
     physical = physical_description(garment("t-shirt"))

@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from teleop_aog.replay.plan import physical_description
+from teleop_aog.replay.physical import physical_description
 from teleop_aog.study.errors import StudyError
 from teleop_aog.study.results import (
     CONDITIONS,
@@ -326,7 +326,7 @@ def run_learn(job: LearnJob) -> list[ModelSummary]:
 
 def model_summary(model, replication: int, physical: dict) -> ModelSummary:
     """What the report needs of a scene's knowledge: fidelities, features, parse graph, the
-    KETF over the parse graph against ``physical`` (plain data, ``replay.plan.physical_description``)
+    KETF over the parse graph against ``physical`` (plain data, ``replay.physical.physical_description``)
     and ``model.json``'s own KETF (no figures or virtual record: the study adds them)."""
     from teleop_aog.learner.aog import most_probable_parse
     from teleop_aog.learner.ketf import parse_graph_ketf, physical_from_dict

@@ -1,6 +1,6 @@
 """Replay planning: parse-graph choice, the one executor's mapping of learned knowledge onto a
-physical garment (Eq. 12, 16; role mapping for generalization) and its one fallback for what
-the knowledge lacks. Pure: no pybullet."""
+physical garment (Eq. 12, 16; role mapping for generalization) and its one uninformed default
+for what the knowledge lacks, built from perception alone. Pure: no pybullet."""
 
 from __future__ import annotations
 
@@ -13,21 +13,25 @@ from teleop_aog.learner.aog import induce
 from teleop_aog.learner.atomic import Gaussian2, straight_trajectory
 from teleop_aog.learner.model import ActionKnowledge, Model, PartKnowledge, SceneConditions, SceneFeatures, VirtualGarment
 from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.physical import physical_description
 from teleop_aog.replay.plan import (
+    DEFAULT_LIFT_RATIO,
     LEARNED_PARTS,
+    PerceivedGarment,
     PlanConfig,
     anchored,
     choose_parse_graph,
     counterpart,
-    fallback_heights,
-    fallback_landing,
+    default_heights,
+    default_landings,
+    implied_fold,
+    part_theta,
     parts_learned,
-    physical_description,
     plan,
     plan_action,
+    polygon_centroid,
 )
-from teleop_aog.robot.fold import FoldConfig, carry_arc
-from teleop_aog.robot.garments import TROUSERS, TSHIRT, scaled
+from teleop_aog.robot.garments import TOWEL, TROUSERS, TSHIRT, scaled
 
 
 def _arm(xy) -> str:
@@ -46,10 +50,11 @@ def _part(keypoint: str, role: str, start, end, hand: str) -> PartKnowledge:
     )
 
 
-def _model(sequences, parts: dict[str, ActionKnowledge], garment_type="t-shirt") -> Model:
+def _model(sequences, parts: dict[str, ActionKnowledge], virtual=TSHIRT) -> Model:
     return Model(
         scene="F", scene_info=SceneConditions("high", "high", 1.0, 1.0, SceneFeatures(True, True, "full")),
-        garment=VirtualGarment(garment_type, (0.5, 0.5), {}, {}), aog=induce(sequences), pcfg="",
+        garment=VirtualGarment(virtual.name, virtual.size, dict(virtual.keypoints), dict(virtual.roles), tuple(virtual.outline)),
+        aog=induce(sequences), pcfg="",
         caog={}, actions=parts, demos=[],
     )
 
@@ -64,7 +69,7 @@ def _sleeve_model(virtual_factor: float = 1.0) -> Model:
         end = v.fold_for(name).landing(kp)
         actions[name] = ActionKnowledge(name, 10, 1.0, {name: _part(name, TSHIRT.roles[name], kp, end, _arm(kp))}, [])
     seqs = [["left_sleeve", "right_sleeve"]] * 7 + [["right_sleeve", "left_sleeve"]] * 3
-    return _model(seqs, actions)
+    return _model(seqs, actions, v)
 
 
 def test_most_probable_parse_graph_and_sampling_follow_the_branch_probabilities():
@@ -87,7 +92,9 @@ def test_same_garment_maps_by_eq16_and_theta_undoes_a_virtual_scale_error():
     np.testing.assert_allclose(stroke.grasp, kp, atol=1e-9)
     np.testing.assert_allclose(stroke.release, TSHIRT.fold_for("left_sleeve").landing(kp), atol=1e-9)
     assert stroke.arm == "left"
-    assert step.action.fold is TSHIRT.fold_for("left_sleeve")
+    # the fold line the carry implies: the bisector of grasp and landing, here x = -0.10
+    line = np.array(step.action.fold.line)
+    np.testing.assert_allclose(line[:, 0], -0.10, atol=1e-9)
     # the carry keeps its lift, scaled by theta, and never dips under the grasp height
     assert stroke.waypoints[:, 2].max() == pytest.approx(0.05 / 1.2, rel=0.02)
     assert stroke.waypoints[:, 2].min() >= 0.012
@@ -101,11 +108,12 @@ def test_another_garment_acts_on_the_keypoint_with_the_same_role():
     landing = TROUSERS.fold_for("left_leg").landing(kp)
     stroke = step.action.strokes[0]
     np.testing.assert_allclose(stroke.grasp, kp, atol=1e-9)
-    # theta scales the t-shirt's sleeve fold to the trousers' (shorter) leg fold
-    expected = abs(landing[0] - kp[0]) / abs(TSHIRT.fold_for("left_sleeve").landing(TSHIRT.keypoints["left_sleeve"])[0]
-                                             - TSHIRT.keypoints["left_sleeve"][0])
-    assert step.theta["left_sleeve"] == pytest.approx(expected)
-    np.testing.assert_allclose(stroke.release, landing, atol=1e-9)
+    # Eq. 12: theta is the trousers' extent over the t-shirt's along the carry (x), never a fold line
+    xs = lambda g: np.ptp(np.asarray(g.outline)[:, 0])  # noqa: E731
+    assert step.theta["left_sleeve"] == pytest.approx(xs(TROUSERS) / xs(TSHIRT))
+    part = model.actions["left_sleeve"].parts["left_sleeve"]
+    np.testing.assert_allclose(stroke.release, kp + step.theta["left_sleeve"] * (part.end.mean - part.start.mean), atol=1e-9)
+    assert not np.allclose(stroke.release, landing, atol=0.01)  # the trousers' own scripted fold is not read
 
 
 def test_an_action_without_counterpart_is_skipped_with_the_reason():
@@ -115,33 +123,45 @@ def test_an_action_without_counterpart_is_skipped_with_the_reason():
     assert step.action is None and "middle_left" in step.skipped
 
 
-def test_scene_a_knowledge_without_grasp_points_is_the_robots_scripted_fold():
-    # procedure only: every part comes from the one fallback, the robot's scripted fold
+def test_scene_a_knowledge_without_grasp_points_gets_the_uninformed_default():
+    # procedure only: every part comes from the one default, built from the perceived garment
     knowledge = ActionKnowledge("left_sleeve", 10, 1.0, {"left_sleeve": PartKnowledge("left_sleeve", "left_side", {"left": 10})}, [])
     model = _model([["left_sleeve"]], {"left_sleeve": knowledge})
     step = plan_action(model, knowledge, TSHIRT, _arm)
     stroke = step.action.strokes[0]
-    assert step.source == {"left_sleeve": dict.fromkeys(LEARNED_PARTS, "fallback")} and step.theta == {}
+    assert step.source == {"left_sleeve": dict.fromkeys(LEARNED_PARTS, "default")} and step.theta == {}
     kp = np.array(TSHIRT.keypoints["left_sleeve"])
-    fold = TSHIRT.fold_for("left_sleeve")
     np.testing.assert_allclose(stroke.grasp, kp)
-    # the scripted fold lands the sleeve mirrored about x = -0.10, FoldConfig.landing_offset short of it
-    mirror = np.array(fold.landing(tuple(kp)))
-    np.testing.assert_allclose(mirror, [0.10, 0.165])
-    np.testing.assert_allclose(stroke.release, mirror + FoldConfig().landing_offset * np.array([1.0, 0.0]), atol=1e-12)
-    # and carries it on the scripted half-ellipse: the same heights as robot.fold.carry_arc
-    cfg = FoldConfig()
-    arc = carry_arc(kp, stroke.release, cfg.arc_height_ratio, 40, cfg.grasp_height)
-    assert stroke.waypoints[:, 2].max() == pytest.approx(arc[:, 2].max(), rel=0.01)
-    np.testing.assert_allclose(stroke.waypoints[:, 1], 0.165, atol=1e-12)  # straight over the table
+    # mirrored across the perceived centre line x = 0 (the sleeve lies farther out in x than in y)
+    np.testing.assert_allclose(stroke.release, [-kp[0], kp[1]], atol=1e-12)
+    span = 2 * abs(kp[0])
+    assert stroke.waypoints[:, 2].max() == pytest.approx(0.012 + DEFAULT_LIFT_RATIO * span / 2, rel=0.01)
+    np.testing.assert_allclose(stroke.waypoints[:, 1], kp[1], atol=1e-12)  # straight over the table
+    # perceived elsewhere (a cloth pushed 5 cm right, its keypoint seen there): the default follows perception
+    seen = PerceivedGarment({k: np.asarray(v) + [0.05, 0.0] for k, v in TSHIRT.keypoints.items()},
+                            polygon_centroid(np.asarray(TSHIRT.outline)) + [0.05, 0.0], np.asarray(TSHIRT.outline))
+    moved = plan_action(model, knowledge, TSHIRT, _arm, perceived=seen).action.strokes[0]
+    np.testing.assert_allclose(moved.grasp, kp + [0.05, 0.0], atol=1e-12)
+    np.testing.assert_allclose(moved.release, [-kp[0] + 0.05, kp[1]], atol=1e-12)
 
 
-def test_fallback_pieces_by_hand():
-    fold = TSHIRT.fold_for("left_hem+right_hem")  # the line y = 0
-    np.testing.assert_allclose(fallback_landing((-0.19, -0.24), fold, -0.02), [-0.19, 0.22])
-    np.testing.assert_allclose(fallback_landing((-0.19, -0.24), fold, 0.0), [-0.19, 0.24])
-    h = fallback_heights(np.array([0.0, 0.5, 1.0]), span=0.4, ratio=0.5, base=0.012)
+def test_default_pieces_by_hand():
+    # a side onto the other side; a corner onto the corner beside it along the longer offset;
+    # both grasps of a two-arm action the same way
+    c = (0.0, 0.0)
+    np.testing.assert_allclose(default_landings([[-0.24, 0.0]], c), [[0.24, 0.0]])
+    np.testing.assert_allclose(default_landings([[-0.24, -0.19]], c), [[0.24, -0.19]])
+    np.testing.assert_allclose(default_landings([[-0.24, -0.19], [0.24, -0.19]], c), [[-0.24, 0.19], [0.24, 0.19]])
+    np.testing.assert_allclose(default_landings([[0.1, 0.3]], (0.0, 0.1)), [[0.1, -0.1]])
+    np.testing.assert_allclose(polygon_centroid(np.asarray(TOWEL.outline)), [0.0, 0.0], atol=1e-12)
+    h = default_heights(np.array([0.0, 0.5, 1.0]), span=0.4, ratio=0.5, base=0.012)
     np.testing.assert_allclose(h, [0.012, 0.012 + 0.5 * 0.2, 0.012])
+    fold = implied_fold(("a",), np.array([[-0.2, -0.1]]), np.array([[0.2, 0.1]]))
+    assert abs(fold.side((-0.2, -0.1))) > 0 and np.sign(fold.side((-0.2, -0.1))) != np.sign(fold.side((0.2, 0.1)))
+    np.testing.assert_allclose(fold.landing((-0.2, -0.1)), (0.2, 0.1), atol=1e-12)
+    # Eq. 12 along the carry: a towel 1.2 x the virtual one is 1.2 x as wide along any direction
+    part = _part("bottom_left", "bottom_left", (-0.24, -0.19), (0.24, 0.19), "left")
+    assert part_theta(part, np.asarray(TOWEL.outline), np.asarray(scaled(TOWEL, 1.2).outline)) == pytest.approx(1.2)
     # a learned path bent onto other end points; unchanged when they already match
     path = np.column_stack([np.linspace(0, 1, 11), np.zeros(11)])
     np.testing.assert_allclose(anchored(path, (0, 0), (1, 0)), path)
@@ -160,18 +180,17 @@ def test_what_each_scene_can_learn():
 def test_the_ablation_switches_learned_parts_off():
     model = _sleeve_model(virtual_factor=1.0)
     knowledge = model.actions["left_sleeve"]
-    # demonstrated landing 3 cm past the mirror: used as learned, ignored by the fallback
+    # demonstrated landing 3 cm past the mirror: used as learned, ignored by the default
     part = knowledge.parts["left_sleeve"]
     part.end = Gaussian2(part.end.mean + np.array([0.03, 0.0]), part.end.cov, 10)
     part.virtual_scale = np.array([*(part.end.mean - part.start.mean), 0.0])
     learned = plan_action(model, knowledge, TSHIRT, _arm).action.strokes[0]
-    fallback = plan_action(model, knowledge, TSHIRT, _arm, PlanConfig(learned=())).action.strokes[0]
+    default = plan_action(model, knowledge, TSHIRT, _arm, PlanConfig(learned=())).action.strokes[0]
     landing_only = plan_action(model, knowledge, TSHIRT, _arm, PlanConfig(learned=("grasp", "landing")))
-    theta = TSHIRT.fold_for("left_sleeve").landing(TSHIRT.keypoints["left_sleeve"])[0] - TSHIRT.keypoints["left_sleeve"][0]
-    theta /= (part.end.mean - part.start.mean)[0]
-    np.testing.assert_allclose(learned.release, theta * part.end.mean, atol=1e-9)  # Eq. 16
-    np.testing.assert_allclose(fallback.release, (0.10 - 0.02, 0.165), atol=1e-9)
-    assert landing_only.source["left_sleeve"] == {"grasp": "learned", "landing": "learned", "path": "fallback", "height": "fallback"}
+    np.testing.assert_allclose(learned.release, part.end.mean, atol=1e-9)  # Eq. 16, theta 1 (same size)
+    kp = TSHIRT.keypoints["left_sleeve"]
+    np.testing.assert_allclose(default.release, (-kp[0], kp[1]), atol=1e-9)
+    assert landing_only.source["left_sleeve"] == {"grasp": "learned", "landing": "learned", "path": "default", "height": "default"}
     with pytest.raises(ReplayError, match="unknown part"):
         PlanConfig(learned=("grasp", "lift"))
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
-from teleop_aog.replay.plan import physical_description
+from teleop_aog.replay.physical import physical_description
 from teleop_aog.robot.garments import garment
 from teleop_aog.study import stats
 from teleop_aog.study.errors import StudyError
