@@ -41,7 +41,7 @@ def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tm
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["mode"] == "closed-loop" and report["sequence"] == ["bottom_left+bottom_right"]
-    step = report["steps"][0]
+    step = report["actions"][0]
     assert step["predicted"] == {"bottom_left+bottom_right": 1.0} and step["achieved"]
     assert report["completed"] and report["retries"] == 0 and report["stopped"].startswith("P(end)")
     assert report["size_reduction"] >= 0.4 and report["fold_error_m"] < 0.06
