@@ -219,7 +219,7 @@ def ablation_figure(rows: list[SceneRow], path: Path) -> None:
         ax.scatter(np.full(len(r.paired), i + 0.15), r.paired, color="C0", s=16, label="as learned" if i == 1 else None)
     ax.set_xticks(range(1, len(rows) + 1), [r.scene for r in rows])
     ax.set_ylabel("utility (replication mean)")
-    ax.set_title("Ablation: the robot's scripted fallback against the learned parts (lines pair replications)")
+    ax.set_title("Ablation: the uninformed default against the learned parts (lines pair replications)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -406,7 +406,7 @@ def _intro(results: StudyResults) -> list[str]:
         + ", the parse graph sampled from the scene's T-AOG; the same draws for every scene of a replication",
         "- conditions: **as learned** (the fallback only for what a scene's knowledge lacks)"
         + (f" and, for the first {cfg.ablation_trials} trial(s) of each replication, **fallback alone** (the ablation: the "
-           "scene's procedure, executed by the robot's scripted fold)" if cfg.ablation_trials else ""),
+           "scene's procedure, executed with the uninformed default of replay.plan)" if cfg.ablation_trials else ""),
         f"- utility (the stand-in for the paper's ratings): U = {u.top:g} · q · max(0, R − {u.fold_error_per_m:g}/m · e), "
         "R the overall size reduction, e the mean fold error, q = 1 − (edit distance to the nearest valid sequence) / (its length); "
         "0 when the trial failed. **The unit of analysis is the replication** (N = "
