@@ -44,6 +44,7 @@ def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tm
     step = report["actions"][0]
     assert step["predicted"] == {"bottom_left+bottom_right": 1.0} and step["achieved"]
     assert report["completed"] and report["retries"] == 0 and report["stopped"].startswith("P(end)")
+    assert set(report["final_keypoints"]) == {"bottom_left", "bottom_right", "left_edge", "right_edge", "top_left", "top_right"}
     assert report["size_reduction"] >= 0.4 and report["fold_error_m"] < 0.06
     rows = rrd_rows(rrd)
     assert rows["/world/cloth"] >= 100
@@ -65,7 +66,11 @@ def test_open_loop_replay_of_learned_knowledge_folds_the_towel_and_logs_it(towel
     assert report["size_reduction"] >= 0.4  # a half fold of the towel
     assert report["fold_error_m"] < 0.06
     assert report["sequence_probability"] == pytest.approx(1.0)
-    assert report["rrd"] == str(rrd)
+    assert report["rrd"] == str(rrd) and report["mode"] == "open-loop"
+    # the half fold laid the bottom corners on the top ones (the same report shape as closed loop)
+    ends = report["final_keypoints"]
+    for corner, onto in (("bottom_left", "top_left"), ("bottom_right", "top_right")):
+        assert np.linalg.norm(np.subtract(ends[corner][:2], ends[onto][:2])) < 0.06
 
     rows = rrd_rows(rrd)
     assert rows["/world/cloth"] >= 100  # 20 Hz over the ~25 s replay
