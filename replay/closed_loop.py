@@ -20,7 +20,7 @@ One step at a time (docs/replay.md "Closed-loop execution"):
 5. **Recover**: a part not folded (the grasp slipped, the cloth dropped) is *retried*, a
    part folded but laid off its mark is *corrected*: either way its keypoint is grasped where
    it is now perceived and carried to where the plan lays it (a half-ellipse carry, in the
-   registered frame), up to ``max_retries`` times; then the action counts as done and the
+   registered frame, the plan's default lift), up to ``max_retries`` times; then the action counts as done and the
    report says it failed.
 
 The report has, per action, the predicted distribution, the actions the preconditions allowed
@@ -456,7 +456,7 @@ class _Loop:
                 continue
             grasp = view.keypoints[kp][:2]
             release = marks[stroke.arm]
-            arc = carry_arc(grasp, release, cfg.arc_height_ratio, cfg.arc_points, cfg.grasp_height)
+            arc = carry_arc(grasp, release, self.options.plan.lift_ratio, cfg.arc_points, cfg.grasp_height)
             strokes.append(ArmStroke(stroke.arm, tuple(map(float, grasp)), arc, tuple(map(float, release))))
         return FoldAction(action.label, tuple(strokes), action.fold)
 
