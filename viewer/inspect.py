@@ -371,6 +371,9 @@ ROLE_PALETTE = (
     (57, 59, 121), (188, 189, 34),  # middle_left, middle_right
 )
 _NO_ROLE_COLOR = (200, 200, 200)
+#: Parts of keypoints whose role is not in the vocabulary (or missing), in keypoint order: a
+#: model's own garment is coloured by part as well as a library one.
+EXTRA_PALETTE = ((140, 86, 75), (127, 127, 127), (0, 128, 128), (128, 0, 128), (170, 110, 40), (70, 70, 160))
 #: A garment part no action grasps: off-white, like plain cloth, clear on the tan table.
 CLOTH_COLOR = (236, 236, 240, 255)
 
@@ -390,7 +393,10 @@ def lighter(color, amount: float = 0.5) -> tuple[int, int, int, int]:
 def part_colors(rest_xy, keypoints: dict, roles: dict, *, only=None) -> np.ndarray:
     """Colour garment vertices by part: each vertex takes the role colour of the keypoint
     nearest to it on the flat garment (a Voronoi partition of the garment by its keypoints);
-    with ``only``, parts of keypoints not in it are :data:`CLOTH_COLOR`.
+    a keypoint without a known role takes the next :data:`EXTRA_PALETTE` colour, so any
+    garment with keypoints (a library one, or a model's own) is coloured by part; with
+    ``only``, parts of keypoints not in it are :data:`CLOTH_COLOR`. Nothing is looked up by
+    garment name: the keypoints and roles are the data.
 
     Parameters
     ----------
@@ -414,8 +420,9 @@ def part_colors(rest_xy, keypoints: dict, roles: dict, *, only=None) -> np.ndarr
     names = list(keypoints)
     kp = np.array([keypoints[n] for n in names], dtype=np.float64).reshape(-1, 2)
     nearest = np.argmin(np.linalg.norm(rest_xy[:, None, :] - kp[None], axis=2), axis=1)
-    palette = np.array([role_color(roles.get(n)) if only is None or n in only else CLOTH_COLOR for n in names],
-                       dtype=np.uint8)
+    extra = iter(EXTRA_PALETTE * (1 + len(names) // len(EXTRA_PALETTE)))
+    colors = [role_color(roles.get(n)) if roles.get(n) in ROLES else (*next(extra), 255) for n in names]
+    palette = np.array([c if only is None or n in only else CLOTH_COLOR for n, c in zip(names, colors)], dtype=np.uint8)
     return palette[nearest]
 
 

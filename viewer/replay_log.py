@@ -33,6 +33,10 @@ from teleop_aog.viewer.rerun_log import Framing, ReplayLog
 R_HZ = 2.0
 #: Height of the Gaussian ellipses above the flat cloth's top, m (drawn just over it).
 ELLIPSE_CLEARANCE = 0.004
+#: The drawn cloth mesh is lifted this much, m, so a flat garment lying in the table's plane
+#: wins the depth test (a solid sheet, not slivers, in a software renderer too). Only the
+#: drawing: the states, R and every metric use the simulated vertices.
+CLOTH_DRAW_LIFT = 0.0025
 HAND_TARGET_COLOR = (255, 200, 0, 255)
 #: Fingertip paths by arm: muted and half transparent, so the cloth under them shows.
 TIP_PATH_COLORS = {"left": (110, 110, 230, 150), "right": (230, 110, 110, 150)}
@@ -96,11 +100,19 @@ def _log_gaussians(log: ReplayLog, model: Model, driver: Driver, planned, lift_m
     log.log_arrows("world/knowledge/grasp_moves", tails, heads - tails, color=colors, labels=labels)
 
 
-def _cloth_colors(driver: Driver, state: RobotState, grasped) -> np.ndarray:
-    """Vertex colours by part (the ``grasped`` keypoints' parts in their role colours), from
-    the cloth's first sampled (flat) state in the garment frame."""
+def cloth_colors(rest_xy, garment) -> np.ndarray:
+    """Vertex colours by part of a cloth whose flat vertices are ``rest_xy`` (N, 2) in the
+    garment frame, m: every keypoint's part in its role's colour (:func:`viewer.inspect.part_colors`).
+    ``garment`` is anything with ``keypoints`` (name -> (x, y)) and ``roles`` (name -> role):
+    a library garment or a model's own (:class:`learner.model.VirtualGarment`); no lookup by name."""
+    return part_colors(rest_xy, dict(getattr(garment, "keypoints", None) or {}), dict(getattr(garment, "roles", None) or {}))
+
+
+def _cloth_colors(driver: Driver, state: RobotState) -> np.ndarray:
+    """:func:`cloth_colors` of the driver's garment, from the cloth's first sampled (flat)
+    state in the garment frame."""
     rest = driver.workspace.world_from_garment.inv().apply(state.cloth_vertices)
-    return part_colors(rest[:, :2], driver.garment.keypoints, driver.garment.roles, only=set(grasped))
+    return cloth_colors(rest[:, :2], driver.garment)
 
 
 class WorldLog:
@@ -110,21 +122,28 @@ class WorldLog:
 
     def __init__(self, log: ReplayLog, driver: Driver, include: Iterable = ()) -> None:
         self.log, self.driver = log, driver
+        self._colors: np.ndarray | None = None
         log.frame(workspace_framing(driver, list(include)))
         log.log_robot_model()
         centre, half = driver.workspace.table_box()
         log.log_box("world/table", centre, half)
 
     def log_states(self, states: Sequence[RobotState], *, vertex_colors=None) -> None:
-        """The joints, the cloth (``vertex_colors`` (N, 3) or (N, 4), 0-255; None: one colour)
-        and the fingertip paths of ``states`` (each batch draws its stretch of the paths)."""
+        """The joints, the cloth (``vertex_colors`` (N, 3) or (N, 4), 0-255; None: by part,
+        from the first batch's first state, :func:`cloth_colors`; drawn :data:`CLOTH_DRAW_LIFT`
+        above its simulated place) and the fingertip paths of ``states`` (each batch draws its
+        stretch of the paths)."""
         if not states:
             return
         log = self.log
+        if vertex_colors is None:
+            if self._colors is None:
+                self._colors = _cloth_colors(self.driver, states[0])
+            vertex_colors = self._colors
         times = np.array([s.time_s for s in states])
         log.log_joint_positions(times, list(states[0].joint_names), np.array([s.joint_positions for s in states]))
-        log.log_cloth(times, np.array([s.cloth_vertices for s in states]), states[0].cloth_triangles,
-                      vertex_colors=vertex_colors)
+        drawn = np.array([s.cloth_vertices for s in states]) + np.array([0.0, 0.0, CLOTH_DRAW_LIFT])
+        log.log_cloth(times, drawn, states[0].cloth_triangles, vertex_colors=vertex_colors)
         for arm in states[0].tips:
             log.log_path(f"world/robot/tip_paths/{arm}", times, np.array([s.tips[arm] for s in states]),
                          color=TIP_PATH_COLORS.get(arm))
@@ -210,8 +229,8 @@ class ReplayTrace:
 
 
 def log_replay(path: Path, trace: ReplayTrace) -> Path:
-    """Write a replay to ``path`` (.rrd): the world (the cloth's parts coloured: the grasped
-    keypoints' with learned knowledge, else every one; R over time); with learned knowledge,
+    """Write a replay to ``path`` (.rrd): the world (the cloth coloured by part, every
+    keypoint's; R over time); with learned knowledge,
     the learned Gaussians, the AOG with the parse graph and the action being executed marked,
     the actions as text; the hands' targets the arms followed (lines); a closed loop's fluents
     over time (one plot per part: 0 flat, 1 folded; their changes as action text) and per step
@@ -219,14 +238,12 @@ def log_replay(path: Path, trace: ReplayTrace) -> Path:
     driver, states = trace.driver, trace.states
     with ReplayLog(path, app_id=f"teleop-aog {trace.kind}") as log:
         planned = [step for _, _, step in trace.spans]
-        grasped = (driver.garment.keypoints if trace.model is None else
-                   {kp for step in planned if step.action is not None for kp in step.mapping.values()})
         world = WorldLog(log, driver, states[0].tips.values() if states else ())
         if states:
-            world.log_states(states, vertex_colors=_cloth_colors(driver, states[0], grasped))
+            world.log_states(states)
             world.log_size_reduction(states, list(trace.boundaries_s) + [t for span in trace.spans for t in span[:2]])
         if trace.model is not None:
-            _log_gaussians(log, trace.model, driver, planned, _cloth_top(driver, states) + ELLIPSE_CLEARANCE)
+            _log_gaussians(log, trace.model, driver, planned, _cloth_top(driver, states) + CLOTH_DRAW_LIFT + ELLIPSE_CLEARANCE)
             _log_plan(log, trace.model, trace.spans)
         for arm, targets in trace.hand_targets.items():
             log.log_line(f"world/hand_targets/{arm}", targets, color=HAND_TARGET_COLOR)

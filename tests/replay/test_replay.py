@@ -100,7 +100,7 @@ def check_replay_layout(rrd: Path, fluents: bool = False) -> None:
     assert len(positions[0]) == len(aog["GraphNodes:node_ids"][0]) and all(p == positions[0] for p in positions)
     assert [label for label in aog["GraphNodes:labels"][1] if label.startswith("> ")] == ["> bottom_left+bottom_right"]
     assert len(set(aog["GraphNodes:colors"][-1])) == 1 != len(set(aog["GraphNodes:colors"][0]))  # at the end all done
-    assert len(set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])) == 3  # the two grasped corners, plain cloth
+    assert len(set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])) == 6  # every part of the towel: 6 keypoints
     assert data["/world/knowledge/grasp_gaussians/start"]["LineStrips3D:show_labels"] == [[False]]
     times = np.array(data["/plots/metrics/size_reduction"]["sim_time"]) / 1e9
     steps = np.array(data["/plots/metrics/size_reduction"]["step"])

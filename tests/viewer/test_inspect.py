@@ -366,6 +366,16 @@ def test_part_colours_are_the_nearest_keypoints_roles():
     assert len({role_color(r) for r in ROLES}) == len(ROLES)  # every role its own colour
 
 
+def test_part_colours_need_no_known_roles():
+    """A model's own garment (keypoints whose roles are not in the vocabulary, or none) is
+    coloured by part as well: one colour per keypoint, none of them the plain cloth's."""
+    keypoints = {"a": (-0.2, 0.0), "b": (0.2, 0.0), "c": (0.0, 0.3)}
+    xy = np.array([[-0.19, 0.0], [0.19, 0.0], [0.0, 0.29]])
+    colors = [tuple(c) for c in part_colors(xy, keypoints, {"a": "left_side", "b": "mystery"})]
+    assert colors[0] == role_color("left_side") and len(set(colors)) == 3
+    assert CLOTH_COLOR not in colors and role_color(None) not in colors
+
+
 def test_a_recording_is_framed_from_the_demonstrators_side(episode, tmp_path):
     inspect_to(tmp_path, small_episode(seconds=SECONDS), name="framed")
     views = blueprint_views(tmp_path / "framed.rrd")

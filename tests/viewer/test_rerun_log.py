@@ -536,7 +536,8 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     # frame the views), the states made by hand: a flat two-triangle cloth rising
     from teleop_aog.robot.driver import RobotState
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
-    from teleop_aog.viewer.replay_log import HAND_TARGET_COLOR, ReplayTrace, log_replay
+    from teleop_aog.viewer.inspect import CLOTH_COLOR
+    from teleop_aog.viewer.replay_log import CLOTH_DRAW_LIFT, HAND_TARGET_COLOR, ReplayTrace, log_replay
 
     driver = PybulletBaxter(SimConfig(garment="towel"))
     corners = driver.workspace.world_from_garment.apply([[-0.2, -0.2, 0.0], [0.2, -0.2, 0.0], [0.2, 0.2, 0.0], [-0.2, 0.2, 0.0]])
@@ -550,6 +551,13 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     assert log_replay(tmp_path / "t.rrd", trace) == tmp_path / "t.rrd"
     data = read_rrd(tmp_path / "t.rrd")
     assert len(data["/world/cloth"]["sim_time"]) == 6 == len(data["/world/robot/tip_paths/left/now"]["sim_time"])
+    # the flat cloth is drawn just above the table (it wins the depth test), the data untouched
+    drawn = np.array(data["/world/cloth"]["Mesh3D:vertex_positions"][0])
+    np.testing.assert_allclose(drawn[:, 2], corners[:, 2] + CLOTH_DRAW_LIFT, atol=1e-6)
+    assert CLOTH_DRAW_LIFT >= 0.001 and states[0].cloth_vertices[0, 2] == corners[0, 2]
+    # coloured by part, every keypoint's (the corners' parts), none plain cloth
+    colors = set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])
+    assert len(colors) == 4 and rgba_u32(CLOTH_COLOR) not in colors
     assert data["/world/hand_targets/left"]["LineStrips3D:colors"] == [[rgba_u32(HAND_TARGET_COLOR)]]
     assert "/world/table" in data and any(e.startswith("/world/robot/baxter/") for e in data)
     r_times = np.array(data["/plots/metrics/size_reduction"]["sim_time"]) / 1e9
