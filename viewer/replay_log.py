@@ -233,7 +233,8 @@ def log_replay(path: Path, trace: ReplayTrace) -> Path:
     keypoint's; R over time); with learned knowledge,
     the learned Gaussians, the AOG with the parse graph and the action being executed marked,
     the actions as text; the hands' targets the arms followed (lines); a closed loop's fluents
-    over time (one plot per part: 0 flat, 1 folded; their changes as action text) and per step
+    over time (one plot per part: 0 flat, 1 folded, held as steps until perceived again; their
+    changes as action text) and per step
     the predicted distribution, the choice and the attempts; the report. Returns ``path``."""
     driver, states = trace.driver, trace.states
     with ReplayLog(path, app_id=f"teleop-aog {trace.kind}") as log:
@@ -247,7 +248,7 @@ def log_replay(path: Path, trace: ReplayTrace) -> Path:
             _log_plan(log, trace.model, trace.spans)
         for arm, targets in trace.hand_targets.items():
             log.log_line(f"world/hand_targets/{arm}", targets, color=HAND_TARGET_COLOR)
-        _log_fluents(log, trace.fluents)
+        _log_fluents(log, trace.fluents, states[-1].time_s if states else None)
         for (t0, _, _), step in zip(trace.spans, trace.choices):
             top = ", ".join(f"{a} {p:.2f}" for a, p in sorted(step.predicted.items(), key=lambda kv: -kv[1])[:3])
             attempts = "; ".join(f"{a.kind} {'ok' if a.ok else 'failed'}" for a in step.attempts)
@@ -257,14 +258,38 @@ def log_replay(path: Path, trace: ReplayTrace) -> Path:
     return Path(path)
 
 
-def _log_fluents(log: ReplayLog, fluents) -> None:
-    """One plot per part (0 flat, 1 folded) and each change as action text."""
+#: A fluent's old value is logged again this long before its change, s: the plot's line holds
+#: it (a step), instead of ramping from one perception to the next.
+STEP_BEFORE_S = 1e-3
+
+
+def step_series(times, values, end_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A value that holds until it is perceived again, as points a line plot draws as steps:
+    before each change the old value once more, :data:`STEP_BEFORE_S` earlier (or halfway
+    back to the previous sample, if nearer), and the last value again at ``end_s`` (if later)."""
+    times, values = np.asarray(times, dtype=np.float64), np.asarray(values, dtype=np.float64)
+    out_t, out_v = [], []
+    for k, (t, v) in enumerate(zip(times, values)):
+        if k and v != values[k - 1]:
+            out_t.append(max(t - STEP_BEFORE_S, 0.5 * (t + times[k - 1])))
+            out_v.append(values[k - 1])
+        out_t.append(t)
+        out_v.append(v)
+    if end_s is not None and len(out_t) and end_s > out_t[-1]:
+        out_t.append(end_s)
+        out_v.append(out_v[-1])
+    return np.array(out_t), np.array(out_v)
+
+
+def _log_fluents(log: ReplayLog, fluents, end_s: float | None = None) -> None:
+    """One plot per part (0 flat, 1 folded) as a step series held to ``end_s``
+    (:func:`step_series`: it shows when the part was folded), and each change as action text."""
     if not fluents:
         return
     times = np.array([t for t, _ in fluents])
     for part in fluents[0][1]:
         values = np.array([0.0 if state.get(part, "flat") == "flat" else 1.0 for _, state in fluents])
-        log.log_scalars(f"fluents/{part}", times, values)
+        log.log_scalars(f"fluents/{part}", *step_series(times, values, end_s))
     for (t, state), (_, previous) in zip(fluents[1:], fluents[:-1]):
         changed = {p: v for p, v in state.items() if previous.get(p) != v}
         if changed:

@@ -537,7 +537,7 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     from teleop_aog.robot.driver import RobotState
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
     from teleop_aog.viewer.inspect import CLOTH_COLOR
-    from teleop_aog.viewer.replay_log import CLOTH_DRAW_LIFT, HAND_TARGET_COLOR, ReplayTrace, log_replay
+    from teleop_aog.viewer.replay_log import CLOTH_DRAW_LIFT, HAND_TARGET_COLOR, STEP_BEFORE_S, ReplayTrace, log_replay
 
     driver = PybulletBaxter(SimConfig(garment="towel"))
     corners = driver.workspace.world_from_garment.apply([[-0.2, -0.2, 0.0], [0.2, -0.2, 0.0], [0.2, 0.2, 0.0], [-0.2, 0.2, 0.0]])
@@ -562,6 +562,20 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     assert "/world/table" in data and any(e.startswith("/world/robot/baxter/") for e in data)
     r_times = np.array(data["/plots/metrics/size_reduction"]["sim_time"]) / 1e9
     assert np.allclose(r_times, [0.0, 0.3, 0.5])  # at 2 Hz, the end, and the boundary (0.25: the state at or after it)
-    assert len(data["/plots/fluents/bottom"]["sim_time"]) == 2
+    # a step: flat held until just before the change, folded from it to the end
+    fluent_t = np.array(data["/plots/fluents/bottom"]["sim_time"]) / 1e9
+    np.testing.assert_allclose(fluent_t, [0.0, 0.3 - STEP_BEFORE_S, 0.3, 0.5])
+    assert [v[0] for v in data["/plots/fluents/bottom"]["Scalars:scalars"]] == [0.0, 0.0, 1.0, 1.0]
     assert data["/replay"]["TextDocument:text"] == [["```\nthe report\n```"]]
     assert "/world/knowledge/grasp_moves" not in data and "/aog" not in data  # no model: no knowledge, no AOG
+
+
+def test_a_step_series_holds_each_value_until_it_changes():
+    from teleop_aog.viewer.replay_log import STEP_BEFORE_S, step_series
+
+    t, v = step_series([0.0, 2.0, 5.0, 5.0005], [0.0, 0.0, 1.0, 0.0], end_s=9.0)
+    np.testing.assert_allclose(t, [0.0, 2.0, 5.0 - STEP_BEFORE_S, 5.0, 5.00025, 5.0005, 9.0])
+    assert v.tolist() == [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
+    assert np.all(np.diff(t) >= 0)
+    t, v = step_series([1.0], [1.0], end_s=0.5)  # an end before the last sample adds nothing
+    assert t.tolist() == [1.0] and v.tolist() == [1.0]
