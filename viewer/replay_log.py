@@ -46,7 +46,8 @@ def workspace_framing(driver: Driver, include=()) -> Framing:
     """The views' framing of the robot's workspace: centred on the garment, its extent the
     garment's outline in the world (turned by its yaw), the operator across the table from
     the robot (the direction from the robot's base, the world origin, to the table's centre),
-    the table top's corners and the points ``include`` (N, 3) kept in sight."""
+    the table top's corners and the points ``include`` (N, 3) kept in sight; the view from
+    above keeps the table top and the garment's outline in sight, whatever its size and pose."""
     ws = driver.workspace
     outline = ws.world_from_garment.apply(on_table(driver.garment.outline))
     lo, hi = outline.min(axis=0), outline.max(axis=0)
@@ -56,7 +57,8 @@ def workspace_framing(driver: Driver, include=()) -> Framing:
     center = (0.5 * (lo + hi))[:2].tolist() + [float(top[2])]
     robot_base = np.zeros(2)
     return Framing(tuple(center), tuple((hi - lo)[:2]), tuple(table_center[:2] - robot_base),
-                   tuple(corners) + tuple(map(tuple, np.asarray(include, dtype=np.float64).reshape(-1, 3))))
+                   tuple(corners) + tuple(map(tuple, np.asarray(include, dtype=np.float64).reshape(-1, 3))),
+                   above=tuple(corners) + tuple(map(tuple, outline)))
 
 
 def _gaussians_in_garment(model: Model, driver: Driver, planned):

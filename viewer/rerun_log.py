@@ -45,6 +45,9 @@ from teleop_aog.utils.child_process import ChildProcess
 from teleop_aog.utils.ports import free_port
 from teleop_aog.viewer.errors import ViewerError
 
+#: Baxter's links the operator view keeps in sight (names ending so, both arms), with the
+#: robot's column: the shoulders and elbows, as at zero joints.
+ARM_LINKS = ("_upper_shoulder", "_lower_shoulder", "_upper_elbow", "_lower_elbow")
 SIM_TIME = "sim_time"
 STEP = "step"
 ROBOT_PREFIX = "world/robot"
@@ -116,6 +119,9 @@ class Framing:
         (K, 3) further points the operator view keeps in sight (the robot, the hands).
     floor_z
         Height of the floor grid in the operator view; None draws no grid.
+    above
+        (K, 3) further points the view from above keeps in sight with its margin (the table
+        top's corners, the garment's outline as it lies).
     """
 
     center: tuple[float, float, float]
@@ -123,6 +129,7 @@ class Framing:
     toward_operator: tuple[float, float]
     include: tuple[tuple[float, float, float], ...] = ()
     floor_z: float | None = None
+    above: tuple[tuple[float, float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -199,10 +206,31 @@ def operator_eye(framing: Framing, *, elevation_deg: float = 35.0, aspect: float
 
 def above_eye(framing: Framing, *, aspect: float = 16 / 10, margin: float = 1.35) -> Eye:
     """The view from above: straight down on the work, the operator's side at the bottom of the
-    picture, the nearest eye that sees the work's corners with ``margin`` (room for what is
-    lifted off the table, which the perspective enlarges) (:func:`fit_eye`)."""
+    picture, the nearest eye that sees the work's corners and ``above`` with ``margin`` (room
+    for what is lifted off the table, which the perspective enlarges) (:func:`fit_eye`)."""
     away = -_unit_xy(framing.toward_operator)
-    return fit_eye(_corners(framing), [0.0, 0.0, 1.0], [away[0], away[1], 0.0], aspect=aspect, margin=margin)
+    points = np.vstack([_corners(framing)] + ([np.asarray(framing.above, dtype=np.float64).reshape(-1, 3)]
+                                              if framing.above else []))
+    return fit_eye(points, [0.0, 0.0, 1.0], [away[0], away[1], 0.0], aspect=aspect, margin=margin)
+
+
+def in_view(eye: Eye, points, *, aspect: float) -> np.ndarray:
+    """Where ``points`` (K, 3) fall in ``eye``'s picture of width over height ``aspect``:
+    (K, 2) across and up, -1..1 from edge to edge (beyond: outside); points behind the eye
+    get inf. The inverse of :func:`fit_eye` (margin 1 puts the farthest point on an edge)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    position, target = np.asarray(eye.position), np.asarray(eye.look_target)
+    forward = (target - position) / np.linalg.norm(target - position)
+    right = np.cross(forward, np.asarray(eye.up, dtype=np.float64))
+    right /= np.linalg.norm(right)
+    up_axis = np.cross(right, forward)
+    q = points - position
+    depth = q @ forward
+    ty = np.tan(FOV_Y / 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.stack([(q @ right) / (depth * aspect * ty), (q @ up_axis) / (depth * ty)], axis=1)
+    out[depth <= 0] = np.inf
+    return out
 
 
 @dataclass(frozen=True)
@@ -438,7 +466,7 @@ class ReplayLog:
         if f is None or not len(self._robot_points):
             return f
         include = tuple(map(tuple, f.include)) + tuple(map(tuple, self._robot_points))
-        return Framing(f.center, f.size, f.toward_operator, include, f.floor_z)
+        return Framing(f.center, f.size, f.toward_operator, include, f.floor_z, f.above)
 
     def _world_views(self, operator_aspect: float, above_aspect: float) -> tuple:
         """The operator view and, with a framing, the view from above (else None), their eyes
@@ -541,8 +569,12 @@ class ReplayLog:
         self.recording.log(ROBOT_PREFIX, rr.Transform3D(translation=base_position, parent_frame="tf#/world",
                                                         child_frame=root), static=True)
         base = np.asarray(base_position, dtype=np.float64)
-        top = float(link_origins(self._urdf)[:, 2].max())
-        self._robot_points = np.array([base, base + [0.0, 0.0, top]])  # its column, base to head: kept in the operator view
+        origins = _link_origin_map(self._urdf)
+        top = max(p[2] for p in origins.values())
+        arms = [base + origins[name] for name in origins if name.endswith(ARM_LINKS)]
+        # kept in the operator view: its column, base to head, and both arms' shoulders and
+        # upper arms (as at zero joints: the arms' reach sideways); the hands come with the framing
+        self._robot_points = np.array([base, base + [0.0, 0.0, top], *arms])
         return self._urdf
 
     def log_joint_positions(self, times_s, names: Sequence[str], positions, velocities=None) -> None:
@@ -868,6 +900,11 @@ def link_origins(urdf: rr.urdf.UrdfTree) -> np.ndarray:
     """Every link's origin with all joints at zero, in the URDF root's frame, (L, 3) m:
     each joint's ``origin`` (xyz, then roll-pitch-yaw about fixed x, y, z) composed from the
     root down."""
+    return np.array(list(_link_origin_map(urdf).values())).reshape(-1, 3)
+
+
+def _link_origin_map(urdf: rr.urdf.UrdfTree) -> dict[str, np.ndarray]:
+    """:func:`link_origins` by link name."""
     from scipy.spatial.transform import RigidTransform, Rotation
 
     by_parent: dict[str, list] = {}
@@ -881,7 +918,7 @@ def link_origins(urdf: rr.urdf.UrdfTree) -> np.ndarray:
             step = RigidTransform.from_components(joint.origin_xyz, Rotation.from_euler("xyz", joint.origin_rpy))
             poses[joint.child_link] = poses[link] * step
             stack.append(joint.child_link)
-    return np.array([p.translation for p in poses.values()]).reshape(-1, 3)
+    return {name: np.asarray(p.translation, dtype=np.float64) for name, p in poses.items()}
 
 
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:

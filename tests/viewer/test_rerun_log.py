@@ -25,6 +25,7 @@ from teleop_aog.viewer.rerun_log import (
     VIEW_ABOVE,
     VIEW_AOG,
     VIEW_OPERATOR,
+    Eye,
     Framing,
     LogConfig,
     ReplayLog,
@@ -579,3 +580,49 @@ def test_a_step_series_holds_each_value_until_it_changes():
     assert np.all(np.diff(t) >= 0)
     t, v = step_series([1.0], [1.0], end_s=0.5)  # an end before the last sample adds nothing
     assert t.tolist() == [1.0] and v.tolist() == [1.0]
+
+
+@pytest.mark.parametrize("garment, xy, yaw, scale", [
+    ("towel", (0.32, 0.60), -np.pi / 2, 1.0),  # the default pose
+    ("towel", (0.45, 0.35), 0.4, 1.3),  # a bigger towel, turned, off centre
+    ("t-shirt", (0.32, 0.60), -np.pi / 2, 1.0),
+    ("t-shirt", (0.40, 0.80), 2.6, 1.2),
+])
+def test_the_views_frame_the_table_the_garment_and_both_arms(tmp_path, garment, xy, yaw, scale):
+    """Read back from the blueprint: from above, the table top and the garment's outline (as
+    it lies, whatever its size and pose) are inside the view with a margin; from the operator's
+    side, the table, both arms' shoulders and elbows, the head and the fingertips."""
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.workspace import WorkspaceConfig, on_table
+    from teleop_aog.viewer.replay_log import WorldLog
+    from teleop_aog.viewer.rerun_log import ARM_LINKS, _aspect, _link_origin_map, in_view
+
+    driver = PybulletBaxter(SimConfig(garment=garment, garment_scale=scale,
+                                      workspace=WorkspaceConfig(garment_xy=xy, garment_yaw=yaw)))
+    tips = [[0.6, 0.3, 0.0], [0.6, -0.3, 0.0]]
+    with ReplayLog(tmp_path / "v.rrd") as log:  # a replay's views: world, plots, texts
+        WorldLog(log, driver, tips)
+        log.log_scalars("metrics/size_reduction", [0.0, 1.0], [0.0, 0.5])
+        log.log_action(0.0, "start")
+        log.log_document("replay", "report")
+        urdf = log._urdf
+    views = blueprint_views(tmp_path / "v.rrd")
+
+    def eye(name):
+        v = views[name]
+        return Eye(tuple(v["position"]), tuple(v["look_target"]), tuple(v["eye_up"]))
+
+    ws = driver.workspace
+    outline = ws.world_from_garment.apply(on_table(driver.garment.outline))
+    centre, half = ws.table_box()
+    table = np.array([[centre[0] + sx * half[0], centre[1] + sy * half[1], centre[2] + half[2]]
+                      for sx in (-1, 1) for sy in (-1, 1)])
+    seen = in_view(eye(VIEW_ABOVE), np.vstack([outline, table]), aspect=_aspect(2 / 5, 5 / 11))
+    assert np.abs(seen).max() < 1 / 1.2  # a margin all round
+    assert np.abs(in_view(eye(VIEW_ABOVE), outline, aspect=_aspect(2 / 5, 5 / 11))).max() > 0.2  # not a speck
+    origins = _link_origin_map(urdf)
+    arms = [p for name, p in origins.items() if name.endswith(ARM_LINKS)]
+    assert len(arms) == 2 * len(ARM_LINKS)
+    head = [0.0, 0.0, max(p[2] for p in origins.values())]
+    seen = in_view(eye(VIEW_OPERATOR), np.vstack([table, outline, arms, [head], tips]), aspect=_aspect(3 / 5, 1.0))
+    assert np.abs(seen).max() < 1 / 1.1
