@@ -156,7 +156,7 @@ class Browser:
         to_browser, self._in = os.pipe()
         self._out, from_browser = os.pipe()
         dead_proxy = f"127.0.0.1:{free_port('127.0.0.1')}"  # nothing listens there
-        argv = [executable, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        argv = [executable, "--headless=new", "--no-sandbox", "--disable-gpu-sandbox", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run", "--no-default-browser-check",
                 f"--user-data-dir={self.profile}", "--remote-debugging-pipe", f"--window-size={size[0]},{size[1]}",
                 "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",

@@ -47,7 +47,8 @@ def workspace_framing(driver: Driver, include=()) -> Framing:
     garment's outline in the world (turned by its yaw), the operator across the table from
     the robot (the direction from the robot's base, the world origin, to the table's centre),
     the table top's corners and the points ``include`` (N, 3) kept in sight; the view from
-    above keeps the table top and the garment's outline in sight, whatever its size and pose."""
+    above keeps the table top, the garment's outline (whatever its size and pose) and
+    ``include`` (where the hands' paths start) in sight."""
     ws = driver.workspace
     outline = ws.world_from_garment.apply(on_table(driver.garment.outline))
     lo, hi = outline.min(axis=0), outline.max(axis=0)
@@ -58,7 +59,8 @@ def workspace_framing(driver: Driver, include=()) -> Framing:
     robot_base = np.zeros(2)
     return Framing(tuple(center), tuple((hi - lo)[:2]), tuple(table_center[:2] - robot_base),
                    tuple(corners) + tuple(map(tuple, np.asarray(include, dtype=np.float64).reshape(-1, 3))),
-                   above=tuple(corners) + tuple(map(tuple, outline)))
+                   above=tuple(corners) + tuple(map(tuple, outline))
+                   + tuple(map(tuple, np.asarray(include, dtype=np.float64).reshape(-1, 3))))
 
 
 def _gaussians_in_garment(model: Model, driver: Driver, planned):
@@ -250,7 +252,7 @@ def log_replay(path: Path, trace: ReplayTrace) -> Path:
             _log_plan(log, trace.model, trace.spans)
         for arm, targets in trace.hand_targets.items():
             log.log_line(f"world/hand_targets/{arm}", targets, color=HAND_TARGET_COLOR)
-        _log_fluents(log, trace.fluents, states[-1].time_s if states else None)
+        _log_fluents(log, trace.fluents, states[-1].time_s if states else None, [s.time_s for s in states])
         for (t0, _, _), step in zip(trace.spans, trace.choices):
             top = ", ".join(f"{a} {p:.2f}" for a, p in sorted(step.predicted.items(), key=lambda kv: -kv[1])[:3])
             attempts = "; ".join(f"{a.kind} {'ok' if a.ok else 'failed'}" for a in step.attempts)
@@ -265,10 +267,12 @@ def log_replay(path: Path, trace: ReplayTrace) -> Path:
 STEP_BEFORE_S = 1e-3
 
 
-def step_series(times, values, end_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def step_series(times, values, end_s: float | None = None, grid=()) -> tuple[np.ndarray, np.ndarray]:
     """A value that holds until it is perceived again, as points a line plot draws as steps:
     before each change the old value once more, :data:`STEP_BEFORE_S` earlier (or halfway
-    back to the previous sample, if nearer), and the last value again at ``end_s`` (if later)."""
+    back to the previous sample, if nearer), the held value at every time of ``grid`` (e.g.
+    the sampled states' times: no long segment is left for a plot to draw as a ramp) and the
+    last value again at ``end_s`` (if later). Sorted by time."""
     times, values = np.asarray(times, dtype=np.float64), np.asarray(values, dtype=np.float64)
     out_t, out_v = [], []
     for k, (t, v) in enumerate(zip(times, values)):
@@ -277,21 +281,31 @@ def step_series(times, values, end_s: float | None = None) -> tuple[np.ndarray, 
             out_v.append(values[k - 1])
         out_t.append(t)
         out_v.append(v)
-    if end_s is not None and len(out_t) and end_s > out_t[-1]:
-        out_t.append(end_s)
-        out_v.append(out_v[-1])
+    if not out_t:
+        return np.zeros(0), np.zeros(0)
+    grid = np.asarray(grid, dtype=np.float64).reshape(-1)
+    extra = list(grid[(grid > times[0]) & ~np.isin(grid, times)])
+    if end_s is not None and end_s > max([out_t[-1], *extra]):
+        extra.append(end_s)
+    if extra:
+        extra = np.array(extra)
+        held = values[np.searchsorted(times, extra, side="right") - 1]
+        t_all, v_all = np.concatenate([out_t, extra]), np.concatenate([out_v, held])
+        order = np.argsort(t_all, kind="stable")
+        return t_all[order], v_all[order]
     return np.array(out_t), np.array(out_v)
 
 
-def _log_fluents(log: ReplayLog, fluents, end_s: float | None = None) -> None:
-    """One plot per part (0 flat, 1 folded) as a step series held to ``end_s``
-    (:func:`step_series`: it shows when the part was folded), and each change as action text."""
+def _log_fluents(log: ReplayLog, fluents, end_s: float | None = None, grid=()) -> None:
+    """One plot per part (0 flat, 1 folded) as a step series held at every ``grid`` time and
+    to ``end_s`` (:func:`step_series`: it shows when the part was folded), and each change as
+    action text."""
     if not fluents:
         return
     times = np.array([t for t, _ in fluents])
     for part in fluents[0][1]:
         values = np.array([0.0 if state.get(part, "flat") == "flat" else 1.0 for _, state in fluents])
-        log.log_scalars(f"fluents/{part}", *step_series(times, values, end_s))
+        log.log_scalars(f"fluents/{part}", *step_series(times, values, end_s, grid))
     for (t, state), (_, previous) in zip(fluents[1:], fluents[:-1]):
         changed = {p: v for p, v in state.items() if previous.get(p) != v}
         if changed:

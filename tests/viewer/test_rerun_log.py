@@ -565,8 +565,10 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     assert np.allclose(r_times, [0.0, 0.3, 0.5])  # at 2 Hz, the end, and the boundary (0.25: the state at or after it)
     # a step: flat held until just before the change, folded from it to the end
     fluent_t = np.array(data["/plots/fluents/bottom"]["sim_time"]) / 1e9
-    np.testing.assert_allclose(fluent_t, [0.0, 0.3 - STEP_BEFORE_S, 0.3, 0.5])
-    assert [v[0] for v in data["/plots/fluents/bottom"]["Scalars:scalars"]] == [0.0, 0.0, 1.0, 1.0]
+    fluent_v = np.array([v[0] for v in data["/plots/fluents/bottom"]["Scalars:scalars"]])
+    assert np.all(np.diff(fluent_t) >= 0) and fluent_t[-1] == pytest.approx(0.5)
+    assert np.all(fluent_v == (fluent_t >= 0.3 - 1e-9)) and np.isclose(fluent_t, 0.3 - STEP_BEFORE_S).any()
+    assert np.max(np.diff(fluent_t)) <= 0.1 + 1e-9  # held at every state: no long segment to ramp
     assert data["/replay"]["TextDocument:text"] == [["```\nthe report\n```"]]
     assert "/world/knowledge/grasp_moves" not in data and "/aog" not in data  # no model: no knowledge, no AOG
 
@@ -580,6 +582,9 @@ def test_a_step_series_holds_each_value_until_it_changes():
     assert np.all(np.diff(t) >= 0)
     t, v = step_series([1.0], [1.0], end_s=0.5)  # an end before the last sample adds nothing
     assert t.tolist() == [1.0] and v.tolist() == [1.0]
+    t, v = step_series([0.0, 1.0], [0.0, 1.0], end_s=2.0, grid=[0.0, 0.5, 1.5])  # held at the grid's times
+    np.testing.assert_allclose(t, [0.0, 0.5, 1.0 - STEP_BEFORE_S, 1.0, 1.5, 2.0])
+    assert v.tolist() == [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
 
 
 @pytest.mark.parametrize("garment, xy, yaw, scale", [
