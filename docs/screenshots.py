@@ -366,8 +366,9 @@ def demo_outputs(demo: Path | None, work: Path) -> Path:
     return work / "demo"
 
 
-def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str) -> list[Path]:
-    """Serve each recording, open it in the browser, move the cursor, capture; the files written."""
+def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str, *, settle_s: float = 60) -> list[Path]:
+    """Serve each recording, open it in the browser, move the cursor, capture and check it
+    (:func:`look`, printed); the files written."""
     from teleop_aog.viewer.rerun_log import SIM_TIME, WebViewer
 
     written = []
@@ -383,13 +384,160 @@ def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str) ->
                     if shot.time_s is not None:
                         page.set_time(SIM_TIME, int(round(shot.time_s * 1e9)))
                     path = out / f"{shot.name}.png"
-                    page.screenshot(path)
+                    page.screenshot(path, settle_s=settle_s)
                     written.append(path)
                     at = "" if shot.time_s is None else f" at {shot.time_s:.1f} s"
-                    print(f"  {path} ({shot.caption}{at})", flush=True)
+                    print(f"  {path} ({shot.caption}{at}): {look(path, rrd, shot.time_s)}", flush=True)
             finally:
                 viewer.close()
     return written
+
+
+# ---- what a person sees: checks on a screenshot ----------------------------------------------
+
+#: The viewer's panel separators (1 px lines) and its 3D and text views' background.
+SEPARATOR = (223, 223, 223)
+#: Rows of a panel's title bar (or tab bar) below its top separator, px.
+HEADER_PX = 28
+#: The table's colour (``ReplayLog.log_box``'s default), drawn unlit from above.
+TABLE_RGB = (180, 160, 130)
+
+
+def load_png(path: Path):
+    """A screenshot as an (H, W, 3) int array."""
+    import numpy as np
+    from PIL import Image
+
+    return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def panels(image) -> list[tuple[int, int, int, int]]:
+    """The viewer's panels in a screenshot, ``(x0, y0, x1, y1)`` each (title bars included),
+    found by the separator lines: the columns that are a separator top to bottom, then in each
+    column the rows that are one across its whole width."""
+    import numpy as np
+
+    sep = np.abs(image - np.array(SEPARATOR)).sum(axis=2) <= 3
+    h, w = sep.shape
+    cols = [x for x in np.where(sep[h // 8: 7 * h // 8].mean(axis=0) > 0.98)[0]]
+    edges = [-1] + [int(x) for x in cols] + [w]
+    out = []
+    for x0, x1 in zip(edges, edges[1:]):
+        if x1 - x0 < 50:
+            continue
+        rows = np.where(sep[:, x0 + 2: x1 - 1].mean(axis=1) > 0.985)[0]
+        for y0, y1 in zip(rows, rows[1:]):
+            if y1 - y0 > HEADER_PX + 20:
+                out.append((x0 + 1, int(y0) + 1, x1, int(y1)))
+    return sorted(out)
+
+
+def has_data(image, box: tuple[int, int, int, int], *, share: float = 0.002) -> bool:
+    """Whether a panel shows something: below its title bar, at least ``share`` of its
+    pixels coloured (a mesh, a line, a node) or dark (text)."""
+    x0, y0, x1, y1 = box
+    body = image[y0 + HEADER_PX: y1, x0: x1]
+    coloured = (body.max(axis=2) - body.min(axis=2) > 30) | (body.max(axis=2) < 120)
+    return bool(coloured.mean() >= share)
+
+
+def read_entities(rrd: Path, entities: set[str]) -> dict[str, dict[str, list]]:
+    """``{entity: {column: [values of every row]}}`` of ``entities`` in ``rrd``."""
+    import rerun as rr
+
+    out: dict[str, dict[str, list]] = {}
+    for chunk in rr.chunk.RrdReader(rrd).stream():
+        if str(chunk.entity_path) not in entities:
+            continue
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name or name == "sim_time":
+                col = batch.column(name)
+                if name == "sim_time":
+                    col = col.cast(__import__("pyarrow").int64())
+                out.setdefault(str(chunk.entity_path), {}).setdefault(name, []).extend(col.to_pylist())
+    return out
+
+
+def cloth_frames(rrd: Path) -> tuple[list[float], list, object, object]:
+    """A replay's cloth, as drawn: frame times (s), every frame's vertices (N, 3) and the
+    triangles (M, 3); and its table box (centre, half extents)."""
+    import numpy as np
+
+    data = read_entities(rrd, {"/world/cloth", "/world/table"})
+    cloth, table = data["/world/cloth"], data["/world/table"]
+    times = [t / 1e9 for t in cloth["sim_time"] if t is not None]
+    frames = [np.array(v, dtype=np.float64) for v in cloth["Mesh3D:vertex_positions"] if v]
+    triangles = np.array([t for t in cloth["Mesh3D:triangle_indices"] if t][0], dtype=np.int64).reshape(-1, 3)
+    box = (np.array(table["Boxes3D:centers"][0][0]), np.array(table["Boxes3D:half_sizes"][0][0]))
+    return times, frames, triangles, box
+
+
+@dataclass(frozen=True)
+class Seen:
+    """What a screenshot shows: its ``panels`` (boxes), which of them ``empty`` (no data),
+    and for a replay the share of the cloth's area in part colours from above (``coverage``,
+    None without a cloth)."""
+
+    panels: list
+    empty: list
+    coverage: float | None
+
+    def __str__(self) -> str:
+        cov = "" if self.coverage is None else f", cloth in part colours {self.coverage:.0%} of its area from above"
+        return f"{len(self.panels)} panels, {len(self.empty)} empty{cov}"
+
+
+def look(png: Path, rrd: Path, time_s: float | None) -> Seen:
+    """Check a screenshot of ``rrd`` at ``time_s`` as a person would: every panel has data;
+    a replay's cloth (its frame at ``time_s``) is in its part colours from above (the first
+    panel of the right column)."""
+    import bisect
+
+    image = load_png(png)
+    boxes = panels(image)
+    empty = [b for b in boxes if not has_data(image, b)]
+    coverage = None
+    if time_s is not None and "/world/cloth" in {str(c.entity_path) for c in __import__("rerun").chunk.RrdReader(rrd).stream()}:
+        times, frames, triangles, table = cloth_frames(rrd)
+        k = max(0, bisect.bisect_right(times, time_s + 1e-9) - 1)
+        right = [b for b in boxes if b[0] > 0]
+        coverage, _ = cloth_coverage(image, min(right, key=lambda b: b[1]), frames[k], triangles, table)
+    return Seen(boxes, empty, coverage)
+
+
+def cloth_coverage(image, box: tuple[int, int, int, int], vertices, triangles, table) -> tuple[float, object]:
+    """The share of the cloth's area in the view from above (panel ``box``) drawn in a part
+    colour (not the table's, not background, not grey), and the mask of that area.
+
+    The table top, unlit and straight below, maps the world to the picture: its tan pixels'
+    extent is its corners' (the operator's side, +x here, at the bottom: world y across,
+    world x down). The cloth's triangles, mapped so and filled, make the mask (eroded by
+    2 px, so an edge pixel counts for neither)."""
+    import numpy as np
+    from PIL import Image, ImageDraw
+    from scipy.ndimage import binary_erosion
+
+    x0, y0, x1, y1 = box
+    body = image[y0 + HEADER_PX: y1, x0: x1]
+    tan = np.abs(body - np.array(TABLE_RGB)).sum(axis=2) <= 12
+    ys, xs = np.where(tan)
+    if not len(xs):
+        raise AssertionError("the view from above shows no table")
+    (cx, cy, cz), (hx, hy, hz) = table
+    # world y -> column, world x -> row (the operator, across the table from the robot, below)
+    col = lambda y: xs.min() + (y - (cy - hy)) / (2 * hy) * (xs.max() - xs.min())  # noqa: E731
+    row = lambda x: ys.min() + (x - (cx - hx)) / (2 * hx) * (ys.max() - ys.min())  # noqa: E731
+    px = np.stack([col(vertices[:, 1]), row(vertices[:, 0])], axis=1)
+    mask_img = Image.new("L", (body.shape[1], body.shape[0]), 0)
+    draw = ImageDraw.Draw(mask_img)
+    for tri in triangles:
+        draw.polygon([tuple(px[i]) for i in tri], fill=255)
+    mask = binary_erosion(np.asarray(mask_img) > 0, iterations=2)
+    if not mask.any():
+        raise AssertionError("the cloth falls outside the view from above")
+    coloured = (body.max(axis=2) - body.min(axis=2) > 30) & ~tan
+    return float(coloured[mask].mean()), mask
 
 
 def parse_size(text: str) -> tuple[int, int]:
