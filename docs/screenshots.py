@@ -24,9 +24,15 @@ through; the model (no timeline) as it opens. The browser reaches
 nothing but loopback: host names do not resolve and every other address goes to a closed local
 port as its proxy.
 
-A script beside the pictures it makes rather than a test: it needs Chromium, takes a minute or
-two, and its result is judged by looking at it. ``tests/viewer/test_rerun_log.py`` checks the same
-layout by reading the ``.rrd`` back.
+5. checks each picture as a person would look at it (:func:`look`, printed beside its name):
+   every panel has data (panels found by their 1 px separators), and in a replay the cloth is
+   drawn in its part colours over its area from above (its triangles, mapped into the picture
+   by the unlit table top, filled as a mask).
+
+``tests/viewer/test_pictures.py`` runs this same code on each kind of rerun file (a model
+replayed closed and open loop, a teleop recording replayed, ``inspect`` of a recording and
+of a model) and asserts the checks, so the README's pictures and the test cannot drift;
+``tests/viewer/test_rerun_log.py`` checks the layout by reading the ``.rrd`` back.
 """
 
 from __future__ import annotations
