@@ -257,14 +257,17 @@ class Page:
         data = self.evaluate("window._handle ? Array.from(window._handle.viewer_state()) : null")
         return None if data is None else ViewerState.parse(bytes(data))
 
-    def wait_loaded(self, timeline: str, *, timeout_s: float = 120) -> ViewerState:
-        """Wait until the recording has ``timeline`` with data (or, for ``""``, any view) and
-        nothing is loading; the last state."""
+    def wait_loaded(self, timeline: str, *, end_ns: int | None = None, timeout_s: float = 240) -> ViewerState:
+        """Wait until the recording has ``timeline`` with data (or, for ``""``, any view), up
+        to ``end_ns`` if given (the file's last time: everything has arrived), and nothing is
+        loading; the last state."""
         deadline = time.monotonic() + timeout_s
+        state = None
         while time.monotonic() < deadline:
             state = self.state()
+            bounds = state.timelines.get(timeline) if state is not None and timeline else None
             if state is not None and not state.loading and state.views and (
-                    not timeline or state.timelines.get(timeline)):
+                    not timeline or (bounds and (end_ns is None or bounds[1] >= end_ns))):
                 return state
             time.sleep(0.5)
         raise TimeoutError(f"the viewer did not load the recording in {timeout_s:.0f} s (last state {state})")
@@ -373,8 +376,10 @@ def demo_outputs(demo: Path | None, work: Path) -> Path:
 
 
 def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str, *, settle_s: float = 60) -> list[Path]:
-    """Serve each recording, open it in the browser, move the cursor, capture and check it
-    (:func:`look`, printed); the files written."""
+    """Serve each recording, open it in the browser, wait until all of it has arrived, move
+    the cursor, capture and check it (:func:`look`, printed); the files written."""
+    import rerun as rr
+
     from teleop_aog.viewer.rerun_log import SIM_TIME, WebViewer
 
     written = []
@@ -384,7 +389,10 @@ def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str, *,
             try:
                 page = browser.page(viewer.url + "&renderer=webgl")
                 timed = [s for s in shots if s.rrd == rrd and s.time_s is not None]
-                state = page.wait_loaded(SIM_TIME if timed else "")
+                end = max((t for t in (_last_time(c) for c in rr.chunk.RrdReader(rrd).stream()
+                                       if not c.is_static) if t is not None), default=None)
+                state = page.wait_loaded(SIM_TIME if timed else "",  # all of it arrived (1 us slack)
+                                         end_ns=None if end is None or not timed else int(end * 1e9) - 1000)
                 print(f"{rrd.name}: views " + ", ".join(f"{c} '{n}'" + (f" {r}" if r else "") for c, n, r in state.views))
                 for shot in (s for s in shots if s.rrd == rrd):
                     if shot.time_s is not None:

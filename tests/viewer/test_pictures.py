@@ -56,13 +56,13 @@ def shoot_and_look(rrd: Path, times, out: Path) -> list:
     return [S.look(p, rrd, t) for p, t in zip(paths, times)]
 
 
-def check_replay(rrd: Path, out: Path) -> None:
-    """A replay at its cloth's first frame and at its end: six panels with data (the two 3D
-    views, the AOG or nothing, plots, texts), the cloth in part colours from above."""
+def check_replay(rrd: Path, out: Path, min_panels: int = 4) -> None:
+    """A replay at its cloth's first frame and at its end: its panels (the two 3D views, the
+    AOG with knowledge, plots, texts) all with data, the cloth in part colours from above."""
     times, *_ = S.cloth_frames(rrd)
     for seen, when in zip(shoot_and_look(rrd, [times[0], times[-1]], out), ("first frame", "end")):
         print(f"{rrd.name} at its {when}: {seen}")
-        assert len(seen.panels) >= 4 and not seen.empty, f"{rrd.name} at its {when}: {seen}"
+        assert len(seen.panels) >= min_panels and not seen.empty, f"{rrd.name} at its {when}: {seen}"
         assert seen.coverage >= MIN_COVERAGE, f"{rrd.name} at its {when}: {seen}"
 
 
@@ -95,6 +95,23 @@ def test_a_replayed_teleop_recording_looks_right(tmp_path, teleop):
     done = teleop("replay", str(TOWEL), "--rate", "2", "--rrd", str(rrd))
     assert done.returncode == 0, done.stderr
     check_replay(rrd, tmp_path)
+
+
+@pytest.mark.slow
+def test_a_live_run_looks_right(tmp_path, teleop):
+    from teleop_aog.recorder.session import loopback_endpoint
+    from teleop_aog.utils.ports import free_port
+
+    rrd, endpoint = tmp_path / "live.rrd", loopback_endpoint(free_port())
+    live = teleop.popen("replay", "--live", "--clutch", "off", "--garment", "towel", "--listen", endpoint,
+                        "--duration", "22", "--rrd", str(rrd), "--quiet")
+    try:
+        teleop("stream", TOWEL, "--rate", "0.5", "--connect", endpoint, "--wait", "60", timeout=120)
+        _, stderr = live.communicate(timeout=180)
+    finally:
+        live.kill()
+    assert live.returncode == 0, stderr
+    check_replay(rrd, tmp_path, min_panels=3)  # no knowledge: the two 3D views and the plots
 
 
 @pytest.mark.slow
