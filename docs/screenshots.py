@@ -428,7 +428,8 @@ def load_png(path: Path):
 def panels(image) -> list[tuple[int, int, int, int]]:
     """The viewer's panels in a screenshot, ``(x0, y0, x1, y1)`` each (title bars included),
     found by the separator lines: the columns that are a separator top to bottom, then in each
-    column the rows that are one across its whole width."""
+    column the rows that are one across its whole width (and the page's bottom, for a
+    recording without a time panel)."""
     import numpy as np
 
     sep = np.abs(image - np.array(SEPARATOR)).sum(axis=2) <= 3
@@ -439,7 +440,7 @@ def panels(image) -> list[tuple[int, int, int, int]]:
     for x0, x1 in zip(edges, edges[1:]):
         if x1 - x0 < 50:
             continue
-        rows = np.where(sep[:, x0 + 2: x1 - 1].mean(axis=1) > 0.985)[0]
+        rows = [int(y) for y in np.where(sep[:, x0 + 2: x1 - 1].mean(axis=1) > 0.985)[0]] + [h]  # no time panel: the page's end
         for y0, y1 in zip(rows, rows[1:]):
             if y1 - y0 > HEADER_PX + 20:
                 out.append((x0 + 1, int(y0) + 1, x1, int(y1)))

@@ -573,7 +573,8 @@ def inspect_model(path: Path, log: ReplayLog) -> InspectSummary:
     _log_model_garment(model.garment, log)
     log.log_document("scene", _model_document(Path(path), model))
     size = model.garment.size
-    log.frame(Framing((0.0, 0.0, 0.0), (float(size[0]), float(size[1])), (0.0, -1.0), tuple(map(tuple, include))))
+    log.frame(Framing((0.0, 0.0, 0.0), (float(size[0]), float(size[1])), (0.0, -1.0), tuple(map(tuple, include)),
+                      above=tuple(map(tuple, include))))  # the trajectories in the view from above too
     return InspectSummary(Path(path), "model", counts=counts, calibrated=True)
 
 
