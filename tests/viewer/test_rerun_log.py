@@ -631,3 +631,22 @@ def test_the_views_frame_the_table_the_garment_and_both_arms(tmp_path, garment, 
     head = [0.0, 0.0, max(p[2] for p in origins.values())]
     seen = in_view(eye(VIEW_OPERATOR), np.vstack([table, outline, arms, [head], tips]), aspect=_aspect(3 / 5, 1.0))
     assert np.abs(seen).max() < 1 / 1.1
+
+
+def test_a_models_own_garment_is_coloured_by_part():
+    """The cloth's colours take the garment's keypoints and roles as data: a model's own
+    garment (a VirtualGarment, no library entry) is coloured part by part like a library one."""
+    from teleop_aog.learner.model import VirtualGarment
+    from teleop_aog.robot.garments import TOWEL
+    from teleop_aog.viewer.inspect import CLOTH_COLOR, role_color
+    from teleop_aog.viewer.replay_log import cloth_colors
+
+    scarf = VirtualGarment("scarf", (0.8, 0.2), {"end_a": (-0.38, 0.0), "end_b": (0.38, 0.0), "knot": (0.0, 0.0)},
+                           {"end_a": "left_side", "end_b": "right_side", "knot": "not_a_role"},
+                           ((-0.4, -0.1), (0.4, -0.1), (0.4, 0.1), (-0.4, 0.1)))
+    xy = np.array([[-0.35, 0.05], [0.36, -0.05], [0.02, 0.0]])
+    colors = [tuple(c) for c in cloth_colors(xy, scarf)]
+    assert colors[:2] == [role_color("left_side"), role_color("right_side")] and len(set(colors)) == 3
+    assert CLOTH_COLOR not in colors
+    towel = cloth_colors(np.array(list(TOWEL.keypoints.values())), TOWEL)  # a library garment: one colour a part
+    assert len({tuple(c) for c in towel}) == len(TOWEL.keypoints)
