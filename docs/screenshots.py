@@ -277,18 +277,38 @@ class Page:
         request = list(set_time_cursor_request(timeline, time_ns))
         self.evaluate(f"window._handle.viewer_control(new Uint8Array({request})).then(r => r.length)")
 
-    def screenshot(self, path: Path, *, settle_s: float = 60) -> None:
-        """Capture the page once two captures a second apart are identical (the picture has
-        settled), or after ``settle_s``."""
-        previous, deadline = None, time.monotonic() + settle_s
+    def screenshot(self, path: Path, *, settle_s: float = 60, catch_up_s: float = 300) -> None:
+        """Capture the page once the viewer has caught up with its data (no "N s latency"
+        in its top bar: :func:`catching_up`, for up to ``catch_up_s``) and two captures a
+        second apart are identical (the picture has settled), or after ``settle_s`` more."""
+        previous, deadline = None, time.monotonic() + catch_up_s
         while True:
             png = base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"])
+            if not catching_up(png) or time.monotonic() > deadline:
+                break
+            time.sleep(1.0)
+        deadline = time.monotonic() + settle_s
+        while True:
             if png == previous or time.monotonic() > deadline:
                 break
             previous = png
             time.sleep(1.0)
+            png = base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"])
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(png)
+
+
+def catching_up(png: bytes) -> bool:
+    """Whether the viewer's top bar says it is still ingesting (its "N s latency" note, drawn
+    right of the "Software rasterizer" warning, x 210-520 px and y 4-30 px of the page): a
+    recording still streaming in is drawn half loaded."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    bar = np.asarray(Image.open(io.BytesIO(png)).convert("L"))[4:30, 210:520]
+    return bool((bar < 170).sum() > 20)
 
 
 # ---- what to shoot ------------------------------------------------------------------------
