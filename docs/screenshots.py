@@ -325,15 +325,18 @@ class Shot:
 
 
 def action_times(rrd: Path) -> list[float]:
-    """Start times (s) of the replay's actions, from its ``actions`` text log."""
+    """Start times (s) of the replay's actions, from its ``actions`` text log: its lines but a
+    closed loop's choices (``chose ...``) and fluent changes (``fluents: ...``), once each."""
     import rerun as rr
 
     starts = []
     for chunk in rr.chunk.RrdReader(rrd).stream():
         if str(chunk.entity_path) == "/actions":
             batch = chunk.to_record_batch()
-            starts += _seconds(batch.column("sim_time"))
-    return sorted(starts)
+            texts = [t[0] if isinstance(t, list) and t else t for t in batch.column("TextLog:text").to_pylist()]
+            starts += [t for t, body in zip(_seconds(batch.column("sim_time")), texts)
+                       if not str(body).startswith(("chose ", "fluents: "))]
+    return sorted(set(starts))
 
 
 def replay_shots(rrd: Path) -> list[Shot]:
