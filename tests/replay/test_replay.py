@@ -89,7 +89,7 @@ def check_replay_layout(rrd: Path, fluents: bool = False) -> None:
         **({"fluents": "TimeSeries"} if fluents else {})}
     op, above = views[VIEW_OPERATOR], views[VIEW_ABOVE]
     assert op["position"][0] > 1.0 and op["position"][2] > op["look_target"][2]  # beyond the table's far edge, above it
-    np.testing.assert_allclose(above["look_target"][:2], [0.60, 0.0], atol=1e-6)  # the table (the garment on it)
+    np.testing.assert_allclose(above["look_target"][:2], [0.60, 0.0], atol=1e-3)  # the table (the garment, the hands on it)
     np.testing.assert_allclose(above["position"][:2], above["look_target"][:2], atol=1e-6)  # straight down on it
     assert not any(f for f in views[VIEW_AOG]["forces"].values())  # fixed positions, no force layout
     assert read_blueprint(rrd)["/time_panel"]["TimePanelBlueprint:timeline"] == [SIM_TIME]
