@@ -259,15 +259,18 @@ class Page:
 
     def wait_loaded(self, timeline: str, *, end_ns: int | None = None, timeout_s: float = 240) -> ViewerState:
         """Wait until the recording has ``timeline`` with data (or, for ``""``, any view), up
-        to ``end_ns`` if given (the file's last time: everything has arrived), and nothing is
-        loading; the last state."""
+        to ``end_ns`` if given (the file's last time: everything has arrived; or the timeline
+        has stopped growing for 15 s), and nothing is loading; the last state."""
         deadline = time.monotonic() + timeout_s
-        state = None
+        state, last, since = None, None, time.monotonic()
         while time.monotonic() < deadline:
             state = self.state()
             bounds = state.timelines.get(timeline) if state is not None and timeline else None
-            if state is not None and not state.loading and state.views and (
-                    not timeline or (bounds and (end_ns is None or bounds[1] >= end_ns))):
+            if bounds != last:
+                last, since = bounds, time.monotonic()
+            steady = bounds is not None and time.monotonic() - since > 15  # no longer growing (a live run's last time may be
+            if state is not None and not state.loading and state.views and (  # one the timeline does not show)
+                    not timeline or (bounds and (end_ns is None or bounds[1] >= end_ns or steady))):
                 return state
             time.sleep(0.5)
         raise TimeoutError(f"the viewer did not load the recording in {timeout_s:.0f} s (last state {state})")
