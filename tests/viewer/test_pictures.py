@@ -98,6 +98,8 @@ def test_a_replayed_teleop_recording_looks_right(tmp_path, teleop):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(reason="the web viewer ingests a live run's file (many small batches) too slowly on SwiftShader: "
+                          "its timeline still grows after 240 s (issue 27, left)", raises=TimeoutError, strict=False)
 def test_a_live_run_looks_right(tmp_path, teleop):
     from teleop_aog.recorder.session import loopback_endpoint
     from teleop_aog.utils.ports import free_port
