@@ -24,9 +24,15 @@ through; the model (no timeline) as it opens. The browser reaches
 nothing but loopback: host names do not resolve and every other address goes to a closed local
 port as its proxy.
 
-A script beside the pictures it makes rather than a test: it needs Chromium, takes a minute or
-two, and its result is judged by looking at it. ``tests/viewer/test_rerun_log.py`` checks the same
-layout by reading the ``.rrd`` back.
+5. checks each picture as a person would look at it (:func:`look`, printed beside its name):
+   every panel has data (panels found by their 1 px separators), and in a replay the cloth is
+   drawn in its part colours over its area from above (its triangles, mapped into the picture
+   by the unlit table top, filled as a mask).
+
+``tests/viewer/test_pictures.py`` runs this same code on each kind of rerun file (a model
+replayed closed and open loop, a teleop recording replayed, ``inspect`` of a recording and
+of a model) and asserts the checks, so the README's pictures and the test cannot drift;
+``tests/viewer/test_rerun_log.py`` checks the layout by reading the ``.rrd`` back.
 """
 
 from __future__ import annotations
@@ -156,7 +162,7 @@ class Browser:
         to_browser, self._in = os.pipe()
         self._out, from_browser = os.pipe()
         dead_proxy = f"127.0.0.1:{free_port('127.0.0.1')}"  # nothing listens there
-        argv = [executable, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        argv = [executable, "--headless=new", "--no-sandbox", "--disable-gpu-sandbox", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run", "--no-default-browser-check",
                 f"--user-data-dir={self.profile}", "--remote-debugging-pipe", f"--window-size={size[0]},{size[1]}",
                 "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -251,14 +257,20 @@ class Page:
         data = self.evaluate("window._handle ? Array.from(window._handle.viewer_state()) : null")
         return None if data is None else ViewerState.parse(bytes(data))
 
-    def wait_loaded(self, timeline: str, *, timeout_s: float = 120) -> ViewerState:
-        """Wait until the recording has ``timeline`` with data (or, for ``""``, any view) and
-        nothing is loading; the last state."""
+    def wait_loaded(self, timeline: str, *, end_ns: int | None = None, timeout_s: float = 240) -> ViewerState:
+        """Wait until the recording has ``timeline`` with data (or, for ``""``, any view), up
+        to ``end_ns`` if given (the file's last time: everything has arrived; or the timeline
+        has stopped growing for 15 s), and nothing is loading; the last state."""
         deadline = time.monotonic() + timeout_s
+        state, last, since = None, None, time.monotonic()
         while time.monotonic() < deadline:
             state = self.state()
-            if state is not None and not state.loading and state.views and (
-                    not timeline or state.timelines.get(timeline)):
+            bounds = state.timelines.get(timeline) if state is not None and timeline else None
+            if bounds != last:
+                last, since = bounds, time.monotonic()
+            steady = bounds is not None and time.monotonic() - since > 15  # no longer growing (a live run's last time may be
+            if state is not None and not state.loading and state.views and (  # one the timeline does not show)
+                    not timeline or (bounds and (end_ns is None or bounds[1] >= end_ns or steady))):
                 return state
             time.sleep(0.5)
         raise TimeoutError(f"the viewer did not load the recording in {timeout_s:.0f} s (last state {state})")
@@ -268,18 +280,38 @@ class Page:
         request = list(set_time_cursor_request(timeline, time_ns))
         self.evaluate(f"window._handle.viewer_control(new Uint8Array({request})).then(r => r.length)")
 
-    def screenshot(self, path: Path, *, settle_s: float = 60) -> None:
-        """Capture the page once two captures a second apart are identical (the picture has
-        settled), or after ``settle_s``."""
-        previous, deadline = None, time.monotonic() + settle_s
+    def screenshot(self, path: Path, *, settle_s: float = 60, catch_up_s: float = 300) -> None:
+        """Capture the page once the viewer has caught up with its data (no "N s latency"
+        in its top bar: :func:`catching_up`, for up to ``catch_up_s``) and two captures a
+        second apart are identical (the picture has settled), or after ``settle_s`` more."""
+        previous, deadline = None, time.monotonic() + catch_up_s
         while True:
             png = base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"])
+            if not catching_up(png) or time.monotonic() > deadline:
+                break
+            time.sleep(1.0)
+        deadline = time.monotonic() + settle_s
+        while True:
             if png == previous or time.monotonic() > deadline:
                 break
             previous = png
             time.sleep(1.0)
+            png = base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"])
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(png)
+
+
+def catching_up(png: bytes) -> bool:
+    """Whether the viewer's top bar says it is still ingesting (its "N s latency" note, drawn
+    right of the "Software rasterizer" warning, x 210-520 px and y 4-30 px of the page): a
+    recording still streaming in is drawn half loaded."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    bar = np.asarray(Image.open(io.BytesIO(png)).convert("L"))[4:30, 210:520]
+    return bool((bar < 170).sum() > 20)
 
 
 # ---- what to shoot ------------------------------------------------------------------------
@@ -296,15 +328,18 @@ class Shot:
 
 
 def action_times(rrd: Path) -> list[float]:
-    """Start times (s) of the replay's actions, from its ``actions`` text log."""
+    """Start times (s) of the replay's actions, from its ``actions`` text log: its lines but a
+    closed loop's choices (``chose ...``) and fluent changes (``fluents: ...``), once each."""
     import rerun as rr
 
     starts = []
     for chunk in rr.chunk.RrdReader(rrd).stream():
         if str(chunk.entity_path) == "/actions":
             batch = chunk.to_record_batch()
-            starts += _seconds(batch.column("sim_time"))
-    return sorted(starts)
+            texts = [t[0] if isinstance(t, list) and t else t for t in batch.column("TextLog:text").to_pylist()]
+            starts += [t for t, body in zip(_seconds(batch.column("sim_time")), texts)
+                       if not str(body).startswith(("chose ", "fluents: "))]
+    return sorted(set(starts))
 
 
 def replay_shots(rrd: Path) -> list[Shot]:
@@ -366,8 +401,11 @@ def demo_outputs(demo: Path | None, work: Path) -> Path:
     return work / "demo"
 
 
-def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str) -> list[Path]:
-    """Serve each recording, open it in the browser, move the cursor, capture; the files written."""
+def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str, *, settle_s: float = 60) -> list[Path]:
+    """Serve each recording, open it in the browser, wait until all of it has arrived, move
+    the cursor, capture and check it (:func:`look`, printed); the files written."""
+    import rerun as rr
+
     from teleop_aog.viewer.rerun_log import SIM_TIME, WebViewer
 
     written = []
@@ -377,19 +415,170 @@ def shoot(shots: list[Shot], out: Path, size: tuple[int, int], chromium: str) ->
             try:
                 page = browser.page(viewer.url + "&renderer=webgl")
                 timed = [s for s in shots if s.rrd == rrd and s.time_s is not None]
-                state = page.wait_loaded(SIM_TIME if timed else "")
+                end = max((t for t in (_last_time(c) for c in rr.chunk.RrdReader(rrd).stream()
+                                       if not c.is_static) if t is not None), default=None)
+                state = page.wait_loaded(SIM_TIME if timed else "",  # all of it arrived (1 us slack)
+                                         end_ns=None if end is None or not timed else int(end * 1e9) - 1000)
                 print(f"{rrd.name}: views " + ", ".join(f"{c} '{n}'" + (f" {r}" if r else "") for c, n, r in state.views))
                 for shot in (s for s in shots if s.rrd == rrd):
                     if shot.time_s is not None:
                         page.set_time(SIM_TIME, int(round(shot.time_s * 1e9)))
                     path = out / f"{shot.name}.png"
-                    page.screenshot(path)
+                    page.screenshot(path, settle_s=settle_s)
                     written.append(path)
                     at = "" if shot.time_s is None else f" at {shot.time_s:.1f} s"
-                    print(f"  {path} ({shot.caption}{at})", flush=True)
+                    print(f"  {path} ({shot.caption}{at}): {look(path, rrd, shot.time_s)}", flush=True)
             finally:
                 viewer.close()
     return written
+
+
+# ---- what a person sees: checks on a screenshot ----------------------------------------------
+
+#: The viewer's panel separators (1 px lines) and its 3D and text views' background.
+SEPARATOR = (223, 223, 223)
+#: Rows of a panel's title bar (or tab bar) below its top separator, px.
+HEADER_PX = 28
+#: The table's colour (``ReplayLog.log_box``'s default), drawn unlit from above.
+TABLE_RGB = (180, 160, 130)
+
+
+def load_png(path: Path):
+    """A screenshot as an (H, W, 3) int array."""
+    import numpy as np
+    from PIL import Image
+
+    return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def panels(image) -> list[tuple[int, int, int, int]]:
+    """The viewer's panels in a screenshot, ``(x0, y0, x1, y1)`` each (title bars included),
+    found by the separator lines: the columns that are a separator top to bottom, then in each
+    column the rows that are one across its whole width (and the page's bottom, for a
+    recording without a time panel)."""
+    import numpy as np
+
+    sep = np.abs(image - np.array(SEPARATOR)).sum(axis=2) <= 3
+    h, w = sep.shape
+    cols = [x for x in np.where(sep[h // 8: 7 * h // 8].mean(axis=0) > 0.98)[0]]
+    edges = [-1] + [int(x) for x in cols] + [w]
+    out = []
+    for x0, x1 in zip(edges, edges[1:]):
+        if x1 - x0 < 50:
+            continue
+        rows = [int(y) for y in np.where(sep[:, x0 + 2: x1 - 1].mean(axis=1) > 0.985)[0]] + [h]  # no time panel: the page's end
+        for y0, y1 in zip(rows, rows[1:]):
+            if y1 - y0 > HEADER_PX + 20:
+                out.append((x0 + 1, int(y0) + 1, x1, int(y1)))
+    return sorted(out)
+
+
+def has_data(image, box: tuple[int, int, int, int], *, share: float = 0.002) -> bool:
+    """Whether a panel shows something: below its title bar, at least ``share`` of its
+    pixels coloured (a mesh, a line, a node) or dark (text)."""
+    x0, y0, x1, y1 = box
+    body = image[y0 + HEADER_PX: y1, x0: x1]
+    coloured = (body.max(axis=2) - body.min(axis=2) > 30) | (body.max(axis=2) < 120)
+    return bool(coloured.mean() >= share)
+
+
+def read_entities(rrd: Path, entities: set[str]) -> dict[str, dict[str, list]]:
+    """``{entity: {column: [values of every row]}}`` of ``entities`` in ``rrd``."""
+    import rerun as rr
+
+    out: dict[str, dict[str, list]] = {}
+    for chunk in rr.chunk.RrdReader(rrd).stream():
+        if str(chunk.entity_path) not in entities:
+            continue
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name or name == "sim_time":
+                col = batch.column(name)
+                if name == "sim_time":
+                    col = col.cast(__import__("pyarrow").int64())
+                out.setdefault(str(chunk.entity_path), {}).setdefault(name, []).extend(col.to_pylist())
+    return out
+
+
+def cloth_frames(rrd: Path) -> tuple[list[float], list, object, object]:
+    """A replay's cloth, as drawn: frame times (s), every frame's vertices (N, 3) and the
+    triangles (M, 3); and its table box (centre, half extents)."""
+    import numpy as np
+
+    data = read_entities(rrd, {"/world/cloth", "/world/table"})
+    cloth, table = data["/world/cloth"], data["/world/table"]
+    times = [t / 1e9 for t in cloth["sim_time"] if t is not None]
+    frames = [np.array(v, dtype=np.float64) for v in cloth["Mesh3D:vertex_positions"] if v]
+    triangles = np.array([t for t in cloth["Mesh3D:triangle_indices"] if t][0], dtype=np.int64).reshape(-1, 3)
+    box = (np.array(table["Boxes3D:centers"][0][0]), np.array(table["Boxes3D:half_sizes"][0][0]))
+    return times, frames, triangles, box
+
+
+@dataclass(frozen=True)
+class Seen:
+    """What a screenshot shows: its ``panels`` (boxes), which of them ``empty`` (no data),
+    and for a replay the share of the cloth's area in part colours from above (``coverage``,
+    None without a cloth)."""
+
+    panels: list
+    empty: list
+    coverage: float | None
+
+    def __str__(self) -> str:
+        cov = "" if self.coverage is None else f", cloth in part colours {self.coverage:.0%} of its area from above"
+        return f"{len(self.panels)} panels, {len(self.empty)} empty{cov}"
+
+
+def look(png: Path, rrd: Path, time_s: float | None) -> Seen:
+    """Check a screenshot of ``rrd`` at ``time_s`` as a person would: every panel has data;
+    a replay's cloth (its frame at ``time_s``) is in its part colours from above (the first
+    panel of the right column)."""
+    import bisect
+
+    image = load_png(png)
+    boxes = panels(image)
+    empty = [b for b in boxes if not has_data(image, b)]
+    coverage = None
+    if time_s is not None and "/world/cloth" in {str(c.entity_path) for c in __import__("rerun").chunk.RrdReader(rrd).stream()}:
+        times, frames, triangles, table = cloth_frames(rrd)
+        k = max(0, bisect.bisect_right(times, time_s + 1e-9) - 1)
+        right = [b for b in boxes if b[0] > 0]
+        coverage, _ = cloth_coverage(image, min(right, key=lambda b: b[1]), frames[k], triangles, table)
+    return Seen(boxes, empty, coverage)
+
+
+def cloth_coverage(image, box: tuple[int, int, int, int], vertices, triangles, table) -> tuple[float, object]:
+    """The share of the cloth's area in the view from above (panel ``box``) drawn in a part
+    colour (not the table's, not background, not grey), and the mask of that area.
+
+    The table top, unlit and straight below, maps the world to the picture: its tan pixels'
+    extent is its corners' (the operator's side, +x here, at the bottom: world y across,
+    world x down). The cloth's triangles, mapped so and filled, make the mask (eroded by
+    2 px, so an edge pixel counts for neither)."""
+    import numpy as np
+    from PIL import Image, ImageDraw
+    from scipy.ndimage import binary_erosion
+
+    x0, y0, x1, y1 = box
+    body = image[y0 + HEADER_PX: y1, x0: x1]
+    tan = np.abs(body - np.array(TABLE_RGB)).sum(axis=2) <= 12
+    ys, xs = np.where(tan)
+    if not len(xs):
+        raise AssertionError("the view from above shows no table")
+    (cx, cy, cz), (hx, hy, hz) = table
+    # world y -> column, world x -> row (the operator, across the table from the robot, below)
+    col = lambda y: xs.min() + (y - (cy - hy)) / (2 * hy) * (xs.max() - xs.min())  # noqa: E731
+    row = lambda x: ys.min() + (x - (cx - hx)) / (2 * hx) * (ys.max() - ys.min())  # noqa: E731
+    px = np.stack([col(vertices[:, 1]), row(vertices[:, 0])], axis=1)
+    mask_img = Image.new("L", (body.shape[1], body.shape[0]), 0)
+    draw = ImageDraw.Draw(mask_img)
+    for tri in triangles:
+        draw.polygon([tuple(px[i]) for i in tri], fill=255)
+    mask = binary_erosion(np.asarray(mask_img) > 0, iterations=2)
+    if not mask.any():
+        raise AssertionError("the cloth falls outside the view from above")
+    coloured = (body.max(axis=2) - body.min(axis=2) > 30) & ~tan
+    return float(coloured[mask].mean()), mask
 
 
 def parse_size(text: str) -> tuple[int, int]:

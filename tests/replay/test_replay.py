@@ -94,7 +94,7 @@ def check_replay_layout(rrd: Path, fluents: bool = False) -> None:
         **({"fluents": "TimeSeries"} if fluents else {})}
     op, above = views[VIEW_OPERATOR], views[VIEW_ABOVE]
     assert op["position"][0] > 1.0 and op["position"][2] > op["look_target"][2]  # beyond the table's far edge, above it
-    np.testing.assert_allclose(above["look_target"][:2], [0.52, 0.0], atol=1e-6)  # the garment's centre
+    np.testing.assert_allclose(above["look_target"][:2], [0.60, 0.0], atol=1e-3)  # the table (the garment, the hands on it)
     np.testing.assert_allclose(above["position"][:2], above["look_target"][:2], atol=1e-6)  # straight down on it
     assert not any(f for f in views[VIEW_AOG]["forces"].values())  # fixed positions, no force layout
     assert read_blueprint(rrd)["/time_panel"]["TimePanelBlueprint:timeline"] == [SIM_TIME]
@@ -105,7 +105,7 @@ def check_replay_layout(rrd: Path, fluents: bool = False) -> None:
     assert len(positions[0]) == len(aog["GraphNodes:node_ids"][0]) and all(p == positions[0] for p in positions)
     assert [label for label in aog["GraphNodes:labels"][1] if label.startswith("> ")] == ["> bottom_left+bottom_right"]
     assert len(set(aog["GraphNodes:colors"][-1])) == 1 != len(set(aog["GraphNodes:colors"][0]))  # at the end all done
-    assert len(set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])) == 3  # the two grasped corners, plain cloth
+    assert len(set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])) == 6  # every part of the towel: 6 keypoints
     assert data["/world/knowledge/grasp_gaussians/start"]["LineStrips3D:show_labels"] == [[False]]
     times = np.array(data["/plots/metrics/size_reduction"]["sim_time"]) / 1e9
     steps = np.array(data["/plots/metrics/size_reduction"]["step"])

@@ -25,6 +25,7 @@ from teleop_aog.viewer.rerun_log import (
     VIEW_ABOVE,
     VIEW_AOG,
     VIEW_OPERATOR,
+    Eye,
     Framing,
     LogConfig,
     ReplayLog,
@@ -536,7 +537,8 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     # frame the views), the states made by hand: a flat two-triangle cloth rising
     from teleop_aog.robot.driver import RobotState
     from teleop_aog.robot.sim import PybulletBaxter, SimConfig
-    from teleop_aog.viewer.replay_log import HAND_TARGET_COLOR, ReplayTrace, log_replay
+    from teleop_aog.viewer.inspect import CLOTH_COLOR
+    from teleop_aog.viewer.replay_log import CLOTH_DRAW_LIFT, HAND_TARGET_COLOR, STEP_BEFORE_S, ReplayTrace, log_replay
 
     driver = PybulletBaxter(SimConfig(garment="towel"))
     corners = driver.workspace.world_from_garment.apply([[-0.2, -0.2, 0.0], [0.2, -0.2, 0.0], [0.2, 0.2, 0.0], [-0.2, 0.2, 0.0]])
@@ -550,10 +552,101 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     assert log_replay(tmp_path / "t.rrd", trace) == tmp_path / "t.rrd"
     data = read_rrd(tmp_path / "t.rrd")
     assert len(data["/world/cloth"]["sim_time"]) == 6 == len(data["/world/robot/tip_paths/left/now"]["sim_time"])
+    # the flat cloth is drawn just above the table (it wins the depth test), the data untouched
+    drawn = np.array(data["/world/cloth"]["Mesh3D:vertex_positions"][0])
+    np.testing.assert_allclose(drawn[:, 2], corners[:, 2] + CLOTH_DRAW_LIFT, atol=1e-6)
+    assert CLOTH_DRAW_LIFT >= 0.001 and states[0].cloth_vertices[0, 2] == corners[0, 2]
+    # coloured by part, every keypoint's (the corners' parts), none plain cloth
+    colors = set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])
+    assert len(colors) == 4 and rgba_u32(CLOTH_COLOR) not in colors
     assert data["/world/hand_targets/left"]["LineStrips3D:colors"] == [[rgba_u32(HAND_TARGET_COLOR)]]
     assert "/world/table" in data and any(e.startswith("/world/robot/baxter/") for e in data)
     r_times = np.array(data["/plots/metrics/size_reduction"]["sim_time"]) / 1e9
     assert np.allclose(r_times, [0.0, 0.3, 0.5])  # at 2 Hz, the end, and the boundary (0.25: the state at or after it)
-    assert len(data["/plots/fluents/bottom"]["sim_time"]) == 2
+    # a step: flat held until just before the change, folded from it to the end
+    fluent_t = np.array(data["/plots/fluents/bottom"]["sim_time"]) / 1e9
+    fluent_v = np.array([v[0] for v in data["/plots/fluents/bottom"]["Scalars:scalars"]])
+    assert np.all(np.diff(fluent_t) >= 0) and fluent_t[-1] == pytest.approx(0.5)
+    assert np.all(fluent_v == (fluent_t >= 0.3 - 1e-9)) and np.isclose(fluent_t, 0.3 - STEP_BEFORE_S).any()
+    assert np.max(np.diff(fluent_t)) <= 0.1 + 1e-9  # held at every state: no long segment to ramp
     assert data["/replay"]["TextDocument:text"] == [["```\nthe report\n```"]]
     assert "/world/knowledge/grasp_moves" not in data and "/aog" not in data  # no model: no knowledge, no AOG
+
+
+def test_a_step_series_holds_each_value_until_it_changes():
+    from teleop_aog.viewer.replay_log import STEP_BEFORE_S, step_series
+
+    t, v = step_series([0.0, 2.0, 5.0, 5.0005], [0.0, 0.0, 1.0, 0.0], end_s=9.0)
+    np.testing.assert_allclose(t, [0.0, 2.0, 5.0 - STEP_BEFORE_S, 5.0, 5.00025, 5.0005, 9.0])
+    assert v.tolist() == [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
+    assert np.all(np.diff(t) >= 0)
+    t, v = step_series([1.0], [1.0], end_s=0.5)  # an end before the last sample adds nothing
+    assert t.tolist() == [1.0] and v.tolist() == [1.0]
+    t, v = step_series([0.0, 1.0], [0.0, 1.0], end_s=2.0, grid=[0.0, 0.5, 1.5])  # held at the grid's times
+    np.testing.assert_allclose(t, [0.0, 0.5, 1.0 - STEP_BEFORE_S, 1.0, 1.5, 2.0])
+    assert v.tolist() == [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
+
+
+@pytest.mark.parametrize("garment, xy, yaw, scale", [
+    ("towel", (0.32, 0.60), -np.pi / 2, 1.0),  # the default pose
+    ("towel", (0.45, 0.35), 0.4, 1.3),  # a bigger towel, turned, off centre
+    ("t-shirt", (0.32, 0.60), -np.pi / 2, 1.0),
+    ("t-shirt", (0.40, 0.80), 2.6, 1.2),
+])
+def test_the_views_frame_the_table_the_garment_and_both_arms(tmp_path, garment, xy, yaw, scale):
+    """Read back from the blueprint: from above, the table top and the garment's outline (as
+    it lies, whatever its size and pose) are inside the view with a margin; from the operator's
+    side, the table, both arms' shoulders and elbows, the head and the fingertips."""
+    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.workspace import WorkspaceConfig, on_table
+    from teleop_aog.viewer.replay_log import WorldLog
+    from teleop_aog.viewer.rerun_log import ARM_LINKS, _aspect, _link_origin_map, in_view
+
+    driver = PybulletBaxter(SimConfig(garment=garment, garment_scale=scale,
+                                      workspace=WorkspaceConfig(garment_xy=xy, garment_yaw=yaw)))
+    tips = [[0.6, 0.3, 0.0], [0.6, -0.3, 0.0]]
+    with ReplayLog(tmp_path / "v.rrd") as log:  # a replay's views: world, plots, texts
+        WorldLog(log, driver, tips)
+        log.log_scalars("metrics/size_reduction", [0.0, 1.0], [0.0, 0.5])
+        log.log_action(0.0, "start")
+        log.log_document("replay", "report")
+        urdf = log._urdf
+    views = blueprint_views(tmp_path / "v.rrd")
+
+    def eye(name):
+        v = views[name]
+        return Eye(tuple(v["position"]), tuple(v["look_target"]), tuple(v["eye_up"]))
+
+    ws = driver.workspace
+    outline = ws.world_from_garment.apply(on_table(driver.garment.outline))
+    centre, half = ws.table_box()
+    table = np.array([[centre[0] + sx * half[0], centre[1] + sy * half[1], centre[2] + half[2]]
+                      for sx in (-1, 1) for sy in (-1, 1)])
+    seen = in_view(eye(VIEW_ABOVE), np.vstack([outline, table]), aspect=_aspect(2 / 5, 5 / 11))
+    assert np.abs(seen).max() < 1 / 1.2  # a margin all round
+    assert np.abs(in_view(eye(VIEW_ABOVE), outline, aspect=_aspect(2 / 5, 5 / 11))).max() > 0.2  # not a speck
+    origins = _link_origin_map(urdf)
+    arms = [p for name, p in origins.items() if name.endswith(ARM_LINKS)]
+    assert len(arms) == 2 * len(ARM_LINKS)
+    head = [0.0, 0.0, max(p[2] for p in origins.values())]
+    seen = in_view(eye(VIEW_OPERATOR), np.vstack([table, outline, arms, [head], tips]), aspect=_aspect(3 / 5, 1.0))
+    assert np.abs(seen).max() < 1 / 1.1
+
+
+def test_a_models_own_garment_is_coloured_by_part():
+    """The cloth's colours take the garment's keypoints and roles as data: a model's own
+    garment (a VirtualGarment, no library entry) is coloured part by part like a library one."""
+    from teleop_aog.learner.model import VirtualGarment
+    from teleop_aog.robot.garments import TOWEL
+    from teleop_aog.viewer.inspect import CLOTH_COLOR, role_color
+    from teleop_aog.viewer.replay_log import cloth_colors
+
+    scarf = VirtualGarment("scarf", (0.8, 0.2), {"end_a": (-0.38, 0.0), "end_b": (0.38, 0.0), "knot": (0.0, 0.0)},
+                           {"end_a": "left_side", "end_b": "right_side", "knot": "not_a_role"},
+                           ((-0.4, -0.1), (0.4, -0.1), (0.4, 0.1), (-0.4, 0.1)))
+    xy = np.array([[-0.35, 0.05], [0.36, -0.05], [0.02, 0.0]])
+    colors = [tuple(c) for c in cloth_colors(xy, scarf)]
+    assert colors[:2] == [role_color("left_side"), role_color("right_side")] and len(set(colors)) == 3
+    assert CLOTH_COLOR not in colors
+    towel = cloth_colors(np.array(list(TOWEL.keypoints.values())), TOWEL)  # a library garment: one colour a part
+    assert len({tuple(c) for c in towel}) == len(TOWEL.keypoints)
