@@ -307,7 +307,7 @@ class EpisodeWriter:
     def _jump(self, key: str, last_seq: int, seq: int, log_time_ns: int, publish_time_ns: int) -> None:
         """``seq`` does not follow ``last_seq`` on ``key``: count it, and write a gap down."""
         self._seq.jump(key, last_seq, seq)
-        if not self._config.gap_records or seq < last_seq or key == GAPS_KEY:
+        if not self._config.gap_records or seq <= last_seq or key == GAPS_KEY:  # a repeat or a restart is no gap
             return
         start_ns = self._stamps.get(key, publish_time_ns)
         gap = Gap(timestamp=Time.from_ns(log_time_ns), stream=key, first_seq=last_seq + 1, last_seq=seq - 1,

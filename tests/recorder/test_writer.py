@@ -149,6 +149,20 @@ def test_gap_records_name_each_gap_and_survive_recover_and_info(tmp_path):
     assert plain.drops == {key: 4} and not plain.gaps  # files written offline keep their data's gaps as they are
 
 
+def test_a_repeated_or_earlier_seq_is_no_gap_record(tmp_path):
+    """A sample sent again with its seq (a looped stream's one scene message) or a publisher
+    that restarted is counted as a restart, never written down as a gap (a negative one was)."""
+    from teleop_aog.recorder.writer import GAPS_KEY
+
+    key = "teleop/r/head/pose"
+    path = tmp_path / "ep.mcap"
+    with EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0, gap_records=True)) as w:
+        for i, seq in enumerate((0, 1, 1, 2, 0, 1)):
+            w.write(key, pose_payload(seq, T0_NS + i * 10**7), T0_NS + i * 10**7)
+    assert w.stats.gaps == [] and w.stats.restarts == {key: 2} and w.stats.invalid == {}
+    assert not any(m.topic in (GAPS_KEY, f"_invalid/{GAPS_KEY}") for m in reader.read_messages(path))
+
+
 def test_unknown_keys_are_recorded_schemaless_and_reported(tmp_path):
     path = tmp_path / "ep.mcap"
     stats = write_recording(path, [("robot/status", b'{"ok": true, "seq": 0}', T0_NS),
