@@ -8,12 +8,10 @@ for it. A new arrow is a design change: make it in the docs and here together.
 from __future__ import annotations
 
 import ast
-import subprocess
 from pathlib import Path
 
-import pytest
+from helpers_repo import ROOT, tracked_files
 
-ROOT = Path(__file__).resolve().parents[2]
 FOLDERS = {"teleop_aog": "cli", "utils": "utils", "recorder": "recorder", "rig": "rig", "learner": "learner",
            "robot": "robot", "fixtures": "fixtures", "viewer": "viewer", "replay": "replay", "study": "study",
            "export": "export"}
@@ -55,13 +53,6 @@ def _imports(path: Path) -> list[tuple[int, str]]:
     return found
 
 
-def _tracked() -> list[str]:
-    out = subprocess.run(["git", "ls-files", "*.py"], cwd=ROOT, capture_output=True, text=True)
-    if out.returncode != 0:
-        pytest.skip("not a git checkout")
-    return out.stdout.splitlines()
-
-
 def test_the_layers_are_a_one_way_order():
     """``BELOW`` has no cycle: it is an order, so the drawing can be drawn floor by floor."""
     seen: set[str] = set()
@@ -79,7 +70,7 @@ def test_the_layers_are_a_one_way_order():
 
 def test_every_import_points_down():
     upward = []
-    for name in _tracked():
+    for name in tracked_files("*.py"):
         folder = name.split("/", 1)[0]
         if folder not in FOLDERS or (ROOT / name).is_file() is False:
             continue

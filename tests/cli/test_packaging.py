@@ -21,22 +21,15 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from helpers_repo import ROOT, tracked_files
 
-ROOT = Path(__file__).resolve().parents[2]
 BARE = ("teleop", "recorder", "rig", "learner", "robot", "replay", "fixtures", "viewer", "study", "utils", "export")
 RECORDING = ROOT / "fixtures" / "recordings" / "t-shirt" / "F_000.mcap"
 
 
-def _tracked_files() -> list[str]:
-    out = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
-    if out.returncode != 0:
-        pytest.skip("not a git checkout: cannot tell which files a clean clone has")
-    return [f for f in out.stdout.splitlines() if (ROOT / f).is_file()]
-
-
 def test_no_source_file_imports_a_stage_package_by_its_bare_name():
     offenders = []
-    for name in _tracked_files():
+    for name in tracked_files():
         if not name.endswith(".py"):
             continue
         tree = ast.parse((ROOT / name).read_text(encoding="utf-8"), filename=name)
@@ -55,7 +48,7 @@ def test_no_code_in_a_string_or_docstring_names_a_bare_stage_module():
     """Scripts run by tests (``python -c``) and examples in docstrings import through teleop_aog too."""
     pattern = re.compile(r"\b(?:from|import) (?:" + "|".join(BARE) + r")\.[a-z_]+")
     offenders = []
-    for name in _tracked_files():
+    for name in tracked_files():
         if name.endswith((".py", ".md")):
             for number, line in enumerate((ROOT / name).read_text(encoding="utf-8").splitlines(), 1):
                 if pattern.search(line):
@@ -86,7 +79,7 @@ def test_cli_run_from_the_checkout_imports_no_bare_stage_module(tmp_path):
 def wheel(tmp_path_factory) -> Path:
     """The wheel of a clean copy of the checkout (tracked files only, no build outputs)."""
     src = tmp_path_factory.mktemp("src")
-    for name in _tracked_files():
+    for name in tracked_files():
         (src / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / name, src / name)
     dist = tmp_path_factory.mktemp("dist")

@@ -21,8 +21,8 @@ import warnings
 from pathlib import Path
 
 import pytest
+from helpers_repo import ROOT, tracked_files
 
-ROOT = Path(__file__).resolve().parents[2]
 PYRIGHT_DIR = ROOT / "tests" / "pyright"
 # Folders that install as teleop_aog's subpackages (pyproject.toml's package-dir), and the root.
 PACKAGES = {"teleop_aog": "teleop_aog", "utils": "teleop_aog.utils", "recorder": "teleop_aog.recorder",
@@ -31,16 +31,9 @@ PACKAGES = {"teleop_aog": "teleop_aog", "utils": "teleop_aog.utils", "recorder":
             "study": "teleop_aog.study", "export": "teleop_aog.export"}
 
 
-def _tracked_python() -> list[str]:
-    out = subprocess.run(["git", "ls-files", "*.py"], cwd=ROOT, capture_output=True, text=True)
-    if out.returncode != 0:
-        pytest.skip("not a git checkout: cannot tell which files a clean clone has")
-    return [f for f in out.stdout.splitlines() if (ROOT / f).is_file()]
-
-
 def test_every_package_module_is_importable_by_its_teleop_aog_name():
     missing = []
-    for name in _tracked_python():
+    for name in tracked_files("*.py"):
         folder, _, rest = name.partition("/")
         if folder not in PACKAGES or not rest:
             continue
@@ -63,7 +56,7 @@ def test_pyright_resolves_every_teleop_aog_import(tmp_path):
     config = tmp_path / "pyrightconfig.json"
     config.write_text(json.dumps({"typeCheckingMode": "off", "reportMissingImports": "error",
                                   "reportMissingModuleSource": "none"}))
-    files = [str(ROOT / f) for f in _tracked_python()]
+    files = [str(ROOT / f) for f in tracked_files("*.py")]
     run = subprocess.run([str(pyright), "-p", str(config), "--pythonpath", sys.executable, "--outputjson", *files],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
     try:
