@@ -310,7 +310,11 @@ def test_a_quest_session_in_chromium_is_recorded_as_documented(chromium, tmp_pat
         start = next(i for i, m in enumerate(messages) if m.topic == k["events"] and m.decode().kind == "episode_start")
         assert {m.topic for m in messages[start + 1:start + 3]} == {k["scene"], k["tf"]}, name
     scene_times = np.array([m.timestamp.ns for _, _, m in by_topic[k["scene"]] if t0 <= m.timestamp.ns <= t1]) / 1e9
-    assert len(scene_times) >= 2 and np.all(np.diff(scene_times) <= 1.0 + 2 / rate)
+    # the bridge sends SceneInfo at the first frame a second after the last: a gap is a second plus
+    # at most the frame interval that crossed it (a renderer under load stalls single frames)
+    frame_times = np.array([m.timestamp.ns for _, _, m in by_topic[k["head/pose"]] if t0 <= m.timestamp.ns <= t1]) / 1e9
+    longest_frame = float(np.max(np.diff(frame_times)))
+    assert len(scene_times) >= 2 and np.all(np.diff(scene_times) <= 1.0 + longest_frame + 1e-3), (np.diff(scene_times), longest_frame)
     assert (Path(tmp_path) / "calibration.json").is_file()
 
     # -- grasp and release from the squeeze, where the path says
