@@ -33,10 +33,22 @@ from teleop_aog.viewer.rerun_log import Framing, ReplayLog
 R_HZ = 2.0
 #: Height of the Gaussian ellipses above the flat cloth's top, m (drawn just over it).
 ELLIPSE_CLEARANCE = 0.004
-#: The drawn cloth mesh is lifted this much, m, so a flat garment lying in the table's plane
-#: wins the depth test (a solid sheet, not slivers, in a software renderer too). Only the
-#: drawing: the states, R and every metric use the simulated vertices.
+#: The drawn cloth mesh is lifted this much, m, over the table top, so a flat garment lying in
+#: the table's plane wins the depth test (a solid sheet, not slivers, in a software renderer
+#: too). Only the drawing: the states, R and every metric use the simulated vertices.
 CLOTH_DRAW_LIFT = 0.0025
+
+
+def drawn_cloth(vertices: np.ndarray, table_centre: np.ndarray, table_half: np.ndarray) -> np.ndarray:
+    """The cloth's vertices (..., 3) as drawn: :data:`CLOTH_DRAW_LIFT` above the simulated
+    ones, and never below the table top over the table (a soft body rests a few millimetres
+    inside its collision margin, which hid a flat cloth under the table); a part hanging over
+    the edge keeps its height."""
+    drawn = np.array(vertices, dtype=np.float64)
+    top = table_centre[2] + table_half[2]
+    over = np.all(np.abs(drawn[..., :2] - table_centre[:2]) <= table_half[:2], axis=-1)
+    drawn[..., 2] = np.where(over, np.maximum(drawn[..., 2], top), drawn[..., 2]) + CLOTH_DRAW_LIFT
+    return drawn
 HAND_TARGET_COLOR = (255, 200, 0, 255)
 #: Fingertip paths by arm: muted and half transparent, so the cloth under them shows.
 TIP_PATH_COLORS = {"left": (110, 110, 230, 150), "right": (230, 110, 110, 150)}
@@ -134,9 +146,8 @@ class WorldLog:
 
     def log_states(self, states: Sequence[RobotState], *, vertex_colors=None) -> None:
         """The joints, the cloth (``vertex_colors`` (N, 3) or (N, 4), 0-255; None: by part,
-        from the first batch's first state, :func:`cloth_colors`; drawn :data:`CLOTH_DRAW_LIFT`
-        above its simulated place) and the fingertip paths of ``states`` (each batch draws its
-        stretch of the paths)."""
+        from the first batch's first state, :func:`cloth_colors`; placed by :func:`drawn_cloth`)
+        and the fingertip paths of ``states`` (each batch draws its stretch of the paths)."""
         if not states:
             return
         log = self.log
@@ -146,7 +157,7 @@ class WorldLog:
             vertex_colors = self._colors
         times = np.array([s.time_s for s in states])
         log.log_joint_positions(times, list(states[0].joint_names), np.array([s.joint_positions for s in states]))
-        drawn = np.array([s.cloth_vertices for s in states]) + np.array([0.0, 0.0, CLOTH_DRAW_LIFT])
+        drawn = drawn_cloth(np.array([s.cloth_vertices for s in states]), *self.driver.workspace.table_box())
         log.log_cloth(times, drawn, states[0].cloth_triangles, vertex_colors=vertex_colors)
         for arm in states[0].tips:
             log.log_path(f"world/robot/tip_paths/{arm}", times, np.array([s.tips[arm] for s in states]),

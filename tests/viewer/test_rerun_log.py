@@ -556,6 +556,7 @@ def test_a_replay_trace_is_written_as_one_recording(tmp_path):
     drawn = np.array(data["/world/cloth"]["Mesh3D:vertex_positions"][0])
     np.testing.assert_allclose(drawn[:, 2], corners[:, 2] + CLOTH_DRAW_LIFT, atol=1e-6)
     assert CLOTH_DRAW_LIFT >= 0.001 and states[0].cloth_vertices[0, 2] == corners[0, 2]
+
     # coloured by part, every keypoint's (the corners' parts), none plain cloth
     colors = set(data["/world/cloth"]["Mesh3D:vertex_colors"][0])
     assert len(colors) == 4 and rgba_u32(CLOTH_COLOR) not in colors
@@ -650,3 +651,41 @@ def test_a_models_own_garment_is_coloured_by_part():
     assert CLOTH_COLOR not in colors
     towel = cloth_colors(np.array(list(TOWEL.keypoints.values())), TOWEL)  # a library garment: one colour a part
     assert len({tuple(c) for c in towel}) == len(TOWEL.keypoints)
+
+
+def test_a_cloth_resting_inside_the_table_is_drawn_on_it_and_one_hanging_off_keeps_its_height():
+    # a soft body rests a few millimetres inside its collision margin (a live run's towel: 5 mm),
+    # which hid the flat cloth under the table top; over the edge it hangs as simulated
+    from teleop_aog.viewer.replay_log import CLOTH_DRAW_LIFT, drawn_cloth
+
+    centre, half = np.array([0.5, 0.0, -0.175]), np.array([0.3, 0.4, 0.025])  # top at -0.15
+    vertices = np.array([[0.5, 0.0, -0.155], [0.5, 0.1, -0.10], [0.9, 0.0, -0.30], [0.79, 0.39, -0.1501]])
+    drawn = drawn_cloth(vertices, centre, half)
+    np.testing.assert_allclose(drawn[:, 2], [-0.15 + CLOTH_DRAW_LIFT, -0.10 + CLOTH_DRAW_LIFT,
+                                             -0.30 + CLOTH_DRAW_LIFT, -0.15 + CLOTH_DRAW_LIFT])
+    np.testing.assert_array_equal(drawn[:, :2], vertices[:, :2])
+    assert drawn_cloth(vertices[None].repeat(3, 0), centre, half).shape == (3, 4, 3)  # a batch of frames
+
+
+def test_a_streamed_log_is_written_in_merged_chunks_with_all_its_data(tmp_path):
+    # a live run's log: many small batches; the finished file holds them in far fewer chunks
+    def log_in_batches(path: Path, streamed: bool) -> None:
+        with ReplayLog(path, streamed=streamed) as log:
+            for k in range(60):
+                t = (np.arange(4) + 4 * k) / 120.0
+                log.log_path("world/path", t, np.column_stack([t, t, t]))
+                log.recording.flush()
+
+    def chunks(path: Path) -> int:
+        return sum(1 for _ in rr.chunk.RrdReader(path).stream())
+
+    log_in_batches(tmp_path / "as_sent.rrd", streamed=False)
+    log_in_batches(tmp_path / "merged.rrd", streamed=True)
+    assert chunks(tmp_path / "merged.rrd") * 5 < chunks(tmp_path / "as_sent.rrd")
+    assert not list(tmp_path.glob("*.optimizing"))
+    as_sent, merged = read_rrd(tmp_path / "as_sent.rrd"), read_rrd(tmp_path / "merged.rrd")
+    assert set(merged) == set(as_sent)
+    for entity in as_sent:
+        assert sorted(t for t in merged[entity].get("sim_time", []) if t is not None) == \
+            sorted(t for t in as_sent[entity].get("sim_time", []) if t is not None), entity
+    assert len(as_sent["/world/path/now"]["sim_time"]) == 240
