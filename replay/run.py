@@ -152,7 +152,7 @@ def live_replay(options, garment: str | None, stop, on_start=None):
         if options.rrd is not None or options.serve:
             from teleop_aog.viewer.rerun_log import ReplayLog
 
-            log = ReplayLog(options.rrd, app_id="teleop-aog live", serve=options.serve)
+            log = ReplayLog(options.rrd, app_id="teleop-aog live", serve=options.serve, streamed=True)
         with ProcessBaxter(SimConfig(garment=name, dt=options.dt, nodes=options.nodes)) as driver:
             if on_start is not None:
                 where = ", ".join(listen_endpoints(options.zenoh, listen_default=True)) or "its --connect endpoints"

@@ -32,7 +32,10 @@ the text logs and documents. Text labels of points, ellipses and arrows are logg
 
 from __future__ import annotations
 
+import os
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
@@ -349,6 +352,9 @@ class ReplayLog:
         gRPC URL of a running viewer to stream to (``rerun+http://127.0.0.1:9876/proxy``).
     config
         Timeline and drawing settings.
+    streamed
+        The data comes in many small batches (a live run): the finished file's chunks are
+        merged (:meth:`_compact`) so that a viewer opens it quickly.
 
     Use as a context manager, or call :meth:`close`: the file is complete only after it.
     Every method takes its times explicitly and leaves the stream's sticky time cleared
@@ -358,11 +364,12 @@ class ReplayLog:
     """
 
     def __init__(self, path: str | Path | None, *, app_id: str = "teleop-aog", serve: bool = False,
-                 connect: str | None = None, config: LogConfig | None = None) -> None:
+                 connect: str | None = None, config: LogConfig | None = None, streamed: bool = False) -> None:
         if path is None and not serve and connect is None:
             raise ViewerError("rerun log: nowhere to send it (give a path, serve or connect)")
         self.config = config or LogConfig()
         self.path = Path(path) if path is not None else None
+        self.streamed = streamed
         self.viewer = WebViewer() if serve else None
         self.url = self.viewer.url if self.viewer else None
         self.recording = rr.RecordingStream(app_id)
@@ -407,12 +414,37 @@ class ReplayLog:
         self.recording.flush()
         if self.viewer is None:
             self.recording.disconnect()
+            self._compact()
 
     def stop_viewer(self) -> None:
         """Stop the served web viewer, if any."""
         if self.viewer is not None:
             self.recording.disconnect()
             self.viewer.close()
+            if self._closed:
+                self._compact()
+
+    def _compact(self) -> None:
+        """A ``streamed`` log's file, finished, rewritten with its chunks merged (``rerun rrd
+        optimize``): a live run sends thousands of small batches, which the web viewer ingests
+        so slowly on a software renderer that a 22 s run had not loaded after 4 minutes; merged
+        (about 25 times fewer chunks) it opens like a replay's. If that fails the file stays as
+        it was, complete, and a warning says so."""
+        if not self.streamed or self.path is None or not self.path.is_file():
+            return
+        merged = self.path.with_name(self.path.name + ".optimizing")
+        try:
+            done = subprocess.run([sys.executable, "-m", "rerun", "rrd", "optimize", str(self.path), "-o", str(merged)],
+                                  capture_output=True, text=True, timeout=300)
+            if done.returncode == 0 and merged.is_file():
+                os.replace(merged, self.path)
+                return
+            reason = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
+        except (OSError, subprocess.SubprocessError) as exc:
+            reason = str(exc)
+        merged.unlink(missing_ok=True)
+        print(f"teleop: warning: {self.path}: its chunks were not merged ({reason}); the file is complete, "
+              "only slower to open", file=sys.stderr, flush=True)
 
     # ---- layout -----------------------------------------------------------------------------
 
