@@ -514,25 +514,101 @@ def cloth_frames(rrd: Path) -> tuple[list[float], list, object, object]:
     return times, frames, triangles, box
 
 
+def aog_positions(rrd: Path):
+    """The AOG's node positions (N, 2), graph-view units (``ReplayLog.log_aog``), or None
+    without an AOG; the first drawing's (the positions never change, only the colours)."""
+    import numpy as np
+
+    data = read_entities(rrd, {"/aog"}).get("/aog", {})
+    rows = [r for r in data.get("GraphNodes:positions", []) if r]
+    return np.array(rows[0], dtype=np.float64).reshape(-1, 2) if rows else None
+
+
+def node_boxes(image, box: tuple[int, int, int, int]) -> list[tuple[int, int, int, int]]:
+    """The label boxes a graph view draws in panel ``box``: white regions enclosed by an
+    outline (not connected to the panel's edge), at least a text line high, filling most of
+    their extent (text inside leaves small holes). Two overlapping labels cut each other into
+    L-shapes and a sliver, which are not boxes. Returns ``(x0, y0, x1, y1)`` each, px."""
+    import numpy as np
+    from scipy import ndimage
+
+    x0, y0, x1, y1 = box
+    top = y0 + HEADER_PX
+    white = image[top: y1, x0: x1].min(axis=2) >= 245
+    labels, _ = ndimage.label(white)
+    edge = set(np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])).tolist())
+    out = []
+    for i, sl in enumerate(ndimage.find_objects(labels), start=1):
+        h, w = sl[0].stop - sl[0].start, sl[1].stop - sl[1].start
+        if i in edge or h < 10 or w < 20 or (labels[sl] == i).sum() < 0.5 * h * w:
+            continue
+        out.append((sl[1].start + x0, sl[0].start + top, sl[1].stop + x0, sl[0].stop + top))
+    return out
+
+
+def aog_seen(image, boxes: list, positions) -> int:
+    """How many of the AOG's nodes (``positions`` (N, 2), graph units, y up) a person can read
+    in the picture: the most, over ``boxes`` (panels), of label boxes (:func:`node_boxes`)
+    that sit where the layout puts them. A panel counts only if its boxes are exactly the
+    layout's, row for row, and one scale and offset per axis maps the layout onto their
+    centres to 3 px: labels that overlap, run out of the view or are missing fail that."""
+    import numpy as np
+
+    def rows(points, tol: float) -> list[list]:
+        order = sorted(range(len(points)), key=lambda i: (-points[i][1], points[i][0]))
+        out: list[list] = []
+        for i in order:
+            if out and abs(points[out[-1][0]][1] - points[i][1]) <= tol:
+                out[-1].append(i)
+            else:
+                out.append([i])
+        return [sorted(r, key=lambda i: points[i][0]) for r in out]
+
+    layout = rows([tuple(p) for p in positions], 1e-6)
+    best = 0
+    for panel in boxes:
+        found = node_boxes(image, panel)
+        centres = [((a + c) / 2, -(b + d) / 2) for a, b, c, d in found]  # y up, as the layout
+        drawn = rows(centres, 4.0)
+        if [len(r) for r in drawn] != [len(r) for r in layout]:
+            continue
+        pairs = [(positions[i], centres[j]) for lr, dr in zip(layout, drawn) for i, j in zip(lr, dr)]
+        ok = True
+        for axis in (0, 1):
+            x = np.array([p[axis] for p, _ in pairs])
+            y = np.array([c[axis] for _, c in pairs])
+            if np.ptp(x) == 0:
+                ok &= bool(np.ptp(y) <= 3)
+                continue
+            fit = np.polyfit(x, y, 1)
+            ok &= bool(fit[0] > 0 and np.abs(np.polyval(fit, x) - y).max() <= 3)
+        if ok:
+            best = max(best, len(found))
+    return best
+
+
 @dataclass(frozen=True)
 class Seen:
     """What a screenshot shows: its ``panels`` (boxes), which of them ``empty`` (no data),
-    and for a replay the share of the cloth's area in part colours from above (``coverage``,
-    None without a cloth)."""
+    for a replay the share of the cloth's area in part colours from above (``coverage``,
+    None without a cloth), and with an AOG how many of its nodes are readable where the
+    layout puts them (``aog``: seen, expected; None without one)."""
 
     panels: list
     empty: list
     coverage: float | None
+    aog: tuple[int, int] | None = None
 
     def __str__(self) -> str:
         cov = "" if self.coverage is None else f", cloth in part colours {self.coverage:.0%} of its area from above"
-        return f"{len(self.panels)} panels, {len(self.empty)} empty{cov}"
+        aog = "" if self.aog is None else f", AOG nodes readable {self.aog[0]} of {self.aog[1]}"
+        return f"{len(self.panels)} panels, {len(self.empty)} empty{cov}{aog}"
 
 
 def look(png: Path, rrd: Path, time_s: float | None) -> Seen:
     """Check a screenshot of ``rrd`` at ``time_s`` as a person would: every panel has data;
     a replay's cloth (its frame at ``time_s``) is in its part colours from above (the first
-    panel of the right column)."""
+    panel of the right column); the AOG's nodes are all readable where the layout puts them."""
     import bisect
 
     image = load_png(png)
@@ -544,7 +620,9 @@ def look(png: Path, rrd: Path, time_s: float | None) -> Seen:
         k = max(0, bisect.bisect_right(times, time_s + 1e-9) - 1)
         right = [b for b in boxes if b[0] > 0]
         coverage, _ = cloth_coverage(image, min(right, key=lambda b: b[1]), frames[k], triangles, table)
-    return Seen(boxes, empty, coverage)
+    positions = aog_positions(rrd)
+    aog = None if positions is None else (aog_seen(image, boxes, positions), len(positions))
+    return Seen(boxes, empty, coverage, aog)
 
 
 def cloth_coverage(image, box: tuple[int, int, int, int], vertices, triangles, table) -> tuple[float, object]:

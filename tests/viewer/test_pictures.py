@@ -1,8 +1,9 @@
 """What a person sees (issue 27): each kind of rerun file opened in the real rerun web viewer
 (served on loopback, headless Chromium on SwiftShader, nothing but loopback reachable),
-captured at a few times and checked as a person would look: every panel has data, and a
+captured at a few times and checked as a person would look: every panel has data, a
 replay's cloth is in its part colours over most of its area from above, at its first frame
-and at the end. The capturing and the checks are ``docs/screenshots.py``'s, the code that
+and at the end, and every AOG node's label is readable where the layout puts it (none
+overlapping, none out of the view). The capturing and the checks are ``docs/screenshots.py``'s, the code that
 makes the README's pictures, so the two cannot drift.
 
 A closed-loop replay of a learned towel and the inspection of the model run by default (about
@@ -64,6 +65,7 @@ def check_replay(rrd: Path, out: Path, min_panels: int = 4) -> None:
         print(f"{rrd.name} at its {when}: {seen}")
         assert len(seen.panels) >= min_panels and not seen.empty, f"{rrd.name} at its {when}: {seen}"
         assert seen.coverage >= MIN_COVERAGE, f"{rrd.name} at its {when}: {seen}"
+        assert seen.aog is None or seen.aog[0] == seen.aog[1], f"{rrd.name} at its {when}: {seen}"
 
 
 def test_a_closed_loop_replay_looks_right(towel_model, tmp_path, teleop):
@@ -79,6 +81,7 @@ def test_the_inspection_of_a_model_looks_right(towel_model, tmp_path, teleop):
     assert done.returncode == 0, done.stderr
     (seen,) = shoot_and_look(rrd, [None], tmp_path)
     assert len(seen.panels) >= 2 and not seen.empty, str(seen)
+    assert seen.aog is not None and seen.aog[0] == seen.aog[1] > 3, str(seen)  # every node readable, none overlapping
 
 
 @pytest.mark.slow
@@ -98,8 +101,6 @@ def test_a_replayed_teleop_recording_looks_right(tmp_path, teleop):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="the web viewer ingests a live run's file (many small batches) too slowly on SwiftShader: "
-                          "its timeline still grows after 240 s (issue 27, left)", raises=TimeoutError, strict=False)
 def test_a_live_run_looks_right(tmp_path, teleop):
     from teleop_aog.recorder.session import loopback_endpoint
     from teleop_aog.utils.ports import free_port
