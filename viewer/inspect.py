@@ -260,13 +260,14 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
 def recording_framing(garment, tracked: dict[tuple[str, str], np.ndarray]) -> Framing:
     """Where the views of a recording look (table frame): at the garment (its outline's extent,
     from its SceneInfo pose), else at the hands' paths; from the side the head was on, else
-    from -y; the hands' paths (their 2nd-98th percentile boxes) kept in sight. ``tracked``:
-    (N, 3) table-frame positions by (rig, part)."""
+    from -y; the hands' paths kept in sight, in both views (their 1st-99th percentile boxes:
+    a tracking glitch does not shrink the work, the hands at rest by the body stay in).
+    ``tracked``: (N, 3) table-frame positions by (rig, part)."""
     include = []
     for (_, part), points in tracked.items():
         if part == "head":  # the eye sits on its side; framing it too would shrink the work
             continue
-        lo, hi = np.percentile(points, [2, 98], axis=0)
+        lo, hi = np.percentile(points, [1, 99], axis=0)
         include += [[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)]  # the box's 8 corners
     shape = _garment_table_points(garment)
     if len(shape):
@@ -282,7 +283,8 @@ def recording_framing(garment, tracked: dict[tuple[str, str], np.ndarray]) -> Fr
     if heads:
         away = np.median(np.vstack(heads), axis=0)[:2] - center[:2]
         toward = away if np.linalg.norm(away) > 1e-6 else toward
-    return Framing(tuple(center), tuple(np.maximum(hi - lo, 0.05)[:2]), tuple(toward), tuple(map(tuple, include)))
+    include = tuple(map(tuple, include))
+    return Framing(tuple(center), tuple(np.maximum(hi - lo, 0.05)[:2]), tuple(toward), include, above=include)
 
 
 def _garment_table_points(garment) -> np.ndarray:

@@ -383,8 +383,13 @@ def test_a_recording_is_framed_from_the_demonstrators_side(episode, tmp_path):
     op, above = views[VIEW_OPERATOR], views[VIEW_ABOVE]
     head_side = np.array([0.9, -0.1]) - [0.3, 0.2]  # the head's median (table frame) from the garment's centre
     assert np.dot(np.subtract(op["position"], op["look_target"])[:2], head_side) > 0
-    np.testing.assert_allclose(above["look_target"][:2], [0.3, 0.2], atol=1e-6)  # the towel's centre on the table
     data, _ = episode
+    # from above: the towel (centred at [0.3, 0.2] on the table) and the hands' paths in sight
+    from teleop_aog.viewer.rerun_log import Eye, _aspect, in_view
+
+    eye = Eye(tuple(above["position"]), tuple(above["look_target"]), tuple(above["eye_up"]))
+    towel = np.array(data["/world/garment/keypoints"]["Points3D:positions"][0], dtype=np.float64).reshape(-1, 3)
+    assert np.abs(in_view(eye, np.vstack([towel, [[0.3, 0.2, 0.0]]]), aspect=_aspect(2 / 5, 5 / 11))).max() < 1.0
     keypoints = data["/world/garment/keypoints"]
     assert keypoints["Points3D:colors"][0] == [rgba_u32(role_color("bottom_left")), rgba_u32(role_color("bottom_right"))]
     assert data["/world/rig0/grasps"]["Points3D:show_labels"] == [[False]]
@@ -423,3 +428,22 @@ def test_a_learned_model_from_synthetic_demonstrations(tmp_path, teleop):
                 entity = f"/world/actions/{label.replace('+', '_')}/{keypoint}/start"
                 outline = np.array(data[entity]["LineStrips3D:strips"][0][0])[:-1, :2]
                 np.testing.assert_allclose(outline.mean(axis=0), part.start.mean, atol=1e-6)
+
+
+def test_a_recordings_views_keep_the_hands_paths_in_sight(tmp_path):
+    """From above and from the operator's side, the hands' whole paths of a fixture recording
+    (the hands start and rest by the demonstrator's body, off the garment) are in the picture."""
+    from teleop_aog.fixtures import recordings
+    from teleop_aog.viewer.rerun_log import Eye, _aspect, in_view
+
+    data, _ = inspect_to(tmp_path, None, source=recordings("towel")[0])
+    views = blueprint_views(tmp_path / "ep.rrd")
+    paths = [e for e in data if e.endswith(("/paths/left/line", "/paths/right/line"))]
+    assert len(paths) >= 2, sorted(data)
+    points = np.vstack([np.array(strip, dtype=np.float64).reshape(-1, 3) for e in paths
+                        for strips in data[e]["LineStrips3D:strips"] for strip in strips])
+    for name, aspect in ((VIEW_ABOVE, _aspect(2 / 5, 5 / 11)), (VIEW_OPERATOR, _aspect(3 / 5, 1.0))):
+        v = views[name]
+        seen = in_view(Eye(tuple(v["position"]), tuple(v["look_target"]), tuple(v["eye_up"])), points, aspect=aspect)
+        inside = np.all(np.abs(seen) <= 1.0, axis=1)
+        assert inside.mean() >= 0.98, (name, inside.mean())
