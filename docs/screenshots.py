@@ -547,7 +547,8 @@ def node_boxes(image, box: tuple[int, int, int, int]) -> list[tuple[int, int, in
 
 
 def aog_seen(image, boxes: list, positions) -> int:
-    """How many of the AOG's nodes (``positions`` (N, 2), graph units, y up) a person can read
+    """How many of the AOG's nodes (``positions`` (N, 2), graph-view units, y down as on the
+    screen) a person can read
     in the picture: the most, over ``boxes`` (panels), of label boxes (:func:`node_boxes`)
     that sit where the layout puts them. A panel counts only if its boxes are exactly the
     layout's, row for row, and one scale and offset per axis maps the layout onto their
@@ -555,7 +556,7 @@ def aog_seen(image, boxes: list, positions) -> int:
     import numpy as np
 
     def rows(points, tol: float) -> list[list]:
-        order = sorted(range(len(points)), key=lambda i: (-points[i][1], points[i][0]))
+        order = sorted(range(len(points)), key=lambda i: (points[i][1], points[i][0]))
         out: list[list] = []
         for i in order:
             if out and abs(points[out[-1][0]][1] - points[i][1]) <= tol:
@@ -568,7 +569,7 @@ def aog_seen(image, boxes: list, positions) -> int:
     best = 0
     for panel in boxes:
         found = node_boxes(image, panel)
-        centres = [((a + c) / 2, -(b + d) / 2) for a, b, c, d in found]  # y up, as the layout
+        centres = [((a + c) / 2, (b + d) / 2) for a, b, c, d in found]
         drawn = rows(centres, 4.0)
         if [len(r) for r in drawn] != [len(r) for r in layout]:
             continue

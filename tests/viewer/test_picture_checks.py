@@ -22,8 +22,9 @@ def _screenshots():
 
 
 S = _screenshots()
-#: A tree's layout, graph units (y up): a root, two children, three leaves.
-LAYOUT = np.array([[1.0, 0.0], [0.0, -1.0], [2.0, -1.0], [-0.5, -2.0], [0.5, -2.0], [2.0, -2.0]])
+#: A tree's layout, graph-view units (y down, as rerun's graph view): a root, two children,
+#: three leaves.
+LAYOUT = np.array([[1.0, 0.0], [0.0, 1.0], [2.0, 1.0], [-0.5, 2.0], [0.5, 2.0], [2.0, 2.0]])
 PANEL = (0, 0, 800, 500)
 
 
@@ -32,7 +33,7 @@ def draw_graph(layout, *, width: int = 60, scale=(150.0, 120.0), offset=(250.0, 
     marks inside, edges from parent to child (the first node is every other's parent here)."""
     image = Image.new("RGB", (PANEL[2], PANEL[3]), (255, 255, 255))
     draw = ImageDraw.Draw(image)
-    centres = [(offset[0] + scale[0] * x, S.HEADER_PX + offset[1] - scale[1] * y) for x, y in layout]
+    centres = [(offset[0] + scale[0] * x, S.HEADER_PX + offset[1] + scale[1] * y) for x, y in layout]
     for c in centres[1:]:
         draw.line([centres[0], c], fill=(60, 60, 60), width=1)
     for cx, cy in centres:
@@ -46,7 +47,8 @@ def test_every_node_of_a_well_laid_out_graph_is_readable():
     assert S.aog_seen(draw_graph(LAYOUT), [PANEL], LAYOUT) == len(LAYOUT)
 
 
-@pytest.mark.parametrize("case", ["overlapping labels", "a node out of the view", "a node missing", "a node out of its place"])
+@pytest.mark.parametrize("case", ["overlapping labels", "a node out of the view", "a node missing", "a node out of its place",
+                                  "the tree upside down"])
 def test_a_graph_a_person_cannot_read_is_caught(case):
     if case == "overlapping labels":  # the three leaves' labels run into each other
         image = draw_graph(LAYOUT, width=170)
@@ -54,6 +56,8 @@ def test_a_graph_a_person_cannot_read_is_caught(case):
         image = draw_graph(LAYOUT, offset=(30.0, 100.0))
     elif case == "a node missing":
         image = draw_graph(LAYOUT[:-1])
+    elif case == "the tree upside down":
+        image = draw_graph(LAYOUT * [1, -1], offset=(250.0, 350.0))
     else:  # the middle leaf drawn beside the last one, not where the layout puts it
-        image = draw_graph(np.array([[1.0, 0.0], [0.0, -1.0], [2.0, -1.0], [-0.5, -2.0], [1.5, -2.0], [2.0, -2.0]]))
+        image = draw_graph(np.array([[1.0, 0.0], [0.0, 1.0], [2.0, 1.0], [-0.5, 2.0], [1.5, 2.0], [2.0, 2.0]]))
     assert S.aog_seen(image, [PANEL], LAYOUT) < len(LAYOUT), case
