@@ -280,13 +280,19 @@ class Page:
         request = list(set_time_cursor_request(timeline, time_ns))
         self.evaluate(f"window._handle.viewer_control(new Uint8Array({request})).then(r => r.length)")
 
+    def _capture(self) -> bytes:
+        # a software-rendered frame of a busy viewer on a loaded machine was seen to take over
+        # 60 s to come back: the bound is for a dead browser, not a slow one
+        return base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session,
+                                                  timeout_s=240)["data"])
+
     def screenshot(self, path: Path, *, settle_s: float = 60, catch_up_s: float = 300) -> None:
         """Capture the page once the viewer has caught up with its data (no "N s latency"
         in its top bar: :func:`catching_up`, for up to ``catch_up_s``) and two captures a
         second apart are identical (the picture has settled), or after ``settle_s`` more."""
         previous, deadline = None, time.monotonic() + catch_up_s
         while True:
-            png = base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"])
+            png = self._capture()
             if not catching_up(png) or time.monotonic() > deadline:
                 break
             time.sleep(1.0)
@@ -296,7 +302,7 @@ class Page:
                 break
             previous = png
             time.sleep(1.0)
-            png = base64.b64decode(self.browser.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"])
+            png = self._capture()
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(png)
 

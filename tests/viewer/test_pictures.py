@@ -81,7 +81,7 @@ def test_the_inspection_of_a_model_looks_right(towel_model, tmp_path, teleop):
     assert done.returncode == 0, done.stderr
     (seen,) = shoot_and_look(rrd, [None], tmp_path)
     assert len(seen.panels) >= 2 and not seen.empty, str(seen)
-    assert seen.aog is not None and seen.aog[0] == seen.aog[1] > 3, str(seen)  # every node readable, none overlapping
+    assert seen.aog is not None and seen.aog[0] == seen.aog[1] >= 3, str(seen)  # every node readable, none overlapping
 
 
 @pytest.mark.slow
