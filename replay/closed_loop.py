@@ -32,6 +32,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import RigidTransform
@@ -71,6 +72,9 @@ class ClosedLoopOptions:
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     rrd: Path | None = None
     log_hz: float = 20.0
+    #: The robot data being written (:class:`replay.robot_data.RobotData`, attached to the
+    #: driver by the caller): told each executed action; its camera frames go to rerun.
+    robot_data: Any = None
 
 
 @dataclass
@@ -169,6 +173,8 @@ class ClosedLoopReport:
     sequence_probability: float = 0.0
     rrd: str | None = None
     final_keypoints: dict[str, list[float]] = field(default_factory=dict)
+    #: What ``--robot-mcap`` wrote (:meth:`replay.robot_data.RobotDataSummary.to_json`), or None.
+    robot_mcap: dict | None = None
 
     @property
     def labels(self) -> list[str]:
@@ -209,6 +215,7 @@ class ClosedLoopReport:
             "sim_seconds": round(self.sim_seconds, 3),
             "wall_seconds": round(self.wall_seconds, 3),
             "rrd": self.rrd,
+            "robot_mcap": self.robot_mcap,
         }
 
     def table(self) -> str:
@@ -417,6 +424,8 @@ class _Loop:
         step.area_after = view.area
         step.fold_error_m = self._fold_error(planned.action, planned_in, before)
         self.spans.append((t0, self.driver.state(links=False).time_s, planned))
+        if self.options.robot_data is not None:
+            self.options.robot_data.action(t0, self.spans[-1][1], planned.label)
         return view, state
 
     def _tolerances(self, planned: PlannedAction) -> dict[str, float]:
@@ -513,6 +522,7 @@ def run_closed_loop(model: Model, driver: Driver, options: ClosedLoopOptions = C
         from teleop_aog.viewer.replay_log import ReplayTrace, log_replay
 
         trace = ReplayTrace("closed loop", driver, states, report.table(), model=model, spans=loop.spans,
-                            choices=report.steps, fluents=loop.fluent_log)
+                            choices=report.steps, fluents=loop.fluent_log,
+                            images=options.robot_data.images if options.robot_data is not None else {})
         report.rrd = str(log_replay(options.rrd, trace))
     return report

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -40,6 +41,9 @@ class ReplayOptions:
     seed: int | None = None
     rrd: Path | None = None
     log_hz: float = 20.0
+    #: The robot data being written (:class:`replay.robot_data.RobotData`, attached to the
+    #: driver by the caller): told each executed action; its camera frames go to rerun.
+    robot_data: Any = None
     fold: FoldConfig = field(default_factory=FoldConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
 
@@ -83,6 +87,8 @@ class ReplayReport:
     wall_seconds: float
     rrd: str | None = None
     final_keypoints: dict[str, list[float]] = field(default_factory=dict)
+    #: What ``--robot-mcap`` wrote (:meth:`replay.robot_data.RobotDataSummary.to_json`), or None.
+    robot_mcap: dict | None = None
 
     @property
     def size_reduction(self) -> float:
@@ -117,6 +123,7 @@ class ReplayReport:
             "sim_seconds": round(self.sim_seconds, 3),
             "wall_seconds": round(self.wall_seconds, 3),
             "rrd": self.rrd,
+            "robot_mcap": self.robot_mcap,
         }
 
     def table(self) -> str:
@@ -184,6 +191,8 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
         t0 = driver.state(links=False).time_s
         outcomes.append(_run(driver, step, options))
         spans.append((t0, driver.state(links=False).time_s, step))
+        if options.robot_data is not None and spans[-1][1] > t0:
+            options.robot_data.action(t0, spans[-1][1], step.label)
     end = driver.state(links=False)
     if options.rrd is not None:
         driver.remove_observer(states)
@@ -198,7 +207,8 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
     if options.rrd is not None:
         from teleop_aog.viewer.replay_log import ReplayTrace, log_replay
 
-        trace = ReplayTrace("replay", driver, states.states, report.table(), model=model, spans=spans)
+        trace = ReplayTrace("replay", driver, states.states, report.table(), model=model, spans=spans,
+                            images=options.robot_data.images if options.robot_data is not None else {})
         report.rrd = str(log_replay(options.rrd, trace))
     return report
 

@@ -287,6 +287,8 @@ class LiveReport:
     stopped_by: str = ""
     rrd: str | None = None
     viewer: str | None = None
+    #: What ``--robot-mcap`` wrote (:meth:`replay.robot_data.RobotDataSummary.to_json`), or None.
+    robot_mcap: dict | None = None
 
     @property
     def real_time_factor(self) -> float | None:

@@ -5,14 +5,20 @@ bring up the simulated Baxter with the right garment, run, return the report.
     print(format_replay(report))
 
     report = live_replay(LiveOptions(clutch="off"), "towel", stop_event)   # until stop_event is set
+
+Either writes the robot side of its episode to ``robot_mcap`` (a directory) when asked
+(:mod:`replay.robot_data`: ``<source stem>.mcap``, ``live-<UTC time>.mcap`` for a live run).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import contextlib
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop_aog.replay.errors import ReplayError
+from teleop_aog.replay.robot_data import RobotDataConfig
 
 
 @dataclass(frozen=True)
@@ -28,6 +34,11 @@ class ReplayRequest:
     rrd: Path | None = None
     #: A model: closed-loop execution (None: the default, closed loop), or open loop as planned.
     closed_loop: bool | None = None
+    #: The directory to write the robot data to (``--robot-mcap``; None: none), and what it holds.
+    robot_mcap: Path | None = None
+    robot_data: RobotDataConfig = field(default_factory=lambda: RobotDataConfig())
+    #: The cloth's target node count (None: the simulator's default, robot.sim.SIM_NODES).
+    nodes: int | None = None
 
 
 def _check(request: ReplayRequest) -> str:
@@ -38,6 +49,14 @@ def _check(request: ReplayRequest) -> str:
         raise ReplayError(f"--rate must be positive, got {request.rate}")
     if request.start_offset_s < 0:
         raise ReplayError(f"--start-offset must be >= 0, got {request.start_offset_s}")
+    if request.nodes is not None and not 20 <= request.nodes <= 2000:
+        raise ReplayError(f"--nodes {request.nodes}: expected 20..2000 cloth nodes")
+    if request.robot_data.cameras.cameras and request.robot_mcap is None:
+        raise ReplayError("--cameras render into the robot data: give --robot-mcap DIR too")
+    if request.robot_mcap is not None:
+        target = robot_mcap_path(request.robot_mcap, request.source.stem)
+        if target.exists():
+            raise ReplayError(f"{target}: already exists; remove it or choose another --robot-mcap")
     suffix = request.source.suffix.lower()
     if suffix == ".json":
         if request.sample and request.closed_loop:
@@ -50,6 +69,28 @@ def _check(request: ReplayRequest) -> str:
             raise ReplayError("--sample/--seed choose a parse graph: they go with a model.json, not a recording")
         return "recording"
     raise ReplayError(f"{request.source}: expected a model.json or a .mcap recording")
+
+
+def robot_mcap_path(directory: Path, stem: str) -> Path:
+    """Where a replay of ``stem`` writes its robot data in ``directory``."""
+    return Path(directory) / f"{stem}.mcap"
+
+
+@contextlib.contextmanager
+def _robot_data(directory: Path | None, stem: str, config: RobotDataConfig, driver, metadata: dict, keep_images: bool):
+    """A :class:`replay.robot_data.RobotData` attached to ``driver`` (None without a
+    directory), closed at the end (its ``summary`` says what it wrote)."""
+    if directory is None:
+        yield None
+        return
+    from teleop_aog.replay.robot_data import RobotData
+
+    data = RobotData(robot_mcap_path(directory, stem), config, metadata=metadata, keep_images=keep_images)
+    data.attach(driver)
+    try:
+        yield data
+    finally:
+        data.close()
 
 
 def _garment_name(name: str | None, fallback: str) -> str:
@@ -106,7 +147,7 @@ def replay_source(request: ReplayRequest):
         :class:`replay.execute.ReplayReport` for a model, :class:`replay.teleop_replay.TeleopReplayReport`
         for a recording. ReplayError for a bad request, before anything is started.
     """
-    from teleop_aog.robot.sim import PybulletBaxter, SimConfig
+    from teleop_aog.robot.sim import PybulletBaxter
 
     kind = _check(request)
     if kind == "model":
@@ -116,29 +157,51 @@ def replay_source(request: ReplayRequest):
         model = load_model(request.source)
         garment = physical_garment(request.garment, model.garment)
         closed = request.closed_loop if request.closed_loop is not None else not request.sample
-        with PybulletBaxter(SimConfig(garment=garment)) as driver:
+        meta = {"source": str(request.source), "mode": "closed-loop" if closed else "open-loop", "scene": model.scene,
+                "task": f"fold the {model.garment.type}"}
+        with PybulletBaxter(_sim_config(request, garment)) as driver, \
+                _robot_data(request.robot_mcap, request.source.stem, request.robot_data, driver, meta,
+                            request.rrd is not None) as data:
             if closed:
                 from teleop_aog.replay.closed_loop import ClosedLoopOptions, run_closed_loop
 
-                return run_closed_loop(model, driver, ClosedLoopOptions(rrd=request.rrd))
-            options = ReplayOptions(sample=request.sample, seed=request.seed, rrd=request.rrd)
-            return replay_model(model, driver, options)
+                report = run_closed_loop(model, driver, ClosedLoopOptions(rrd=request.rrd, robot_data=data))
+            else:
+                options = ReplayOptions(sample=request.sample, seed=request.seed, rrd=request.rrd, robot_data=data)
+                report = replay_model(model, driver, options)
+        report.robot_mcap = data.summary.to_json() if data is not None else None
+        return report
     from teleop_aog.learner.episode import load_episode
     from teleop_aog.replay.teleop_replay import TeleopReplayOptions, replay_recording
 
     episode = load_episode(request.source)
     garment = physical_garment(request.garment, episode.scene.garment)
-    options = TeleopReplayOptions(rate=request.rate, start_offset_s=request.start_offset_s, rrd=request.rrd)
-    with PybulletBaxter(SimConfig(garment=garment)) as driver:
-        return replay_recording(episode, driver, options)
+    meta = {"source": str(request.source), "mode": "recording", "scene": episode.scene.scene,
+            "task": f"fold the {episode.scene.garment.type}"}
+    with PybulletBaxter(_sim_config(request, garment)) as driver, \
+            _robot_data(request.robot_mcap, request.source.stem, request.robot_data, driver, meta,
+                        request.rrd is not None) as data:
+        options = TeleopReplayOptions(rate=request.rate, start_offset_s=request.start_offset_s, rrd=request.rrd,
+                                      robot_data=data)
+        report = replay_recording(episode, driver, options)
+    report.robot_mcap = data.summary.to_json() if data is not None else None
+    return report
 
 
-def live_replay(options, garment: str | None, stop, on_start=None):
+def _sim_config(request: ReplayRequest, garment):
+    from teleop_aog.robot.sim import SimConfig
+
+    return SimConfig(garment=garment) if request.nodes is None else SimConfig(garment=garment, nodes=request.nodes)
+
+
+def live_replay(options, garment: str | None, stop, on_start=None, robot_mcap: Path | None = None,
+                robot_data: RobotDataConfig | None = None):
     """``teleop replay --live``: the simulated Baxter (holding ``garment``, default the towel)
     follows a live rig until ``stop`` (a ``threading.Event``) is set or ``options.duration_s``
     passed (:func:`replay.live.run_live`); rerun goes to ``options.rrd`` and/or a served web
-    viewer. ``on_start(message)`` is told where the session listens and the viewer's URL.
-    Returns the :class:`replay.live.LiveReport`."""
+    viewer. ``on_start(message)`` is told where the session listens and the viewer's URL;
+    ``robot_mcap`` a directory for the run's robot data (``live-<UTC time>.mcap``; it has no
+    action segments). Returns the :class:`replay.live.LiveReport`."""
     from teleop_aog.recorder.session import listen_endpoints, open_session
     from teleop_aog.replay.live import check_options, run_live
     from teleop_aog.robot.sim import SimConfig
@@ -146,6 +209,12 @@ def live_replay(options, garment: str | None, stop, on_start=None):
 
     check_options(options)
     name = _garment_name(garment, "towel")
+    robot_data = robot_data or RobotDataConfig()
+    if robot_data.cameras.cameras and robot_mcap is None:
+        raise ReplayError("--cameras render into the robot data: give --robot-mcap DIR too")
+    stem = "live-" + time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    if robot_mcap is not None and robot_mcap_path(robot_mcap, stem).exists():
+        raise ReplayError(f"{robot_mcap_path(robot_mcap, stem)}: already exists; remove it or choose another --robot-mcap")
     session = open_session(options.zenoh, listen_default=True)
     log = None
     try:
@@ -153,13 +222,16 @@ def live_replay(options, garment: str | None, stop, on_start=None):
             from teleop_aog.viewer.rerun_log import ReplayLog
 
             log = ReplayLog(options.rrd, app_id="teleop-aog live", serve=options.serve)
-        with ProcessBaxter(SimConfig(garment=name, dt=options.dt, nodes=options.nodes)) as driver:
+        meta = {"source": "live", "mode": "live", "rig": options.rig, "task": f"fold the {name}"}
+        with ProcessBaxter(SimConfig(garment=name, dt=options.dt, nodes=options.nodes)) as driver, \
+                _robot_data(robot_mcap, stem, robot_data, driver, meta, False) as data:
             if on_start is not None:
                 where = ", ".join(listen_endpoints(options.zenoh, listen_default=True)) or "its --connect endpoints"
                 viewer = f"; rerun web viewer: {log.url}" if log is not None and log.url else ""
                 on_start(f"following {options.rig or 'the first rig heard'} on {where} "
                          f"({options.clutch} clutch){viewer}; Ctrl-C stops")
             report = run_live(options, driver, stop, session=session, log=log)
+        report.robot_mcap = data.summary.to_json() if data is not None else None
     finally:
         session.close()
         if log is not None:
@@ -172,6 +244,18 @@ def live_replay(options, garment: str | None, stop, on_start=None):
 
 def format_replay(report) -> str:
     """What ``teleop replay`` prints for a report of :func:`replay_source`: a model's per-action
-    table or a recording's summary, then the rerun recording's path if one was written."""
+    table or a recording's summary, then the rerun recording's and the robot data's paths if
+    they were written."""
     text = report.table() if hasattr(report, "table") else report.summary()
-    return text + (f"\nrerun recording: {report.rrd}" if report.rrd else "")
+    text += f"\nrerun recording: {report.rrd}" if report.rrd else ""
+    return text + format_robot_data(getattr(report, "robot_mcap", None))
+
+
+def format_robot_data(summary: dict | None) -> str:
+    """The line saying what ``--robot-mcap`` wrote (a newline first), or nothing."""
+    if not summary:
+        return ""
+    frames = summary["camera_frames"]
+    cams = (f", {sum(frames.values())} camera frames ({', '.join(f'{c} {n}' for c, n in frames.items())}; "
+            f"{summary['renderer']}, {summary['render_ms_per_image']} ms an image)") if frames else ""
+    return f"\nrobot data: {summary['path']} ({summary['messages']} messages{cams})"

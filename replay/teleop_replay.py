@@ -31,6 +31,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -68,6 +69,10 @@ class TeleopReplayOptions:
     max_wait_s: float = 5.0
     rrd: Path | None = None
     log_hz: float = 20.0
+    #: The robot data being written (:class:`replay.robot_data.RobotData`, attached to the
+    #: driver by the caller): told the recording's atomic actions (the learner's segmentation,
+    #: mapped onto the playback); its camera frames go to rerun.
+    robot_data: Any = None
 
 
 @dataclass(frozen=True)
@@ -193,6 +198,8 @@ class TeleopReplayReport:
     sim_seconds: float = 0.0
     wall_seconds: float = 0.0
     rrd: str | None = None
+    #: What ``--robot-mcap`` wrote (:meth:`replay.robot_data.RobotDataSummary.to_json`), or None.
+    robot_mcap: dict | None = None
 
     @property
     def time_ratio(self) -> float:
@@ -373,6 +380,7 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
     report.start_s = wait_until_arrived(t_start, tuple(tracks), "start").sim_s
     playback0 = driver.state(links=False).time_s
     boundaries = [playback0]
+    played = [(t_start, playback0)]  # (recording s, sim s) at the start and every grip change
     clock = _PlaybackClock(t_start, plan, options, dt)
     pending = list(changes)
     while clock.t < t_last:
@@ -383,6 +391,7 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
                 clock.stretches.append(wait_until_arrived(change.t_s, (change.hand,), "grasp" if change.closed else "release"))
             _grip(driver, change, closed, report)
             boundaries.append(driver.state(links=False).time_s)
+            played.append((max(change.t_s, t_start), boundaries[-1]))
         follower.cycle(aims(clock.t, horizon * clock.rate))
         t_next = min(clock.t + clock.rate * dt, t_last)
         if pending:
@@ -400,6 +409,9 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
             driver.release(arm)
             closed[arm] = False
     report.playback_s = driver.state(links=False).time_s - playback0
+    played.append((t_last, playback0 + report.playback_s))
+    if options.robot_data is not None:
+        _tell_actions(options.robot_data, episode, played)
     follower.brake()
     if options.rrd is not None:
         driver.remove_observer(states.append)
@@ -415,9 +427,34 @@ def replay_recording(episode: Episode, driver: Driver, options: TeleopReplayOpti
         from teleop_aog.viewer.replay_log import ReplayTrace, log_replay
 
         trace = ReplayTrace("teleop replay", driver, states, report.summary(), boundaries_s=boundaries,
+                            images=options.robot_data.images if options.robot_data is not None else {},
                             hand_targets={arm: track.targets for arm, track in tracks.items()})
         report.rrd = str(log_replay(options.rrd, trace))
     return report
+
+
+def _tell_actions(robot_data, episode: Episode, played: list[tuple[float, float]]) -> None:
+    """The recording's atomic actions (``learner.segment``) told to ``robot_data`` in sim time:
+    recording time is mapped piecewise linearly through ``played``, the (recording s, sim s)
+    of the playback's start, every grip change (where an action's grasp and release are) and
+    its end."""
+    from teleop_aog.learner.errors import LearnerError
+    from teleop_aog.learner.segment import segment
+
+    try:
+        actions = segment(episode)
+    except LearnerError:
+        return  # a recording the learner cannot segment: the robot data has no actions
+    hands = [h for h in ARMS if h in episode.positions and len(episode.positions[h]) > 1]
+    t_first = min(int(episode.positions[h].times_ns[0]) for h in hands)  # hand_tracks' zero
+    rec = np.array([r for r, _ in played])
+    sim = np.maximum.accumulate(np.array([s for _, s in played]))
+    order = np.argsort(rec, kind="stable")
+    for a in actions:
+        t0, t1 = ((t - t_first) / 1e9 for t in (a.start_ns, a.end_ns))
+        s0, s1 = np.interp([t0, t1], rec[order], sim[order])
+        if s1 > s0:
+            robot_data.action(float(s0), float(s1), a.label)
 
 
 def _grip(driver: Driver, change: GripChange, closed: dict[str, bool], report: TeleopReplayReport) -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rerun as rr
 from scipy.spatial.transform import RigidTransform
 
 from teleop_aog.learner.model import Model
@@ -217,7 +218,8 @@ class ReplayTrace:
     ``achieved``, ``skipped``) and ``fluents`` (``(sim s, {part: value})`` at every
     perception); a teleop replay ``hand_targets`` (per arm, (N, 3) world targets the arm
     followed) and ``boundaries_s`` (its grip changes, sim s). R is sampled at the boundaries
-    and at the spans' ends.
+    and at the spans' ends. ``images``: the robot's camera frames (camera -> [(sim s, JPEG
+    bytes)], ``replay.robot_data.RobotData.images``), logged as ``cameras/<camera>``.
     """
 
     kind: str
@@ -230,6 +232,16 @@ class ReplayTrace:
     fluents: list[tuple[float, dict[str, str]]] = field(default_factory=list)
     hand_targets: dict[str, np.ndarray] = field(default_factory=dict)
     boundaries_s: list[float] = field(default_factory=list)
+    images: dict[str, list[tuple[float, bytes]]] = field(default_factory=dict)
+
+
+def log_camera_images(log: ReplayLog, images: dict[str, list[tuple[float, bytes]]]) -> None:
+    """Each camera's JPEG frames as ``cameras/<camera>`` (rerun ``EncodedImage``) at their sim times."""
+    for camera, frames in sorted(images.items()):
+        if frames:
+            times = np.array([t for t, _ in frames], dtype=float)
+            log._send(f"cameras/{camera}", times, rr.EncodedImage.columns(
+                blob=[data for _, data in frames], media_type=["image/jpeg"] * len(frames)))
 
 
 def log_replay(path: Path, trace: ReplayTrace) -> Path:
@@ -258,6 +270,7 @@ def log_replay(path: Path, trace: ReplayTrace) -> Path:
             attempts = "; ".join(f"{a.kind} {'ok' if a.ok else 'failed'}" for a in step.attempts)
             log.log_action(t0, f"chose {step.label} (predicted {top}; end {step.p_end:.2f}): {attempts or step.skipped}",
                            level="INFO" if step.achieved else "WARN")
+        log_camera_images(log, trace.images)
         log.log_document("replay", f"```\n{trace.summary}\n```")
     return Path(path)
 
