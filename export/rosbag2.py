@@ -37,6 +37,8 @@ messages are the recorded payloads verbatim. Payloads that fail their schema and
 
 from __future__ import annotations
 
+import base64
+import contextlib
 import re
 import shutil
 import time
@@ -216,8 +218,6 @@ def write_bag(path: str | Path, bag: str | Path, progress: Callable[[str], None]
         For a file the recorder cannot read (not MCAP, truncated, corrupt), a recording without
         pose messages, or an existing ``bag``.
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
     path, bag = Path(path), Path(bag)
     if bag.exists():
         raise ExportError(f"{bag}: already exists; remove it or choose another --out")
@@ -235,7 +235,40 @@ def write_bag(path: str | Path, bag: str | Path, progress: Callable[[str], None]
             (d.translation.x, d.translation.y, d.translation.z, d.rotation.x, d.rotation.y, d.rotation.z, d.rotation.w))
     summary.static_tf = bool(tfs) and all(len(v) == 1 for v in values.values())
 
-    # Beside its final name, in a folder of its own: the storage file takes the bag's name.
+    with _bag_writer(bag, ts, summary) as write:
+        if summary.static_tf:  # one latched message: the first of each pair, at the first tf's log time
+            first: dict[tuple[str, str], tuple] = {}
+            for m, d in tfs:
+                first.setdefault((d.parent_frame_id, d.child_frame_id), (m, d))
+            transforms = [build.transform(d, m.log_time_ns) for m, d in first.values()]
+            write("/tf_static", TF, tfs[0][0].log_time_ns, build.TFMessage(transforms=transforms), latched=True)
+        shown = time.monotonic()
+        for m, d, kind in _decoded(path):
+            if progress is not None and time.monotonic() - shown > PROGRESS_S:
+                shown = time.monotonic()
+                progress(f"{path}: {sum(summary.topics.values())} messages written")
+            if d is None:
+                skipped[m.topic] += 1
+            elif kind == "pose":
+                write(ros_topic(m.topic, kind), POSE, m.log_time_ns, build.pose(d, m.log_time_ns))
+            elif kind == "input":
+                write(ros_topic(m.topic, kind), JOY, m.log_time_ns, build.joy(d))
+            elif kind == "tf":
+                if not summary.static_tf:
+                    write("/tf", TF, m.log_time_ns, build.TFMessage(transforms=[build.transform(d, m.log_time_ns)]))
+            else:  # events, scene, the recorder's own records: the payload as it was recorded
+                write(ros_topic(m.topic, kind), STRING, m.log_time_ns, build.string(m.data))
+    summary.skipped = dict(skipped)
+    return summary
+
+
+@contextlib.contextmanager
+def _bag_writer(bag: Path, ts, summary: BagSummary):
+    """``write(topic, msgtype, log_time_ns, msg, latched=False)`` into a bag written beside its
+    final name, in a folder of its own (the storage file takes the bag's name), and renamed to
+    ``bag`` when the block ends without an error."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
     scratch = bag.with_name(f".{bag.name}.partial")
     if scratch.exists():
         shutil.rmtree(scratch)
@@ -254,30 +287,110 @@ def write_bag(path: str | Path, bag: str | Path, progress: Callable[[str], None]
                 writer.write(conn, log_time_ns, ts.serialize_cdr(msg, msgtype))
                 summary.topics[topic] = summary.topics.get(topic, 0) + 1
 
-            if summary.static_tf:  # one latched message: the first of each pair, at the first tf's log time
-                first: dict[tuple[str, str], tuple] = {}
-                for m, d in tfs:
-                    first.setdefault((d.parent_frame_id, d.child_frame_id), (m, d))
-                transforms = [build.transform(d, m.log_time_ns) for m, d in first.values()]
-                write("/tf_static", TF, tfs[0][0].log_time_ns, build.TFMessage(transforms=transforms), latched=True)
-            shown = time.monotonic()
-            for m, d, kind in _decoded(path):
-                if progress is not None and time.monotonic() - shown > PROGRESS_S:
-                    shown = time.monotonic()
-                    progress(f"{path}: {sum(summary.topics.values())} messages written")
-                if d is None:
-                    skipped[m.topic] += 1
-                elif kind == "pose":
-                    write(ros_topic(m.topic, kind), POSE, m.log_time_ns, build.pose(d, m.log_time_ns))
-                elif kind == "input":
-                    write(ros_topic(m.topic, kind), JOY, m.log_time_ns, build.joy(d))
-                elif kind == "tf":
-                    if not summary.static_tf:
-                        write("/tf", TF, m.log_time_ns, build.TFMessage(transforms=[build.transform(d, m.log_time_ns)]))
-                else:  # events, scene, the recorder's own records: the payload as it was recorded
-                    write(ros_topic(m.topic, kind), STRING, m.log_time_ns, build.string(m.data))
+            yield write
         partial.rename(bag)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    summary.skipped = dict(skipped)
+
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+POINT_CLOUD = "sensor_msgs/msg/PointCloud2"
+
+
+def robot_topic(topic: str) -> str:
+    """The ROS 2 topic of a robot-data topic (docs/export.md "rosbag2 from a replay")."""
+    if topic.endswith("/image"):
+        return ros_name(topic) + "/compressed"
+    if topic.endswith("/calibration"):
+        return ros_name(topic.rsplit("/", 1)[0] + "/camera_info")
+    return ros_name(topic)
+
+
+def write_robot_bag(path: str | Path, bag: str | Path, progress: Callable[[str], None] | None = None) -> BagSummary:
+    """Write a replay's robot data ``path`` (``teleop replay --robot-mcap``) as the rosbag2
+    directory ``bag`` (which must not exist): joint states and commands as
+    ``sensor_msgs/JointState``, end-effector poses as ``geometry_msgs/PoseStamped``, camera
+    frames as ``sensor_msgs/CompressedImage`` with their ``sensor_msgs/CameraInfo``, the cloth
+    as ``sensor_msgs/PointCloud2``, tf on ``/tf_static`` (the frames written once: ``table``,
+    ``garment``) and ``/tf``, and the action segments as ``std_msgs/String`` (their JSON).
+
+    Raises
+    ------
+    ExportError
+        For a file the reader cannot read, one that is not robot data, or an existing ``bag``.
+    """
+    import numpy as np
+
+    from teleop_aog.export.robot import is_robot_data
+    from teleop_aog.recorder.errors import RecorderError
+    from teleop_aog.recorder.messages import decode
+    from teleop_aog.recorder.reader import read_messages
+
+    path, bag = Path(path), Path(bag)
+    if bag.exists():
+        raise ExportError(f"{bag}: already exists; remove it or choose another --out")
+    if not is_robot_data(path):
+        raise ExportError(f"{path}: not a replay's robot data (no teleop.robot metadata)")
+    ts = _typestore()
+    build = _Builder(ts)
+    t = ts.types
+    summary = BagSummary(source=path, bag=bag)
+    try:
+        messages = list(read_messages(path))
+        tfs = [(m, decode("foxglove.FrameTransform", m.data)) for m in messages if m.topic == "robot/tf"]
+    except RecorderError as exc:
+        raise ExportError(str(exc)) from None
+    written = Counter(d.child_frame_id for _, d in tfs)
+    static = [(m, d) for m, d in tfs if written[d.child_frame_id] == 1]
+    summary.static_tf = bool(static)
+
+    def stamp(d: dict) -> int:
+        return int(d["timestamp"]["sec"]) * 1_000_000_000 + int(d["timestamp"]["nsec"])
+
+    with _bag_writer(bag, ts, summary) as write:
+        if static:
+            write("/tf_static", TF, static[0][0].log_time_ns,
+                  build.TFMessage(transforms=[build.transform(d, m.log_time_ns) for m, d in static]), latched=True)
+        shown = time.monotonic()
+        for m in messages:
+            if progress is not None and time.monotonic() - shown > PROGRESS_S:
+                shown = time.monotonic()
+                progress(f"{path}: {sum(summary.topics.values())} messages written")
+            topic, when = m.topic, m.log_time_ns
+            if topic == "robot/tf":
+                d = decode("foxglove.FrameTransform", m.data)
+                if written[d.child_frame_id] > 1:
+                    write("/tf", TF, when, build.TFMessage(transforms=[build.transform(d, when)]))
+                continue
+            if topic.endswith("/ee_pose"):
+                write(robot_topic(topic), POSE, when, build.pose(decode("foxglove.PoseInFrame", m.data), when))
+                continue
+            d = m.json()
+            header = build.header(stamp(d), d.get("frame_id", ""))
+            if topic in ("robot/joint_states", "robot/joint_commands"):
+                write(robot_topic(topic), JOINT_STATE, when, t[JOINT_STATE](
+                    header=header, name=list(d["name"]), position=np.array(d["position"], dtype=np.float64),
+                    velocity=np.array(d["velocity"], dtype=np.float64), effort=np.zeros(0, dtype=np.float64)))
+            elif topic.endswith("/image"):
+                data = np.frombuffer(base64.b64decode(d["data"]), dtype=np.uint8)
+                write(robot_topic(topic), COMPRESSED_IMAGE, when, t[COMPRESSED_IMAGE](header=header, format=d["format"], data=data))
+            elif topic.endswith("/calibration"):
+                roi = t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+                write(robot_topic(topic), CAMERA_INFO, when, t[CAMERA_INFO](
+                    header=header, height=d["height"], width=d["width"], distortion_model=d["distortion_model"],
+                    d=np.array(d["D"], dtype=np.float64), k=np.array(d["K"], dtype=np.float64),
+                    r=np.array(d["R"], dtype=np.float64), p=np.array(d["P"], dtype=np.float64),
+                    binning_x=0, binning_y=0, roi=roi))
+            elif topic == "robot/cloth":
+                data = np.frombuffer(base64.b64decode(d["data"]), dtype=np.uint8)
+                step = int(d["point_stride"])
+                fields = [t["sensor_msgs/msg/PointField"](name=f["name"], offset=f["offset"], datatype=f["type"], count=1)
+                          for f in d["fields"]]
+                write(robot_topic(topic), POINT_CLOUD, when, t[POINT_CLOUD](
+                    header=header, height=1, width=len(data) // step, fields=fields, is_bigendian=False,
+                    point_step=step, row_step=len(data), data=data, is_dense=True))
+            else:  # the action segments: the payload as it was written
+                write(robot_topic(topic), STRING, when, build.string(m.data))
     return summary

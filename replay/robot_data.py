@@ -34,7 +34,8 @@ at the 160 Hz step: every 6th cycle).
   sample ``world`` -> ``left_gripper`` / ``right_gripper`` and ``world`` -> ``<camera>_optical``
   for every camera (x right, y down, z into the picture, as Foxglove's images expect);
 - cloth: the cloth's node positions in ``world`` (float32 x, y, z per node); its triangles and
-  keypoint nodes are in the file's ``teleop.robot`` metadata;
+  keypoint nodes are in the file's ``teleop.robot`` metadata (with ``gripper_open_m``, a
+  finger joint's full opening, which the gripper states are fractions of);
 - actions: per executed action its label (the AOG's atomic action; for a replayed recording
   the learner's segmentation of it), start and end.
 
@@ -263,6 +264,7 @@ class RobotData:
             "camera_size": f"{c.cameras.width}x{c.cameras.height}", "renderer": self.summary.renderer or "",
             "cloth_triangles": json.dumps(np.asarray(model.triangles).tolist()),
             "cloth_keypoints": json.dumps({k: int(v) for k, v in sorted(model.keypoints.items())}),
+            "gripper_open_m": repr(max(abs(j.upper) for j in self._cameras.robot.finger_joints["left"])),
         })
         self._start_ns = None
         driver.add_observer(self._sample, 1.0 / c.hz)

@@ -1,8 +1,9 @@
-"""Export recordings as ROS 2 bags or a LeRobotDataset v3.0 (docs/export.md).
+"""Export recordings, or a replay's robot data, as ROS 2 bags or a LeRobotDataset v3.0 (docs/export.md).
 
     teleop export fixtures/recordings/t-shirt/F_000.mcap --format rosbag2 --out /tmp/bags
     teleop export fixtures/recordings/t-shirt/ --format rosbag2 --out /tmp/bags --quiet
     teleop export fixtures/recordings/t-shirt/ --format lerobot --out /tmp/tshirt-dataset --fps 30
+    teleop export out/robot/ --format lerobot --out /tmp/baxter-dataset    # teleop replay --robot-mcap out/robot
 
 ``--format rosbag2``: one rosbag2 directory (``metadata.yaml`` and MCAP storage with ros2msg
 schemas and CDR payloads) per recording file: ``DIR/<name>`` for a file, the same tree under
@@ -15,8 +16,15 @@ HUMAN's data, a stand-in: observation.state = the head's and controllers' poses 
 action = the controllers' poses and grips of the next frame, observation.environment_state =
 the garment's keypoints (one garment per dataset), and per frame the atomic action the
 learner's segmentation puts it in (``subtask_index``, meta/subtasks.parquet); no cameras.
-The robot-side export (Baxter's joint states and commands, its cameras, from a replay) comes
-with the replay's ``--robot-mcap``. Any bad file stops it before anything is written (exit 2).
+Any bad file stops it before anything is written (exit 2).
+
+A replay's robot data (``teleop replay --robot-mcap DIR``: its files carry a ``teleop.robot``
+record) is exported as the ROBOT's side: rosbag2 with sensor_msgs/JointState (states and
+commands), geometry_msgs/PoseStamped (end effectors), sensor_msgs/CompressedImage and
+CameraInfo (cameras), sensor_msgs/PointCloud2 (cloth), tf and the action segments; lerobot with
+observation.state = Baxter's 14 arm joints and 2 grippers, action = the commanded targets of
+the next frame, observation.images.<camera>, the cloth's keypoints as environment state, and
+the action segments as subtasks. A dataset holds recordings or robot data, not both.
 """
 
 from __future__ import annotations
@@ -26,11 +34,12 @@ import sys
 import time
 from pathlib import Path
 
-HELP = "export recordings as ROS 2 bags (rosbag2) or a LeRobotDataset v3.0 (lerobot; the human's data for now)"
+HELP = "export recordings or a replay's robot data (--robot-mcap) as ROS 2 bags (rosbag2) or a LeRobotDataset v3.0 (lerobot)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", nargs="+", metavar="FILE|DIR", help="recordings, or directories searched for *.mcap")
+    parser.add_argument("path", nargs="+", metavar="FILE|DIR",
+                        help="recordings or robot data, or directories searched for *.mcap")
     parser.add_argument("--format", required=True, choices=("rosbag2", "lerobot"), help="what to write")
     parser.add_argument("--out", required=True, metavar="DIR", type=Path,
                         help="rosbag2: the folder for the bags; lerobot: the dataset's root (new or empty)")
@@ -43,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _bags(args: argparse.Namespace, say) -> int:
     from teleop_aog.export.errors import ExportError
-    from teleop_aog.export.rosbag2 import write_bag
+    from teleop_aog.export.robot import is_robot_data
+    from teleop_aog.export.rosbag2 import write_bag, write_robot_bag
     from teleop_aog.recorder.errors import RecorderError
     from teleop_aog.recorder.reader import find_recordings
 
@@ -63,7 +73,7 @@ def _bags(args: argparse.Namespace, say) -> int:
     for i, (f, bag) in enumerate(jobs, 1):
         t = time.monotonic()
         try:
-            summary = write_bag(f, bag, progress=say)
+            summary = (write_robot_bag if is_robot_data(f) else write_bag)(f, bag, progress=say)
         except ExportError as exc:
             problems.append(str(exc))
             continue
@@ -83,6 +93,7 @@ def _dataset(args: argparse.Namespace, say) -> int:
     from teleop_aog.export.errors import ExportError
     from teleop_aog.export.human import episodes_of
     from teleop_aog.export.lerobot import write_dataset
+    from teleop_aog.export.robot import episode_of, is_robot_data
     from teleop_aog.recorder.errors import RecorderError
     from teleop_aog.recorder.reader import find_recordings
 
@@ -92,17 +103,25 @@ def _dataset(args: argparse.Namespace, say) -> int:
         files = find_recordings(args.path)
     except RecorderError as exc:
         raise ExportError(str(exc)) from None
+    robot = {f: is_robot_data(f) for f in files}
+    if len(set(robot.values())) > 1:
+        one, other = (next(f for f in files if robot[f] == kind) for kind in (True, False))
+        raise ExportError(f"{one} is a replay's robot data and {other} a recording: a dataset holds one or the other")
     episodes = []
     for i, f in enumerate(files, 1):
-        found = episodes_of(f, fps=args.fps, task=args.task, scene_info=args.scene_info)
+        if robot[f]:
+            found = [episode_of(f, fps=args.fps, task=args.task)]
+        else:
+            found = episodes_of(f, fps=args.fps, task=args.task, scene_info=args.scene_info)
         if episodes and found and list(found[0].env_state_names) != list(episodes[0].env_state_names):
             raise ExportError(f"{f}: another garment than {files[0]}'s: a dataset holds one garment "
                               "(its keypoints are the environment state)")
         episodes += found
         say(f"[{i}/{len(files)}] {f}: {len(found)} episode{'s' * (len(found) != 1)}, {sum(map(len, found))} frames")
     summary = write_dataset(args.out, episodes, progress=say)
+    cameras = f", cameras {', '.join(summary.cameras)}" if summary.cameras else ""
     print(f"wrote a LeRobotDataset v3.0 at {summary.root}: {summary.episodes} episode{'s' * (summary.episodes != 1)}, {summary.frames} frames "
-          f"at {args.fps} fps, {len(summary.tasks)} task{'s' * (len(summary.tasks) != 1)}, {len(summary.subtasks)} subtasks")
+          f"at {args.fps} fps, {len(summary.tasks)} task{'s' * (len(summary.tasks) != 1)}, {len(summary.subtasks)} subtasks{cameras}")
     return 0
 
 
