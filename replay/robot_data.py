@@ -26,8 +26,8 @@ at the 160 Hz step: every 6th cycle).
   finger joints), positions (rad, m) and velocities, as the simulation holds them;
 - joint commands: the 14 arm joints' commanded positions and velocities (the driver's
   :meth:`~robot.driver.Driver.joint_state`), then ``left_gripper`` and ``right_gripper``: 1
-  closed, 0 open (the finger opening commanded; the fingers are placed kinematically, so the
-  command is reached in the same cycle);
+  closed, 0 open (the simulated gripper is commanded fully open or closed, and its fingers are
+  placed there kinematically each cycle: the command is read off the fingers' state);
 - end-effector poses: each fingertip link (``<arm>_gripper``) in ``world`` (the pybullet
   world, Baxter's base at its origin; docs/robot.md "Frames");
 - tf: ``world`` -> ``table`` and ``world`` -> ``garment`` once (at the first sample), then per
@@ -351,9 +351,9 @@ class RobotData:
             cmd_names += [j.name for j in cams.robot.arm_joints[arm]]
             cmd_q += np.asarray(q, dtype=float).tolist()
             cmd_dq += np.asarray(dq, dtype=float).tolist()
-        for arm in ARMS:
+        for arm in ARMS:  # the gripper is commanded fully open or closed
             cmd_names.append(f"{arm}_gripper")
-            cmd_q.append(grip[arm])
+            cmd_q.append(float(round(grip[arm])))
             cmd_dq.append(0.0)
         self._write(JOINT_COMMANDS, "teleop.JointState", t,
                     {"timestamp": stamp, "name": cmd_names, "position": cmd_q, "velocity": cmd_dq})

@@ -135,7 +135,8 @@ class SimCameras:
         with quiet_stdout():
             self.client = p.connect(p.DIRECT)
         try:
-            self.robot = baxter_mod.load(self.client)
+            with quiet_output():  # the URDF importer's warnings are C-level output
+                self.robot = baxter_mod.load(self.client)
             centre, half = workspace.table_box()
             shape = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=list(_TABLE_RGBA),
                                         physicsClientId=self.client)

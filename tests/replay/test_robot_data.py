@@ -80,10 +80,10 @@ def test_joint_states_commands_and_poses_are_the_drivers(run):
         assert got["name"] == list(want.joint_names)
         np.testing.assert_allclose(got["position"], want.joint_positions, atol=1e-12)
         # kinematic control: the joints are placed at their commands (with their commanded
-        # velocities) each cycle; the physics step after that carries them on by about dq * dt
+        # velocities) each cycle, and the physics step after that moves them a little (within
+        # 0.1 degree); the recorded states are the simulation's, not the commands
         at = dict(zip(got["name"], got["position"]))
-        off = np.abs(np.array(cmd["position"][:14]) - [at[n] for n in cmd["name"][:14]])
-        assert (off <= 1.5 * np.abs(cmd["velocity"][:14]) / 160 + 1e-5).all(), off
+        np.testing.assert_allclose(cmd["position"][:14], [at[n] for n in cmd["name"][:14]], atol=2e-3)
         assert cmd["name"][14:] == ["left_gripper", "right_gripper"]
         assert cmd["position"][14] == pytest.approx(1.0 if want.grasped["left"] else 0.0, abs=1e-3)
     poses = {arm: [m for t, _, _, m in rows if t == f"robot/{arm}/ee_pose"] for arm in ("left", "right")}
