@@ -195,8 +195,8 @@ def episode_of(path: str | Path, *, fps: int = 30, task: str | None = None) -> L
     arm_cols = _columns(s.state_names, STATE_NAMES[:14], path, "joint states")
     finger_cols = {arm: _columns(s.state_names, list(FINGERS[arm]), path, "joint states") for arm in ARMS}
     q = _interp(s.state_t, s.state_q[:, arm_cols], at)
-    grip = [np.clip(1.0 - np.abs(_interp(s.state_t, s.state_q[:, finger_cols[arm]], at)).mean(axis=1) / open_m, 0.0, 1.0)
-            for arm in ARMS]
+    closure = np.column_stack([1.0 - np.abs(s.state_q[:, finger_cols[arm]]).mean(axis=1) / open_m for arm in ARMS])
+    grip = list(np.clip(_interp(s.state_t, closure, at), 0.0, 1.0).T)
     state = np.column_stack([q] + grip)
     next_at = np.minimum(at + NS // fps, t1)
     next_at[-1] = at[-1]
