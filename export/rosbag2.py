@@ -375,7 +375,8 @@ def write_robot_bag(path: str | Path, bag: str | Path, progress: Callable[[str],
                     velocity=np.array(d["velocity"], dtype=np.float64), effort=np.zeros(0, dtype=np.float64)))
             elif topic.endswith("/image"):
                 data = np.frombuffer(base64.b64decode(d["data"]), dtype=np.uint8)
-                write(robot_topic(topic), COMPRESSED_IMAGE, when, t[COMPRESSED_IMAGE](header=header, format=d["format"], data=data))
+                write(robot_topic(topic), COMPRESSED_IMAGE, when,
+                      t[COMPRESSED_IMAGE](header=header, format=d["format"], data=data))
             elif topic.endswith("/calibration"):
                 roi = t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
                 write(robot_topic(topic), CAMERA_INFO, when, t[CAMERA_INFO](

@@ -121,7 +121,8 @@ def _dataset(args: argparse.Namespace, say) -> int:
     summary = write_dataset(args.out, episodes, progress=say)
     cameras = f", cameras {', '.join(summary.cameras)}" if summary.cameras else ""
     print(f"wrote a LeRobotDataset v3.0 at {summary.root}: {summary.episodes} episode{'s' * (summary.episodes != 1)}, {summary.frames} frames "
-          f"at {args.fps} fps, {len(summary.tasks)} task{'s' * (len(summary.tasks) != 1)}, {len(summary.subtasks)} subtasks{cameras}")
+          f"at {args.fps} fps, {len(summary.tasks)} task{'s' * (len(summary.tasks) != 1)}, "
+          f"{len(summary.subtasks)} subtasks{cameras}")
     return 0
 
 

@@ -150,7 +150,8 @@ def _run_live(args: argparse.Namespace) -> int:
         raise ReplayError(f"--live follows a rig: it takes no {args.source!r} (stream a recording with teleop stream)")
     options = LiveOptions(rig=args.rig, clutch=args.clutch, gripper=args.gripper, stall_s=args.stall,
                           duration_s=args.duration,
-                          nodes=LIVE_NODES if args.nodes is None else args.nodes, rrd=None if args.no_rrd else args.rrd, serve=args.serve,
+                          nodes=LIVE_NODES if args.nodes is None else args.nodes,
+                          rrd=None if args.no_rrd else args.rrd, serve=args.serve,
                           zenoh=ZenohOptions.from_args(args))
 
     def started(message: str) -> None:
