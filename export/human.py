@@ -1,9 +1,9 @@
 """The human's side of a recording as LeRobot episodes: the stand-in for a robot's data.
 
-A LeRobot policy learns a robot's actions from a robot's observations. Until a replay can write
-its robot side (joint states and commands, cameras: ``--robot-mcap``, issue 26), the export
-from a recording is the demonstrator's own: what the headset tracked, at ``fps`` frames a
-second (docs/export.md "LeRobot"):
+A LeRobot policy learns a robot's actions from a robot's observations; a replay's robot data
+(``--robot-mcap``, :mod:`teleop_aog.export.robot`) has those. The export from a recording is the
+demonstrator's own: what the headset tracked, at ``fps`` frames a second (docs/export.md
+"LeRobot"):
 
 - ``observation.state`` (23): ``head``, ``left`` and ``right`` poses as recorded (frame
   ``vr_world``), each ``x, y, z`` (m) and the quaternion ``qx, qy, qz, qw``, then

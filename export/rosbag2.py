@@ -1,5 +1,6 @@
-"""A recording as a rosbag2 directory: ``metadata.yaml`` and one MCAP file with ``ros2msg``
-schemas and CDR payloads, which ``ros2 bag``, ``rosbags`` and Foxglove read.
+"""A recording, or a replay's robot data (:func:`write_robot_bag`), as a rosbag2 directory:
+``metadata.yaml`` and one MCAP file with ``ros2msg`` schemas and CDR payloads, which
+``ros2 bag``, ``rosbags`` and Foxglove read.
 
 One bag per recording file: a file is one episode (the recorder writes
 ``<scene>_<episode>.mcap``), so a bag keeps that name and a session directory becomes a
