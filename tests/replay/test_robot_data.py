@@ -14,6 +14,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from helpers_rerun import read_rrd
 from helpers_robot import CAMERA_HZ, CAMERAS, HZ, LABEL, SIZE, robot_run
 from mcap.reader import make_reader
 from PIL import Image
@@ -153,8 +154,8 @@ def towel_model(tmp_path_factory, teleop) -> Path:
 
 
 def test_a_model_replay_writes_its_robot_data_with_the_executed_actions(towel_model, tmp_path, teleop):
-    out = tmp_path / "robot"
-    done = teleop("replay", str(towel_model), "--open-loop", "--nodes", "40", "--no-rrd", "--json",
+    out, rrd = tmp_path / "robot", tmp_path / "replay.rrd"
+    done = teleop("replay", str(towel_model), "--open-loop", "--nodes", "40", "--rrd", str(rrd), "--json",
                   "--robot-mcap", str(out), "--cameras", "right_wrist", "--camera-hz", "1", "--camera-size", "32x24",
                   timeout=600)
     assert done.returncode == 0, done.stderr
@@ -166,6 +167,10 @@ def test_a_model_replay_writes_its_robot_data_with_the_executed_actions(towel_mo
     actions = [m["label"] for t, _, _, m in rows if t == "robot/actions"]
     assert actions == [a["label"] for a in report["actions"] if not a["skipped"]] == report["sequence"]
     assert metadata["teleop.robot"]["mode"] == "open-loop" and metadata["teleop.robot"]["task"] == "fold the towel"
+    # the same frames in the rerun recording, as encoded images at their sim times
+    jpegs = [base64.b64decode(m["data"]) for t, _, _, m in rows if t == "robot/cameras/right_wrist/image"]
+    logged = read_rrd(rrd, {"/cameras/right_wrist"})["/cameras/right_wrist"]
+    assert [bytes(bytearray(blob[0])) for blob in logged["EncodedImage:blob"]] == jpegs
     again = teleop("replay", str(towel_model), "--open-loop", "--no-rrd", "--robot-mcap", str(out))
     assert again.returncode == 2 and "already exists" in again.stderr and len(again.stderr.strip().splitlines()) == 1
 
