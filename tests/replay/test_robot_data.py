@@ -202,3 +202,31 @@ def test_bad_robot_data_options_are_one_line_and_exit_2(args, message, tmp_path,
     res = teleop.main("replay", str(TOWEL), "--no-rrd", *[str(tmp_path / a) if a == "X" else a for a in args])
     assert res.returncode == 2, res.stderr
     assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
+def test_a_directory_of_recordings_writes_one_file_each_with_the_learned_segments(tmp_path, teleop):
+    import shutil
+
+    from teleop_aog.learner.episode import load_episode
+    from teleop_aog.learner.segment import segment
+
+    src = tmp_path / "session"
+    src.mkdir()
+    shutil.copy(TOWEL, src / TOWEL.name)
+    out = tmp_path / "robot"
+    done = teleop("replay", str(src), "--nodes", "40", "--rate", "4", "--no-rrd", "--json", "--robot-mcap", str(out),
+                  "--robot-hz", "20", timeout=900)
+    assert done.returncode == 0, done.stderr
+    (report,) = json.loads(done.stdout)  # a directory: a list, one report a recording
+    path = out / TOWEL.with_suffix(".mcap").name
+    assert report["robot_mcap"]["path"] == str(path)
+    _, rows, metadata = _read(path)
+    assert metadata["teleop.robot"]["mode"] == "recording" and metadata["teleop.robot"]["source"] == str(src / TOWEL.name)
+    actions = [m for t, _, _, m in rows if t == "robot/actions"]
+    assert [a["label"] for a in actions] == [a.label for a in segment(load_episode(TOWEL))] == ["bottom_left+bottom_right"]
+    # the segment spans the grasp on the playback: both grippers are closed at its middle, open before it
+    start, end = _ns(actions[0]["start"]), _ns(actions[0]["end"])
+    commands = [(lt, m) for t, _, lt, m in rows if t == "robot/joint_commands"]
+    middle = min(commands, key=lambda c: abs(c[0] - (start + end) / 2))[1]
+    assert middle["position"][14:] == [1.0, 1.0]
+    assert commands[0][1]["position"][14:] == [0.0, 0.0] and commands[0][0] < start
