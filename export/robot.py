@@ -34,17 +34,8 @@ import numpy as np
 
 from teleop_aog.export.errors import ExportError
 from teleop_aog.export.lerobot import LeRobotEpisode
+from teleop_aog.recorder.robot_format import ACTIONS, ARMS, CLOTH, JOINT_COMMANDS, JOINT_STATES, KIND, image_camera
 
-#: The metadata record that makes a file a replay's robot data, and its topics (as
-#: ``replay.robot_data`` writes them; tests/export/test_robot.py checks both agree).
-KIND = "teleop.robot"
-JOINT_STATES = "robot/joint_states"
-JOINT_COMMANDS = "robot/joint_commands"
-ACTIONS = "robot/actions"
-TF = "robot/tf"
-CLOTH = "robot/cloth"
-IMAGE_PREFIX, IMAGE_SUFFIX = "robot/cameras/", "/image"
-ARMS = ("left", "right")
 ARM_JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 STATE_NAMES = [f"{arm}_{j}" for arm in ARMS for j in ARM_JOINTS] + [f"{arm}_gripper" for arm in ARMS]
 FINGERS = {arm: (f"{arm[0]}_gripper_l_finger_joint", f"{arm[0]}_gripper_r_finger_joint") for arm in ARMS}
@@ -107,7 +98,8 @@ def read_robot_data(path: str | Path) -> RobotStreams:
         states, commands, cloth, actions = [], [], [], []
         for m in read_messages(path):
             topic = m.topic
-            if topic not in (JOINT_STATES, JOINT_COMMANDS, CLOTH, ACTIONS) and not topic.endswith(IMAGE_SUFFIX):
+            camera = image_camera(topic)
+            if topic not in (JOINT_STATES, JOINT_COMMANDS, CLOTH, ACTIONS) and camera is None:
                 continue
             d = m.json()
             if topic == JOINT_STATES:
@@ -119,8 +111,7 @@ def read_robot_data(path: str | Path) -> RobotStreams:
                 cloth.append((ns_of(d["timestamp"]), v))
             elif topic == ACTIONS:
                 actions.append((ns_of(d["start"]), ns_of(d["end"]), d["label"]))
-            elif topic.startswith(IMAGE_PREFIX):
-                camera = topic[len(IMAGE_PREFIX):-len(IMAGE_SUFFIX)]
+            elif camera is not None:
                 out.images.setdefault(camera, []).append((ns_of(d["timestamp"]), base64.b64decode(d["data"])))
     except RecorderError as exc:
         raise ExportError(str(exc)) from None

@@ -22,10 +22,8 @@ from mcap.reader import make_reader
 from PIL import Image
 
 from teleop_aog.cli import main
-from teleop_aog.export import robot as export_robot
 from teleop_aog.export.robot import IDLE, STATE_NAMES
 from teleop_aog.fixtures import recordings
-from teleop_aog.replay import robot_data as replay_robot
 
 FPS = 10
 NS = 1_000_000_000
@@ -102,10 +100,11 @@ def _expected_frames(path: Path, fps: int) -> dict:
             "action": action, "subtasks": subtasks, "images": images}
 
 
-def test_the_format_constants_are_the_writers():
-    for name in ("KIND", "JOINT_STATES", "JOINT_COMMANDS", "ACTIONS", "TF", "CLOTH"):
-        assert getattr(export_robot, name) == getattr(replay_robot, name), name
-    assert replay_robot.image_topic("head") == export_robot.IMAGE_PREFIX + "head" + export_robot.IMAGE_SUFFIX
+def test_an_image_topic_names_its_camera():
+    from teleop_aog.recorder.robot_format import calibration_topic, image_camera, image_topic
+
+    assert [image_camera(image_topic(c)) for c in ("head", "left_wrist")] == ["head", "left_wrist"]
+    assert image_camera(calibration_topic("head")) is None and image_camera("robot/cameras//image") is None
 
 
 def test_the_dataset_holds_the_robots_joints_commands_and_subtasks(dataset, robot_dir):
