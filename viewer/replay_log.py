@@ -250,9 +250,7 @@ def log_camera_images(log: ReplayLog, images: dict[str, list[tuple[float, bytes]
     """Each camera's JPEG frames as ``cameras/<camera>`` (rerun ``EncodedImage``) at their sim times."""
     for camera, frames in sorted(images.items()):
         if frames:
-            times = np.array([t for t, _ in frames], dtype=float)
-            log._send(f"cameras/{camera}", times, rr.EncodedImage.columns(
-                blob=[data for _, data in frames], media_type=["image/jpeg"] * len(frames)))
+            log.log_images(f"cameras/{camera}", [t for t, _ in frames], [data for _, data in frames])
 
 
 def log_replay(path: Path, trace: ReplayTrace) -> Path:

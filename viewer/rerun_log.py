@@ -326,12 +326,13 @@ class _Logged:
     series: dict[str, int] = field(default_factory=dict)
     texts: dict[str, set[str]] = field(default_factory=lambda: {"log": set(), "document": set()})
     graphs: dict[str, tuple[float, float, float, float]] = field(default_factory=dict)
+    images: set[str] = field(default_factory=set)
     timed: bool = False
 
     def key(self) -> tuple:
         return (tuple(sorted(self.roots)), tuple(sorted(self.series.items())),
                 tuple(sorted((k, tuple(sorted(v))) for k, v in self.texts.items())), tuple(sorted(self.graphs.items())),
-                self.timed)
+                tuple(sorted(self.images)), self.timed)
 
 
 class ReplayLog:
@@ -466,15 +467,17 @@ class ReplayLog:
         """The blueprint for what was logged.
 
         Left (3/5 of the width), the operator view above the AOG (4:3); right, the view from
-        above, the plots in tabs (metrics and other groups first, then the joints) and the text
-        logs and documents in tabs (5:3:3). Each 3D eye is fitted to its view's shape in a
+        above, the plots in tabs (metrics and other groups first, then the joints), the camera
+        images in tabs (if any) and the text logs and documents in tabs (5:3:3, or 5:3:3:3). Each 3D eye is fitted to its view's shape in a
         :data:`VIEWPORT`-sized window. The time panel opens on ``sim_time``, in seconds
         (hidden for static data).
         """
         import rerun.blueprint as rrb
 
         graphs, plots, texts = self._graph_views(), self._plot_views(), self._text_views()
-        rest = ([rrb.Tabs(*plots)] if plots else []) + ([rrb.Tabs(*texts)] if texts else [])
+        images = [rrb.Spatial2DView(origin=f"/{e}", name=e.split("/")[-1]) for e in sorted(self._logged.images)]
+        rest = ([rrb.Tabs(*plots)] if plots else []) + ([rrb.Tabs(*images)] if images else []) + \
+            ([rrb.Tabs(*texts)] if texts else [])
         if "world" in self._logged.roots:
             framed = self._framing is not None
             left_shares, right_shares = [4] + [3] * len(graphs), [5] * framed + [3] * len(rest)
@@ -554,6 +557,13 @@ class ReplayLog:
                                                        TextLogColumn("Body")])
         texts = [rrb.TextLogView(origin=f"/{e}", name=e, columns=columns) for e in sorted(self._logged.texts["log"])]
         return texts + [rrb.TextDocumentView(origin=f"/{e}", name=e) for e in sorted(self._logged.texts["document"])]
+
+    def log_images(self, entity: str, times_s, jpegs: Sequence[bytes]) -> None:
+        """JPEG pictures (a camera's frames) at ``times_s`` (T,), s of sim time; shown in a 2D
+        view of their own, named after the entity's last part."""
+        self._logged.images.add(entity.strip("/"))
+        self._send(entity, np.asarray(times_s, dtype=np.float64),
+                   rr.EncodedImage.columns(blob=list(jpegs), media_type=["image/jpeg"] * len(jpegs)))
 
     def _note(self, entity: str, *, timed: bool = False) -> None:
         path = entity.strip("/")

@@ -14,7 +14,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-from helpers_rerun import read_rrd
+from helpers_rerun import blueprint_views, read_rrd
 from helpers_robot import CAMERA_HZ, CAMERAS, HZ, LABEL, SIZE, robot_run
 from mcap.reader import make_reader
 from PIL import Image
@@ -171,6 +171,8 @@ def test_a_model_replay_writes_its_robot_data_with_the_executed_actions(towel_mo
     jpegs = [base64.b64decode(m["data"]) for t, _, _, m in rows if t == "robot/cameras/right_wrist/image"]
     logged = read_rrd(rrd, {"/cameras/right_wrist"})["/cameras/right_wrist"]
     assert [bytes(bytearray(blob[0])) for blob in logged["EncodedImage:blob"]] == jpegs
+    views = blueprint_views(rrd)  # each camera in a view of its own
+    assert views["right_wrist"]["class"] == "2D" and views["right_wrist"]["origin"] == "/cameras/right_wrist", views
     again = teleop("replay", str(towel_model), "--open-loop", "--no-rrd", "--robot-mcap", str(out))
     assert again.returncode == 2 and "already exists" in again.stderr and len(again.stderr.strip().splitlines()) == 1
 
