@@ -26,7 +26,8 @@ did (:class:`study.results.VirtualStats`).
 Generalization (Fig. 9-10): replication 0's scene-F knowledge executed once, unperturbed, on
 the t-shirt and on each unseen garment (trousers, shorts, dress, towel).
 
-Demonstrations, learning and trials run in ``workers`` processes (:class:`JobPool`), each trial with its
+Demonstrations, learning and trials run where :mod:`study.executor` says (by default a local cluster of
+``workers`` processes; :class:`study.executor.JobPool`), each trial with its
 own pybullet client; the models reach the workers as ``model.json`` files (JSON on disk, no
 pickle). The options and results are the plain types of :mod:`study.results`; the
 statistics and the report are :mod:`study.stats` and :mod:`study.report`.
@@ -48,6 +49,7 @@ import numpy as np
 
 from teleop_aog.replay.physical import physical_description
 from teleop_aog.study.errors import StudyError
+from teleop_aog.study.executor import ExecutorConfig, JobPool, Progress
 from teleop_aog.study.results import (
     CONDITIONS,
     FORMAT,
@@ -498,37 +500,6 @@ def trial_specs(cfg: StudyConfig, model_paths: dict[tuple[int, str], Path]) -> l
     return specs
 
 
-class Progress:
-    """A one-line progress display on stderr (``\\r``-updated on a terminal, a line per
-    update otherwise); silent when ``quiet``."""
-
-    def __init__(self, total: int, quiet: bool = False, what: str = "study"):
-        self.total, self.done, self.quiet, self.what = total, 0, quiet, what
-        self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-
-    def update(self, what: str) -> None:
-        self.done += 1
-        if self.quiet:
-            return
-        elapsed = time.perf_counter() - self.t0
-        eta = elapsed / self.done * (self.total - self.done)
-        line = f"{self.what}: {self.done}/{self.total} {what}  elapsed {_mmss(elapsed)}, eta {_mmss(eta)}"
-        end = "\n" if (not self.tty or self.done == self.total) else ""
-        print(("\r\x1b[K" if self.tty else "") + line, end=end, file=sys.stderr, flush=True)
-
-
-def _mmss(seconds: float) -> str:
-    return f"{int(seconds // 60)}:{int(seconds % 60):02d}"
-
-
-def _init_worker() -> None:
-    """Load pybullet in a worker, once, before its first job."""
-    # The module, not pybullet itself: importing robot.sim imports pybullet with its build
-    # banner silenced, which would otherwise land in the study's output.
-    import teleop_aog.robot.sim  # noqa: F401
-
-
 def _progress_line(result: TrialResult) -> str:
     if result.kind == "scene":
         tag = f"{result.scene} r{result.replication}#{result.trial}{' fallback' if result.condition == 'fallback' else ''}"
@@ -537,45 +508,17 @@ def _progress_line(result: TrialResult) -> str:
     return f"{tag} {result.outcome.status} U={result.outcome.utility:.2f} ({result.wall_s:.0f} s)"
 
 
-class JobPool:
-    """``workers`` processes (:func:`utils.pool.worker_pool`; in-process for 1) that map a job
-    function over jobs, keeping the jobs' order, with a progress line per finished job."""
-
-    def __init__(self, workers: int):
-        self.workers, self.pool = workers, None
-
-    def __enter__(self) -> JobPool:
-        if self.workers > 1:
-            from teleop_aog.utils.pool import worker_pool
-
-            self.pool = worker_pool(self.workers, initializer=_init_worker)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(cancel_futures=True)
-
-    def map(self, fn, jobs: list, progress: Progress, describe) -> list:
-        if self.pool is None:
-            out = []
-            for job in jobs:
-                out.append(fn(job))
-                progress.update(describe(out[-1]))
-            return out
-        from concurrent.futures import as_completed
-
-        done: list = [None] * len(jobs)
-        futures = {self.pool.submit(fn, job): i for i, job in enumerate(jobs)}
-        for fut in as_completed(futures):
-            done[futures[fut]] = fut.result()
-            progress.update(describe(done[futures[fut]]))
-        return done
-
-
-def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False) -> list[TrialResult]:
-    """Run ``specs`` over ``workers`` processes (in-process for 1); results in spec order."""
-    with JobPool(workers) as pool:
+def run_trials(specs: list[TrialSpec], workers: int, quiet: bool = False,
+               executor: ExecutorConfig = ExecutorConfig()) -> list[TrialResult]:
+    """Run ``specs`` on ``workers`` processes (in-process for 1) or ``executor``'s cluster; results in spec order."""
+    with JobPool(workers, executor, shared=_shared_dirs(specs)) as pool:
         return pool.map(run_trial, specs, Progress(len(specs), quiet), _progress_line)
+
+
+def _shared_dirs(specs: list[TrialSpec]) -> tuple[Path, ...]:
+    """The folders of the trials' files: their models' and pictures' common folder."""
+    paths = [p for s in specs for p in (s.model_path, s.image) if p is not None]
+    return (Path(os.path.commonpath([str(Path(p).resolve().parent) for p in paths])),) if paths else ()
 
 
 # -- the study -----------------------------------------------------------------------------
@@ -640,12 +583,13 @@ def load_results(path: Path) -> StudyResults:
         raise StudyError(f"{path}: an incomplete study results file ({type(exc).__name__}: {exc})") from None
 
 
-def run_study(cfg: StudyConfig) -> StudyResults:
+def run_study(cfg: StudyConfig, executor: ExecutorConfig = ExecutorConfig()) -> StudyResults:
     """The whole study: demonstrations, knowledge, trials, statistics, ``report.md``.
 
     Writes into ``cfg.out``: ``demos/rep<r>/`` (unless ``--from``), ``models/rep<r>/model_<S>.json``,
     ``figures/``, ``report.md`` and ``results.json`` (every trial, plain JSON; its timing also
-    counts the report, which states the time before it). Returns the results.
+    counts the report, which states the time before it). Returns the results. The jobs run
+    where ``executor`` says (:mod:`study.executor`; default a local cluster of ``cfg.workers``).
     """
     from teleop_aog.study.report import write_report
 
@@ -654,14 +598,15 @@ def run_study(cfg: StudyConfig) -> StudyResults:
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    with JobPool(cfg.workers) as pool:
+    shared = (out,) if cfg.from_dir is None else (out, Path(cfg.from_dir))
+    with JobPool(cfg.workers, executor, shared) as pool:
         virtual = synthesize(cfg, pool)
         t_synth = time.perf_counter() - t0
         summaries = [dataclasses.replace(m, virtual=virtual.get((m.replication, m.scene))) for m in learn_all(cfg, pool)]
         t_learn = time.perf_counter() - t0 - t_synth
         model_paths = {(m.replication, m.scene): out / "models" / f"rep{m.replication}" / f"model_{m.scene}.json" for m in summaries}
         specs = trial_specs(cfg, model_paths)
-        _say(cfg, f"{len(specs)} robot executions on {cfg.workers} worker(s)")
+        _say(cfg, f"{len(specs)} robot executions on {pool.description}")
         trials = pool.map(run_trial, specs, Progress(len(specs), cfg.quiet), _progress_line)
     t_trials = time.perf_counter() - t0 - t_synth - t_learn
     results = StudyResults(config=cfg, size_perturbed=size_perturbation_supported(), models=tuple(summaries),

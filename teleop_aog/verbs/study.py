@@ -5,6 +5,7 @@
     teleop study --scenes A,F --replications 2 --demos 4 --trials 1 --out /tmp/small
     teleop study --from /tmp/study/demos --replications 6 --out /tmp/study2   # reuse rep0..rep5 of a run
     teleop study --report-only --out /tmp/study       # rebuild report.md and the figures from results.json
+    teleop study --cluster tls://10.0.0.1:8786 --out /shared/study   # on a Dask cluster's workers (docs/study.md)
 
 Per replication (its own seed: subjects, virtual garment, demonstrations, learning) and scene:
 demonstrations by virtual humans folding the scene's virtual cloth (simulated at its physics
@@ -14,7 +15,8 @@ replication); with the ablation the first trial(s) also run with the robot's scr
 The paper's Wilcoxon and Friedman tests run on the replications' mean utilities, with effect
 sizes and bootstrap 95 % CIs; replication 0's scene-F knowledge is also tried on trousers,
 shorts, dress and towel. Writes OUT/report.md, OUT/results.json, OUT/stats.json, OUT/figures/,
-OUT/models/, OUT/demos/ (docs/study.md).
+OUT/models/, OUT/demos/ (docs/study.md). The jobs run on a local Dask cluster of --workers
+processes, or with --cluster on an existing cluster's workers (mutual TLS beyond loopback).
 """
 
 from __future__ import annotations
@@ -47,7 +49,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-generalization", action="store_true", help="skip the generalization runs")
     parser.add_argument("--report-only", action="store_true", help="rebuild OUT/report.md and figures from OUT/results.json")
     parser.add_argument("--out", required=True, metavar="DIR", help="where to write report.md and the rest")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    group = parser.add_argument_group("where the jobs run (default: a local Dask cluster of --workers processes)")
+    group.add_argument("--cluster", metavar="ADDRESS",
+                       help="run the jobs on the workers of the Dask cluster whose scheduler is at ADDRESS "
+                            "(tls://HOST:PORT; tcp:// on loopback); --out (and --from) must be at the same path on every worker")
+    group.add_argument("--certs", metavar="DIR",
+                       help="certificates for a tls:// cluster (default ~/.config/teleop-aog/certs; `teleop certs` makes them)")
+    group.add_argument("--tls-name", default="study", metavar="NAME", help="this client's certificate in --certs (default study)")
+    group.add_argument("--insecure", action="store_true",
+                       help="allow a plain tcp:// cluster beyond loopback (neither encrypted nor authenticated)")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -76,6 +87,16 @@ def config_from_args(args: argparse.Namespace):
     )
 
 
+def executor_from_args(args: argparse.Namespace):
+    """The :class:`study.executor.ExecutorConfig` the options ask for (pure)."""
+    from pathlib import Path
+
+    from teleop_aog.study.executor import ExecutorConfig
+
+    return ExecutorConfig(cluster=args.cluster, certs_dir=Path(args.certs) if args.certs else None, tls_name=args.tls_name,
+                          insecure=args.insecure)
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -87,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         results = load_results(Path(args.out) / "results.json")
         print(write_report(results, args.out))
         return 0
-    results = run_study(config_from_args(args))
+    results = run_study(config_from_args(args), executor_from_args(args))
     for row in stats.paper_tests(scene_scores(results), seed=results.config.seed):
         res = row.result
         print(f"{res.test:<8} {'-'.join(res.groups):<6} {res.text():<30} {row.effect.kind} {row.effect.text():<22} "
