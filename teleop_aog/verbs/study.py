@@ -59,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--tls-name", default="study", metavar="NAME", help="this client's certificate in --certs (default study)")
     group.add_argument("--insecure", action="store_true",
                        help="allow a plain tcp:// cluster beyond loopback (neither encrypted nor authenticated)")
+    group.add_argument("--cluster-timeout", type=float, default=30.0, metavar="S",
+                       help="how long to wait for the --cluster scheduler and its first worker (default 30 s)")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -94,7 +96,7 @@ def executor_from_args(args: argparse.Namespace):
     from teleop_aog.study.executor import ExecutorConfig
 
     return ExecutorConfig(cluster=args.cluster, certs_dir=Path(args.certs) if args.certs else None, tls_name=args.tls_name,
-                          insecure=args.insecure)
+                          insecure=args.insecure, timeout_s=args.cluster_timeout)
 
 
 def run(args: argparse.Namespace) -> int:
