@@ -4,6 +4,7 @@ study jobs (demonstrations and learning of a small replicated study) on each, wi
 
     python bench/executor.py --out /tmp/bench-executor              # 2 workers, scenes A,D,B x 2 replications x 4 demos
     python bench/executor.py --scenes A,B,C,D,E,F --demos 5 --out /tmp/b
+    python bench/executor.py --order local_cluster,fork_pool --out /tmp/b
 
 The fork pool is the raw ceiling: ``utils.pool.worker_pool`` (forked workers, the parent's
 modules already imported), which ran the study's jobs before the local cluster. The local
@@ -77,6 +78,7 @@ def main() -> None:
     ap.add_argument("--replications", type=int, default=2)
     ap.add_argument("--demos", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--order", default="fork_pool,local_cluster", help="which runs first (the load drifts: run both orders)")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
 
@@ -86,7 +88,7 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     doc: dict = {"workers": args.workers, "jobs": {"scenes": args.scenes, "replications": args.replications, "demos": args.demos}}
     results = {}
-    for name in ("fork_pool", "local_cluster"):
+    for name in args.order.split(","):
         out = args.out / name
         shutil.rmtree(out, ignore_errors=True)
         cfg = StudyConfig(out=out, scenes=tuple(args.scenes.split(",")), replications=args.replications, demos=args.demos,
@@ -111,8 +113,8 @@ def main() -> None:
         total = time.perf_counter() - t0
         doc[name] = {"start_s": round(started, 2), "round_trip_ms": round(1e3 * trip, 2), **stages, "stop_s": round(stop, 2),
                      "total_s": round(total, 2)}
-    virtual = [{k: dataclasses.asdict(v) for k, v in r[0].items()} for r in results.values()]
-    models = [[dataclasses.replace(m, figures=()) for m in r[1]] for r in results.values()]
+    virtual = [{k: dataclasses.asdict(v) for k, v in results[n][0].items()} for n in ("fork_pool", "local_cluster")]
+    models = [[dataclasses.replace(m, figures=()) for m in results[n][1]] for n in ("fork_pool", "local_cluster")]
     doc["same_results"] = virtual[0] == virtual[1] and models[0] == models[1]
     doc["ratio_local_cluster_to_fork_pool"] = round(doc["local_cluster"]["total_s"] / doc["fork_pool"]["total_s"], 3)
     doc["load_average"] = [round(load0, 2), round(os.getloadavg()[0], 2)]

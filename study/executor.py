@@ -50,6 +50,10 @@ SCHEMES = ("tcp", "tls")
 #: What the workers' code digest covers beside teleop_aog's own files: the libraries whose
 #: version can change a job's numbers.
 DIGEST_DISTRIBUTIONS = ("numpy", "scipy", "pybullet", "ruckig", "nltk", "mcap", "matplotlib", "distributed")
+#: How the workers of a local cluster run: non-daemonic, as learning starts a process pool of
+#: its own (``learner.learn.load_episodes``); without Dask's statistical profiler, which
+#: samples a running job's stack every 10 ms and slowed the study's jobs (docs/study.md).
+LOCAL_WORKER_CONFIG = {"distributed.worker.daemon": False, "distributed.worker.profile.enabled": False}
 #: The packages of teleop_aog (pyproject's [tool.setuptools] packages).
 _PACKAGES = ("teleop_aog", "teleop_aog.verbs", "teleop_aog.utils", "teleop_aog.recorder", "teleop_aog.rig",
              "teleop_aog.learner", "teleop_aog.robot", "teleop_aog.fixtures", "teleop_aog.viewer", "teleop_aog.replay",
@@ -335,8 +339,7 @@ class JobPool:
         import dask
         from distributed import Client, LocalCluster, Security
 
-        # learning's own process pool (learner.learn.load_episodes) needs non-daemonic workers
-        dask.config.set({"distributed.worker.daemon": False})
+        dask.config.set(LOCAL_WORKER_CONFIG)
         self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                     scheduler_port=0, dashboard_address=None, security=Security.temporary(),
                                     silence_logs=logging.ERROR)
@@ -386,12 +389,25 @@ class JobPool:
             return out
         from distributed import as_completed
 
-        futures = [self.client.submit(fn, job, pure=False, key=f"{fn.__name__}-{i}-{secrets.token_hex(4)}")
-                   for i, job in enumerate(jobs)]
-        index = {f.key: i for i, f in enumerate(futures)}
+        # As many jobs in flight as the cluster has worker threads (workers that join later
+        # get work too), the next handed out as one finishes, in the jobs' order: Dask's
+        # scheduler would otherwise queue two jobs on a one-thread worker (its
+        # worker-saturation), so the two longest could land on one worker while another idles.
+        pending, index, futures, finished = iter(enumerate(jobs)), {}, [], []
+        running = as_completed()
+
+        def top_up() -> None:
+            want = max(1, self.threads()) - (len(futures) - len(finished))
+            for _, (i, job) in zip(range(want), pending):
+                fut = self.client.submit(fn, job, pure=False, key=f"{fn.__name__}-{i}-{secrets.token_hex(4)}")
+                index[fut.key] = i
+                futures.append(fut)
+                running.add(fut)
+
         done: list = [None] * len(jobs)
         try:
-            for fut in as_completed(futures):
+            top_up()
+            for fut in running:
                 i = index[fut.key]
                 try:
                     done[i] = fut.result()
@@ -400,11 +416,17 @@ class JobPool:
                         raise StudyError(f"{self.description}: {fn.__name__} of {jobs[i]!r:.120} did not run: "
                                          f"{_reason(exc)}") from None
                     raise
+                finished.append(i)
+                top_up()
                 progress.update(describe(done[i]))
         except BaseException:
             self.client.cancel(futures)
             raise
         return done
+
+    def threads(self) -> int:
+        """The cluster's worker threads now (its workers, one thread each)."""
+        return sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values())
 
 
 def _from_the_cluster(exc: BaseException) -> bool:

@@ -1,7 +1,7 @@
 """Worker pools: :func:`worker_pool`, a :class:`concurrent.futures.ProcessPoolExecutor` whose
 workers start the same way for every pool of the project (learning's file reads in
-:func:`learner.learn.load_episodes`, the study's jobs in :mod:`study.experiment`,
-``bench/faults.py``'s trials).
+:func:`learner.learn.load_episodes`, ``bench/faults.py``'s trials, ``bench/executor.py``'s
+baseline; the study's own jobs run on Dask, :mod:`study.executor`).
 
 The start method is :data:`START_METHOD`, chosen once here: ``fork`` where the platform has
 it, else ``spawn``. A forked worker starts from the parent's memory, its modules already
