@@ -91,6 +91,8 @@ class Progress:
         self.stream = stream if stream is not None else sys.stderr
         self.t0 = time.perf_counter()
         self.tty = self.stream.isatty()
+        if self.tty and not quiet and total:  # the empty bar, before the first job ends
+            print("\r\x1b[K" + self._fit(self.line("", 0.0)), end="", file=self.stream, flush=True)
 
     def eta_s(self, elapsed: float) -> float:
         return elapsed / self.done * (self.total - self.done) if self.done else float("nan")
@@ -104,14 +106,17 @@ class Progress:
         bar = "#" * filled + "-" * (self.BAR - filled)
         return f"{self.what} [{bar}] {self.done:>{len(str(self.total))}}/{self.total} {100 * self.done // max(1, self.total):3d}%  {times}  {what}"
 
+    def _fit(self, line: str) -> str:
+        width = _terminal_width(self.stream)
+        return line[:width - 1] if width else line
+
     def update(self, what: str) -> None:
         self.done += 1
         if self.quiet:
             return
         line = self.line(what, time.perf_counter() - self.t0)
         if self.tty:
-            width = _terminal_width(self.stream)
-            line = line[:width - 1] if width else line
+            line = self._fit(line)
         end = "\n" if (not self.tty or self.done == self.total) else ""
         print(("\r\x1b[K" if self.tty else "") + line, end=end, file=self.stream, flush=True)
 
@@ -258,6 +263,9 @@ def check_workers(client, shared: tuple[Path, ...], address: str) -> int:
         token_file.write_text(token)
     try:
         answers = client.run(probe_worker, [str(p) for p in shared], None if token_file is None else str(token_file), token)
+    except Exception as exc:  # noqa: BLE001 - a worker without teleop-aog cannot even unpickle the probe
+        raise StudyError(f"--cluster {address}: a worker cannot run teleop-aog's code ({_reason(exc)}): install the same "
+                         "teleop-aog on every worker") from None
     finally:
         if token_file is not None:
             token_file.unlink(missing_ok=True)

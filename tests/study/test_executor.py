@@ -184,7 +184,8 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise(tmp_path):
         screen += chunk
     os.close(leader)
     screen = screen.decode()
-    assert screen.count("\r\x1b[K") == 4 and screen.endswith("\n") and screen.count("\n") == 1  # redrawn in place
+    assert screen.count("\r\x1b[K") == 5 and screen.endswith("\n") and screen.count("\n") == 1  # redrawn in place
+    assert screen.startswith("\r\x1b[Ktrials [--------------------] 0/4   0%  elapsed 0:00, eta ?")  # before the first job
     assert "trials [#####---------------] 1/4  25%" in screen and "trials [####################] 4/4 100%" in screen
     assert "eta 0:00  job 3" in screen
     with open(tmp_path / "log", "w") as log:
@@ -225,3 +226,13 @@ def test_cluster_across_two_hosts_over_mutual_tls(reference, tmp_path, teleop):
                                 "--cluster-timeout", "3", "--out", str(tmp_path / "out2"), timeout=60)
         assert plain.returncode == 2 and "cannot reach the scheduler" in plain.stderr, plain.stderr
         assert len(plain.stderr.strip().splitlines()) == 2  # the --insecure warning and the error
+
+
+def test_the_code_digest_covers_every_package():
+    import tomllib
+
+    from teleop_aog.study import executor
+
+    packages = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    assert list(executor._PACKAGES) == packages
+    assert len(executor.code_digest()) == 16 and executor.probe_worker([], None, None)["digest"] == executor.code_digest()
