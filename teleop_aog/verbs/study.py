@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", default="A,B,C,D,E,F", help="comma-separated scenes (default A,B,C,D,E,F)")
     parser.add_argument("--from", dest="from_dir", metavar="DIR",
                         help="take demonstrations from DIR/rep0, DIR/rep1, ... (.mcap) instead of synthesizing")
-    parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="worker processes of the local cluster (default 2; 1: everything in this process; not with --cluster)")
     parser.add_argument("--ablation-trials", type=int, default=1, metavar="N",
                         help="how many of each replication's trials also run with the fallback alone (default 1; 0: none)")
     parser.add_argument("--nodes", type=int, default=None,
