@@ -349,7 +349,9 @@ class JobPool:
 
         dask.config.set(LOCAL_WORKER_CONFIG)
         self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                    scheduler_port=0, dashboard_address=None, security=Security.temporary(),
+                                    scheduler_port=0, security=Security.temporary(),
+                                    # its HTTP endpoints (health, metrics) on loopback too, on a free port
+                                    dashboard_address="127.0.0.1:0",
                                     silence_logs=logging.ERROR)
         self.client = Client(self.cluster)
         self.client.register_plugin(_worker_plugin(os.getpid()))
