@@ -24,8 +24,22 @@ from teleop_aog.study.executor import ClusterAddress, ExecutorConfig, Progress, 
 
 #: The smallest study with demonstrations, learning and robot trials (the 20-node cloth at
 #: 60 Hz ends each trial early, the same way wherever it runs).
-TINY = ("--scenes", "A", "--replications", "2", "--demos", "1", "--trials", "1", "--ablation-trials", "0",
-        "--no-generalization", "--nodes", "20", "--sim-hz", "60", "--quiet")
+_TINY = ("--scenes", "A", "--replications", "2", "--demos", "1", "--trials", "1", "--ablation-trials", "0",
+         "--no-generalization", "--nodes", "20", "--sim-hz", "60", "--quiet")
+#: Further parts of a study, off where this teleop has them.
+_EXTRAS_OFF = ("--no-mechanism", "--no-oracle", "--no-control")
+
+
+def _tiny() -> tuple[str, ...]:
+    from teleop_aog.verbs import study as verb
+
+    parser = argparse.ArgumentParser()
+    verb.add_arguments(parser)
+    unknown = parser.parse_known_args(["--out", "o", *_EXTRAS_OFF])[1]
+    return _TINY + tuple(flag for flag in _EXTRAS_OFF if flag not in unknown)
+
+
+TINY = _tiny()
 TIMEOUT_S = 300
 #: Worker processes must be able to start learning's own process pool.
 WORKER_ENV = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
