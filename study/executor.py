@@ -37,6 +37,7 @@ import multiprocessing
 import os
 import secrets
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -50,10 +51,13 @@ SCHEMES = ("tcp", "tls")
 #: What the workers' code digest covers beside teleop_aog's own files: the libraries whose
 #: version can change a job's numbers.
 DIGEST_DISTRIBUTIONS = ("numpy", "scipy", "pybullet", "ruckig", "nltk", "mcap", "matplotlib", "distributed")
-#: How the workers of a local cluster run: non-daemonic, as learning starts a process pool of
-#: its own (``learner.learn.load_episodes``); without Dask's statistical profiler, which
-#: samples a running job's stack every 10 ms and slowed the study's jobs (docs/study.md).
-LOCAL_WORKER_CONFIG = {"distributed.worker.daemon": False, "distributed.worker.profile.enabled": False}
+#: How a local cluster runs: non-daemonic workers, as learning starts a process pool of its own
+#: (``learner.learn.load_episodes``); none of what costs CPU between jobs and serves nothing
+#: here: Dask's statistical profiler (a running job's stack every 10 ms), work stealing (the
+#: jobs are handed out one per worker already), the system monitor's half-second samples
+#: for a dashboard nobody opens (docs/study.md "What the local cluster costs").
+LOCAL_CONFIG = {"distributed.worker.daemon": False, "distributed.worker.profile.enabled": False,
+                "distributed.scheduler.work-stealing": False, "distributed.admin.system-monitor.interval": "5s"}
 #: The packages of teleop_aog (pyproject's [tool.setuptools] packages).
 _PACKAGES = ("teleop_aog", "teleop_aog.verbs", "teleop_aog.utils", "teleop_aog.recorder", "teleop_aog.rig",
              "teleop_aog.learner", "teleop_aog.robot", "teleop_aog.fixtures", "teleop_aog.viewer", "teleop_aog.replay",
@@ -80,45 +84,70 @@ class ExecutorConfig:
 
 class Progress:
     """Progress of one stage's jobs on stderr: on a terminal a bar redrawn in place
-    (``demonstrations [#####-----]  12/36  33% 1:02 elapsed, eta 2:04  r0 C: 5 demos in 21 s``),
-    otherwise a line per finished job (``demonstrations: 12/36 r0 C: ...  elapsed 1:02, eta 2:04``);
-    silent when ``quiet``. The ETA is the mean time per finished job times the jobs left."""
+    (``demonstrations [#####---------------]  3/12  25%  elapsed 1:02, eta 3:06  r0 C: ...``),
+    otherwise a line per finished job (``demonstrations: 3/12 r0 C: ...  elapsed 1:02, eta 3:06``);
+    silent when ``quiet``. The ETA is the mean time per finished job times the jobs left.
+    :meth:`tick` keeps a terminal's bar's clock running between jobs (:class:`JobPool` on a
+    cluster), counting the ETA down from the last job's."""
 
     BAR = 20
 
     def __init__(self, total: int, quiet: bool = False, what: str = "study", stream=None):
         self.total, self.done, self.quiet, self.what = total, 0, quiet, what
         self.stream = stream if stream is not None else sys.stderr
-        self.t0 = time.perf_counter()
+        self.t0 = self.t_last = time.perf_counter()
         self.tty = self.stream.isatty()
+        self.last = ""
+        self._lock = threading.Lock()
+        self._ticker: threading.Event | None = None
         if self.tty and not quiet and total:  # the empty bar, before the first job ends
-            print("\r\x1b[K" + self._fit(self.line("", 0.0)), end="", file=self.stream, flush=True)
+            self._draw(end="")
 
     def eta_s(self, elapsed: float) -> float:
         return elapsed / self.done * (self.total - self.done) if self.done else float("nan")
 
-    def line(self, what: str, elapsed: float) -> str:
+    def line(self, what: str, elapsed: float, eta: float | None = None) -> str:
         """The text shown after a job ``what`` finished, ``elapsed`` s into the stage."""
-        times = f"elapsed {_mmss(elapsed)}, eta {_mmss(self.eta_s(elapsed))}"
+        times = f"elapsed {_mmss(elapsed)}, eta {_mmss(self.eta_s(elapsed) if eta is None else eta)}"
         if not self.tty:
             return f"{self.what}: {self.done}/{self.total} {what}  {times}"
         filled = round(self.BAR * self.done / max(1, self.total))
         bar = "#" * filled + "-" * (self.BAR - filled)
         return f"{self.what} [{bar}] {self.done:>{len(str(self.total))}}/{self.total} {100 * self.done // max(1, self.total):3d}%  {times}  {what}"
 
-    def _fit(self, line: str) -> str:
-        width = _terminal_width(self.stream)
-        return line[:width - 1] if width else line
+    def _draw(self, end: str, now: float | None = None) -> None:
+        now = time.perf_counter() if now is None else now
+        eta = None if not self.done or now == self.t_last else max(0.0, self.eta_s(self.t_last - self.t0) - (now - self.t_last))
+        line = self.line(self.last, now - self.t0, eta)
+        if self.tty:
+            width = _terminal_width(self.stream)
+            line = "\r\x1b[K" + (line[:width - 1] if width else line)
+        print(line, end=end, file=self.stream, flush=True)
 
     def update(self, what: str) -> None:
-        self.done += 1
-        if self.quiet:
+        with self._lock:
+            self.done += 1
+            self.t_last, self.last = time.perf_counter(), what
+            if not self.quiet:
+                self._draw("\n" if (not self.tty or self.done == self.total) else "", self.t_last)
+
+    def tick(self, interval_s: float = 1.0) -> None:
+        """Redraw a terminal's bar every ``interval_s`` (a thread) until :meth:`close`."""
+        if not self.tty or self.quiet or self._ticker is not None:
             return
-        line = self.line(what, time.perf_counter() - self.t0)
-        if self.tty:
-            line = self._fit(line)
-        end = "\n" if (not self.tty or self.done == self.total) else ""
-        print(("\r\x1b[K" if self.tty else "") + line, end=end, file=self.stream, flush=True)
+        self._ticker = stop = threading.Event()
+
+        def run() -> None:
+            while not stop.wait(interval_s):
+                with self._lock:
+                    if self.done < self.total:
+                        self._draw("")
+
+        threading.Thread(target=run, name="study-progress", daemon=True).start()
+
+    def close(self) -> None:
+        if self._ticker is not None:
+            self._ticker.set()
 
 
 def _mmss(seconds: float) -> str:
@@ -347,12 +376,13 @@ class JobPool:
         import dask
         from distributed import Client, LocalCluster, Security
 
-        dask.config.set(LOCAL_WORKER_CONFIG)
+        dask.config.set(LOCAL_CONFIG)
         self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                     scheduler_port=0, security=Security.temporary(),
                                     # its HTTP endpoints (health, metrics) on loopback too, on a free port
                                     dashboard_address="127.0.0.1:0",
-                                    silence_logs=logging.ERROR)
+                                    # no memory limit, as before: the nanny's 100 ms memory polls cost CPU too
+                                    memory_limit=0, silence_logs=logging.ERROR)
         self.client = Client(self.cluster)
         self.client.register_plugin(_worker_plugin(os.getpid()))
         self.description = f"a local Dask cluster of {self.workers} worker(s)"
@@ -415,6 +445,7 @@ class JobPool:
                 running.add(fut)
 
         done: list = [None] * len(jobs)
+        progress.tick()
         try:
             top_up()
             for fut in running:
@@ -432,6 +463,8 @@ class JobPool:
         except BaseException:
             self.client.cancel(futures)
             raise
+        finally:
+            progress.close()
         return done
 
     def threads(self) -> int:

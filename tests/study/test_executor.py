@@ -179,16 +179,10 @@ def test_addresses_parse_and_plain_tcp_beyond_loopback_needs_insecure():
     assert not security_for(parse_address("tcp://127.0.0.1:8786"), ExecutorConfig()).require_encryption
 
 
-def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise(tmp_path):
-    import pty
-
-    leader, follower = pty.openpty()
-    with open(follower, "w", closefd=True) as tty:
-        bar = Progress(4, what="trials", stream=tty)
-        for i in range(4):
-            bar.update(f"job {i}")
+def _read_all(leader: int) -> str:
+    """Everything written to a pseudo-terminal, up to its closed end (EIO); closes ``leader``."""
     screen = b""
-    while True:  # everything written, up to the closed terminal's end (EIO)
+    while True:
         try:
             chunk = os.read(leader, 4096)
         except OSError:
@@ -197,11 +191,31 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise(tmp_path):
             break
         screen += chunk
     os.close(leader)
-    screen = screen.decode()
+    return screen.decode()
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise(tmp_path):
+    import pty
+
+    leader, follower = pty.openpty()
+    with open(follower, "w", closefd=True) as tty:
+        bar = Progress(4, what="trials", stream=tty)
+        for i in range(4):
+            bar.update(f"job {i}")
+    screen = _read_all(leader)
     assert screen.count("\r\x1b[K") == 5 and screen.endswith("\n") and screen.count("\n") == 1  # redrawn in place
     assert screen.startswith("\r\x1b[Ktrials [--------------------] 0/4   0%  elapsed 0:00, eta ?")  # before the first job
     assert "trials [#####---------------] 1/4  25%" in screen and "trials [####################] 4/4 100%" in screen
     assert "eta 0:00  job 3" in screen
+    leader, follower = pty.openpty()  # between jobs on a cluster the clock runs on, the ETA counts down
+    with open(follower, "w", closefd=True) as tty:
+        ticking = Progress(2, what="trials", stream=tty)
+        ticking.tick(0.05)
+        ticking.update("first")
+        time.sleep(0.5)
+        ticking.close()
+    ticks = _read_all(leader)
+    assert ticks.count("1/2  50%") >= 3, ticks  # redrawn while the second job runs
     with open(tmp_path / "log", "w") as log:
         lines = Progress(2, what="demonstrations", stream=log)
         lines.update("r0 A")
