@@ -15,8 +15,7 @@ replication); with the ablation the first trial(s) also run with the robot's scr
 The paper's Wilcoxon and Friedman tests run on the replications' mean utilities, with effect
 sizes and bootstrap 95 % CIs; replication 0's scene-F knowledge is also tried on trousers,
 shorts, dress and towel. Writes OUT/report.md, OUT/results.json, OUT/stats.json, OUT/figures/,
-OUT/models/, OUT/demos/ (docs/study.md). The jobs run on a local Dask cluster of --workers
-processes, or with --cluster on an existing cluster's workers (mutual TLS beyond loopback).
+OUT/models/, OUT/demos/ (docs/study.md).
 """
 
 from __future__ import annotations
@@ -37,8 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", default="A,B,C,D,E,F", help="comma-separated scenes (default A,B,C,D,E,F)")
     parser.add_argument("--from", dest="from_dir", metavar="DIR",
                         help="take demonstrations from DIR/rep0, DIR/rep1, ... (.mcap) instead of synthesizing")
-    parser.add_argument("--workers", type=int, default=2,
-                        help="worker processes of the local cluster (default 2; 1: everything in this process; not with --cluster)")
+    parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     parser.add_argument("--ablation-trials", type=int, default=1, metavar="N",
                         help="how many of each replication's trials also run with the fallback alone (default 1; 0: none)")
     parser.add_argument("--nodes", type=int, default=None,
@@ -51,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report-only", action="store_true", help="rebuild OUT/report.md and figures from OUT/results.json")
     parser.add_argument("--out", required=True, metavar="DIR", help="where to write report.md and the rest")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    group = parser.add_argument_group("where the jobs run (default: a local Dask cluster of --workers processes)")
+    group = parser.add_argument_group("where the jobs run (default: a local Dask cluster of --workers processes; "
+                                      "--workers 1: in this process)")
     group.add_argument("--cluster", metavar="ADDRESS",
                        help="run the jobs on the workers of the Dask cluster whose scheduler is at ADDRESS "
                             "(tls://HOST:PORT; tcp:// on loopback); --out (and --from) must be at the same path on every worker")
