@@ -298,8 +298,17 @@ class Calibration(Struct, **_STRUCT):
     table_in_vr_world: Pose
 
 
+class EpisodeStart(Struct, **_STRUCT):
+    """When the episode in progress started and each stream's first ``seq`` in it (by key):
+    what a recorder that joins mid-episode lacks is written down from there (``teleop.Gap``)."""
+
+    timestamp: Time
+    first_seq: dict[str, Count]
+
+
 class SceneInfo(Struct, **_STRUCT):
-    """``teleop.SceneInfo``: the scene of an episode (fidelity, features, garment, calibration)."""
+    """``teleop.SceneInfo``: the scene of an episode (fidelity, features, garment, calibration);
+    ``episode_start`` on a live rig's SceneInfo during an episode (absent in older files)."""
 
     timestamp: Time
     seq: Count | UnsetType = UNSET
@@ -314,6 +323,7 @@ class SceneInfo(Struct, **_STRUCT):
     calibration: Calibration
     subject: str
     episode: Count
+    episode_start: EpisodeStart | UnsetType = UNSET
 
     def garment_from_vr(self) -> RigidTransform:
         """``vr_world`` -> ``garment`` (docs/design.md "Frames and units"): the inverse of

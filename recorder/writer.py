@@ -16,7 +16,12 @@
   restarted publisher (counted as a restart, not as negative drops). With
   ``WriterConfig.gap_records`` (the live recorder) each gap is also written down, before the
   sample after it, as a ``teleop.Gap`` message on :data:`GAPS_KEY`. A session's writers share
-  a :class:`StreamMemory`, so a gap across two files is seen too.
+  a :class:`StreamMemory`, so a gap across two files is seen too;
+- with ``gap_records``, also writes down what a recorder that joined (or restarted) mid-episode
+  lacks from the episode's start: a live rig's SceneInfo says when the episode started and each
+  stream's first ``seq`` in it (``episode_start``); a stream first seen at a later ``seq`` gets
+  a leading ``teleop.Gap`` from that first ``seq`` on, written when the writer has both (before
+  the stream's first sample when the SceneInfo came first, else just before the SceneInfo).
 
 Crash bound: :meth:`EpisodeWriter.flush_if_due` closes the chunk in progress and writes it
 out when it holds messages and the last flush is ``flush_interval_s`` (0.5 s) old; the owner
@@ -42,6 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
+from msgspec import UNSET
 
 from teleop_aog import __version__
 from teleop_aog.recorder.chunk_writer import ChunkWriter
@@ -50,6 +56,7 @@ from teleop_aog.recorder.messages import (
     FAST_DECODE,
     Gap,
     InvalidMessage,
+    SceneInfo,
     Time,
     decode,
     encode,
@@ -135,10 +142,16 @@ GAPS_KEY = "teleop/_recorder/gaps"
 @dataclass
 class StreamMemory:
     """What a recording session remembers of each stream across its files: the last ``seq``
-    and the last message stamp (ns) per key."""
+    and the last message stamp (ns) per key; the latest SceneInfo's ``episode_start`` (its
+    time and first ``seq`` per key); and the streams seen from a sample with no ``seq`` before
+    it (first seen, or a restarted publisher) that no episode start has been set against yet
+    (key -> that sample's seq and stamp)."""
 
     seq: dict[str, int] = field(default_factory=dict)
     stamp_ns: dict[str, int] = field(default_factory=dict)
+    episode_first_seq: dict[str, int] = field(default_factory=dict)
+    episode_start_ns: int = 0
+    unmatched: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 class SeqTracker:
@@ -191,6 +204,7 @@ class EpisodeWriter:
         self._seq = SeqTracker(self.stats, memory.seq)
         self._seq_last = memory.seq
         self._stamps = memory.stamp_ns
+        self._memory = memory
         self._gaps = 0  # this file's teleop.Gap messages (their own seq)
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}  # topic -> channel id
@@ -236,10 +250,15 @@ class EpisodeWriter:
                 self._scene = message
         if seq.__class__ is int:  # SeqTracker.see, inlined; no seq is None or UNSET
             last_seq = self._seq_last.get(key)
-            if last_seq is not None and seq != last_seq + 1:
+            if last_seq is None:
+                if self._config.gap_records:
+                    self._first_sight(key, seq, log_time_ns, publish_time_ns)
+            elif seq != last_seq + 1:
                 self._jump(key, last_seq, seq, log_time_ns, publish_time_ns)
             self._seq_last[key] = seq
             self._stamps[key] = publish_time_ns
+        if message.__class__ is SceneInfo and message.episode_start is not UNSET and self._config.gap_records:
+            self._episode_started(message.episode_start, log_time_ns)
         stats = self.stats
         sequence = stats.counts.get(topic, 0)  # the channel's own counter: one channel per topic
         channel_id = self._channels.get(topic)
@@ -307,12 +326,44 @@ class EpisodeWriter:
     def _jump(self, key: str, last_seq: int, seq: int, log_time_ns: int, publish_time_ns: int) -> None:
         """``seq`` does not follow ``last_seq`` on ``key``: count it, and write a gap down."""
         self._seq.jump(key, last_seq, seq)
-        if not self._config.gap_records or seq <= last_seq or key == GAPS_KEY:  # a repeat or a restart is no gap
+        if not self._config.gap_records or key == GAPS_KEY:
+            return
+        if seq <= last_seq:  # a repeat or a restart is no gap; a restarted publisher's stream starts anew
+            self._memory.episode_first_seq.pop(key, None)  # the old publisher's episode start
+            self._first_sight(key, seq, log_time_ns, publish_time_ns)
             return
         start_ns = self._stamps.get(key, publish_time_ns)
-        gap = Gap(timestamp=Time.from_ns(log_time_ns), stream=key, first_seq=last_seq + 1, last_seq=seq - 1,
-                  count=seq - last_seq - 1, start=Time.from_ns(min(start_ns, publish_time_ns)),
-                  end=Time.from_ns(publish_time_ns), seq=self._gaps)
+        self._write_gap(key, last_seq + 1, seq - 1, start_ns, publish_time_ns, log_time_ns)
+
+    def _first_sight(self, key: str, seq: int, log_time_ns: int, publish_time_ns: int) -> None:
+        """``key``'s first sample (or a restarted publisher's): set it against the episode start
+        known, or keep it until a SceneInfo says (module docstring)."""
+        first = self._memory.episode_first_seq.get(key)
+        if first is None:
+            if key != GAPS_KEY:
+                self._memory.unmatched[key] = (seq, publish_time_ns)
+        elif seq > first:
+            self._leading_gap(key, first, seq, publish_time_ns, log_time_ns)
+
+    def _episode_started(self, start, log_time_ns: int) -> None:
+        """A SceneInfo's ``episode_start``: remember it, and write the leading gap of every
+        stream first seen before it at a later ``seq`` than the episode's first."""
+        memory = self._memory
+        memory.episode_first_seq = dict(start.first_seq)
+        memory.episode_start_ns = start.timestamp.ns or 0
+        for key in [k for k in memory.unmatched if k in start.first_seq]:
+            seq, stamp_ns = memory.unmatched.pop(key)
+            if seq > start.first_seq[key]:
+                self._leading_gap(key, start.first_seq[key], seq, stamp_ns, log_time_ns)
+
+    def _leading_gap(self, key: str, first: int, seq: int, stamp_ns: int, log_time_ns: int) -> None:
+        """Samples ``first`` .. ``seq - 1`` of ``key``, from the episode's start, never received."""
+        self.stats.drops[key] = self.stats.drops.get(key, 0) + seq - first
+        self._write_gap(key, first, seq - 1, self._memory.episode_start_ns, stamp_ns, log_time_ns)
+
+    def _write_gap(self, key: str, first: int, last: int, start_ns: int, end_ns: int, log_time_ns: int) -> None:
+        gap = Gap(timestamp=Time.from_ns(log_time_ns), stream=key, first_seq=first, last_seq=last, count=last - first + 1,
+                  start=Time.from_ns(min(start_ns, end_ns)), end=Time.from_ns(end_ns), seq=self._gaps)
         self._gaps += 1
         self.stats.gaps.append(gap)
         self.write(GAPS_KEY, encode(gap), log_time_ns)

@@ -5,7 +5,8 @@
 ``vr_world`` = the page's ``local-floor`` space), ``left|right/input``
 (``teleop.ControllerInput``), ``events`` (``teleop.Event``), ``scene`` (``teleop.SceneInfo``)
 and ``tf`` (``foxglove.FrameTransform`` ``vr_world`` -> ``table``); SceneInfo and tf at each
-episode start, then once a second. Each stream has its own ``seq``, counting the samples
+episode start, then once a second (during an episode SceneInfo carries ``episode_start``: the
+episode's start and each stream's first ``seq`` in it). Each stream has its own ``seq``, counting the samples
 published on it from 0 over the whole run (page reconnects included), so a gap in a recording
 is a loss on the way from here to the recorder.
 
@@ -52,6 +53,7 @@ from teleop_aog.recorder.messages import (
     Buttons,
     Calibration,
     ControllerInput,
+    EpisodeStart,
     Event,
     Features,
     FoxgloveTime,
@@ -190,6 +192,7 @@ class Bridge:
         self._last_stamp_ns = 0
         self._scene_due_ns = 0
         self._episode_start_ns = 0
+        self._episode_first_seq: dict[str, int] = {}  # each stream's seq at the episode's start
         self._attempt = 0
         self._episode_counts = (0, 0, 0)  # published, late, skipped at the episode's start
 
@@ -347,10 +350,13 @@ class Bridge:
         """The SceneInfo of ``episode`` with the current calibration."""
         spec = self.config.scene
         garment = msgspec.structs.replace(spec.garment, pose=Pose.from_transform(self.table_from_garment(), 6))
+        start = msgspec.UNSET
+        if self.episode is not None and episode == self.episode:  # for recorders that join mid-episode
+            start = EpisodeStart(timestamp=Time.from_ns(self._episode_start_ns), first_seq=dict(self._episode_first_seq))
         return SceneInfo(timestamp=Time.from_ns(stamp), seq=0, rig=self.config.rig, scene=spec.scene, physics=spec.physics,
                          interaction=spec.interaction, alpha=spec.alpha, beta=spec.beta, features=spec.features,
                          garment=garment, calibration=Calibration(table_in_vr_world=self.calibration.pose()),
-                         subject=spec.subject, episode=episode)
+                         subject=spec.subject, episode=episode, episode_start=start)
 
     def table_from_garment(self) -> RigidTransform:
         given = self.config.scene.table_from_garment
@@ -371,6 +377,7 @@ class Bridge:
     def _announce_start(self, stamp: int) -> None:
         c = self.counts
         self._episode_counts = (c.published - 1, c.late, c.skipped)  # the starting frame is the episode's first
+        self._episode_first_seq = dict(self._seq)
         self._event(stamp, "episode_start", self.episode, source="xr", attempt=self._attempt)
         self._scene_and_tf(stamp)
         self.notice = f"episode {self.episode} started"

@@ -4,7 +4,7 @@ import json
 import time
 
 import pytest
-from helpers_mcap import RIG, T0_NS, encode, input_payload, pose_payload, small_episode, write_recording
+from helpers_mcap import RIG, T0_NS, encode, input_payload, pose_payload, scene_payload, small_episode, write_recording
 from mcap.reader import make_reader
 
 from teleop_aog.recorder import reader
@@ -161,6 +161,63 @@ def test_a_repeated_or_earlier_seq_is_no_gap_record(tmp_path):
             w.write(key, pose_payload(seq, T0_NS + i * 10**7), T0_NS + i * 10**7)
     assert w.stats.gaps == [] and w.stats.restarts == {key: 2} and w.stats.invalid == {}
     assert not any(m.topic in (GAPS_KEY, f"_invalid/{GAPS_KEY}") for m in reader.read_messages(path))
+
+
+def _live_scene(seq: int, t_ns: int, start_ns: int, first_seq: dict[str, int], episode: int = 0) -> bytes:
+    """A live rig's SceneInfo: with ``episode_start`` (the episode's start, each stream's first seq)."""
+    scene = json.loads(scene_payload(seq, t_ns, episode=episode, rig="r"))
+    scene["episode_start"] = {"timestamp": {"sec": start_ns // 10**9, "nsec": start_ns % 10**9}, "first_seq": first_seq}
+    return encode(scene)
+
+
+def test_a_recorder_that_joins_mid_episode_writes_down_what_it_lacks_from_the_episode_start(tmp_path):
+    """The live writer sets each stream's first sample against the episode start a SceneInfo
+    announces: a stream first seen at a later seq gets a leading teleop.Gap from the episode's
+    first seq on (before its first sample when the SceneInfo came first, else with the
+    SceneInfo); a stream first seen at its first seq, and later episodes, get none."""
+    from teleop_aog.recorder.writer import GAPS_KEY
+
+    head, left, right, scene = (f"teleop/r/{k}" for k in ("head/pose", "left/pose", "right/input", "scene"))
+    first_seq = {head: 10, left: 0, right: 5, scene: 3, "teleop/r/events": 7}
+    start_ns, ms = T0_NS, 10**6
+    path = tmp_path / "late.mcap"
+    with EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0, gap_records=True)) as w:
+        w.write(left, pose_payload(30, T0_NS + 300 * ms), T0_NS + 301 * ms)  # before any SceneInfo: judged later
+        w.write(scene, _live_scene(5, T0_NS + 310 * ms, start_ns, first_seq), T0_NS + 311 * ms)
+        w.write(head, pose_payload(50, T0_NS + 320 * ms), T0_NS + 321 * ms)
+        w.write(right, input_payload(5, T0_NS + 330 * ms, hand="right"), T0_NS + 331 * ms)  # from its first: complete
+        w.write(head, pose_payload(51, T0_NS + 340 * ms), T0_NS + 341 * ms)
+        later = {head: 900, left: 900, right: 900, scene: 40, "teleop/r/events": 20}
+        w.write(scene, _live_scene(6, T0_NS + 350 * ms, T0_NS + 345 * ms, later, episode=1), T0_NS + 351 * ms)
+    gaps = {g.stream: (g.first_seq, g.last_seq, g.count, g.start.ns, g.end.ns) for g in w.stats.gaps}
+    assert gaps == {left: (0, 29, 30, start_ns, T0_NS + 300 * ms), scene: (3, 4, 2, start_ns, T0_NS + 310 * ms),
+                    head: (10, 49, 40, start_ns, T0_NS + 320 * ms)}
+    assert w.stats.drops == {left: 30, scene: 2, head: 40}
+    topics = [m.topic for m in reader.read_messages(path)]
+    assert topics == [left, GAPS_KEY, GAPS_KEY, scene, GAPS_KEY, head, right, head, scene]
+    fi = reader.info(path)
+    assert sorted((g["stream"], g["first_seq"], g["count"]) for g in fi.gaps) == [(head, 10, 40), (left, 0, 30), (scene, 3, 2)]
+    assert "gap: 40 samples of teleop/r/head/pose lost (seq 10-49" in reader.format_info(fi)
+    older = tmp_path / "older.mcap"  # a SceneInfo without episode_start (older rigs and files): nothing to set against
+    with EpisodeWriter(older, metadata={}, config=WriterConfig(flush_interval_s=0, gap_records=True)) as w:
+        w.write(scene, scene_payload(5, T0_NS, rig="r"), T0_NS)
+        w.write(head, pose_payload(50, T0_NS), T0_NS)
+    assert w.stats.gaps == [] and w.stats.drops == {}
+
+
+def test_a_restarted_publishers_stream_is_set_against_its_new_episode_start(tmp_path):
+    """A publisher that restarted (seq back to a low value) mid-way: its streams are judged
+    anew against the next SceneInfo's episode start, not the old publisher's."""
+    head, scene = "teleop/r/head/pose", "teleop/r/scene"
+    path = tmp_path / "restart.mcap"
+    with EpisodeWriter(path, metadata={}, config=WriterConfig(flush_interval_s=0, gap_records=True)) as w:
+        w.write(scene, _live_scene(0, T0_NS, T0_NS, {head: 0, scene: 0}), T0_NS)
+        for seq in range(3):
+            w.write(head, pose_payload(seq, T0_NS + seq), T0_NS + seq)
+        w.write(head, pose_payload(2, T0_NS + 10), T0_NS + 10)  # a new publisher, first seen at seq 2
+        w.write(scene, _live_scene(1, T0_NS + 20, T0_NS + 5, {head: 0, scene: 0}), T0_NS + 20)
+    assert [(g.stream, g.first_seq, g.last_seq) for g in w.stats.gaps] == [(head, 0, 1)]
+    assert w.stats.restarts == {head: 1}
 
 
 def test_unknown_keys_are_recorded_schemaless_and_reported(tmp_path):
