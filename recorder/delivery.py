@@ -6,8 +6,9 @@ through): one ``zenoh.ext`` advanced publisher per key, BLOCK + RELIABLE at DATA
 a sample cache of ``cache_s`` seconds at :data:`RATE_BOUND_HZ` samples a second (a Quest's
 fastest frame rate), sample-miss detection (a heartbeat every :data:`HEARTBEAT_S`) and publisher
 detection. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed,
-so a link outage shorter than the cache span loses nothing; what it cannot fetch is a gap in
-the stream's ``seq``, which the recorder writes down (``teleop.Gap``).
+so a link outage shorter than the cache span loses nothing; a recorder that joins late fetches
+the caches' history itself (:func:`fetch_history`); what it cannot fetch is a gap in the
+stream's ``seq``, which the recorder writes down (``teleop.Gap``).
 
 Matching: an advanced publisher has no matching status in zenoh-python 1.10, so each key also
 gets a plain publisher that never puts: its status says whether any subscriber, advanced or
@@ -280,19 +281,41 @@ def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
 
 
 def subscribe(session, key: str, callback, on_miss):
-    """The recorder's advanced subscriber on ``key``: history from publishers that appear
-    after it (their caches), recovery of missed samples on heartbeats, and ``on_miss(miss)``
-    for what could not be recovered (``miss.nb`` samples from ``miss.source``)."""
+    """The recorder's advanced subscriber on ``key``: recovery of missed samples on heartbeats,
+    and ``on_miss(miss)`` for what could not be recovered (``miss.nb`` samples from
+    ``miss.source``). No history of its own: the recorder fetches that itself
+    (:func:`fetch_history`), because zenoh-ext's drops part of it (docs/hosts.md "Known limits")."""
     import zenoh
-    from zenoh.ext import HistoryConfig, RecoveryConfig, declare_advanced_subscriber
+    from zenoh.ext import RecoveryConfig, declare_advanced_subscriber
 
     try:
-        subscriber = declare_advanced_subscriber(session, key, callback, history=HistoryConfig(detect_late_publishers=True),
-                                                 recovery=RecoveryConfig(heartbeat=True), subscriber_detection=True)
+        subscriber = declare_advanced_subscriber(session, key, callback, recovery=RecoveryConfig(heartbeat=True),
+                                                 subscriber_detection=True)
     except zenoh.ZError as exc:
         raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
     listener = subscriber.sample_miss_listener(on_miss)
     return subscriber, listener
+
+
+#: How long a recorder waits for the publishers' caches to answer its history query, s.
+HISTORY_TIMEOUT_S = 10.0
+
+
+def fetch_history(session, key: str, timeout_s: float = HISTORY_TIMEOUT_S) -> list:
+    """Every sample on ``key`` the advanced publishers' caches hold (zenoh samples, each with
+    its publisher's ``source_info`` and timestamp): the query zenoh-ext's own history makes
+    (``<key>/@adv/**``), answered by every cache, unconsolidated, replies on the data keys.
+
+    zenoh-ext's history (``HistoryConfig``) drops cached samples when a live one comes first
+    while a per-publisher query of its recovery or of late-publisher detection is still under
+    way (docs/hosts.md); the recorder holds live samples back while it runs this query instead
+    (:meth:`recorder.record.Intake.hold`)."""
+    import zenoh
+
+    wanted = zenoh.KeyExpr(key)
+    replies = session.get(f"{key}/@adv/**", target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                          accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout_s)
+    return [reply.ok for reply in replies if reply.ok is not None and wanted.intersects(reply.ok.key_expr)]
 
 
 class RecorderPresence:

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop_aog.recorder.defaults import DEFAULT_MIN_FREE_MB
-from teleop_aog.recorder.delivery import RECORDER_CONTROL_PREFIX, RecorderPresence, subscribe
+from teleop_aog.recorder.delivery import RECORDER_CONTROL_PREFIX, RecorderPresence, fetch_history, subscribe
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import Event, InvalidMessage, Time, decode, encode
 from teleop_aog.recorder.session import ZenohOptions, open_session
@@ -120,6 +120,15 @@ class Intake:
     Once the files are closed (:meth:`close`), a sample whose callback was already under way
     when the subscribers were undeclared is counted in ``RecordResult.after_close``, not
     written into a file nobody would close.
+
+    History (:meth:`hold`, :meth:`release`): while the recorder fetches the publishers' caches
+    (``recorder.delivery.fetch_history``), live samples are held back; then history and held
+    samples are written together in the order the publishers put them (their zenoh
+    timestamps), each once. A sample delivered again (the same publisher's sequence number,
+    zenoh's ``source_sn``, not above the last one written on its key: zenoh-ext's recovery of
+    a publisher first heard of through its heartbeat fetches that publisher's whole cache) is
+    counted in ``RecordResult.duplicates`` and not written. A lower number from another
+    publisher is a restarted one: written.
     """
 
     def __init__(self, recorder: Recorder, on_written: Callable[[Sample, int], None] | None = None):
@@ -129,6 +138,30 @@ class Intake:
         self._recorder = recorder
         self._on_written = on_written
         self._closed = False
+        self._held: list | None = None  # while history is fetched: (order, key, data, arrival_ns, sample)
+        self._sn: dict[str, int] = {}  # key -> the source_sn of the last sample written on it
+        self._source: dict[str, str] = {}  # key -> the publisher (source_id) of that sample
+
+    def hold(self) -> None:
+        """Hold live samples back from now until :meth:`release`."""
+        with self.lock:
+            self._held = []
+
+    def release(self, history: list) -> None:
+        """Write ``history`` (zenoh samples from the caches) and the samples held back since
+        :meth:`hold`, merged in put order, each once, all with the log time of now; write live
+        samples straight on from now."""
+        arrival_ns = time.time_ns()
+        fetched = [(_put_order(sample), str(sample.key_expr), sample.payload.to_bytes(), arrival_ns, sample)
+                   for sample in history]
+        with self.lock:
+            held, self._held = self._held or [], None
+            self._recorder.result.history += len(fetched)
+            try:  # logged when written, so a reader in log-time order sees each stream in put order
+                for _, key, data, _, sample in sorted(fetched + held, key=lambda e: e[0]):
+                    self._write(key, data, arrival_ns, sample)
+            except BaseException as exc:  # as in callback: the session loop raises it
+                self.error = self.error or exc
 
     def on_miss(self, miss) -> None:
         """zenoh could not recover ``miss.nb`` samples from ``miss.source`` (its seq gap is
@@ -148,17 +181,45 @@ class Intake:
         try:
             key, data = str(sample.key_expr), sample.payload.to_bytes()
             with self.lock:
-                if self._closed:
-                    self._recorder.result.after_close += 1
+                if self._held is not None:
+                    self._held.append((_put_order(sample), key, data, arrival_ns, sample))
                     return
-                if self.error is None:
-                    self._recorder.write(key, data, arrival_ns)
-                    self.last_arrival_ns = arrival_ns
-            if self._on_written is not None:
-                self._on_written((key, data, arrival_ns), time.time_ns())
+                self._write(key, data, arrival_ns, sample)
         except BaseException as exc:  # disk full, a bug: stop the session, say why
             if self.error is None:
                 self.error = exc
+
+    def _write(self, key: str, data: bytes, arrival_ns: int, sample) -> bool:
+        """One sample, under the lock, unless it is delivered again; True if written."""
+        recorder = self._recorder
+        if self._closed:
+            recorder.result.after_close += 1
+            return False
+        if self.error is not None:
+            return False
+        info = sample.source_info
+        if info is not None:
+            sn, last = info.source_sn, self._sn.get(key)
+            if last is None or sn <= last:
+                source = str(info.source_id)
+                if last is not None and source == self._source.get(key):
+                    recorder.result.duplicates += 1
+                    return False
+                self._source[key] = source
+            self._sn[key] = sn
+        recorder.write(key, data, arrival_ns)
+        self.last_arrival_ns = arrival_ns
+        if self._on_written is not None:
+            self._on_written((key, data, arrival_ns), time.time_ns())
+        return True
+
+
+def _put_order(sample) -> tuple:
+    """Where ``sample`` falls in its publishers' put order: its zenoh timestamp (one session's
+    clock orders all of a rig's streams), then its publisher and sequence number."""
+    stamp, info = sample.timestamp, sample.source_info
+    ns = stamp.get_time_as_ntp64().as_nanos() if stamp is not None else 0
+    return (ns, str(info.source_id), info.source_sn) if info is not None else (ns, "", 0)
 
 
 # -- files and episodes -----------------------------------------------------------------
@@ -186,6 +247,8 @@ class RecordResult:
     missed: int = 0  # samples zenoh reported it could not recover (each gap is in its file too)
     failure: str = ""  # why recording could not go on (a full disk), else ""
     control: int = 0  # other recorders' control messages received (teleop/_recorder/...), not written
+    history: int = 0  # samples the publishers' caches answered the recorder's history query with
+    duplicates: int = 0  # samples delivered a second time (history and recovery overlapping), not written
 
     def _sum(self, attr: str) -> dict[str, int]:
         total: dict[str, int] = {}
@@ -539,9 +602,16 @@ def record(
     intake = Intake(recorder, on_written)
     declared, presence = [], None  # subscribers, miss listeners, the recorder's presence
     try:
-        for key in options.keys:
-            declared.extend(subscribe(session, key, intake.callback, intake.on_miss))
-        presence = RecorderPresence(session)
+        intake.hold()  # until the publishers' caches have answered: history first, then live
+        history: list = []
+        try:
+            for key in options.keys:
+                declared.extend(subscribe(session, key, intake.callback, intake.on_miss))
+            presence = RecorderPresence(session)
+            for key in options.keys:
+                history.extend(fetch_history(session, key))
+        finally:
+            intake.release(history)
         with intake.lock:
             controls.start(recorder)
         recorder.result.stopped_by = _loop(recorder, intake, controls, stop)

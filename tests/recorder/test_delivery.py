@@ -8,7 +8,7 @@ import signal
 
 import pytest
 from conftest import wait_until
-from helpers_mcap import small_episode, write_recording
+from helpers_mcap import T0_NS, small_episode, write_recording
 
 from teleop_aog.recorder.delivery import Delivery, Publishers, cache_samples
 from teleop_aog.recorder.reader import read_messages
@@ -19,14 +19,11 @@ from teleop_aog.utils.ports import free_port
 TIMEOUT = 60
 
 
+
 def test_cache_holds_a_minute_of_a_quest_stream():
     assert cache_samples(60) == 7200 and cache_samples(0) == 1
 
 
-@pytest.mark.xfail(strict=False, raises=AssertionError, reason=(
-    "known limit (docs/hosts.md): zenoh-ext's advanced subscriber can hold live samples back while it fetches a late "
-    "joiner's history, and the recorder may confirm the end before they are delivered; passes alone, failed in 3 of 4 "
-    "full suites on a loaded 2-core machine"))
 def test_a_late_recorder_gets_the_publishers_history_and_confirms_the_end(tmp_path):
     """Samples put before the recorder existed come to it from the publisher's cache: log time =
     their arrival, publish time = their own stamp; the end-of-data query names it."""
@@ -92,3 +89,98 @@ def test_a_recorder_at_its_own_limit_is_not_a_delivery_problem():
     assert "recorder a" not in delivery.problem()
     delivery.stopped["c"] = "SIGTERM"
     assert delivery.unconfirmed == set()
+
+
+def _live_scene(seq: int, t_ns: int, first_seq: dict[str, int]) -> bytes:
+    """A live rig's SceneInfo, announcing the episode's start (``episode_start``)."""
+    import json
+
+    from helpers_mcap import encode, scene_payload
+
+    scene = json.loads(scene_payload(seq, t_ns))
+    scene["episode_start"] = {"timestamp": {"sec": T0_NS // 10**9, "nsec": 0}, "first_seq": first_seq}
+    return encode(scene)
+
+
+def test_a_recorder_that_joins_late_has_every_sample_or_a_gap_record_for_it(tmp_path):
+    """A publisher whose cache holds one sample, a recorder that joins after 100 samples of an
+    episode: whatever history brings, every seq from the episode's start on is in the file or
+    in exactly one teleop.Gap record, and none is in both."""
+    from helpers_mcap import pose_payload
+
+    from teleop_aog.recorder.writer import GAPS_KEY
+
+    endpoint = loopback_endpoint(free_port())
+    head, scene = "teleop/rig0/head/pose", "teleop/rig0/scene"
+    first_seq = {head: 0, scene: 0}
+    publisher_session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+    try:
+        with Publishers(publisher_session, [head, scene], cache_s=0) as publishers:  # a cache of 1 sample a key
+            publishers.put(scene, _live_scene(0, T0_NS, first_seq))
+            for seq in range(100):  # nobody listens yet
+                publishers.put(head, pose_payload(seq, T0_NS + seq * 10**7))
+            options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"), zenoh=ZenohOptions(connect=(endpoint,)))
+            written = []
+            with BackgroundRecorder(options, on_written=lambda s, _: written.append(s)) as recorder:
+                wait_until(lambda: publishers.matched == {head, scene}, TIMEOUT, "the recorder matching")
+                publishers.put(scene, _live_scene(1, T0_NS + 10**9, first_seq))
+                for seq in range(100, 150):
+                    publishers.put(head, pose_payload(seq, T0_NS + seq * 10**7))
+                wait_until(lambda: any(k == head and b'"seq":149' in p for k, p, _ in written), TIMEOUT, "the last sample")
+                result = recorder.finish(TIMEOUT)
+    finally:
+        publisher_session.close()
+    (file,) = result.files
+    messages = list(read_messages(file.path))
+    have = {key: [m.decode().seq for m in messages if m.topic == key] for key in (head, scene)}
+    gaps = [m.decode() for m in messages if m.topic == GAPS_KEY]
+    assert have[head] and have[head][0] > 0, "the test needs a recorder that missed the episode's start"
+    for key, last in ((head, 149), (scene, 1)):
+        in_gaps = [s for g in gaps if g.stream == key for s in range(g.first_seq, g.last_seq + 1)]
+        assert sorted(have[key] + in_gaps) == list(range(last + 1)), (key, have[key], in_gaps)
+    assert file.gaps == gaps and sum(g.count for g in gaps) == sum(file.drops.values())
+
+
+def test_a_recorder_that_joins_a_live_rig_gets_its_whole_history(tmp_path):
+    """Five streams published without pause while a recorder starts (live samples arrive
+    during its history fetch, which is what made zenoh-ext's own history drop the cached
+    samples of some streams): the file holds every sample of every stream once, in order, and
+    no gap."""
+    import threading
+
+    from helpers_mcap import pose_payload
+
+    endpoint = loopback_endpoint(free_port())
+    keys = [f"teleop/rig0/k{i}/pose" for i in range(5)]
+    stop, sent = threading.Event(), [0]
+    publisher_session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+
+    def publish(publishers) -> None:
+        while not stop.is_set():
+            for key in keys:
+                publishers.put(key, pose_payload(sent[0], T0_NS + sent[0] * 10**6))
+            sent[0] += 1
+            stop.wait(0.002)
+
+    try:
+        with Publishers(publisher_session, keys, cache_s=60) as publishers:
+            rig = threading.Thread(target=publish, args=(publishers,), daemon=True)
+            rig.start()
+            wait_until(lambda: sent[0] >= 500, TIMEOUT, "the rig's first samples")
+            options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"), zenoh=ZenohOptions(connect=(endpoint,)))
+            with BackgroundRecorder(options) as recorder:
+                wait_until(lambda: publishers.matched == set(keys), TIMEOUT, "the recorder matching")
+                stop.wait(1.0)
+                stop.set()
+                rig.join()
+                delivery = publishers.finish()
+                result = recorder.finish(TIMEOUT)
+    finally:
+        stop.set()
+        publisher_session.close()
+    assert delivery.problem() is None
+    (file,) = result.files
+    messages = list(read_messages(file.path))
+    for key in keys:
+        assert [m.decode().seq for m in messages if m.topic == key] == list(range(sent[0])), key
+    assert not file.gaps and file.drops == {} and result.history >= 5 * 500

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import netns
 import pytest
-from helpers_mcap import small_episode, write_recording
+from helpers_mcap import encode, scene_payload, small_episode, write_recording
 
 from teleop_aog.recorder.reader import info, read_messages
 
@@ -129,6 +129,43 @@ def _episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, b
     """Write a recording of one episode (5 streams at 90 Hz, events, scene, tf); its messages."""
     write_recording(path, small_episode(seconds, rig=rig))
     return [(m.topic, m.data) for m in read_messages(path)]
+
+
+def _live_episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, bytes]]:
+    """:func:`_episode` as a live rig sends it: SceneInfo once a second, each announcing the
+    episode's start and every stream's first seq in it (``episode_start``); its messages."""
+    messages = [m for m in small_episode(seconds, rig=rig) if not m[0].endswith("/scene")]
+    t0 = min(t for _, _, t in messages)
+    keys = sorted({k for k, _, _ in messages} | {f"teleop/{rig}/scene"})
+    start = {"timestamp": {"sec": t0 // 10**9, "nsec": t0 % 10**9}, "first_seq": dict.fromkeys(keys, 0)}
+    for i in range(int(seconds) + 1):
+        scene = json.loads(scene_payload(i, t0 + i * 10**9, rig=rig))
+        messages.append((f"teleop/{rig}/scene", encode({**scene, "episode_start": start}), t0 + i * 10**9))
+    messages.sort(key=lambda m: m[2])
+    write_recording(path, messages)
+    return [(m.topic, m.data) for m in read_messages(path)]
+
+
+def _unaccounted(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
+    """What a recorder's files neither hold nor write down: per stream, every seq the rig sent
+    from the episode's start (seq 0) must be in the files or in exactly one teleop.Gap, never
+    both, and no gap may name a seq the rig did not send. Empty when all is accounted for."""
+    messages = [m for path in sorted(directory.glob("*.mcap")) for m in read_messages(path)]
+    have = _seqs([(m.topic, m.data) for m in messages if not m.topic.startswith(RECORDER_TOPICS)])
+    in_gaps: dict[str, list[int]] = {}
+    for m in messages:
+        if m.topic == RECORDER_TOPICS + "gaps":
+            gap = json.loads(m.data)
+            assert gap["count"] == gap["last_seq"] - gap["first_seq"] + 1
+            in_gaps.setdefault(gap["stream"], []).extend(range(gap["first_seq"], gap["last_seq"] + 1))
+    problems = []
+    for topic, seqs in _seqs(sent).items():
+        got, gaps = have.get(topic, set()), in_gaps.get(topic, [])
+        missing = seqs - got
+        if set(gaps) != missing or len(gaps) != len(set(gaps)):
+            problems.append(f"{directory.name} {topic}: {len(missing)} missing (from seq {min(missing, default=None)}), "
+                            f"{len(gaps)} in gap records")
+    return problems
 
 
 def _recorded(directory: Path) -> list[tuple[str, bytes]]:
@@ -292,6 +329,32 @@ def test_a_restarted_recorder_picks_up_again_through_history(lab, certs, tmp_pat
         assert set().union(*(set(_recorded(d)) for d in directories)) == sent_set
         assert all(info(p).gaps == [] for d in directories for p in d.glob("*.mcap"))
     assert rc == 1 and "recorder" in rig.stderr()  # the stopped recorders did not confirm the end: their files lack it
+
+
+def test_a_late_and_a_restarted_recorder_account_for_every_sample(lab, certs, tmp_path):
+    """rec2 started 10 s into a live episode, rec1 stopped mid-episode and started again into a
+    new directory: each of their files holds every sample the rig sent from the episode's
+    start, or writes each one it lacks down in a teleop.Gap, exactly (never silent)."""
+    site = Site(lab, certs)
+    sent = _live_episode(tmp_path / "src.mcap", seconds=24)
+    first, late, again = tmp_path / "rec1-a", tmp_path / "rec2", tmp_path / "rec1-b"
+    recorders = {"rec1": site.recorder("rec1", first)}
+    site.wait_recorders_up(1)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(first), TIMEOUT_S, "rec1 writing")
+    started = time.monotonic()
+    time.sleep(10)
+    recorders["rec2"] = site.recorder("rec2", late)
+    netns.wait_for(lambda: _recording_started(late), TIMEOUT_S, "rec2 writing")
+    time.sleep(max(0.0, 14 - (time.monotonic() - started)))
+    assert recorders["rec1"].stop(TIMEOUT_S) == 0, site.logs()
+    time.sleep(DOWN_S)
+    recorders["rec1"] = site.recorder("rec1", again)
+    netns.wait_for(lambda: _recording_started(again), TIMEOUT_S, "rec1 writing again")
+    rc = _finish(site, rig, *recorders.values())
+    assert rc == 1 and "recorder" in rig.stderr(), site.logs()  # the stopped rec1 did not confirm the end
+    assert _unaccounted(late, sent) + _unaccounted(again, sent) == [], site.logs()
+    assert _unaccounted(first, [m for m in sent if m in set(_recorded(first))]) == []  # stopped: its tail is not a gap
 
 
 def test_an_outage_over_the_end_of_the_data_loses_nothing(lab, certs, tmp_path):
