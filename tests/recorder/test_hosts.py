@@ -289,11 +289,7 @@ def test_the_router_restarts_and_recording_goes_on(lab, certs, tmp_path):
         assert all(info(p).gaps == [] for p in (tmp_path / leaf).glob("*.mcap"))
 
 
-@pytest.mark.slow  # a known zenoh-ext bug, kept to show when it is fixed (25 s)
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "product bug (zenoh-ext 1.10 advanced subscriber): a recorder that joins while the rig is live loses the publisher's "
-    "history of some streams, silently: the per-publisher query its recovery starts outlives the global history query, and "
-    "a live sample arriving in between is delivered first, so the cached samples before it are dropped as old"))
+@pytest.mark.slow  # three restarts (25 s of data)
 def test_a_restarted_recorder_picks_up_again_through_history(lab, certs, tmp_path):
     """Each recorder stopped mid-episode (SIGTERM) and started again into a new directory, three
     times in all: every new file holds what was sent while its recorder was down (from the
@@ -331,6 +327,7 @@ def test_a_restarted_recorder_picks_up_again_through_history(lab, certs, tmp_pat
     assert rc == 1 and "recorder" in rig.stderr()  # the stopped recorders did not confirm the end: their files lack it
 
 
+@pytest.mark.slow  # 24 s of data, a late start and a restart
 def test_a_late_and_a_restarted_recorder_account_for_every_sample(lab, certs, tmp_path):
     """rec2 started 10 s into a live episode, rec1 stopped mid-episode and started again into a
     new directory: each of their files holds every sample the rig sent from the episode's
@@ -354,7 +351,49 @@ def test_a_late_and_a_restarted_recorder_account_for_every_sample(lab, certs, tm
     rc = _finish(site, rig, *recorders.values())
     assert rc == 1 and "recorder" in rig.stderr(), site.logs()  # the stopped rec1 did not confirm the end
     assert _unaccounted(late, sent) + _unaccounted(again, sent) == [], site.logs()
-    assert _unaccounted(first, [m for m in sent if m in set(_recorded(first))]) == []  # stopped: its tail is not a gap
+    last = {topic: max(seqs) for topic, seqs in _seqs(_recorded(first)).items()}  # stopped: its tail is not a gap
+    assert _unaccounted(first, [(t, d) for t, d in sent if json.loads(d)["seq"] <= last.get(t, -1)]) == []
+
+
+def test_peer_to_peer_an_outage_longer_than_the_lease_loses_nothing(lab, tmp_path):
+    """The rig straight to the recorder (plain tcp/ with --insecure, each host with the kernel's
+    default TCP settings), the link down 15 s from 6 s in: the file holds every message the rig
+    sent, once, and no gap; the rig exits 0."""
+    outage_s = LEASE_S + 5
+    rig_host, rec_host = lab.host("rig"), lab.host("rec")
+    link = lab.link(rec_host, rig_host)
+    endpoint = f"tcp/{link.address(rec_host)}:{PORT}"
+    sent = _live_episode(tmp_path / "src.mcap", seconds=outage_s + 15)
+    recorder = rec_host.teleop("record", "--out", str(tmp_path / "rec"), "--listen", endpoint, "--insecure")
+    rig = rig_host.teleop("stream", str(tmp_path / "src.mcap"), "--rate", "1", "--wait", str(TIMEOUT_S), "--connect", endpoint,
+                          "--insecure")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec"), TIMEOUT_S, "the recorder writing")
+    time.sleep(5)  # about 6 s into the episode (the first flush is ~1 s in)
+    _outage(link, outage_s)
+    rc = rig.wait(TIMEOUT_S * 3)
+    assert recorder.stop(TIMEOUT_S) == 0, recorder.stderr()
+    logs = f"rig (rc {rc}): {rig.stderr()[-1500:]}\nrecorder: {recorder.stderr()[-1500:]}"
+    assert _unaccounted(tmp_path / "rec", sent) == [], logs  # never silent, whatever happened
+    assert Counter(_recorded(tmp_path / "rec")) == Counter(sent), logs  # and nothing lost, nothing twice
+    assert rc == 0, logs
+
+
+def test_a_recorder_that_joins_8_s_late_gets_the_history(lab, certs, tmp_path):
+    """Through the router over TLS, rec2 started 8 s into a live episode: both recorders hold
+    every message the rig sent, once, and no gap (rec2's first 8 s from the rig's cache); the
+    rig exits 0."""
+    site = Site(lab, certs)
+    sent = _live_episode(tmp_path / "src.mcap", seconds=16)
+    recorders = [site.recorder("rec1", tmp_path / "rec1")]
+    site.wait_recorders_up(1)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1"), TIMEOUT_S, "rec1 writing")
+    time.sleep(7)  # about 8 s into the episode
+    recorders.append(site.recorder("rec2", tmp_path / "rec2"))
+    assert _finish(site, rig, *recorders) == 0, site.logs()
+    for leaf in ("rec1", "rec2"):
+        assert _unaccounted(tmp_path / leaf, sent) == [], site.logs()
+        assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
 
 
 def test_an_outage_over_the_end_of_the_data_loses_nothing(lab, certs, tmp_path):
