@@ -336,7 +336,8 @@ class SceneInfo(Struct, **_STRUCT):
 class Gap(Struct, **_STRUCT):
     """``teleop.Gap``: samples ``first_seq`` .. ``last_seq`` of ``stream`` that the recorder
     never received and could not recover; ``start``/``end`` are the stamps of the samples
-    around the gap, ``timestamp`` when the recorder noticed it."""
+    around the gap (a gap from an episode's start: the episode's start), ``timestamp`` when
+    the recorder noticed it."""
 
     timestamp: Time
     stream: str

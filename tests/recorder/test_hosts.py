@@ -355,6 +355,7 @@ def test_a_late_and_a_restarted_recorder_account_for_every_sample(lab, certs, tm
     assert _unaccounted(first, [(t, d) for t, d in sent if json.loads(d)["seq"] <= last.get(t, -1)]) == []
 
 
+@pytest.mark.slow  # 30 s of data, the outage, the reconnection
 def test_peer_to_peer_an_outage_longer_than_the_lease_loses_nothing(lab, tmp_path):
     """The rig straight to the recorder (plain tcp/ with --insecure, each host with the kernel's
     default TCP settings), the link down 15 s from 6 s in: the file holds every message the rig
