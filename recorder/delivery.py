@@ -282,15 +282,17 @@ def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
 
 def subscribe(session, key: str, callback, on_miss):
     """The recorder's advanced subscriber on ``key``: recovery of missed samples on heartbeats,
-    and ``on_miss(miss)`` for what could not be recovered (``miss.nb`` samples from
-    ``miss.source``). No history of its own: the recorder fetches that itself
-    (:func:`fetch_history`), because zenoh-ext's drops part of it (docs/hosts.md "Known limits")."""
+    history from publishers that appear after it (late-publisher detection: a publisher met
+    again after an outage longer than zenoh's lease is one, and this is what fetches what it
+    sent meanwhile), and ``on_miss(miss)`` for what could not be recovered (``miss.nb`` samples
+    from ``miss.source``). Its history of the publishers already there when it starts drops
+    part of it (docs/hosts.md): the recorder fetches that itself too (:func:`fetch_history`)."""
     import zenoh
-    from zenoh.ext import RecoveryConfig, declare_advanced_subscriber
+    from zenoh.ext import HistoryConfig, RecoveryConfig, declare_advanced_subscriber
 
     try:
-        subscriber = declare_advanced_subscriber(session, key, callback, recovery=RecoveryConfig(heartbeat=True),
-                                                 subscriber_detection=True)
+        subscriber = declare_advanced_subscriber(session, key, callback, history=HistoryConfig(detect_late_publishers=True),
+                                                 recovery=RecoveryConfig(heartbeat=True), subscriber_detection=True)
     except zenoh.ZError as exc:
         raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
     listener = subscriber.sample_miss_listener(on_miss)
