@@ -32,6 +32,13 @@ docs/hosts.md recommends.
 
 Goals (issue 14): over TLS the recorder at >= 0.6 x the plain-zenoh ceiling of the same link,
 p99 < 5 ms at Oculus rates.
+
+``--modes`` measures instead every combination of miss detection (the publishers' periodic
+heartbeat, sporadic heartbeat, none) and recovery (on heartbeats, periodic queries) of
+``recorder.delivery`` (``MISS_DETECTION``, ``RECOVERY``, set in both processes): for each link
+(loopback inside one host, tcp, tls) the plain ceiling, then per combination the full-speed
+recorder phase (msg/s, x ceiling, loss, the longest 1000 puts, stalls) and the Oculus-rate
+recorder phase (p50 / p99 publish-to-written).
 """
 
 from __future__ import annotations
@@ -277,15 +284,21 @@ class Bench:
             host.sysctl("net.ipv4.tcp_retries2", "5")
         self.certs, self.out, self.seconds = certs, out, seconds
         self.runs = 0
+        self.loopback = False
+        self.delivery = ""  # "DETECTION/RECOVERY" for recorder.delivery in both processes, "" the default
 
     def phase(self, tls: bool, subscriber: list[str], mode: str, kind: str) -> tuple[dict, dict]:
-        """One publisher -> subscriber run across the link; both processes' JSON figures."""
+        """One publisher -> subscriber run across the link (``self.loopback``: both in one host,
+        over its loopback); both processes' JSON figures."""
         self.runs += 1
-        endpoint = f"{'tls' if tls else 'tcp'}/{self.link.address(self.sub_host)}:{PORT}"
+        address = "127.0.0.1" if self.loopback else self.link.address(self.sub_host)
+        endpoint = f"{'tls' if tls else 'tcp'}/{address}:{PORT}"
         common = [endpoint, "1" if tls else "0", str(self.certs)]
-        sub = self.sub_host.python(__file__, subscriber[0], *common, *subscriber[1:], name=f"sub{self.runs}")
+        env = {**os.environ, DELIVERY_ENV: self.delivery} if self.delivery else None
+        sub = self.sub_host.python(__file__, subscriber[0], *common, *subscriber[1:], name=f"sub{self.runs}", env=env)
         netns.wait_for(lambda: "ready" in sub.stdout() or sub.poll() is not None, 120, "the subscriber")
-        pub = self.pub_host.python(__file__, "_publish", *common, str(self.seconds), mode, kind, name=f"pub{self.runs}")
+        pub_host = self.sub_host if self.loopback else self.pub_host
+        pub = pub_host.python(__file__, "_publish", *common, str(self.seconds), mode, kind, name=f"pub{self.runs}", env=env)
         try:
             pub_rc = pub.wait(self.seconds + TIMEOUT_S)
             try:
@@ -371,6 +384,46 @@ def _link(bench: Bench, tls: bool, pairs: int, rows: list[list[str]]) -> dict:
     return {"ratio": statistics.median(ratios), "oculus_p99": oculus_p99, "ceiling": ceiling}
 
 
+#: Miss detection x recovery, as ``--modes`` runs them ("none/heartbeat" cannot work: no heartbeat to recover on).
+MODES = ("heartbeat/heartbeat", "sporadic/heartbeat", "none/periodic", "heartbeat/periodic", "sporadic/periodic")
+DELIVERY_ENV = "TELEOP_BENCH_DELIVERY"
+
+
+def _modes(bench: Bench, pairs: int) -> None:
+    """``--modes`` (module docstring): prints each run, then one table."""
+    rows = []
+    for link, tls, loopback in (("loopback", False, True), ("tcp", False, False), ("tls", True, False)):
+        bench.loopback, bench.delivery = loopback, ""
+        ceilings = []
+        for _ in range(pairs):
+            pub, got = bench.counting(tls, "full", "plain", 0)
+            ceilings.append(got["received"] / got["seconds"])
+        ceiling = statistics.median(ceilings)
+        print(f"{link} plain ceiling: {ceiling:,.0f} msg/s ({', '.join(f'{c:,.0f}' for c in ceilings)})", flush=True)
+        for modes in MODES:
+            bench.delivery = modes
+            full = []
+            for _ in range(pairs):
+                pub, rec = bench.recorder(tls, "full", LATENCY_EVERY)
+                full.append((rec["recorded"] / rec["span_s"], pub["sent"] - rec["recorded"], pub["slowest_s"], _stall(pub, rec)))
+                print(f"{link} {modes} full speed -> recorder: sent {pub['sent']}, recorded {rec['recorded']} "
+                      f"= {full[-1][0]:,.0f} msg/s, loss {full[-1][1]}, gaps {rec['gaps']}, longest 1000 puts "
+                      f"{pub['slowest_s']:.3f} s{'; ' + full[-1][3] if full[-1][3] else ''}", flush=True)
+            pub, rec = bench.recorder(tls, "oculus", 1)
+            print(f"{link} {modes} oculus -> recorder: loss {pub['sent'] - rec['recorded']}, p50 {_ms(rec['p50_ms'])} "
+                  f"p99 {_ms(rec['p99_ms'])} ms{'; ' + _stall(pub, rec) if _stall(pub, rec) else ''}", flush=True)
+            rate = statistics.median(f[0] for f in full)
+            rows.append([link, modes, f"{rate:,.0f}", f"{rate / ceiling:.2f}", ", ".join(str(f[1]) for f in full),
+                         f"{max(f[2] for f in full):.3f}", f"{sum(bool(f[3]) for f in full)}/{len(full)}",
+                         str(pub["sent"] - rec["recorded"]), f"{_ms(rec['p50_ms'])} / {_ms(rec['p99_ms'])}"])
+    header = ["link", "detection/recovery", "msg/s", "x ceiling", "loss", "longest 1000 puts s", "trouble",
+              "oculus loss", "oculus p50 / p99 ms"]
+    widths = [max(len(r[i]) for r in rows + [header]) for i in range(len(header))]
+    print()
+    for row in [header, ["-" * w for w in widths], *rows]:
+        print("  ".join(cell.ljust(w) if i < 2 else cell.rjust(w) for i, (cell, w) in enumerate(zip(row, widths))))
+
+
 def _cache_rows(rows: list[list[str]]) -> str:
     figures = {}
     for cache_s in (60.0, 0.0):
@@ -393,6 +446,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=8.0, help="publishing time per phase (default 8)")
     parser.add_argument("--pairs", type=int, default=2, help="full-speed recorder/ceiling rounds per link (default 2)")
+    parser.add_argument("--modes", action="store_true",
+                        help="measure every miss detection x recovery combination instead (module docstring)")
     args = parser.parse_args()
     why = netns.unavailable()
     if why is not None:
@@ -407,6 +462,10 @@ def main() -> None:
         certs = Path(tmp) / "certs"
         make_certificates(certs, ("rig", "recorder"))
         bench = Bench(lab, certs, Path(tmp), args.seconds)
+        if args.modes:
+            _modes(bench, args.pairs)
+            print(f"load before: {' '.join(f'{x:.2f}' for x in load0)}, after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+            return
         results = {tls: _link(bench, tls, args.pairs, rows) for tls in (False, True)}
     cache_line = _cache_rows(rows)
     print()
@@ -426,6 +485,10 @@ def main() -> None:
 
 if __name__ == "__main__":
     role = sys.argv[1] if len(sys.argv) > 1 else ""
+    if os.environ.get(DELIVERY_ENV):  # the combination --modes measures, in this process
+        from teleop_aog.recorder import delivery
+
+        delivery.MISS_DETECTION, delivery.RECOVERY = os.environ[DELIVERY_ENV].split("/")
     if role == "_publish":
         publish(sys.argv[2], sys.argv[3] == "1", sys.argv[4], float(sys.argv[5]), sys.argv[6], sys.argv[7])
     elif role == "_counting":

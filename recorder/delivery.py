@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from datetime import timedelta
 
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.session import zenoh_reason
@@ -43,6 +44,16 @@ RATE_BOUND_HZ = 120
 DEFAULT_CACHE_S = 60.0
 #: How often an advanced publisher tells subscribers its last sequence number, s.
 HEARTBEAT_S = 0.5
+#: How a subscriber learns it missed samples: the publishers' ``heartbeat`` (every HEARTBEAT_S),
+#: their ``sporadic`` heartbeat (only when the last sequence number changed), or ``none``.
+MISS_DETECTIONS = ("heartbeat", "sporadic", "none")
+#: How a recorder fetches what it missed: on the publishers' ``heartbeat`` (needs one), or by
+#: ``periodic`` queries every PERIODIC_QUERY_S.
+RECOVERIES = ("heartbeat", "periodic")
+PERIODIC_QUERY_S = 1.0
+#: The modes in use (bench/net.py measures the others by setting these in its processes).
+MISS_DETECTION = "heartbeat"
+RECOVERY = "heartbeat"
 #: How long to wait for the recorders' end-of-data replies, s.
 SYNC_TIMEOUT_S = 5.0
 #: Once one key matched, how long the others may take to match before streaming starts anyway.
@@ -136,7 +147,7 @@ class Publishers:
 
     def _declare(self) -> None:
         import zenoh
-        from zenoh.ext import CacheConfig, MissDetectionConfig, declare_advanced_publisher
+        from zenoh.ext import CacheConfig, declare_advanced_publisher
 
         liveliness = self._session.liveliness()
         self._declared.append(liveliness.declare_subscriber(f"{RECORDER_ALIVE}/*", self._on_recorder, history=True))
@@ -148,7 +159,7 @@ class Publishers:
                 probe = self._session.declare_publisher(key, **qos)
                 publisher = declare_advanced_publisher(
                     self._session, key, encoding=zenoh.Encoding.APPLICATION_JSON, cache=CacheConfig(max_samples=self._cache),
-                    sample_miss_detection=MissDetectionConfig(heartbeat=HEARTBEAT_S), publisher_detection=True, **qos)
+                    publisher_detection=True, **_miss_detection(), **qos)
             except zenoh.ZError as exc:
                 raise RecorderError(f"{key}: not a zenoh key expression ({zenoh_reason(exc)}); "
                                     "leave it out with --topics") from None
@@ -251,6 +262,17 @@ class Publishers:
         return self.delivery
 
 
+def _miss_detection() -> dict:
+    """The advanced publisher's ``sample_miss_detection`` argument for MISS_DETECTION."""
+    from zenoh.ext import MissDetectionConfig
+
+    if MISS_DETECTION == "none":
+        return {}
+    if MISS_DETECTION == "sporadic":
+        return {"sample_miss_detection": MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)}
+    return {"sample_miss_detection": MissDetectionConfig(heartbeat=HEARTBEAT_S)}
+
+
 def _say_waiting(unconfirmed: list[str], seconds: float) -> None:
     print(f"teleop: {len(unconfirmed)} recorder(s) out of reach ({', '.join(unconfirmed)}): waiting up to {seconds:g} s "
           "for them to fetch the tail from the cache (a second Ctrl-C quits now)", file=sys.stderr, flush=True)
@@ -291,8 +313,10 @@ def subscribe(session, key: str, callback, on_miss):
     from zenoh.ext import HistoryConfig, RecoveryConfig, declare_advanced_subscriber
 
     try:
+        recovery = (RecoveryConfig(heartbeat=True) if RECOVERY == "heartbeat"
+                    else RecoveryConfig(periodic_queries=timedelta(seconds=PERIODIC_QUERY_S)))
         subscriber = declare_advanced_subscriber(session, key, callback, history=HistoryConfig(detect_late_publishers=True),
-                                                 recovery=RecoveryConfig(heartbeat=True), subscriber_detection=True)
+                                                 recovery=recovery, subscriber_detection=True)
     except zenoh.ZError as exc:
         raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
     listener = subscriber.sample_miss_listener(on_miss)
