@@ -128,7 +128,8 @@ class Intake:
     zenoh's ``source_sn``, not above the last one written on its key: zenoh-ext's recovery of
     a publisher first heard of through its heartbeat fetches that publisher's whole cache) is
     counted in ``RecordResult.duplicates`` and not written. A lower number from another
-    publisher is a restarted one: written.
+    publisher is a restarted one: written. (Duplicates are told apart on one publisher per key
+    at a time, a rig's case.)
     """
 
     def __init__(self, recorder: Recorder, on_written: Callable[[Sample, int], None] | None = None):
@@ -200,9 +201,9 @@ class Intake:
         info = sample.source_info
         if info is not None:
             sn, last = info.source_sn, self._sn.get(key)
-            if last is None or sn <= last:
+            if last is None or sn != last + 1:  # the next one of the same publisher needs no look at who sent it
                 source = str(info.source_id)
-                if last is not None and source == self._source.get(key):
+                if last is not None and sn <= last and source == self._source.get(key):
                     recorder.result.duplicates += 1
                     return False
                 self._source[key] = source
