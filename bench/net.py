@@ -389,7 +389,7 @@ MODES = ("heartbeat/heartbeat", "sporadic/heartbeat", "none/periodic", "heartbea
 DELIVERY_ENV = "TELEOP_BENCH_DELIVERY"
 
 
-def _modes(bench: Bench, pairs: int) -> None:
+def _modes(bench: Bench, pairs: int, modes_run: list[str]) -> None:
     """``--modes`` (module docstring): prints each run, then one table."""
     rows = []
     for link, tls, loopback in (("loopback", False, True), ("tcp", False, False), ("tls", True, False)):
@@ -400,7 +400,7 @@ def _modes(bench: Bench, pairs: int) -> None:
             ceilings.append(got["received"] / got["seconds"])
         ceiling = statistics.median(ceilings)
         print(f"{link} plain ceiling: {ceiling:,.0f} msg/s ({', '.join(f'{c:,.0f}' for c in ceilings)})", flush=True)
-        for modes in MODES:
+        for modes in modes_run:
             bench.delivery = modes
             full = []
             for _ in range(pairs):
@@ -446,8 +446,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=8.0, help="publishing time per phase (default 8)")
     parser.add_argument("--pairs", type=int, default=2, help="full-speed recorder/ceiling rounds per link (default 2)")
-    parser.add_argument("--modes", action="store_true",
-                        help="measure every miss detection x recovery combination instead (module docstring)")
+    parser.add_argument("--modes", nargs="?", const=",".join(MODES), metavar="D/R,...",
+                        help="measure every miss detection x recovery combination instead (module docstring), "
+                             "or those given")
     args = parser.parse_args()
     why = netns.unavailable()
     if why is not None:
@@ -463,7 +464,7 @@ def main() -> None:
         make_certificates(certs, ("rig", "recorder"))
         bench = Bench(lab, certs, Path(tmp), args.seconds)
         if args.modes:
-            _modes(bench, args.pairs)
+            _modes(bench, args.pairs, args.modes.split(","))
             print(f"load before: {' '.join(f'{x:.2f}' for x in load0)}, after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
             return
         results = {tls: _link(bench, tls, args.pairs, rows) for tls in (False, True)}

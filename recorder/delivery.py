@@ -4,8 +4,9 @@ that a recorder has everything.
 Publishers (:class:`Publishers`, what ``teleop stream`` and ``teleop synth --publish`` send
 through): one ``zenoh.ext`` advanced publisher per key, BLOCK + RELIABLE at DATA priority, with
 a sample cache of ``cache_s`` seconds at :data:`RATE_BOUND_HZ` samples a second (a Quest's
-fastest frame rate), sample-miss detection (a heartbeat every :data:`HEARTBEAT_S`) and publisher
-detection. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed,
+fastest frame rate), sequence numbers (:data:`MISS_DETECTION`: no heartbeat) and publisher
+detection. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed
+(periodic queries, :data:`RECOVERY`: a heartbeat-driven recovery stalled at full speed),
 so a link outage shorter than the cache span loses nothing; a recorder that joins late fetches
 the caches' history itself (:func:`fetch_history`); what it cannot fetch is a gap in the
 stream's ``seq``, which the recorder writes down (``teleop.Gap``).
@@ -45,15 +46,18 @@ DEFAULT_CACHE_S = 60.0
 #: How often an advanced publisher tells subscribers its last sequence number, s.
 HEARTBEAT_S = 0.5
 #: How a subscriber learns it missed samples: the publishers' ``heartbeat`` (every HEARTBEAT_S),
-#: their ``sporadic`` heartbeat (only when the last sequence number changed), or ``none``.
+#: their ``sporadic`` heartbeat (only when the last sequence number changed), or ``none`` (only
+#: from the sequence numbers of the samples that do arrive).
 MISS_DETECTIONS = ("heartbeat", "sporadic", "none")
 #: How a recorder fetches what it missed: on the publishers' ``heartbeat`` (needs one), or by
 #: ``periodic`` queries every PERIODIC_QUERY_S.
 RECOVERIES = ("heartbeat", "periodic")
 PERIODIC_QUERY_S = 1.0
-#: The modes in use (bench/net.py measures the others by setting these in its processes).
-MISS_DETECTION = "heartbeat"
-RECOVERY = "heartbeat"
+#: The modes in use, chosen on bench/net.py --modes (docs/benchmarks.md): a heartbeat-driven
+#: recovery stalled every full-speed run (a blocking put waited 5 s); periodic queries did not,
+#: and lost nothing in the outage tests. bench/net.py measures the others by setting these.
+MISS_DETECTION = "none"
+RECOVERY = "periodic"
 #: How long to wait for the recorders' end-of-data replies, s.
 SYNC_TIMEOUT_S = 5.0
 #: Once one key matched, how long the others may take to match before streaming starts anyway.
@@ -266,8 +270,8 @@ def _miss_detection() -> dict:
     """The advanced publisher's ``sample_miss_detection`` argument for MISS_DETECTION."""
     from zenoh.ext import MissDetectionConfig
 
-    if MISS_DETECTION == "none":
-        return {}
+    if MISS_DETECTION == "none":  # sequence numbers (what recovery needs) without a heartbeat
+        return {"sample_miss_detection": MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None)}
     if MISS_DETECTION == "sporadic":
         return {"sample_miss_detection": MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)}
     return {"sample_miss_detection": MissDetectionConfig(heartbeat=HEARTBEAT_S)}
@@ -303,7 +307,7 @@ def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
 
 
 def subscribe(session, key: str, callback, on_miss):
-    """The recorder's advanced subscriber on ``key``: recovery of missed samples on heartbeats,
+    """The recorder's advanced subscriber on ``key``: recovery of missed samples (RECOVERY),
     history from publishers that appear after it (late-publisher detection: a publisher met
     again after an outage longer than zenoh's lease is one, and this is what fetches what it
     sent meanwhile), and ``on_miss(miss)`` for what could not be recovered (``miss.nb`` samples
