@@ -233,6 +233,13 @@ def test_frames_become_the_documented_streams_in_the_synthetic_rigs_order():
     scene = next(m for name, m in got if name == "scene")
     assert scene.rig == "r" and scene.episode == 0 and scene.garment.type == "towel"
     assert np.allclose(scene.garment.pose.transform().apply([0, 0, 0]), [0.6, 0.4, 0], atol=1e-6)
+    # during an episode SceneInfo says where it began: each stream's first seq in it, by key (before: nothing)
+    in_episode = got[first:]
+    started = next(m for name, m in in_episode if name == "scene").episode_start
+    assert scene.episode_start is msgspec.UNSET or scene is in_episode[1][1]
+    assert started.timestamp == in_episode[0][1].timestamp
+    assert started.first_seq == {f"teleop/r/{key}": next(m.seq for name, m in in_episode if name == key)
+                                             for key in {name for name, _ in in_episode}}
 
 
 def test_scene_and_tf_go_out_once_a_second():
