@@ -7,7 +7,10 @@ Data path: each sample is written in the zenoh delivery thread that brought it
 (:meth:`recorder.writer.EpisodeWriter.flush_if_due`: a crash loses at most what arrived in the
 last ``flush_interval_s + TICK_S``, about 0.55 s). No queue of our own: a writer that falls
 behind holds zenoh's delivery back, which pushes back through zenoh to BLOCK publishers instead
-of losing data (docs/ARCHITECTURE.md says why not a writer thread).
+of losing data (docs/ARCHITECTURE.md says why not a writer thread). The one exception is the
+start: live samples wait in memory while the recorder fetches the publishers' caches
+(:meth:`Intake.hold`), so that a recorder that joins late writes each stream from its history
+on, in order.
 
 Files: ``<out_dir>/<scene>_<episode:03d>.mcap`` (scene from SceneInfo, ``X`` while unknown).
 A file's name is settled when it is closed (the scene or the episode number may arrive after
@@ -125,9 +128,9 @@ class Intake:
     (``recorder.delivery.fetch_history``), live samples are held back; then history and held
     samples are written together in the order the publishers put them (their zenoh
     timestamps), each once. A sample delivered again (the same publisher's sequence number,
-    zenoh's ``source_sn``, not above the last one written on its key: zenoh-ext's recovery of
-    a publisher first heard of through its heartbeat fetches that publisher's whole cache) is
-    counted in ``RecordResult.duplicates`` and not written. A lower number from another
+    zenoh's ``source_sn``, not above the last one written on its key: zenoh-ext's own history
+    and recovery bring some of what the recorder fetched itself) is counted in
+    ``RecordResult.duplicates`` and not written. A lower number from another
     publisher is a restarted one: written. (Duplicates are told apart on one publisher per key
     at a time, a rig's case.)
     """
@@ -155,14 +158,19 @@ class Intake:
         arrival_ns = time.time_ns()
         fetched = [(_put_order(sample), str(sample.key_expr), sample.payload.to_bytes(), arrival_ns, sample)
                    for sample in history]
+        written = []
         with self.lock:
             held, self._held = self._held or [], None
             self._recorder.result.history += len(fetched)
             try:  # logged when written, so a reader in log-time order sees each stream in put order
                 for _, key, data, _, sample in sorted(fetched + held, key=lambda e: e[0]):
-                    self._write(key, data, arrival_ns, sample)
+                    if self._write(key, data, arrival_ns, sample):
+                        written.append((key, data, arrival_ns))
             except BaseException as exc:  # as in callback: the session loop raises it
                 self.error = self.error or exc
+        if self._on_written is not None:
+            for entry in written:
+                self._on_written(entry, time.time_ns())
 
     def on_miss(self, miss) -> None:
         """zenoh could not recover ``miss.nb`` samples from ``miss.source`` (its seq gap is
@@ -185,7 +193,9 @@ class Intake:
                 if self._held is not None:
                     self._held.append((_put_order(sample), key, data, arrival_ns, sample))
                     return
-                self._write(key, data, arrival_ns, sample)
+                written = self._write(key, data, arrival_ns, sample)
+            if written and self._on_written is not None:
+                self._on_written((key, data, arrival_ns), time.time_ns())
         except BaseException as exc:  # disk full, a bug: stop the session, say why
             if self.error is None:
                 self.error = exc
@@ -210,8 +220,6 @@ class Intake:
             self._sn[key] = sn
         recorder.write(key, data, arrival_ns)
         self.last_arrival_ns = arrival_ns
-        if self._on_written is not None:
-            self._on_written((key, data, arrival_ns), time.time_ns())
         return True
 
 
