@@ -4,10 +4,12 @@ that a recorder has everything.
 Publishers (:class:`Publishers`, what ``teleop stream`` and ``teleop synth --publish`` send
 through): one ``zenoh.ext`` advanced publisher per key, BLOCK + RELIABLE at DATA priority, with
 a sample cache of ``cache_s`` seconds at :data:`RATE_BOUND_HZ` samples a second (a Quest's
-fastest frame rate), sample-miss detection (a heartbeat every :data:`HEARTBEAT_S`) and publisher
-detection. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed,
-so a link outage shorter than the cache span loses nothing; what it cannot fetch is a gap in
-the stream's ``seq``, which the recorder writes down (``teleop.Gap``).
+fastest frame rate), sequence numbers (:data:`MISS_DETECTION`: no heartbeat) and publisher
+detection. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed
+(periodic queries, :data:`RECOVERY`: a heartbeat-driven recovery stalled at full speed),
+so a link outage shorter than the cache span loses nothing; a recorder that joins late fetches
+the caches' history itself (:func:`fetch_history`); what it cannot fetch is a gap in the
+stream's ``seq``, which the recorder writes down (``teleop.Gap``).
 
 Matching: an advanced publisher has no matching status in zenoh-python 1.10, so each key also
 gets a plain publisher that never puts: its status says whether any subscriber, advanced or
@@ -29,6 +31,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from datetime import timedelta
 
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.session import zenoh_reason
@@ -42,6 +45,19 @@ RATE_BOUND_HZ = 120
 DEFAULT_CACHE_S = 60.0
 #: How often an advanced publisher tells subscribers its last sequence number, s.
 HEARTBEAT_S = 0.5
+#: How a subscriber learns it missed samples: the publishers' ``heartbeat`` (every HEARTBEAT_S),
+#: their ``sporadic`` heartbeat (only when the last sequence number changed), or ``none`` (only
+#: from the sequence numbers of the samples that do arrive).
+MISS_DETECTIONS = ("heartbeat", "sporadic", "none")
+#: How a recorder fetches what it missed: on the publishers' ``heartbeat`` (needs one), or by
+#: ``periodic`` queries every PERIODIC_QUERY_S.
+RECOVERIES = ("heartbeat", "periodic")
+PERIODIC_QUERY_S = 1.0
+#: The modes in use, chosen on bench/net.py --modes (docs/benchmarks.md): a heartbeat-driven
+#: recovery stalled every full-speed run (a blocking put waited 5 s); periodic queries did not,
+#: and lost nothing in the outage tests. bench/net.py measures the others by setting these.
+MISS_DETECTION = "none"
+RECOVERY = "periodic"
 #: How long to wait for the recorders' end-of-data replies, s.
 SYNC_TIMEOUT_S = 5.0
 #: Once one key matched, how long the others may take to match before streaming starts anyway.
@@ -135,7 +151,7 @@ class Publishers:
 
     def _declare(self) -> None:
         import zenoh
-        from zenoh.ext import CacheConfig, MissDetectionConfig, declare_advanced_publisher
+        from zenoh.ext import CacheConfig, declare_advanced_publisher
 
         liveliness = self._session.liveliness()
         self._declared.append(liveliness.declare_subscriber(f"{RECORDER_ALIVE}/*", self._on_recorder, history=True))
@@ -147,7 +163,7 @@ class Publishers:
                 probe = self._session.declare_publisher(key, **qos)
                 publisher = declare_advanced_publisher(
                     self._session, key, encoding=zenoh.Encoding.APPLICATION_JSON, cache=CacheConfig(max_samples=self._cache),
-                    sample_miss_detection=MissDetectionConfig(heartbeat=HEARTBEAT_S), publisher_detection=True, **qos)
+                    publisher_detection=True, **_miss_detection(), **qos)
             except zenoh.ZError as exc:
                 raise RecorderError(f"{key}: not a zenoh key expression ({zenoh_reason(exc)}); "
                                     "leave it out with --topics") from None
@@ -250,6 +266,17 @@ class Publishers:
         return self.delivery
 
 
+def _miss_detection() -> dict:
+    """The advanced publisher's ``sample_miss_detection`` argument for MISS_DETECTION."""
+    from zenoh.ext import MissDetectionConfig
+
+    if MISS_DETECTION == "none":  # sequence numbers (what recovery needs) without a heartbeat
+        return {"sample_miss_detection": MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None)}
+    if MISS_DETECTION == "sporadic":
+        return {"sample_miss_detection": MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)}
+    return {"sample_miss_detection": MissDetectionConfig(heartbeat=HEARTBEAT_S)}
+
+
 def _say_waiting(unconfirmed: list[str], seconds: float) -> None:
     print(f"teleop: {len(unconfirmed)} recorder(s) out of reach ({', '.join(unconfirmed)}): waiting up to {seconds:g} s "
           "for them to fetch the tail from the cache (a second Ctrl-C quits now)", file=sys.stderr, flush=True)
@@ -280,19 +307,45 @@ def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
 
 
 def subscribe(session, key: str, callback, on_miss):
-    """The recorder's advanced subscriber on ``key``: history from publishers that appear
-    after it (their caches), recovery of missed samples on heartbeats, and ``on_miss(miss)``
-    for what could not be recovered (``miss.nb`` samples from ``miss.source``)."""
+    """The recorder's advanced subscriber on ``key``: recovery of missed samples (RECOVERY),
+    history from publishers that appear after it (late-publisher detection: a publisher met
+    again after an outage longer than zenoh's lease is one, and this is what fetches what it
+    sent meanwhile), and ``on_miss(miss)`` for what could not be recovered (``miss.nb`` samples
+    from ``miss.source``). Its history of the publishers already there when it starts drops
+    part of it (docs/hosts.md): the recorder fetches that itself too (:func:`fetch_history`)."""
     import zenoh
     from zenoh.ext import HistoryConfig, RecoveryConfig, declare_advanced_subscriber
 
     try:
+        recovery = (RecoveryConfig(heartbeat=True) if RECOVERY == "heartbeat"
+                    else RecoveryConfig(periodic_queries=timedelta(seconds=PERIODIC_QUERY_S)))
         subscriber = declare_advanced_subscriber(session, key, callback, history=HistoryConfig(detect_late_publishers=True),
-                                                 recovery=RecoveryConfig(heartbeat=True), subscriber_detection=True)
+                                                 recovery=recovery, subscriber_detection=True)
     except zenoh.ZError as exc:
         raise RecorderError(f"--keys {key}: not a valid key expression ({zenoh_reason(exc)})") from None
     listener = subscriber.sample_miss_listener(on_miss)
     return subscriber, listener
+
+
+#: How long a recorder waits for the publishers' caches to answer its history query, s.
+HISTORY_TIMEOUT_S = 10.0
+
+
+def fetch_history(session, key: str, timeout_s: float = HISTORY_TIMEOUT_S) -> list:
+    """Every sample on ``key`` the advanced publishers' caches hold (zenoh samples, each with
+    its publisher's ``source_info`` and timestamp): the query zenoh-ext's own history makes
+    (``<key>/@adv/**``), answered by every cache, unconsolidated, replies on the data keys.
+
+    zenoh-ext's history (``HistoryConfig``) drops cached samples when a live one comes first
+    while a per-publisher query of its recovery or of late-publisher detection is still under
+    way (docs/hosts.md); the recorder holds live samples back while it runs this query instead
+    (:meth:`recorder.record.Intake.hold`)."""
+    import zenoh
+
+    wanted = zenoh.KeyExpr(key)
+    replies = session.get(f"{key}/@adv/**", target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                          accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout_s)
+    return [reply.ok for reply in replies if reply.ok is not None and wanted.intersects(reply.ok.key_expr)]
 
 
 class RecorderPresence:
