@@ -42,7 +42,9 @@ A has no grasp points: its actions come from ``action`` events (``data.area``,
 ``data.phase``). Never is a label the stream hands over used for B-F.
 
 Only what the scene's features allow is kept: no points without ``grasp_point``, and a hand
-path (the samples while holding) only when ``trajectory == "full"``.
+path (the samples while holding) only when ``trajectory == "full"``. The path kept is the
+fingertips' (:func:`fingertip_path`): the tracked controller is held above the pinched cloth,
+and its offset at the grasp is taken off, so heights are the grasped point's above the table.
 """
 
 from __future__ import annotations
@@ -320,8 +322,19 @@ def _part(iv: _Interval, episode: Episode) -> Part:
         for t0, t1 in iv.held:
             inside |= (track.times_ns >= t0) & (track.times_ns <= t1)
         if inside.sum() >= 2:
-            path = track.values[inside].copy()
+            path = fingertip_path(track.values[inside], value_at(track, iv.start_ns), iv.start)
     return Part(keypoint=keypoint, hand=iv.hand, start=iv.start, end=iv.end, path=path)
+
+
+def fingertip_path(hand_path: np.ndarray, hand_at_grasp: np.ndarray | None, grasped: np.ndarray) -> np.ndarray:
+    """The path of the pinched point (the fingertips) from the tracked hand's ``hand_path``
+    (N, 3): the hand's offset from the grasped point at the grasp (``hand_at_grasp -
+    grasped``; the controller is held a few cm above the pinch) removed from every sample.
+    Zero offset when the grasp was located from the hand itself."""
+    path = np.asarray(hand_path, dtype=float).copy()
+    if hand_at_grasp is None:
+        return path
+    return path - (np.asarray(hand_at_grasp, dtype=float) - np.asarray(grasped, dtype=float))
 
 
 def _area_actions(episode: Episode) -> list[Action]:

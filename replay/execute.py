@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog.learner.model import Model
-from teleop_aog.learner.pcfg import sequence_probability
+from teleop_aog.learner.pcfg import sequence_probabilities, sequence_probability
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.replay.plan import PerceivedGarment, PlanConfig, PlannedAction, choose_parse_graph, plan
 from teleop_aog.robot import metrics
@@ -31,6 +31,7 @@ from teleop_aog.robot.perception import ClothView, perceive
 class ReplayOptions:
     """What to replay and how (the garment is the one the driver holds).
 
+    ``labels`` a parse graph given (every label must have knowledge in the model), else
     ``sample``/``seed`` sample the parse graph instead of taking the most probable; ``rrd`` the
     rerun file (None: no logging); ``log_hz`` how often the robot and cloth state is logged, Hz;
     ``fold`` how each action is executed; ``plan`` how actions are mapped onto the garment.
@@ -38,6 +39,7 @@ class ReplayOptions:
 
     sample: bool = False
     seed: int | None = None
+    labels: tuple[str, ...] | None = None
     rrd: Path | None = None
     log_hz: float = 20.0
     fold: FoldConfig = field(default_factory=FoldConfig)
@@ -168,10 +170,12 @@ def replay_model(model: Model, driver: Driver, options: ReplayOptions = ReplayOp
     Raises ReplayError if the parse graph is empty (nothing to do).
     """
     garment = driver.garment
-    labels = choose_parse_graph(model.aog, sample=options.sample, seed=options.seed)
+    labels = list(options.labels) if options.labels is not None else choose_parse_graph(
+        model.aog, sample=options.sample, seed=options.seed)
     if not labels:
         raise ReplayError("the model's most probable parse graph has no actions")
-    p_seq = sequence_probability(model.aog, labels)
+    # a given parse graph may name actions the T-AOG never saw: probability 0, not an error
+    p_seq = sequence_probabilities(model.aog, [labels])[0] if options.labels is not None else sequence_probability(model.aog, labels)
     planned = plan(model, labels, garment, lambda xy: arm_for(driver, xy), options.plan,
                    PerceivedGarment.from_view(look(driver)))
     states = _StateLog()

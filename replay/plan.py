@@ -38,7 +38,8 @@ So scene A (procedure only) executes its T-AOG's order with the default; B and C
 their learned grasp and landing points with the default's carry; D and E add their straight
 line (the line the default draws between those points, so their path adds nothing); F uses
 everything it recorded. :class:`PlanConfig` ``learned`` switches learned parts off (the
-study's ablation: ``()`` is the default alone); :attr:`PlannedAction.source` says, per part,
+study's ablation: ``()`` is the default alone; one part alone is the study's mechanism swap:
+the learned heights alone are laid over the default's straight line by arc length); :attr:`PlannedAction.source` says, per part,
 which of the four came from the knowledge (``learned``) and which from the default
 (``default``).
 
@@ -361,13 +362,20 @@ def plan_part(part: PartKnowledge, phys_xy, grasp, default_landing, same: bool, 
     traj = None if part.trajectory is None else np.asarray(part.trajectory, dtype=float)
     if traj is not None and traj.shape[1] == 2:
         traj = np.column_stack([traj, np.zeros(len(traj))])
-    if "path" in use and traj is not None and part.trajectory_kind in PATH_KINDS and part.start is not None:
+    mapped = None
+    if traj is not None and part.trajectory_kind in PATH_KINDS and part.start is not None:
         mapped = _mapped(traj, part, phys_xy, same, 1.0 if theta is None else theta)
+    if "path" in use and mapped is not None:
         xy, source["path"] = anchored(mapped[:, :2], grasp, landing), "learned"
     else:
-        mapped, xy = None, np.vstack([grasp, landing])
+        xy = np.vstack([grasp, landing])
     if "height" in use and mapped is not None and part.trajectory_kind in HEIGHT_KINDS:
-        path, source["height"] = np.column_stack([xy, mapped[:, 2]]), "learned"
+        if source["path"] != "learned":  # the learned heights, by arc length, over the default line
+            xy = resample(xy, config.carry_points)
+            z = np.interp(arc_parameter(xy), arc_parameter(mapped), mapped[:, 2])
+        else:
+            z = mapped[:, 2]
+        path, source["height"] = np.column_stack([xy, z]), "learned"
         path = smooth_path(path, config.smooth_m, config.carry_points)
     else:
         xy = resample(xy, config.carry_points)

@@ -49,7 +49,6 @@ import numpy as np
 from teleop_aog.replay.physical import physical_description
 from teleop_aog.study.errors import StudyError
 from teleop_aog.study.results import (
-    CONDITIONS,
     FORMAT,
     SCENE_ORDER,
     VERSION,
@@ -86,8 +85,8 @@ def validate_study_config(cfg: StudyConfig) -> None:
         raise StudyError(f"--ablation-trials must be between 0 and --trials ({cfg.trials}), got {cfg.ablation_trials}")
     if cfg.replications < 2:
         raise StudyError(f"--replications must be at least 2 (the tests pair replications), got {cfg.replications}")
-    if cfg.demos < 1:
-        raise StudyError(f"--demos must be at least 1, got {cfg.demos}")
+    if cfg.demos < 1 or cfg.control_demos < 1:
+        raise StudyError(f"--demos and --control-demos must be at least 1, got {cfg.demos} and {cfg.control_demos}")
     if cfg.workers < 1:
         raise StudyError(f"--workers must be at least 1, got {cfg.workers}")
     if cfg.seed < 0:
@@ -140,8 +139,29 @@ def perturbations(seed: int, replication: int, trials: int, config: Perturbation
 
 
 def parse_seeds(seed: int, replication: int, trials: int) -> list[int]:
-    """The seeds with which trial ``i`` of a replication samples its parse graph (every scene alike)."""
-    return [int(s) for s in np.random.default_rng([seed, replication, 709]).integers(0, 2**31, trials)]
+    """The seed of trial ``i``'s parse graph, of ``(seed, replication, i)`` only (every scene alike)."""
+    return [int(np.random.SeedSequence([seed, replication, i, 709]).generate_state(1)[0] % (2**31)) for i in range(trials)]
+
+
+def trial_parse_graph(parse_seed: int, garment_name: str = "t-shirt") -> tuple[str, ...]:
+    """The fixed parse graph of a trial: one sequence of the ground-truth task
+    (``fixtures/task.json``) drawn with ``parse_seed``, executed by every scene and condition
+    of the trial. Which order a scene's T-AOG would choose is scored apart from the fold
+    (:func:`sequence_scores`), so a scene's fold quality does not pay for its order."""
+    from teleop_aog.fixtures.grammar import packaged_task, sample_sequence
+    from teleop_aog.robot.garments import garment
+
+    return tuple(sample_sequence(packaged_task(garment(garment_name)), np.random.default_rng(parse_seed)))
+
+
+def redrawn_perturbation(seed: int, replication: int, trial: int, attempt: int,
+                         config: PerturbationConfig = PerturbationConfig()) -> Perturbation:
+    """The perturbation a trial is re-run with after its cloth blew up ``attempt`` times (a new
+    seed of ``(seed, replication, trial, attempt)``)."""
+    rng = np.random.default_rng([seed, replication, trial, attempt, 711])
+    dx, dy = rng.uniform(-config.xy_m, config.xy_m, 2)
+    yaw = math.radians(rng.uniform(-config.yaw_deg, config.yaw_deg))
+    return Perturbation(float(dx), float(dy), yaw, float(1.0 + rng.uniform(-config.scale, config.scale)))
 
 
 def size_perturbation_supported() -> bool:
@@ -267,31 +287,76 @@ def virtual_stats(demos) -> VirtualStats:
 # -- jobs (run in worker processes) --------------------------------------------------------
 
 
+#: The positive control's task: the towel's bottom-left corner laid on its top-right corner,
+#: a fold whose correct landing is not the mirror the uninformed default makes (that lays it
+#: on the bottom-right corner), so learned landings must show (docs/study.md).
+def control_garment():
+    """The positive control's garment: the towel with one diagonal fold (``robot.garments``
+    has the towel folded in half; this fold is the human's intent, never the robot's)."""
+    from teleop_aog.robot.garments import TOWEL, Fold, Garment
+
+    a, b = np.asarray(TOWEL.keypoints["bottom_left"], dtype=float), np.asarray(TOWEL.keypoints["top_right"], dtype=float)
+    mid, d = (a + b) / 2, b - a
+    along = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+    line = (tuple(map(float, mid - along)), tuple(map(float, mid + along)))
+    return Garment(name="towel", outline=TOWEL.outline, keypoints=dict(TOWEL.keypoints), roles=dict(TOWEL.roles),
+                   folds=(Fold(("bottom_left",), line),))
+
+
+#: The scene whose knowledge the positive control learns and executes (everything recorded).
+CONTROL_SCENE = "F"
+
+
 @dataclass(frozen=True)
 class SynthJob:
-    """One replication's demonstrations of one scene."""
+    """One replication's full demonstrations at one physics level (``task`` ``main``: the
+    t-shirt task; ``control``: the positive control's towel)."""
 
     replication: int
-    scene: str
+    physics: str
     seed: int
     demos: int
     out: str
+    task: str = "main"
 
 
-def run_synth(job: SynthJob) -> tuple[int, str, VirtualStats, float]:
+def run_synth(job: SynthJob) -> tuple[int, str, str, VirtualStats, float]:
     """Synthesize one :class:`SynthJob` (a worker's entry point): its virtual-world record and wall time."""
-    from teleop_aog.fixtures.synth import SynthConfig, write_episodes
+    from teleop_aog.fixtures.synth import SynthConfig, write_physics_sets
 
     t0 = time.perf_counter()
     demos = []
-    write_episodes(SynthConfig(scenes=(job.scene,), demos=job.demos, seed=job.seed, out=Path(job.out), quiet=True),
-                   on_demo=demos.append)
-    return job.replication, job.scene, virtual_stats(demos), round(time.perf_counter() - t0, 2)
+    control = job.task == "control"
+    cfg = SynthConfig(demos=job.demos, seed=job.seed, out=Path(job.out), quiet=True,
+                      garment="towel" if control else TRAINING_GARMENT)
+    write_physics_sets(cfg, (job.physics,), on_demo=demos.append, garment=control_garment() if control else None)
+    return job.replication, job.physics, job.task, virtual_stats(demos), round(time.perf_counter() - t0, 2)
+
+
+def derive(episodes: list, scene) -> list:
+    """The episodes of ``scene`` (:class:`fixtures.fidelity.Scene`) derived from full
+    recordings at its physics level by deleting information: each episode's SceneInfo says
+    ``scene``'s name, interaction and features, so the learner keeps only what ``scene``
+    records (A the areas; B, C the grasp and release points; D, E the points and a straight
+    line; F the hand path too). StudyError if an episode's physics is not ``scene``'s."""
+    import msgspec
+
+    from teleop_aog.recorder.messages import Features
+
+    out = []
+    for ep in episodes:
+        if ep.scene.physics != scene.physics:
+            raise StudyError(f"{ep.source}: recorded at physics {ep.scene.physics}, scene {scene.name} is {scene.physics}")
+        info = msgspec.structs.replace(ep.scene, scene=scene.name, interaction=scene.interaction, alpha=scene.alpha,
+                                       beta=scene.beta, features=Features(**scene.features))
+        out.append(dataclasses.replace(ep, scene=info))
+    return out
 
 
 @dataclass(frozen=True)
 class LearnJob:
-    """One replication's learning: every scene of ``scenes`` from the files in ``demos``."""
+    """One replication's learning: every scene of ``scenes`` derived from the full recordings
+    in ``demos`` (:func:`derive`); with ``control_demos`` also the positive control's scene."""
 
     replication: int
     scenes: tuple[str, ...]
@@ -299,28 +364,41 @@ class LearnJob:
     models: str
     figures: str | None  # where the knowledge figures go (replication 0 only), else None
     study_out: str
+    control_demos: str | None = None
 
 
 def run_learn(job: LearnJob) -> list[ModelSummary]:
-    """Learn one :class:`LearnJob` (a worker's entry point): writes ``model_<S>.json`` and the
-    figures, returns the summaries. StudyError when a scene has no demonstrations."""
+    """Learn one :class:`LearnJob` (a worker's entry point): writes ``model_<S>.json`` (and
+    ``model_control.json``) and the figures, returns the summaries. StudyError when a physics
+    level has no demonstrations."""
+    from teleop_aog.fixtures.fidelity import DEMONSTRATION, DERIVED_FROM, SCENES
     from teleop_aog.learner.figures import write_figures
-    from teleop_aog.learner.learn import LearnOptions, learn_per_scene
+    from teleop_aog.learner.learn import LearnOptions, learn_from_episodes, load_episodes, split_by_scene
     from teleop_aog.learner.model import save_model
     from teleop_aog.robot.garments import garment
 
     physical = physical_description(garment(TRAINING_GARMENT))
-    models = learn_per_scene([job.demos], LearnOptions(physical=physical, physical_source=f"robot.garments {TRAINING_GARMENT}"))
-    missing = [s for s in job.scenes if s not in models]
-    if missing:
-        raise StudyError(f"{job.demos}: no demonstrations of scene(s) {','.join(missing)} (found {','.join(models) or 'none'})")
+    options = LearnOptions(physical=physical, physical_source=f"robot.garments {TRAINING_GARMENT}")
+    recorded = split_by_scene(load_episodes([job.demos]))
     out = []
     for s in job.scenes:
-        save_model(models[s], Path(job.models) / f"model_{s}.json")
+        source = DEMONSTRATION[DERIVED_FROM[s]].name
+        if source not in recorded:
+            raise StudyError(f"{job.demos}: no full demonstrations at physics {DERIVED_FROM[s]} (scene {source} files) "
+                             f"to derive scene {s} from (found {','.join(recorded) or 'none'})")
+        model = learn_from_episodes(derive(recorded[source], SCENES[s]), options)
+        save_model(model, Path(job.models) / f"model_{s}.json")
         figures: tuple[str, ...] = ()
         if job.figures is not None:
-            figures = tuple(str(p.relative_to(job.study_out)) for p in write_figures(models[s], Path(job.figures)))
-        out.append(dataclasses.replace(model_summary(models[s], job.replication, physical), figures=figures))
+            figures = tuple(str(p.relative_to(job.study_out)) for p in write_figures(model, Path(job.figures)))
+        out.append(dataclasses.replace(model_summary(model, job.replication, physical), figures=figures))
+    if job.control_demos is not None:
+        control = split_by_scene(load_episodes([job.control_demos]))
+        source = DEMONSTRATION[DERIVED_FROM[CONTROL_SCENE]].name
+        if source not in control:
+            raise StudyError(f"{job.control_demos}: no positive-control demonstrations")
+        model = learn_from_episodes(derive(control[source], SCENES[CONTROL_SCENE]), LearnOptions())
+        save_model(model, Path(job.models) / "model_control.json")
     return out
 
 
@@ -341,6 +419,7 @@ def model_summary(model, replication: int, physical: dict) -> ModelSummary:
     k = parse_graph_ketf(parts, language(model.aog), model.garment.roles, model.garment.size,
                          physical_from_dict(physical))
     return ModelSummary(
+        p_valid=sequence_scores(model.aog, task_sequences(TRAINING_GARMENT)),
         replication=replication, scene=model.scene, alpha=info.alpha, beta=info.beta, physics=info.physics,
         interaction=info.interaction, features=info.features.to_json(), demos=len(model.demos), actions=tuple(sorted(model.actions)),
         parse=tuple(labels), parse_probability=round(float(p), 6), ketf=round(k.total, 6),
@@ -351,10 +430,15 @@ def model_summary(model, replication: int, physical: dict) -> ModelSummary:
 
 @dataclass(frozen=True)
 class TrialSpec:
-    """One robot execution: ``kind`` ``scene`` (a study trial, in ``condition`` ``learned`` or
-    ``fallback``) or ``generalization``; ``parse_seed`` None takes the most probable parse
-    graph; ``image`` where to write the final cloth's top view (absolute), ``image_rel`` the
-    same relative to the study's folder (what ``results.json`` keeps)."""
+    """One robot execution: ``kind`` ``scene`` (a study trial of a scene's knowledge, in
+    ``condition`` ``learned``, ``default`` (nothing learned: the uninformed default, the same
+    for every scene, so run once per trial under ``scene`` ``-``) or one learned part alone
+    (``grasp``, ``landing``, ``path``, ``height``: the mechanism swaps)), ``control`` (the
+    positive control), ``oracle`` (``teleop fold``'s scripted fold: a bound) or
+    ``generalization``. ``labels`` the trial's fixed parse graph (None: the model's most
+    probable); ``image`` where to write the final cloth's top view (absolute), ``image_rel``
+    the same relative to the study's folder; ``seed`` the study's seed (a blown-up trial is
+    re-run with a perturbation of a new seed, :func:`redrawn_perturbation`)."""
 
     kind: str
     condition: str
@@ -362,16 +446,31 @@ class TrialSpec:
     replication: int
     trial: int
     garment: str
-    model_path: str
+    model_path: str | None
     perturbation: Perturbation
     parse_seed: int | None
+    labels: tuple[str, ...] | None = None
     image: str | None = None
     image_rel: str | None = None
     utility: UtilityConfig = UtilityConfig()
     sim: SimSettings = SimSettings()
+    seed: int = 0
+    perturb: PerturbationConfig = PerturbationConfig()
+
+
+#: How often a trial whose cloth blew up is run (each time with a new perturbation seed).
+MAX_ATTEMPTS = 3
 
 
 _MODELS: dict[str, object] = {}
+
+
+def sequence_scores(aog, valid: dict[tuple[str, ...], float]) -> float:
+    """Sequence correctness of a T-AOG apart from any fold: the probability that a parse graph
+    drawn from it is a sequence the task produces, ``sum_{s valid} P(s | T-AOG)``."""
+    from teleop_aog.learner.pcfg import sequence_probabilities
+
+    return round(float(sum(sequence_probabilities(aog, list(valid)))), 6)
 
 
 def _model(path: str):
@@ -382,8 +481,9 @@ def _model(path: str):
     return _MODELS[path]
 
 
-def sim_config(garment: str, p: Perturbation, sim: SimSettings = SimSettings()):
-    """The simulator configuration of a garment under perturbation ``p``."""
+def sim_config(garment, p: Perturbation, sim: SimSettings = SimSettings()):
+    """The simulator configuration of a garment (a library name or a
+    :class:`robot.garments.Garment`) under perturbation ``p``."""
     from teleop_aog.robot.sim import SimConfig
     from teleop_aog.robot.workspace import WorkspaceConfig
 
@@ -398,11 +498,39 @@ def sim_config(garment: str, p: Perturbation, sim: SimSettings = SimSettings()):
     return SimConfig(garment=garment, workspace=workspace, **extra)
 
 
-def task_sequences(garment_name: str) -> dict[tuple[str, ...], float]:
-    """Every valid sequence of the ground-truth task of ``garment_name`` with its probability."""
-    from teleop_aog.fixtures.grammar import packaged_task, sequence_probabilities
+def goal_positions(garment, labels) -> dict[str, np.ndarray]:
+    """Where the task wants every keypoint of ``garment`` (garment frame, x-y) after the folds
+    ``labels`` in order: each fold of the garment definition (the task's intent, used to score,
+    never to plan) flips the keypoints on its grasped side rigidly about its line."""
+    pts = {k: np.asarray(v, dtype=float) for k, v in garment.keypoints.items()}
+    for label in labels:
+        fold = garment.fold_for(label)
+        moving = np.sign(fold.side(tuple(pts[fold.grasp[0]])))
+        for k, pt in pts.items():
+            if np.sign(fold.side(tuple(pt))) == moving:
+                pts[k] = np.asarray(fold.landing(tuple(pt)), dtype=float)
+    return pts
+
+
+def goal_error(garment, labels, final_keypoints: dict) -> float | None:
+    """Mean x-y distance (m) of the keypoints the folds ``labels`` move from where the task
+    wants them (:func:`goal_positions`), by the final keypoints perceived (``ReplayReport``'s
+    ``final_keypoints``); None if nothing was to move or nothing was perceived."""
+    goal = goal_positions(garment, labels)
+    moved = [k for k in goal if k in final_keypoints and np.linalg.norm(goal[k] - np.asarray(garment.keypoints[k])) > 1e-6]
+    if not moved:
+        return None
+    return round(float(np.mean([np.linalg.norm(np.asarray(final_keypoints[k][:2]) - goal[k]) for k in moved])), 6)
+
+
+def task_sequences(garment_name) -> dict[tuple[str, ...], float]:
+    """Every valid sequence of the ground-truth task of ``garment_name`` (or of a garment of
+    one's own: its default task) with its probability."""
+    from teleop_aog.fixtures.grammar import default_task, packaged_task, sequence_probabilities
     from teleop_aog.robot.garments import garment
 
+    if not isinstance(garment_name, str):
+        return sequence_probabilities(default_task(garment_name))
     return sequence_probabilities(packaged_task(garment(garment_name)))
 
 
@@ -427,47 +555,129 @@ def _image(driver, path: str) -> bool:
     return True
 
 
-def run_trial(spec: TrialSpec) -> TrialResult:
-    """Execute one trial on a fresh simulated Baxter, score it and picture its end (a worker's
-    entry point).
+def with_labels(model, labels) -> tuple[object, tuple[str, ...]]:
+    """``model`` with knowledge of every action of ``labels``: an action its T-AOG never saw
+    gets blank knowledge (its keypoints, nothing learned: the uninformed default executes it);
+    returns the model and the labels so filled."""
+    from teleop_aog.learner.causal import parts_of
+    from teleop_aog.learner.model import ActionKnowledge, PartKnowledge
 
-    A robot or replay failure (unreachable, the cloth blew up) is a failed trial (utility 0)
-    with its message, not an error of the study; so is any other exception (status
-    ``error``), so that one broken trial does not lose the others.
+    missing = tuple(dict.fromkeys(lab for lab in labels if lab not in model.actions))
+    if not missing:
+        return model, ()
+    actions = dict(model.actions)
+    for lab in missing:
+        actions[lab] = ActionKnowledge(lab, 0, 0.0, {kp: PartKnowledge(kp, model.garment.roles.get(kp), {})
+                                                     for kp in parts_of(lab)}, ["procedure"])
+    return dataclasses.replace(model, actions=actions), missing
 
-    A study trial is perturbed but fault-free, open-loop, and scored against the task grammar
-    (:func:`score`); :func:`replay.faults.run_fault_trial` is the other kind of trial: a fault
-    injected, open- or closed-loop, scored on the S-AOG's goal (its own
-    :class:`replay.faults.FaultTrialResult`).
-    """
+
+def _plan_parts(condition: str) -> tuple[str, ...]:
+    from teleop_aog.replay.plan import LEARNED_PARTS
+
+    if condition == "learned":
+        return LEARNED_PARTS
+    return () if condition == "default" else (condition,)
+
+
+def _oracle_report(driver, labels, fold_cfg):
+    """``teleop fold``'s scripted fold of ``labels`` on ``driver`` (connected), as a
+    :class:`replay.execute.ReplayReport` so it is scored like every trial."""
+    from teleop_aog.replay.execute import ActionOutcome, ReplayReport, keypoint_positions, look
+    from teleop_aog.robot import metrics
+    from teleop_aog.robot.fold import execute, scripted_action
+
+    garment = driver.garment
+    start = driver.state(links=False)
+    outcomes = []
+    for label in labels:
+        fold = garment.fold_for(label)
+        result = execute(driver, scripted_action(driver, garment, fold, fold_cfg), fold_cfg)
+        outcomes.append(ActionOutcome(label, fold.label, True, None, result.sim_seconds, result.area_before,
+                                      result.area_after, result.reduction, result.fold_error, {}))
+    end = driver.state(links=False)
+    return ReplayReport(scene="oracle", garment=garment.name, labels=list(labels), sequence_probability=1.0,
+                        actions=outcomes, area_initial=metrics.projected_area(start.cloth_vertices, start.cloth_triangles),
+                        area_final=metrics.projected_area(end.cloth_vertices, end.cloth_triangles),
+                        sim_seconds=end.time_s - start.time_s, wall_seconds=0.0, final_keypoints=keypoint_positions(look(driver)))
+
+
+def _attempt(spec: TrialSpec, p: Perturbation) -> tuple[TrialOutcome, str | None, tuple[str, ...]]:
+    """One execution of ``spec`` under perturbation ``p``: its outcome, image and the labels
+    given blank knowledge."""
     from teleop_aog.learner.errors import LearnerError
     from teleop_aog.replay.errors import ReplayError
     from teleop_aog.replay.execute import ReplayOptions, replay_model
-    from teleop_aog.replay.plan import LEARNED_PARTS, PlanConfig
+    from teleop_aog.replay.plan import PlanConfig
     from teleop_aog.robot.errors import RobotError
     from teleop_aog.robot.fold import FoldConfig
+    from teleop_aog.robot.garments import garment as library_garment, scaled
     from teleop_aog.robot.sim import PybulletBaxter
 
-    t0 = time.perf_counter()
-    image = None
+    image, blank = None, ()
+    physical = control_garment() if spec.kind == "control" else library_garment(spec.garment)
     try:
-        model = _model(spec.model_path)
-        options = ReplayOptions(sample=spec.parse_seed is not None, seed=spec.parse_seed,
-                                fold=FoldConfig(home_after=spec.sim.home_after),
-                                plan=PlanConfig(learned=() if spec.condition == "fallback" else LEARNED_PARTS))
-        with PybulletBaxter(sim_config(spec.garment, spec.perturbation, spec.sim)) as driver:
+        fold_cfg = FoldConfig(home_after=spec.sim.home_after)
+        with PybulletBaxter(sim_config(physical if spec.kind == "control" else spec.garment, p, spec.sim)) as driver:
             try:
-                report = replay_model(model, driver, options)
+                if spec.kind == "oracle":
+                    report = _oracle_report(driver, spec.labels, fold_cfg)
+                else:
+                    model, blank = with_labels(_model(spec.model_path), spec.labels or ())
+                    options = ReplayOptions(labels=spec.labels, fold=fold_cfg, plan=PlanConfig(learned=_plan_parts(spec.condition)))
+                    report = replay_model(model, driver, options)
             finally:
                 if spec.image is not None and _image(driver, spec.image):
                     image = spec.image_rel
-        outcome = score(report, task_sequences(spec.garment), spec.utility)
+        outcome = score(report, task_sequences(physical if spec.kind == "control" else spec.garment), spec.utility)
+        done = [a for a in report.actions if a.skipped is None and a.ik_ok]
+        task_garment = scaled(physical, p.scale) if size_perturbation_supported() and p.scale != 1.0 else physical
+        executed = [a.target or a.label for a in done]
+        known = {f.label for f in task_garment.folds}
+        goal = goal_error(task_garment, [lab for lab in executed if lab in known], report.final_keypoints) \
+            if all(lab in known for lab in executed) else None
+        outcome = dataclasses.replace(outcome, goal_error_m=goal)
     except (RobotError, ReplayError, LearnerError) as exc:
         outcome = _failed("failed", exc)
     except Exception as exc:  # noqa: BLE001 - one broken trial must not sink the study
         outcome = _failed("error", exc)
-    return TrialResult(spec.kind, spec.condition, spec.scene, spec.replication, spec.trial, spec.garment, spec.perturbation,
-                       spec.parse_seed, outcome, round(time.perf_counter() - t0, 3), image)
+    return outcome, image, blank
+
+
+def blew_up(outcome: TrialOutcome) -> bool:
+    """Whether a trial failed because the simulated cloth blew up (``robot.cloth``'s message)."""
+    return outcome.status == "failed" and "blew up" in (outcome.error or "")
+
+
+def run_trial(spec: TrialSpec) -> TrialResult:
+    """Execute one trial on a fresh simulated Baxter, score it and picture its end (a worker's
+    entry point).
+
+    A cloth that blows up is the simulator's failure, not the knowledge's: the trial is run
+    again with a new perturbation seed (:func:`redrawn_perturbation`), up to
+    :data:`MAX_ATTEMPTS` times, and the blow-ups are counted (``blow_ups``); one that blows up
+    every time has status ``blew_up`` and is left out of the scores, never scored 0. Any other
+    robot or replay failure (unreachable) is a failed trial (utility 0) with its message; so
+    is any other exception (status ``error``), so that one broken trial does not lose the others.
+
+    A study trial is perturbed but fault-free, open-loop, and scored against the task grammar
+    (:func:`score`) and the task's goal (:func:`goal_error`); :func:`replay.faults.run_fault_trial`
+    is the other kind of trial: a fault injected, open- or closed-loop, scored on the S-AOG's goal.
+    """
+    t0 = time.perf_counter()
+    p, blow_ups = spec.perturbation, 0
+    for attempt in range(MAX_ATTEMPTS):
+        if attempt:
+            p = redrawn_perturbation(spec.seed, spec.replication, spec.trial, attempt, spec.perturb)
+        outcome, image, blank = _attempt(spec, p)
+        if not blew_up(outcome):
+            break
+        blow_ups += 1
+    else:
+        outcome = dataclasses.replace(outcome, status="blew_up")
+    return TrialResult(spec.kind, spec.condition, spec.scene, spec.replication, spec.trial, spec.garment, p,
+                       spec.parse_seed, outcome, round(time.perf_counter() - t0, 3), image,
+                       attempts=attempt + 1, blow_ups=blow_ups, blank=blank)
 
 
 def _failed(status: str, exc: Exception) -> TrialOutcome:
@@ -476,25 +686,52 @@ def _failed(status: str, exc: Exception) -> TrialOutcome:
     return TrialOutcome(status, error=message.splitlines()[0][:300])
 
 
+#: The scene whose knowledge the mechanism swaps take their parts from (it has all four).
+MECHANISM_SCENE = "F"
+
+
 def trial_specs(cfg: StudyConfig, model_paths: dict[tuple[int, str], Path]) -> list[TrialSpec]:
-    """Every execution of the study: per replication and trial, each condition and scene;
-    then the generalization runs of replication 0's ``generalize_scene``."""
+    """Every execution of the study: per replication and trial (one perturbation and one
+    fixed parse graph, :func:`trial_parse_graph`), each scene as learned; the uninformed
+    default once (the first ``ablation_trials`` trials); the mechanism swaps (each learned part
+    of :data:`MECHANISM_SCENE` alone); the oracle; the positive control as learned and by
+    default; then the generalization runs of replication 0's ``generalize_scene``."""
+    from teleop_aog.replay.plan import LEARNED_PARTS
+
     out = Path(cfg.out)
     specs = []
+    common = dict(utility=cfg.utility, sim=cfg.sim, seed=cfg.seed, perturb=cfg.perturb)
+
+    def add(kind, condition, scene, r, i, garment, path, p, seed, labels, tag):
+        rel = f"figures/trials/{condition}/r{r}_t{i}_{tag}.png"
+        specs.append(TrialSpec(kind, condition, scene, r, i, garment, None if path is None else str(path), p, seed, labels,
+                               str(out / rel), rel, **common))
+
     for r in range(cfg.replications):
         perturbs, seeds = perturbations(cfg.seed, r, cfg.trials, cfg.perturb), parse_seeds(cfg.seed, r, cfg.trials)
         for i in range(cfg.trials):
-            for c in CONDITIONS if i < cfg.ablation_trials else CONDITIONS[:1]:
-                for s in cfg.scenes:
-                    rel = f"figures/trials/{c}/r{r}_t{i}_{s}.png"
-                    specs.append(TrialSpec("scene", c, s, r, i, TRAINING_GARMENT, str(model_paths[(r, s)]), perturbs[i], seeds[i],
-                                           str(out / rel), rel, cfg.utility, cfg.sim))
+            labels = trial_parse_graph(seeds[i])
+            for s in cfg.scenes:
+                add("scene", "learned", s, r, i, TRAINING_GARMENT, model_paths[(r, s)], perturbs[i], seeds[i], labels, s)
+            if i < cfg.ablation_trials:
+                add("scene", "default", "-", r, i, TRAINING_GARMENT, model_paths[(r, cfg.scenes[0])], perturbs[i], seeds[i],
+                    labels, "default")
+            if cfg.mechanism and MECHANISM_SCENE in cfg.scenes:
+                for part in LEARNED_PARTS:
+                    add("scene", part, MECHANISM_SCENE, r, i, TRAINING_GARMENT, model_paths[(r, MECHANISM_SCENE)],
+                        perturbs[i], seeds[i], labels, part)
+            if cfg.oracle:
+                add("oracle", "scripted", "oracle", r, i, TRAINING_GARMENT, None, perturbs[i], seeds[i], labels, "oracle")
+            if (r, "control") in model_paths:
+                for c in ("learned", "default"):
+                    add("control", c, CONTROL_SCENE, r, i, "towel", model_paths[(r, "control")], perturbs[i], None,
+                        ("bottom_left",), f"control_{c}")
     if (0, cfg.generalize_scene) in model_paths:
         path = str(model_paths[(0, cfg.generalize_scene)])
         for g in (TRAINING_GARMENT, *cfg.garments):
             rel = f"figures/trials/generalization/{g}.png"
             specs.append(TrialSpec("generalization", "learned", cfg.generalize_scene, 0, 0, g, path, Perturbation(), None,
-                                   str(out / rel), rel, cfg.utility, cfg.sim))
+                                   None, str(out / rel), rel, **common))
     return specs
 
 
@@ -530,11 +767,13 @@ def _init_worker() -> None:
 
 
 def _progress_line(result: TrialResult) -> str:
-    if result.kind == "scene":
-        tag = f"{result.scene} r{result.replication}#{result.trial}{' fallback' if result.condition == 'fallback' else ''}"
-    else:
+    if result.kind == "generalization":
         tag = f"{result.scene}->{result.garment}"
-    return f"{tag} {result.outcome.status} U={result.outcome.utility:.2f} ({result.wall_s:.0f} s)"
+    else:
+        what = "" if result.condition == "learned" and result.kind == "scene" else f" {result.condition}"
+        tag = f"{result.kind if result.kind != 'scene' else result.scene} r{result.replication}#{result.trial}{what}"
+    again = f", {result.blow_ups} blow-up(s) re-run" if result.blow_ups else ""
+    return f"{tag} {result.outcome.status} U={result.outcome.utility:.2f} ({result.wall_s:.0f} s{again})"
 
 
 class JobPool:
@@ -591,30 +830,49 @@ def _say(cfg: StudyConfig, line: str) -> None:
 _SYNTH_COST = {"high": 3, "median": 1, "low": 0}
 
 
+def control_dirs(cfg: StudyConfig) -> list[Path]:
+    """The positive control's demonstrations of each replication: ``out/demos/control/rep<r>``."""
+    return [Path(cfg.out) / "demos" / "control" / f"rep{r}" for r in range(cfg.replications)]
+
+
+def physics_levels(scenes) -> tuple[str, ...]:
+    """The physics levels the scenes ``scenes`` are derived from, low to high."""
+    from teleop_aog.fixtures.fidelity import DERIVED_FROM
+
+    return tuple(lv for lv in ("low", "median", "high") if any(DERIVED_FROM[s] == lv for s in scenes))
+
+
 def synthesize(cfg: StudyConfig, pool: JobPool) -> dict[tuple[int, str], VirtualStats]:
-    """Every replication's demonstrations into ``out/demos/rep<r>`` (``--from``: nothing to do,
-    and no virtual record)."""
+    """Every replication's full demonstrations, one set per physics level the scenes need, into
+    ``out/demos/rep<r>`` (and the positive control's into ``out/demos/control/rep<r>``); the
+    virtual record of each (replication, scene), a scene's being its physics level's.
+    ``--from``: nothing to do, and no virtual record."""
+    from teleop_aog.fixtures.fidelity import DERIVED_FROM
+
     if cfg.from_dir is not None:
         return {}
-    from teleop_aog.fixtures.fidelity import SCENES
-
-    dirs = replication_dirs(cfg)
-    for d in dirs:
+    dirs, cdirs = replication_dirs(cfg), control_dirs(cfg)
+    for d in [*dirs, *cdirs]:
         for old in d.glob("*.mcap"):  # a previous run's files must not mix in
             old.unlink()
-    jobs = [SynthJob(r, s, replication_seed(cfg.seed, r), cfg.demos, str(dirs[r]))
-            for r in range(cfg.replications) for s in cfg.scenes]
-    jobs.sort(key=lambda j: -_SYNTH_COST[SCENES[j.scene].physics])
+    jobs = [SynthJob(r, lv, replication_seed(cfg.seed, r), cfg.demos, str(dirs[r]))
+            for r in range(cfg.replications) for lv in physics_levels(cfg.scenes)]
+    if cfg.control:
+        jobs += [SynthJob(r, "high", replication_seed(cfg.seed, r), cfg.control_demos, str(cdirs[r]), "control")
+                 for r in range(cfg.replications)]
+    jobs.sort(key=lambda j: -_SYNTH_COST[j.physics])
     done = pool.map(run_synth, jobs, Progress(len(jobs), cfg.quiet, "demonstrations"),
-                    lambda r: f"r{r[0]} {r[1]}: {cfg.demos} demos in {r[3]:.0f} s")
-    return {(r, s): stats for r, s, stats, _ in done}
+                    lambda r: f"r{r[0]} {r[1]} physics{' (control)' if r[2] == 'control' else ''}: demos in {r[4]:.0f} s")
+    by_level = {(r, lv): st for r, lv, task, st, _ in done if task == "main"}
+    return {(r, s): by_level[(r, DERIVED_FROM[s])] for r in range(cfg.replications) for s in cfg.scenes}
 
 
 def learn_all(cfg: StudyConfig, pool: JobPool) -> list[ModelSummary]:
     """Every replication's knowledge of every scene, into ``out/models/rep<r>``."""
     out = Path(cfg.out)
     jobs = [LearnJob(r, tuple(cfg.scenes), str(d), str(out / "models" / f"rep{r}"),
-                     str(out / "figures" / "knowledge") if r == 0 else None, str(out))
+                     str(out / "figures" / "knowledge") if r == 0 else None, str(out),
+                     str(control_dirs(cfg)[r]) if cfg.control and cfg.from_dir is None else None)
             for r, d in enumerate(replication_dirs(cfg))]
     done = pool.map(run_learn, jobs, Progress(len(jobs), cfg.quiet, "learning"), lambda ms: f"r{ms[0].replication} learned")
     return [m for ms in done for m in ms]
@@ -633,7 +891,7 @@ def load_results(path: Path) -> StudyResults:
         raise StudyError(f"{path}: not a teleop study results file (format {doc.get('format') if isinstance(doc, dict) else None!r})")
     if doc.get("version") != VERSION:
         raise StudyError(f"{path}: study results version {doc.get('version')!r}, this teleop reads version {VERSION} "
-                          "(replicated studies); run the study again")
+                          "(scenes derived from shared demonstrations, fixed parse graphs); run the study again")
     try:
         return StudyResults.from_json(doc, path.parent)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -660,12 +918,14 @@ def run_study(cfg: StudyConfig) -> StudyResults:
         summaries = [dataclasses.replace(m, virtual=virtual.get((m.replication, m.scene))) for m in learn_all(cfg, pool)]
         t_learn = time.perf_counter() - t0 - t_synth
         model_paths = {(m.replication, m.scene): out / "models" / f"rep{m.replication}" / f"model_{m.scene}.json" for m in summaries}
+        if cfg.control and cfg.from_dir is None:
+            model_paths.update({(r, "control"): out / "models" / f"rep{r}" / "model_control.json" for r in range(cfg.replications)})
         specs = trial_specs(cfg, model_paths)
         _say(cfg, f"{len(specs)} robot executions on {cfg.workers} worker(s)")
         trials = pool.map(run_trial, specs, Progress(len(specs), cfg.quiet), _progress_line)
     t_trials = time.perf_counter() - t0 - t_synth - t_learn
     results = StudyResults(config=cfg, size_perturbed=size_perturbation_supported(), models=tuple(summaries),
-                           trials=tuple(t for t in trials if t.kind == "scene"),
+                           trials=tuple(t for t in trials if t.kind != "generalization"),
                            generalization=tuple(t for t in trials if t.kind == "generalization"),
                            timing=StudyTiming(round(t_synth, 1), round(t_learn, 1), round(t_trials, 1),
                                               round(float(np.mean([t.wall_s for t in trials])), 2) if trials else None,

@@ -34,23 +34,43 @@ SIGNIFICANCE = 0.05
 
 
 def trials_of(results: StudyResults, scene: str, condition: str = "learned", replication: int | None = None,
-              trials: int | None = None) -> list[TrialResult]:
-    """The scene trials of ``scene`` in ``condition`` (of one replication, or all; the first
-    ``trials`` of each, or all), by replication then trial."""
-    rows = [t for t in results.trials if t.scene == scene and t.condition == condition
+              trials: int | None = None, kind: str = "scene") -> list[TrialResult]:
+    """The trials of ``kind`` of ``scene`` in ``condition`` (of one replication, or all; the
+    first ``trials`` of each, or all), by replication then trial. The uninformed default is the
+    same execution for every scene (it uses no knowledge): its trials, under scene ``-``, are
+    every scene's ``default``."""
+    if condition == "default" and kind == "scene":
+        scene = "-"
+    rows = [t for t in results.trials if t.kind == kind and t.scene == scene and t.condition == condition
             and (replication is None or t.replication == replication) and (trials is None or t.trial < trials)]
     return sorted(rows, key=lambda t: (t.replication, t.trial))
+
+
+def replication_scores(results: StudyResults, scene: str, condition: str = "learned", trials: int | None = None,
+                       kind: str = "scene", value=None) -> list[float] | None:
+    """Per replication the mean of ``value`` (default: the utility) over its trials of
+    ``scene`` in ``condition``; trials whose cloth blew up in every attempt are left out (they
+    are the simulator's, not the knowledge's). None unless every replication has one."""
+    value = value or (lambda t: t.outcome.utility)
+    per = []
+    for r in range(results.config.replications):
+        vals = [value(t) for t in trials_of(results, scene, condition, r, trials, kind) if t.outcome.status != "blew_up"]
+        vals = [v for v in vals if v is not None]
+        if not vals:
+            return None
+        per.append(float(np.mean(vals)))
+    return per
 
 
 def scene_scores(results: StudyResults, condition: str = "learned", trials: int | None = None) -> dict[str, list[float]]:
     """``{scene: [mean utility of replication 0's trials, 1's, ...]}``: the paired scores the
     tests run on (replications in order, so they pair up across scenes); ``trials`` keeps only
-    each replication's first ones (the ablation's pairs)."""
+    each replication's first ones (the default's pairs)."""
     out: dict[str, list[float]] = {}
     for s in results.config.scenes:
-        per = [[t.outcome.utility for t in trials_of(results, s, condition, r, trials)] for r in range(results.config.replications)]
-        if all(per):
-            out[s] = [float(np.mean(u)) for u in per]
+        per = replication_scores(results, s, condition, trials)
+        if per is not None:
+            out[s] = per
     return out
 
 
@@ -100,7 +120,7 @@ class SceneRow:
 
 def scene_rows(results: StudyResults) -> list[SceneRow]:
     """Per-scene aggregates (:class:`SceneRow`), in the study's scene order."""
-    learned, fallback = scene_scores(results, "learned"), scene_scores(results, "fallback")
+    learned, fallback = scene_scores(results, "learned"), scene_scores(results, "default")
     paired = scene_scores(results, "learned", results.config.ablation_trials) if results.config.ablation_trials else {}
     out = []
     for s in results.config.scenes:
@@ -207,7 +227,7 @@ def scores_figure(results: StudyResults, rows: list[SceneRow], path: Path) -> No
 
 
 def ablation_figure(rows: list[SceneRow], path: Path) -> None:
-    """Each replication's score with the learned parts against the fallback alone, per scene."""
+    """Each replication's score with the learned parts against the uninformed default alone, per scene."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, r in enumerate(rows, 1):
@@ -215,7 +235,7 @@ def ablation_figure(rows: list[SceneRow], path: Path) -> None:
             continue
         for f, learned in zip(r.fallback, r.paired):
             ax.plot([i - 0.15, i + 0.15], [f, learned], color="0.6", lw=0.8)
-        ax.scatter(np.full(len(r.fallback), i - 0.15), r.fallback, color="C1", s=16, label="fallback alone" if i == 1 else None)
+        ax.scatter(np.full(len(r.fallback), i - 0.15), r.fallback, color="C1", s=16, label="default alone" if i == 1 else None)
         ax.scatter(np.full(len(r.paired), i + 0.15), r.paired, color="C0", s=16, label="as learned" if i == 1 else None)
     ax.set_xticks(range(1, len(rows) + 1), [r.scene for r in rows])
     ax.set_ylabel("utility (replication mean)")
@@ -253,7 +273,7 @@ def contact_sheet(results: StudyResults, out: Path, condition: str, path: Path) 
     plt = _plt()
     scenes = list(results.config.scenes)
     cols = [(r, i) for r in range(results.config.replications) for i in range(results.config.trials)]
-    cells = {(t.scene, t.replication, t.trial): t for t in results.trials if t.condition == condition}
+    cells = {(t.scene, t.replication, t.trial): t for t in results.trials if t.condition == condition and t.kind == "scene"}
     if not any(t.image for t in cells.values()):
         return False
     fig, axes = plt.subplots(len(scenes), len(cols), figsize=(max(4.5, 1.35 * len(cols) + 0.4), 1.15 * len(scenes) + 0.6),
@@ -316,7 +336,19 @@ def _pair_text(row: stats.TestRow) -> str:
     return (f"{b} − {a} = {row.effect.text()} ({row.result.text()}{exact})")
 
 
-def claim_verdicts(tests: list[stats.TestRow], correlation: stats.Correlation | None) -> list[tuple[str, str, str]]:
+def _mde_text(row: stats.TestRow, scores: dict[str, list[float]] | None) -> str:
+    """The minimum detectable effect at 80 % power of a pair's test, from its paired SD."""
+    if scores is None:
+        return ""
+    a, b = row.result.groups
+    if a not in scores or b not in scores or len(scores[a]) < 2:
+        return ""
+    c = stats.paired_claim(a, b, scores[a], scores[b])
+    return f"; paired SD {c.sd:.2f}, MDE (80 % power) {c.mde:.2f}"
+
+
+def claim_verdicts(tests: list[stats.TestRow], correlation: stats.Correlation | None,
+                   scores: dict[str, list[float]] | None = None) -> list[tuple[str, str, str]]:
     """The paper's claims, each as ``(claim, verdict, evidence)``: ``supported``, ``not
     supported`` (no significant difference where the paper found one), ``contradicted`` (a
     significant difference the other way, or one the paper did not find), ``untestable at
@@ -334,7 +366,7 @@ def claim_verdicts(tests: list[stats.TestRow], correlation: stats.Correlation | 
             continue
         d = _direction(row)
         verdict = {"higher": "supported", "lower": "contradicted", "none": "not supported"}[d]
-        out.append((claim, verdict if wilcoxon_power else "untestable at this N", _pair_text(row)))
+        out.append((claim, verdict if wilcoxon_power else "untestable at this N", _pair_text(row) + _mde_text(row, scores)))
     row = by.get(("A", "B", "C"))
     claim = "Physics fidelity does not matter at low interaction: A ≈ B ≈ C (paper: χ² = .571, p = .751)"
     if row is None:
@@ -358,7 +390,7 @@ def claim_verdicts(tests: list[stats.TestRow], correlation: stats.Correlation | 
         else:
             verdict = "not supported"
         out.append((claim, verdict if friedman_power else "untestable at this N",
-                    f"{row.result.text()}, W = {row.effect.text()}; " + "; ".join(_pair_text(p) for p in pairs)))
+                    f"{row.result.text()}, W = {row.effect.text()}; " + "; ".join(_pair_text(p) + _mde_text(p, scores) for p in pairs)))
     claim = "Eq. 10: a lower KETF goes with a better transfer (a negative correlation)"
     if correlation is None:
         out.append((claim, "untested", "too few points with a KETF"))
@@ -390,26 +422,30 @@ def _intro(results: StudyResults) -> list[str]:
     cfg, t, u, pert = results.config, results.timing, results.config.utility, results.config.perturb
     source = f"from {cfg.from_dir}" if cfg.from_dir else f"synthesized, study seed {cfg.seed}"
     n_exec = len(results.trials) + len(results.generalization)
+    extra = [name for name, on in (("the uninformed default alone", cfg.ablation_trials), ("the mechanism swaps", cfg.mechanism),
+                                   ("the oracle", cfg.oracle), ("the positive control", cfg.control)) if on]
     return [
         "# Study: the paper's six-scene experiment in simulation",
         "",
-        "Zhang, Zhu et al. (IROS 2020), Section V, end to end: virtual humans fold a virtual cloth simulated at each scene's "
-        "physics fidelity -> learned AOG knowledge per scene -> executions on a simulated Baxter folding a pybullet cloth -> "
-        "the paper's tests, on independent replications. How it is built and what it assumes: docs/study.md.",
+        "Zhang, Zhu et al. (IROS 2020), Section V, end to end, with information as the independent variable of "
+        "interaction: per replication and physics level one set of full demonstrations by virtual humans folding a "
+        "virtual cloth simulated at that level; each scene's knowledge learned from its level's set with the "
+        "information its interaction level lacks deleted; executions on a simulated Baxter folding a pybullet cloth; "
+        "the paper's tests on independent replications. How it is built and what it assumes: docs/study.md.",
         "",
         f"- {cfg.replications} independent replications ({source}): each its own subjects, virtual garment asset, "
-        f"{cfg.demos} demonstrations per scene and learned knowledge"
-        + (" (`--quick`)" if cfg.quick else ""),
+        f"{cfg.demos} full demonstrations per physics level (the same subjects, garment draws and random numbers at "
+        "every level) and learned knowledge" + (" (`--quick`)" if cfg.quick else ""),
         f"- {cfg.trials} robot trial(s) per scene and replication, nested in it: the physical t-shirt moved up to "
         f"±{100 * pert.xy_m:.0f} cm, turned up to ±{pert.yaw_deg:.0f}° and "
         + (f"scaled within ±{100 * pert.scale:.0f} %" if results.size_perturbed else "**not resized** (no `SimConfig.garment_scale`)")
-        + ", the parse graph sampled from the scene's T-AOG; the same draws for every scene of a replication",
-        "- conditions: **as learned** (the fallback only for what a scene's knowledge lacks)"
-        + (f" and, for the first {cfg.ablation_trials} trial(s) of each replication, **fallback alone** (the ablation: the "
-           "scene's procedure, executed with the uninformed default of replay.plan)" if cfg.ablation_trials else ""),
+        + ", and one parse graph of the task, fixed per trial for every scene and condition (seeded by replication "
+        "and trial only); each scene's sequence correctness is scored apart",
+        "- beside the scenes as learned: " + (", ".join(extra) if extra else "nothing"),
         f"- utility (the stand-in for the paper's ratings): U = {u.top:g} · q · max(0, R − {u.fold_error_per_m:g}/m · e), "
         "R the overall size reduction, e the mean fold error, q = 1 − (edit distance to the nearest valid sequence) / (its length); "
-        "0 when the trial failed. **The unit of analysis is the replication** (N = "
+        "0 when the trial failed; a trial whose cloth blew up is re-run with a new seed and counted, never scored 0. "
+        "**The unit of analysis is the replication** (N = "
         f"{cfg.replications}): a scene's score in a replication is its trials' mean utility",
         f"- wall time: {t.total_s:.0f} s before this report ({t.synth_s:.0f} s demonstrations, {t.learn_s:.0f} s learning, "
         f"{t.trials_s:.0f} s for {n_exec} robot executions, {t.trial_wall_s_mean} s each on average), {cfg.workers} workers; "
@@ -445,19 +481,139 @@ def _knowledge_section(results: StudyResults, rows: list[SceneRow]) -> list[str]
     return lines + _table(["physics \\ interaction", "low (β₁)", "high (β₂)"], grid)
 
 
-def _transfer_section(rows: list[SceneRow]) -> list[str]:
-    """Fig. 7b: the scores per scene."""
+def _goal(t: TrialResult):
+    return t.outcome.goal_error_m
+
+
+def _transfer_section(results: StudyResults, rows: list[SceneRow]) -> list[str]:
+    """Fig. 7b: the scores per scene, the default and the oracle beside them, and each
+    scene's sequence correctness apart from its fold."""
     lines = ["## Transfer: utility per scene (Fig. 7b)", ""]
     body = []
+
+    def row(name, alpha, beta, scores, trials, p_valid):
+        ok = [t.outcome for t in trials if t.outcome.ok]
+        goal = replication_scores(results, *trials_key[name], value=_goal) if name in trials_key else None
+        body.append([name, alpha, beta, _ci_text(*_mean_ci(scores)) if scores else "-",
+                     " ".join(f"{v:.2f}" for v in scores) if scores else "-",
+                     f"{len(ok)}/{len(trials)}", sum(t.blow_ups for t in trials),
+                     f"{np.mean([o.size_reduction for o in ok]):.3f}" if ok else "-",
+                     _cm(np.mean([o.fold_error_m for o in ok if o.fold_error_m is not None])) if any(o.fold_error_m is not None for o in ok) else "-",
+                     _ci_text(*_mean_ci(goal), digits=3) if goal else "-", p_valid])
+
+    trials_key = {r.scene: (r.scene, "learned") for r in rows}
+    trials_key.update({"default": ("-", "default"), "oracle": ("oracle", "scripted", None, "oracle")})
     for r in rows:
-        body.append([r.scene, r.alpha, r.beta, _ci_text(*_mean_ci(r.scores)), " ".join(f"{s:.2f}" for s in r.scores),
-                     f"{r.ok}/{r.n}", f"{np.mean(r.size_reduction):.3f}" if r.size_reduction else "-",
-                     _cm(np.mean(r.fold_error_m)) if r.fold_error_m else "-", f"{r.valid}/{r.ok}", f"{r.not_executed}/{r.planned}"])
+        pv = [m.p_valid for m in results.models if m.scene == r.scene and m.p_valid is not None]
+        row(r.scene, r.alpha, r.beta, r.scores, trials_of(results, r.scene), _ci_text(*_mean_ci(pv), digits=3) if pv else "-")
+    default = replication_scores(results, "-", "default")
+    if trials_of(results, "-", "default"):
+        row("default", "-", "-", default or [], trials_of(results, "-", "default"), "-")
+    oracle = replication_scores(results, "oracle", "scripted", kind="oracle")
+    if trials_of(results, "oracle", "scripted", kind="oracle"):
+        row("oracle", "-", "-", oracle or [], trials_of(results, "oracle", "scripted", kind="oracle"), "-")
     lines += _table(["scene", "α", "β", "utility, mean of replications [95 % CI]", "per replication", "trials ok",
-                     "R (mean)", "fold error (mean)", "valid sequences", "actions not executed"], body)
-    return lines + ["The CI is a BCa bootstrap over the replications' scores. An action is not executed when the robot "
-                    "refuses it (unreachable, or the motion failed); the reasons are in `results.json` (`actions[].skipped`).", "",
-                    "![per-scene utilities](figures/scene_scores.png)", ""]
+                     "blow-ups re-run", "R (mean)", "fold error (mean)", "goal error, m [95 % CI]",
+                     "sequence correctness P(valid | T-AOG) [95 % CI]"], body)
+    return lines + ["Every scene and condition of a trial executes the same parse graph (one sequence of the task, drawn "
+                    "per replication and trial), so the utility measures the fold; *sequence correctness* is the "
+                    "probability that a parse graph drawn from the scene's T-AOG is one the task produces, per replication. "
+                    "*default*: the uninformed default alone (no knowledge: the same execution for every scene). *oracle*: "
+                    "`teleop fold`'s scripted fold of the garment definition, an upper reference (a bound, never a fallback). "
+                    "*Goal error*: how far the keypoints the folds move ended from where the task's folds put them. "
+                    "*Blow-ups re-run*: executions whose cloth blew up and that were run again with a new perturbation "
+                    "seed (a trial that blew up every time is left out of the scores). The CI is a BCa bootstrap over the "
+                    "replications' scores.", "", "![per-scene utilities](figures/scene_scores.png)", ""]
+
+
+def _claim_row(name: str, paper: str, c: stats.PairedClaim, n: int) -> list:
+    """One paired claim: ours with its CI, test, MDE and the verdict the numbers give."""
+    if c.test.p < SIGNIFICANCE:
+        verdict = f"detected ({'higher' if c.effect.estimate > 0 else 'lower'})"
+    elif np.isfinite(c.mde):
+        verdict = f"none detected; an effect of {c.mde:.2f} or more would be found 80 % of the time"
+    else:
+        verdict = "untestable at this N"
+    need = "-" if c.n_for_target is None else str(c.n_for_target)
+    return [name, paper, f"{c.effect.text()}", c.test.text(), "-" if not np.isfinite(c.sd) else f"{c.sd:.2f}",
+            "-" if not np.isfinite(c.mde) else f"{c.mde:.2f}", need, verdict]
+
+
+_CLAIM_HEAD = ["comparison", "paper", "ours: mean difference [95 % CI]", "Wilcoxon", "paired SD", "MDE (80 % power)",
+               "replications for MDE ≤ 0.5", "what the numbers say"]
+
+
+def _power_section(results: StudyResults) -> list[str]:
+    """Per paired claim: the effect, the paired SD, the MDE at 80 % power and the N it needs."""
+    scores = scene_scores(results)
+    n = results.config.replications
+    body = []
+    for (a, b), paper in ((("A", "D"), "D > A, Z = 3.359"), (("B", "E"), "E > B, Z = 3.336"), (("C", "F"), "F > C, Z = 3.556"),
+                          (("D", "E"), "E > D, p < .01"), (("E", "F"), "F > E, p < .01"), (("D", "F"), "F > D, p < .01"),
+                          (("A", "B"), "A ≈ B"), (("B", "C"), "B ≈ C"), (("A", "C"), "A ≈ C")):
+        if a in scores and b in scores:
+            body.append(_claim_row(f"{b} − {a}", paper, stats.paired_claim(a, b, scores[a], scores[b]), n))
+    if not body:
+        return []
+    lines = ["## Power: each claim's minimum detectable effect", "",
+             f"From this run's own paired differences over N = {n} replications: the SD of the paired difference and the "
+             "smallest true difference the two-sided paired t-test at α = .05 would detect with 80 % power (noncentral t; "
+             "the Wilcoxon test needs about 5 % more for normal differences). A claim with no difference detected is "
+             "only as strong as its MDE.", ""]
+    return lines + _table(_CLAIM_HEAD, body)
+
+
+def _mechanism_section(results: StudyResults) -> list[str]:
+    """Each learned part of the mechanism scene swapped in alone against the default."""
+    from teleop_aog.replay.plan import LEARNED_PARTS
+
+    default = replication_scores(results, "-", "default")
+    from teleop_aog.study.experiment import MECHANISM_SCENE
+
+    parts = {p: replication_scores(results, MECHANISM_SCENE, p) for p in LEARNED_PARTS}
+    parts["all"] = replication_scores(results, MECHANISM_SCENE, "learned")
+    if default is None or not any(v is not None for k, v in parts.items() if k != "all"):
+        return []
+    n = results.config.replications
+    body = [_claim_row(f"{part} alone − default" if part != "all" else "all learned − default", "-",
+                       stats.paired_claim("default", part, default, v), n) for part, v in parts.items() if v is not None]
+    lines = ["## Mechanism: each learned part's contribution", "",
+             f"Scene {MECHANISM_SCENE}'s knowledge with one learned part swapped in (grasp, landing, path, height) and the "
+             "uninformed default for the rest, against the default alone, on the same trials; paired per replication.", ""]
+    return lines + _table(_CLAIM_HEAD, body)
+
+
+def _control_section(results: StudyResults) -> list[str]:
+    """The positive control: a fold whose landing is not the mirror."""
+    from teleop_aog.study.experiment import CONTROL_SCENE
+
+    learned = replication_scores(results, CONTROL_SCENE, "learned", kind="control", value=_goal)
+    default = replication_scores(results, CONTROL_SCENE, "default", kind="control", value=_goal)
+    if learned is None or default is None:
+        return []
+    n = results.config.replications
+    c = stats.paired_claim("default", "learned", default, learned, target=0.05)
+    lu = replication_scores(results, CONTROL_SCENE, "learned", kind="control")
+    du = replication_scores(results, CONTROL_SCENE, "default", kind="control")
+    cu = stats.paired_claim("default", "learned", du, lu)
+    detected = c.test.p < SIGNIFICANCE and c.effect.high < 0
+    lines = ["## Positive control: a fold whose landing is not the mirror", "",
+             f"The towel's bottom-left corner laid on its top-right corner (scene-{CONTROL_SCENE} knowledge from "
+             f"{results.config.control_demos} demonstrations per replication, the same subjects and high-physics cloth). The "
+             "uninformed default mirrors the grasp across the towel's centre line and lays the corner on the bottom-right "
+             "corner instead, so a study that can see learned knowledge must find the learned landing's effect here. "
+             "Goal error: the moved keypoints' distance from the task's landing (m, lower is better).", ""]
+    lines += _table(["outcome", "default, mean [95 % CI]", "learned, mean [95 % CI]", "learned − default [95 % CI]", "Wilcoxon",
+                     "paired SD", "MDE (80 % power)"],
+                    [["goal error (m)", _ci_text(*_mean_ci(default), digits=3), _ci_text(*_mean_ci(learned), digits=3),
+                      c.effect.text(3), c.test.text(), f"{c.sd:.3f}" if np.isfinite(c.sd) else "-",
+                      f"{c.mde:.3f}" if np.isfinite(c.mde) else "-"],
+                     ["utility", _ci_text(*_mean_ci(du)), _ci_text(*_mean_ci(lu)), cu.effect.text(), cu.test.text(),
+                      f"{cu.sd:.2f}" if np.isfinite(cu.sd) else "-", f"{cu.mde:.2f}" if np.isfinite(cu.mde) else "-"]])
+    verdict = ("**Detected**: the learned landing lowers the goal error significantly." if detected else
+               f"**Not detected at p < .05** with N = {n}: the control's check of the study's sensitivity failed or lacked "
+               "replications (see the CI).")
+    return lines + [verdict, ""]
 
 
 def _power_line(n: int) -> str:
@@ -491,89 +647,85 @@ def _statistics_section(tests: list[stats.TestRow], n: int) -> list[str]:
 
 
 def _claims_section(tests: list[stats.TestRow], correlation: stats.Correlation | None, rows: list[SceneRow],
-                    n: int) -> list[str]:
+                    n: int, scores: dict[str, list[float]] | None = None) -> list[str]:
     lines = ["## The paper's claims, checked", ""]
-    lines += _table(["claim", "in this simulation", "evidence"], [list(c) for c in claim_verdicts(tests, correlation)])
+    lines += _table(["claim", "in this simulation", "evidence"],
+                    [list(c) for c in claim_verdicts(tests, correlation, scores)])
     lines += ["*supported*: significant (p < .05) in the paper's direction; *not supported*: no significant difference "
-              "where the paper found one; *contradicted*: significant the other way (or a difference the paper did not find). "
-              "Why a claim fares as it does is in the ablation below (what was learned and what the fallback supplied) and "
-              "in the virtual-world record above (what each scene's virtual cloth did to the demonstrations); docs/study.md "
-              "discusses it.", ""]
+              "where the paper found one (as strong as its MDE: the power section); *contradicted*: significant the other "
+              "way (or a difference the paper did not find). The verdicts come from the tests alone.", ""]
     return lines + _why_lines(rows, n)
 
 
 def _why_lines(rows: list[SceneRow], n: int) -> list[str]:
-    """Why the claims fare as they do, from this run's own numbers: what each interaction
-    level lets the robot take from the knowledge, what each physics level's virtual cloth did
-    to the demonstrations, what the ablation measured, and what N allows."""
+    """The numbers behind the verdicts, from this run alone: what each interaction level lets
+    the robot take from its knowledge (the design), the paired differences against their
+    spread, each physics level's virtual record, and what the default comparison measured."""
     by = {r.scene: r for r in rows}
-    lines = ["### Why", ""]
+    lines = ["### The numbers behind them", ""]
     pairs = [(lo, hi) for lo, hi in (("A", "D"), ("B", "E"), ("C", "F")) if lo in by and hi in by]
     if pairs:
-        parts = "; ".join(f"{lo} uses {', '.join(parts_learned(by[lo].features)) or 'nothing low-level'}, "
+        parts = "; ".join(f"{lo} uses {', '.join(parts_learned(by[lo].features)) or 'no learned part'}, "
                           f"{hi} adds {', '.join(p for p in parts_learned(by[hi].features) if p not in parts_learned(by[lo].features)) or 'nothing'}"
                           for lo, hi in pairs)
-        lines.append(f"- **Interaction (β).** What a scene's knowledge gives the robot, the rest coming from the one fallback: {parts}. "
-                     "D's and E's learned path is the straight line between their learned points, which is the fallback's path too, "
-                     "so between B and E (and between A and D: D's landings are the animation's fixed ends, A has no points) what "
-                     "differs is where the demonstrations put the points, not the carry.")
+        lines.append(f"- **Interaction (β), by design.** What each scene's knowledge gives the robot (the rest from the "
+                     f"uninformed default): {parts}.")
         spread = [(lo, hi, np.subtract(by[hi].scores, by[lo].scores)) for lo, hi in pairs
                   if by[lo].scores and len(by[lo].scores) == len(by[hi].scores)]
         if spread and len(spread[0][2]) > 1:
             lines.append("- **Effect against spread.** Paired differences over the replications, mean (SD): "
-                         + ", ".join(f"{hi} − {lo} {d.mean():+.2f} ({d.std(ddof=1):.2f})" for lo, hi, d in spread)
-                         + ". A difference smaller than its SD needs many more replications than this study has to be "
-                         "told from none.")
-    levels: dict[str, list[str]] = {lv: [] for lv in ("low", "median", "high")}
+                         + ", ".join(f"{hi} − {lo} {d.mean():+.2f} ({d.std(ddof=1):.2f})" for lo, hi, d in spread) + ".")
+    levels: dict[str, list[str]] = {}
     for r in rows:
         if r.landing_error_m is not None:
-            levels.setdefault(r.physics, []).append(f"{r.scene} {_cm(r.landing_error_m)} (drag {_cm(r.drag_m)})")
-    levels = {lv: v for lv, v in levels.items() if v}
+            levels.setdefault(r.physics, []).append(r.scene)
     if levels:
-        lines.append("- **Physics (α).** How far from where the subjects meant it their virtual cloth laid a grasped point: "
-                     + "; ".join(f"{lv}: {', '.join(v)}" for lv, v in levels.items())
-                     + ". The low level's kinematic sheet lands every point exactly on its geometric mirror image, the "
-                     "target the robot's scripted fold also aims at, so low-physics knowledge is the geometry; the simulated "
-                     "cloths land points off it and the subjects correct their aim for what their cloth does, so their knowledge "
-                     "carries those corrections, useful to the robot only as far as the virtual cloth behaves like the robot's "
-                     "(the high level is the robot's own cloth model; the median one is coarser, stiffer and more slippery).")
+        first = {lv: by[v[0]] for lv, v in levels.items()}
+        lines.append("- **Physics (α): each level's virtual record** (mean over replications; the scenes of a level share "
+                     "their demonstrations): " + "; ".join(f"{lv} ({', '.join(levels[lv])}): landing error "
+                                                           f"{_cm(r.landing_error_m)}, drag {_cm(r.drag_m)}, blow-ups {r.blow_ups}"
+                                                           for lv, r in first.items()) + ".")
     ab = [r for r in rows if r.fallback and len(r.fallback) == len(r.paired)]
     if ab:
-        lines.append("- **What was learned** (learned − fallback alone, mean over replications): "
-                     + ", ".join(f"{r.scene} {np.mean(np.subtract(r.paired, r.fallback)):+.2f}" for r in ab)
-                     + ". A difference near 0 means the scene's knowledge added nothing the robot's own fold lacked.")
+        lines.append("- **Learned − default alone** (mean over replications): "
+                     + ", ".join(f"{r.scene} {np.mean(np.subtract(r.paired, r.fallback)):+.2f}" for r in ab) + ".")
     w, exact = stats.wilcoxon_min_p(n), (2.0 / 2**n if n >= 1 else 1.0)
     if min(w, exact) >= SIGNIFICANCE:
         lines.append(f"- **N.** With {n} replications no Wilcoxon test can reach p < .05 (smallest p {min(w, exact):.3f}): "
-                     "a claim is then untestable here, not refuted; read the effect sizes and their intervals.")
+                     "a claim is then untestable here, not refuted.")
     return lines + [""]
 
 
 def _ablation_section(rows: list[SceneRow]) -> list[str]:
     if not any(r.fallback for r in rows):
         return []
+    by_scene = {r.scene: r for r in rows}
     lines = ["## Ablation: what was learned and what was assumed", "",
-             "The first trial(s) of every replication also ran with the fallback alone: the same garment pose and parse-graph "
-             "draw, each action executed by the robot's scripted fold (grasp at the physical keypoint, land it mirrored about "
-             "the fold line, the scripted half-ellipse carry). *As learned* takes from the knowledge what the scene recorded "
-             "and the fallback for the rest; both columns are over those same trials, per replication.", ""]
+             "The first trial(s) of every replication also ran with the uninformed default alone (replay.plan: grasp the "
+             "keypoint as perceived, land it mirrored across the perceived cloth's centre line, a half-ellipse carry): the "
+             "same garment pose and parse graph. *As learned* takes from the knowledge what the scene recorded and the "
+             "default for the rest; both columns are over those same trials, per replication.", ""]
     body = []
     for r in rows:
         learned = ", ".join(parts_learned(r.features))
         if r.fallback and len(r.fallback) == len(r.paired):
             diff = stats.paired_difference(r.fallback, r.paired)
-            w = stats.wilcoxon_signed_rank(r.fallback, r.paired, ("fallback", "learned"))
+            w = stats.wilcoxon_signed_rank(r.fallback, r.paired, ("default", "learned"))
             diff_text, p_text = diff.text(), f"{w.text()}"
         else:
             diff_text, p_text = "-", "-"
         body.append([r.scene, learned or "nothing (procedure only)", _ci_text(*_mean_ci(r.paired)), _ci_text(*_mean_ci(r.fallback)),
                      diff_text, p_text])
-    lines += _table(["scene", "learned parts used", "U as learned [95 % CI]", "U fallback alone [95 % CI]",
-                     "learned − fallback [95 % CI]", "Wilcoxon"], body)
-    return lines + ["Scene A has nothing low-level to learn, so its two conditions are the same executions (a check: they "
-                    "must agree). D's and E's learned path is the straight line between their learned points, which is "
-                    "also the fallback's path; only F's recorded heights differ from the fallback's carry.", "",
-                    "![ablation](figures/ablation.png)", ""]
+    lines += _table(["scene", "learned parts used", "U as learned [95 % CI]", "U default alone [95 % CI]",
+                     "learned − default [95 % CI]", "Wilcoxon"], body)
+    check = []
+    a = by_scene.get("A")
+    if a is not None and a.fallback and len(a.fallback) == len(a.paired):
+        gap = float(np.max(np.abs(np.subtract(a.paired, a.fallback))))
+        check = [f"Scene A learns no part, so its executions are the default's: the largest |A − default| over the "
+                 f"replications is {gap:.3f}" + (" (identical, as they must be)." if gap == 0 else
+                                                   " (**not identical: the executions are not deterministic**).")]
+    return lines + check + ["", "![ablation](figures/ablation.png)", ""]
 
 
 def _ketf_section(correlation: stats.Correlation | None, rows: list[SceneRow]) -> list[str]:
@@ -584,10 +736,7 @@ def _ketf_section(correlation: stats.Correlation | None, rows: list[SceneRow]) -
     by_scene = stats.spearman(*zip(*means)) if len(means) >= 3 else None
     lines += [f"- over every (replication, scene): {correlation.text()}",
               f"- over the scene means: {by_scene.text() if by_scene else 'too few scenes'}",
-              "- Eq. 10 predicts lower KETF -> better transfer (ρ < 0). The KETF compares the learned grasp and landing "
-              "Gaussians with the physical garment's geometry (its keypoints after the earlier folds of the parse graph and "
-              "their mirror images), so it rewards knowledge that lands points on the geometric mirror, whatever the cloth "
-              "does with them.", "", "![KETF against utility](figures/ketf_vs_utility.png)", ""]
+              "- Eq. 10 predicts lower KETF -> better transfer (ρ < 0).", "", "![KETF against utility](figures/ketf_vs_utility.png)", ""]
     return lines
 
 
@@ -639,6 +788,11 @@ def _trials_section(results: StudyResults) -> list[str]:
     lines += _table(["replication", *scores], [[r, *[f"{scores[s][r]:.2f}" for s in scores]]
                                                for r in range(results.config.replications)])
     bad = [r for r in results.trials + results.generalization if not r.outcome.ok]
+    again = [r for r in results.trials + results.generalization if r.blow_ups]
+    lines += ["## Blow-ups re-run", ""]
+    lines += [f"- {r.kind} {r.scene} r{r.replication} #{r.trial} ({r.condition}): {r.blow_ups} blow-up(s), "
+              f"{r.attempts} attempt(s), final status {r.outcome.status}" for r in again] or ["None."]
+    lines += [""]
     lines += ["## Failed trials", ""]
     lines += [f"- {r.scene} r{r.replication} #{r.trial} ({r.condition}) on {r.garment}: {r.outcome.status}: {r.outcome.error}"
               for r in bad] or ["None."]
@@ -667,13 +821,16 @@ def write_report(results: StudyResults, out: str | Path) -> Path:
         ablation_figure(rows, fig_dir / "ablation.png")
     ketf_figure(results, fig_dir / "ketf_vs_utility.png")
     fold_sequence_figure(results.generalization, fig_dir / "fold_sequence.png")
-    sheets = [f"figures/contact_sheet_{c}.png" for c in ("learned", "fallback")
+    sheets = [f"figures/contact_sheet_{c}.png" for c in ("learned",)
               if contact_sheet(results, out, c, out / f"figures/contact_sheet_{c}.png")]
     (out / "stats.json").write_text(json.dumps({"tests": [r.to_json() for r in tests],
                                                 "ketf_vs_utility": None if correlation is None else correlation.to_json()},
                                                indent=1) + "\n")
-    lines = [*_intro(results), *_knowledge_section(results, rows), *_transfer_section(rows),
-             *_statistics_section(tests, results.config.replications), *_claims_section(tests, correlation, rows, results.config.replications),
+    scores = scene_scores(results)
+    lines = [*_intro(results), *_knowledge_section(results, rows), *_transfer_section(results, rows),
+             *_statistics_section(tests, results.config.replications),
+             *_claims_section(tests, correlation, rows, results.config.replications, scores),
+             *_power_section(results), *_mechanism_section(results), *_control_section(results),
              *_ablation_section(rows), *_ketf_section(correlation, rows)]
     if coef is not None:
         lines += _landscape_section(coef)

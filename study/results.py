@@ -4,12 +4,13 @@ and its parts) and what it produces (a :class:`TrialResult` per robot execution,
 as :mod:`study.experiment` writes them to ``results.json`` and :mod:`study.report` reads
 them.
 
-``results.json`` (``"format": "teleop-aog.study"``, ``"version": 2``) is plain JSON: ``config``
+``results.json`` (``"format": "teleop-aog.study"``, ``"version": 3``) is plain JSON: ``config``
 (the options and ``size_perturbed``), ``models`` (one :class:`ModelSummary` per replication
-and scene), ``trials`` and ``generalization`` (one flat object per execution:
-:class:`TrialResult`'s fields with its :class:`TrialOutcome`'s beside them, ``R`` for the size
-reduction) and ``timing`` (s). Version 1 files (one replication, no conditions) are refused
-with a message saying so.
+and scene), ``trials`` (every scene, default, mechanism, oracle and positive-control
+execution) and ``generalization`` (one flat object per execution: :class:`TrialResult`'s
+fields with its :class:`TrialOutcome`'s beside them, ``R`` for the size reduction) and
+``timing`` (s). Files of versions 1 and 2 (scenes demonstrated apart, sampled parse graphs)
+are refused with a message saying so.
 """
 
 from __future__ import annotations
@@ -22,12 +23,15 @@ from pathlib import Path
 from teleop_aog.robot.cloth_world import ClothWorldConfig
 
 FORMAT = "teleop-aog.study"
-VERSION = 2
+VERSION = 3
 SCENE_ORDER = ("A", "B", "C", "D", "E", "F")
 UNSEEN_GARMENTS = ("trousers", "shorts", "dress", "towel")
-#: Trial conditions: the knowledge as learned (the fallback only where it lacks a part), or
-#: the fallback alone (the ablation: the scene's procedure with the robot's scripted fold).
-CONDITIONS = ("learned", "fallback")
+#: Trial conditions: the knowledge as learned (the uninformed default only where it lacks a
+#: part), the uninformed default alone, or one learned part alone (the mechanism swaps,
+#: ``replay.plan.LEARNED_PARTS``); the oracle's is ``scripted``.
+CONDITIONS = ("learned", "default", "grasp", "landing", "path", "height")
+#: Trial kinds: a scene trial, the positive control, the oracle, a generalization run.
+KINDS = ("scene", "control", "oracle", "generalization")
 
 #: The robot's cloth of every trial: the model the high physics fidelity's virtual cloth is
 #: (fixtures.fidelity.PHYSICS["high"]).
@@ -77,22 +81,29 @@ class StudyConfig:
 
     ``replications`` independent seeds (each its own subjects, virtual asset, demonstrations
     and learning), ``trials`` robot executions per scene and replication (nested in it),
-    ``demos`` demonstrations per scene and replication; ``ablation_trials`` of each
-    replication's trials (the first ones) also run with the fallback alone (0: none);
+    ``demos`` full demonstrations per physics level and replication (each scene derived from
+    its level's by deleting information); ``ablation_trials`` of each replication's trials
+    (the first ones) also run with the uninformed default alone (0: none); ``mechanism``
+    runs each learned part of scene F alone; ``oracle`` the scripted fold; ``control`` the
+    positive control (``control_demos`` demonstrations of the towel's diagonal fold);
     ``quick`` records that ``--quick`` chose the sizes.
     """
 
     out: Path
     demos: int = 30
     trials: int = 2
-    replications: int = 6
+    replications: int = 10
     seed: int = 0
     scenes: tuple[str, ...] = SCENE_ORDER
     from_dir: Path | None = None
     workers: int = 2
     generalize_scene: str = "F"
     garments: tuple[str, ...] = UNSEEN_GARMENTS
-    ablation_trials: int = 1
+    ablation_trials: int = 2
+    mechanism: bool = True
+    oracle: bool = True
+    control: bool = True
+    control_demos: int = 5
     perturb: PerturbationConfig = field(default_factory=PerturbationConfig)
     utility: UtilityConfig = field(default_factory=UtilityConfig)
     sim: SimSettings = field(default_factory=SimSettings)
@@ -101,18 +112,20 @@ class StudyConfig:
 
     @classmethod
     def quick_preset(cls, out: str | Path, **changes) -> StudyConfig:
-        """What ``teleop study --quick`` runs: 2 replications x 5 demonstrations x 1 trial, no
-        ablation and no generalization runs (a check that everything runs: too few
+        """What ``teleop study --quick`` runs: 2 replications x 5 demonstrations x 1 trial with
+        the default, the mechanism swaps, the oracle and the positive control (3
+        demonstrations) but no generalization runs (a check that everything runs: too few
         replications for the tests); ``changes`` replace any other option."""
-        return dataclasses.replace(cls(out=Path(out), replications=2, demos=5, trials=1, ablation_trials=0, garments=(),
-                                       generalize_scene="", quick=True), **changes)
+        return dataclasses.replace(cls(out=Path(out), replications=2, demos=5, trials=1, ablation_trials=1, garments=(),
+                                       generalize_scene="", control_demos=3, quick=True), **changes)
 
     def to_json(self) -> dict:
         """The options as ``results.json`` records them (``out`` and ``quiet`` are not)."""
         return {"demos": self.demos, "trials": self.trials, "replications": self.replications, "seed": self.seed,
                 "scenes": list(self.scenes), "from": None if self.from_dir is None else str(self.from_dir),
                 "workers": self.workers, "generalize_scene": self.generalize_scene, "garments": list(self.garments),
-                "ablation_trials": self.ablation_trials, "perturbation": dataclasses.asdict(self.perturb),
+                "ablation_trials": self.ablation_trials, "mechanism": self.mechanism, "oracle": self.oracle,
+                "control": self.control, "control_demos": self.control_demos, "perturbation": dataclasses.asdict(self.perturb),
                 "utility": dataclasses.asdict(self.utility), "sim": dataclasses.asdict(self.sim), "quick": self.quick}
 
     @classmethod
@@ -121,7 +134,8 @@ class StudyConfig:
         return cls(out=Path(out), demos=doc["demos"], trials=doc["trials"], replications=doc["replications"],
                    seed=doc["seed"], scenes=tuple(doc["scenes"]), from_dir=None if doc["from"] is None else Path(doc["from"]),
                    workers=doc["workers"], generalize_scene=doc["generalize_scene"], garments=tuple(doc["garments"]),
-                   ablation_trials=doc["ablation_trials"], perturb=PerturbationConfig(**doc["perturbation"]),
+                   ablation_trials=doc["ablation_trials"], mechanism=doc["mechanism"], oracle=doc["oracle"],
+                   control=doc["control"], control_demos=doc["control_demos"], perturb=PerturbationConfig(**doc["perturbation"]),
                    utility=UtilityConfig(**doc["utility"]), sim=SimSettings(**doc["sim"]), quick=doc["quick"])
 
 
@@ -160,8 +174,10 @@ class TrialOutcome:
     ran, with ``p_task`` their probability under the task grammar, ``valid`` whether it
     produces them, ``nearest`` its closest sequence and ``edit_distance`` to it (Fig. 10b);
     ``areas`` the garment's projected area before the first and after each executed action
-    (m^2); ``utility`` the rating stand-in; ``actions`` the replay's rows
-    (``ActionOutcome.to_json()``); ``sim_s`` simulated time (s).
+    (m^2); ``utility`` the rating stand-in; ``goal_error_m`` how far the moved keypoints
+    ended from where the task wants them (m, :func:`study.experiment.goal_error`); ``actions``
+    the replay's rows (``ActionOutcome.to_json()``); ``sim_s`` simulated time (s). Status
+    ``blew_up``: the cloth blew up in every attempt (left out of the scores).
     """
 
     status: str
@@ -180,6 +196,7 @@ class TrialOutcome:
     utility: float = 0.0
     actions: tuple[dict, ...] = ()
     sim_s: float | None = None
+    goal_error_m: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -190,7 +207,7 @@ class TrialOutcome:
                 "planned": list(self.planned), "executed": list(self.executed), "p_aog": self.p_aog, "p_task": self.p_task,
                 "valid": self.valid, "nearest": list(self.nearest), "edit_distance": self.edit_distance,
                 "shrinks_every_step": self.shrinks_every_step, "areas": list(self.areas), "utility": self.utility,
-                "actions": list(self.actions), "sim_s": self.sim_s}
+                "actions": list(self.actions), "sim_s": self.sim_s, "goal_error_m": self.goal_error_m}
 
     @classmethod
     def from_json(cls, doc: dict) -> TrialOutcome:
@@ -198,7 +215,7 @@ class TrialOutcome:
                    planned=tuple(doc["planned"]), executed=tuple(doc["executed"]), p_aog=doc["p_aog"], p_task=doc["p_task"],
                    valid=doc["valid"], nearest=tuple(doc["nearest"]), edit_distance=doc["edit_distance"],
                    shrinks_every_step=doc["shrinks_every_step"], areas=tuple(doc["areas"]), utility=doc["utility"],
-                   actions=tuple(doc["actions"]), sim_s=doc["sim_s"])
+                   actions=tuple(doc["actions"]), sim_s=doc["sim_s"], goal_error_m=doc["goal_error_m"])
 
 
 @dataclass(frozen=True)
@@ -209,7 +226,10 @@ class TrialResult:
     ``generalization`` (the knowledge on ``garment``, unperturbed, its most probable parse
     graph: ``parse_seed`` None); its ``outcome``; ``wall_s`` the wall time it took (s);
     ``image`` the final cloth state rendered from pybullet (a path relative to the study's
-    folder, None if it could not be made)."""
+    folder, None if it could not be made); ``attempts`` how often it ran (a cloth that blew up
+    is re-run with a new perturbation seed; ``perturbation`` is the one of the last attempt),
+    ``blow_ups`` how often the cloth blew up; ``blank`` the actions of the parse graph the
+    knowledge had none of (executed by the uninformed default)."""
 
     kind: str
     condition: str
@@ -222,18 +242,22 @@ class TrialResult:
     outcome: TrialOutcome
     wall_s: float
     image: str | None = None
+    attempts: int = 1
+    blow_ups: int = 0
+    blank: tuple[str, ...] = ()
 
     def to_json(self) -> dict:
         """One flat object: the trial's fields with the outcome's beside them."""
         return {"kind": self.kind, "condition": self.condition, "scene": self.scene, "replication": self.replication,
                 "trial": self.trial, "garment": self.garment, "perturbation": self.perturbation.to_json(),
-                "parse_seed": self.parse_seed, **self.outcome.to_json(), "wall_s": self.wall_s, "image": self.image}
+                "parse_seed": self.parse_seed, **self.outcome.to_json(), "wall_s": self.wall_s, "image": self.image,
+                "attempts": self.attempts, "blow_ups": self.blow_ups, "blank": list(self.blank)}
 
     @classmethod
     def from_json(cls, doc: dict) -> TrialResult:
         return cls(doc["kind"], doc["condition"], doc["scene"], doc["replication"], doc["trial"], doc["garment"],
                    Perturbation.from_json(doc["perturbation"]), doc["parse_seed"], TrialOutcome.from_json(doc),
-                   doc["wall_s"], doc["image"])
+                   doc["wall_s"], doc["image"], doc["attempts"], doc["blow_ups"], tuple(doc["blank"]))
 
 
 # -- the knowledge of one replication and scene --------------------------------------------
@@ -269,7 +293,9 @@ class ModelSummary:
     parse graph and its probability, the KETF over the parse graph with the variance floor
     (``ketf``, nats; :func:`learner.ketf.parse_graph_ketf`) and per action, ``model.json``'s own
     per-model KETF (``ketf_model``), the virtual world's record (``virtual``) and the knowledge
-    figures (paths relative to the study's folder, replication 0 only)."""
+    figures (paths relative to the study's folder, replication 0 only); ``p_valid`` its
+    sequence correctness (the T-AOG's probability of the task's sequences,
+    :func:`study.experiment.sequence_scores`)."""
 
     replication: int
     scene: str
@@ -287,9 +313,10 @@ class ModelSummary:
     ketf_model: float | None
     virtual: VirtualStats | None = None
     figures: tuple[str, ...] = ()
+    p_valid: float | None = None
 
     def to_json(self) -> dict:
-        return {"replication": self.replication, "scene": self.scene, "alpha": self.alpha, "beta": self.beta,
+        return {"p_valid": self.p_valid, "replication": self.replication, "scene": self.scene, "alpha": self.alpha, "beta": self.beta,
                 "physics": self.physics, "interaction": self.interaction, "features": self.features, "demos": self.demos,
                 "actions": list(self.actions), "parse": list(self.parse), "parse_probability": self.parse_probability,
                 "ketf": self.ketf, "ketf_per_action": self.ketf_per_action, "ketf_model": self.ketf_model,
@@ -300,7 +327,8 @@ class ModelSummary:
         return cls(doc["replication"], doc["scene"], doc["alpha"], doc["beta"], doc["physics"], doc["interaction"],
                    doc["features"], doc["demos"], tuple(doc["actions"]), tuple(doc["parse"]), doc["parse_probability"],
                    doc["ketf"], doc["ketf_per_action"], doc["ketf_model"],
-                   None if doc["virtual"] is None else VirtualStats.from_json(doc["virtual"]), tuple(doc["figures"]))
+                   None if doc["virtual"] is None else VirtualStats.from_json(doc["virtual"]), tuple(doc["figures"]),
+                   doc["p_valid"])
 
 
 # -- the whole study -----------------------------------------------------------------------

@@ -28,6 +28,11 @@ inputs they cannot take and formats the results the paper's way (no pybullet).
   concordance for the Friedman test, ``W = chi^2 / (n (k - 1))``, in [0, 1]); confidence
   intervals by :func:`bootstrap_ci` (``scipy.stats.bootstrap``, BCa, 9,999 resamples, seeded;
   resampling the pairs or blocks, i.e. the replications).
+- Power: :func:`mde_paired`, the minimum detectable effect of a paired comparison at 80 %
+  power from the paired differences' own SD (the two-sided paired t-test at alpha = .05,
+  exact by the noncentral t distribution; the Wilcoxon test's asymptotic efficiency against
+  it is 3/pi = 0.955 for normal differences, so its MDE is about 2 % larger), and
+  :func:`replications_for`, the fewest replications whose MDE is at most a target.
 - :func:`spearman`: Spearman's rho with its p and a bootstrap CI (the KETF against the outcome).
 - :func:`fit_landscape`: the Fig. 8a surface, ``U = c0 + c1 alpha + c2 beta + c3 alpha beta``
   by least squares over the scene means.
@@ -445,3 +450,73 @@ def landscape(coef: np.ndarray, alpha, beta) -> np.ndarray:
     """Evaluate :func:`fit_landscape`'s surface at ``alpha``, ``beta`` (broadcast)."""
     a, b = np.asarray(alpha, dtype=float), np.asarray(beta, dtype=float)
     return coef[0] + coef[1] * a + coef[2] * b + coef[3] * a * b
+
+
+def power_paired(effect: float, sd: float, n: int, alpha: float = 0.05) -> float:
+    """Power of the two-sided paired t-test at level ``alpha`` to detect a true mean
+    difference ``effect`` with paired differences of SD ``sd`` over ``n`` pairs (noncentral t,
+    ``scipy.stats.nct``)."""
+    if n < 2 or not sd > 0:
+        return float("nan")
+    df, nc = n - 1, effect / (sd / np.sqrt(n))
+    t = st.t.ppf(1.0 - alpha / 2.0, df)
+    power = float(st.nct.sf(t, df, abs(nc)) + st.nct.cdf(-t, df, abs(nc)))
+    return power if np.isfinite(power) else 1.0  # scipy's nct gives NaN far out in the tail: power 1 there
+
+
+def mde_paired(sd: float, n: int, power: float = 0.8, alpha: float = 0.05) -> float:
+    """The minimum detectable effect (same units as ``sd``): the smallest true mean paired
+    difference the two-sided paired t-test at ``alpha`` detects with probability ``power``,
+    paired differences of SD ``sd`` over ``n`` pairs (solved with ``scipy.optimize.brentq``
+    on :func:`power_paired`). NaN for fewer than 2 pairs or no spread; 0 for ``sd = 0``."""
+    from scipy.optimize import brentq
+
+    if n < 2 or not np.isfinite(sd):
+        return float("nan")
+    if sd == 0:
+        return 0.0
+    hi = sd
+    while power_paired(hi, sd, n, alpha) < power:
+        hi *= 2.0
+    return float(brentq(lambda e: power_paired(e, sd, n, alpha) - power, 0.0, hi, xtol=1e-9 * sd))
+
+
+def replications_for(sd: float, target: float, power: float = 0.8, alpha: float = 0.05, most: int = 1000) -> int | None:
+    """The fewest pairs (replications) whose :func:`mde_paired` is at most ``target``; None if
+    more than ``most`` would be needed or ``sd`` is not finite."""
+    if not np.isfinite(sd):
+        return None
+    for n in range(2, most + 1):
+        if mde_paired(sd, n, power, alpha) <= target:
+            return n
+    return None
+
+
+@dataclass(frozen=True)
+class PairedClaim:
+    """One paired comparison the report states (``second - first``, per replication): the
+    mean difference with its bootstrap 95 % CI, the Wilcoxon test, the paired SD and the
+    minimum detectable effect at 80 % power from it (:func:`mde_paired`), and the
+    replications that would make the MDE ``target``."""
+
+    first: str
+    second: str
+    effect: Effect
+    test: StatResult
+    sd: float
+    mde: float
+    n_for_target: int | None
+    target: float
+
+    def to_json(self) -> dict:
+        return {"first": self.first, "second": self.second, "effect": self.effect.to_json(), "test": self.test.to_json(),
+                "sd": _r(self.sd), "mde": _r(self.mde), "n_for_target": self.n_for_target, "target": self.target}
+
+
+def paired_claim(first: str, second: str, x, y, target: float = 0.5, seed: int = 0) -> PairedClaim:
+    """:class:`PairedClaim` of ``y - x`` over the paired replications."""
+    x, y = _paired(x, y)
+    d = y - x
+    sd = float(np.std(d, ddof=1)) if len(d) >= 2 else float("nan")
+    return PairedClaim(first, second, paired_difference(x, y, seed), wilcoxon_signed_rank(x, y, (first, second)), sd,
+                       mde_paired(sd, len(d)), replications_for(sd, target), target)

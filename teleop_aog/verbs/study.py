@@ -1,20 +1,24 @@
 """The paper's experiment in simulation, replicated: scenes A-F, robot trials, statistics, figures, report.md.
 
-    teleop study --out /tmp/study                     # defaults: 6 replications x 30 demos x 2 trials, A-F, ablation
-    teleop study --quick --out /tmp/quick             # 2 replications x 5 demos x 1 trial, no ablation or generalization
+    teleop study --out /tmp/study                     # defaults: 10 replications x 30 demos x 2 trials, A-F
+    teleop study --quick --out /tmp/quick             # 2 replications x 5 demos x 1 trial, no generalization
     teleop study --scenes A,F --replications 2 --demos 4 --trials 1 --out /tmp/small
     teleop study --from /tmp/study/demos --replications 6 --out /tmp/study2   # reuse rep0..rep5 of a run
     teleop study --report-only --out /tmp/study       # rebuild report.md and the figures from results.json
 
-Per replication (its own seed: subjects, virtual garment, demonstrations, learning) and scene:
-demonstrations by virtual humans folding the scene's virtual cloth (simulated at its physics
-fidelity), the learned knowledge, then --trials executions on the simulated Baxter with the
-garment's pose and size and the parse graph drawn anew per trial (alike in every scene of the
-replication); with the ablation the first trial(s) also run with the robot's scripted fallback alone.
-The paper's Wilcoxon and Friedman tests run on the replications' mean utilities, with effect
-sizes and bootstrap 95 % CIs; replication 0's scene-F knowledge is also tried on trousers,
-shorts, dress and towel. Writes OUT/report.md, OUT/results.json, OUT/stats.json, OUT/figures/,
-OUT/models/, OUT/demos/ (docs/study.md).
+Per replication (its own seed: subjects, virtual garment, demonstrations, learning) and physics
+level: one set of full demonstrations by virtual humans folding the level's virtual cloth, the
+same subjects, garment draws and random numbers at every level; each scene's knowledge is
+learned from its level's set with the information its interaction level lacks deleted. Then
+--trials executions on the simulated Baxter per scene, each trial with the garment's pose and
+size and one parse graph of the task fixed for every scene (sequence correctness is scored
+apart); the uninformed default alone, each learned part of F alone (the mechanism), the
+scripted fold (the oracle, a bound) and a positive control (a diagonal towel fold whose landing
+is not the mirror) beside them. The paper's Wilcoxon and Friedman tests run on the
+replications' mean utilities, with effect sizes, bootstrap 95 % CIs and each claim's minimum
+detectable effect; replication 0's scene-F knowledge is also tried on trousers, shorts, dress
+and towel. Writes OUT/report.md, OUT/results.json, OUT/stats.json, OUT/figures/, OUT/models/,
+OUT/demos/ (docs/study.md).
 """
 
 from __future__ import annotations
@@ -24,20 +28,27 @@ import argparse
 HELP = "the paper's six-scene experiment in simulation, replicated (Wilcoxon/Friedman, effect sizes, figures, report.md)"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--replications", type=int, default=6, metavar="K",
-                        help="independent replications (default 6; the tests run on their K paired scores)")
-    parser.add_argument("--demos", type=int, default=30, metavar="N", help="demonstrations per scene and replication (default 30)")
+    parser.add_argument("--replications", type=int, default=None, metavar="K",
+                        help="independent replications (default 10; the tests run on their K paired scores)")
+    parser.add_argument("--demos", type=int, default=30, metavar="N",
+                        help="full demonstrations per physics level and replication (default 30)")
     parser.add_argument("--trials", type=int, default=2, metavar="N", help="robot trials per scene and replication (default 2)")
     parser.add_argument("--quick", action="store_true",
-                        help="2 replications x 5 demos x 1 trial, no ablation, no generalization (a few minutes on 2 "
-                             "cores; too few replications for the tests: a check that everything runs)")
+                        help="2 replications x 5 demos x 1 trial, no generalization (too few replications for the "
+                             "tests: a check that everything runs)")
     parser.add_argument("--seed", type=int, default=0, help="the study's seed; replication r derives its own (default 0)")
     parser.add_argument("--scenes", default="A,B,C,D,E,F", help="comma-separated scenes (default A,B,C,D,E,F)")
     parser.add_argument("--from", dest="from_dir", metavar="DIR",
                         help="take demonstrations from DIR/rep0, DIR/rep1, ... (.mcap) instead of synthesizing")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
-    parser.add_argument("--ablation-trials", type=int, default=1, metavar="N",
-                        help="how many of each replication's trials also run with the fallback alone (default 1; 0: none)")
+    parser.add_argument("--ablation-trials", type=int, default=None, metavar="N",
+                        help="how many of each replication's trials also run with the uninformed default alone "
+                             "(default: every trial; 0: none)")
+    parser.add_argument("--no-mechanism", action="store_true", help="skip the mechanism swaps (each learned part of F alone)")
+    parser.add_argument("--no-oracle", action="store_true", help="skip the oracle (the scripted fold of teleop fold)")
+    parser.add_argument("--no-control", action="store_true", help="skip the positive control (the towel's diagonal fold)")
+    parser.add_argument("--control-demos", type=int, default=None, metavar="N",
+                        help="demonstrations of the positive control per replication (default 5)")
     parser.add_argument("--nodes", type=int, default=None,
                         help="robot cloth mesh nodes (default: the high-fidelity virtual cloth's, 120; 0: the robot's default)")
     parser.add_argument("--sim-hz", type=float, default=None,
@@ -62,8 +73,13 @@ def config_from_args(args: argparse.Namespace):
     if args.quick:
         base = StudyConfig.quick_preset(out)
     else:
-        base = StudyConfig(out=out, demos=args.demos, trials=args.trials, replications=args.replications,
-                           ablation_trials=args.ablation_trials)
+        base = StudyConfig(out=out, demos=args.demos, trials=args.trials)
+        base = dataclasses.replace(base, replications=base.replications if args.replications is None else args.replications,
+                                   ablation_trials=base.trials if args.ablation_trials is None else args.ablation_trials)
+        if args.control_demos is not None:
+            base = dataclasses.replace(base, control_demos=args.control_demos)
+    base = dataclasses.replace(base, mechanism=base.mechanism and not args.no_mechanism,
+                               oracle=base.oracle and not args.no_oracle, control=base.control and not args.no_control)
     generalize = bool(base.generalize_scene) and not args.no_generalization
     default = SimSettings()
     nodes = default.nodes if args.nodes is None else (args.nodes or None)

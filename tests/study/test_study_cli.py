@@ -56,9 +56,13 @@ def _config(*argv):
 
 def test_quick_sets_the_small_sizes():
     default, quick = _config(), _config("--quick")
-    assert (default.replications, default.demos, default.trials, default.ablation_trials) == (6, 30, 2, 1)
+    assert (default.replications, default.demos, default.trials, default.ablation_trials) == (10, 30, 2, 2)
+    assert default.mechanism and default.oracle and default.control and default.control_demos == 5
     assert default.garments == ("trousers", "shorts", "dress", "towel") and default.generalize_scene == "F"
-    assert (quick.replications, quick.demos, quick.trials, quick.ablation_trials, quick.quick) == (2, 5, 1, 0, True)
+    assert (quick.replications, quick.demos, quick.trials, quick.ablation_trials, quick.quick) == (2, 5, 1, 1, True)
+    assert quick.mechanism and quick.oracle and quick.control and quick.control_demos == 3
+    off = _config("--no-mechanism", "--no-oracle", "--no-control")
+    assert not (off.mechanism or off.oracle or off.control)
     assert quick.garments == () and quick.generalize_scene == ""  # no generalization runs
     assert quick.scenes == default.scenes == tuple("ABCDEF")
     # the robot's cloth is the high-fidelity virtual cloth's unless asked otherwise; 0 keeps robot.sim's own

@@ -57,8 +57,9 @@ def _outcome(u: float, status: str = "ok") -> TrialOutcome:
                         shrinks_every_step=True, areas=(0.25, 0.2, 0.16, 0.12), utility=u, sim_s=30.0)
 
 
-def _trial(scene, r, i, u, condition="learned", kind="scene", g="t-shirt", status="ok") -> TrialResult:
-    return TrialResult(kind, condition, scene, r, i, g, PERTURBATION, 123 if kind == "scene" else None, _outcome(u, status),
+def _trial(scene, r, i, u, condition="learned", kind="scene", g="t-shirt", status="ok", goal=None) -> TrialResult:
+    outcome = dataclasses.replace(_outcome(u, status), goal_error_m=goal)
+    return TrialResult(kind, condition, scene, r, i, g, PERTURBATION, 123 if kind == "scene" else None, outcome,
                        wall_s=12.0, image=None)
 
 
@@ -70,22 +71,30 @@ def _model(r: int, s: str, ketf: float) -> ModelSummary:
                         actions=tuple(sorted(TSHIRT)), parse=tuple(TSHIRT), parse_probability=0.7, ketf=ketf,
                         ketf_per_action={a: ketf / 3 for a in TSHIRT}, ketf_model=2 * ketf,
                         virtual=VirtualStats(actions=90, landing_error_m=0.02, drag_m=0.004, lift=1.1, blow_ups=0),
-                        figures=(f"figures/knowledge/{s}_aog.png", f"figures/knowledge/{s}_grasp_points.png") if r == 0 else ())
+                        figures=(f"figures/knowledge/{s}_aog.png", f"figures/knowledge/{s}_grasp_points.png") if r == 0 else (),
+                        p_valid=0.9)
 
 
 MEAN = {"A": 2.0, "B": 2.1, "C": 2.0, "D": 4.0, "E": 5.0, "F": 6.5}
 
 
 def results_table(replications=6, trials=2, ablation=1, seed=0, out=Path("study")) -> StudyResults:
-    """A study's results as the study writes them: replications x trials x (conditions) x scenes,
-    with utilities drawn around :data:`MEAN` (the fallback 1 lower) and KETFs falling with it."""
+    """A study's results as the study writes them: replications x trials x scenes, the default
+    once per trial (scene ``-``, 1 below A), scene F's parts alone, the oracle and the
+    positive control, with utilities drawn around :data:`MEAN` and KETFs falling with it."""
     rng = np.random.default_rng(seed)
     rows = []
     for r in range(replications):
         for i in range(trials):
-            for c in ("learned", "fallback") if i < ablation else ("learned",):
-                for s in "ABCDEF":
-                    rows.append(_trial(s, r, i, float(max(0.0, rng.normal(MEAN[s] - (c == "fallback"), 0.8))), c))
+            for s in "ABCDEF":
+                rows.append(_trial(s, r, i, float(max(0.0, rng.normal(MEAN[s], 0.8)))))
+            if i < ablation:
+                rows.append(_trial("-", r, i, float(max(0.0, rng.normal(MEAN["A"] - 1, 0.8))), "default"))
+            for part in ("grasp", "landing", "path", "height"):
+                rows.append(_trial("F", r, i, float(max(0.0, rng.normal(MEAN["A"] + (part == "landing"), 0.8))), part))
+            rows.append(_trial("oracle", r, i, 7.0, "scripted", kind="oracle"))
+            rows.append(_trial("F", r, i, 4.0, "learned", kind="control", goal=float(0.03 + rng.normal(0, 0.005))))
+            rows.append(_trial("F", r, i, 4.0, "default", kind="control", goal=float(0.30 + rng.normal(0, 0.005))))
     failed = dataclasses.replace(rows[0].outcome, status="failed", utility=0.0, error="RobotError: unreachable")
     rows[0] = dataclasses.replace(rows[0], outcome=failed)
     gen = [_trial("F", 0, 0, 3.0, kind="generalization", g=g) for g in ("t-shirt", "trousers", "shorts", "dress")]
@@ -106,7 +115,10 @@ def test_report_has_every_table_and_figure(tmp_path):
                     "## The paper's claims, checked", "## Ablation: what was learned and what was assumed",
                     "## KETF against the outcome (Eq. 10)", "## Utility landscape (Fig. 8)",
                     "## Generalization to unseen garments (Fig. 9, 10)", "## Every replication", "## Failed trials",
-                    "### Why", "- **Effect against spread.**", "- **What was learned** (learned − fallback alone"):
+                    "### The numbers behind them", "- **Effect against spread.**", "- **Learned − default alone**",
+                    "## Power: each claim's minimum detectable effect", "## Mechanism: each learned part's contribution",
+                    "## Positive control: a fold whose landing is not the mirror", "**Detected**", "| oracle |",
+                    "| default |", "## Blow-ups re-run"):
         assert heading in text, heading
     for paper in stats.PAPER.values():  # the paper's numbers quoted beside ours
         assert paper in text
@@ -128,8 +140,10 @@ def test_statistics_run_on_the_replication_means(tmp_path):
     assert set(scores) == set("ABCDEF") and all(len(v) == 6 for v in scores.values())  # one score per replication
     a0 = [t.outcome.utility for t in results.trials if t.scene == "A" and t.replication == 0 and t.condition == "learned"]
     assert len(a0) == 2 and a0[0] == 0.0 and scores["A"][0] == pytest.approx(np.mean(a0))
-    paired = scene_scores(results, "learned", trials=1)  # the trials the fallback ran too
-    assert paired["A"][0] == 0.0 and scene_scores(results, "fallback")["A"] != paired["A"]
+    paired = scene_scores(results, "learned", trials=1)  # the trials the default ran too
+    default = scene_scores(results, "default")
+    assert paired["A"][0] == 0.0 and default["A"] != paired["A"]
+    assert default["A"] == default["F"]  # the default is one execution for every scene
     write_report(results, tmp_path)
     saved = {tuple(s["groups"]): s for s in json.loads((tmp_path / "stats.json").read_text())["tests"]}
     ref = stats.wilcoxon_signed_rank(scores["A"], scores["D"], ("A", "D"))
@@ -283,21 +297,22 @@ def test_results_json_keeps_its_form(tmp_path):
     results = results_table(replications=2, out=tmp_path)
     doc = json.loads(json.dumps(results.to_json()))
     assert list(doc) == ["format", "version", "config", "models", "trials", "generalization", "timing"]
-    assert doc["format"] == "teleop-aog.study" and doc["version"] == 2
+    assert doc["format"] == "teleop-aog.study" and doc["version"] == 3
     assert doc["trials"][1] == {
         "kind": "scene", "condition": "learned", "scene": "B", "replication": 0, "trial": 0, "garment": "t-shirt",
         "perturbation": PERTURBATION.to_json(), "parse_seed": 123,
         "status": "ok", "error": None, "R": 0.5, "fold_error_m": 0.03, "planned": TSHIRT, "executed": TSHIRT, "p_aog": 0.7,
         "p_task": 0.42, "valid": True, "nearest": TSHIRT, "edit_distance": 0, "shrinks_every_step": True,
         "areas": [0.25, 0.2, 0.16, 0.12], "utility": results.trials[1].outcome.utility, "actions": [], "sim_s": 30.0,
-        "wall_s": 12.0, "image": None}
+        "goal_error_m": None, "wall_s": 12.0, "image": None, "attempts": 1, "blow_ups": 0, "blank": []}
     assert doc["generalization"][-1]["edit_distance"] is None and doc["generalization"][-1]["areas"] == []
     assert doc["config"] == {"demos": 30, "trials": 2, "replications": 2, "seed": 0, "scenes": list("ABCDEF"), "from": None,
                              "workers": 2, "generalize_scene": "F", "garments": ["trousers", "shorts", "dress", "towel"],
-                             "ablation_trials": 1, "perturbation": {"xy_m": 0.03, "yaw_deg": 5.0, "scale": 0.05},
+                             "ablation_trials": 1, "mechanism": True, "oracle": True, "control": True, "control_demos": 5,
+                             "perturbation": {"xy_m": 0.03, "yaw_deg": 5.0, "scale": 0.05},
                              "utility": {"fold_error_per_m": 5.0, "top": 10.0},
                              "sim": {"nodes": 120, "hz": 120.0, "home_after": False}, "quick": False, "size_perturbed": True}
-    assert list(doc["models"][0]) == ["replication", "scene", "alpha", "beta", "physics", "interaction", "features", "demos",
+    assert list(doc["models"][0]) == ["p_valid", "replication", "scene", "alpha", "beta", "physics", "interaction", "features", "demos",
                                       "actions", "parse", "parse_probability", "ketf", "ketf_per_action", "ketf_model",
                                       "virtual", "figures"]
     assert doc["timing"] == {"synth_s": 600.0, "learn_s": 60.0, "trials_s": 1800.0, "trial_wall_s_mean": 40.0,
@@ -311,10 +326,11 @@ def test_results_json_keeps_its_form(tmp_path):
 
 def test_results_of_the_first_version_are_refused(tmp_path):
     doc = results_table(replications=2).to_json()
-    doc["version"] = 1
-    (tmp_path / "results.json").write_text(json.dumps(doc))
-    with pytest.raises(StudyError, match="study results version 1, this teleop reads version 2"):
-        load_results(tmp_path / "results.json")
+    for old in (1, 2):  # one replication; scenes demonstrated apart with sampled parse graphs
+        doc["version"] = old
+        (tmp_path / "results.json").write_text(json.dumps(doc))
+        with pytest.raises(StudyError, match=f"study results version {old}, this teleop reads version 3"):
+            load_results(tmp_path / "results.json")
 
 
 def test_incomplete_results_are_a_replay_error(tmp_path):
