@@ -32,11 +32,11 @@ def _cpu_s() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--demos", type=int, default=None, help="demonstrations per scene (default: the study's, 30)")
+    ap.add_argument("--demos", type=int, default=None, help="full demonstrations per physics level (default: the study's, 30)")
     ap.add_argument("--trials", type=int, default=None, help="robot trials per scene (default: the study's, 2)")
-    ap.add_argument("--ablation-trials", type=int, default=None, help="of them also with the fallback alone (default: the study's, 1)")
+    ap.add_argument("--ablation-trials", type=int, default=None, help="of them also with the uninformed default alone (default: the study's, every trial)")
     ap.add_argument("--quick", action="store_true", help="start from the sizes of teleop study --quick (StudyConfig.quick_preset)")
-    ap.add_argument("--replications", type=int, default=6, help="the study size to extrapolate to (default 6)")
+    ap.add_argument("--replications", type=int, default=10, help="the study size to extrapolate to (default 10)")
     ap.add_argument("--garments", type=int, default=5, help="generalization runs of the extrapolated study (default 5)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)

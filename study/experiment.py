@@ -831,8 +831,15 @@ _SYNTH_COST = {"high": 3, "median": 1, "low": 0}
 
 
 def control_dirs(cfg: StudyConfig) -> list[Path]:
-    """The positive control's demonstrations of each replication: ``out/demos/control/rep<r>``."""
-    return [Path(cfg.out) / "demos" / "control" / f"rep{r}" for r in range(cfg.replications)]
+    """The positive control's demonstrations of each replication: ``out/demos/control/rep<r>``
+    (``--from``: ``DIR/control/rep<r>``)."""
+    base = Path(cfg.from_dir) if cfg.from_dir is not None else Path(cfg.out) / "demos"
+    return [base / "control" / f"rep{r}" for r in range(cfg.replications)]
+
+
+def has_control(cfg: StudyConfig) -> bool:
+    """Whether the study runs the positive control: asked for, and (``--from``) its demonstrations are there."""
+    return cfg.control and all(d.is_dir() for d in control_dirs(cfg)) if cfg.from_dir is not None else cfg.control
 
 
 def physics_levels(scenes) -> tuple[str, ...]:
@@ -872,7 +879,7 @@ def learn_all(cfg: StudyConfig, pool: JobPool) -> list[ModelSummary]:
     out = Path(cfg.out)
     jobs = [LearnJob(r, tuple(cfg.scenes), str(d), str(out / "models" / f"rep{r}"),
                      str(out / "figures" / "knowledge") if r == 0 else None, str(out),
-                     str(control_dirs(cfg)[r]) if cfg.control and cfg.from_dir is None else None)
+                     str(control_dirs(cfg)[r]) if has_control(cfg) else None)
             for r, d in enumerate(replication_dirs(cfg))]
     done = pool.map(run_learn, jobs, Progress(len(jobs), cfg.quiet, "learning"), lambda ms: f"r{ms[0].replication} learned")
     return [m for ms in done for m in ms]
@@ -918,7 +925,7 @@ def run_study(cfg: StudyConfig) -> StudyResults:
         summaries = [dataclasses.replace(m, virtual=virtual.get((m.replication, m.scene))) for m in learn_all(cfg, pool)]
         t_learn = time.perf_counter() - t0 - t_synth
         model_paths = {(m.replication, m.scene): out / "models" / f"rep{m.replication}" / f"model_{m.scene}.json" for m in summaries}
-        if cfg.control and cfg.from_dir is None:
+        if has_control(cfg):
             model_paths.update({(r, "control"): out / "models" / f"rep{r}" / "model_control.json" for r in range(cfg.replications)})
         specs = trial_specs(cfg, model_paths)
         _say(cfg, f"{len(specs)} robot executions on {cfg.workers} worker(s)")

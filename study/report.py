@@ -343,8 +343,9 @@ def _mde_text(row: stats.TestRow, scores: dict[str, list[float]] | None) -> str:
     a, b = row.result.groups
     if a not in scores or b not in scores or len(scores[a]) < 2:
         return ""
-    c = stats.paired_claim(a, b, scores[a], scores[b])
-    return f"; paired SD {c.sd:.2f}, MDE (80 % power) {c.mde:.2f}"
+    d = np.subtract(scores[b], scores[a])
+    sd = float(np.std(d, ddof=1))
+    return f"; paired SD {sd:.2f}, MDE (80 % power) {stats.mde_paired(sd, len(d)):.2f}"
 
 
 def claim_verdicts(tests: list[stats.TestRow], correlation: stats.Correlation | None,

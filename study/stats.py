@@ -486,7 +486,11 @@ def replications_for(sd: float, target: float, power: float = 0.8, alpha: float 
     more than ``most`` would be needed or ``sd`` is not finite."""
     if not np.isfinite(sd):
         return None
-    for n in range(2, most + 1):
+    if sd == 0:
+        return 2
+    # the normal approximation is a lower bound of the t-test's n: search upwards from it
+    z = (st.norm.ppf(1.0 - alpha / 2.0) + st.norm.ppf(power)) * sd / target
+    for n in range(max(2, int(z * z) - 1), most + 1):
         if mde_paired(sd, n, power, alpha) <= target:
             return n
     return None

@@ -16,19 +16,23 @@ from test_study_report import results_table
 def test_small_study_end_to_end(tmp_path, teleop):
     out = tmp_path / "study"
     done = teleop("study", "--scenes", "A,F", "--replications", "2", "--demos", "3", "--trials", "1", "--ablation-trials", "1",
-                  "--garments", "towel", "--seed", "1", "--out", out)
+                  "--no-mechanism", "--no-control", "--garments", "towel", "--seed", "1", "--out", out)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "wilcoxon A-D" not in done.stdout  # scenes B-E absent: only what can be tested
     results = json.loads((out / "results.json").read_text())
-    assert [(r["replication"], r["condition"], r["scene"]) for r in results["trials"]] == [
-        (0, "learned", "A"), (0, "learned", "F"), (0, "fallback", "A"), (0, "fallback", "F"),
-        (1, "learned", "A"), (1, "learned", "F"), (1, "fallback", "A"), (1, "fallback", "F")]
+    assert [(r["replication"], r["kind"], r["condition"], r["scene"]) for r in results["trials"]] == [
+        (rep, kind, c, s) for rep in (0, 1) for kind, c, s in (("scene", "learned", "A"), ("scene", "learned", "F"),
+                                                               ("scene", "default", "-"), ("oracle", "scripted", "oracle"))]
     assert [r["garment"] for r in results["generalization"]] == ["t-shirt", "towel"]
     first, second = results["trials"][0], results["trials"][4]
     assert first["perturbation"] == results["trials"][1]["perturbation"]  # paired: same trial, same garment pose
+    assert first["planned"] == results["trials"][1]["planned"] == results["trials"][3]["planned"]  # one parse graph
     assert first["perturbation"] != second["perturbation"]  # replications draw their own
+    a, default = results["trials"][0], results["trials"][2]
+    if a["status"] == default["status"] == "ok" and not (a["blow_ups"] or default["blow_ups"]):
+        assert a["utility"] == default["utility"]  # A learns no part: its execution is the default's
     for row in results["trials"] + results["generalization"]:
-        assert row["status"] in ("ok", "failed", "error")
+        assert row["status"] in ("ok", "failed", "error", "blew_up")
         if row["status"] == "ok":
             assert 0.0 <= row["utility"] <= 10.0 and row["executed"] and len(row["areas"]) == len(row["executed"]) + 1
             assert row["image"] and (out / row["image"]).stat().st_size > 500  # the final cloth, rendered
@@ -42,7 +46,7 @@ def test_small_study_end_to_end(tmp_path, teleop):
     assert (out / "figures" / "contact_sheet_learned.png").stat().st_size > 5000
     assert (out / "figures" / "utility_landscape.png").exists() and (out / "stats.json").exists()
     assert sorted(p.name for p in (out / "models" / "rep1").iterdir()) == ["model_A.json", "model_F.json"]
-    assert len(list((out / "demos" / "rep0").glob("*.mcap"))) == 6
+    assert len(list((out / "demos" / "rep0").glob("*.mcap"))) == 6  # 3 full demonstrations at the low and high levels
     assert "study: 10/10" in done.stderr  # the progress line reached the end
 
 
@@ -114,7 +118,7 @@ def test_from_dir_without_the_scene_is_exit_2(tmp_path, teleop):
         for p in recordings("t-shirt")[:1]:  # one scene-A file only
             (src / f"rep{r}" / p.name).write_bytes(p.read_bytes())
     done = teleop.main("study", "--from", src, "--replications", "2", "--scenes", "A,F", "--out", tmp_path / "o", "--quiet")
-    assert done.returncode == 2 and "no demonstrations of scene(s) F" in done.stderr, done.stderr
+    assert done.returncode == 2 and "no full demonstrations at physics low (scene D files)" in done.stderr, done.stderr
     missing = teleop.main("study", "--from", src, "--replications", "3", "--out", tmp_path / "o", "--quiet")
     assert missing.returncode == 2 and "--from has no rep2" in missing.stderr, missing.stderr
 
