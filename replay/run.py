@@ -28,6 +28,13 @@ class ReplayRequest:
     rrd: Path | None = None
     #: A model: closed-loop execution (None: the default, closed loop), or open loop as planned.
     closed_loop: bool | None = None
+    #: The cloth mesh's node target (None: ``robot.sim.SimConfig``'s).
+    nodes: int | None = None
+
+
+def _nodes(request: ReplayRequest) -> dict:
+    """``SimConfig``'s ``nodes`` when the request names one."""
+    return {} if request.nodes is None else {"nodes": request.nodes}
 
 
 def _check(request: ReplayRequest) -> str:
@@ -38,6 +45,8 @@ def _check(request: ReplayRequest) -> str:
         raise ReplayError(f"--rate must be positive, got {request.rate}")
     if request.start_offset_s < 0:
         raise ReplayError(f"--start-offset must be >= 0, got {request.start_offset_s}")
+    if request.nodes is not None and not 20 <= request.nodes <= 2000:
+        raise ReplayError(f"--nodes {request.nodes}: expected 20..2000 cloth nodes")
     suffix = request.source.suffix.lower()
     if suffix == ".json":
         if request.sample and request.closed_loop:
@@ -116,7 +125,7 @@ def replay_source(request: ReplayRequest):
         model = load_model(request.source)
         garment = physical_garment(request.garment, model.garment)
         closed = request.closed_loop if request.closed_loop is not None else not request.sample
-        with PybulletBaxter(SimConfig(garment=garment)) as driver:
+        with PybulletBaxter(SimConfig(garment=garment, **_nodes(request))) as driver:
             if closed:
                 from teleop_aog.replay.closed_loop import ClosedLoopOptions, run_closed_loop
 
@@ -129,7 +138,7 @@ def replay_source(request: ReplayRequest):
     episode = load_episode(request.source)
     garment = physical_garment(request.garment, episode.scene.garment)
     options = TeleopReplayOptions(rate=request.rate, start_offset_s=request.start_offset_s, rrd=request.rrd)
-    with PybulletBaxter(SimConfig(garment=garment)) as driver:
+    with PybulletBaxter(SimConfig(garment=garment, **_nodes(request))) as driver:
         return replay_recording(episode, driver, options)
 
 

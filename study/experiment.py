@@ -287,15 +287,16 @@ def virtual_stats(demos) -> VirtualStats:
 # -- jobs (run in worker processes) --------------------------------------------------------
 
 
-#: The positive control's task: the towel's bottom-left corner laid on its top-right corner,
-#: a fold whose correct landing is not the mirror the uninformed default makes (that lays it
-#: on the bottom-right corner), so learned landings must show (docs/study.md).
 def control_garment():
-    """The positive control's garment: the towel with one diagonal fold (``robot.garments``
-    has the towel folded in half; this fold is the human's intent, never the robot's)."""
+    """The positive control's garment: the towel with one fold, its bottom-left corner laid on
+    its centre (``robot.garments`` has the towel folded in half; this fold is the human's
+    intent, never the robot's). Its correct landing is not the mirror the uninformed default
+    makes (that lays the corner on the bottom-right corner), so learned landings must show
+    (docs/study.md). A corner-to-centre carry stays in both arms' reach under the trials'
+    perturbations, where a corner-to-corner one did not."""
     from teleop_aog.robot.garments import TOWEL, Fold, Garment
 
-    a, b = np.asarray(TOWEL.keypoints["bottom_left"], dtype=float), np.asarray(TOWEL.keypoints["top_right"], dtype=float)
+    a, b = np.asarray(TOWEL.keypoints["bottom_left"], dtype=float), np.zeros(2)
     mid, d = (a + b) / 2, b - a
     along = np.array([-d[1], d[0]]) / np.linalg.norm(d)
     line = (tuple(map(float, mid - along)), tuple(map(float, mid + along)))
@@ -379,7 +380,7 @@ def run_learn(job: LearnJob) -> list[ModelSummary]:
 
     physical = physical_description(garment(TRAINING_GARMENT))
     options = LearnOptions(physical=physical, physical_source=f"robot.garments {TRAINING_GARMENT}")
-    recorded = split_by_scene(load_episodes([job.demos]))
+    recorded = split_by_scene(load_episodes([job.demos])) if job.scenes else {}
     out = []
     for s in job.scenes:
         source = DEMONSTRATION[DERIVED_FROM[s]].name

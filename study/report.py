@@ -599,7 +599,7 @@ def _control_section(results: StudyResults) -> list[str]:
     cu = stats.paired_claim("default", "learned", du, lu)
     detected = c.test.p < SIGNIFICANCE and c.effect.high < 0
     lines = ["## Positive control: a fold whose landing is not the mirror", "",
-             f"The towel's bottom-left corner laid on its top-right corner (scene-{CONTROL_SCENE} knowledge from "
+             f"The towel's bottom-left corner laid on its centre (scene-{CONTROL_SCENE} knowledge from "
              f"{results.config.control_demos} demonstrations per replication, the same subjects and high-physics cloth). The "
              "uninformed default mirrors the grasp across the towel's centre line and lays the corner on the bottom-right "
              "corner instead, so a study that can see learned knowledge must find the learned landing's effect here. "

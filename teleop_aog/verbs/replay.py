@@ -54,8 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="what closes the gripper (default: the trigger with --clutch grip, else the grip)")
     live.add_argument("--stall", type=float, default=0.1, metavar="S",
                       help="stop an arm (decelerate to rest) when its stream is silent this long (default: 0.1)")
-    live.add_argument("--nodes", type=int, default=LIVE_NODES, metavar="N",
-                      help=f"cloth nodes to aim at (default {LIVE_NODES}: a cloth whose step fits the control cycle, docs/replay.md)")
+    parser.add_argument("--nodes", type=int, default=None, metavar="N",
+                        help=f"cloth mesh nodes to aim at (a model or a recording: default the simulator's; --live: default "
+                             f"{LIVE_NODES}, a cloth whose step fits the control cycle, docs/replay.md)")
     live.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     live.add_argument("--serve", action="store_true", help="stream to a loopback rerun web viewer (its URL is printed)")
     parser.add_argument("--rrd", type=Path, help="rerun recording to write (default: out/replay/<stem>.rrd; --live: none)")
@@ -78,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     rrd = None if args.no_rrd else (args.rrd or Path("out") / "replay" / f"{source.stem}.rrd")
     report = replay_source(ReplayRequest(
         source=source, garment=args.garment, sample=args.sample, seed=args.seed, rate=args.rate,
-        start_offset_s=args.start_offset, rrd=rrd, closed_loop=args.closed_loop,
+        start_offset_s=args.start_offset, rrd=rrd, closed_loop=args.closed_loop, nodes=args.nodes,
     ))
     if args.json:
         print(json.dumps(report.to_json(), indent=1))
@@ -91,6 +92,7 @@ def _run_live(args: argparse.Namespace) -> int:
     import sys
 
     from teleop_aog.recorder.session import ZenohOptions
+    from teleop_aog.replay.defaults import LIVE_NODES
     from teleop_aog.replay.errors import ReplayError
     from teleop_aog.replay.live import LiveOptions
     from teleop_aog.replay.run import live_replay
@@ -99,7 +101,7 @@ def _run_live(args: argparse.Namespace) -> int:
     if args.source is not None:
         raise ReplayError(f"--live follows a rig: it takes no {args.source!r} (stream a recording with teleop stream)")
     options = LiveOptions(rig=args.rig, clutch=args.clutch, gripper=args.gripper, stall_s=args.stall,
-                          duration_s=args.duration, nodes=args.nodes, rrd=None if args.no_rrd else args.rrd, serve=args.serve,
+                          duration_s=args.duration, nodes=LIVE_NODES if args.nodes is None else args.nodes, rrd=None if args.no_rrd else args.rrd, serve=args.serve,
                           zenoh=ZenohOptions.from_args(args))
 
     def started(message: str) -> None:

@@ -334,7 +334,11 @@ def test_a_slip_and_its_regrasp_are_one_action(tmp_path, events):
     # the merged action spans the first grasp to the last release and keeps both held paths
     sleeve = result.model.demos[0].actions[0]
     assert sleeve.end_ns - sleeve.start_ns > 1.5e9  # 0.48 s held, 0.5 s gap, 0.72 s held
-    assert sleeve.parts[0].path is not None and sleeve.parts[0].path[:, 2].min() == pytest.approx(HAND_ABOVE, abs=0.005)
+    # the path is the fingertips': the hand's offset from an event's grasp point is taken off
+    # (without points the grasp is located from the hand itself, so nothing is)
+    part = sleeve.parts[0]
+    low = part.start[2] if events == "points" else HAND_ABOVE
+    assert part.path is not None and part.path[:, 2].min() == pytest.approx(low, abs=0.005)
     # thresholds are the user's: no slip gap, no merge (the re-grasps become actions of their own)
     strict = learned(files, segment=SegmentConfig(slip_gap_ns=0))
     assert strict.report.slips == {} and len(strict.report.labels[str(files[0])]) > len(TASK)

@@ -176,3 +176,43 @@ def test_each_scene_is_derived_from_its_physics_level():
         assert scene.physics == level and scene.features == {"procedure": True, "grasp_point": True, "trajectory": "full"}
     assert DEMONSTRATION["low"].how == "animation" and DEMONSTRATION["high"].how == "hand"
     assert [SCENES[s].how for s in "ABCDEF"] == ["area", "ray", "ray", "animation", "hand", "hand"]
+
+
+def test_a_model_replays_on_a_small_cloth(tmp_path, teleop):
+    """``teleop replay model.json --nodes N``: the cloth mesh's node target, as ``--live`` has."""
+    from teleop_aog.fixtures import recordings
+
+    model = tmp_path / "model.json"
+    src = tmp_path / "demos"
+    src.mkdir()
+    for p in recordings("t-shirt"):
+        if p.name.startswith("F_"):
+            (src / p.name).write_bytes(p.read_bytes())
+    assert teleop.main("learn", src, "--out", model, "--quiet").returncode == 0
+    bad = teleop.main("replay", model, "--nodes", "5", "--no-rrd")
+    assert bad.returncode == 2 and "--nodes 5: expected 20..2000 cloth nodes" in bad.stderr
+    done = teleop.main("replay", model, "--nodes", "30", "--open-loop", "--no-rrd", "--json")
+    assert done.returncode == 0, done.stderr
+    import json
+
+    report = json.loads(done.stdout)
+    assert report["actions"]
+
+
+@pytest.mark.slow  # ~2-4 min: high-physics demonstrations and two robot executions
+def test_the_positive_control_sees_the_learned_landing(tmp_path):
+    """The positive control is reachable under a trial's perturbation, and its learned landing
+    puts the corner where it was taught, far nearer than the uninformed default's mirror."""
+    from teleop_aog.study.experiment import CONTROL_SCENE, LearnJob, SynthJob, TrialSpec, run_learn, run_synth, run_trial
+    from teleop_aog.study.results import SimSettings
+
+    run_synth(SynthJob(0, "high", 7, 3, str(tmp_path / "control"), "control"))
+    run_learn(LearnJob(0, (), str(tmp_path / "empty"), str(tmp_path / "models"), None, str(tmp_path), str(tmp_path / "control")))
+    p = perturbations(0, 0, 1)[0]
+    goal = {}
+    for c in ("learned", "default"):
+        r = run_trial(TrialSpec("control", c, CONTROL_SCENE, 0, 0, "towel", str(tmp_path / "models" / "model_control.json"), p,
+                                None, ("bottom_left",), sim=SimSettings(nodes=60)))
+        assert r.outcome.status == "ok", r.outcome.error
+        goal[c] = r.outcome.goal_error_m
+    assert goal["learned"] < 0.06 and goal["default"] > goal["learned"] + 0.1, goal
