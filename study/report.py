@@ -531,6 +531,8 @@ def _claim_row(name: str, paper: str, c: stats.PairedClaim, n: int) -> list:
     """One paired claim: ours with its CI, test, MDE and the verdict the numbers give."""
     if c.test.p < SIGNIFICANCE:
         verdict = f"detected ({'higher' if c.effect.estimate > 0 else 'lower'})"
+    elif min(stats.wilcoxon_min_p(n), 2.0 / 2**n if n else 1.0) >= SIGNIFICANCE:
+        verdict = "untestable at this N (no Wilcoxon p can reach .05)"
     elif np.isfinite(c.mde):
         verdict = f"none detected; an effect of {c.mde:.2f} or more would be found 80 % of the time"
     else:
@@ -588,17 +590,25 @@ def _control_section(results: StudyResults) -> list[str]:
     """The positive control: a fold whose landing is not the mirror."""
     from teleop_aog.study.experiment import CONTROL_SCENE
 
+    runs = [t for t in results.trials if t.kind == "control"]
+    if not runs:
+        return []
     learned = replication_scores(results, CONTROL_SCENE, "learned", kind="control", value=_goal)
     default = replication_scores(results, CONTROL_SCENE, "default", kind="control", value=_goal)
+    head = ["## Positive control: a fold whose landing is not the mirror", ""]
     if learned is None or default is None:
-        return []
+        bad = [t for t in runs if t.outcome.goal_error_m is None]
+        return head + [f"**No test**: {len(bad)} of {len(runs)} positive-control executions left no goal error "
+                       "(every replication needs one per condition): "
+                       + "; ".join(f"r{t.replication} {t.condition}: {t.outcome.status}"
+                                   + (f" ({t.outcome.error})" if t.outcome.error else "") for t in bad) + ".", ""]
     n = results.config.replications
     c = stats.paired_claim("default", "learned", default, learned, target=0.05)
     lu = replication_scores(results, CONTROL_SCENE, "learned", kind="control")
     du = replication_scores(results, CONTROL_SCENE, "default", kind="control")
     cu = stats.paired_claim("default", "learned", du, lu)
     detected = c.test.p < SIGNIFICANCE and c.effect.high < 0
-    lines = ["## Positive control: a fold whose landing is not the mirror", "",
+    lines = [*head,
              f"The towel's bottom-left corner laid on its centre (scene-{CONTROL_SCENE} knowledge from "
              f"{results.config.control_demos} demonstrations per replication, the same subjects and high-physics cloth). The "
              "uninformed default mirrors the grasp across the towel's centre line and lays the corner on the bottom-right "
@@ -795,8 +805,8 @@ def _trials_section(results: StudyResults) -> list[str]:
               f"{r.attempts} attempt(s), final status {r.outcome.status}" for r in again] or ["None."]
     lines += [""]
     lines += ["## Failed trials", ""]
-    lines += [f"- {r.scene} r{r.replication} #{r.trial} ({r.condition}) on {r.garment}: {r.outcome.status}: {r.outcome.error}"
-              for r in bad] or ["None."]
+    lines += [f"- {r.kind} {r.scene} r{r.replication} #{r.trial} ({r.condition}) on {r.garment}: {r.outcome.status}: "
+              f"{r.outcome.error}" for r in bad] or ["None."]
     return lines + ["", "Raw data: `results.json` (every trial and action), `stats.json` (every test).", ""]
 
 

@@ -128,7 +128,7 @@ def test_report_has_every_table_and_figure(tmp_path):
     assert "figures/knowledge/F_aog.png" in text
     for g in ("trousers", "shorts", "dress", "towel"):
         assert f"| {g} |" in text
-    assert "A r0 #0 (learned) on t-shirt: failed: RobotError: unreachable" in text  # failures reported, not hidden
+    assert "scene A r0 #0 (learned) on t-shirt: failed: RobotError: unreachable" in text  # failures reported, not hidden
     saved = json.loads((tmp_path / "stats.json").read_text())
     assert [(s["test"], tuple(s["groups"])) for s in saved["tests"]] == [(t, g) for t, g, _ in stats.PLAN]
     assert saved["ketf_vs_utility"]["n"] == 36
