@@ -1,23 +1,27 @@
 """The ``teleop study`` engine: the paper's six-scene experiment (Section V) and its
-generalization test, in simulation, replicated (docs/study.md).
+generalization test, in simulation, replicated, with information as the independent variable
+of interaction (docs/study.md).
 
 A study is ``replications`` independent replications. Replication ``r`` has its own seed
-(:func:`replication_seed`), and with it its own subjects, virtual garment asset and
-demonstrations (:mod:`fixtures.synth`: per scene, a virtual human folds the scene's virtual
-cloth, simulated at the scene's physics fidelity) and its own learned knowledge
-(:func:`learner.learn.learn_per_scene`). Nested in each replication, ``trials`` executions per
-scene on the simulated Baxter (:func:`replay.execute.replay_model`): trial ``i`` of
-replication ``r`` moves, turns and resizes the physical t-shirt and draws the parse graph from
-the scene's T-AOG with seeds of ``(r, i)`` only, so the scenes of a replication pair up. With
-``ablation_trials`` the first trials of each replication also run with the fallback alone (the
-scene's procedure executed by the robot's scripted fold, :mod:`replay.plan`), paired with the
-learned runs.
+(:func:`replication_seed`), and with it its own subjects and virtual garment asset, and per
+physics level one set of full demonstrations (:func:`fixtures.synth.write_physics_sets`: the
+same subjects, garment draws and random numbers at every level). Each scene's knowledge is
+learned from its level's set with the information its interaction level lacks deleted
+(:func:`derive`, :func:`learner.learn.learn_from_episodes`). Nested in each replication,
+``trials`` executions per scene on the simulated Baxter (:func:`replay.execute.replay_model`):
+trial ``i`` of replication ``r`` moves, turns and resizes the physical t-shirt and fixes one
+parse graph of the task (:func:`trial_parse_graph`) with seeds of ``(r, i)`` only, the same
+for every scene and condition; a T-AOG's sequence correctness is scored apart
+(:func:`sequence_scores`). Beside the scenes (:func:`trial_specs`): the uninformed default
+alone, each learned part of scene F alone (the mechanism), the scripted fold (the oracle) and
+a positive control (:func:`control_garment`). A cloth that blows up is re-run with a new
+perturbation seed and counted (:func:`run_trial`).
 
 Each trial is scored (:func:`score`): size reduction R (Fig. 10a), mean fold error, sequence
-correctness under the ground-truth task grammar (``fixtures/task.json``: the executed
-sequence's probability, and its edit distance to the nearest sequence the task can produce),
-a utility that stands in for the paper's human rating (:func:`utility`), and a top view of
-the final cloth rendered from pybullet (:func:`robot.render.render_cloth`).
+correctness of what was executed under the ground-truth task grammar (``fixtures/task.json``),
+a utility that stands in for the paper's human rating (:func:`utility`), the goal error
+(:func:`goal_error`) and a top view of the final cloth rendered from pybullet
+(:func:`robot.render.render_cloth`).
 
 Each replication's knowledge of each scene is summarised (:func:`model_summary`), with its
 KETF over the parse graph (:func:`learner.ketf.parse_graph_ketf`) and what its virtual cloth

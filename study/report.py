@@ -5,11 +5,13 @@ table.
 
 The unit of analysis is the replication: a scene's score in a replication is the mean utility
 of its trials there (:func:`scene_scores`), and the paper's tests, the effect sizes and their
-bootstrap CIs run on those K paired scores (:func:`study.stats.paper_tests`).
+bootstrap CIs run on those K paired scores (:func:`study.stats.paper_tests`); each paired
+claim carries its minimum detectable effect from the run's paired SD
+(:func:`study.stats.paired_claim`). The narrative states the run's numbers only.
 
 Figures (``figures/``): ``utility_landscape.png`` (Fig. 8a-c: the bilinear surface fitted to the
 scene means with every replication's score and the means' 95 % CIs), ``scene_scores.png``
-(Fig. 7b), ``ablation.png`` (learned against fallback, per scene), ``ketf_vs_utility.png``,
+(Fig. 7b), ``ablation.png`` (learned against the uninformed default, per scene), ``ketf_vs_utility.png``,
 ``contact_sheet_<condition>.png`` (the final cloth of every trial, rendered from pybullet by the
 trials), ``fold_sequence.png`` (Fig. 10a: the garment's area after each action, per garment).
 The per-scene knowledge figures (Fig. 5) come from :mod:`learner.figures`.
