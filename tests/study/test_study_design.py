@@ -216,3 +216,39 @@ def test_the_positive_control_sees_the_learned_landing(tmp_path):
         assert r.outcome.status == "ok", r.outcome.error
         goal[c] = r.outcome.goal_error_m
     assert goal["learned"] < 0.06 and goal["default"] > goal["learned"] + 0.1, goal
+
+
+def test_a_blow_up_is_re_run_with_a_new_seed_and_counted_not_scored(tmp_path, teleop):
+    """A 40-node cloth stepped at 60 Hz blows up (the study refuses --sim-hz below 60 for the
+    robot's cloth; the trial function does not check): the trial is run again with redrawn
+    perturbations, counted, and left out of the scores."""
+    import dataclasses
+
+    from test_study_report import results_table
+
+    from teleop_aog.fixtures import recordings
+    from teleop_aog.study.experiment import MAX_ATTEMPTS, TrialSpec, run_trial
+    from teleop_aog.study.report import replication_scores
+    from teleop_aog.study.results import SimSettings, TrialResult
+
+    src = tmp_path / "demos"
+    src.mkdir()
+    for p in recordings("t-shirt"):
+        if p.name.startswith("F_"):
+            (src / p.name).write_bytes(p.read_bytes())
+    model = tmp_path / "model.json"
+    assert teleop.main("learn", src, "--out", model, "--quiet").returncode == 0
+    p0 = perturbations(0, 0, 1)[0]
+    spec = TrialSpec("scene", "learned", "F", 0, 0, "t-shirt", str(model), p0, None,
+                     trial_parse_graph(parse_seeds(0, 0, 1)[0]), sim=SimSettings(nodes=40, hz=60.0))
+    r = run_trial(spec)
+    assert r.blow_ups == r.attempts == MAX_ATTEMPTS and r.outcome.status == "blew_up", (r.blow_ups, r.outcome)
+    assert r.perturbation == redrawn_perturbation(0, 0, 0, MAX_ATTEMPTS - 1) != p0  # the last attempt's
+    assert TrialResult.from_json(r.to_json()).to_json() == r.to_json()  # kept in results.json
+    # counted, never scored 0: the replication's score is its other trials' mean
+    table = results_table(replications=2)
+    i = next(k for k, t in enumerate(table.trials) if t.scene == "F" and t.replication == 0 and t.trial == 0)
+    other = next(t for t in table.trials if t.scene == "F" and t.replication == 0 and t.trial == 1 and t.condition == "learned")
+    blown = dataclasses.replace(table.trials[i], outcome=r.outcome, blow_ups=r.blow_ups, attempts=r.attempts)
+    table = dataclasses.replace(table, trials=table.trials[:i] + (blown,) + table.trials[i + 1:])
+    assert replication_scores(table, "F")[0] == pytest.approx(other.outcome.utility)
