@@ -17,7 +17,7 @@ def test_small_study_end_to_end(tmp_path, teleop):
     out = tmp_path / "study"
     done = teleop("study", "--scenes", "A,F", "--replications", "2", "--demos", "3", "--trials", "1", "--ablation-trials", "1",
                   "--no-mechanism", "--no-control", "--garments", "towel", "--seed", "1", "--out", out,
-                  timeout=1500)  # 10 robot executions: ~6 min idle, past 10 on a loaded machine
+                  timeout=1500)  # 10 robot executions: 8 min at load 4, past 10 at load 8
     assert done.returncode == 0, done.stderr[-2000:]
     assert "wilcoxon A-D" not in done.stdout  # scenes B-E absent: only what can be tested
     results = json.loads((out / "results.json").read_text())
