@@ -20,7 +20,6 @@ raise ``RecorderError`` with one line naming the endpoint or the file.
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import re
 import sys
@@ -29,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.utils.ports import is_loopback
 
 if TYPE_CHECKING:  # zenoh is imported where a session is opened
     import argparse
@@ -160,13 +160,8 @@ def insecure_warning(options: ZenohOptions) -> str | None:
 
 
 def _is_loopback(address: str) -> bool:
-    host = re.split(r"[?#]", address, maxsplit=1)[0].rpartition(":")[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    """Whether a zenoh locator's ``host:port[?...]`` is on loopback."""
+    return is_loopback(re.split(r"[?#]", address, maxsplit=1)[0].rpartition(":")[0])
 
 
 def _insert_tls(config: zenoh.Config, options: ZenohOptions) -> None:

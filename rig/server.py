@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import asyncio
 import hmac
-import ipaddress
 import secrets
 import sys
 import threading
@@ -46,11 +45,11 @@ from teleop_aog.rig.bridge import Bridge, BridgeConfig, Counts, rig_keys
 from teleop_aog.rig.calibration import TableCalibration
 from teleop_aog.rig.defaults import DEFAULT_PORT
 from teleop_aog.rig.errors import RigError
+from teleop_aog.utils.ports import is_loopback
 
 HARD_LIMIT_BYTES = 1 << 20
 CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                  ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml", ".png": "image/png"}
-LOOPBACK_NAMES = ("localhost",)
 TAKEN_OVER = 4000
 
 
@@ -74,15 +73,6 @@ class ServerOptions:
     @property
     def loopback(self) -> bool:
         return is_loopback(self.host)
-
-
-def is_loopback(host: str) -> bool:
-    if host in LOOPBACK_NAMES:
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 def load_static() -> dict[str, tuple[bytes, str]]:

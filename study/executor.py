@@ -31,7 +31,6 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import importlib.util
-import ipaddress
 import logging
 import multiprocessing
 import os
@@ -44,6 +43,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from teleop_aog.study.errors import StudyError
+from teleop_aog.utils.ports import is_loopback
 
 #: Dask's default scheduler port, for an address given without one.
 DEFAULT_PORT = 8786
@@ -182,16 +182,6 @@ class ClusterAddress:
     @property
     def loopback(self) -> bool:
         return is_loopback(self.host)
-
-
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` is ``localhost`` or a loopback address (a name other than localhost is not)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def parse_address(address: str) -> ClusterAddress:

@@ -97,3 +97,15 @@ def robot():
         yield baxter.load(client)
     finally:
         p.disconnect(physicsClientId=client)
+
+
+@pytest.fixture(scope="session")
+def towel_model(tmp_path_factory, teleop) -> Path:
+    """A model learned by ``teleop learn`` from the committed towel recording (its corners
+    folded onto the far ones), once per test process."""
+    from teleop_aog.fixtures import recordings
+
+    out = tmp_path_factory.mktemp("model") / "towel.json"
+    done = teleop("learn", str(recordings("towel")[0]), "--out", str(out), "--quiet")
+    assert done.returncode == 0, done.stderr
+    return out

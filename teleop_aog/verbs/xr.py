@@ -86,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     from teleop_aog.rig import tls
     from teleop_aog.rig.bridge import BridgeConfig
     from teleop_aog.rig.errors import RigError
-    from teleop_aog.rig.server import ServerOptions, XROptions, is_loopback, run
+    from teleop_aog.rig.server import ServerOptions, XROptions, run
+    from teleop_aog.utils.ports import is_loopback
     from teleop_aog.utils.stopping import StopSignals
 
     if not 0 <= args.port <= 65535:

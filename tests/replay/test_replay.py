@@ -27,14 +27,6 @@ def rrd_rows(path: Path) -> Counter:
     return rows
 
 
-@pytest.fixture(scope="module")
-def towel_model(tmp_path_factory, teleop) -> Path:
-    out = tmp_path_factory.mktemp("model") / "towel.json"
-    done = teleop("learn", str(TOWEL), "--out", str(out), "--quiet")
-    assert done.returncode == 0, done.stderr
-    return out
-
-
 def test_replay_of_learned_knowledge_runs_closed_loop_by_default(towel_model, tmp_path, teleop):
     rrd = tmp_path / "closed.rrd"
     done = teleop("replay", str(towel_model), "--json", "--rrd", str(rrd))

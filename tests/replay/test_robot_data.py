@@ -145,14 +145,6 @@ def test_joint_rate_is_the_first_cycle_past_each_period(run):
     assert steps.min() >= 1.0 / HZ - 1e-6 and steps.max() < 1.0 / HZ + 1.0 / 160 + 1e-6
 
 
-@pytest.fixture(scope="module")
-def towel_model(tmp_path_factory, teleop) -> Path:
-    out = tmp_path_factory.mktemp("model") / "towel.json"
-    done = teleop("learn", str(TOWEL), "--out", str(out), "--quiet")
-    assert done.returncode == 0, done.stderr
-    return out
-
-
 def test_a_model_replay_writes_its_robot_data_with_the_executed_actions(towel_model, tmp_path, teleop):
     out, rrd = tmp_path / "robot", tmp_path / "replay.rrd"
     done = teleop("replay", str(towel_model), "--open-loop", "--nodes", "40", "--rrd", str(rrd), "--json",

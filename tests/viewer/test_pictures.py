@@ -42,14 +42,6 @@ def _screenshots():
 S = _screenshots()
 
 
-@pytest.fixture(scope="module")
-def towel_model(tmp_path_factory, teleop) -> Path:
-    out = tmp_path_factory.mktemp("model") / "towel.json"
-    done = teleop("learn", str(TOWEL), "--out", str(out), "--quiet")
-    assert done.returncode == 0, done.stderr
-    return out
-
-
 def shoot_and_look(rrd: Path, times, out: Path) -> list:
     """Capture ``rrd`` at each of ``times`` (None: as it opens) and check each picture."""
     shots = [S.Shot(f"{rrd.stem}_{k}", rrd, t, rrd.name) for k, t in enumerate(times)]
