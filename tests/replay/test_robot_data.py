@@ -198,6 +198,7 @@ def test_bad_robot_data_options_are_one_line_and_exit_2(args, message, tmp_path,
     assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
+@pytest.mark.slow
 def test_a_directory_of_recordings_writes_one_file_each_with_the_learned_segments(tmp_path, teleop):
     import shutil
 

@@ -111,6 +111,7 @@ def _wait_for_file(path: Path, timeout: float = 60) -> dict:
     return json.loads(path.read_text())
 
 
+@pytest.mark.slow
 def test_cluster_on_loopback_gives_the_in_process_results(reference, tmp_path, teleop):
     port = _free_port()
     scheduler_file = tmp_path / "scheduler.json"
@@ -228,6 +229,7 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise(tmp_path):
 # -- two test hosts, mutual TLS --------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cluster_across_two_hosts_over_mutual_tls(reference, tmp_path, teleop):
     reason = netns.unavailable()
     if reason is not None:
