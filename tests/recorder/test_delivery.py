@@ -37,7 +37,7 @@ def test_a_late_recorder_gets_the_publishers_history_and_confirms_the_end(tmp_pa
             for payload in early:  # nobody listens yet: they only go into the cache
                 publishers.put(key, payload)
             options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"),
-                                    zenoh=ZenohOptions(connect=(endpoint,)))
+                                    zenoh=ZenohOptions(connect=(endpoint,), listen=(loopback_endpoint(free_port()),)))
             written = []
             with BackgroundRecorder(options, on_written=lambda s, _: written.append(s)) as recorder:
                 wait_until(lambda: len(written) >= len(early), TIMEOUT, "the history")
@@ -119,7 +119,7 @@ def test_a_recorder_that_joins_late_has_every_sample_or_a_gap_record_for_it(tmp_
             publishers.put(scene, _live_scene(0, T0_NS, first_seq))
             for seq in range(100):  # nobody listens yet
                 publishers.put(head, pose_payload(seq, T0_NS + seq * 10**7))
-            options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"), zenoh=ZenohOptions(connect=(endpoint,)))
+            options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"), zenoh=ZenohOptions(connect=(endpoint,), listen=(loopback_endpoint(free_port()),)))
             written = []
             with BackgroundRecorder(options, on_written=lambda s, _: written.append(s)) as recorder:
                 wait_until(lambda: publishers.matched == {head, scene}, TIMEOUT, "the recorder matching")
@@ -166,15 +166,21 @@ def test_a_recorder_that_joins_a_live_rig_gets_its_whole_history(tmp_path):
         with Publishers(publisher_session, keys, cache_s=60) as publishers:
             rig = threading.Thread(target=publish, args=(publishers,), daemon=True)
             rig.start()
-            wait_until(lambda: sent[0] >= 500, TIMEOUT, "the rig's first samples")
-            options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"), zenoh=ZenohOptions(connect=(endpoint,)))
-            with BackgroundRecorder(options) as recorder:
-                wait_until(lambda: publishers.matched == set(keys), TIMEOUT, "the recorder matching")
-                stop.wait(1.0)
+            try:  # the rig stops before its publishers go, whatever happens
+                wait_until(lambda: sent[0] >= 500, TIMEOUT, "the rig's first samples")
+                # the recorder listens on a port of its own (not the default 7447 another test may hold)
+                options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"),
+                                        zenoh=ZenohOptions(connect=(endpoint,), listen=(loopback_endpoint(free_port()),)))
+                with BackgroundRecorder(options) as recorder:
+                    wait_until(lambda: publishers.matched == set(keys), TIMEOUT, "the recorder matching")
+                    stop.wait(1.0)
+                    stop.set()
+                    rig.join()
+                    delivery = publishers.finish()
+                    result = recorder.finish(TIMEOUT)
+            finally:
                 stop.set()
                 rig.join()
-                delivery = publishers.finish()
-                result = recorder.finish(TIMEOUT)
     finally:
         stop.set()
         publisher_session.close()
