@@ -84,3 +84,19 @@ def uuid_of(raw: list) -> str:
 def rgba_u32(rgba) -> int:
     """A colour as rerun stores it: 0xRRGGBBAA."""
     return int.from_bytes(bytes(np.asarray(rgba, dtype=np.uint8)), "big")
+
+
+def screenshots_module():
+    """``docs/screenshots.py`` (the picture-making and picture-checking code of the docs) as a
+    module, loaded once per process."""
+    import importlib.util
+    import sys
+
+    name = "teleop_docs_screenshots"
+    if name not in sys.modules:
+        path = Path(__file__).resolve().parents[1] / "docs" / "screenshots.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]

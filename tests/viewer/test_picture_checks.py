@@ -3,25 +3,12 @@ to the real viewer's screenshots) on pictures drawn here, where the answer is kn
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from helpers_rerun import screenshots_module
 from PIL import Image, ImageDraw
 
-
-def _screenshots():
-    path = Path(__file__).resolve().parents[2] / "docs" / "screenshots.py"
-    spec = importlib.util.spec_from_file_location("teleop_docs_screenshots_checks", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-S = _screenshots()
+S = screenshots_module()
 #: A tree's layout, graph-view units (y down, as rerun's graph view): a root, two children,
 #: three leaves.
 LAYOUT = np.array([[1.0, 0.0], [0.0, 1.0], [2.0, 1.0], [-0.5, 2.0], [0.5, 2.0], [2.0, 2.0]])

@@ -13,12 +13,11 @@ replay, a teleop recording replayed and the inspection of a recording are marked
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
+from helpers_rerun import screenshots_module
 
 from teleop_aog.fixtures import recordings
 
@@ -30,16 +29,7 @@ SIZE = (1600, 900)
 MIN_COVERAGE = 0.7
 
 
-def _screenshots():
-    path = Path(__file__).resolve().parents[2] / "docs" / "screenshots.py"
-    spec = importlib.util.spec_from_file_location("teleop_docs_screenshots", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-S = _screenshots()
+S = screenshots_module()
 
 
 def shoot_and_look(rrd: Path, times, out: Path) -> list:
