@@ -31,6 +31,10 @@ import argparse
 import json
 from pathlib import Path
 
+#: A stopped live replay still writes its robot data and compacts its rerun file (``rrd
+#: optimize``, tens of seconds for a long session): more time than a verb's default.
+REPLAY_FINISH_LIMIT_S = 120.0
+
 HELP = "run model.json (learned knowledge), FILE.mcap (a teleop session) or --live (a rig) on the simulated Baxter"
 
 
@@ -159,7 +163,7 @@ def _run_live(args: argparse.Namespace) -> int:
             print(message, file=sys.stderr, flush=True)
 
     robot_data = _robot_data(args)
-    with StopSignals("replay") as stopping:
+    with StopSignals("replay", finish_limit_s=REPLAY_FINISH_LIMIT_S) as stopping:
         report = live_replay(options, args.garment, stopping.event, on_start=started, robot_mcap=args.robot_mcap,
                              robot_data=robot_data)
     if stopping.received is not None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -126,6 +127,37 @@ def test_a_second_signal_stops_at_once_and_leaves_a_recoverable_file(tmp_path, s
         report = recover(path, tmp_path / f"{path.stem}.recovered.mcap")
         salvaged += report.messages
     assert salvaged > 0
+
+
+STUCK_FINISH = """
+import os, signal, time
+from teleop_aog.utils.stopping import StopSignals
+with StopSignals("stuck", finish_limit_s=1.0) as stopping:
+    os.kill(os.getpid(), signal.SIGTERM)
+    stopping.event.wait(10)
+    time.sleep(60)  # a finish that never returns, as a wedged library call
+"""
+
+
+def test_a_finish_that_hangs_ends_itself_saying_where_it_was():
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", STUCK_FINISH], capture_output=True, text=True, timeout=30)
+    took = time.monotonic() - started
+    assert done.returncode == -signal.SIGTERM and took < 15, (done.returncode, took, done.stderr)
+    lines = done.stderr.splitlines()
+    assert lines[0] == "teleop stuck: SIGTERM: finishing (a second signal stops at once)", done.stderr
+    assert lines[1].startswith("teleop stuck: still finishing 1 s after SIGTERM (a library call did not return)")
+    assert any('line 7 in <module>' in line for line in lines[2:]), done.stderr  # the stuck line, from faulthandler
+
+
+def test_a_verb_that_finishes_in_time_is_not_ended_later():
+    from teleop_aog.utils.stopping import StopSignals
+
+    with StopSignals("quick", finish_limit_s=0.2) as stopping:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stopping.event.wait(5)
+    time.sleep(0.5)  # past the limit: this process (pytest's) is still here
+    assert stopping.received == signal.SIGINT
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
