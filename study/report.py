@@ -253,16 +253,21 @@ def ketf_figure(results: StudyResults, path: Path) -> None:
     plt = _plt()
     learned = scene_scores(results)
     fig, ax = plt.subplots(figsize=(6.5, 4))
+    drawn = 0
     for k, s in enumerate(results.config.scenes):
         pts = [(m.ketf, learned[s][m.replication]) for m in results.models if m.scene == s and m.ketf is not None and s in learned]
         if pts:
             x, y = zip(*pts)
             ax.scatter(x, y, label=s, color=f"C{k}", s=20)
-    ax.set_xscale("log")
+            drawn += 1
+    if drawn:
+        ax.set_xscale("log")
+        ax.legend(fontsize=8, ncol=3)
+    else:  # a study whose scenes learned no KETF (one without a parse graph): say so, not a blank plot
+        ax.text(0.5, 0.5, "no model with a KETF and an outcome", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("KETF over the parse graph (nats, log scale)")
     ax.set_ylabel("utility (replication mean)")
     ax.set_title("KETF against the outcome (Eq. 10 predicts a falling trend)")
-    ax.legend(fontsize=8, ncol=3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -72,10 +73,12 @@ def test_a_full_disk_is_one_line_and_the_flushed_part_is_recovered(tmp_path, sma
     try:
         _, rec_err = recorder.communicate(timeout=TIMEOUT)
         stream.send_signal(signal.SIGINT)
-        stream.communicate(timeout=TIMEOUT)
+        _, stream_err = stream.communicate(timeout=TIMEOUT)
     finally:
         recorder.kill()
         stream.kill()
+    if "still finishing" in stream_err:  # the stop watchdog ended a wedged stream: keep its stacks in the log
+        warnings.warn(f"teleop stream did not finish by itself after its recorder died:\n{stream_err}", stacklevel=1)
     assert recorder.returncode == 1, rec_err
     assert "Traceback" not in rec_err and "unexpected error" not in rec_err
     assert "no space left" in rec_err.lower() and str(out) in rec_err, rec_err
