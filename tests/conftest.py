@@ -69,6 +69,15 @@ def teleop() -> Teleop:
     return Teleop()
 
 
+def own_listen() -> tuple[str, str]:
+    """``--listen`` on a free loopback port, for a recorder started with ``--connect``: it also
+    listens, on 7447 by default, which another test running beside it may hold."""
+    from teleop_aog.recorder.session import loopback_endpoint
+    from teleop_aog.utils.ports import free_port
+
+    return "--listen", loopback_endpoint(free_port())
+
+
 def wait_until(condition: Callable[[], T], timeout: float = 30.0, what: str | Callable[[], str] | None = None,
                interval: float = 0.02) -> T:
     """Poll ``condition`` until it returns something true, and return that; fail the test after

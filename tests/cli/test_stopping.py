@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import wait_until
+from conftest import own_listen, wait_until
 from helpers_mcap import small_episode, write_recording
 
 from teleop_aog.recorder.reader import find_recordings, info
@@ -92,7 +92,7 @@ def source(tmp_path) -> Path:
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
 def test_record(tmp_path, source, zenoh_endpoint, fixture_stream, signum, teleop):
     out = tmp_path / "out"
-    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, start_new_session=True)
+    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, *own_listen(), start_new_session=True)
     fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
     wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
     code, stdout, stderr, took = _stop(proc, signum)
@@ -105,7 +105,7 @@ def test_record(tmp_path, source, zenoh_endpoint, fixture_stream, signum, teleop
 
 def test_record_cut_short_by_a_signal_exits_128_plus_n(tmp_path, source, zenoh_endpoint, fixture_stream, teleop):
     out = tmp_path / "out"
-    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, "--duration", "600", start_new_session=True)
+    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, *own_listen(), "--duration", "600", start_new_session=True)
     fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
     wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
     code, _, stderr, took = _stop(proc, signal.SIGTERM)
@@ -115,7 +115,7 @@ def test_record_cut_short_by_a_signal_exits_128_plus_n(tmp_path, source, zenoh_e
 
 def test_a_second_signal_stops_at_once_and_leaves_a_recoverable_file(tmp_path, source, zenoh_endpoint, fixture_stream, teleop):
     out = tmp_path / "out"
-    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, start_new_session=True)
+    proc = teleop.popen("record", "--out", str(out), "--connect", zenoh_endpoint, *own_listen(), start_new_session=True)
     fixture_stream(source, rate=4.0, loop=True, timeout=START_TIMEOUT_S)
     wait_until(lambda: any(p.stat().st_size > 2000 for p in out.glob("*.mcap")), START_TIMEOUT_S, "a flushed chunk")
     os.kill(proc.pid, signal.SIGTERM)

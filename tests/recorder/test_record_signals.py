@@ -11,7 +11,7 @@ import threading
 import time
 
 import pytest
-from conftest import wait_until
+from conftest import own_listen, wait_until
 from helpers_mcap import event_payload, pose_payload, small_episode, stamp, write_recording
 from mcap.reader import make_reader
 
@@ -60,7 +60,7 @@ def _pose_with(seq, t_ns, **pose_fields):
 
 def test_malformed_payloads_are_counted_kept_and_do_not_stop_it(tmp_path, zenoh_session, zenoh_endpoint, teleop):
     out = tmp_path / "out"
-    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, "--episodes", "1")
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, *own_listen(), "--episodes", "1")
     try:
         head, events, scene, weird = f"{RIG}/head/pose", f"{RIG}/events", f"{RIG}/scene", f"{RIG}/weird"
         pubs, _ = _publishers(zenoh_session, [head, events, scene, weird], recorder=rec)
@@ -111,7 +111,7 @@ def test_signal_finishes_an_indexed_file_and_prints_a_summary(tmp_path, zenoh_en
     src = tmp_path / "src.mcap"
     write_recording(src, small_episode(1.0))
     out = tmp_path / "out"
-    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint)
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, *own_listen())
     try:
         handle = fixture_stream(src, rate=4.0, loop=True, timeout=30)
         # wait for data on disk (the writer flushes twice a second)
@@ -140,7 +140,7 @@ def test_signal_finishes_an_indexed_file_and_prints_a_summary(tmp_path, zenoh_en
 
 def test_sigkill_then_recover_gets_back_everything_older_than_one_second(tmp_path, zenoh_session, zenoh_endpoint, teleop):
     out = tmp_path / "out"
-    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, "--quiet")
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, *own_listen(), "--quiet")
     keys = [f"{RIG}/{p}/pose" for p in ("head", "left", "right")] + [f"{RIG}/{h}/input" for h in ("left", "right")]
     sent, stop = [], threading.Event()
     try:

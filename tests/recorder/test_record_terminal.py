@@ -8,6 +8,7 @@ import struct
 import termios
 import threading
 
+from conftest import own_listen
 from helpers_mcap import T0_NS, pose_payload, scene_payload, write_recording
 
 from teleop_aog.recorder.reader import read_messages
@@ -66,7 +67,7 @@ def test_space_r_q_in_a_terminal(tmp_path, zenoh_endpoint, fixture_stream, teleo
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 160, 0, 0))  # rows, columns
     before = termios.tcgetattr(slave)
     assert before[3] & termios.ICANON and before[3] & termios.ECHO
-    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, stdin=slave, stdout=slave, stderr=slave, text=False,
+    rec = teleop.popen("record", "--out", out, "--connect", zenoh_endpoint, *own_listen(), stdin=slave, stdout=slave, stderr=slave, text=False,
                        start_new_session=True)
     screen = Screen(master)
     try:
