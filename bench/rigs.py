@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import base64
-import importlib.util
 import json
 import os
 import signal
@@ -42,16 +41,8 @@ TIMEOUT_S = 300
 IMAGE = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"head_camera","format":"jpeg","seq":%d,"data":"%s"}')
 
 
-def _load(name: str, path: Path):
-    """A module from a file of the repository that is not a package (bench/record.py)."""
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-loopback = _load("bench_record", ROOT / "bench" / "record.py")  # payload templates and the stamp pattern
+sys.path.insert(0, str(ROOT / "bench"))
+import record as loopback  # noqa: E402  bench/record.py: payload templates and the stamp pattern
 
 
 def _keys(rig: int) -> list[str]:
