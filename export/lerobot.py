@@ -1,12 +1,14 @@
 """A LeRobotDataset v3.0 from plain per-episode arrays, written with pyarrow and PyAV.
 
 The layout is the one ``lerobot`` 0.4.x writes and reads (``LeRobotDatasetMetadata.create``,
-``LeRobotDataset.save_episode`` and ``lerobot.datasets.utils`` in its source), in one file per
-kind, which ``lerobot`` reads as it reads its own first file:
+``LeRobotDataset.save_episode`` and ``lerobot.datasets.utils`` in its source). Episodes are
+packed into data and video files as ``lerobot`` packs them: whole episodes, the next file
+(``file-001``, then ``chunk-001`` after ``chunks_size`` files) once the episode would take the
+file to its size limit (``data_files_size_in_mb``, ``video_files_size_in_mb``, in info.json):
 
 - ``meta/info.json``: ``codebase_version`` ``v3.0``, fps, totals, the path templates and the
   features (dtype, shape, names; a video's encoding under ``info``);
-- ``data/chunk-000/file-000.parquet``: one row per frame: ``observation.state``, ``action`` and,
+- ``data/chunk-CCC/file-FFF.parquet``: one row per frame: ``observation.state``, ``action`` and,
   if given, ``observation.environment_state`` (fixed-size float32 lists), ``timestamp`` (float32, ``frame_index / fps``), ``frame_index``,
   ``episode_index``, ``index`` (over the dataset), ``task_index`` and, with subtasks,
   ``subtask_index``;
@@ -21,8 +23,8 @@ kind, which ``lerobot`` reads as it reads its own first file:
   quantiles ``q01``, ``q10``, ``q50``, ``q90``, ``q99``, over every frame (``lerobot``
   aggregates per-episode stats, and samples images; here both are exact); a camera's stats
   are per channel, shape (3, 1, 1), of pixels scaled to [0, 1];
-- ``videos/<key>/chunk-000/file-000.mp4``: each camera's frames of every episode, one after
-  the other, H.264 (``libx264``, yuv420p, a keyframe every 2 frames, crf 30: ``lerobot``'s
+- ``videos/<key>/chunk-CCC/file-FFF.mp4``: each camera's frames of its file's episodes, one
+  after the other, H.264 (``libx264``, yuv420p, a keyframe every 2 frames, crf 30: ``lerobot``'s
   options for its ``h264`` codec), one frame per ``1/fps``; ``lerobot`` decodes it with PyAV or
   torchcodec.
 
@@ -181,21 +183,64 @@ def _hf_metadata(features: dict) -> str:
     return json.dumps({"info": {"features": hf}})
 
 
-def _encode_video(path: Path, frames: Sequence[np.ndarray], fps: int) -> None:
+def next_file(chunk_index: int, file_index: int, chunks_size: int) -> tuple[int, int]:
+    """The (chunk, file) after this one (``lerobot``'s ``update_chunk_file_indices``)."""
+    return (chunk_index + 1, 0) if file_index == chunks_size - 1 else (chunk_index, file_index + 1)
+
+
+def pack(sizes: Sequence[float], limit: float) -> list[int]:
+    """Each episode's file number (0, 1, ...): whole episodes in order, the next file once an
+    episode would take the current one to ``limit`` (``lerobot``'s rule: latest + episode >=
+    limit), a file never empty. ``sizes`` and ``limit`` in the same unit."""
+    files, current, used = [], 0, 0.0
+    for size in sizes:
+        if used > 0 and used + size >= limit:
+            current, used = current + 1, 0.0
+        files.append(current)
+        used += size
+    return files
+
+
+def _encode_videos(root: Path, key: str, frames: Sequence[np.ndarray], fps: int, limit_mb: float,
+                   chunks_size: int) -> list[tuple[int, int, float]]:
+    """A camera's episodes into ``VIDEO_PATH`` files of at most about ``limit_mb`` each; per
+    episode its (chunk, file, from_timestamp in that file). An episode's size is estimated
+    before it is encoded, from the bytes a frame took so far (``lerobot`` encodes each episode
+    on its own first and concatenates; one pass here)."""
     import av
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     height, width = frames[0].shape[1:3]
-    with av.open(str(path), "w") as out:
-        stream = out.add_stream(VIDEO_CODEC, rate=fps, options=dict(VIDEO_OPTIONS))
-        stream.pix_fmt = "yuv420p"
-        stream.width, stream.height = width, height
-        for episode in frames:
-            for image in episode:
-                for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
-                    out.mux(packet)
+    placed: list[tuple[int, int, float]] = []
+    where, out, stream, muxed, in_file = (0, 0), None, None, 0, 0
+    encoded_bytes, encoded_frames = 0, 0
+
+    def close() -> None:
         for packet in stream.encode():
             out.mux(packet)
+        out.close()
+
+    for episode in frames:
+        estimate = encoded_bytes / encoded_frames * len(episode) if encoded_frames else 0.0
+        if out is not None and muxed > 0 and (muxed + estimate) / 1e6 >= limit_mb:
+            close()
+            where, out, muxed, in_file = next_file(*where, chunks_size), None, 0, 0
+        if out is None:
+            path = root / VIDEO_PATH.format(video_key=key, chunk_index=where[0], file_index=where[1])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            out = av.open(str(path), "w")
+            stream = out.add_stream(VIDEO_CODEC, rate=fps, options=dict(VIDEO_OPTIONS))
+            stream.pix_fmt = "yuv420p"
+            stream.width, stream.height = width, height
+        placed.append((*where, in_file / fps))
+        for image in episode:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                muxed += packet.size
+                encoded_bytes += packet.size
+                out.mux(packet)
+        in_file += len(episode)
+        encoded_frames += len(episode)
+    close()
+    return placed
 
 
 def _video_info(path: Path) -> dict:
@@ -209,9 +254,33 @@ def _video_info(path: Path) -> dict:
                 "video.channels": 3, "has_audio": bool(f.streams.audio)}
 
 
+def _parquet_mb(table) -> float:
+    """The size of ``table`` as a snappy parquet file, MB."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="snappy")
+    return sink.getvalue().size / 1e6
+
+
+def _indices(files: list[int], chunks_size: int) -> list[tuple[int, int]]:
+    """Each episode's (chunk, file) from its file number (:func:`pack`)."""
+    where, out = [(0, 0)], []
+    for number in files:
+        while len(where) <= number:
+            where.append(next_file(*where[-1], chunks_size))
+        out.append(where[number])
+    return out
+
+
 def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot_type: str | None = None,
-                  progress: Callable[[str], None] | None = None) -> DatasetSummary:
-    """Write ``episodes`` as a LeRobotDataset v3.0 at ``root`` (which must not exist, or be empty).
+                  progress: Callable[[str], None] | None = None,
+                  data_file_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB, video_file_mb: float = DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+                  chunks_size: int = DEFAULT_CHUNK_SIZE) -> DatasetSummary:
+    """Write ``episodes`` as a LeRobotDataset v3.0 at ``root`` (which must not exist, or be empty),
+    packed into data files of about ``data_file_mb`` and video files of about ``video_file_mb``
+    (module docstring), ``chunks_size`` files a chunk folder.
 
     Raises
     ------
@@ -226,6 +295,9 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
     if root.exists() and (not root.is_dir() or any(root.iterdir())):
         raise ExportError(f"{root}: exists and is not an empty directory; remove it or choose another --out")
     _check(episodes)
+    if not (data_file_mb > 0 and video_file_mb > 0 and chunks_size >= 1):
+        raise ExportError(f"file sizes must be > 0 MB and chunks hold >= 1 file (got data {data_file_mb:g} MB, "
+                          f"video {video_file_mb:g} MB, {chunks_size} a chunk)")
     first = episodes[0]
     fps = int(first.fps)
     cameras = sorted(first.images)
@@ -286,18 +358,24 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
         arrays.append(arr)
         fields.append(pa.field(key, arr.type))
     schema = pa.schema(fields, metadata={"huggingface": _hf_metadata(features)})
-    data_path = root / DATA_PATH.format(chunk_index=0, file_index=0)
-    data_path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_arrays(arrays, schema=schema), data_path, compression="snappy")
+    table = pa.Table.from_arrays(arrays, schema=schema)
+    sizes = [_parquet_mb(table.slice(int(start), n)) for start, n in zip(starts, lengths)]
+    data_files = pack(sizes, data_file_mb)
+    data_where = _indices(data_files, chunks_size)
+    for number in range(data_files[-1] + 1):
+        rows = [i for i, f in enumerate(data_files) if f == number]
+        lo, hi = int(starts[rows[0]]), int(starts[rows[-1]] + lengths[rows[-1]])
+        data_path = root / DATA_PATH.format(chunk_index=data_where[rows[0]][0], file_index=data_where[rows[0]][1])
+        data_path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(table.slice(lo, hi - lo), data_path, compression="snappy")
 
-    # Videos: one file per camera, episodes one after the other.
-    infos = {}
+    # Videos: per camera, its episodes one after the other in files of about video_file_mb.
+    videos = {}
     for key in cameras:
-        path = root / VIDEO_PATH.format(video_key=f"observation.images.{key}", chunk_index=0, file_index=0)
         say(f"encoding camera {key}: {total} frames")
-        _encode_video(path, [ep.images[key] for ep in episodes], fps)
-        infos[key] = _video_info(path)
-        features[f"observation.images.{key}"]["info"] = infos[key]
+        video_key = f"observation.images.{key}"
+        videos[key] = _encode_videos(root, video_key, [ep.images[key] for ep in episodes], fps, video_file_mb, chunks_size)
+        features[video_key]["info"] = _video_info(root / VIDEO_PATH.format(video_key=video_key, chunk_index=0, file_index=0))
 
     # Stats: per episode (the episodes file) and over the dataset (stats.json).
     def stats_of(rows: slice, eps: Sequence[LeRobotEpisode]) -> dict:
@@ -309,13 +387,14 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
     episode_rows: dict[str, list] = {}
     for i, (ep, n, start) in enumerate(zip(episodes, lengths, starts)):
         row = {"episode_index": i, "tasks": [ep.task], "length": n,
-               "data/chunk_index": 0, "data/file_index": 0,
+               "data/chunk_index": data_where[i][0], "data/file_index": data_where[i][1],
                "dataset_from_index": int(start), "dataset_to_index": int(start + n)}
         for key in cameras:
-            row.update({f"videos/observation.images.{key}/chunk_index": 0,
-                        f"videos/observation.images.{key}/file_index": 0,
-                        f"videos/observation.images.{key}/from_timestamp": float(start) / fps,
-                        f"videos/observation.images.{key}/to_timestamp": float(start + n) / fps})
+            chunk, file, from_s = videos[key][i]
+            row.update({f"videos/observation.images.{key}/chunk_index": chunk,
+                        f"videos/observation.images.{key}/file_index": file,
+                        f"videos/observation.images.{key}/from_timestamp": from_s,
+                        f"videos/observation.images.{key}/to_timestamp": from_s + n / fps})
         row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
         for key, s in stats_of(slice(int(start), int(start + n)), [ep]).items():
             for name, value in s.items():
@@ -338,9 +417,9 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
         "total_episodes": len(episodes),
         "total_frames": total,
         "total_tasks": len(tasks),
-        "chunks_size": DEFAULT_CHUNK_SIZE,
-        "data_files_size_in_mb": DEFAULT_DATA_FILE_SIZE_IN_MB,
-        "video_files_size_in_mb": DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+        "chunks_size": chunks_size,
+        "data_files_size_in_mb": data_file_mb,
+        "video_files_size_in_mb": video_file_mb,
         "fps": fps,
         "splits": {"train": f"0:{len(episodes)}"},
         "data_path": DATA_PATH,

@@ -47,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", help='lerobot: the task of every episode (default "fold the <garment>")')
     parser.add_argument("--scene-info", metavar="FILE",
                         help="lerobot: a teleop.SceneInfo JSON for recordings made without one (as teleop learn takes)")
+    parser.add_argument("--data-file-mb", type=float, metavar="MB", default=None,
+                        help="lerobot: start a new data file when an episode would take one past MB (default 100, lerobot's)")
+    parser.add_argument("--video-file-mb", type=float, metavar="MB", default=None,
+                        help="lerobot: the same for each camera's video files (default 200, lerobot's)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
@@ -92,13 +96,17 @@ def _bags(args: argparse.Namespace, say) -> int:
 def _dataset(args: argparse.Namespace, say) -> int:
     from teleop_aog.export.errors import ExportError
     from teleop_aog.export.human import episodes_of
-    from teleop_aog.export.lerobot import write_dataset
+    from teleop_aog.export.lerobot import DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_VIDEO_FILE_SIZE_IN_MB, write_dataset
     from teleop_aog.export.robot import episode_of, is_robot_data
     from teleop_aog.recorder.errors import RecorderError
     from teleop_aog.recorder.reader import find_recordings
 
     if args.fps <= 0:
         raise ExportError(f"--fps {args.fps}: must be a positive number of frames per second")
+    sizes = {"--data-file-mb": args.data_file_mb, "--video-file-mb": args.video_file_mb}
+    for flag, mb in sizes.items():
+        if mb is not None and not mb > 0:
+            raise ExportError(f"{flag} {mb:g}: must be a positive size in MB")
     try:
         files = find_recordings(args.path)
     except RecorderError as exc:
@@ -118,7 +126,9 @@ def _dataset(args: argparse.Namespace, say) -> int:
                               "(its keypoints are the environment state)")
         episodes += found
         say(f"[{i}/{len(files)}] {f}: {len(found)} episode{'s' * (len(found) != 1)}, {sum(map(len, found))} frames")
-    summary = write_dataset(args.out, episodes, progress=say)
+    summary = write_dataset(args.out, episodes, progress=say,
+                            data_file_mb=args.data_file_mb or DEFAULT_DATA_FILE_SIZE_IN_MB,
+                            video_file_mb=args.video_file_mb or DEFAULT_VIDEO_FILE_SIZE_IN_MB)
     cameras = f", cameras {', '.join(summary.cameras)}" if summary.cameras else ""
     print(f"wrote a LeRobotDataset v3.0 at {summary.root}: {summary.episodes} episode{'s' * (summary.episodes != 1)}, {summary.frames} frames "
           f"at {args.fps} fps, {len(summary.tasks)} task{'s' * (len(summary.tasks) != 1)}, "

@@ -159,10 +159,25 @@ def test_stats_equal_the_data(human):
             assert row[f"stats/{key}/count"] == [len(part)]
 
 
-def test_every_video_frame_decodes_at_its_timestamp(with_cameras):
-    root, episodes = with_cameras
+@pytest.fixture(scope="module")
+def split(with_cameras, tmp_path_factory) -> tuple[Path, list[LeRobotEpisode]]:
+    """The same episodes with file limits so small that each episode takes a file of its own,
+    two files a chunk: data and videos in chunk-000/file-000, chunk-000/file-001, chunk-001/file-000."""
+    _, episodes = with_cameras
+    root = tmp_path_factory.mktemp("lerobot") / "split"
+    write_dataset(root, episodes, robot_type="baxter", data_file_mb=0.001, video_file_mb=0.001, chunks_size=2)
+    return root, episodes
+
+
+def _all_data(root: Path) -> datasets.Dataset:
+    return datasets.Dataset.from_parquet(sorted(str(p) for p in (root / "data").glob("*/*.parquet")))
+
+
+@pytest.mark.parametrize("which", ["with_cameras", "split"])
+def test_every_video_frame_decodes_at_its_timestamp(which, request):
+    root, episodes = request.getfixturevalue(which)
     info = json.loads((root / "meta" / "info.json").read_text())
-    data, eps = _data(root), _episodes(root)
+    data, eps = _all_data(root), _episodes(root)
     assert info["robot_type"] == "baxter" and info["total_frames"] == len(data) == sum(map(len, episodes))
     for cam in ("head", "left_wrist"):
         key = f"observation.images.{cam}"
@@ -171,17 +186,20 @@ def test_every_video_frame_decodes_at_its_timestamp(with_cameras):
         assert ft["dtype"] == "video" and ft["shape"] == [h, w, 3] and ft["names"] == ["height", "width", "channels"]
         assert ft["info"]["video.codec"] == "h264" and ft["info"]["video.pix_fmt"] == "yuv420p"
         assert ft["info"]["video.fps"] == FPS and (ft["info"]["video.height"], ft["info"]["video.width"]) == (h, w)
-        path = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
-        with av.open(str(path)) as f:
-            decoded = [(float(fr.time), fr.to_ndarray(format="rgb24")) for fr in f.decode(video=0)]
-        assert len(decoded) == len(data)
+        decoded = {}  # lerobot's lookup: the episode's file, at from_timestamp + the frame's timestamp
+        for path in sorted((root / "videos" / key).glob("*/*.mp4")):
+            with av.open(str(path)) as f:
+                decoded[path] = [(float(fr.time), fr.to_ndarray(format="rgb24")) for fr in f.decode(video=0)]
+        assert sum(map(len, decoded.values())) == len(data)
         source = np.concatenate([ep.images[cam] for ep in episodes])
         for row in eps:
             lo, frm = row["dataset_from_index"], row[f"videos/{key}/from_timestamp"]
+            path = root / info["video_path"].format(video_key=key, chunk_index=row[f"videos/{key}/chunk_index"],
+                                                    file_index=row[f"videos/{key}/file_index"])
             assert row[f"videos/{key}/to_timestamp"] == pytest.approx(frm + row["length"] / FPS)
-            for k in range(row["length"]):  # lerobot looks a frame up at from_timestamp + timestamp
-                t, image = decoded[lo + k]
-                assert t == pytest.approx(frm + data[lo + k]["timestamp"], abs=1e-4)
+            by_time = {round(t * FPS): image for t, image in decoded[path]}
+            for k in range(row["length"]):
+                image = by_time[round((frm + data[lo + k]["timestamp"]) * FPS)]
                 errors = {j: np.abs(image.astype(int) - source[lo + j]).mean() for j in (k - 1, k, k + 1)
                           if 0 <= j < row["length"]}
                 assert errors[k] < 6 and min(errors, key=errors.get) == k, "the frame of its own index"
@@ -190,6 +208,32 @@ def test_every_video_frame_decodes_at_its_timestamp(with_cameras):
         np.testing.assert_allclose(np.array(stats["mean"]).reshape(3), pixels.mean(0))
         np.testing.assert_allclose(np.array(stats["std"]).reshape(3), pixels.std(0))
         assert np.array(stats["min"]).shape == (3, 1, 1) and stats["count"] == [len(source)]
+
+
+def test_episodes_are_packed_into_files_as_lerobot_packs_them(split, with_cameras):
+    root, episodes = split
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert (info["data_files_size_in_mb"], info["video_files_size_in_mb"], info["chunks_size"]) == (0.001, 0.001, 2)
+    eps = _episodes(root)
+    where = [(0, 0), (0, 1), (1, 0)]  # one episode a file, two files a chunk
+    assert [(r["data/chunk_index"], r["data/file_index"]) for r in eps] == where
+    for row, (chunk, file) in zip(eps, where):
+        part = pq.read_table(root / info["data_path"].format(chunk_index=chunk, file_index=file))
+        assert part.column("episode_index").to_pylist() == [row["episode_index"]] * row["length"]
+        assert part.column("index").to_pylist() == list(range(row["dataset_from_index"], row["dataset_to_index"]))
+        for cam in ("head", "left_wrist"):
+            key = f"videos/observation.images.{cam}"
+            assert (row[f"{key}/chunk_index"], row[f"{key}/file_index"], row[f"{key}/from_timestamp"]) == (chunk, file, 0.0)
+    assert _all_data(root)["observation.state"] == _all_data(with_cameras[0])["observation.state"]  # the same rows
+
+
+def test_packing_follows_lerobots_rule():
+    from teleop_aog.export.lerobot import next_file, pack
+
+    assert pack([40, 40, 40], 100) == [0, 0, 1]  # 40 + 40 + 40 >= 100: the third starts a file
+    assert pack([60, 40, 10], 100) == [0, 1, 1]  # 60 + 40 reaches the limit
+    assert pack([150, 10], 100) == [0, 1]  # an episode larger than the limit has a file of its own
+    assert next_file(0, 998, 1000) == (0, 999) and next_file(0, 999, 1000) == (1, 0)
 
 
 def test_datasets_loads_the_whole_data_folder(with_cameras):
@@ -243,6 +287,8 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys):
     _one_error_line(capsys, str(tmp_path), "not an empty directory")
     assert main(["export", str(SOURCES[0]), "--format", "lerobot", "--out", str(tmp_path / "z"), "--fps", "0"]) == 2
     _one_error_line(capsys, "--fps 0")
+    assert main(["export", str(SOURCES[0]), "--format", "lerobot", "--out", str(tmp_path / "z"), "--video-file-mb", "-1"]) == 2
+    _one_error_line(capsys, "--video-file-mb -1")
     towel = recordings("towel")[0]
     assert main(["export", str(SOURCES[0]), str(towel), "--format", "lerobot", "--out", str(tmp_path / "z"), "--quiet"]) == 2
     _one_error_line(capsys, str(towel), "one garment")
@@ -259,7 +305,7 @@ def _lerobot_features(info: dict) -> datasets.Features:
     return datasets.Features(out)
 
 
-@pytest.mark.parametrize("which", ["human", "with_cameras"])
+@pytest.mark.parametrize("which", ["human", "with_cameras", "split"])
 def test_the_data_loads_with_the_features_lerobot_builds_from_info(which, request):
     """``LeRobotDataset.load_hf_dataset``: every data file through ``Dataset.from_parquet`` with
     the features made from info.json; the episodes file without its stats columns."""
