@@ -39,7 +39,7 @@ def publish(endpoint: str, seconds: float, hz: float, step_m: float, every_s: fl
     steps go back through ``steps`` (a queue)."""
     import threading
 
-    from teleop_aog.recorder.delivery import Publishers
+    from teleop_aog.recorder.delivery import CacheBudget, Publishers
     from teleop_aog.recorder.messages import (
         Buttons,
         ControllerInput,
@@ -59,7 +59,7 @@ def publish(endpoint: str, seconds: float, hz: float, step_m: float, every_s: fl
     keys = {(h, k): stream_key(RIG, k, h) for h in ("left", "right") for k in ("pose", "input")}
     base = {"left": np.array([-0.15, 1.0, -0.45]), "right": np.array([0.15, 1.0, -0.45])}
     done = []
-    with Publishers(session, list(keys.values()), cache_s=5.0) as pubs:
+    with Publishers(session, list(keys.values()), cache=CacheBudget(5.0)) as pubs:
         pubs.wait_matched(30.0, threading.Event())
         t0 = time.perf_counter()
         k, seq, side = 0, 0, 1.0

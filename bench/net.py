@@ -22,8 +22,11 @@ stamped with its send time. For each link (tcp, then tls):
 4. Oculus rates (5 streams x 90 Hz) into the recorder, a plain and an advanced counting
    subscriber: publish-to-written (recorder) and publish-to-callback (counting) latency.
 
-Then the publisher cache's memory: one process, 5 keys, RSS with a 60 s cache empty and then
-full (7,200 samples a key, 36,000 in all), against the same puts with no cache (one sample).
+Then the publisher cache's memory (``--cache-only``: only that): one process, RSS with a 60 s
+cache empty and then full, against the same puts with no cache (one sample a key), for 5 keys
+of poses at 120 Hz (7,200 samples a key, 36,000 in all) and one key of 100 kB frames at 30 Hz
+(1,800 samples): bytes a cached sample, and what zenoh keeps besides the payload
+(``recorder.delivery.SAMPLE_OVERHEAD_BYTES``).
 
 Each phase also reports trouble: a put that blocked for a second or more (zenoh closes a link
 once a blocking put has waited 5 s), and a subscriber that never saw the end of the data
@@ -250,24 +253,37 @@ def _rss_mb() -> float:
     raise RuntimeError("no VmRSS in /proc/self/status")
 
 
-def cache_memory(cache_s: float, seconds_of_samples: float) -> None:
-    """RSS of a publisher with a ``cache_s`` cache on the 5 Oculus keys before and after
-    ``seconds_of_samples`` x 120 Hz puts a key (no subscriber: the puts only fill the cache)."""
-    from teleop_aog.recorder.delivery import RATE_BOUND_HZ, Publishers, cache_samples
+def cache_memory(cache_s: float, seconds_of_samples: float, payload_bytes: int, rate_hz: float, keys: int) -> None:
+    """RSS of one publisher with a ``cache_s`` cache on ``keys`` keys (the Oculus keys first)
+    before and after ``seconds_of_samples`` x ``rate_hz`` puts a key (no subscriber: the puts
+    only fill the cache). ``payload_bytes`` 0: bench/record.py's ~200-byte poses and inputs,
+    else payloads of that size (a camera's frames)."""
+    from teleop_aog.recorder.delivery import CacheBudget, Publishers, StreamSize
     from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint, open_session
     from teleop_aog.utils.ports import free_port
 
+    names = (OCULUS_KEYS + [f"teleop/bench/camera/{i}" for i in range(keys)])[:keys]
+    n = int(seconds_of_samples * rate_hz)
+    if payload_bytes:
+        base = {k: bytes(range(256)) * (payload_bytes // 256 + 1) for k in names}
+        make = lambda k, i: base[k][: payload_bytes - 8] + i.to_bytes(8, "little")  # noqa: E731
+    else:
+        payloads = {k: [_payload(k, i) for i in range(n)] for k in names}
+        make = lambda k, i: payloads[k][i]  # noqa: E731
+    streams = [StreamSize(k, rate_hz, payload_bytes or 256) for k in names]
     session = open_session(ZenohOptions(listen=(loopback_endpoint(free_port()),)), listen_default=True)
-    with Publishers(session, OCULUS_KEYS, cache_s=cache_s) as publishers:
-        payloads = {k: [_payload(k, i) for i in range(int(seconds_of_samples * RATE_BOUND_HZ))] for k in OCULUS_KEYS}
+    sent = 0
+    with Publishers(session, streams, cache=CacheBudget(cache_s, 1e6)) as publishers:
         empty = _rss_mb()
-        for i in range(int(seconds_of_samples * RATE_BOUND_HZ)):
-            for key in OCULUS_KEYS:
-                publishers.put(key, payloads[key][i])
+        for i in range(n):
+            for key in names:
+                payload = make(key, i)
+                sent += len(payload)
+                publishers.put(key, payload)
         full = _rss_mb()
-    payload_bytes = sum(len(p) for ps in payloads.values() for p in ps)
-    print(json.dumps({"empty_mb": empty, "full_mb": full, "cached": min(cache_samples(cache_s), len(payloads[HEAD])) * len(OCULUS_KEYS),
-                      "payload_mb": payload_bytes / 2**20}), flush=True)
+        cached = sum(min(p.samples, n) for p in publishers.plans.values())
+    print(json.dumps({"empty_mb": empty, "full_mb": full, "cached": cached, "payload_mb": sent / 2**20,
+                      "mean_payload": sent / (n * len(names))}), flush=True)
     session.close()
 
 
@@ -424,22 +440,33 @@ def _modes(bench: Bench, pairs: int, modes_run: list[str]) -> None:
         print("  ".join(cell.ljust(w) if i < 2 else cell.rjust(w) for i, (cell, w) in enumerate(zip(row, widths))))
 
 
-def _cache_rows(rows: list[list[str]]) -> str:
-    figures = {}
-    for cache_s in (60.0, 0.0):
-        done = subprocess.run([sys.executable, __file__, "_cache", str(cache_s), "60"], capture_output=True, text=True,
-                              timeout=TIMEOUT_S)
-        if done.returncode:
-            raise SystemExit(f"bench: the cache measurement failed: {done.stderr[-800:]}")
-        figures[cache_s] = json.loads(done.stdout.strip().splitlines()[-1])
-    full, none = figures[60.0], figures[0.0]
-    grown = (full["full_mb"] - full["empty_mb"]) - (none["full_mb"] - none["empty_mb"])
-    line = (f"publisher cache, 5 keys, 60 s at 120 Hz ({full['cached']:,} samples, {full['payload_mb']:.1f} MB of payload): "
-            f"RSS {full['empty_mb']:.1f} MB empty -> {full['full_mb']:.1f} MB full; the same puts without a cache "
-            f"{none['empty_mb']:.1f} -> {none['full_mb']:.1f} MB; the cache: {grown:.1f} MB, "
-            f"{grown * 2**20 / full['cached']:.0f} bytes a sample")
-    rows.append(["-", "publisher cache 60 s full vs empty (RSS)", "", f"{grown:.1f} MB", "", "", "", ""])
-    return line
+#: The cache measurements: (what, payload bytes (0: poses), Hz, keys).
+CACHE_CASES = (("5 Oculus keys, ~200-byte poses at 120 Hz", 0, 120.0, 5),
+               ("1 camera key, 100 kB frames at 30 Hz", 100_000, 30.0, 1))
+
+
+def _cache_rows(rows: list[list[str]]) -> list[str]:
+    """Each of CACHE_CASES, 60 s of puts with a 60 s cache against the same puts with none (one
+    sample a key), in processes of their own: the cache's memory a sample, and what zenoh keeps
+    besides the payload."""
+    lines = []
+    for what, payload_bytes, rate_hz, keys in CACHE_CASES:
+        figures = {}
+        for cache_s in (60.0, 0.0):
+            done = subprocess.run([sys.executable, __file__, "_cache", str(cache_s), "60", str(payload_bytes), str(rate_hz),
+                                   str(keys)], capture_output=True, text=True, timeout=TIMEOUT_S)
+            if done.returncode:
+                raise SystemExit(f"bench: the cache measurement failed: {done.stderr[-800:]}")
+            figures[cache_s] = json.loads(done.stdout.strip().splitlines()[-1])
+        full, none = figures[60.0], figures[0.0]
+        grown = (full["full_mb"] - full["empty_mb"]) - (none["full_mb"] - none["empty_mb"])
+        per_sample = grown * 2**20 / full["cached"]
+        lines.append(f"publisher cache, {what}, 60 s ({full['cached']:,} samples, {full['payload_mb']:.1f} MB of payload): "
+                     f"RSS {full['empty_mb']:.1f} MB empty -> {full['full_mb']:.1f} MB full; the same puts without a cache "
+                     f"{none['empty_mb']:.1f} -> {none['full_mb']:.1f} MB; the cache: {grown:.1f} MB, {per_sample:.0f} bytes "
+                     f"a sample, {per_sample - full['mean_payload']:.0f} besides the payload")
+        rows.append(["-", f"publisher cache 60 s full vs empty (RSS), {what}", "", f"{grown:.1f} MB", "", "", "", ""])
+    return lines
 
 
 def main() -> None:
@@ -449,7 +476,13 @@ def main() -> None:
     parser.add_argument("--modes", nargs="?", const=",".join(MODES), metavar="D/R,...",
                         help="measure every miss detection x recovery combination instead (module docstring), "
                              "or those given")
+    parser.add_argument("--cache-only", action="store_true", help="only the publisher cache's memory (no namespaces)")
     args = parser.parse_args()
+    if args.cache_only:
+        print(f"machine: {os.cpu_count()} cores, load {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
+        print("\n".join(_cache_rows([])))
+        print(f"load after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        return
     why = netns.unavailable()
     if why is not None:
         raise SystemExit(f"bench/net.py needs two network namespaces: {why}")
@@ -468,9 +501,9 @@ def main() -> None:
             print(f"load before: {' '.join(f'{x:.2f}' for x in load0)}, after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
             return
         results = {tls: _link(bench, tls, args.pairs, rows) for tls in (False, True)}
-    cache_line = _cache_rows(rows)
+    cache_lines = _cache_rows(rows)
     print()
-    print(cache_line)
+    print("\n".join(cache_lines))
     header = ["link", "phase", "msg/s", "x plain ceiling", "loss", "trouble", "p50 ms", "p99 ms"]
     widths = [max(len(r[i]) for r in rows + [header]) for i in range(len(header))]
     for row in [header, ["-" * w for w in widths], *rows]:
@@ -497,6 +530,6 @@ if __name__ == "__main__":
     elif role == "_recorder":
         recorder(sys.argv[2], sys.argv[3] == "1", sys.argv[4], sys.argv[5], int(sys.argv[6]))
     elif role == "_cache":
-        cache_memory(float(sys.argv[2]), float(sys.argv[3]))
+        cache_memory(float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6]))
     else:
         main()

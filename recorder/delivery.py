@@ -1,11 +1,14 @@
 """Delivery over zenoh (docs/design.md "Delivery guarantees"): publishers, recorders, and the proof
 that a recorder has everything.
 
-Publishers (:class:`Publishers`, what ``teleop stream`` and ``teleop synth --publish`` send
-through): one ``zenoh.ext`` advanced publisher per key, BLOCK + RELIABLE at DATA priority, with
-a sample cache of ``cache_s`` seconds at :data:`RATE_BOUND_HZ` samples a second (a Quest's
-fastest frame rate), sequence numbers (:data:`MISS_DETECTION`: no heartbeat) and publisher
-detection. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed
+Publishers (:class:`Publishers`, what ``teleop stream``, ``teleop synth --publish`` and
+``teleop xr`` send through): one ``zenoh.ext`` advanced publisher per key, BLOCK + RELIABLE at
+DATA priority, with a sample cache, sequence numbers (:data:`MISS_DETECTION`: no heartbeat) and
+publisher detection. Each cache is sized in seconds and bytes (:func:`plan_caches`): a stream
+(:class:`StreamSize`: its rate and largest payload, :data:`RATE_BOUND_HZ` and a pose's size when
+the caller cannot tell) keeps ``ceil(rate x --cache)`` samples, all of them within one memory
+budget (:class:`CacheBudget`, ``--cache-mb``); when they do not fit, the largest streams keep a
+shorter span and the publisher says so. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed
 (periodic queries, :data:`RECOVERY`: a heartbeat-driven recovery stalled at full speed),
 so a link outage shorter than the cache span loses nothing; a recorder that joins late fetches
 the caches' history itself (:func:`fetch_history`); what it cannot fetch is a gap in the
@@ -36,13 +39,24 @@ from datetime import timedelta
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.session import zenoh_reason
 
-#: The samples a second a publisher's cache is sized for: a Quest's fastest frame rate.
+#: The samples a second a publisher's cache is sized for when its caller cannot tell: a
+#: Quest's fastest frame rate.
 RATE_BOUND_HZ = 120
-#: Seconds of samples each publisher keeps for recorders that missed them (a full rig: 5
-#: streams x 120 Hz x 60 s = 36,000 samples, 18.5 MB measured by bench/net.py: ~540 bytes a
-#: cached sample with zenoh's own overhead). Also how long a finishing publisher waits for a
-#: recorder it lost (:meth:`Publishers.finish`).
+#: The payload a cache is sized for when its caller cannot tell, bytes: a pose, a controller's
+#: input, an event or a transform (180-230 bytes in the fixtures' recordings).
+SMALL_PAYLOAD_BYTES = 256
+#: A teleop.SceneInfo with a live rig's ``episode_start`` (1.3 kB in the fixtures' recordings).
+SCENE_PAYLOAD_BYTES = 2048
+#: What zenoh keeps besides the payload for each cached sample, bytes (its key, timestamp,
+#: source and encoding; bench/net.py measured 390-620, docs/hosts.md "Figures").
+SAMPLE_OVERHEAD_BYTES = 640
+#: Seconds of samples each publisher keeps for recorders that missed them. Also how long a
+#: finishing publisher waits for a recorder it lost (:meth:`Publishers.finish`).
 DEFAULT_CACHE_S = 60.0
+#: The memory all of one publisher's caches may take, MB (10^6 bytes): 60 s of a rig's 8
+#: streams at the bounds (64 MB) beside a 100 kB camera at 30 Hz (181 MB), a small part of what
+#: the computer beside a headset has. Caches fill only as samples are put.
+DEFAULT_CACHE_MB = 256.0
 #: How often an advanced publisher tells subscribers its last sequence number, s.
 HEARTBEAT_S = 0.5
 #: How a subscriber learns it missed samples: the publishers' ``heartbeat`` (every HEARTBEAT_S),
@@ -73,16 +87,157 @@ RECORDER_DONE = "teleop/_recorder/done"
 
 
 def add_cache_argument(parser) -> None:
-    """``--cache S`` for a publishing verb."""
-    parser.add_argument("--cache", type=float, default=DEFAULT_CACHE_S, metavar="S",
-                        help=f"seconds of samples kept for recorders that lost the link (default {DEFAULT_CACHE_S:g})")
+    """``--cache S`` and ``--cache-mb MB`` for a publishing verb (:meth:`CacheBudget.from_args`
+    reads them)."""
+    parser.add_argument("--cache", default=f"{DEFAULT_CACHE_S:g}", metavar="S",
+                        help=f"seconds of each stream kept for recorders that lost the link, 60 or 60s "
+                             f"(default {DEFAULT_CACHE_S:g})")
+    parser.add_argument("--cache-mb", default=f"{DEFAULT_CACHE_MB:g}", metavar="MB",
+                        help=f"the memory all streams' caches may take, MB; the largest streams keep less than "
+                             f"--cache when they do not fit, and it says so (default {DEFAULT_CACHE_MB:g}: 60 s of a "
+                             "rig's poses and of a 100 kB camera at 30 Hz)")
 
 
-def cache_samples(cache_s: float) -> int:
-    """Samples a publisher caches to hold ``cache_s`` seconds of a stream at RATE_BOUND_HZ."""
-    if not cache_s >= 0:
+def _number(flag: str, text, unit: str = "") -> float:
+    """``text`` (a number, or a string of one with an optional ``unit`` suffix) as a float."""
+    if isinstance(text, (int, float)):
+        return float(text)
+    body = str(text).strip()
+    if unit and body.lower().endswith(unit):
+        body = body[: -len(unit)].strip()
+    try:
+        return float(body)
+    except ValueError:
+        example = "60 or 60s" if unit == "s" else "256"
+        raise RecorderError(f"{flag} {text}: expected a number ({example})") from None
+
+
+@dataclass(frozen=True)
+class CacheBudget:
+    """What a publisher's caches hold: ``seconds`` of each stream (``--cache``), all of them in
+    ``mb`` MB (10^6 bytes, ``--cache-mb``). Bad values raise ``RecorderError`` naming the flag."""
+
+    seconds: float = DEFAULT_CACHE_S
+    mb: float = DEFAULT_CACHE_MB
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.seconds < math.inf:  # NaN too
+            raise RecorderError(f"--cache {self.seconds:g}: must be >= 0 seconds")
+        if not 0 < self.mb < math.inf:
+            raise RecorderError(f"--cache-mb {self.mb:g}: must be > 0 MB")
+
+    @classmethod
+    def from_args(cls, args) -> CacheBudget:
+        """From ``--cache`` (``60`` or ``60s``) and ``--cache-mb`` (:func:`add_cache_argument`)."""
+        return cls(_number("--cache", args.cache, "s"), _number("--cache-mb", args.cache_mb))
+
+    @property
+    def bytes(self) -> int:
+        return int(self.mb * 1e6)
+
+
+@dataclass(frozen=True)
+class StreamSize:
+    """One published key and what its cache is sized from: the most samples a second it sends
+    (``rate_hz``) and its largest payload (``payload_bytes``). A caller that cannot tell leaves
+    the bounds: :data:`RATE_BOUND_HZ`, :data:`SMALL_PAYLOAD_BYTES`."""
+
+    key: str
+    rate_hz: float = RATE_BOUND_HZ
+    payload_bytes: int = SMALL_PAYLOAD_BYTES
+
+    def __post_init__(self) -> None:
+        if not 0 < self.rate_hz < math.inf or not 0 <= self.payload_bytes < math.inf:
+            raise RecorderError(f"{self.key}: a stream's rate must be > 0 Hz and its payload >= 0 bytes "
+                                f"(got {self.rate_hz:g} Hz, {self.payload_bytes} bytes)")
+
+    @property
+    def sample_bytes(self) -> int:
+        """One cached sample's memory: the payload and zenoh's own (:data:`SAMPLE_OVERHEAD_BYTES`)."""
+        return int(self.payload_bytes) + SAMPLE_OVERHEAD_BYTES
+
+
+def bounded(key: str, rate_hz: float = RATE_BOUND_HZ) -> StreamSize:
+    """The :class:`StreamSize` of one of a rig's JSON streams whose payloads its caller cannot
+    tell: :data:`SMALL_PAYLOAD_BYTES`, :data:`SCENE_PAYLOAD_BYTES` for a ``scene`` key."""
+    scene = key.rsplit("/", 1)[-1] == "scene"
+    return StreamSize(key, rate_hz=rate_hz, payload_bytes=SCENE_PAYLOAD_BYTES if scene else SMALL_PAYLOAD_BYTES)
+
+
+@dataclass(frozen=True)
+class CachePlan:
+    """One stream's cache: ``samples`` kept, of the ``wanted`` that span the asked seconds."""
+
+    stream: StreamSize
+    samples: int
+    wanted: int
+
+    @property
+    def seconds(self) -> float:
+        """The span the cache holds at the stream's rate."""
+        return self.samples / self.stream.rate_hz
+
+    @property
+    def bytes(self) -> int:
+        """Its estimated memory when full."""
+        return self.samples * self.stream.sample_bytes
+
+    @property
+    def needed_bytes(self) -> int:
+        """The memory the asked span would take."""
+        return self.wanted * self.stream.sample_bytes
+
+    @property
+    def short(self) -> bool:
+        return self.samples < self.wanted
+
+
+def cache_samples(cache_s: float, rate_hz: float = RATE_BOUND_HZ) -> int:
+    """Samples a cache keeps to hold ``cache_s`` seconds of a stream at ``rate_hz``: at least one."""
+    if not 0 <= cache_s < math.inf:
         raise RecorderError(f"--cache {cache_s}: must be >= 0 seconds")
-    return max(1, math.ceil(cache_s * RATE_BOUND_HZ))
+    return max(1, math.ceil(cache_s * rate_hz))
+
+
+def plan_caches(streams: list[StreamSize], budget: CacheBudget) -> list[CachePlan]:
+    """Each stream's cache (in the order given): ``ceil(rate x budget.seconds)`` samples, if all
+    of them fit in ``budget.bytes``; else the memory is shared out max-min fair (water-filling):
+    every stream that needs less than an equal share of what is left keeps its whole span, and
+    the others, the largest, keep an equal share each, as many samples as fit in it (at least
+    one). A pose stream (900 bytes a sample) is only cut when the budget cannot hold even the
+    poses."""
+    wanted = [cache_samples(budget.seconds, s.rate_hz) for s in streams]
+    needs = [n * s.sample_bytes for n, s in zip(wanted, streams)]
+    if sum(needs) <= budget.bytes:
+        return [CachePlan(s, n, n) for s, n in zip(streams, wanted)]
+    left, share = float(budget.bytes), {}
+    order = sorted(range(len(streams)), key=needs.__getitem__)
+    for rank, i in enumerate(order):
+        level = left / (len(order) - rank)
+        share[i] = min(needs[i], level)
+        left -= share[i]
+    return [CachePlan(s, min(n, max(1, int(share[i] // s.sample_bytes))), n)
+            for i, (s, n) in enumerate(zip(streams, wanted))]
+
+
+def _amount(n: float, unit: str) -> str:
+    """``133 kB``, ``240 MB``, ``200 B``: three significant digits at most, SI prefixes."""
+    for factor, prefix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if n >= factor:
+            return f"{n / factor:.3g} {prefix}{unit}"
+    return f"{n:.3g} {unit}"
+
+
+def _span(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds >= 10 else f"{seconds:.2g} s"
+
+
+def describe_short(plan: CachePlan, budget: CacheBudget) -> str:
+    """The line a publisher prints for a cache that holds less than ``--cache``, e.g.
+    ``teleop/rig0/camera/head: 133 kB at 30 Hz needs 240 MB for 60 s; --cache-mb 256 holds 42 s of it``."""
+    s = plan.stream
+    return (f"{s.key}: {_amount(s.payload_bytes, 'B')} at {s.rate_hz:.3g} Hz needs {_amount(plan.needed_bytes, 'B')} "
+            f"for {budget.seconds:g} s; --cache-mb {budget.mb:g} holds {_span(plan.seconds)} of it")
 
 
 @dataclass
@@ -116,24 +271,35 @@ class Delivery:
 
 
 class Publishers:
-    """One advanced publisher per key (module docstring); a context manager.
+    """One advanced publisher per stream (module docstring); a context manager.
 
     Parameters
     ----------
     session : zenoh.Session
         Opened with timestamping on (``recorder.bridge.open_session`` does it).
-    keys : list of str
-        Every key that will be published (declared up front, so matching is known before the
-        first sample).
-    cache_s : float
-        Seconds of samples kept for recorders that missed them.
+    streams : list of StreamSize or str
+        Every stream that will be published (declared up front, so matching is known before
+        the first sample), with its rate and largest payload; a plain key is :func:`bounded`.
+    cache : CacheBudget
+        The seconds of each stream kept for recorders that missed them, and the memory all the
+        caches may take (:func:`plan_caches`).
+    name : str
+        What its lines on stderr start with (``teleop stream``).
+
+    A stream whose cache holds less than ``cache.seconds`` is said on stderr, once, at
+    ``__enter__`` (:func:`describe_short`); :attr:`plans` are the caches, :attr:`cache_s` the
+    span they hold (``cache.seconds``, or the longest a shortened cache holds when all are).
     """
 
-    def __init__(self, session, keys: list[str], *, cache_s: float = DEFAULT_CACHE_S) -> None:
+    def __init__(self, session, streams: list[StreamSize | str], *, cache: CacheBudget = CacheBudget(),
+                 name: str = "teleop") -> None:
         self._session = session
-        self._keys = list(keys)
-        self._cache = cache_samples(cache_s)
-        self._cache_s = cache_s
+        sizes = [bounded(s) if isinstance(s, str) else s for s in streams]
+        self._keys = [s.key for s in sizes]
+        self.budget = cache
+        self.plans = {p.stream.key: p for p in plan_caches(sizes, cache)}
+        self.cache_s = min(cache.seconds, max((p.seconds for p in self.plans.values()), default=0.0))
+        self._name = name
         self._publishers: dict = {}
         self._probes: dict = {}
         self._declared: list = []
@@ -153,6 +319,10 @@ class Publishers:
         import zenoh
         from zenoh.ext import CacheConfig, declare_advanced_publisher
 
+        for plan in self.plans.values():
+            if plan.short:
+                print(f"{self._name}: {describe_short(plan, self.budget)}", file=sys.stderr, flush=True)
+
         liveliness = self._session.liveliness()
         self._declared.append(liveliness.declare_subscriber(f"{RECORDER_ALIVE}/*", self._on_recorder, history=True))
         self._declared.append(self._session.declare_subscriber(f"{RECORDER_DONE}/*", self._on_done))
@@ -162,7 +332,8 @@ class Publishers:
             try:
                 probe = self._session.declare_publisher(key, **qos)
                 publisher = declare_advanced_publisher(
-                    self._session, key, encoding=zenoh.Encoding.APPLICATION_JSON, cache=CacheConfig(max_samples=self._cache),
+                    self._session, key, encoding=zenoh.Encoding.APPLICATION_JSON,
+                    cache=CacheConfig(max_samples=self.plans[key].samples),
                     publisher_detection=True, **_miss_detection(), **qos)
             except zenoh.ZError as exc:
                 raise RecorderError(f"{key}: not a zenoh key expression ({zenoh_reason(exc)}); "
@@ -247,8 +418,8 @@ class Publishers:
         A recorder delivered to that is out of reach (its link is down: the rig's Wi-Fi dropped
         at the end of a demo) may come back and fetch the tail from this publisher's cache, which
         lives as long as the publisher. So, ``patient``, the publisher keeps asking, once a
-        second, for as long as its cache spans (``--cache``): a recorder away for longer has
-        lost samples anyway. A recorder that said it stopped is not waited for.
+        second, for as long as its caches span (:attr:`cache_s`: ``--cache``, or the longest span
+        the budget let a cache keep): a recorder away for longer has lost samples anyway. A recorder that said it stopped is not waited for.
         ``on_wait(unconfirmed, seconds)`` is called once when that wait begins (default: a line
         on stderr).
         """
@@ -256,14 +427,20 @@ class Publishers:
             self.delivery.confirmed |= sync_with_recorders(self._session, timeout_s)
             if not self.delivery.unconfirmed:
                 return self.delivery
-        deadline = time.monotonic() + (self._cache_s if patient else 0.0)
+        deadline = time.monotonic() + (self.cache_s if patient else 0.0)
         if self.delivery.unconfirmed and time.monotonic() < deadline:
-            (on_wait or _say_waiting)(sorted(self.delivery.unconfirmed), self._cache_s)
+            (on_wait or self._say_waiting)(sorted(self.delivery.unconfirmed), self.cache_s)
         while self.delivery.unconfirmed and (left := deadline - time.monotonic()) > 0:
             asked = time.monotonic()
             self.delivery.confirmed |= sync_with_recorders(self._session, min(timeout_s, left))
             time.sleep(max(0.0, min(1.0 - (time.monotonic() - asked), deadline - time.monotonic())))
         return self.delivery
+
+
+    def _say_waiting(self, unconfirmed: list[str], seconds: float) -> None:
+        print(f"{self._name}: {len(unconfirmed)} recorder(s) out of reach ({', '.join(unconfirmed)}): waiting up to "
+              f"{seconds:.3g} s for them to fetch the tail from the cache (a second Ctrl-C quits now)", file=sys.stderr,
+              flush=True)
 
 
 def _miss_detection() -> dict:
@@ -277,9 +454,6 @@ def _miss_detection() -> dict:
     return {"sample_miss_detection": MissDetectionConfig(heartbeat=HEARTBEAT_S)}
 
 
-def _say_waiting(unconfirmed: list[str], seconds: float) -> None:
-    print(f"teleop: {len(unconfirmed)} recorder(s) out of reach ({', '.join(unconfirmed)}): waiting up to {seconds:g} s "
-          "for them to fetch the tail from the cache (a second Ctrl-C quits now)", file=sys.stderr, flush=True)
 
 
 def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:

@@ -8,7 +8,10 @@ marks) are not the rig's streams and are never published. A directory plays its 
 files in name order, back to back (the pause between two files is not replayed).
 
 Publishing goes through :class:`recorder.delivery.Publishers` (advanced publishers with a
-cache of ``cache_s`` seconds, so a recorder that lost the link fetches again what it missed).
+cache of ``cache.seconds`` seconds within ``cache.mb`` MB, so a recorder that lost the link
+fetches again what it missed). Each topic's cache is sized from the recording (one pass over
+its messages before sending, :func:`stream_sizes`): its largest payload, and its rate as the
+most messages it has in any second of log time, times ``rate``.
 Nothing is sent before a subscriber matches: the engine waits with a timeout, and then gives
 the other keys a moment to match too (a subscriber on ``teleop/**`` matches them all at once;
 one on a few keys never matches the others). At the end every recorder seen is asked to
@@ -23,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, RECORDER_CONTROL_PREFIX, Delivery, Publishers
+from teleop_aog.recorder.delivery import RECORDER_CONTROL_PREFIX, CacheBudget, Delivery, Publishers, StreamSize
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import INVALID_PREFIX
 from teleop_aog.recorder.session import ZenohOptions, open_session
@@ -39,8 +42,9 @@ class StreamOptions:
 
     ``rate`` scales time (2.0 = twice as fast, 0 = no pacing); ``start_offset_s`` skips that
     many seconds from the start of each file; ``topics`` is a regular expression a topic must
-    match (``re.search``); ``match_timeout_s`` bounds the wait for a subscriber; ``cache_s``
-    is the seconds of samples each publisher keeps for recorders that missed them.
+    match (``re.search``); ``match_timeout_s`` bounds the wait for a subscriber; ``cache`` is
+    the seconds of samples each publisher keeps for recorders that missed them, and the memory
+    all of them may take.
     """
 
     paths: tuple[Path, ...]
@@ -49,7 +53,7 @@ class StreamOptions:
     topics: str | None = None
     start_offset_s: float = 0.0
     match_timeout_s: float = 10.0
-    cache_s: float = DEFAULT_CACHE_S
+    cache: CacheBudget = field(default_factory=CacheBudget)
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
 
 
@@ -92,8 +96,6 @@ def validate_options(options: StreamOptions) -> None:
     if options.match_timeout_s <= 0:
         raise RecorderError(f"--wait {options.match_timeout_s}: must be > 0")
     compile_topic_filter(options.topics)
-    if not options.cache_s >= 0:
-        raise RecorderError(f"--cache {options.cache_s}: must be >= 0 seconds")
 
 
 def stream(options: StreamOptions, *, session=None, stop: threading.Event | None = None) -> StreamResult:
@@ -107,11 +109,12 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
     stop = stop or threading.Event()
     topic_filter = compile_topic_filter(options.topics)
     topics = _topics(options.paths, topic_filter)
+    sizes = stream_sizes(options.paths, topics, options.rate)
     own_session = session is None
     if own_session:
         session = open_session(options.zenoh, listen_default=False)
     try:
-        with Publishers(session, topics, cache_s=options.cache_s) as publishers:
+        with Publishers(session, sizes, cache=options.cache, name="teleop stream") as publishers:
             result = StreamResult(sent=dict.fromkeys(topics, 0))
             result.unmatched = publishers.wait_matched(options.match_timeout_s, stop)
             started = time.monotonic()
@@ -201,3 +204,31 @@ def _summary_topics(path: Path) -> list[str] | None:
     return [summary.channels[cid].topic for cid in sorted(summary.channels) if counts.get(cid, 0) > 0]
 
 
+
+
+def stream_sizes(paths: tuple[Path, ...], topics: list[str], rate: float) -> list[StreamSize]:
+    """Each topic's :class:`recorder.delivery.StreamSize` from the recordings: its largest
+    payload, and its rate as its busiest second of log time (the most intervals between its
+    messages within any closed second: 30 for 31 messages 1/30 s apart; a sporadic stream's
+    bursts count, not its mean; at least 1 Hz) times ``rate`` (``rate`` 0, as fast as
+    possible: the recording's own rate, so the cache holds that many seconds of the recording)."""
+    import numpy as np
+
+    from teleop_aog.recorder.reader import read_messages
+
+    wanted = set(topics)
+    largest = dict.fromkeys(topics, 0)
+    busiest = dict.fromkeys(topics, 1)
+    for path in paths:
+        times: dict[str, list[int]] = {t: [] for t in topics}
+        for message in read_messages(path, log_time_order=False):
+            if message.topic in wanted:
+                times[message.topic].append(message.log_time_ns)
+                largest[message.topic] = max(largest[message.topic], len(message.data))
+        for topic, ts in times.items():
+            if len(ts) > 1:
+                t = np.sort(np.asarray(ts, dtype=np.int64))
+                intervals = np.searchsorted(t, t + 1_000_000_000, side="right") - 1 - np.arange(len(t))
+                busiest[topic] = max(busiest[topic], int(intervals.max()))
+    scale = rate if rate > 0 else 1.0
+    return [StreamSize(t, rate_hz=busiest[t] * scale, payload_bytes=largest[t]) for t in topics]

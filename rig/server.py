@@ -37,7 +37,7 @@ from importlib import resources
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
-from teleop_aog.recorder.delivery import DEFAULT_CACHE_S, Delivery
+from teleop_aog.recorder.delivery import CacheBudget, Delivery
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.session import ZenohOptions
 from teleop_aog.rig import protocol
@@ -328,7 +328,7 @@ class XROptions:
     server: ServerOptions = field(default_factory=ServerOptions)
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     calibration: TableCalibration | None = None
-    cache_s: float = DEFAULT_CACHE_S
+    cache: CacheBudget = field(default_factory=CacheBudget)
 
 
 @dataclass
@@ -354,7 +354,7 @@ def run(options: XROptions, *, stop: threading.Event, on_ready: Callable[[XRServ
         session = open_session(options.zenoh, listen_default=False)
     try:
         keys = list(rig_keys(options.bridge.rig).values())
-        with Publishers(session, keys, cache_s=options.cache_s) as publishers:
+        with Publishers(session, keys, cache=options.cache, name="teleop xr") as publishers:  # <= 120 Hz, small JSON: the bounds
             published = dict.fromkeys(keys, 0)
 
             def put(key: str, payload: bytes) -> None:

@@ -80,6 +80,25 @@ def scene_payload(seq: int, t_ns: int, *, scene: str = "F", episode: int = 0, su
     })
 
 
+def camera_payload(seq: int, t_ns: int, *, size: int = 100_000, frame_id: str = "head") -> bytes:
+    """A camera frame of ``size`` bytes: a ``foxglove.CompressedImage``-like JSON object with a
+    ``seq`` and base64-looking filler as its ``data`` (the recorder keeps a key without a
+    schema verbatim, and counts its ``seq``)."""
+    head = encode({"timestamp": stamp(t_ns), "frame_id": frame_id, "format": "jpeg", "seq": seq, "data": ""})[:-2]
+    filler = (b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/" * (size // 64 + 1))
+    body = filler[seq % 64:][: max(0, size - len(head) - 2)]
+    return head + body + b'"}'
+
+
+def camera_stream(seconds: float, *, rate_hz: float = 30.0, size: int = 100_000, t0_ns: int = T0_NS, rig: str = RIG,
+                  part: str = "head") -> list[tuple[str, bytes, int]]:
+    """``teleop/<rig>/camera/<part>`` frames of :func:`camera_payload` at ``rate_hz`` (merge
+    them with :func:`small_episode`'s messages and sort by log time)."""
+    dt = int(1e9 / rate_hz)
+    return [(f"teleop/{rig}/camera/{part}", camera_payload(i, t0_ns + i * dt, size=size, frame_id=part), t0_ns + i * dt + 4000)
+            for i in range(int(seconds * rate_hz))]
+
+
 def small_episode(seconds: float = 1.0, *, rate_hz: float = 90.0, t0_ns: int = T0_NS, rig: str = RIG,
                   episode: int = 0, scene: str = "F") -> list[tuple[str, bytes, int]]:
     """Head + both hands (pose and input) at ``rate_hz``, a scene message at start, tf at 1 Hz,

@@ -39,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
+    from teleop_aog.recorder.delivery import CacheBudget
     from teleop_aog.recorder.reader import find_recordings
     from teleop_aog.recorder.session import ZenohOptions
     from teleop_aog.recorder.stream import StreamOptions, stream
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         topics=args.topics,
         start_offset_s=args.start_offset,
         match_timeout_s=args.wait,
-        cache_s=args.cache,
+        cache=CacheBudget.from_args(args),
         zenoh=ZenohOptions.from_args(args),
     )
     if not args.quiet:

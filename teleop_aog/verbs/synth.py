@@ -81,10 +81,13 @@ def run(args: argparse.Namespace) -> int:
     check_config(cfg)
     t0 = time.monotonic()
     if args.publish:
+        from teleop_aog.recorder.delivery import CacheBudget
+
+        cache = CacheBudget.from_args(args)
         from teleop_aog.utils.stopping import StopSignals
 
         with StopSignals("synth") as stopping:
-            delivered = publish(cfg, ZenohOptions.from_args(args), stop=stopping.event, cache_s=args.cache)
+            delivered = publish(cfg, ZenohOptions.from_args(args), stop=stopping.event, cache=cache)
         print(delivered.summary(cfg.rig, time.monotonic() - t0))
         problem = delivered.delivery.problem()
         if problem:

@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from teleop_aog.recorder.delivery import CacheBudget
     from teleop_aog.recorder.session import ZenohOptions
     from teleop_aog.rig import calibration as cal
     from teleop_aog.rig import tls
@@ -112,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         server=ServerOptions(host=args.page_listen, port=args.port, token=args.token, certificate=certificate),
         zenoh=ZenohOptions.from_args(args),
         calibration=calibration,
-        cache_s=args.cache,
+        cache=CacheBudget.from_args(args),
     )
 
     def ready(server) -> None:

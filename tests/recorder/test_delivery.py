@@ -1,6 +1,7 @@
-"""recorder.delivery on loopback: history for a late recorder, the end-of-data confirmation, and
-a publisher that says so when a recorder it delivered to vanished. (Link outages between hosts
-are in tests/recorder/test_hosts.py.)"""
+"""recorder.delivery on loopback: the caches' sizes in seconds and bytes, history for a late
+recorder (a camera-sized stream's too), the end-of-data confirmation, and a publisher that says
+so when a recorder it delivered to vanished. (Link outages between hosts are in
+tests/recorder/test_hosts.py.)"""
 
 from __future__ import annotations
 
@@ -8,9 +9,20 @@ import signal
 
 import pytest
 from conftest import wait_until
-from helpers_mcap import T0_NS, small_episode, write_recording
+from helpers_mcap import T0_NS, camera_payload, camera_stream, pose_payload, small_episode, write_recording
 
-from teleop_aog.recorder.delivery import Delivery, Publishers, cache_samples
+from teleop_aog.recorder.delivery import (
+    SAMPLE_OVERHEAD_BYTES,
+    CacheBudget,
+    Delivery,
+    Publishers,
+    StreamSize,
+    bounded,
+    cache_samples,
+    describe_short,
+    plan_caches,
+)
+from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.reader import read_messages
 from teleop_aog.recorder.record import BackgroundRecorder, RecordOptions, SplitPolicy
 from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint, open_session
@@ -20,8 +32,98 @@ TIMEOUT = 60
 
 
 
-def test_cache_holds_a_minute_of_a_quest_stream():
-    assert cache_samples(60) == 7200 and cache_samples(0) == 1
+RIG_KEYS = [f"teleop/rig0/{k}" for k in ("head/pose", "left/pose", "right/pose", "left/input", "right/input", "events",
+                                          "scene", "tf")]
+CAMERA = "teleop/rig0/camera/head"
+
+
+def test_a_cache_holds_its_seconds_at_the_streams_rate():
+    assert cache_samples(60) == 7200 and cache_samples(0) == 1  # the 120 Hz bound
+    assert cache_samples(60, 30) == 1800 and cache_samples(15, 90) == 1350 and cache_samples(1, 0.5) == 1
+
+
+def test_a_rig_and_a_camera_fit_the_default_budget_whole():
+    """60 s of a rig's 8 streams at the bounds (poses ~256 bytes, SceneInfo 2 kB, 120 Hz) and of
+    a 100 kB camera at 30 Hz: 64.5 + 181.2 MB, inside the default 256 MB, every stream whole."""
+    plans = plan_caches([bounded(k) for k in RIG_KEYS] + [StreamSize(CAMERA, 30, 100_000)], CacheBudget())
+    assert [p.samples for p in plans] == [7200] * 8 + [1800] and not any(p.short for p in plans)
+    assert [p.seconds for p in plans] == [60.0] * 9
+    assert plans[-1].bytes == 1800 * (100_000 + SAMPLE_OVERHEAD_BYTES)
+    poses, scene = 7 * 7200 * (256 + SAMPLE_OVERHEAD_BYTES), 7200 * (2048 + SAMPLE_OVERHEAD_BYTES)
+    assert sum(p.bytes for p in plans) == poses + scene + 181_152_000
+    assert sum(p.bytes for p in plans) <= CacheBudget().bytes
+
+
+def test_the_largest_stream_gets_a_shorter_span_not_the_poses():
+    """A 133 kB camera at 30 Hz needs 240.6 MB for 60 s, the rig 64.5 MB: in 256 MB the rig's
+    streams keep their 60 s and the camera what is left, 191.5 MB: 1,432 frames, 47.7 s; the
+    line says so."""
+    budget = CacheBudget(60, 256)
+    camera = StreamSize(CAMERA, 30, 133_000)
+    plans = plan_caches([bounded(k) for k in RIG_KEYS] + [camera], budget)
+    assert all(p.samples == 7200 and not p.short for p in plans[:8])
+    (cam,) = plans[8:]
+    left = budget.bytes - sum(p.bytes for p in plans[:8])
+    assert cam.short and cam.wanted == 1800 and cam.samples == left // camera.sample_bytes == 1432
+    assert sum(p.bytes for p in plans) <= budget.bytes
+    assert round(cam.seconds, 1) == 47.7
+    assert describe_short(cam, budget) == \
+        "teleop/rig0/camera/head: 133 kB at 30 Hz needs 241 MB for 60 s; --cache-mb 256 holds 48 s of it"
+
+
+def test_two_cameras_share_what_the_poses_leave_equally():
+    """Two cameras over the budget: each gets half of what the poses leave (max-min fair), so
+    the smaller camera, which needs less than half, keeps its whole span."""
+    small, large = StreamSize("teleop/rig0/camera/left", 15, 50_000), StreamSize(CAMERA, 30, 200_000)
+    poses = [bounded(k, 90) for k in RIG_KEYS[:5]]
+    plans = plan_caches(poses + [small, large], CacheBudget(60, 200))
+    assert all(not p.short for p in plans[:6]) and plans[5].samples == 900  # 45.6 MB: whole
+    left = CacheBudget(60, 200).bytes - sum(p.bytes for p in plans[:6])
+    assert plans[6].short and plans[6].samples == left // large.sample_bytes
+    assert sum(p.bytes for p in plans) <= 200e6
+
+
+def test_a_budget_too_small_for_the_poses_cuts_them_too_but_keeps_one_sample():
+    plans = plan_caches([bounded(k) for k in RIG_KEYS[:5]], CacheBudget(60, 1))  # 1 MB for 32 MB of poses
+    assert all(p.short for p in plans) and len({p.samples for p in plans}) == 1
+    assert sum(p.bytes for p in plans) <= 1e6
+    assert plan_caches([StreamSize(CAMERA, 30, 10**7)], CacheBudget(60, 1))[0].samples == 1  # one frame over the budget
+
+
+@pytest.mark.parametrize("text,seconds", [("60", 60.0), ("60s", 60.0), (" 7.5 s", 7.5), ("0", 0.0), ("2S", 2.0)])
+def test_cache_takes_seconds_with_or_without_an_s(text, seconds):
+    import argparse
+
+    assert CacheBudget.from_args(argparse.Namespace(cache=text, cache_mb="64")) == CacheBudget(seconds, 64.0)
+
+
+@pytest.mark.parametrize("cache,cache_mb,error", [
+    ("abc", "256", "--cache abc: expected a number (60 or 60s)"),
+    ("60m", "256", "--cache 60m: expected a number (60 or 60s)"),
+    ("-1", "256", "--cache -1: must be >= 0 seconds"),
+    ("nan", "256", "--cache nan: must be >= 0 seconds"),
+    ("inf", "256", "--cache inf: must be >= 0 seconds"),
+    ("60", "0", "--cache-mb 0: must be > 0 MB"),
+    ("60", "lots", "--cache-mb lots: expected a number (256)"),
+])
+def test_a_bad_cache_value_is_refused_naming_the_flag(cache, cache_mb, error):
+    import argparse
+
+    with pytest.raises(RecorderError) as refused:
+        CacheBudget.from_args(argparse.Namespace(cache=cache, cache_mb=cache_mb))
+    assert str(refused.value) == error
+
+
+@pytest.mark.parametrize("verb", ["stream", "synth", "xr"])
+def test_a_bad_cache_value_is_one_line_and_exit_2(tmp_path, verb, teleop):
+    src = tmp_path / "src.mcap"
+    write_recording(src, small_episode(0.2))
+    args = {"stream": ["stream", src], "synth": ["synth", "--publish", "--scene", "F", "--demos", "1"],
+            "xr": ["xr", "--port", "0", "--calibration", tmp_path / "cal.json"]}[verb]
+    for flags, line in ((["--cache", "1min"], "--cache 1min: expected a number (60 or 60s)"),
+                        (["--cache-mb", "-5"], "--cache-mb -5: must be > 0 MB")):
+        done = teleop(*args, *flags, timeout=TIMEOUT)
+        assert done.returncode == 2 and done.stderr.splitlines() == [f"teleop {verb}: {line}"], done.stderr
 
 
 def test_a_late_recorder_gets_the_publishers_history_and_confirms_the_end(tmp_path):
@@ -33,7 +135,7 @@ def test_a_late_recorder_gets_the_publishers_history_and_confirms_the_end(tmp_pa
     early, late = payloads[:40], payloads[40:]
     publisher_session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
     try:
-        with Publishers(publisher_session, [key], cache_s=10) as publishers:
+        with Publishers(publisher_session, [key], cache=CacheBudget(10)) as publishers:
             for payload in early:  # nobody listens yet: they only go into the cache
                 publishers.put(key, payload)
             options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"),
@@ -106,8 +208,6 @@ def test_a_recorder_that_joins_late_has_every_sample_or_a_gap_record_for_it(tmp_
     """A publisher whose cache holds one sample, a recorder that joins after 100 samples of an
     episode: whatever history brings, every seq from the episode's start on is in the file or
     in exactly one teleop.Gap record, and none is in both."""
-    from helpers_mcap import pose_payload
-
     from teleop_aog.recorder.writer import GAPS_KEY
 
     endpoint = loopback_endpoint(free_port())
@@ -115,7 +215,7 @@ def test_a_recorder_that_joins_late_has_every_sample_or_a_gap_record_for_it(tmp_
     first_seq = {head: 0, scene: 0}
     publisher_session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
     try:
-        with Publishers(publisher_session, [head, scene], cache_s=0) as publishers:  # a cache of 1 sample a key
+        with Publishers(publisher_session, [head, scene], cache=CacheBudget(0)) as publishers:  # a cache of 1 sample a key
             publishers.put(scene, _live_scene(0, T0_NS, first_seq))
             for seq in range(100):  # nobody listens yet
                 publishers.put(head, pose_payload(seq, T0_NS + seq * 10**7))
@@ -148,8 +248,6 @@ def test_a_recorder_that_joins_a_live_rig_gets_its_whole_history(tmp_path):
     no gap."""
     import threading
 
-    from helpers_mcap import pose_payload
-
     endpoint = loopback_endpoint(free_port())
     keys = [f"teleop/rig0/k{i}/pose" for i in range(5)]
     stop, sent = threading.Event(), [0]
@@ -163,7 +261,7 @@ def test_a_recorder_that_joins_a_live_rig_gets_its_whole_history(tmp_path):
             stop.wait(0.002)
 
     try:
-        with Publishers(publisher_session, keys, cache_s=60) as publishers:
+        with Publishers(publisher_session, keys, cache=CacheBudget(60)) as publishers:
             rig = threading.Thread(target=publish, args=(publishers,), daemon=True)
             rig.start()
             try:  # the rig stops before its publishers go, whatever happens
@@ -190,3 +288,105 @@ def test_a_recorder_that_joins_a_live_rig_gets_its_whole_history(tmp_path):
     for key in keys:
         assert [m.decode().seq for m in messages if m.topic == key] == list(range(sent[0])), key
     assert not file.gaps and file.drops == {} and result.history >= 5 * 500
+
+
+def _recorder_options(tmp_path, endpoint: str) -> RecordOptions:
+    # the recorder listens on a port of its own (not the default 7447 another test may hold)
+    return RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"),
+                         zenoh=ZenohOptions(connect=(endpoint,), listen=(loopback_endpoint(free_port()),)))
+
+
+def test_a_late_recorder_gets_a_camera_streams_whole_cache(tmp_path):
+    """4 s of a 100 kB camera at 30 Hz (12 MB) and of the head's poses put before the recorder
+    existed, then 1 s more: the file holds every frame and pose, byte for byte, once, no gap."""
+    endpoint = loopback_endpoint(free_port())
+    head = "teleop/rig0/head/pose"
+    frames = [p for _, p, _ in camera_stream(5.0)]
+    poses = [pose_payload(i, T0_NS + i * 10**9 // 90) for i in range(450)]
+    early = 120  # frames before the recorder, 4 s
+    publisher_session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+    try:
+        streams = [StreamSize(CAMERA, 30, len(frames[0])), StreamSize(head, 90, max(map(len, poses)))]
+        with Publishers(publisher_session, streams, cache=CacheBudget(10)) as publishers:
+            assert publishers.plans[CAMERA].samples == 300 and not publishers.plans[CAMERA].short
+
+            def put(i: int) -> None:
+                publishers.put(CAMERA, frames[i])
+                for j in range(3 * i, 3 * i + 3):
+                    publishers.put(head, poses[j])
+
+            for i in range(early):  # nobody listens yet: they only go into the caches
+                put(i)
+            written = []
+            with BackgroundRecorder(_recorder_options(tmp_path, endpoint), on_written=lambda s, _: written.append(s)) as recorder:
+                wait_until(lambda: len(written) >= 4 * early, TIMEOUT, "the history")
+                for i in range(early, len(frames)):
+                    put(i)
+                delivery = publishers.finish()
+                # a confirmation can come before the advanced subscriber hands the last frames on (docs/hosts.md)
+                wait_until(lambda: len(written) >= 4 * len(frames), TIMEOUT, "the last frames")
+                result = recorder.finish(TIMEOUT)
+    finally:
+        publisher_session.close()
+    assert delivery.problem() is None and delivery.confirmed == delivery.seen
+    (file,) = result.files
+    messages = list(read_messages(file.path))
+    assert [m.data for m in messages if m.topic == CAMERA] == frames
+    assert [m.data for m in messages if m.topic == head] == poses
+    assert file.drops == {} and not file.gaps and result.history >= 4 * early
+
+
+def test_a_cache_cut_by_the_budget_holds_the_last_frames_and_says_so(tmp_path, capsys):
+    """--cache 10 within 4 MB: the head's poses keep their 10 s (900 x 840 bytes), the camera
+    the rest, 32 frames (not 300), and one line says so; a recorder that joins after 100 frames
+    gets exactly the last 32 of them."""
+    endpoint = loopback_endpoint(free_port())
+    head = "teleop/rig0/head/pose"
+    budget = CacheBudget(10, 4)
+    streams = [StreamSize(CAMERA, 30, 100_000), StreamSize(head, 90, 200)]
+    frames = [camera_payload(i, T0_NS + i * 10**9 // 30) for i in range(100)]
+    held = (budget.bytes - 900 * (200 + SAMPLE_OVERHEAD_BYTES)) // (100_000 + SAMPLE_OVERHEAD_BYTES)
+    assert held == 32
+    publisher_session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+    try:
+        with Publishers(publisher_session, streams, cache=budget, name="teleop camera") as publishers:
+            plan = publishers.plans[CAMERA]
+            assert plan.samples == held and publishers.plans[head].samples == 900 and not publishers.plans[head].short
+            assert capsys.readouterr().err.splitlines() == [
+                "teleop camera: teleop/rig0/camera/head: 100 kB at 30 Hz needs 30.2 MB for 10 s; --cache-mb 4 holds 1.1 s of it"]
+            assert publishers.cache_s == 10  # the poses hold the asked span: a lost recorder is waited for that long
+            for frame in frames:
+                publishers.put(CAMERA, frame)
+            written = []
+            with BackgroundRecorder(_recorder_options(tmp_path, endpoint), on_written=lambda s, _: written.append(s)) as recorder:
+                wait_until(lambda: len(written) >= held, TIMEOUT, "the history")
+                publishers.finish()
+                result = recorder.finish(TIMEOUT)
+    finally:
+        publisher_session.close()
+    (file,) = result.files
+    assert [m.data for m in read_messages(file.path) if m.topic == CAMERA] == frames[-held:]
+
+
+def test_teleop_stream_sizes_each_cache_from_the_recording_and_says_what_does_not_fit(tmp_path, teleop):
+    """A recording with a 100 kB camera beside the poses, streamed with --cache 10s --cache-mb 5:
+    one line names the camera and the span it keeps; the recorder, there from the start, gets
+    every message."""
+    src = tmp_path / "src.mcap"
+    write_recording(src, sorted(small_episode(2.0) + camera_stream(2.0), key=lambda m: m[2]))
+    sent = [(m.topic, m.data) for m in read_messages(src)]
+    endpoint = loopback_endpoint(free_port())
+    written = []
+    options = RecordOptions(out_dir=tmp_path / "rec", split=SplitPolicy("none"), zenoh=ZenohOptions(listen=(endpoint,)))
+    with BackgroundRecorder(options, on_written=lambda s, _: written.append(s)) as recorder:
+        done = teleop("stream", src, "--connect", endpoint, "--wait", "30", "--cache", "10s", "--cache-mb", "5", "--quiet",
+                      timeout=TIMEOUT)
+        wait_until(lambda: len(written) >= len(sent), TIMEOUT, "every message")
+        result = recorder.finish(TIMEOUT)
+    assert done.returncode == 0, done.stderr
+    # the poses at 90 Hz keep their 10 s (5 x 900 samples, ~3.8 MB), the camera what is left
+    (line,) = done.stderr.splitlines()
+    assert line.startswith("teleop stream: teleop/rig0/camera/head: 100 kB at 30 Hz needs 30.2 MB for 10 s; --cache-mb 5 "
+                           "holds ") and line.endswith(" s of it"), line
+    (file,) = result.files
+    assert sorted((m.topic, m.data) for m in read_messages(file.path)) == sorted(sent)
