@@ -16,14 +16,16 @@ sessions really close. Without root, ``ip`` or CAP_SYS_ADMIN these tests skip an
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import threading
 import time
 from collections import Counter
 from pathlib import Path
 
 import netns
 import pytest
-from helpers_mcap import encode, scene_payload, small_episode, write_recording
+from helpers_mcap import camera_stream, encode, scene_payload, small_episode, write_recording
 
 from teleop_aog.recorder.reader import info, read_messages
 
@@ -226,6 +228,96 @@ def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_t
         assert "gaps" not in recorders[0].stdout()
 
 
+def _rss_mb(pid: int) -> float | None:
+    """A process's resident memory (VmRSS), MB; None once it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return None
+
+
+class RssSampler:
+    """Samples the resident memory of some processes every ``period_s`` in a thread, with the
+    seconds since the start: ``samples[name]`` is a list of (t, MB)."""
+
+    def __init__(self, processes: dict[str, netns.Process], period_s: float = 0.25) -> None:
+        for name, process in processes.items():  # `ip netns exec` execs the command: the pid is teleop's own
+            assert b"teleop_aog" in Path(f"/proc/{process.pid}/cmdline").read_bytes(), name
+        self.samples: dict[str, list[tuple[float, float]]] = {name: [] for name in processes}
+        self._pids = {name: p.pid for name, p in processes.items()}
+        self._stop = threading.Event()
+        self._started = time.monotonic()
+        self._thread = threading.Thread(target=self._run, args=(period_s,), daemon=True)
+        self._thread.start()
+
+    def _run(self, period_s: float) -> None:
+        while not self._stop.wait(period_s):
+            for name, pid in self._pids.items():
+                mb = _rss_mb(pid)
+                if mb is not None:
+                    self.samples[name].append((time.monotonic() - self._started, mb))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def between(self, name: str, start: float, end: float = float("inf")) -> list[float]:
+        return [mb for t, mb in self.samples[name] if start <= t <= end]
+
+
+@pytest.mark.slow  # 30 s of data, the outage, the reconnection
+def test_a_camera_stream_beside_the_poses_survives_a_15_s_outage_and_the_recorders_memory_stays_flat(lab, certs, tmp_path):
+    """`teleop stream` of a recording with a camera (100 kB frames at 30 Hz, 3 MB/s) beside the
+    poses, the rig's link down 15 s from mid-episode (past the lease, within the 60 s cache the
+    default 256 MB holds): the recorder's file holds every message of every stream, each seq
+    once, and no gap; the rig exits 0. The recorder's resident memory, sampled all along, grows
+    less than 40 MB over what it was before the outage (it wrote 90 MB of frames, 45 MB of them
+    fetched again after the outage), less than 20 MB by the end."""
+    outage_s = LEASE_S + 5
+    seconds = outage_s + 15
+    site = Site(lab, certs, leaves=("rig", "rec1"))
+    source = tmp_path / "src.mcap"
+    write_recording(source, sorted(small_episode(seconds) + camera_stream(seconds), key=lambda m: m[2]))
+    sent = [(m.topic, m.data) for m in read_messages(source)]
+    camera_mb = sum(len(d) for t, d in sent if t.endswith("/camera/head")) / 1e6
+    recorder = site.recorder("rec1", tmp_path / "rec1")
+    site.wait_recorders_up(1)
+    rig = site.rig(source)
+    memory = RssSampler({"recorder": recorder, "rig": rig})
+    try:
+        netns.wait_for(lambda: _recording_started(tmp_path / "rec1"), TIMEOUT_S, "the recorder writing")
+        time.sleep(4)  # about 5 s into the episode: the recorder's memory has settled
+        down = time.monotonic() - memory._started
+        _outage(site.links["rig"], outage_s)
+        up = time.monotonic() - memory._started
+        rc = rig.wait(TIMEOUT_S * 3)
+        end = time.monotonic() - memory._started
+        assert recorder.stop(TIMEOUT_S) == 0, site.logs()
+    finally:
+        memory.stop()
+    assert rc == 0, site.logs()
+    assert "teleop stream:" not in rig.stderr(), rig.stderr()  # every cache holds its 60 s: no line about the budget
+    assert _unaccounted(tmp_path / "rec1", sent) == [], site.logs()
+    assert Counter(_recorded(tmp_path / "rec1")) == Counter(sent), site.logs()  # every seq of every stream, once
+    for path in (tmp_path / "rec1").glob("*.mcap"):
+        assert info(path).gaps == [] and info(path).drops == 0
+
+    before = memory.between("recorder", down - 3, down)  # the recording under way, before the outage
+    during, after = memory.between("recorder", down, end), memory.between("recorder", end - 2, end)
+    rig_mb = memory.between("rig", 0, end)
+    print(f"\nload average {' '.join(f'{x:.1f}' for x in os.getloadavg())}; recorder RSS, MB: before the outage {min(before):.0f}-{max(before):.0f}, during it and the catching up "
+          f"{min(during):.0f}-{max(during):.0f}, at the end {min(after):.0f}-{max(after):.0f} "
+          f"({len(memory.samples['recorder'])} samples; {camera_mb:.0f} MB of camera frames written, the outage "
+          f"{down:.0f}-{up:.0f} s, the rig done at {end:.0f} s); the rig's RSS {min(rig_mb):.0f}-{max(rig_mb):.0f} MB")
+    assert before and during and after
+    # flat: what it wrote (90 MB) is not kept, nor are the 45 MB of frames the outage held back, fetched again at once
+    assert max(during) - max(before) < 40, memory.samples["recorder"]
+    assert max(after) - max(before) < 20, memory.samples["recorder"]
+
+
 # tail_s: the rig goes on this long after the outage, for the recorder to reconnect and write the gap down
 @pytest.mark.parametrize("outage_s,cache_s,tail_s", [pytest.param(12, 3, 8, id="12s-outage-3s-cache"),
                                                      pytest.param(120, 30, 15, id="120s-outage-30s-cache", marks=pytest.mark.slow)])
@@ -257,10 +349,12 @@ def test_an_outage_longer_than_the_cache_reports_exactly_the_gap(lab, certs, tmp
         in_gaps.setdefault(gap["stream"], set()).update(range(gap["first_seq"], gap["last_seq"] + 1))
     assert in_gaps == missing_seqs  # exactly the gap: no missing sample unreported, none reported twice
     assert sum(g["count"] for g in gaps) == sum(len(s) for s in missing_seqs.values())
-    # the 90 Hz streams lost at least the outage less the cache (cache_s at 120 Hz holds 4/3 x cache_s at 90 Hz),
-    # at most the outage and the reconnection after it
-    for topic, seqs in missing_seqs.items():
-        assert (outage_s - cache_s * 4 / 3 - 1) * 90 <= len(seqs) <= (outage_s + tail_s) * 90, (topic, len(seqs))
+    # the 90 Hz streams and the 1 Hz tf lost at least the outage less the cache (cache_s at each one's own rate,
+    # from the recording), at most the outage and the reconnection after it
+    rates = {topic: 1 if topic.endswith("/tf") else 90 for topic in missing_seqs if topic.endswith(("/pose", "/input", "/tf"))}
+    assert len(rates) == 6, missing_seqs.keys()
+    for topic, hz in rates.items():
+        assert (outage_s - cache_s - 1) * hz <= len(missing_seqs[topic]) <= (outage_s + tail_s) * hz, (topic, len(missing_seqs[topic]))
 
     shown = teleop("info", path, timeout=TIMEOUT_S, check=0)
     for gap in gaps:
