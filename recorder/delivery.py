@@ -8,11 +8,11 @@ publisher detection. Each cache is sized in seconds and bytes (:func:`plan_cache
 (:class:`StreamSize`: its rate and largest payload, :data:`RATE_BOUND_HZ` and a pose's size when
 the caller cannot tell) keeps ``ceil(rate x --cache)`` samples, all of them within one memory
 budget (:class:`CacheBudget`, ``--cache-mb``); when they do not fit, the largest streams keep a
-shorter span and the publisher says so. A recorder's advanced subscriber (:func:`subscribe`) fetches again what it missed
-(periodic queries, :data:`RECOVERY`: a heartbeat-driven recovery stalled at full speed),
-so a link outage shorter than the cache span loses nothing; a recorder that joins late fetches
-the caches' history itself (:func:`fetch_history`); what it cannot fetch is a gap in the
-stream's ``seq``, which the recorder writes down (``teleop.Gap``).
+shorter span and the publisher says so. A recorder's advanced subscriber (:func:`subscribe`)
+fetches again what it missed (periodic queries, :data:`RECOVERY`: a heartbeat-driven recovery
+stalled at full speed), so a link outage shorter than the cache span loses nothing; a recorder
+that joins late fetches the caches' history itself (:func:`fetch_history`); what it cannot fetch
+is a gap in the stream's ``seq``, which the recorder writes down (``teleop.Gap``).
 
 Matching: an advanced publisher has no matching status in zenoh-python 1.10, so each key also
 gets a plain publisher that never puts: its status says whether any subscriber, advanced or
@@ -20,7 +20,8 @@ plain (a user's own node), listens.
 
 Recorders: each one holds a liveliness token ``teleop/_recorder/alive/<id>``, answers the
 end-of-data query on ``teleop/_recorder/sync`` with its id from the thread that delivers its
-samples (so the reply comes after every sample sent before the query), and says
+samples (so the reply comes after every sample sent before the query; not quite for samples
+larger than a zenoh batch, docs/hosts.md "Known limits"), and says
 ``teleop/_recorder/done/<id>`` when it stops on its own: at a limit of its own (it has what it
 wanted) or because it could not go on (a full disk). :meth:`Publishers.finish` returns which of the recorders seen during the session
 confirmed the end of the data.
@@ -47,8 +48,9 @@ RATE_BOUND_HZ = 120
 SMALL_PAYLOAD_BYTES = 256
 #: A teleop.SceneInfo with a live rig's ``episode_start`` (1.3 kB in the fixtures' recordings).
 SCENE_PAYLOAD_BYTES = 2048
-#: What zenoh keeps besides the payload for each cached sample, bytes (its key, timestamp,
-#: source and encoding; bench/net.py measured 390-620, docs/hosts.md "Figures").
+#: What zenoh keeps besides the payload for each cached sample, bytes, with a margin (its key,
+#: timestamp, source and encoding: 152-313 measured by bench/net.py, 390-620 by a bare zenoh
+#: publisher; docs/hosts.md "Figures").
 SAMPLE_OVERHEAD_BYTES = 640
 #: Seconds of samples each publisher keeps for recorders that missed them. Also how long a
 #: finishing publisher waits for a recorder it lost (:meth:`Publishers.finish`).

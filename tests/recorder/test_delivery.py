@@ -323,7 +323,7 @@ def test_a_late_recorder_gets_a_camera_streams_whole_cache(tmp_path):
                 for i in range(early, len(frames)):
                     put(i)
                 delivery = publishers.finish()
-                # a confirmation can come before the advanced subscriber hands the last frames on (docs/hosts.md)
+                # a confirmation can come before the last frames are handed on (docs/hosts.md "Known limits")
                 wait_until(lambda: len(written) >= 4 * len(frames), TIMEOUT, "the last frames")
                 result = recorder.finish(TIMEOUT)
     finally:
