@@ -234,12 +234,24 @@ def _span(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds >= 10 else f"{seconds:.2g} s"
 
 
-def describe_short(plan: CachePlan, budget: CacheBudget) -> str:
-    """The line a publisher prints for a cache that holds less than ``--cache``, e.g.
-    ``teleop/rig0/camera/head: 133 kB at 30 Hz needs 240 MB for 60 s; --cache-mb 256 holds 42 s of it``."""
-    s = plan.stream
-    return (f"{s.key}: {_amount(s.payload_bytes, 'B')} at {s.rate_hz:.3g} Hz needs {_amount(plan.needed_bytes, 'B')} "
-            f"for {budget.seconds:g} s; --cache-mb {budget.mb:g} holds {_span(plan.seconds)} of it")
+def describe_short(plans: list[CachePlan], budget: CacheBudget) -> str | None:
+    """The one line a publisher prints when caches hold less than ``--cache`` (None when none
+    does), e.g. ``teleop/rig0/camera/head: 133 kB at 30 Hz needs 241 MB for 60 s; --cache-mb 256
+    holds 48 s of it``; several such streams are listed in the one line."""
+    short = [p for p in plans if p.short]
+    if not short:
+        return None
+
+    def need(p: CachePlan) -> str:
+        s = p.stream
+        rate = f"{s.rate_hz:.0f}" if s.rate_hz >= 100 else f"{s.rate_hz:.3g}"
+        return f"{_amount(s.payload_bytes, 'B')} at {rate} Hz needs {_amount(p.needed_bytes, 'B')}"
+
+    if len(short) == 1:
+        (p,) = short
+        return f"{p.stream.key}: {need(p)} for {budget.seconds:g} s; --cache-mb {budget.mb:g} holds {_span(p.seconds)} of it"
+    each = "; ".join(f"{p.stream.key}: {need(p)}, holds {_span(p.seconds)}" for p in short)
+    return f"--cache-mb {budget.mb:g} holds less than {budget.seconds:g} s of {len(short)} streams: {each}"
 
 
 @dataclass
@@ -288,7 +300,7 @@ class Publishers:
     name : str
         What its lines on stderr start with (``teleop stream``).
 
-    A stream whose cache holds less than ``cache.seconds`` is said on stderr, once, at
+    Streams whose caches hold less than ``cache.seconds`` are said on stderr in one line at
     ``__enter__`` (:func:`describe_short`); :attr:`plans` are the caches, :attr:`cache_s` the
     span they hold (``cache.seconds``, or the longest a shortened cache holds when all are).
     """
@@ -321,9 +333,9 @@ class Publishers:
         import zenoh
         from zenoh.ext import CacheConfig, declare_advanced_publisher
 
-        for plan in self.plans.values():
-            if plan.short:
-                print(f"{self._name}: {describe_short(plan, self.budget)}", file=sys.stderr, flush=True)
+        short = describe_short(list(self.plans.values()), self.budget)
+        if short:
+            print(f"{self._name}: {short}", file=sys.stderr, flush=True)
 
         liveliness = self._session.liveliness()
         self._declared.append(liveliness.declare_subscriber(f"{RECORDER_ALIVE}/*", self._on_recorder, history=True))

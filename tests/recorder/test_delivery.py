@@ -67,8 +67,9 @@ def test_the_largest_stream_gets_a_shorter_span_not_the_poses():
     assert cam.short and cam.wanted == 1800 and cam.samples == left // camera.sample_bytes == 1432
     assert sum(p.bytes for p in plans) <= budget.bytes
     assert round(cam.seconds, 1) == 47.7
-    assert describe_short(cam, budget) == \
+    assert describe_short(plans, budget) == \
         "teleop/rig0/camera/head: 133 kB at 30 Hz needs 241 MB for 60 s; --cache-mb 256 holds 48 s of it"
+    assert describe_short(plans[:8], budget) is None
 
 
 def test_two_cameras_share_what_the_poses_leave_equally():
@@ -87,6 +88,9 @@ def test_a_budget_too_small_for_the_poses_cuts_them_too_but_keeps_one_sample():
     plans = plan_caches([bounded(k) for k in RIG_KEYS[:5]], CacheBudget(60, 1))  # 1 MB for 32 MB of poses
     assert all(p.short for p in plans) and len({p.samples for p in plans}) == 1
     assert sum(p.bytes for p in plans) <= 1e6
+    assert describe_short(plans[:2], CacheBudget(60, 1)) == (  # several streams cut: still one line
+        "--cache-mb 1 holds less than 60 s of 2 streams: teleop/rig0/head/pose: 256 B at 120 Hz needs 6.45 MB, holds 1.9 s; "
+        "teleop/rig0/left/pose: 256 B at 120 Hz needs 6.45 MB, holds 1.9 s")
     assert plan_caches([StreamSize(CAMERA, 30, 10**7)], CacheBudget(60, 1))[0].samples == 1  # one frame over the budget
 
 
