@@ -10,8 +10,8 @@ files in name order, back to back (the pause between two files is not replayed).
 Publishing goes through :class:`recorder.delivery.Publishers` (advanced publishers with a
 cache of ``cache.seconds`` seconds within ``cache.mb`` MB, so a recorder that lost the link
 fetches again what it missed). Each topic's cache is sized from the recording (one pass over
-its messages before sending, :func:`stream_sizes`): its largest payload, and its rate as the
-most messages it has in any second of log time, times ``rate``.
+its messages before sending, :func:`stream_sizes`): its largest payload, and its rate in its
+busiest second of log time, times ``rate``.
 Nothing is sent before a subscriber matches: the engine waits with a timeout, and then gives
 the other keys a moment to match too (a subscriber on ``teleop/**`` matches them all at once;
 one on a few keys never matches the others). At the end every recorder seen is asked to
@@ -202,8 +202,6 @@ def _summary_topics(path: Path) -> list[str] | None:
         return None
     counts = summary.statistics.channel_message_counts
     return [summary.channels[cid].topic for cid in sorted(summary.channels) if counts.get(cid, 0) > 0]
-
-
 
 
 def stream_sizes(paths: tuple[Path, ...], topics: list[str], rate: float) -> list[StreamSize]:

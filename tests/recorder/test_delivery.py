@@ -94,6 +94,22 @@ def test_a_budget_too_small_for_the_poses_cuts_them_too_but_keeps_one_sample():
     assert plan_caches([StreamSize(CAMERA, 30, 10**7)], CacheBudget(60, 1))[0].samples == 1  # one frame over the budget
 
 
+def test_teleop_streams_sizes_come_from_the_recording(tmp_path):
+    """Each topic's largest payload, and its rate in its busiest second (x --rate; --rate 0 the
+    recording's own): the 90 Hz poses, the 30 Hz camera, the 1 Hz tf, the sporadic events at
+    the 1 Hz floor."""
+    from teleop_aog.recorder.stream import stream_sizes
+
+    src = tmp_path / "src.mcap"
+    messages = sorted(small_episode(3.0) + camera_stream(3.0), key=lambda m: m[2])
+    write_recording(src, messages)
+    topics = ["teleop/rig0/head/pose", CAMERA, "teleop/rig0/tf", "teleop/rig0/events"]
+    largest = [max(len(p) for k, p, _ in messages if k == t) for t in topics]
+    assert stream_sizes((src,), topics, 1.0) == [StreamSize(t, hz, n) for t, hz, n in zip(topics, (90, 30, 1, 1), largest)]
+    assert stream_sizes((src,), topics, 0.0) == stream_sizes((src,), topics, 1.0)
+    assert [s.rate_hz for s in stream_sizes((src, src), topics, 2.5)] == [225, 75, 2.5, 2.5]
+
+
 @pytest.mark.parametrize("text,seconds", [("60", 60.0), ("60s", 60.0), (" 7.5 s", 7.5), ("0", 0.0), ("2S", 2.0)])
 def test_cache_takes_seconds_with_or_without_an_s(text, seconds):
     import argparse
