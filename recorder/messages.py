@@ -5,8 +5,9 @@ Every reader and writer of teleop messages goes through this module: the recorde
 and the publishers in ``fixtures/``. Nobody else parses a key or a payload.
 
 Keys (docs/design.md "Wire and record format"): ``teleop/<rig>/<part>/<kind>`` for the 90 Hz
-streams (part ``head``, ``left`` or ``right``; kind ``pose`` or ``input``) and
-``teleop/<rig>/<kind>`` for ``events``, ``scene`` and ``tf``; the recorder's own records are
+streams (part ``head``, ``left`` or ``right``; kind ``pose`` or ``input``),
+``teleop/<rig>/camera/<name>/image`` for a rig's camera (part ``camera/<name>``, kind
+``image``: :func:`camera_key`) and ``teleop/<rig>/<kind>`` for ``events``, ``scene`` and ``tf``; the recorder's own records are
 under ``teleop/_recorder/`` (``events``, and ``gaps``: :class:`Gap`). A payload that fails its
 schema is recorded on ``_invalid/<key>``.
 
@@ -53,6 +54,7 @@ SCHEMA_BY_KIND = {
     "scene": "teleop.SceneInfo",
     "tf": "foxglove.FrameTransform",
     "gaps": "teleop.Gap",
+    "image": "foxglove.CompressedImage",
 }
 
 
@@ -61,8 +63,8 @@ SCHEMA_BY_KIND = {
 
 class StreamKey(NamedTuple):
     """A parsed ``teleop/...`` key: ``rig``, ``part`` (None for rig-wide streams) and ``kind``
-    (the last segment: ``pose``, ``input``, ``events``, ``scene``, ``tf``, or another word for
-    a stream without a schema)."""
+    (the last segment: ``pose``, ``input``, ``events``, ``scene``, ``tf``, ``image``, or another
+    word for a stream without a schema)."""
 
     rig: str
     part: str | None
@@ -91,6 +93,11 @@ def parse_key(key: str) -> StreamKey | None:
 def stream_key(rig: str, kind: str, part: str | None = None) -> str:
     """The key of a rig's stream: ``stream_key("rig0", "pose", "left")`` -> ``teleop/rig0/left/pose``."""
     return f"teleop/{rig}/{part}/{kind}" if part else f"teleop/{rig}/{kind}"
+
+
+def camera_key(rig: str, name: str) -> str:
+    """The key of a rig's camera ``name``: ``camera_key("rig0", "head")`` -> ``teleop/rig0/camera/head/image``."""
+    return stream_key(rig, "image", f"camera/{name}")
 
 
 def schema_name_for_key(key: str) -> str | None:
@@ -349,7 +356,18 @@ class Gap(Struct, **_STRUCT):
     seq: Count | UnsetType = UNSET
 
 
-TeleopMessage = PoseInFrame | FrameTransform | ControllerInput | Event | SceneInfo | Gap
+class CompressedImage(Struct, **_STRUCT):
+    """``foxglove.CompressedImage``: one camera picture, ``data`` its bytes in base64 (as the
+    schema has it: JSON carries no bytes), ``format`` ``jpeg`` from ``teleop camera``."""
+
+    timestamp: FoxgloveTime
+    frame_id: str
+    data: str
+    format: str
+    seq: Count | UnsetType = UNSET
+
+
+TeleopMessage = PoseInFrame | FrameTransform | ControllerInput | Event | SceneInfo | Gap | CompressedImage
 MESSAGE_TYPES: dict[str, type] = {
     "foxglove.PoseInFrame": PoseInFrame,
     "foxglove.FrameTransform": FrameTransform,
@@ -357,6 +375,7 @@ MESSAGE_TYPES: dict[str, type] = {
     "teleop.Event": Event,
     "teleop.SceneInfo": SceneInfo,
     "teleop.Gap": Gap,
+    "foxglove.CompressedImage": CompressedImage,
 }
 
 

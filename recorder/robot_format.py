@@ -47,7 +47,8 @@ _POSE = {"title": "foxglove.Pose", "type": "object", "properties": {
                     "properties": {k: {"type": "number"} for k in "xyzw"}}}}
 _FOXGLOVE = "Foxglove's published {} field definitions (foxglove-sdk schemas/jsonschema)"
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
-#: The schemas this module adds (the project's own recorder schemas give the poses and tf).
+#: The schemas this module adds (the recorder's own, ``recorder/schemas/``, give the poses, tf and
+#: images: ``foxglove.CompressedImage`` is one file for a rig's cameras and a replay's).
 SCHEMAS = {
     "teleop.JointState": {
         "title": "teleop.JointState",
@@ -64,11 +65,6 @@ SCHEMAS = {
         "properties": {"timestamp": _TIME, "start": _TIME, "end": _TIME, "label": {"type": "string"},
                        "index": {"type": "integer", "minimum": 0}},
         "required": ["timestamp", "start", "end", "label", "index"]},
-    "foxglove.CompressedImage": {
-        "title": "foxglove.CompressedImage", "description": "A compressed image",
-        "$comment": _FOXGLOVE.format("foxglove.CompressedImage"), "type": "object",
-        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
-                       "data": {"type": "string", "contentEncoding": "base64"}, "format": {"type": "string"}}},
     "foxglove.CameraCalibration": {
         "title": "foxglove.CameraCalibration", "description": "Camera calibration parameters",
         "$comment": _FOXGLOVE.format("foxglove.CameraCalibration"), "type": "object",

@@ -1,8 +1,8 @@
 """The JSON Schemas: the files, their bytes, and the full validation of a payload.
 
 The JSON Schema files live in ``recorder/schemas/<name>.json`` (docs/design.md "Wire and record
-format"): Foxglove's published ``foxglove.PoseInFrame`` and ``foxglove.FrameTransform`` (plus
-the optional teleop-aog ``seq`` property), and the project's ``teleop.ControllerInput``,
+format"): Foxglove's published ``foxglove.PoseInFrame``, ``foxglove.FrameTransform`` and
+``foxglove.CompressedImage`` (each plus the optional teleop-aog ``seq`` property), and the project's ``teleop.ControllerInput``,
 ``teleop.Event`` and ``teleop.SceneInfo``, and ``teleop.Gap``, the recorder's own record of
 samples it could not recover. The bytes of each file are what goes into every
 MCAP file as the schema record (encoding ``jsonschema``).
@@ -31,8 +31,8 @@ import jsonschema
 
 from teleop_aog.recorder.errors import RecorderError
 
-SCHEMA_NAMES = ("foxglove.FrameTransform", "foxglove.PoseInFrame", "teleop.ControllerInput", "teleop.Event",
-                "teleop.Gap", "teleop.SceneInfo")
+SCHEMA_NAMES = ("foxglove.CompressedImage", "foxglove.FrameTransform", "foxglove.PoseInFrame", "teleop.ControllerInput",
+                "teleop.Event", "teleop.Gap", "teleop.SceneInfo")
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 

@@ -47,7 +47,6 @@ line up with its rerun recording by ``sim_time``.
 from __future__ import annotations
 
 import base64
-import io
 import json
 import time
 from dataclasses import dataclass, field
@@ -72,6 +71,7 @@ from teleop_aog.recorder.robot_format import (
 )
 from teleop_aog.replay.errors import ReplayError
 from teleop_aog.robot.camera import CameraConfig
+from teleop_aog.utils.jpeg import encode_jpeg
 
 JPEG_QUALITY = 90
 
@@ -85,12 +85,8 @@ def _pose(position, quat) -> dict:
 
 
 def jpeg(image: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
-    """``image`` (H, W, 3) uint8 RGB as JPEG bytes (Pillow)."""
-    from PIL import Image
-
-    out = io.BytesIO()
-    Image.fromarray(image).save(out, format="JPEG", quality=quality)
-    return out.getvalue()
+    """``image`` (H, W, 3) uint8 RGB as JPEG bytes (:func:`utils.jpeg.encode_jpeg`)."""
+    return encode_jpeg(image, quality)
 
 
 def optical_pose(eye, target, up) -> tuple[np.ndarray, np.ndarray]:
