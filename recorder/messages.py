@@ -28,6 +28,7 @@ and :class:`Time`.
 
 from __future__ import annotations
 
+import base64
 import json
 from typing import Annotated, Any, Literal, NamedTuple
 
@@ -365,6 +366,11 @@ class CompressedImage(Struct, **_STRUCT):
     data: str
     format: str
     seq: Count | UnsetType = UNSET
+
+    def __post_init__(self) -> None:
+        # The schema's contentEncoding: the verdict's fastjsonschema checks it with Python's
+        # lenient b64decode, so the typed decoder does the same (a ValueError refuses).
+        base64.b64decode(self.data)
 
 
 TeleopMessage = PoseInFrame | FrameTransform | ControllerInput | Event | SceneInfo | Gap | CompressedImage

@@ -97,6 +97,7 @@ class CameraResult:
     width: int = 0
     height: int = 0
     passthrough: bool = False
+    quality: int = DEFAULT_QUALITY
     published: int = 0
     dropped_camera: int = 0
     dropped_encoder: int = 0
@@ -120,7 +121,7 @@ class CameraResult:
         how = "interrupted after" if self.interrupted else "published"
         span = (self.last_ns - self.first_ns) / NS if self.published > 1 else 0.0
         rate = f" = {(self.published - 1) / span:.1f} fps" if span > 0 else ""
-        kind = "the camera's own JPEG" if self.passthrough else "JPEG"
+        kind = "JPEG as the source gave it" if self.passthrough else f"JPEG at quality {self.quality}"
         confirmed = f"; all received by {len(self.delivery.confirmed)} recorder(s)" if self.delivery.confirmed else ""
         lines = [f"{self.key}: {how} {self.published} frames ({self.width}x{self.height} {kind}) "
                  f"spanning {span:.2f} s{rate}{confirmed}",
@@ -136,10 +137,7 @@ def parse_size(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if m is None or not all(0 < int(v) <= 16384 for v in m.groups()):
         raise RigError(f"--size {text}: expected WIDTHxHEIGHT in pixels, such as 640x480")
-    width, height = int(m.group(1)), int(m.group(2))
-    if width % 2 or height % 2:
-        raise RigError(f"--size {text}: width and height must be even (JPEG's 4:2:0 chroma)")
-    return width, height
+    return int(m.group(1)), int(m.group(2))
 
 
 def parse_option(text: str) -> tuple[str, str]:
@@ -370,7 +368,8 @@ def run(options: CameraOptions, *, stop: threading.Event | None = None, session=
     validate_options(options)
     stop = stop or threading.Event()
     container, stream = open_source(options)
-    result = CameraResult(key=options.key, source=options.source, endless=container.duration is None)
+    result = CameraResult(key=options.key, source=options.source, quality=options.quality,
+                          endless=container.duration is None)
     own_session, capture = session is None, None
     try:
         if own_session:

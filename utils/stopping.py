@@ -1,7 +1,7 @@
 """How a long-running verb is stopped: SIGINT (Ctrl-C), SIGTERM (a supervisor) and SIGHUP (an
 SSH session that went away) all mean "finish and exit".
 
-:class:`StopSignals` is what ``record``, ``stream``, ``synth --publish`` and
+:class:`StopSignals` is what ``record``, ``stream``, ``synth --publish``, ``camera`` and
 ``inspect --serve`` run under. The first of those signals sets :attr:`StopSignals.event`, which
 the verb's engine watches: files are finished (summary and index), zenoh sessions closed,
 child processes stopped and reaped. One line on stderr says what stopped it. A second signal
@@ -16,8 +16,8 @@ the process does it itself: one line saying so, the stacks of every thread (wher
 stuck, for the bug report), then the signal's default action.
 
 Exit codes (docs/cli.md "Exit codes and stopping"): 0 when the verb finished its job, or when it is one that runs
-until stopped (``record`` without ``--duration``/``--episodes``, ``stream --loop``,
-``inspect --serve``) and was stopped; 128 + the signal's number (130 SIGINT, 143 SIGTERM,
+until stopped (``record`` without ``--duration``/``--episodes``, ``stream --loop``, ``camera`` on a device
+or a generated source, ``inspect --serve``) and was stopped; 128 + the signal's number (130 SIGINT, 143 SIGTERM,
 129 SIGHUP) when a job with an end of its own was cut short; killed by that signal (the shell
 shows the same 128 + N) after a second signal.
 """

@@ -205,6 +205,46 @@ def test_synth_publish(zenoh_session, zenoh_endpoint, signum, teleop):
 
 
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_camera(zenoh_session, zenoh_endpoint, signum, teleop):
+    got = []
+    sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
+    try:  # a generated source runs until stopped, as a camera does
+        proc = teleop.popen("camera", "testsrc2=size=320x240:rate=30", "--format", "lavfi", "--connect", zenoh_endpoint,
+                            "--quiet", start_new_session=True)
+        wait_until(lambda: len(got) > 10, START_TIMEOUT_S, "published frames")
+        code, stdout, stderr, took = _stop(proc, signum)
+    finally:
+        sub.undeclare()
+    assert code == 0 and took < EXIT_WITHIN_S, (code, took, stderr)
+    _assert_clean(stderr, "camera", signum)
+    assert stdout.startswith("teleop/xr/camera/head/image: interrupted after ")
+
+
+def test_a_camera_cut_short_in_a_file_exits_128_plus_n(tmp_path, zenoh_session, zenoh_endpoint, teleop):
+    import av
+    import numpy as np
+
+    clip = tmp_path / "clip.mkv"
+    with av.open(str(clip), "w") as container:  # 20 s of one grey picture
+        stream = container.add_stream("mjpeg", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuvj420p"
+        for _ in range(200):
+            for packet in stream.encode(av.VideoFrame.from_ndarray(np.full((48, 64, 3), 128, np.uint8), format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    got = []
+    sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(1))
+    try:
+        proc = teleop.popen("camera", str(clip), "--connect", zenoh_endpoint, "--quiet", start_new_session=True)
+        wait_until(lambda: len(got) > 5, START_TIMEOUT_S, "published frames")
+        code, _, stderr, took = _stop(proc, signal.SIGTERM)
+    finally:
+        sub.undeclare()
+    assert code == 128 + signal.SIGTERM and took < EXIT_WITHIN_S, (code, stderr)
+
+
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
 def test_router(signum, teleop):
     from teleop_aog.utils.ports import free_port
 

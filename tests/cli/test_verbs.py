@@ -13,6 +13,7 @@ VERBS = sorted(p.stem for p in Path(teleop_aog.verbs.__file__).parent.glob("*.py
 
 #: One bad input per verb, and a word of the line it gives.
 BAD = {
+    "camera": (("missing.mp4",), "missing.mp4: cannot open as a camera or video"),
     "certs": (("--days", "0", "--dir", "d"), "--days 0: must be at least 1"),
     "demo": (("--demos", "0", "--out", "d"), "--demos must be at least 1"),
     "export": (("missing.mcap", "--format", "rosbag2", "--out", "d"), "missing.mcap: no such file"),

@@ -5,7 +5,7 @@ recorder and of every reader. They must be *sound*: a payload they accept is val
 JSON Schema and decodes to what ``json.loads`` reads. And :func:`decode` must be *complete*:
 every payload the schema accepts decodes (through the lenient path where the typed decoder
 refuses it), except numbers that overflow a float64. Seeded random mutations of valid payloads
-and hand-picked traps hunt for counterexamples on all five schemas.
+and hand-picked traps hunt for counterexamples on every schema.
 """
 
 import json
@@ -32,8 +32,8 @@ from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import FAST_DECODE, MESSAGE_TYPES, InvalidMessage, decode, parse_key
 from teleop_aog.recorder.writer import EpisodeWriter, WriterConfig
 
-POSE, INPUT, TF, EVENT, SCENE, GAP = ("foxglove.PoseInFrame", "teleop.ControllerInput", "foxglove.FrameTransform",
-                                      "teleop.Event", "teleop.SceneInfo", "teleop.Gap")
+POSE, INPUT, TF, EVENT, SCENE, GAP, IMAGE = ("foxglove.PoseInFrame", "teleop.ControllerInput", "foxglove.FrameTransform",
+                                             "teleop.Event", "teleop.SceneInfo", "teleop.Gap", "foxglove.CompressedImage")
 FIXTURE = "fixtures/recordings/towel/F_000.mcap"
 
 SEEDS = {
@@ -59,6 +59,11 @@ SEEDS = {
     GAP: [encode({"timestamp": {"sec": 1700000020, "nsec": 5}, "stream": "teleop/rig0/head/pose", "first_seq": 901,
                   "last_seq": 2250, "count": 1350, "start": {"sec": 1700000005, "nsec": 0},
                   "end": {"sec": 1700000020, "nsec": 1}, "seq": 0})],
+    IMAGE: [
+        b'{"timestamp":{"sec":1700000000,"nsec":33333333},"frame_id":"head_optical","data":"/9j/4AAQSkZJRgABAQ==",'
+        b'"format":"jpeg","seq":3}',
+        b'{"timestamp":{"sec":0,"nsec":0},"frame_id":"","data":"","format":"png"}',  # no seq: optional
+    ],
 }
 
 # tokens a mutation puts in place of a number, a literal or a string
@@ -158,7 +163,7 @@ def test_random_mutations_are_sound_and_complete(name):
 
 
 def test_every_fixture_message_takes_the_typed_decoder():
-    seen = dict.fromkeys(set(MESSAGE_TYPES) - {GAP}, 0)  # only a live recorder writes gaps
+    seen = dict.fromkeys(set(MESSAGE_TYPES) - {GAP, IMAGE}, 0)  # only a live recorder writes gaps; no camera
     for m in reader.read_messages(FIXTURE):
         if m.schema_name is not None:
             assert _typed(m.schema_name, m.data) is not None, m.data
@@ -278,7 +283,8 @@ def test_stamps_in_ns_and_past_mcap_times():
         ("teleop/rig0/events", ("rig0", None, "events"), EVENT),
         ("teleop/rig0/scene", ("rig0", None, "scene"), SCENE),
         ("teleop/rig0/tf", ("rig0", None, "tf"), TF),
-        ("teleop/rig0/camera/image", ("rig0", "camera", "image"), None),
+        ("teleop/rig0/camera/head/image", ("rig0", "camera/head", "image"), IMAGE),
+        ("teleop/rig0/camera/depth", ("rig0", "camera", "depth"), None),
         ("other/rig0/head/pose", None, None),
         ("_invalid/teleop/rig0/head/pose", None, None),
         ("teleop//head/pose", None, None),
