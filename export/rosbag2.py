@@ -21,6 +21,7 @@ key                                topic                              type
 ``teleop/<rig>/<part>/pose``       ``/teleop/<rig>/<part>/pose``      geometry_msgs/msg/PoseStamped
 ``teleop/<rig>/<hand>/input``      ``/teleop/<rig>/<hand>/joy``       sensor_msgs/msg/Joy
 ``teleop/<rig>/tf``                ``/tf_static`` (or ``/tf``)        tf2_msgs/msg/TFMessage
+``teleop/<rig>/camera/<n>/image``  ``/teleop/<rig>/camera/<n>/image``  sensor_msgs/msg/CompressedImage
 ``teleop/<rig>/events``            ``/teleop/<rig>/events``           std_msgs/msg/String (JSON)
 ``teleop/<rig>/scene``             ``/teleop/<rig>/scene``            std_msgs/msg/String (JSON)
 ``teleop/_recorder/<kind>``        ``/teleop/_recorder/<kind>``       std_msgs/msg/String (JSON)
@@ -29,7 +30,8 @@ key                                topic                              type
 Every message is written at its recorded log time; a header's stamp is the message's own
 ``timestamp`` (the rig's clock), or the log time where a pose has none. ``Joy.axes`` is
 ``[trigger, grip, thumbstick.x, thumbstick.y]`` and ``Joy.buttons`` is ``[a, b, x, y,
-thumbstick, menu]`` (1 pressed), its ``frame_id`` the hand. The transforms go on ``/tf_static``
+thumbstick, menu]`` (1 pressed), its ``frame_id`` the hand. A camera's picture (``teleop
+camera``) keeps its JPEG bytes, ``format`` and ``frame_id``. The transforms go on ``/tf_static``
 (one message, latched: transient-local durability) when each parent/child pair keeps one value
 through the file, which the rig's calibration does, else every message on ``/tf``. JSON
 messages are the recorded payloads verbatim. Payloads that fail their schema and
@@ -128,6 +130,7 @@ class _Builder:
         self.Joy = t[JOY]
         self.TFMessage = t[TF]
         self.String = t[STRING]
+        self.CompressedImage = t[COMPRESSED_IMAGE]
 
     def header(self, stamp_ns: int, frame_id: str):
         return self.Header(stamp=self.Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000),
@@ -155,6 +158,15 @@ class _Builder:
             header=self.header(stamp, m.parent_frame_id), child_frame_id=m.child_frame_id,
             transform=self.Transform(translation=self.Vec(x=t.x, y=t.y, z=t.z),
                                      rotation=self.Quat(x=r.x, y=r.y, z=r.z, w=r.w)))
+
+    def image(self, m, log_time_ns: int):
+        import base64
+
+        import numpy as np
+
+        stamp = m.timestamp.ns if m.timestamp.ns is not None else log_time_ns
+        return self.CompressedImage(header=self.header(stamp, m.frame_id), format=m.format,
+                                    data=np.frombuffer(base64.b64decode(m.data), dtype=np.uint8))
 
     def string(self, payload: bytes):
         return self.String(data=payload.decode("utf-8"))
@@ -254,6 +266,8 @@ def write_bag(path: str | Path, bag: str | Path, progress: Callable[[str], None]
                 write(ros_topic(m.topic, kind), POSE, m.log_time_ns, build.pose(d, m.log_time_ns))
             elif kind == "input":
                 write(ros_topic(m.topic, kind), JOY, m.log_time_ns, build.joy(d))
+            elif kind == "image":
+                write(ros_topic(m.topic, kind), COMPRESSED_IMAGE, m.log_time_ns, build.image(d, m.log_time_ns))
             elif kind == "tf":
                 if not summary.static_tf:
                     write("/tf", TF, m.log_time_ns, build.TFMessage(transforms=[build.transform(d, m.log_time_ns)]))

@@ -6,7 +6,9 @@ sheet, package data, nothing from a CDN), served with its WebSocket on one origi
 streams (:mod:`.bridge`: poses in ``vr_world`` = WebXR ``local-floor``, ``ControllerInput``,
 events, SceneInfo and tf, one ``seq`` per stream); the page's messages (:mod:`.protocol`);
 the headset-to-host clock offset (:mod:`.clock`); the table calibration from three touched
-corners (:mod:`.calibration`); the self-signed HTTPS certificate for Wi-Fi (:mod:`.tls`).
+corners (:mod:`.calibration`); the self-signed HTTPS certificate for Wi-Fi (:mod:`.tls`); a
+camera beside the headset, published as JPEG ``foxglove.CompressedImage`` on the rig's clock
+(:mod:`.camera`, ``teleop camera``).
 
 docs/xr.md is the user's guide and the page protocol's reference. Imports recorder (the wire
 format, sessions, delivery) and utils; records nothing itself.

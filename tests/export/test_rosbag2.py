@@ -4,6 +4,7 @@ equal its source (read with recorder.reader): positions, orientations, stamps, f
 
 from __future__ import annotations
 
+import base64
 import json
 from pathlib import Path
 
@@ -166,6 +167,28 @@ def test_a_moving_transform_goes_on_tf_message_by_message(tmp_path):
     expected = _expected(tmp_path / "moving.mcap")
     assert "/tf_static" not in got and len(got["/tf"]) == 5
     assert got == expected
+
+
+def test_a_camera_goes_in_as_compressed_images_byte_for_byte(tmp_path):
+    from teleop_aog.utils.jpeg import encode_jpeg
+
+    key = f"teleop/{RIG}/camera/head/image"
+    jpegs = [encode_jpeg(np.full((24, 32, 3), 40 * i, np.uint8), 80) for i in range(5)]
+    msgs = small_episode(1.0) + [
+        (key, {"timestamp": {"sec": T0_NS // 10**9, "nsec": i * 100_000_000}, "frame_id": "head_optical",
+               "data": base64.b64encode(j).decode(), "format": "jpeg", "seq": i}, T0_NS + i * 100_000_000 + 7)
+        for i, j in enumerate(jpegs)]
+    write_recording(tmp_path / "camera.mcap", sorted(msgs, key=lambda m: m[2]))
+    write_bag(tmp_path / "camera.mcap", tmp_path / "bag")
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "bag"]) as reader:
+        (conn,) = [c for c in reader.connections if c.topic == f"/{key}"]
+        assert conn.msgtype == "sensor_msgs/msg/CompressedImage"
+        got = [(t, reader.deserialize(raw, conn.msgtype)) for _, t, raw in reader.messages(connections=[conn])]
+    assert [bytes(m.data) for _, m in got] == jpegs
+    assert [(t, _ns(m.header.stamp), m.header.frame_id, m.format) for t, m in got] == [
+        (T0_NS + i * 100_000_000 + 7, T0_NS // 10**9 * 10**9 + i * 100_000_000, "head_optical", "jpeg") for i in range(5)]
 
 
 def test_a_directory_keeps_its_tree_one_bag_per_file(tmp_path, capsys):
