@@ -26,7 +26,8 @@ Nothing is lost silently: frames the source skipped (a stamp more than 1.5 frame
 the previous one) are counted as the camera's drops; the frames between the source and the
 encoder wait in a queue of :data:`QUEUE_FRAMES` and the oldest is dropped, and counted, when
 the encoder and the link fall behind, so a slow recorder never stalls the camera; frames above
-``--fps`` are skipped and counted apart (asked for, not lost).
+``--fps`` (from a source whose own rate is above it) are skipped and counted apart (asked
+for, not lost).
 """
 
 from __future__ import annotations
@@ -241,6 +242,9 @@ class _Capture:
         rate = stream.average_rate or stream.guessed_rate
         self.period_ns = int(NS / rate) if rate else None
         self.fps_period_ns = NS / options.fps
+        # A source at --fps or below is not thinned: a camera whose clock runs a hair fast
+        # would otherwise lose a frame every few minutes to rounding.
+        self.thin = not rate or rate > options.fps * 1.01
         self._pacer = None
         self._wall0_ns = self._first_pts_ns = None
         self._last_source_ns = None
@@ -311,7 +315,7 @@ class _Capture:
                 return None
             stamp = self._wall0_ns + (pts_ns - self._first_pts_ns)
         self._count_camera_drops(stamp)
-        return stamp if self._wanted(stamp) else None
+        return stamp if not self.thin or self._wanted(stamp) else None
 
     def _count_camera_drops(self, stamp: int) -> None:
         last, self._last_source_ns = self._last_source_ns, stamp
