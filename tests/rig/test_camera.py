@@ -16,6 +16,7 @@ import json
 import signal
 import threading
 import time
+from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -183,6 +184,64 @@ def test_size_and_fps_scale_and_thin_the_frames(tmp_path, clip, teleop):
     assert {p.shape for p in pictures} == {(120, 160, 3)}
     gaps = np.diff([_stamp_ns(m) for _, m in images]) / 1e9
     assert np.all(np.abs(gaps - 2 / FPS) < 1e-6), gaps  # every other frame
+
+
+def test_frames_the_source_skipped_are_counted_as_the_cameras_drops(tmp_path, teleop):
+    gap = tmp_path / "gap.mkv"
+    with av.open(str(gap), "w") as container:  # frames 10-14 of 30 missing
+        stream = container.add_stream("mjpeg", rate=FPS)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuvj420p"
+        stream.codec_context.time_base = Fraction(1, FPS)
+        for i in [*range(10), *range(15, 30)]:
+            frame = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 8 * i, np.uint8), format="rgb24")
+            frame.pts, frame.time_base = i, Fraction(1, FPS)
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    recorder = _Recorder(teleop, tmp_path / "out")
+    try:
+        done = _camera(teleop, recorder, gap, "--name", "gap")
+        path = recorder.stop()
+    finally:
+        recorder.kill()
+    assert "published 25 frames" in done.stdout and "dropped 5: 5 by the camera, 0 with the encoder behind" in done.stdout, done.stdout
+    images = _images(path, "teleop/rig0/camera/gap/image")
+    assert [m["seq"] for _, m in images] == list(range(25))  # the stream itself lost nothing
+    gaps = np.round(np.diff([_stamp_ns(m) for _, m in images]) / 1e9 * FPS).astype(int)
+    assert gaps.tolist() == [1] * 9 + [6] + [1] * 14  # the source's timing kept
+
+
+def test_an_encoder_or_link_behind_drops_the_oldest_frames_and_counts_them(zenoh_session, zenoh_endpoint):
+    """The engine in this process, its publisher slowed to 10 frames a second (``on_frame``
+    sleeps): the generated source's 30 a second overflow the queue, and each frame is either
+    published or counted as dropped."""
+    from teleop_aog.recorder.session import ZenohOptions
+    from teleop_aog.rig.camera import QUEUE_FRAMES, CameraOptions, run
+
+    got = []
+    sub = zenoh_session.declare_subscriber("teleop/**", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"]))
+    stop = threading.Event()
+    options = CameraOptions(source="testsrc2=size=160x120:rate=30", input_format="lavfi", rig="rig0",
+                            match_timeout_s=TIMEOUT, zenoh=ZenohOptions(connect=(zenoh_endpoint,)))
+    started = []
+
+    def slow(result):
+        if not started:
+            started.append(time.monotonic())
+            threading.Timer(2.0, stop.set).start()
+        time.sleep(0.1)
+
+    try:
+        result = run(options, stop=stop, on_frame=slow)
+        wait_until(lambda: len(got) >= result.published, TIMEOUT, "the published frames")
+    finally:
+        sub.undeclare()
+    assert got == list(range(result.published))  # what went out is whole: seq counts published frames
+    assert 10 <= result.published <= 20 + QUEUE_FRAMES + 2 and result.dropped_encoder >= 20, result.summary()
+    produced = result.published + result.dropped_encoder  # ~2 s of the source at 30 a second
+    assert 40 <= produced <= 60 + QUEUE_FRAMES + 4, result.summary()
+    assert result.dropped_camera == result.bad == result.skipped == 0
 
 
 def _one_line(done, *words: str) -> None:
