@@ -5,7 +5,7 @@ latency and the crash bound, against the plain ceiling measured in the same run.
     .venv/bin/python bench/camera.py --seconds 4 --pairs 1 --kills 1
 
 The camera is the product: a ``teleop camera`` process publishing FFmpeg's generated
-``testsrc2`` picture (640x480, 30 Hz, JPEG at quality 80, ~40 kB a frame) on
+``testsrc2`` picture (640x480, 30 Hz, JPEG at quality 80, ~34 kB a frame) on
 ``teleop/bench/camera/head/image`` through its advanced publisher. Each phase runs a subscriber
 process, the camera process where named, and bench/record.py's publisher process on a free
 127.0.0.1 port (1-3 run in turn ``--pairs`` times; figures are medians):
