@@ -55,7 +55,11 @@ def _expected(msgs):
 
 def test_typescript_reader_sees_our_episode(tmp_path, ts_reader):
     path = tmp_path / "ep.mcap"
-    msgs = small_episode(seconds=2.0)
+    frames = [("teleop/rig0/camera/head/image",  # a camera's pictures (teleop camera), base64 in JSON
+               json.dumps({"timestamp": {"sec": T0_NS // 10**9, "nsec": i * 10**8}, "frame_id": "head_optical",
+                           "data": "/9j/4AAQSkZJRgABAQ==", "format": "jpeg", "seq": i}).encode(), T0_NS + i * 10**8 + 1)
+              for i in range(10)]
+    msgs = sorted(small_episode(seconds=2.0) + frames, key=lambda m: m[2])
     write_recording(path, msgs, config=WriterConfig(chunk_size=16 * 1024, flush_interval_s=0))
     got = ts_reader(path)
     counts, digests = _expected(msgs)
@@ -64,6 +68,7 @@ def test_typescript_reader_sees_our_episode(tmp_path, ts_reader):
     assert got["schemas"]["teleop/rig0/head/pose"] == "foxglove.PoseInFrame"
     assert got["schemas"]["teleop/rig0/tf"] == "foxglove.FrameTransform"
     assert got["schemas"]["teleop/rig0/scene"] == "teleop.SceneInfo"
+    assert got["schemas"]["teleop/rig0/camera/head/image"] == "foxglove.CompressedImage"
     assert set(got["schemaEncodings"].values()) == {"jsonschema"}
     assert set(got["messageEncodings"].values()) == {"json"}
     assert got["metadata"] == ["teleop.session"]
