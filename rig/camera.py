@@ -234,7 +234,6 @@ class _Capture:
     def __init__(self, options: CameraOptions, container, stream, result: CameraResult, stop: threading.Event) -> None:
         self.options, self.container, self.stream, self.result, self.stop = options, container, stream, result, stop
         self.frames: queue.Queue = queue.Queue(maxsize=QUEUE_FRAMES)
-        self.ended = threading.Event()
         codec = stream.codec_context
         self.width, self.height = options.size or (codec.width, codec.height)
         self.live = any(name in LIVE_FORMATS for name in container.format.name.split(","))
@@ -248,7 +247,7 @@ class _Capture:
         self._pacer = None
         self._wall0_ns = self._first_pts_ns = None
         self._last_source_ns = None
-        self._last_slot = None
+        self._slot0_ns = self._last_slot = None
         self.thread = threading.Thread(target=self._run, name="camera-source", daemon=True)
 
     def start(self) -> None:
@@ -260,10 +259,11 @@ class _Capture:
         except Exception as exc:  # a device unplugged, a damaged file: the run ends, saying why
             self.result.error = f"{type(exc).__name__}: {getattr(exc, 'strerror', None) or exc}"
         finally:
-            self.ended.set()
-            self._offer(None)
+            self._offer(None)  # the end, for the publishing loop
 
     def _read(self) -> None:
+        import av
+
         for packet in self.container.demux(self.stream):
             if self.stop.is_set():
                 return
@@ -281,7 +281,7 @@ class _Capture:
                 continue
             try:
                 frames = packet.decode()  # the end-of-stream packet flushes the decoder
-            except Exception:  # av.InvalidDataError: a damaged packet is a lost frame
+            except av.FFmpegError:  # a damaged packet is a lost frame
                 self.result.bad += 1
                 continue
             for frame in frames:
@@ -325,7 +325,7 @@ class _Capture:
     def _wanted(self, stamp: int) -> bool:
         """At most --fps: frame time slots of 1/fps, a quarter period early counting as on time,
         one frame a slot (a source at --fps keeps every frame, one at twice it every other)."""
-        if self._last_slot is None:
+        if self._slot0_ns is None:
             self._slot0_ns = stamp
         slot = int((stamp - self._slot0_ns) / self.fps_period_ns + 0.25)
         if self._last_slot is not None and slot <= self._last_slot:
