@@ -49,6 +49,8 @@ DEFAULT_FPS = 30.0
 DEFAULT_QUALITY = 80
 #: Frames waiting between the source and the encoder (~0.13 s at 30 Hz).
 QUEUE_FRAMES = 4
+#: After a stop, how long to wait for the source's thread to hand over its last frame, s.
+STOP_WAIT_S = 1.0
 #: A device stamp further than this from the frame's arrival is not on the wall clock.
 CLOCK_SANITY_S = 5.0
 #: FFmpeg demuxers that are live sources (they pace themselves and stamp their frames).
@@ -386,13 +388,19 @@ def run(options: CameraOptions, *, stop: threading.Event | None = None, session=
             result.width, result.height, result.passthrough = capture.width, capture.height, capture.passthrough
             frame_id, key, put = f"{options.name}_optical", options.key, publishers.put
             started = time.monotonic()
+            stop_seen: list[float] = []
+
+            def stopped_waiting() -> bool:
+                stop_seen[:] = stop_seen or [time.monotonic()]
+                return time.monotonic() - stop_seen[0] > STOP_WAIT_S
+
             capture.start()
             try:
                 while True:
                     try:
                         item = capture.frames.get(timeout=0.2)
-                    except queue.Empty:
-                        if stop.is_set() and not capture.thread.is_alive():
+                    except queue.Empty:  # a source stuck in a read past a stop is left behind
+                        if stop.is_set() and (not capture.thread.is_alive() or stopped_waiting()):
                             break
                         continue
                     if item is None:
