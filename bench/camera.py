@@ -44,7 +44,6 @@ each subscriber process is printed as well.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import signal
@@ -63,16 +62,9 @@ CAMERA_MARK = "camera-frame"
 TIMEOUT_S = 600
 
 
-def _load(name: str, path: Path):
-    """A module from a file of the repository that is not a package (bench/record.py)."""
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+sys.path.insert(0, str(ROOT / "bench"))
+import record as loopback  # noqa: E402  bench/record.py: pose payloads, keys, publisher, null subscriber
 
-
-loopback = _load("bench_record", ROOT / "bench" / "record.py")  # pose payloads, keys, publisher, null subscriber
 HEAD, EVENTS, OCULUS_KEYS, STAMP = loopback.HEAD, loopback.EVENTS, loopback.OCULUS_KEYS, loopback.STAMP
 
 
@@ -403,8 +395,8 @@ def main() -> None:
             missing += crash["old_missing"]
         print(f"crash bound: longest lost tail {worst_tail:.2f} s over {args.kills} kill(s); "
               f"messages older than 1 s missing: {missing}")
-    full = cache_samples(DEFAULT_CACHE_S)
-    print(f"camera publisher cache at --cache {DEFAULT_CACHE_S:g}: {full} samples (sized for the rate bound, not 30 Hz) "
+    full = cache_samples(DEFAULT_CACHE_S, 30)
+    print(f"camera publisher cache at --cache {DEFAULT_CACHE_S:g}: {full} samples (at the camera's 30 Hz) "
           f"x {statistics.median(sizes):.0f} kB = {full * statistics.median(sizes) / 1e3:.0f} MB of frames once full "
           f"(after {full / 30:.0f} s at 30 Hz)")
     print(f"load after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

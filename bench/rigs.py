@@ -6,7 +6,7 @@
 Each rig is a publisher process of its own, as a headset's bridge is: the product's publishers
 (``recorder.delivery.Publishers``, advanced, with their cache) on its five pose and input
 streams at 90 Hz (bench/record.py's ~200-byte payloads), and the first rig also a camera
-(``teleop/rig0/camera/head``, a ``foxglove.CompressedImage`` of ``--camera-kb`` kB of JPEG
+(``teleop/rig0/camera/head/image``, a ``foxglove.CompressedImage`` of ``--camera-kb`` kB of JPEG
 bytes, base64 in JSON, at 30 Hz). Every payload carries its send time. The recorder is the
 product's engine (``recorder.record.BackgroundRecorder``, one MCAP file) listening on a free
 loopback port; every rig connects to it. A rig publishes for ``--seconds``, then asks the
@@ -51,7 +51,7 @@ def _keys(rig: int) -> list[str]:
 
 
 def _camera_key(rig: int) -> str:
-    return f"teleop/rig{rig}/camera/head"
+    return f"teleop/rig{rig}/camera/head/image"
 
 
 def _percentiles(lat_ns: list[int]) -> dict:
