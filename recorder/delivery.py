@@ -19,12 +19,24 @@ gets a plain publisher that never puts: its status says whether any subscriber, 
 plain (a user's own node), listens.
 
 Recorders: each one holds a liveliness token ``teleop/_recorder/alive/<id>``, answers the
-end-of-data query on ``teleop/_recorder/sync`` with its id from the thread that delivers its
-samples (so the reply comes after every sample sent before the query; not quite for samples
-larger than a zenoh batch, docs/hosts.md "Known limits"), and says
-``teleop/_recorder/done/<id>`` when it stops on its own: at a limit of its own (it has what it
-wanted) or because it could not go on (a full disk). :meth:`Publishers.finish` returns which of the recorders seen during the session
+end-of-data query on ``teleop/_recorder/sync``, and says ``teleop/_recorder/done/<id>`` when it
+stops on its own: at a limit of its own (it has what it wanted) or because it could not go on
+(a full disk). :meth:`Publishers.finish` returns which of the recorders seen during the session
 confirmed the end of the data.
+
+The end-of-data query names, per key published, the ``seq`` of the last payload put
+(:meth:`Publishers.last_seqs`; JSON ``{"last_seq": {key: seq}}``). A recorder answers
+``{"id", "confirmed", "lacking"}`` at once, from what its writer has (never waiting for more
+in zenoh's thread): confirmed when, of every named key it subscribes to, that seq is in its
+files (written, or in a gap record: accounted for); else ``lacking`` (key -> the last seq it
+wrote, or null), and the publisher asks again. Neither the order of the reply behind the
+samples nor zenoh's delivery thread is relied on: a reply can overtake samples still to be
+handed to the recorder (fragmented ones larger than a zenoh batch, or any behind a slow
+write). A key whose last payload has no integer ``seq`` is left out (the recorder could only
+count its samples, and a count is not comparable: a recorder's count holds other sessions'
+samples and lacks what it joined too late for); it is covered by the reply's order alone. A
+query without a payload (an older publisher, a user's tool) gets the recorder's id as its
+whole answer, as before.
 """
 
 from __future__ import annotations
@@ -74,8 +86,11 @@ PERIODIC_QUERY_S = 1.0
 #: and lost nothing in the outage tests. bench/net.py measures the others by setting these.
 MISS_DETECTION = "none"
 RECOVERY = "periodic"
-#: How long to wait for the recorders' end-of-data replies, s.
+#: How long to wait for the recorders' end-of-data replies, s; also how long one attempt of
+#: :meth:`Publishers.finish` asks again a recorder that has not written the last samples yet.
 SYNC_TIMEOUT_S = 5.0
+#: How often a recorder that answered "not yet" is asked again, s.
+SYNC_RETRY_S = 0.05
 #: Once one key matched, how long the others may take to match before streaming starts anyway.
 MATCH_GRACE_S = 1.0
 
@@ -260,13 +275,16 @@ class Delivery:
     at some point), ``confirmed`` (answered the end-of-data query), ``finished`` (stopped on
     their own at a limit of theirs, such as ``--episodes``: they have what they wanted, id ->
     why), ``failed`` (stopped on their own because they could not go on, such as a full disk,
-    id -> why) and ``stopped`` (stopped by their operator, id -> why)."""
+    id -> why), ``stopped`` (stopped by their operator, id -> why) and ``lacking`` (answered,
+    but had not written the last samples when last asked: id -> key -> (the last seq it wrote
+    or None, the last seq put))."""
 
     seen: set[str] = field(default_factory=set)
     confirmed: set[str] = field(default_factory=set)
     finished: dict[str, str] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)
     stopped: dict[str, str] = field(default_factory=dict)
+    lacking: dict[str, dict[str, tuple[int | None, int]]] = field(default_factory=dict)
 
     @property
     def unconfirmed(self) -> set[str]:
@@ -278,10 +296,19 @@ class Delivery:
         lines = [f"recorder {r} stopped: {why}" for r, why in sorted(self.failed.items())]
         lines += [f"recorder {r} was stopped ({why}) before the end of the data: its file lacks the tail"
                   for r, why in sorted(self.stopped.items()) if r not in self.confirmed]
-        if self.unconfirmed:
-            lines.append(f"{len(self.unconfirmed)} recorder(s) did not confirm the end of the data "
-                         f"({', '.join(sorted(self.unconfirmed))}): their files may lack the tail")
+        short = self.unconfirmed & set(self.lacking)
+        lines += [f"recorder {r} had not written the end of the data when last asked ({self.describe_lacking(r)}): "
+                  "its file may lack the tail" for r in sorted(short)]
+        silent = self.unconfirmed - short
+        if silent:
+            lines.append(f"{len(silent)} recorder(s) did not confirm the end of the data "
+                         f"({', '.join(sorted(silent))}): their files may lack the tail")
         return "; ".join(lines) or None
+
+    def describe_lacking(self, recorder: str) -> str:
+        """What ``recorder`` lacked, e.g. ``teleop/rig0/camera/head at seq 112 of 149``."""
+        return ", ".join(f"{key} {'at seq ' + str(have) if have is not None else 'without seq'} of {last}"
+                         for key, (have, last) in sorted(self.lacking.get(recorder, {}).items()))
 
 
 class Publishers:
@@ -319,6 +346,7 @@ class Publishers:
         self._declared: list = []
         self._matched: set[str] = set()
         self._changed = threading.Condition()
+        self._last: dict[str, bytes] = {}  # key -> the last payload put
         self.delivery = Delivery()
 
     def __enter__(self) -> Publishers:
@@ -406,6 +434,15 @@ class Publishers:
     # -- data and recorders ----------------------------------------------------------------
     def put(self, key: str, payload: bytes) -> None:
         self._publishers[key].put(payload)
+        self._last[key] = payload
+
+    def last_seqs(self) -> dict[str, int]:
+        """Each key's last payload's ``seq`` (:func:`recorder.messages.seq_of`), for the keys
+        put on whose last payload has one: what the end-of-data query names."""
+        from teleop_aog.recorder.messages import seq_of  # numpy and scipy: not for every verb's --help
+
+        seqs = {key: seq_of(payload) for key, payload in self._last.items()}
+        return {key: seq for key, seq in seqs.items() if seq is not None}
 
     def _on_recorder(self, sample) -> None:
         import zenoh
@@ -436,9 +473,15 @@ class Publishers:
         the budget let a cache keep): a recorder away for longer has lost samples anyway. A recorder that said it stopped is not waited for.
         ``on_wait(unconfirmed, seconds)`` is called once when that wait begins (default: a line
         on stderr).
+
+        The query names each key's last ``seq`` (:meth:`last_seqs`); a recorder that answers it
+        has not written them all yet is asked again every :data:`SYNC_RETRY_S`, for up to
+        ``timeout_s`` an attempt, and then, ``patient``, as one out of reach (it may be fetching
+        them from the cache); what it lacked when last asked is in ``Delivery.lacking``.
         """
+        wanted = self.last_seqs()
         for _ in range(attempts):
-            self.delivery.confirmed |= sync_with_recorders(self._session, timeout_s)
+            self._ask(wanted, timeout_s)
             if not self.delivery.unconfirmed:
                 return self.delivery
         deadline = time.monotonic() + (self.cache_s if patient else 0.0)
@@ -446,15 +489,36 @@ class Publishers:
             (on_wait or self._say_waiting)(sorted(self.delivery.unconfirmed), self.cache_s)
         while self.delivery.unconfirmed and (left := deadline - time.monotonic()) > 0:
             asked = time.monotonic()
-            self.delivery.confirmed |= sync_with_recorders(self._session, min(timeout_s, left))
+            self._ask(wanted, min(timeout_s, left))
             time.sleep(max(0.0, min(1.0 - (time.monotonic() - asked), deadline - time.monotonic())))
         return self.delivery
 
+    def _ask(self, wanted: dict[str, int], timeout_s: float) -> None:
+        """The end-of-data query, again every SYNC_RETRY_S while a recorder not confirmed yet
+        answers that it lacks some of ``wanted``, for up to ``timeout_s``."""
+        delivery, deadline = self.delivery, time.monotonic() + timeout_s
+        while True:
+            answers = sync_with_recorders(self._session, max(0.0, deadline - time.monotonic()), wanted)
+            for recorder, lacking in answers.items():
+                if not lacking:
+                    delivery.confirmed.add(recorder)
+                    delivery.lacking.pop(recorder, None)
+                elif recorder not in delivery.confirmed:
+                    delivery.lacking[recorder] = {key: (have, wanted[key]) for key, have in lacking.items()
+                                                  if key in wanted}
+            waiting = delivery.unconfirmed & {r for r, lacking in answers.items() if lacking}
+            if not waiting or deadline - time.monotonic() < SYNC_RETRY_S:
+                return
+            time.sleep(SYNC_RETRY_S)
+
 
     def _say_waiting(self, unconfirmed: list[str], seconds: float) -> None:
-        print(f"{self._name}: {len(unconfirmed)} recorder(s) out of reach ({', '.join(unconfirmed)}): waiting up to "
-              f"{seconds:.3g} s for them to fetch the tail from the cache (a second Ctrl-C quits now)", file=sys.stderr,
-              flush=True)
+        short = [r for r in unconfirmed if r in self.delivery.lacking]
+        silent = [r for r in unconfirmed if r not in self.delivery.lacking]
+        parts = [f"{len(silent)} recorder(s) out of reach ({', '.join(silent)})"] if silent else []
+        parts += [f"recorder {r} has not written the end yet ({self.delivery.describe_lacking(r)})" for r in short]
+        print(f"{self._name}: {'; '.join(parts)}: waiting up to {seconds:.3g} s for them to fetch the tail from the "
+              "cache (a second Ctrl-C quits now)", file=sys.stderr, flush=True)
 
 
 def _miss_detection() -> dict:
@@ -470,16 +534,21 @@ def _miss_detection() -> dict:
 
 
 
-def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
-    """The ids of the recorders that confirm they received what this session published.
+def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S,
+                        last_seq: dict[str, int] | None = None) -> dict[str, dict[str, int | None]]:
+    """The recorders' answers to one end-of-data query: recorder id -> what it lacks of
+    ``last_seq`` (key -> the last seq it wrote on it, or None; empty: it confirms it has
+    everything). Empty at once when no recorder listens.
 
     Closing a session right after the last put can drop what is still queued for the link. The
     query goes through the same reliable, blocking, DATA-priority queue as the puts, behind
-    them, and a recorder answers it from the thread that delivers its samples, so each reply
-    means everything before it has arrived. Empty at once when no recorder listens.
+    them. ``last_seq`` (each key's last seq put; module docstring) makes a confirmation mean
+    the recorder wrote those; without it (or from an older recorder, whose answer is its id
+    alone) it means only that the recorder answered a query sent after the samples.
     """
     import zenoh
 
+    payload = json.dumps({"last_seq": last_seq}).encode() if last_seq else None
     replies = session.get(
         RECORDER_SYNC_KEY,
         target=zenoh.QueryTarget.ALL,
@@ -487,8 +556,40 @@ def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S) -> set[str]:
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.DATA,
         timeout=timeout_s,
+        payload=payload,
     )
-    return {reply.ok.payload.to_string() or "?" for reply in replies if reply.ok is not None}
+    answers: dict[str, dict[str, int | None]] = {}
+    for reply in replies:
+        if reply.ok is not None:
+            answer = _read_answer(reply.ok.payload.to_bytes())
+            if answer is not None:
+                answers[answer[0]] = answer[1]
+    return answers
+
+
+def _read_answer(data: bytes) -> tuple[str, dict[str, int | None]] | None:
+    """(id, lacking) of a recorder's answer: its id alone (an older recorder, or a query that
+    named no seq: nothing lacking), or the JSON one; None when it is neither."""
+    if not data.startswith(b"{"):
+        return data.decode("utf-8", "replace") or "?", {}
+    try:
+        answer = json.loads(data)
+        recorder, lacking = str(answer["id"]), answer["lacking"]
+        return recorder, {str(key): have if type(have) is int else None for key, have in dict(lacking).items()}
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+def _read_query(payload) -> dict[str, int] | None:
+    """The ``last_seq`` an end-of-data query names (key -> seq), or None when it names none
+    (no payload, or one this recorder cannot read: the answer of a query without one)."""
+    if payload is None:
+        return None
+    try:
+        last_seq = json.loads(payload.to_bytes())["last_seq"]
+        return {str(key): seq for key, seq in dict(last_seq).items() if type(seq) is int}
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 # -- the recorder's side -------------------------------------------------------------------
@@ -538,12 +639,21 @@ def fetch_history(session, key: str, timeout_s: float = HISTORY_TIMEOUT_S) -> li
 
 class RecorderPresence:
     """What makes a recorder known to publishers: its liveliness token, the end-of-data
-    queryable (answered from zenoh's delivery thread), and the word it leaves when it stops
-    on its own (:meth:`say_done`). ``id`` is its zenoh session id."""
+    queryable, and the word it leaves when it stops on its own (:meth:`say_done`). ``id`` is
+    its zenoh session id.
 
-    def __init__(self, session) -> None:
+    ``keys`` are the key expressions the recorder subscribes to; ``lacking(wanted)`` says, of
+    ``wanted`` (key -> seq, the keys among them it subscribes to), the keys whose seq its
+    files do not hold yet, each with the last seq written (``recorder.record.Intake.lacking``:
+    it must not wait for more samples, it is called in zenoh's thread)."""
+
+    def __init__(self, session, keys, lacking) -> None:
+        import zenoh
+
         self.id = str(session.info.zid())
         self._session = session
+        self._keys = [zenoh.KeyExpr(k) for k in keys]
+        self._lacking = lacking
         # The queryable first: declarations travel in order, so a publisher that sees the token
         # can already query it.
         self._queryable = session.declare_queryable(RECORDER_SYNC_KEY, self._answer)
@@ -551,9 +661,28 @@ class RecorderPresence:
 
     def _answer(self, query) -> None:
         try:
-            query.reply(RECORDER_SYNC_KEY, self.id.encode())
+            wanted = _read_query(query.payload)
+            if wanted is None:
+                query.reply(RECORDER_SYNC_KEY, self.id.encode())
+                return
+            mine = {key: seq for key, seq in wanted.items() if self._subscribes(key)}
+            lacking = self._lacking(mine) if mine else {}
+            answer = {"id": self.id, "confirmed": not lacking, "lacking": lacking}
+            query.reply(RECORDER_SYNC_KEY, json.dumps(answer).encode())
         except Exception:  # a raising zenoh callback is only printed; the publisher times out instead
             pass
+
+    def _subscribes(self, key: str) -> bool:
+        """Whether this recorder records ``key`` (not the recorders' control traffic)."""
+        import zenoh
+
+        if key.startswith(RECORDER_CONTROL_PREFIX):
+            return False
+        try:
+            expr = zenoh.KeyExpr(key)
+        except zenoh.ZError:
+            return False
+        return any(k.intersects(expr) for k in self._keys)
 
     def say_done(self, why: str, *, complete: bool, stopped: bool = False) -> None:
         """Tell publishers this recorder stopped: on its own, ``complete`` at a limit of its own

@@ -49,6 +49,8 @@ from teleop_aog.recorder.session import ZenohOptions, open_session
 from teleop_aog.recorder.writer import EpisodeWriter, StreamMemory, WriterConfig, WriterStats
 
 RECORDER_EVENTS_KEY = "teleop/_recorder/events"
+#: The longest an end-of-data query waits for the lock a write holds, s.
+SYNC_LOCK_WAIT_S = 0.5
 UNKNOWN_SCENE = "X"
 Sample = tuple[str, bytes, int]  # (key, payload, arrival_ns)
 
@@ -177,6 +179,18 @@ class Intake:
         written down by the writer as a teleop.Gap when the next sample arrives)."""
         with self.lock:
             self._recorder.result.missed += miss.nb
+
+    def lacking(self, wanted: dict[str, int], wait_s: float = SYNC_LOCK_WAIT_S) -> dict[str, int | None]:
+        """Of ``wanted`` (key -> a publisher's last ``seq``: its end-of-data query), the keys whose
+        seq is not in the files yet, each with the last seq written on it (None: none, or not
+        known: the lock was not free within ``wait_s``, a write under way that long). Called from
+        zenoh's query thread; it never waits longer than ``wait_s``."""
+        if not self.lock.acquire(timeout=wait_s):
+            return dict.fromkeys(wanted)
+        try:
+            return self._recorder.lacking(wanted)
+        finally:
+            self.lock.release()
 
     def close(self) -> RecordResult:
         """Close the recorder's files; from now on samples are counted, not written."""
@@ -492,6 +506,13 @@ class Recorder:
         self.result.elapsed_s = time.monotonic() - self.started
         return self.result
 
+    def lacking(self, wanted: dict[str, int]) -> dict[str, int | None]:
+        """Of ``wanted`` (key -> seq), the keys whose seq the session's files do not account
+        for (:meth:`recorder.writer.StreamMemory.accounts_for`: written, or in a gap record),
+        each with the last seq written on it (None: none)."""
+        memory = self._memory
+        return {key: memory.seq.get(key) for key, seq in wanted.items() if not memory.accounts_for(key, seq)}
+
     # -- status -------------------------------------------------------------------------
     def live_stats(self) -> list[WriterStats]:
         """Stats of the files closed so far plus the open one (for the live status)."""
@@ -616,7 +637,7 @@ def record(
         try:
             for key in options.keys:
                 declared.extend(subscribe(session, key, intake.callback, intake.on_miss))
-            presence = RecorderPresence(session)
+            presence = RecorderPresence(session, options.keys, intake.lacking)
             for key in options.keys:
                 history.extend(fetch_history(session, key))
         finally:

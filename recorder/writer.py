@@ -143,15 +143,29 @@ GAPS_KEY = "teleop/_recorder/gaps"
 class StreamMemory:
     """What a recording session remembers of each stream across its files: the last ``seq``
     and the last message stamp (ns) per key; the latest SceneInfo's ``episode_start`` (its
-    time and first ``seq`` per key); and the streams seen from a sample with no ``seq`` before
+    time and first ``seq`` per key); the streams seen from a sample with no ``seq`` before
     it (first seen, or a restarted publisher) that no episode start has been set against yet
-    (key -> that sample's seq and stamp)."""
+    (key -> that sample's seq and stamp); and the last ``teleop.Gap`` written on each key (its
+    first and last seq)."""
 
     seq: dict[str, int] = field(default_factory=dict)
     stamp_ns: dict[str, int] = field(default_factory=dict)
     episode_first_seq: dict[str, int] = field(default_factory=dict)
     episode_start_ns: int = 0
     unmatched: dict[str, tuple[int, int]] = field(default_factory=dict)
+    gap: dict[str, tuple[int, int]] = field(default_factory=dict)
+
+    def accounts_for(self, key: str, seq: int) -> bool:
+        """Whether sample ``seq`` of ``key`` is in the session's files: the last one written on
+        the key, or in the key's last gap record with the stream written on past it (the
+        end-of-data confirmation, ``recorder.delivery``)."""
+        last = self.seq.get(key)
+        if last is None:
+            return False
+        if last == seq:
+            return True
+        gap = self.gap.get(key)
+        return gap is not None and gap[0] <= seq <= gap[1] < last
 
 
 class SeqTracker:
@@ -366,6 +380,7 @@ class EpisodeWriter:
                   start=Time.from_ns(min(start_ns, end_ns)), end=Time.from_ns(end_ns), seq=self._gaps)
         self._gaps += 1
         self.stats.gaps.append(gap)
+        self._memory.gap[key] = (first, last)
         self.write(GAPS_KEY, encode(gap), log_time_ns)
 
 
