@@ -1,11 +1,13 @@
 """recorder.delivery on loopback: the caches' sizes in seconds and bytes, history for a late
-recorder (a camera-sized stream's too), the end-of-data confirmation, and a publisher that says
-so when a recorder it delivered to vanished. (Link outages between hosts are in
+recorder (a camera-sized stream's too), the end-of-data confirmation (each key's last seq
+written, also for fragmented camera frames; a recorder short of the tail unconfirmed), and a
+publisher that says so when a recorder it delivered to vanished. (Link outages between hosts are in
 tests/recorder/test_hosts.py.)"""
 
 from __future__ import annotations
 
 import signal
+import threading
 
 import pytest
 from conftest import wait_until
@@ -266,8 +268,6 @@ def test_a_recorder_that_joins_a_live_rig_gets_its_whole_history(tmp_path):
     during its history fetch, which is what made zenoh-ext's own history drop the cached
     samples of some streams): the file holds every sample of every stream once, in order, and
     no gap."""
-    import threading
-
     endpoint = loopback_endpoint(free_port())
     keys = [f"teleop/rig0/k{i}/pose" for i in range(5)]
     stop, sent = threading.Event(), [0]
@@ -342,9 +342,7 @@ def test_a_late_recorder_gets_a_camera_streams_whole_cache(tmp_path):
                 wait_until(lambda: len(written) >= 4 * early, TIMEOUT, "the history")
                 for i in range(early, len(frames)):
                     put(i)
-                delivery = publishers.finish()
-                # a confirmation can come before the last frames are handed on (docs/hosts.md "Known limits")
-                wait_until(lambda: len(written) >= 4 * len(frames), TIMEOUT, "the last frames")
+                delivery = publishers.finish()  # confirmed: every frame is written
                 result = recorder.finish(TIMEOUT)
     finally:
         publisher_session.close()
@@ -410,3 +408,153 @@ def test_teleop_stream_sizes_each_cache_from_the_recording_and_says_what_does_no
                            "holds ") and line.endswith(" s of it"), line
     (file,) = result.files
     assert sorted((m.topic, m.data) for m in read_messages(file.path)) == sorted(sent)
+
+
+def _record_what_is_put(tmp_path, streams, put, *, keys=("teleop/**",), held=None, **finish):
+    """A recorder on loopback, then ``put(publishers)`` and ``publishers.finish(**finish)`` at
+    once, the recorder stopped right after: (delivery, samples written when finish returned,
+    result, the recorder's id). ``held(sample)``, called in zenoh's thread after each sample
+    is written, can hold the recorder's writing back (a slow disk)."""
+    endpoint = loopback_endpoint(free_port())
+    written = []
+
+    def on_written(sample, _) -> None:
+        written.append(sample)
+        if held is not None:
+            held(sample)
+
+    options = RecordOptions(out_dir=tmp_path / "rec", keys=keys, split=SplitPolicy("none"),
+                            zenoh=ZenohOptions(connect=(endpoint,), listen=(loopback_endpoint(free_port()),)))
+    publisher_session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+    try:
+        with Publishers(publisher_session, streams, cache=CacheBudget(10)) as publishers:
+            with BackgroundRecorder(options, on_written=on_written) as recorder:
+                publishers.wait_matched(TIMEOUT, threading.Event())  # as the publishing verbs do
+                put(publishers)
+                delivery = publishers.finish(**finish)
+                at_finish = len(written)
+                result = recorder.finish(TIMEOUT)  # at once: what it has not written by now is lost
+    finally:
+        publisher_session.close()
+    (recorder_id,) = delivery.seen
+    return delivery, at_finish, result, recorder_id
+
+
+@pytest.mark.parametrize("size", [100_000, 1_000])
+def test_the_end_of_data_is_confirmed_once_every_frame_is_written(tmp_path, size):
+    """150 camera frames put at once, then finish, then the recorder stopped at once: 100 kB
+    frames are fragmented by zenoh and used to be overtaken by the end-of-data query (the
+    confirmation came with 77-146 written, docs/hosts.md); the query names frame 149, so the
+    confirmation comes only once it is written, and the file holds all 150. 1 kB frames the
+    same, as before."""
+    frames = [camera_payload(i, T0_NS + i * 10**9 // 30, size=size) for i in range(150)]
+
+    def put(publishers) -> None:
+        for frame in frames:
+            publishers.put(CAMERA, frame)
+        assert publishers.last_seqs() == {CAMERA: 149}
+
+    delivery, _, result, _ = _record_what_is_put(tmp_path, [StreamSize(CAMERA, 30, size)], put)
+    assert delivery.confirmed == delivery.seen and delivery.problem() is None and not delivery.lacking
+    (file,) = result.files
+    assert [m.data for m in read_messages(file.path) if m.topic == CAMERA] == frames
+    assert file.drops == {} and not file.gaps
+
+
+def test_a_recorder_that_has_not_written_the_tail_is_not_confirmed(tmp_path):
+    """The recorder's writing held back after the head's pose 100 of 150 (a slow disk; zenoh
+    still answers queries meanwhile): it answers the query "not yet, at seq 100", again until
+    the attempt's time is up, so the publisher reports it unconfirmed with what it had;
+    once the writing goes on, asked again, it confirms."""
+    head = "teleop/rig0/head/pose"
+    poses = [pose_payload(i, T0_NS + i * 10**9 // 90) for i in range(150)]
+    gate, holding = threading.Event(), threading.Event()
+
+    def held(sample) -> None:
+        if sample[0] == head and sample[1] == poses[100]:
+            holding.set()
+            gate.wait(TIMEOUT)
+
+    second = {}
+
+    def put(publishers) -> None:
+        for pose in poses:
+            publishers.put(head, pose)
+        wait_until(holding.is_set, TIMEOUT, "the recorder holding pose 100")
+        first = publishers.finish(timeout_s=1.0, attempts=1, patient=False)
+        second["problem"], second["lacking"] = first.problem(), dict(first.lacking)
+        second["confirmed"] = set(first.confirmed)
+        gate.set()
+
+    try:
+        delivery, _, result, recorder_id = _record_what_is_put(tmp_path, [head], put, held=held)
+    finally:
+        gate.set()
+    assert second["confirmed"] == set() and second["lacking"] == {recorder_id: {head: (100, 149)}}
+    assert second["problem"] == (f"recorder {recorder_id} had not written the end of the data when last asked "
+                                 f"({head} at seq 100 of 149): its file may lack the tail")
+    assert delivery.confirmed == {recorder_id} and delivery.problem() is None and not delivery.lacking
+    (file,) = result.files
+    assert [m.data for m in read_messages(file.path) if m.topic == head] == poses
+
+
+def test_a_recorder_confirms_the_keys_it_records_and_keys_without_seq_are_not_named(tmp_path):
+    """A recorder of the camera alone confirms though the head's poses never reach it; a key
+    whose payloads have no seq is left out of the query (the reply's order covers it)."""
+    head, plain = "teleop/rig0/head/pose", "teleop/rig0/camera/info"
+    frames = [camera_payload(i, T0_NS + i * 10**9 // 30) for i in range(30)]
+
+    def put(publishers) -> None:
+        for i, frame in enumerate(frames):
+            publishers.put(CAMERA, frame)
+            publishers.put(head, pose_payload(i, T0_NS + i * 10**7))
+            publishers.put(plain, b'{"width": 640, "height": 480}')
+        assert publishers.last_seqs() == {CAMERA: 29, head: 29}
+
+    streams = [StreamSize(CAMERA, 30, 100_000), head, plain]
+    delivery, _, result, _ = _record_what_is_put(tmp_path, streams, put, keys=("teleop/rig0/camera/**",))
+    assert delivery.confirmed == delivery.seen and delivery.problem() is None
+    (file,) = result.files
+    assert [m.data for m in read_messages(file.path) if m.topic == CAMERA] == frames
+    assert {m.topic for m in read_messages(file.path)} == {CAMERA, plain}
+
+
+def test_a_query_without_a_payload_gets_the_recorders_id_as_before(tmp_path):
+    """An older publisher's or a user's end-of-data query (no payload) is answered with the
+    recorder's id alone, at once; an unreadable payload the same."""
+    import zenoh
+
+    from teleop_aog.recorder.delivery import RECORDER_SYNC_KEY, sync_with_recorders
+
+    endpoint = loopback_endpoint(free_port())
+    session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+    try:
+        with Publishers(session, [CAMERA]) as publishers:
+            with BackgroundRecorder(_recorder_options(tmp_path, endpoint)):
+                wait_until(lambda: publishers.delivery.seen, TIMEOUT, "the recorder's token")
+                (recorder_id,) = publishers.delivery.seen
+                for payload in (None, b"not json", b'{"other": 1}'):
+                    replies = session.get(RECORDER_SYNC_KEY, target=zenoh.QueryTarget.ALL, payload=payload, timeout=TIMEOUT)
+                    assert [r.ok.payload.to_bytes() for r in replies if r.ok is not None] == [recorder_id.encode()]
+                assert sync_with_recorders(session, TIMEOUT) == {recorder_id: {}}
+                assert sync_with_recorders(session, TIMEOUT, {CAMERA: 0}) == {recorder_id: {CAMERA: None}}
+    finally:
+        session.close()
+
+
+def test_a_gap_record_accounts_for_the_seqs_it_names():
+    """The recorder's memory of a stream (written 0-2, then 6-7: a gap record for 3-5): the
+    last seq written and those of the last gap record are in its files; later ones are not."""
+    import tempfile
+    from pathlib import Path
+
+    from teleop_aog.recorder.writer import EpisodeWriter, StreamMemory, WriterConfig
+
+    head, memory = "teleop/rig0/head/pose", StreamMemory()
+    with tempfile.TemporaryDirectory() as tmp:
+        with EpisodeWriter(Path(tmp) / "a.mcap", metadata={}, config=WriterConfig(gap_records=True), memory=memory) as w:
+            for seq in (0, 1, 2, 6, 7):
+                w.write(head, pose_payload(seq, T0_NS + seq), T0_NS + seq)
+        assert [(g.first_seq, g.last_seq) for g in w.stats.gaps] == [(3, 5)]
+    assert [memory.accounts_for(head, s) for s in range(9)] == [False, False, False, True, True, True, False, True, False]
+    assert not memory.accounts_for("teleop/rig0/left/pose", 0)
