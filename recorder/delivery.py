@@ -34,8 +34,8 @@ samples nor zenoh's delivery thread is relied on: a reply can overtake samples s
 handed to the recorder (fragmented ones larger than a zenoh batch, or any behind a slow
 write). A key whose last payload has no integer ``seq`` is left out (the recorder could only
 count its samples, and a count is not comparable: a recorder's count holds other sessions'
-samples and lacks what it joined too late for); it is covered by the reply's order alone. A
-query without a payload (an older publisher, a user's tool) gets the recorder's id as its
+samples and lacks what it joined too late for): for it a confirmation says only that the reply
+came, which can overtake its last samples. A query without a payload (an older publisher, a user's tool) gets the recorder's id as its
 whole answer, as before.
 """
 
@@ -272,10 +272,10 @@ def describe_short(plans: list[CachePlan], budget: CacheBudget) -> str | None:
 @dataclass
 class Delivery:
     """How a session's data reached the recorders: ``seen`` (ids of the recorders that were up
-    at some point), ``confirmed`` (answered the end-of-data query), ``finished`` (stopped on
-    their own at a limit of theirs, such as ``--episodes``: they have what they wanted, id ->
-    why), ``failed`` (stopped on their own because they could not go on, such as a full disk,
-    id -> why), ``stopped`` (stopped by their operator, id -> why) and ``lacking`` (answered,
+    at some point), ``confirmed`` (answered the end-of-data query that they hold the end),
+    ``finished`` (stopped on their own at a limit of theirs, such as ``--episodes``: they have
+    what they wanted, id -> why), ``failed`` (stopped on their own because they could not go
+    on, such as a full disk, id -> why), ``stopped`` (stopped by their operator, id -> why) and ``lacking`` (answered,
     but had not written the last samples when last asked: id -> key -> (the last seq it wrote
     or None, the last seq put))."""
 
@@ -306,8 +306,9 @@ class Delivery:
         return "; ".join(lines) or None
 
     def describe_lacking(self, recorder: str) -> str:
-        """What ``recorder`` lacked, e.g. ``teleop/rig0/camera/head at seq 112 of 149``."""
-        return ", ".join(f"{key} {'at seq ' + str(have) if have is not None else 'without seq'} of {last}"
+        """What ``recorder`` lacked, e.g. ``teleop/rig0/camera/head at seq 112 of 149`` (``short of
+        seq 149``: it had written none of it, or its writer was busy for longer than it waits)."""
+        return ", ".join(f"{key} at seq {have} of {last}" if have is not None else f"{key} short of seq {last}"
                          for key, (have, last) in sorted(self.lacking.get(recorder, {}).items()))
 
 
@@ -507,7 +508,7 @@ class Publishers:
                     delivery.lacking[recorder] = {key: (have, wanted[key]) for key, have in lacking.items()
                                                   if key in wanted}
             waiting = delivery.unconfirmed & {r for r, lacking in answers.items() if lacking}
-            if not waiting or deadline - time.monotonic() < SYNC_RETRY_S:
+            if not waiting or deadline - time.monotonic() < 2 * SYNC_RETRY_S:
                 return
             time.sleep(SYNC_RETRY_S)
 

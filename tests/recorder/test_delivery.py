@@ -215,6 +215,18 @@ def test_a_recorder_at_its_own_limit_is_not_a_delivery_problem():
     assert delivery.unconfirmed == set()
 
 
+def test_a_recorder_short_of_the_tail_is_named_with_what_it_had():
+    delivery = Delivery(seen={"a", "b", "c"}, confirmed={"a"},
+                        lacking={"b": {CAMERA: (112, 149), "teleop/rig0/head/pose": (None, 449)}, "a": {CAMERA: (1, 2)}})
+    assert delivery.problem() == (
+        f"recorder b had not written the end of the data when last asked ({CAMERA} at seq 112 of 149, "
+        "teleop/rig0/head/pose short of seq 449): its file may lack the tail; "
+        "1 recorder(s) did not confirm the end of the data (c): their files may lack the tail")
+    delivery.stopped["b"] = "signal"  # its operator stopped it: said once, as stopped
+    assert delivery.problem() == ("recorder b was stopped (signal) before the end of the data: its file lacks the tail; "
+                                  "1 recorder(s) did not confirm the end of the data (c): their files may lack the tail")
+
+
 def _live_scene(seq: int, t_ns: int, first_seq: dict[str, int]) -> bytes:
     """A live rig's SceneInfo, announcing the episode's start (``episode_start``)."""
     import json
