@@ -15,8 +15,9 @@ recorder to confirm it has everything (``Publishers.finish``); then the recorder
 Per N: messages a second into the file, publish-to-written latency of the pose messages and of
 the camera's (p50, p99, max: the message is in the writer's chunk), what was lost (sent -
 recorded, per rig), the gaps the recorder recorded, the longest put, and the recorder's CPU
-time a message. The run stops at the first N whose pose p99 passes ``--p99-ms`` (5) or that
-loses anything. All processes share this machine's cores, the rigs' with the recorder's: a
+time a message (over the whole run, idle time included). Every N given runs, unless one loses
+anything or its pose p99 passes four times ``--p99-ms`` (5); the last line names the N that met
+both goals. All processes share this machine's cores, the rigs' with the recorder's: a
 real rig's bridge runs on its own host, so these figures are a lower bound of N.
 """
 
@@ -170,7 +171,7 @@ def _ms(value) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rigs", type=int, nargs="+", default=[1, 2, 4, 8, 16, 32],
-                        help="the N to try, in order (default 1 2 4 8 16 32; stops at the first that fails)")
+                        help="the N to try, in order (default 1 2 4 8 16 32)")
     parser.add_argument("--seconds", type=float, default=10.0, help="publishing time a run (default 10)")
     parser.add_argument("--camera-kb", type=float, default=100.0, help="the first rig's camera image size, kB (0: none)")
     parser.add_argument("--p99-ms", type=float, default=5.0, help="the pose latency goal (default 5 ms)")
@@ -179,6 +180,7 @@ def main() -> None:
           f"python {sys.version.split()[0]}; {args.seconds:g} s a run; rig0 camera {args.camera_kb:g} kB at {CAMERA_HZ} Hz")
     print("| rigs | msg/s | pose p50 / p99 / max ms | camera p50 / p99 ms | lost | gaps | longest put ms | recorder CPU us/msg |")
     print("|---|---|---|---|---|---|---|---|")
+    met, failed = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.rigs:
             r = run(n, args.seconds, args.camera_kb, tmp)
@@ -186,12 +188,12 @@ def main() -> None:
             print(f"| {n} | {r['rate']:,.0f} | {_ms(p['p50_ms'])} / {_ms(p['p99_ms'])} / {_ms(p['max_ms'])} | "
                   f"{_ms(c['p50_ms'])} / {_ms(c['p99_ms'])} | {r['lost']} of {r['sent']} | {r['gaps']} | "
                   f"{r['slowest_put_ms']:.1f} | {_ms(r['cpu_us'])} |", flush=True)
-            if r["lost"] or (p["p99_ms"] or 0) > args.p99_ms:
-                why = f"lost {r['lost']}" if r["lost"] else f"pose p99 {p['p99_ms']:.2f} ms > {args.p99_ms:g} ms"
-                print(f"N = {n} fails ({why}); the last N that met both goals: "
-                      f"{max([m for m in args.rigs if m < n], default='none')}")
-                return
-    print(f"every N tried met both goals (up to {args.rigs[-1]})")
+            ok = not r["lost"] and (p["p99_ms"] or 0) <= args.p99_ms
+            (met if ok else failed).append(n)
+            if r["lost"] or (p["p99_ms"] or 0) > 4 * args.p99_ms:  # more rigs will not do better
+                break
+    print(f"met both goals (nothing lost, pose p99 <= {args.p99_ms:g} ms): N = {', '.join(map(str, met)) or 'none'}; "
+          f"failed: N = {', '.join(map(str, failed)) or 'none'}")
 
 
 if __name__ == "__main__":
