@@ -512,7 +512,6 @@ class Publishers:
                 return
             time.sleep(SYNC_RETRY_S)
 
-
     def _say_waiting(self, unconfirmed: list[str], seconds: float) -> None:
         short = [r for r in unconfirmed if r in self.delivery.lacking]
         silent = [r for r in unconfirmed if r not in self.delivery.lacking]
@@ -531,8 +530,6 @@ def _miss_detection() -> dict:
     if MISS_DETECTION == "sporadic":
         return {"sample_miss_detection": MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)}
     return {"sample_miss_detection": MissDetectionConfig(heartbeat=HEARTBEAT_S)}
-
-
 
 
 def sync_with_recorders(session, timeout_s: float = SYNC_TIMEOUT_S,
