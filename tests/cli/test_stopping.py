@@ -150,6 +150,26 @@ def test_a_finish_that_hangs_ends_itself_saying_where_it_was():
     assert any('line 7 in <module>' in line for line in lines[2:]), done.stderr  # the stuck line, from faulthandler
 
 
+HELD_LOCK = """
+import os, signal
+from teleop_aog.utils.stopping import StopSignals
+with StopSignals("held") as stopping:
+    with stopping.event._cond:  # what the main thread holds inside event.wait(), between its calls
+        os.kill(os.getpid(), signal.SIGINT)
+        sum(range(100_000))  # the handler runs here, at the next bytecode boundary
+        print("the handler returned", flush=True)
+    print("set" if stopping.event.wait(5) else "not set", flush=True)
+"""
+
+
+def test_a_signal_while_the_main_thread_holds_the_events_lock_does_not_deadlock():
+    """The handler takes no lock: a signal landing inside the engine's ``stop.wait()`` (a paced
+    stream calls it ~1,800 times a second) once left ``teleop stream`` stuck after "finishing"."""
+    done = subprocess.run([sys.executable, "-c", HELD_LOCK], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0 and done.stdout.split("\n")[:2] == ["the handler returned", "set"], (done.stdout, done.stderr)
+    assert "teleop held: SIGINT: finishing" in done.stderr
+
+
 def test_a_verb_that_finishes_in_time_is_not_ended_later():
     from teleop_aog.utils.stopping import StopSignals
 
