@@ -12,9 +12,8 @@ flushed chunk, which ``teleop recover`` gets back (the writer flushes every 0.5 
 The handler itself only notes the signal and writes its number to a pipe: a thread of the
 context's own reads it, prints the line and sets the event. Setting a ``threading.Event`` in
 the handler deadlocks when the signal lands while the main thread holds that event's lock
-(inside ``event.wait()``, which a paced stream calls ~1,800 times a second at ``--rate 20``):
-CI saw ``teleop stream`` stuck for good after "finishing". Printing there can meet a write
-to stderr under way in the same way.
+(inside ``event.wait()``, which a paced stream calls ~1,800 times a second at ``--rate 20``),
+and printing there can meet a write to stderr under way in the same way.
 
 Finishing is bounded too: a library call that does not return would otherwise hold the process
 until someone sends that second signal. So ``finish_limit_s`` after the first signal the
