@@ -52,11 +52,16 @@ def test_pyright_resolves_every_teleop_aog_import(tmp_path):
                   else "node/npm not found on PATH: cannot run pyright")
         warnings.warn(UserWarning(f"static import check skipped: {reason}"))
         pytest.skip(reason)
-    # Import resolution only: type errors are not this test's business.
+    # Import resolution only: type errors are not this test's business, so neither libraries'
+    # types nor the bodies of unannotated functions are analysed (half the time); an import
+    # inside such a body is still resolved, which the probe below proves on every run.
     config = tmp_path / "pyrightconfig.json"
     config.write_text(json.dumps({"typeCheckingMode": "off", "reportMissingImports": "error",
-                                  "reportMissingModuleSource": "none"}))
-    files = [str(ROOT / f) for f in tracked_files("*.py")]
+                                  "reportMissingModuleSource": "none", "useLibraryCodeForTypes": False,
+                                  "analyzeUnannotatedFunctions": False}))
+    probe = tmp_path / "probe.py"
+    probe.write_text("def lazy(x):\n    from teleop_aog.no_such_module import y\n    return y\n")
+    files = [str(ROOT / f) for f in tracked_files("*.py")] + [str(probe)]
     run = subprocess.run([str(pyright), "-p", str(config), "--pythonpath", sys.executable, "--outputjson", *files],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
     try:
@@ -64,7 +69,9 @@ def test_pyright_resolves_every_teleop_aog_import(tmp_path):
     except json.JSONDecodeError:
         pytest.fail(f"pyright printed no JSON report (exit {run.returncode}): {run.stderr[-2000:]}")
     assert report["summary"]["filesAnalyzed"] >= len(files) * 0.9, report["summary"]
+    missing = [d for d in report["generalDiagnostics"]
+               if d.get("rule") == "reportMissingImports" and "teleop_aog" in d["message"]]
+    assert any(Path(d["file"]) == probe for d in missing), "the probe's unresolved lazy import went unreported"
     unresolved = [f"{Path(d['file']).relative_to(ROOT)}:{d['range']['start']['line'] + 1}: {d['message']}"
-                  for d in report["generalDiagnostics"]
-                  if d.get("rule") == "reportMissingImports" and "teleop_aog" in d["message"]]
+                  for d in missing if Path(d["file"]) != probe]
     assert not unresolved, unresolved
