@@ -71,12 +71,6 @@ HEAD, EVENTS, OCULUS_KEYS, STAMP = loopback.HEAD, loopback.EVENTS, loopback.OCUL
 # -- the processes -------------------------------------------------------------------------
 
 
-def _percentiles(values_ns: list[int]) -> dict:
-    values_ns.sort()
-    pick = (lambda q: values_ns[min(len(values_ns) - 1, int(q * len(values_ns)))] / 1e6) if values_ns else (lambda q: None)
-    return {"p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0), "timed": len(values_ns)}
-
-
 def recorder(endpoint: str, out_dir: str, latency: bool) -> None:
     """The recorder engine until one episode ended; per-topic figures read back from its file,
     as JSON. Prints CAMERA_MARK once the first camera frame is written."""
@@ -121,7 +115,7 @@ def recorder(endpoint: str, out_dir: str, latency: bool) -> None:
                for topic, (n, first, last, size) in topics.items()}
     print(json.dumps({"topics": figures, "cpu_s": cpu_s, "messages": sum(stats.counts.values()),
                       "file_mb": stats.path.stat().st_size / 1e6,
-                      "pose_latency": _percentiles(pose_ns), "camera_latency": _percentiles(camera_ns)}), flush=True)
+                      "pose_latency": loopback.percentiles(pose_ns), "camera_latency": loopback.percentiles(camera_ns)}), flush=True)
 
 
 def _spawn(*args: str) -> subprocess.Popen:

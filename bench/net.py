@@ -165,12 +165,6 @@ def publish(endpoint: str, tls: bool, certs: str, seconds: float, mode: str, kin
     session.close()
 
 
-def _percentiles(lat_ns: list[int]) -> dict:
-    lat_ns.sort()
-    pick = (lambda q: lat_ns[min(len(lat_ns) - 1, int(q * len(lat_ns)))] / 1e6) if lat_ns else (lambda q: None)
-    return {"p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0), "timed": len(lat_ns)}
-
-
 def _latency_ns(data: bytes, now_ns: int) -> int | None:
     m = STAMP.search(data)
     return now_ns - (int(m.group(1)) * 10**9 + int(m.group(2))) if m else None
@@ -211,7 +205,7 @@ def counting(endpoint: str, tls: bool, certs: str, kind: str, every: int) -> Non
     for entity in declared:
         entity.undeclare()
     print(json.dumps({"received": count[0], "seconds": elapsed, "stalled": stopped.is_set(), "cpu_s": cpu_s,
-                      **_percentiles([x for x in lat_ns if x is not None])}), flush=True)
+                      **loopback.percentiles([x for x in lat_ns if x is not None])}), flush=True)
     session.close()
 
 
@@ -243,7 +237,7 @@ def recorder(endpoint: str, tls: bool, certs: str, out_dir: str, every: int) -> 
     recorded = sum(n for k, n in stats.counts.items() if k != EVENTS)
     print(json.dumps({"recorded": recorded, "span_s": (stats.last_log_time_ns - stats.first_log_time_ns) / 1e9,
                       "drops": stats.total_drops, "gaps": len(stats.gaps), "stalled": stalled, "cpu_s": cpu_s,
-                      **_percentiles(lat_ns)}), flush=True)
+                      **loopback.percentiles(lat_ns)}), flush=True)
 
 
 def _rss_mb() -> float:

@@ -55,6 +55,13 @@ EVENT = '{"timestamp":{"sec":%d,"nsec":%d},"kind":"%s","episode":0,"hand":null,"
 STAMP = re.compile(rb'"sec":(\d+),"nsec":(\d+)')
 
 
+def percentiles(lat_ns: list[int]) -> dict:
+    """p50, p99 and max of latencies in ns, as ms (None when there are none), and how many were timed."""
+    lat_ns = sorted(lat_ns)
+    pick = (lambda q: lat_ns[min(len(lat_ns) - 1, int(q * len(lat_ns)))] / 1e6) if lat_ns else (lambda q: None)
+    return {"p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0), "timed": len(lat_ns)}
+
+
 def _session(endpoint: str, listen: bool):
     from teleop_aog.recorder.session import ZenohOptions, open_session
 
@@ -184,11 +191,8 @@ def recorder(endpoint: str, out_dir: str, latency: bool, pure_python: bool) -> N
     (stats,) = result.files
     span_s = (stats.last_log_time_ns - stats.first_log_time_ns) / 1e9
     recorded = sum(n for k, n in stats.counts.items() if k != EVENTS)
-    lat_ns.sort()
-    pick = (lambda q: lat_ns[min(len(lat_ns) - 1, int(q * len(lat_ns)))] / 1e6) if lat_ns else (lambda q: None)
     print(json.dumps({"recorded": recorded, "span_s": span_s, "drops": stats.total_drops,
-                      "invalid": stats.total_invalid,
-                      "p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0),
+                      "invalid": stats.total_invalid, **percentiles(lat_ns),
                       "bytes": stats.path.stat().st_size, "cpu_s": cpu_s}), flush=True)
 
 

@@ -55,12 +55,6 @@ def _camera_key(rig: int) -> str:
     return f"teleop/rig{rig}/camera/head/image"
 
 
-def _percentiles(lat_ns: list[int]) -> dict:
-    lat_ns = sorted(lat_ns)
-    pick = (lambda q: lat_ns[min(len(lat_ns) - 1, int(q * len(lat_ns)))] / 1e6) if lat_ns else (lambda q: None)
-    return {"p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": pick(1.0), "n": len(lat_ns)}
-
-
 def publish(endpoint: str, rig: int, seconds: float, camera_kb: float) -> None:
     """A rig's process: its streams at their rates for ``seconds``; prints what it sent."""
     from teleop_aog.recorder.delivery import Publishers
@@ -127,7 +121,7 @@ def recorder(endpoint: str, out_dir: str) -> None:
     print(json.dumps({"counts": dict(stats.counts), "drops": stats.total_drops, "gaps": len(stats.gaps),
                       "span_s": (stats.last_log_time_ns - stats.first_log_time_ns) / 1e9, "cpu_s": cpu_s,
                       "bytes": stats.path.stat().st_size,
-                      "pose": _percentiles(pose_ns), "camera": _percentiles(camera_ns)}), flush=True)
+                      "pose": loopback.percentiles(pose_ns), "camera": loopback.percentiles(camera_ns)}), flush=True)
 
 
 def _spawn(*args: str) -> subprocess.Popen:
