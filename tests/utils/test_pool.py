@@ -35,7 +35,7 @@ import os, sys, time
 from teleop_aog.utils.pool import worker_pool
 
 def job(_):
-    print(os.getpid(), flush=True)
+    os.write(1, f"{os.getpid()}\\n".encode())  # one write: the two workers' lines never interleave
     time.sleep(60)
 
 if __name__ == "__main__":
