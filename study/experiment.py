@@ -702,8 +702,14 @@ def trial_specs(cfg: StudyConfig, model_paths: dict[tuple[int, str], Path]) -> l
     fixed parse graph, :func:`trial_parse_graph`), each scene as learned; the uninformed
     default once (the first ``ablation_trials`` trials); the mechanism swaps (each learned part
     of :data:`MECHANISM_SCENE` alone); the oracle; the positive control as learned and by
-    default; then the generalization runs of replication 0's ``generalize_scene``."""
-    from teleop_aog.replay.plan import LEARNED_PARTS
+    default; then the generalization runs of replication 0's ``generalize_scene``.
+
+    A scene that learns no low-level part (A) executes a parse graph as the default does, step
+    for step: on a trial the default runs, it runs as itself only at replication 0's first
+    trial (the report checks the two are identical, :func:`study.report.same_as_default`), and
+    its other trials are the default's executions."""
+    from teleop_aog.fixtures.fidelity import SCENES
+    from teleop_aog.replay.plan import LEARNED_PARTS, parts_learned
 
     out = Path(cfg.out)
     specs = []
@@ -719,6 +725,8 @@ def trial_specs(cfg: StudyConfig, model_paths: dict[tuple[int, str], Path]) -> l
         for i in range(cfg.trials):
             labels = trial_parse_graph(seeds[i])
             for s in cfg.scenes:
+                if i < cfg.ablation_trials and (r, i) != (0, 0) and not parts_learned(SCENES[s].features):
+                    continue  # it executes as the default does (study.report.default_scenes); checked once, at r0#0
                 add("scene", "learned", s, r, i, TRAINING_GARMENT, model_paths[(r, s)], perturbs[i], seeds[i], labels, s)
             if i < cfg.ablation_trials:
                 add("scene", "default", "-", r, i, TRAINING_GARMENT, model_paths[(r, cfg.scenes[0])], perturbs[i], seeds[i],

@@ -43,9 +43,22 @@ def trials_of(results: StudyResults, scene: str, condition: str = "learned", rep
     every scene's ``default``."""
     if condition == "default" and kind == "scene":
         scene = "-"
-    rows = [t for t in results.trials if t.kind == kind and t.scene == scene and t.condition == condition
-            and (replication is None or t.replication == replication) and (trials is None or t.trial < trials)]
-    return sorted(rows, key=lambda t: (t.replication, t.trial))
+
+    def picked(s: str, c: str) -> dict[tuple[int, int], TrialResult]:
+        return {(t.replication, t.trial): t for t in results.trials if t.kind == kind and t.scene == s and t.condition == c
+                and (replication is None or t.replication == replication) and (trials is None or t.trial < trials)}
+
+    rows = picked(scene, condition)
+    if kind == "scene" and condition == "learned" and scene in default_scenes(results):
+        rows = {**picked("-", "default"), **rows}  # its trials not run as the scene are the default's
+    return [rows[k] for k in sorted(rows)]
+
+
+def default_scenes(results: StudyResults) -> set[str]:
+    """The scenes whose knowledge has no low-level part (Table I's A: the procedure only): they
+    execute a trial's parse graph exactly as the uninformed default does, so where the study
+    ran only the default (:func:`study.experiment.trial_specs`), its execution is theirs."""
+    return {m.scene for m in results.models if m.scene in results.config.scenes and not parts_learned(m.features)}
 
 
 def replication_scores(results: StudyResults, scene: str, condition: str = "learned", trials: int | None = None,
@@ -714,10 +727,9 @@ def _why_lines(rows: list[SceneRow], n: int) -> list[str]:
     return lines + [""]
 
 
-def _ablation_section(rows: list[SceneRow]) -> list[str]:
+def _ablation_section(results: StudyResults, rows: list[SceneRow]) -> list[str]:
     if not any(r.fallback for r in rows):
         return []
-    by_scene = {r.scene: r for r in rows}
     lines = ["## Ablation: what was learned and what was assumed", "",
              "The first trial(s) of every replication also ran with the uninformed default alone (replay.plan: grasp the "
              "keypoint as perceived, land it mirrored across the perceived cloth's centre line, a half-ellipse carry): the "
@@ -737,13 +749,26 @@ def _ablation_section(rows: list[SceneRow]) -> list[str]:
     lines += _table(["scene", "learned parts used", "U as learned [95 % CI]", "U default alone [95 % CI]",
                      "learned − default [95 % CI]", "Wilcoxon"], body)
     check = []
-    a = by_scene.get("A")
-    if a is not None and a.fallback and len(a.fallback) == len(a.paired):
-        gap = float(np.max(np.abs(np.subtract(a.paired, a.fallback))))
-        check = [f"Scene A learns no part, so its executions are the default's: the largest |A − default| over the "
-                 f"replications is {gap:.3f}" + (" (identical, as they must be)." if gap == 0 else
-                                                   " (**not identical: the executions are not deterministic**).")]
+    for scene, (n, gap) in same_as_default(results).items():
+        check.append(f"Scene {scene} learns no part, so it executes as the default does: of its trials the study ran both "
+                     f"ways ({n}), the largest |{scene} − default| in utility is {gap:.3f}"
+                     + (" (identical, as they must be); its other trials are the default's executions." if gap == 0 else
+                        " (**not identical: the executions are not deterministic**)."))
     return lines + check + ["", "![ablation](figures/ablation.png)", ""]
+
+
+def same_as_default(results: StudyResults) -> dict[str, tuple[int, float]]:
+    """Per scene of :func:`default_scenes`: how many of its trials ran both as the scene and as
+    the default alone, and the largest utility difference between the two (0: deterministic)."""
+    default = {(t.replication, t.trial): t.outcome.utility for t in results.trials
+               if t.kind == "scene" and t.scene == "-" and t.condition == "default"}
+    out = {}
+    for scene in sorted(default_scenes(results)):
+        gaps = [abs(t.outcome.utility - default[(t.replication, t.trial)]) for t in results.trials
+                if t.kind == "scene" and t.scene == scene and t.condition == "learned" and (t.replication, t.trial) in default]
+        if gaps:
+            out[scene] = (len(gaps), float(max(gaps)))
+    return out
 
 
 def _ketf_section(correlation: stats.Correlation | None, rows: list[SceneRow]) -> list[str]:
@@ -849,7 +874,7 @@ def write_report(results: StudyResults, out: str | Path) -> Path:
              *_statistics_section(tests, results.config.replications),
              *_claims_section(tests, correlation, rows, results.config.replications, scores),
              *_power_section(results), *_mechanism_section(results), *_control_section(results),
-             *_ablation_section(rows), *_ketf_section(correlation, rows)]
+             *_ablation_section(results, rows), *_ketf_section(correlation, rows)]
     if coef is not None:
         lines += _landscape_section(coef)
     lines += [*_pictures_section(sheets), *_generalization_section(results), *_trials_section(results)]

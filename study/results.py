@@ -91,7 +91,7 @@ class StudyConfig:
 
     out: Path
     demos: int = 30
-    trials: int = 2
+    trials: int = 1
     replications: int = 10
     seed: int = 0
     scenes: tuple[str, ...] = SCENE_ORDER
@@ -99,7 +99,7 @@ class StudyConfig:
     workers: int = 2
     generalize_scene: str = "F"
     garments: tuple[str, ...] = UNSEEN_GARMENTS
-    ablation_trials: int = 2
+    ablation_trials: int = 1
     mechanism: bool = True
     oracle: bool = True
     control: bool = True

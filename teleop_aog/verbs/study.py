@@ -1,6 +1,6 @@
 """The paper's experiment in simulation, replicated: scenes A-F, robot trials, statistics, figures, report.md.
 
-    teleop study --out /tmp/study                     # defaults: 10 replications x 30 demos x 2 trials, A-F
+    teleop study --out /tmp/study                     # defaults: 10 replications x 30 demos x 1 trial, A-F
     teleop study --quick --out /tmp/quick             # 2 replications x 5 demos x 1 trial, no generalization
     teleop study --scenes A,F --replications 2 --demos 4 --trials 1 --out /tmp/small
     teleop study --from /tmp/study/demos --replications 6 --out /tmp/study2   # reuse rep0..rep5 of a run
@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="independent replications (default 10; the tests run on their K paired scores)")
     parser.add_argument("--demos", type=int, default=30, metavar="N",
                         help="full demonstrations per physics level and replication (default 30)")
-    parser.add_argument("--trials", type=int, default=2, metavar="N", help="robot trials per scene and replication (default 2)")
+    parser.add_argument("--trials", type=int, default=1, metavar="N", help="robot trials per scene and replication (default 1)")
     parser.add_argument("--quick", action="store_true",
                         help="2 replications x 5 demos x 1 trial, no generalization (too few replications for the "
                              "tests: a check that everything runs)")

@@ -61,7 +61,7 @@ def _config(*argv):
 
 def test_quick_sets_the_small_sizes():
     default, quick = _config(), _config("--quick")
-    assert (default.replications, default.demos, default.trials, default.ablation_trials) == (10, 30, 2, 2)
+    assert (default.replications, default.demos, default.trials, default.ablation_trials) == (10, 30, 1, 1)
     assert default.mechanism and default.oracle and default.control and default.control_demos == 5
     assert default.garments == ("trousers", "shorts", "dress", "towel") and default.generalize_scene == "F"
     assert (quick.replications, quick.demos, quick.trials, quick.ablation_trials, quick.quick) == (2, 5, 1, 1, True)
@@ -99,7 +99,7 @@ def test_report_only_rebuilds_the_report(tmp_path, teleop):
 @pytest.mark.parametrize("args, message", [
     (["--scenes", "A,G"], "--scenes: unknown scene G"),
     (["--replications", "1"], "--replications must be at least 2"),
-    (["--ablation-trials", "3"], "--ablation-trials must be between 0 and --trials (2), got 3"),
+    (["--ablation-trials", "3"], "--ablation-trials must be between 0 and --trials (1), got 3"),
     (["--garments", "hat"], "--garments: unknown garment hat"),
     (["--from", "/nonexistent/dir"], "--from is not a directory"),
     (["--report-only"], "results.json: no such file"),

@@ -119,7 +119,10 @@ def test_one_parse_graph_per_trial_for_every_scene(tmp_path):
             assert len({s.labels for s in trial}) == 1 and trial[0].labels in valid  # one sequence the task produces
             assert len({s.perturbation for s in trial}) == 1
             kinds = sorted((s.kind, s.condition) for s in trial)
-            assert kinds.count(("scene", "learned")) == 6 and ("oracle", "scripted") in kinds
+            learned = {s.scene for s in trial if s.condition == "learned"}
+            # A learns no part, so it executes as the default: as itself where no default runs, and at r0#0 to check it
+            assert learned == (set("ABCDEF") if i >= 1 or (r, i) == (0, 0) else set("BCDEF"))
+            assert ("oracle", "scripted") in kinds
             assert (("scene", "default") in kinds) == (i < 1)  # the default: once per trial, not per scene
             assert {c for k, c in kinds} >= {"grasp", "landing", "path", "height"}
     # seeded by (seed, replication, trial) only: the same whatever the number of trials

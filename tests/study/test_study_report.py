@@ -28,7 +28,17 @@ from teleop_aog.study.experiment import (
     utility,
     virtual_stats,
 )
-from teleop_aog.study.report import claim_verdicts, correlation_points, scene_rows, scene_scores, write_report
+from teleop_aog.study.report import (
+    _ablation_section,
+    claim_verdicts,
+    correlation_points,
+    default_scenes,
+    same_as_default,
+    scene_rows,
+    scene_scores,
+    trials_of,
+    write_report,
+)
 from teleop_aog.study.results import (
     ModelSummary,
     Perturbation,
@@ -80,13 +90,16 @@ MEAN = {"A": 2.0, "B": 2.1, "C": 2.0, "D": 4.0, "E": 5.0, "F": 6.5}
 
 def results_table(replications=6, trials=2, ablation=1, seed=0, out=Path("study")) -> StudyResults:
     """A study's results as the study writes them: replications x trials x scenes, the default
-    once per trial (scene ``-``, 1 below A), scene F's parts alone, the oracle and the
-    positive control, with utilities drawn around :data:`MEAN` and KETFs falling with it."""
+    once per trial (scene ``-``, 1 below A; scene A itself on those trials only at r0#0), scene
+    F's parts alone, the oracle and the positive control, with utilities drawn around
+    :data:`MEAN` and KETFs falling with it."""
     rng = np.random.default_rng(seed)
     rows = []
     for r in range(replications):
         for i in range(trials):
             for s in "ABCDEF":
+                if s == "A" and i < ablation and (r, i) != (0, 0):
+                    continue  # A executes as the default: the study runs it as itself on r0#0 only
                 rows.append(_trial(s, r, i, float(max(0.0, rng.normal(MEAN[s], 0.8)))))
             if i < ablation:
                 rows.append(_trial("-", r, i, float(max(0.0, rng.normal(MEAN["A"] - 1, 0.8))), "default"))
@@ -339,3 +352,21 @@ def test_incomplete_results_are_a_replay_error(tmp_path):
     (tmp_path / "results.json").write_text(json.dumps(doc))
     with pytest.raises(StudyError, match="results.json: an incomplete study results file .*utility"):
         load_results(tmp_path / "results.json")
+
+
+def test_a_scene_that_learns_nothing_takes_the_defaults_executions_and_is_checked_against_them():
+    results = results_table(replications=3, trials=2, ablation=1)
+    a = trials_of(results, "A")
+    assert [(t.replication, t.trial, t.scene) for t in a] == [(0, 0, "A"), (0, 1, "A"), (1, 0, "-"), (1, 1, "A"),
+                                                            (2, 0, "-"), (2, 1, "A")]
+    assert default_scenes(results) == {"A"}  # B-F have learned parts: never aliased
+    assert [t.scene for t in trials_of(results, "F")] == ["F"] * 6
+    default00 = next(t for t in results.trials if t.scene == "-" and (t.replication, t.trial) == (0, 0))
+    assert same_as_default(results) == {"A": (1, pytest.approx(default00.outcome.utility))}  # r0#0 of A failed: 0
+    same = dataclasses.replace(results, trials=tuple(
+        dataclasses.replace(t, outcome=default00.outcome) if t.scene == "A" and (t.replication, t.trial) == (0, 0) else t
+        for t in results.trials))
+    assert same_as_default(same) == {"A": (1, 0.0)}
+    text_same, text_differs = (_ablation_section(r, scene_rows(r)) for r in (same, results))
+    assert any("(identical, as they must be)" in line for line in text_same)
+    assert any("not identical" in line for line in text_differs)
