@@ -16,6 +16,7 @@ chunk CRC, undecompressable data) raises :class:`McapFormatError` with the byte 
 
 from __future__ import annotations
 
+import heapq
 import mmap
 import struct
 import zlib
@@ -51,9 +52,71 @@ def read_file_messages(path: str | Path, make: MakeMessage) -> Iterator[T]:
         if buf[: len(MAGIC)] != MAGIC:
             raise McapFormatError("not an MCAP file (bad magic)")
         try:
-            yield from _DataSection(make).walk(buf, len(MAGIC), len(buf), top=True)
+            for unit in _DataSection(make).units(buf, len(MAGIC), len(buf)):
+                yield from unit
         except struct.error as exc:  # a length field that leaves too few bytes for the fields
             raise McapFormatError(f"a record is shorter than its fields ({exc})") from None
+
+
+def read_file_messages_by_log_time(path: str | Path, make: MakeMessage, log_time: Callable[[T], int]) -> Iterator[T]:
+    """Every message of the MCAP file at ``path`` in log-time order (equal times in file
+    order: what a stable sort of :func:`read_file_messages` gives), holding only the messages
+    that a later chunk could still precede.
+
+    A merge over the data section's top-level units (chunks, and messages outside chunks), by
+    the earliest log time each declares (a chunk's ``message_start_time``, which the MCAP spec
+    makes the earliest log time in it, as mcap's own log-time-order reader also relies on): a
+    read message is handed on once no unit still to come starts before it. Files whose chunks
+    follow each other in time (a recorder's) thus hold about one chunk; a file whose first
+    chunk starts last holds everything, like a sort. A message earlier than its chunk declares
+    raises :class:`McapFormatError`.
+    """
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+        if buf[: len(MAGIC)] != MAGIC:
+            raise McapFormatError("not an MCAP file (bad magic)")
+        try:
+            starts = _unit_starts(buf, len(MAGIC), len(buf))
+            later = [0] * len(starts)  # later[k]: the earliest start of the units after k
+            earliest = 1 << 64
+            for k in range(len(starts) - 1, -1, -1):
+                later[k] = earliest
+                earliest = min(earliest, starts[k])
+            heap: list[tuple[int, int, T]] = []
+            order = 0
+            for k, unit in enumerate(_DataSection(make).units(buf, len(MAGIC), len(buf))):
+                for message in unit:
+                    t = log_time(message)
+                    if t < starts[k]:
+                        raise McapFormatError(f"a message at log time {t} precedes its chunk's declared start {starts[k]}")
+                    heapq.heappush(heap, (t, order, message))
+                    order += 1
+                bound = later[k] if k < len(later) else 1 << 64
+                while heap and heap[0][0] <= bound:
+                    yield heapq.heappop(heap)[2]
+            while heap:
+                yield heapq.heappop(heap)[2]
+        except struct.error as exc:
+            raise McapFormatError(f"a record is shorter than its fields ({exc})") from None
+
+
+def _unit_starts(buf, pos: int, end: int) -> list[int]:
+    """The earliest log time each top-level chunk or message of ``buf[pos:end]`` declares, in
+    file order (the record headers only: nothing is decompressed)."""
+    starts = []
+    while pos < end:
+        if pos + 9 > end:
+            raise McapFormatError(f"record header at byte {pos} runs past the end")
+        op, length = _RECORD.unpack_from(buf, pos)
+        if pos + 9 + length > end:
+            raise McapFormatError(f"record (opcode 0x{op:02x}) at byte {pos} runs past the end")
+        if op == _CHUNK_OP:
+            starts.append(_CHUNK.unpack_from(buf, pos + 9)[0])
+        elif op == _MESSAGE_OP:
+            starts.append(_MESSAGE.unpack_from(buf, pos + 9)[2])
+        elif op in (_DATA_END, _FOOTER):
+            break
+        pos += 9 + length
+    return starts
 
 
 class _DataSection:
@@ -64,8 +127,36 @@ class _DataSection:
         self.schemas: dict[int, str] = {}
         self.channels: dict[int, tuple[str, str | None]] = {}  # id -> (topic, schema name)
 
-    def walk(self, buf, pos: int, end: int, *, top: bool) -> Iterator:
-        """Records of ``buf[pos:end]`` (the file's data section, or one chunk's records)."""
+    def units(self, buf, pos: int, end: int) -> Iterator[Iterator]:
+        """The data section ``buf[pos:end]`` as its top-level units in file order: each a
+        chunk's messages, or one message outside any chunk (each unit read before the next)."""
+        while pos < end:
+            if pos + 9 > end:
+                raise McapFormatError(f"record header at byte {pos} runs past the end")
+            op, length = _RECORD.unpack_from(buf, pos)
+            stop = pos + 9 + length
+            if stop > end:
+                raise McapFormatError(f"record (opcode 0x{op:02x}) at byte {pos} runs past the end")
+            if op == _CHUNK_OP:
+                yield self._chunk_messages(buf, pos, stop)
+            elif op == _MESSAGE_OP:
+                yield self.walk(buf, pos, stop)
+            elif op == _SCHEMA:
+                self._schema(buf, pos + 9, stop)
+            elif op == _CHANNEL:
+                self._channel(buf, pos + 9, stop, pos)
+            elif op in (_DATA_END, _FOOTER):
+                return
+            pos = stop
+
+    def _chunk_messages(self, buf, pos: int, stop: int) -> Iterator:
+        try:
+            yield from self.walk(*self._chunk(buf, pos + 9, stop, pos))
+        except McapFormatError as exc:
+            raise McapFormatError(f"in the chunk at byte {pos}: {exc}") from None
+
+    def walk(self, buf, pos: int, end: int) -> Iterator:
+        """Records of ``buf[pos:end]`` (one chunk's records, or one top-level message)."""
         unpack_record, unpack_message = _RECORD.unpack_from, _MESSAGE.unpack_from
         channels, make = self.channels, self.make
         while pos < end:
@@ -84,17 +175,10 @@ class _DataSection:
                 except KeyError:
                     raise McapFormatError(f"message at byte {pos} on unknown channel {channel_id}") from None
                 yield make(topic, schema_name, log_time, publish_time, sequence, buf[pos + _MESSAGE_HEAD : stop])
-            elif op == _CHUNK_OP and top:
-                try:
-                    yield from self.walk(*self._chunk(buf, body, stop, pos), top=False)
-                except McapFormatError as exc:
-                    raise McapFormatError(f"in the chunk at byte {pos}: {exc}") from None
             elif op == _SCHEMA:
                 self._schema(buf, body, stop)
             elif op == _CHANNEL:
                 self._channel(buf, body, stop, pos)
-            elif top and op in (_DATA_END, _FOOTER):
-                return
             pos = stop
 
     def _chunk(self, buf, body: int, stop: int, at: int) -> tuple[bytes, int, int]:

@@ -23,7 +23,7 @@ from typing import NamedTuple
 from mcap.reader import make_reader
 from mcap.records import Metadata
 
-from teleop_aog.recorder.chunk_reader import McapFormatError, read_file_messages
+from teleop_aog.recorder.chunk_reader import McapFormatError, read_file_messages, read_file_messages_by_log_time
 from teleop_aog.recorder.chunk_writer import MAGIC as MCAP_MAGIC
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import InvalidMessage, TeleopMessage, decode, key_of_invalid, schema_name_for_key, seq_of
@@ -85,9 +85,9 @@ def check_mcap(path: str | Path) -> Path:
 
 
 def read_messages(path: str | Path, *, log_time_order: bool = True) -> Iterator[Message]:
-    """All messages of a complete recording, in log-time order (or, with
-    ``log_time_order=False``, in file order, chunk by chunk: no sort and no list of the whole
-    file, for readers that sort per stream themselves).
+    """All messages of a complete recording, in log-time order (equal log times in file
+    order), holding only the chunks that overlap in time (:func:`recorder.chunk_reader.read_file_messages_by_log_time`);
+    or, with ``log_time_order=False``, in file order, one chunk at a time.
 
     Raises
     ------
@@ -99,12 +99,10 @@ def read_messages(path: str | Path, *, log_time_order: bool = True) -> Iterator[
 
 
 def _iter_messages(path: Path, log_time_order: bool) -> Iterator[Message]:
-    messages = read_file_messages(path, Message)
+    # log-time order as a stable sort gives it (equal log times in file order), merged chunk by chunk
+    messages = read_file_messages_by_log_time(path, Message, _LOG_TIME) if log_time_order else read_file_messages(path, Message)
     try:
-        if log_time_order:  # a stable sort: equal log times keep their order in the file
-            yield from sorted(messages, key=_LOG_TIME)
-        else:
-            yield from messages
+        yield from messages
     except McapFormatError as exc:
         raise RecorderError(f"{path}: corrupt MCAP data ({exc})") from None
     except OSError as exc:
