@@ -22,16 +22,24 @@ demonstrator's own: what the headset tracked, at ``fps`` frames a second (docs/e
 Frame k is at ``start + k / fps``, ``start`` the latest first sample of the three poses, up to
 the earliest last one; positions and grips are linearly interpolated, orientations spherically
 (``scipy``'s Slerp). Times are the messages' own stamps (the log time where one has none), as
-the learner reads them. No camera: a recording has none.
+the learner reads them.
+
+- ``observation.images.<name>``: each of the rig's cameras (``teleop camera``,
+  ``teleop/<rig>/camera/<name>/image``) that took a picture during the episode: per frame its
+  latest picture at or before the frame (its first before that), decoded as the dataset is
+  written (:class:`export.frames.JpegFrames`), so memory holds the JPEG stream, not the frames.
 """
 
 from __future__ import annotations
 
+import base64
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from teleop_aog.export.errors import ExportError
+from teleop_aog.export.frames import frames_at
 from teleop_aog.export.lerobot import LeRobotEpisode
 
 PARTS = ("head", "left", "right")
@@ -43,25 +51,40 @@ IDLE = "idle"
 DEFAULT_FPS = 30
 
 
-def _streams(path: Path, rig: str) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict[str, tuple[np.ndarray, np.ndarray]]]:
-    """The rig's poses ((N,) ns, (N, 7)) by part and grips ((N,) ns, (N,)) by hand, sorted by time."""
+@dataclass
+class _Streams:
+    """A rig's streams in a file, each sorted by time: poses ((N,) ns, (N, 7)) by part, grips
+    ((N,) ns, (N,)) by hand, and each camera's pictures ((N,) ns, N encoded pictures) by name."""
+
+    poses: dict[str, tuple[np.ndarray, np.ndarray]]
+    grips: dict[str, tuple[np.ndarray, np.ndarray]]
+    cameras: dict[str, tuple[np.ndarray, list[bytes]]]
+
+
+def _streams(path: Path, rig: str) -> _Streams:
     from teleop_aog.recorder.errors import RecorderError
     from teleop_aog.recorder.messages import InvalidMessage, parse_key
     from teleop_aog.recorder.reader import read_messages
 
     poses: dict[str, list] = {p: [] for p in PARTS}
     grips: dict[str, list] = {h: [] for h in HANDS}
+    cameras: dict[str, list] = {}
     try:
         for m in read_messages(path, log_time_order=False):
             key = parse_key(m.topic)
-            if key is None or key.rig != rig or key.part not in PARTS or key.kind not in ("pose", "input"):
+            if key is None or key.rig != rig:
+                continue
+            camera = key.camera
+            if camera is None and (key.part not in PARTS or key.kind not in ("pose", "input")):
                 continue
             try:
                 d = m.decode()
             except InvalidMessage:
                 continue
             t = d.timestamp.ns or m.log_time_ns
-            if key.kind == "pose":
+            if camera is not None:
+                cameras.setdefault(camera, []).append((t, base64.b64decode(d.data)))
+            elif key.kind == "pose":
                 p, q = d.pose.position, d.pose.orientation
                 poses[key.part].append((t, (p.x, p.y, p.z, q.x, q.y, q.z, q.w)))
             elif key.part in HANDS:
@@ -73,7 +96,12 @@ def _streams(path: Path, rig: str) -> tuple[dict[str, tuple[np.ndarray, np.ndarr
         samples.sort(key=lambda s: s[0])
         return np.array([s[0] for s in samples], dtype=np.int64), np.array([s[1] for s in samples], dtype=float)
 
-    return ({p: arrays(s) for p, s in poses.items() if s}, {h: arrays(s) for h, s in grips.items() if s})
+    def pictures(samples: list) -> tuple[np.ndarray, list[bytes]]:
+        samples.sort(key=lambda s: s[0])
+        return np.array([s[0] for s in samples], dtype=np.int64), [s[1] for s in samples]
+
+    return _Streams({p: arrays(s) for p, s in poses.items() if s}, {h: arrays(s) for h, s in grips.items() if s},
+                    {c: pictures(s) for c, s in sorted(cameras.items())})
 
 
 def _interp_pose(times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -125,11 +153,12 @@ def episodes_of(path: str | Path, *, fps: int = DEFAULT_FPS, task: str | None = 
     except LearnerError as exc:
         raise ExportError(str(exc)) from None
     out = []
-    cache: dict[str, tuple] = {}
+    cache: dict[str, _Streams] = {}
     for ep in learned:
         if ep.rig not in cache:
             cache[ep.rig] = _streams(path, ep.rig)
-        poses, grips = cache[ep.rig]
+        streams = cache[ep.rig]
+        poses, grips = streams.poses, streams.grips
         missing = [p for p in PARTS if p not in poses] + [f"{h} input" for h in HANDS if h not in grips]
         if missing or not all(h in ep.positions for h in HANDS):
             what = ", ".join(missing) or "the controllers' poses inside the episode"
@@ -153,12 +182,15 @@ def episodes_of(path: str | Path, *, fps: int = DEFAULT_FPS, task: str | None = 
             actions = segment(ep)
         except LearnerError as exc:
             raise ExportError(f"{path}: {exc}") from None
+        images = {name: frames_at(times, pictures, at, f"{path}: camera {name}")
+                  for name, (times, pictures) in streams.cameras.items()
+                  if np.any((times >= t0) & (times <= t1))}  # a camera that took a picture during the episode
         keypoints = sorted(ep.scene.garment.keypoints)
         vr_from_garment = ep.scene.garment_from_vr().inv()
         points = vr_from_garment.apply(np.array([(*ep.scene.garment.keypoints[k], 0.0) for k in keypoints]))
         out.append(LeRobotEpisode(
             fps=fps, timestamps=np.arange(n) / fps, state=state, state_names=STATE_NAMES, action=action,
             action_names=ACTION_NAMES, task=task or f"fold the {ep.scene.garment.type}", subtasks=_labels(actions, at),
-            source=str(path), env_state=np.tile(points.reshape(-1), (n, 1)),
+            source=str(path), images=images, env_state=np.tile(points.reshape(-1), (n, 1)),
             env_state_names=[f"{k}.{c}" for k in keypoints for c in "xyz"]))
     return out

@@ -36,13 +36,17 @@ episodes carry subtask labels.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from teleop_aog.export.errors import ExportError
+
+if TYPE_CHECKING:
+    from teleop_aog.export.frames import JpegFrames
 
 CODEBASE_VERSION = "v3.0"
 DEFAULT_CHUNK_SIZE = 1000
@@ -65,7 +69,8 @@ class LeRobotEpisode:
 
     ``timestamps`` (N,) seconds from the episode's start, each ``k / fps``; ``state`` (N, S) and
     ``action`` (N, A) with ``state_names`` and ``action_names``; ``images[camera]`` (N, H, W, 3)
-    uint8 (H and W even: yuv420p halves them); ``subtasks`` N labels or None; ``task`` the
+    uint8 (H and W even: yuv420p halves them), an array or frames decoded as they are read
+    (:class:`export.frames.JpegFrames`); ``subtasks`` N labels or None; ``task`` the
     episode's task; ``env_state`` (N, E) with ``env_state_names`` or None: what ``lerobot``
     calls the environment state (object poses: its policies ACT and diffusion need it or a
     camera); ``source`` names where it came from, for errors.
@@ -79,7 +84,7 @@ class LeRobotEpisode:
     action_names: Sequence[str]
     task: str
     subtasks: Sequence[str] | None = None
-    images: dict[str, np.ndarray] = field(default_factory=dict)
+    images: dict[str, np.ndarray | JpegFrames] = field(default_factory=dict)
     source: str = ""
     env_state: np.ndarray | None = None
     env_state_names: Sequence[str] = ()
@@ -135,20 +140,53 @@ def _check(episodes: Sequence[LeRobotEpisode]) -> None:
                                   f"({n}, H, W, 3) uint8 with even H and W, as the first episode's")
 
 
-def feature_stats(values: np.ndarray, image: bool = False) -> dict[str, np.ndarray]:
-    """``lerobot``'s stats of one feature over ``values`` (N, ...) (module docstring): per
-    dimension for vectors, per channel (3, 1, 1) in [0, 1] for images (N, H, W, 3)."""
-    if image:
-        flat = values.reshape(-1, 3).astype(np.float64) / 255.0
-        shape = (3, 1, 1)
-    else:
-        flat = values.reshape(len(values), -1).astype(np.float64)
-        shape = flat.shape[1:]
+def feature_stats(values: np.ndarray) -> dict[str, np.ndarray]:
+    """``lerobot``'s stats of one vector feature over ``values`` (N, ...) (module docstring), per dimension."""
+    flat = values.reshape(len(values), -1).astype(np.float64)
     stats = {"min": flat.min(axis=0), "max": flat.max(axis=0), "mean": flat.mean(axis=0), "std": flat.std(axis=0)}
     for q in QUANTILES:
         stats[f"q{round(q * 100):02d}"] = np.quantile(flat, q, axis=0)
-    out = {k: v.reshape(shape) for k, v in stats.items()}
+    out = {k: v.reshape(flat.shape[1:]) for k, v in stats.items()}
     out["count"] = np.array([len(values)])
+    return out
+
+
+def pixel_histogram(frames: Iterable[np.ndarray]) -> np.ndarray:
+    """How often each value 0-255 occurs in each channel of ``frames`` ((H, W, 3) uint8 each),
+    (3, 256): all a camera's stats need, read one frame at a time."""
+    hist = np.zeros((3, 256), dtype=np.int64)
+    for image in frames:
+        for c in range(3):
+            hist[c] += np.bincount(image[..., c].reshape(-1), minlength=256)
+    return hist
+
+
+def image_stats(hist: np.ndarray, frames: int) -> dict[str, np.ndarray]:
+    """``lerobot``'s stats of a camera, per channel (3, 1, 1) of pixels scaled to [0, 1], from
+    its :func:`pixel_histogram` over ``frames`` frames: exactly what they are over the
+    pixels themselves (the quantiles interpolated between order statistics as ``np.quantile``
+    does), with no array of the frames."""
+    levels = np.arange(256, dtype=np.float64) / 255.0
+    n = hist.sum(axis=1)
+    cum = np.cumsum(hist, axis=1)
+    mean = (hist * levels).sum(axis=1) / n
+    std = np.sqrt(np.maximum((hist * levels**2).sum(axis=1) / n - mean**2, 0.0))
+    stats = {"min": np.array([levels[np.flatnonzero(h)[0]] for h in hist]),
+             "max": np.array([levels[np.flatnonzero(h)[-1]] for h in hist]), "mean": mean, "std": std}
+
+    def order(c: int, k: int) -> float:  # the k-th smallest value of channel c, 0-based
+        return levels[int(np.searchsorted(cum[c], k, side="right"))]
+
+    for q in QUANTILES:
+        at = (n - 1) * q
+        lo = np.floor(at).astype(np.int64)
+        value = []
+        for c in range(3):
+            a, b = order(c, lo[c]), order(c, min(lo[c] + 1, n[c] - 1))
+            value.append(a + (at[c] - lo[c]) * (b - a))
+        stats[f"q{round(q * 100):02d}"] = np.array(value)
+    out = {k: v.reshape(3, 1, 1) for k, v in stats.items()}
+    out["count"] = np.array([frames])
     return out
 
 
@@ -378,10 +416,12 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
         features[video_key]["info"] = _video_info(root / VIDEO_PATH.format(video_key=video_key, chunk_index=0, file_index=0))
 
     # Stats: per episode (the episodes file) and over the dataset (stats.json).
-    def stats_of(rows: slice, eps: Sequence[LeRobotEpisode]) -> dict:
+    hists = {key: [pixel_histogram(ep.images[key]) for ep in episodes] for key in cameras}
+
+    def stats_of(rows: slice, eps: range) -> dict:
         out = {key: feature_stats(columns[key][rows]) for key in columns}
         for key in cameras:
-            out[f"observation.images.{key}"] = feature_stats(np.concatenate([ep.images[key] for ep in eps]), image=True)
+            out[f"observation.images.{key}"] = image_stats(sum(hists[key][i] for i in eps), sum(lengths[i] for i in eps))
         return out
 
     episode_rows: dict[str, list] = {}
@@ -396,7 +436,7 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
                         f"videos/observation.images.{key}/from_timestamp": from_s,
                         f"videos/observation.images.{key}/to_timestamp": from_s + n / fps})
         row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
-        for key, s in stats_of(slice(int(start), int(start + n)), [ep]).items():
+        for key, s in stats_of(slice(int(start), int(start + n)), range(i, i + 1)).items():
             for name, value in s.items():
                 row[f"stats/{key}/{name}"] = value.tolist()
         for k, v in row.items():
@@ -408,7 +448,7 @@ def write_dataset(root: str | Path, episodes: Sequence[LeRobotEpisode], *, robot
     pq.write_table(_string_table(tasks, "task_index", "task"), root / "meta" / "tasks.parquet")
     if with_subtasks:
         pq.write_table(_string_table(subtasks, "subtask_index", "subtask"), root / "meta" / "subtasks.parquet")
-    stats = stats_of(slice(0, total), episodes)
+    stats = stats_of(slice(0, total), range(len(episodes)))
     (root / "meta" / "stats.json").write_text(json.dumps(_tolist(stats), indent=4))
 
     info = {

@@ -25,7 +25,6 @@ Frame k is at ``t0 + k / fps``, ``t0`` the first joint state's time, up to the l
 from __future__ import annotations
 
 import base64
-import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from teleop_aog.export.errors import ExportError
+from teleop_aog.export.frames import frames_at
 from teleop_aog.export.lerobot import LeRobotEpisode
 from teleop_aog.recorder.robot_format import ACTIONS, ARMS, CLOTH, JOINT_COMMANDS, JOINT_STATES, KIND, image_camera
 
@@ -150,14 +150,6 @@ def _interp(times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray
     return np.column_stack([np.interp(at, times, values[:, i]) for i in range(values.shape[1])])
 
 
-def decode_jpeg(data: bytes) -> np.ndarray:
-    """JPEG bytes as (H, W, 3) uint8 RGB (Pillow)."""
-    from PIL import Image
-
-    with Image.open(io.BytesIO(data)) as im:
-        return np.asarray(im.convert("RGB"))
-
-
 def _labels(actions: list[tuple[int, int, str]], at: np.ndarray) -> list[str]:
     labels = [IDLE] * len(at)
     for start, end, label in reversed(actions):  # where spans overlap, the earlier action's label wins
@@ -192,14 +184,9 @@ def episode_of(path: str | Path, *, fps: int = 30, task: str | None = None) -> L
     next_at = np.minimum(at + NS // fps, t1)
     next_at[-1] = at[-1]
     command = _interp(s.command_t, s.command_q[:, _columns(s.command_names, STATE_NAMES, path, "joint commands")], next_at)
-    images = {}
-    for camera, frames in sorted(s.images.items()):
-        times = np.array([t for t, _ in frames], dtype=np.int64)
-        pick = np.clip(np.searchsorted(times, at, side="right") - 1, 0, len(frames) - 1)
-        decoded: dict[int, np.ndarray] = {}
-        for i in np.unique(pick):
-            decoded[int(i)] = decode_jpeg(frames[int(i)][1])
-        images[camera] = np.stack([decoded[int(i)] for i in pick])
+    images = {camera: frames_at(np.array([t for t, _ in frames], dtype=np.int64), [data for _, data in frames], at,
+                                f"{path}: camera {camera}")
+              for camera, frames in sorted(s.images.items())}
     env, env_names = None, []
     keypoints = json.loads(s.metadata.get("cloth_keypoints", "{}"))
     if len(s.cloth_t) and keypoints:

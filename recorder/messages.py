@@ -80,6 +80,13 @@ class StreamKey(NamedTuple):
         """``left``/``right`` for a hand's stream, else None."""
         return self.part if self.part in HANDS else None
 
+    @property
+    def camera(self) -> str | None:
+        """The camera's name for a camera's pictures (:func:`camera_key`), else None."""
+        if self.kind == "image" and self.part is not None and self.part.startswith("camera/"):
+            return self.part[len("camera/"):]
+        return None
+
 
 def parse_key(key: str) -> StreamKey | None:
     """``teleop/<rig>[/<part>]/<kind>`` as a :class:`StreamKey`; None for any other key

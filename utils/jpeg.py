@@ -1,5 +1,6 @@
-"""JPEG encoding of a picture: the one encoder for every camera the project records (a rig's
-``teleop camera``, a replay's simulated cameras). Pillow (libjpeg-turbo): its ``quality`` is
+"""JPEG pictures: the one encoder for every camera the project records (a rig's
+``teleop camera``, a replay's simulated cameras), and the decoder its exports read them
+with. Pillow (libjpeg-turbo): its ``quality`` is
 libjpeg's 1-100 scale, and on this project's frames it costs about what PyAV's ``mjpeg``
 encoder does (docs/dependencies.md "Pillow (camera frames)")."""
 
@@ -17,3 +18,11 @@ def encode_jpeg(image: np.ndarray, quality: int) -> bytes:
     out = io.BytesIO()
     Image.fromarray(image).save(out, format="JPEG", quality=quality)
     return out.getvalue()
+
+
+def decode_jpeg(data: bytes) -> np.ndarray:
+    """JPEG bytes as (H, W, 3) uint8 RGB."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as im:
+        return np.asarray(im.convert("RGB"))

@@ -207,6 +207,10 @@ def test_every_video_frame_decodes_at_its_timestamp(which, request):
         pixels = source.reshape(-1, 3) / 255.0
         np.testing.assert_allclose(np.array(stats["mean"]).reshape(3), pixels.mean(0))
         np.testing.assert_allclose(np.array(stats["std"]).reshape(3), pixels.std(0))
+        for name, f in (("min", np.min), ("max", np.max)):
+            np.testing.assert_allclose(np.array(stats[name]).reshape(3), f(pixels, axis=0))
+        for q in QUANTILES:  # exact, from the pixel histogram, as np.quantile interpolates them
+            np.testing.assert_allclose(np.array(stats[f"q{round(q * 100):02d}"]).reshape(3), np.quantile(pixels, q, axis=0))
         assert np.array(stats["min"]).shape == (3, 1, 1) and stats["count"] == [len(source)]
 
 
@@ -336,3 +340,55 @@ def test_a_recording_without_a_scene_needs_scene_info(tmp_path, capsys):
                  "--scene-info", str(scene)]) == 0
     info = json.loads((tmp_path / "b" / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 1 and info["total_frames"] == 30
+
+
+def _camera_recording(path: Path, sizes=None) -> list[tuple[int, int, int]]:
+    """A 2 s episode with a ``wrist`` camera at 5 Hz beside it, each picture one flat colour
+    of its own; the colours in order."""
+    from helpers_mcap import small_episode
+
+    from teleop_aog.recorder.messages import camera_key
+    from teleop_aog.rig.camera import image_payload
+    from teleop_aog.utils.jpeg import encode_jpeg
+
+    colours = [(30 + 20 * i, 220 - 18 * i, 60 + 9 * i) for i in range(10)]
+    sizes = sizes or [(48, 64)] * len(colours)
+    pictures = [(camera_key(RIG, "wrist"), image_payload(T0_NS + i * 200_000_000, "wrist",
+                                                        encode_jpeg(np.full((*hw, 3), c, np.uint8), 95), i),
+                 T0_NS + i * 200_000_000 + 5) for i, (c, hw) in enumerate(zip(colours, sizes))]
+    write_recording(path, sorted(small_episode(2.0) + pictures, key=lambda m: m[2]))
+    return colours
+
+
+def test_a_recordings_camera_is_a_video_of_its_latest_picture_at_each_frame(tmp_path):
+    from teleop_aog.export.frames import JpegFrames
+
+    path = tmp_path / "F_000.mcap"
+    colours = _camera_recording(path)
+    (episode,) = episodes_of(path)
+    frames = episode.images["wrist"]
+    assert isinstance(frames, JpegFrames) and frames.shape == (len(episode), 48, 64, 3)  # decoded as read, not held
+    want = [colours[min(int(k / FPS / 0.2 + 1e-9), 9)] for k in range(len(episode))]  # the latest picture at or before
+    for image, colour in zip(frames, want):
+        assert np.abs(image.reshape(-1, 3).mean(0) - colour).max() < 3
+    root = tmp_path / "ds"
+    assert main(["export", str(path), "--format", "lerobot", "--out", str(root), "--quiet"]) == 0
+    info = json.loads((root / "meta" / "info.json").read_text())
+    ft = info["features"]["observation.images.wrist"]
+    assert ft["dtype"] == "video" and ft["shape"] == [48, 64, 3] and info["total_frames"] == len(episode)
+    with av.open(str(root / info["video_path"].format(video_key="observation.images.wrist", chunk_index=0, file_index=0))) as f:
+        video = [fr.to_ndarray(format="rgb24") for fr in f.decode(video=0)]
+    assert len(video) == len(episode)
+    for image, colour in zip(video, want):
+        assert np.abs(image.reshape(-1, 3).mean(0) - colour).max() < 6  # H.264 of a flat picture
+    stats = json.loads((root / "meta" / "stats.json").read_text())["observation.images.wrist"]
+    pixels = np.asarray(frames).reshape(-1, 3) / 255.0  # the decoded JPEGs, as the stats saw them
+    np.testing.assert_allclose(np.array(stats["mean"]).reshape(3), pixels.mean(0))
+    np.testing.assert_allclose(np.array(stats["q50"]).reshape(3), np.quantile(pixels, 0.5, axis=0))
+
+
+def test_a_camera_that_changes_size_is_one_line_exit_2(tmp_path, capsys):
+    path = tmp_path / "F_000.mcap"
+    _camera_recording(path, sizes=[(48, 64)] * 5 + [(32, 32)] * 5)
+    assert main(["export", str(path), "--format", "lerobot", "--out", str(tmp_path / "ds"), "--quiet"]) == 2
+    _one_error_line(capsys, str(path), "camera wrist", "one size a camera")

@@ -304,6 +304,11 @@ def test_hand_of_a_key():
     assert parse_key("teleop/r/left/pose").hand == "left" and parse_key("teleop/r/head/pose").hand is None
 
 
+def test_camera_of_a_key():
+    assert parse_key(messages.camera_key("r", "wrist")).camera == "wrist"
+    assert parse_key("teleop/r/camera/depth").camera is None and parse_key("teleop/r/head/pose").camera is None
+
+
 @pytest.mark.parametrize("name", sorted(SEEDS))
 def test_encode_round_trips(name):
     for payload in SEEDS[name]:
