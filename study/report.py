@@ -65,16 +65,16 @@ def replication_scores(results: StudyResults, scene: str, condition: str = "lear
                        kind: str = "scene", value=None) -> list[float] | None:
     """Per replication the mean of ``value`` (default: the utility) over its trials of
     ``scene`` in ``condition``; trials whose cloth blew up in every attempt are left out (they
-    are the simulator's, not the knowledge's). None unless every replication has one."""
+    are the simulator's, not the knowledge's). NaN for a replication with none (every test
+    that pairs it leaves it out, :func:`study.stats.complete_cases`); None if no replication
+    has one."""
     value = value or (lambda t: t.outcome.utility)
     per = []
     for r in range(results.config.replications):
         vals = [value(t) for t in trials_of(results, scene, condition, r, trials, kind) if t.outcome.status != "blew_up"]
         vals = [v for v in vals if v is not None]
-        if not vals:
-            return None
-        per.append(float(np.mean(vals)))
-    return per
+        per.append(float(np.mean(vals)) if vals else float("nan"))
+    return None if np.isnan(per).all() else per
 
 
 def scene_scores(results: StudyResults, condition: str = "learned", trials: int | None = None) -> dict[str, list[float]]:
@@ -89,8 +89,14 @@ def scene_scores(results: StudyResults, condition: str = "learned", trials: int 
     return out
 
 
+def _scores_text(values) -> str:
+    """Per-replication scores, ``-`` for a replication without one."""
+    return " ".join("-" if np.isnan(v) else f"{v:.2f}" for v in values)
+
+
 def _mean_ci(values, seed: int = 0) -> tuple[float, float, float]:
     v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
     if len(v) == 0:
         return float("nan"), float("nan"), float("nan")
     low, high, _ = stats.bootstrap_ci((v,), np.mean, seed=seed)
@@ -182,7 +188,7 @@ def landscape_figure(rows: list[SceneRow], path: Path) -> np.ndarray:
     plt = _plt()
     rows = [r for r in rows if r.scores]
     a, b = np.array([r.alpha for r in rows]), np.array([r.beta for r in rows])
-    u = np.array([np.mean(r.scores) for r in rows])
+    u = np.array([np.nanmean(r.scores) for r in rows])
     coef = stats.fit_landscape(a, b, u)
     fig = plt.figure(figsize=(15, 4.4))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
@@ -209,7 +215,7 @@ def landscape_figure(rows: list[SceneRow], path: Path) -> np.ndarray:
             line = ax.errorbar(xs, ys, yerr=err, marker="o", capsize=3, label=f"{'β' if other == 'beta' else 'α'} = {level}")
             for x, r in zip(xs, sel):
                 ax.scatter(np.full(len(r.scores), x + 0.02), r.scores, s=10, alpha=0.5, color=line[0].get_color())
-                ax.annotate(r.scene, (x, float(np.mean(r.scores))), textcoords="offset points", xytext=(-12, 4), fontsize=8)
+                ax.annotate(r.scene, (x, float(np.nanmean(r.scores))), textcoords="offset points", xytext=(-12, 4), fontsize=8)
         ax.set_xlabel("physics α" if key == "alpha" else "interaction β")
         ax.set_ylabel("utility (mean, 95 % CI; dots: replications)")
         ax.set_title(title)
@@ -363,7 +369,10 @@ def _mde_text(row: stats.TestRow, scores: dict[str, list[float]] | None) -> str:
     a, b = row.result.groups
     if a not in scores or b not in scores or len(scores[a]) < 2:
         return ""
-    d = np.subtract(scores[b], scores[a])
+    first, second = stats.complete_cases(scores[a], scores[b])
+    d = second - first
+    if len(d) < 2:
+        return ""
     sd = float(np.std(d, ddof=1))
     return f"; paired SD {sd:.2f}, MDE (80 % power) {stats.mde_paired(sd, len(d)):.2f}"
 
@@ -516,7 +525,7 @@ def _transfer_section(results: StudyResults, rows: list[SceneRow]) -> list[str]:
         ok = [t.outcome for t in trials if t.outcome.ok]
         goal = replication_scores(results, *trials_key[name], value=_goal) if name in trials_key else None
         body.append([name, alpha, beta, _ci_text(*_mean_ci(scores)) if scores else "-",
-                     " ".join(f"{v:.2f}" for v in scores) if scores else "-",
+                     _scores_text(scores) if scores else "-",
                      f"{len(ok)}/{len(trials)}", sum(t.blow_ups for t in trials),
                      f"{np.mean([o.size_reduction for o in ok]):.3f}" if ok else "-",
                      _cm(np.mean([o.fold_error_m for o in ok if o.fold_error_m is not None])) if any(o.fold_error_m is not None for o in ok) else "-",
@@ -547,8 +556,10 @@ def _transfer_section(results: StudyResults, rows: list[SceneRow]) -> list[str]:
                     "replications' scores.", "", "![per-scene utilities](figures/scene_scores.png)", ""]
 
 
-def _claim_row(name: str, paper: str, c: stats.PairedClaim, n: int) -> list:
-    """One paired claim: ours with its CI, test, MDE and the verdict the numbers give."""
+def _claim_row(name: str, paper: str, c: stats.PairedClaim) -> list:
+    """One paired claim: ours with its CI, test, MDE and the verdict the numbers give (N: the
+    replications the claim's pairs have both sides of)."""
+    n = c.test.n
     if c.test.p < SIGNIFICANCE:
         verdict = f"detected ({'higher' if c.effect.estimate > 0 else 'lower'})"
     elif min(stats.wilcoxon_min_p(n), 2.0 / 2**n if n else 1.0) >= SIGNIFICANCE:
@@ -575,11 +586,13 @@ def _power_section(results: StudyResults) -> list[str]:
                           (("D", "E"), "E > D, p < .01"), (("E", "F"), "F > E, p < .01"), (("D", "F"), "F > D, p < .01"),
                           (("A", "B"), "A ≈ B"), (("B", "C"), "B ≈ C"), (("A", "C"), "A ≈ C")):
         if a in scores and b in scores:
-            body.append(_claim_row(f"{b} − {a}", paper, stats.paired_claim(a, b, scores[a], scores[b]), n))
+            body.append(_claim_row(f"{b} − {a}", paper, stats.paired_claim(a, b, scores[a], scores[b])))
     if not body:
         return []
     lines = ["## Power: each claim's minimum detectable effect", "",
-             f"From this run's own paired differences over N = {n} replications: the SD of the paired difference and the "
+             f"From this run's own paired differences over its N = {n} replications (a replication without a score for one "
+             "side, all its trials there blown up, leaves that comparison: its Wilcoxon N says how many it kept): the SD "
+             "of the paired difference and the "
              "smallest true difference the two-sided paired t-test at α = .05 would detect with 80 % power (noncentral t; "
              "the Wilcoxon test needs about 5 % more for normal differences). A claim with no difference detected is "
              "only as strong as its MDE.", ""]
@@ -597,9 +610,8 @@ def _mechanism_section(results: StudyResults) -> list[str]:
     parts["all"] = replication_scores(results, MECHANISM_SCENE, "learned")
     if default is None or not any(v is not None for k, v in parts.items() if k != "all"):
         return []
-    n = results.config.replications
     body = [_claim_row(f"{part} alone − default" if part != "all" else "all learned − default", "-",
-                       stats.paired_claim("default", part, default, v), n) for part, v in parts.items() if v is not None]
+                       stats.paired_claim("default", part, default, v)) for part, v in parts.items() if v is not None]
     lines = ["## Mechanism: each learned part's contribution", "",
              f"Scene {MECHANISM_SCENE}'s knowledge with one learned part swapped in (grasp, landing, path, height) and the "
              "uninformed default for the rest, against the default alone, on the same trials; paired per replication.", ""]
@@ -701,7 +713,7 @@ def _why_lines(rows: list[SceneRow], n: int) -> list[str]:
                           for lo, hi in pairs)
         lines.append(f"- **Interaction (β), by design.** What each scene's knowledge gives the robot (the rest from the "
                      f"uninformed default): {parts}.")
-        spread = [(lo, hi, np.subtract(by[hi].scores, by[lo].scores)) for lo, hi in pairs
+        spread = [(lo, hi, np.subtract(*stats.complete_cases(by[hi].scores, by[lo].scores))) for lo, hi in pairs
                   if by[lo].scores and len(by[lo].scores) == len(by[hi].scores)]
         if spread and len(spread[0][2]) > 1:
             lines.append("- **Effect against spread.** Paired differences over the replications, mean (SD): "
@@ -719,7 +731,7 @@ def _why_lines(rows: list[SceneRow], n: int) -> list[str]:
     ab = [r for r in rows if r.fallback and len(r.fallback) == len(r.paired)]
     if ab:
         lines.append("- **Learned − default alone** (mean over replications): "
-                     + ", ".join(f"{r.scene} {np.mean(np.subtract(r.paired, r.fallback)):+.2f}" for r in ab) + ".")
+                     + ", ".join(f"{r.scene} {np.nanmean(np.subtract(r.paired, r.fallback)):+.2f}" for r in ab) + ".")
     w, exact = stats.wilcoxon_min_p(n), (2.0 / 2**n if n >= 1 else 1.0)
     if min(w, exact) >= SIGNIFICANCE:
         lines.append(f"- **N.** With {n} replications no Wilcoxon test can reach p < .05 (smallest p {min(w, exact):.3f}): "
@@ -739,8 +751,9 @@ def _ablation_section(results: StudyResults, rows: list[SceneRow]) -> list[str]:
     for r in rows:
         learned = ", ".join(parts_learned(r.features))
         if r.fallback and len(r.fallback) == len(r.paired):
-            diff = stats.paired_difference(r.fallback, r.paired)
-            w = stats.wilcoxon_signed_rank(r.fallback, r.paired, ("default", "learned"))
+            fallback, paired = stats.complete_cases(r.fallback, r.paired)
+            diff = stats.paired_difference(fallback, paired)
+            w = stats.wilcoxon_signed_rank(fallback, paired, ("default", "learned"))
             diff_text, p_text = diff.text(), f"{w.text()}"
         else:
             diff_text, p_text = "-", "-"
@@ -775,7 +788,7 @@ def _ketf_section(correlation: stats.Correlation | None, rows: list[SceneRow]) -
     lines = ["## KETF against the outcome (Eq. 10)", ""]
     if correlation is None:
         return lines + ["Too few (replication, scene) points with a KETF to correlate.", ""]
-    means = [(np.mean(r.ketf), np.mean(r.scores)) for r in rows if r.ketf and r.scores]
+    means = [(np.mean(r.ketf), np.nanmean(r.scores)) for r in rows if r.ketf and r.scores]
     by_scene = stats.spearman(*zip(*means)) if len(means) >= 3 else None
     lines += [f"- over every (replication, scene): {correlation.text()}",
               f"- over the scene means: {by_scene.text() if by_scene else 'too few scenes'}",
@@ -828,7 +841,7 @@ def _trials_section(results: StudyResults) -> list[str]:
     """Every replication's scores per scene, then the failures."""
     lines = ["## Every replication", "", "Mean utility of each replication's trials (learned condition), per scene.", ""]
     scores = scene_scores(results)
-    lines += _table(["replication", *scores], [[r, *[f"{scores[s][r]:.2f}" for s in scores]]
+    lines += _table(["replication", *scores], [[r, *[_scores_text([scores[s][r]]) for s in scores]]
                                                for r in range(results.config.replications)])
     bad = [r for r in results.trials + results.generalization if not r.outcome.ok]
     again = [r for r in results.trials + results.generalization if r.blow_ups]
@@ -845,7 +858,8 @@ def _trials_section(results: StudyResults) -> list[str]:
 def correlation_points(results: StudyResults) -> tuple[list[float], list[float]]:
     """(KETF, replication score) of every (replication, scene) that has both."""
     scores = scene_scores(results)
-    pts = [(m.ketf, scores[m.scene][m.replication]) for m in results.models if m.ketf is not None and m.scene in scores]
+    pts = [(m.ketf, scores[m.scene][m.replication]) for m in results.models
+           if m.ketf is not None and m.scene in scores and np.isfinite(scores[m.scene][m.replication])]
     return [p[0] for p in pts], [p[1] for p in pts]
 
 

@@ -357,20 +357,33 @@ def exact_wilcoxon_p(x, y) -> float | None:
     return float(st.wilcoxon(y, x, method="exact").pvalue)
 
 
+def complete_cases(*samples) -> list[np.ndarray]:
+    """The paired samples (element i of each is replication i) kept where every one is finite.
+    A replication with no score for a scene (all its trials there blew up, so none is scored)
+    leaves the tests that scene is in, and only those (pairwise deletion)."""
+    arrays = [np.asarray(s, dtype=float) for s in samples]
+    keep = np.logical_and.reduce([np.isfinite(a) for a in arrays])
+    return [a[keep] for a in arrays]
+
+
 def paper_tests(scores: dict[str, list[float]], seed: int = 0) -> list[TestRow]:
     """The paper's eight tests (:data:`PLAN`) on ``{scene: paired scores}`` (the study's: one
-    mean utility per replication, in replication order), each with what it asks and its
-    effect size; a test whose scenes are not all present is left out."""
+    mean utility per replication, in replication order, NaN where a replication has none),
+    each on the replications every one of its scenes has (:func:`complete_cases`), with what
+    it asks and its effect size; a test whose scenes are not all present, or that keeps fewer
+    than 2 replications, is left out."""
     out = []
     for test, groups, question in PLAN:
         if not all(g in scores for g in groups):
             continue
-        samples = [scores[g] for g in groups]
+        samples = complete_cases(*(scores[g] for g in groups))
+        if len(samples[0]) < 2:
+            continue
         if test == "wilcoxon":
             res = wilcoxon_signed_rank(samples[0], samples[1], groups)
             row = TestRow(res, question, effect_size(test, samples, seed), rank_biserial(*samples), exact_wilcoxon_p(*samples))
         else:
-            row = TestRow(friedman({g: scores[g] for g in groups}), question, effect_size(test, samples, seed))
+            row = TestRow(friedman(dict(zip(groups, samples))), question, effect_size(test, samples, seed))
         out.append(row)
     return out
 
@@ -518,8 +531,8 @@ class PairedClaim:
 
 
 def paired_claim(first: str, second: str, x, y, target: float = 0.5, seed: int = 0) -> PairedClaim:
-    """:class:`PairedClaim` of ``y - x`` over the paired replications."""
-    x, y = _paired(x, y)
+    """:class:`PairedClaim` of ``y - x`` over the paired replications that have both (:func:`complete_cases`)."""
+    x, y = _paired(*complete_cases(x, y))
     d = y - x
     sd = float(np.std(d, ddof=1)) if len(d) >= 2 else float("nan")
     return PairedClaim(first, second, paired_difference(x, y, seed), wilcoxon_signed_rank(x, y, (first, second)), sd,

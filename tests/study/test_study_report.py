@@ -370,3 +370,18 @@ def test_a_scene_that_learns_nothing_takes_the_defaults_executions_and_is_checke
     text_same, text_differs = (_ablation_section(r, scene_rows(r)) for r in (same, results))
     assert any("(identical, as they must be)" in line for line in text_same)
     assert any("not identical" in line for line in text_differs)
+
+
+def test_a_replication_whose_trials_all_blew_up_leaves_only_the_tests_it_is_in(tmp_path):
+    results = results_table(replications=6, trials=1, ablation=1)
+    blown = dataclasses.replace(next(t.outcome for t in results.trials), status="blew_up", utility=0.0)
+    results = dataclasses.replace(results, trials=tuple(
+        dataclasses.replace(t, outcome=blown) if t.scene == "-" and t.replication == 4 else t for t in results.trials))
+    scores = scene_scores(results)
+    assert np.isnan(scores["A"][4]) and np.isfinite(scores["A"]).sum() == 5  # A's r4 was the default's execution
+    assert np.isfinite(scores["B"]).all()
+    tests = {row.result.groups: row.result for row in stats.paper_tests(scores)}
+    assert tests[("A", "D")].n == 5 and tests[("A", "B", "C")].n == 5 and tests[("B", "E")].n == 6
+    text = write_report(results, tmp_path).read_text()
+    assert "## Mechanism: each learned part's contribution" in text and "## Ablation" in text  # the default's rest still pairs
+    assert "| A | 0.2 | 0.2 |" in text and " - " in text.split("| A | 0.2 | 0.2 |")[1].split("\n")[0]  # r4 shown as -
