@@ -7,6 +7,9 @@ A recording becomes, in the ``table`` frame (+z up; the rerun ``world`` entity):
 - ``world/<rig>/grasps``: grasp / release points of the events; ``world/garment``: the
   garment's outline and keypoints (coloured by role, :func:`role_color`) from the SceneInfo;
 - ``plots/input/<rig>/<hand>/{trigger,grip}``: controller inputs as time series;
+- ``cameras/<rig>/<name>``: a rig's camera pictures (``teleop camera``,
+  ``teleop/<rig>/camera/<name>/image``) as encoded images at their stamps, each camera in a 2D
+  view of its own (JPEG and PNG; another format is counted in ``events``, not shown);
 - ``events``: every event as a text line (and scene changes, invalid messages);
 - ``scene``: the first SceneInfo and the file's metadata as a document.
 
@@ -33,6 +36,7 @@ demonstrator's side: where the recorded head was, or the garment's hem side (-y)
 
 from __future__ import annotations
 
+import base64
 import json
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -53,6 +57,8 @@ if TYPE_CHECKING:
 
 POSE_PARTS = ("head", "left", "right")
 INPUT_AXES = ("trigger", "grip")
+#: The picture formats of ``foxglove.CompressedImage`` that rerun is handed, by their media type.
+IMAGE_MEDIA_TYPES = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png"}
 
 #: vr_world (+y up, -z forward) shown +z up, -y forward, when there is no calibration.
 _Z_UP_FROM_Y_UP = Rotation.from_euler("x", 90, degrees=True)
@@ -150,6 +156,7 @@ class _Streams:
     events: list[tuple[int, str, object]] = field(default_factory=list)
     scenes: list[tuple[int, object]] = field(default_factory=list)
     tfs: list[object] = field(default_factory=list)
+    images: dict[tuple[str, str], list[tuple[int, bytes, str]]] = field(default_factory=lambda: defaultdict(list))
     invalid: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     malformed: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     first_ns: int | None = None
@@ -192,6 +199,8 @@ def read_streams(path: Path) -> _Streams:
             streams.scenes.append((t_ns, message))
         elif key.kind == "tf":
             streams.tfs.append(message)
+        elif key.camera is not None:
+            streams.images[(key.rig, key.camera)].append((t_ns, base64.b64decode(message.data), message.format))
     return streams
 
 
@@ -243,6 +252,17 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
         values = np.array([[m.trigger, m.grip] for _, m in samples], dtype=np.float64)
         for k, axis in enumerate(INPUT_AXES):
             log.log_scalars(f"input/{rig}/{hand}/{axis}", times, values[:, k])
+    shown = {}
+    for (rig, camera), pictures in sorted(streams.images.items()):
+        pictures.sort(key=lambda p: p[0])
+        kept = [p for p in pictures if p[2] in IMAGE_MEDIA_TYPES]
+        if kept:
+            log.log_images(f"cameras/{rig}/{camera}", [(t - t0) / 1e9 for t, _, _ in kept], [data for _, data, _ in kept],
+                           media_types=[IMAGE_MEDIA_TYPES[f] for _, _, f in kept])
+        shown[camera] = len(kept)
+        if len(kept) < len(pictures):
+            log.log_action(0.0, f"camera {rig}/{camera}: {len(pictures) - len(kept)} picture(s) in a format rerun "
+                                f"is not given here (not jpeg or png), not shown", level="WARN", entity="events")
     _log_events(streams, log, t0, table_from_vr_world)
     _log_scene(path, streams, log)
     log.frame(recording_framing(streams.scenes[0][1].garment if streams.scenes else None, tracked))
@@ -253,6 +273,7 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
         "scene": len(streams.scenes),
         "invalid": sum(streams.invalid.values()),
         "malformed": sum(streams.malformed.values()),
+        **({"camera pictures": sum(shown.values())} if shown else {}),
     }
     return summary
 

@@ -558,12 +558,13 @@ class ReplayLog:
         texts = [rrb.TextLogView(origin=f"/{e}", name=e, columns=columns) for e in sorted(self._logged.texts["log"])]
         return texts + [rrb.TextDocumentView(origin=f"/{e}", name=e) for e in sorted(self._logged.texts["document"])]
 
-    def log_images(self, entity: str, times_s, jpegs: Sequence[bytes]) -> None:
-        """JPEG pictures (a camera's frames) at ``times_s`` (T,), s of sim time; shown in a 2D
-        view of their own, named after the entity's last part."""
+    def log_images(self, entity: str, times_s, jpegs: Sequence[bytes], media_types: Sequence[str] | None = None) -> None:
+        """Encoded pictures (a camera's frames; JPEG unless ``media_types`` says otherwise, one
+        each) at ``times_s`` (T,), s of the timeline; shown in a 2D view of their own, named
+        after the entity's last part."""
         self._logged.images.add(entity.strip("/"))
-        self._send(entity, np.asarray(times_s, dtype=np.float64),
-                   rr.EncodedImage.columns(blob=list(jpegs), media_type=["image/jpeg"] * len(jpegs)))
+        types = list(media_types) if media_types is not None else ["image/jpeg"] * len(jpegs)
+        self._send(entity, np.asarray(times_s, dtype=np.float64), rr.EncodedImage.columns(blob=list(jpegs), media_type=types))
 
     def _note(self, entity: str, *, timed: bool = False) -> None:
         path = entity.strip("/")

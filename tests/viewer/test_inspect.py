@@ -447,3 +447,26 @@ def test_a_recordings_views_keep_the_hands_paths_in_sight(tmp_path):
         seen = in_view(Eye(tuple(v["position"]), tuple(v["look_target"]), tuple(v["eye_up"])), points, aspect=aspect)
         inside = np.all(np.abs(seen) <= 1.0, axis=1)
         assert inside.mean() >= 0.98, (name, inside.mean())
+
+
+def test_a_recordings_camera_is_shown_as_its_pictures(tmp_path):
+    from helpers_mcap import RIG
+
+    from teleop_aog.recorder.messages import camera_key
+    from teleop_aog.rig.camera import image_payload
+    from teleop_aog.utils.jpeg import encode_jpeg
+
+    jpegs = [encode_jpeg(np.full((24, 32, 3), 20 * i, np.uint8), 90) for i in range(6)]
+    pictures = [(camera_key(RIG, "wrist"), image_payload(T0_NS + i * 250_000_000, "wrist", jpeg, i),
+                 T0_NS + i * 250_000_000 + 5) for i, jpeg in enumerate(jpegs)]
+    odd = json.loads(image_payload(T0_NS, "wrist", b"\x00\x01", 99))
+    odd["format"] = "webp"
+    pictures.append((camera_key(RIG, "wrist"), json.dumps(odd).encode(), T0_NS + 7))
+    rrd, summary = inspect_to(tmp_path, sorted(small_episode(seconds=SECONDS) + pictures, key=lambda m: m[2]))
+    entity = f"/cameras/{RIG}/wrist"
+    logged = rrd[entity]
+    assert [bytes(bytearray(blob[0])) for blob in logged["EncodedImage:blob"]] == jpegs  # the recorded bytes, in order
+    assert summary.counts["camera pictures"] == 6
+    assert any("1 picture(s) in a format" in str(v) for v in rrd["/events"]["TextLog:text"])  # the webp one, said
+    views = blueprint_views(tmp_path / "ep.rrd")
+    assert views["wrist"]["class"] == "2D" and views["wrist"]["origin"] == entity, views
