@@ -141,7 +141,8 @@ class Intake:
     Publishers met again (:mod:`recorder.rejoin`): from a publisher's liveliness token lost
     (:meth:`lose`) until it and every other publisher lost with it have caught up (:meth:`back`,
     :meth:`fetched`), their samples are held in :class:`recorder.rejoin.HeldSamples` and written
-    in put order as far as each publisher still catching up has come.
+    in put order as far as each publisher still catching up has come; so are a publisher's met
+    after the start (:meth:`meet`) until its cache is fetched.
     """
 
     def __init__(self, recorder: Recorder, on_written: Callable[[Sample, int], None] | None = None):
@@ -179,6 +180,21 @@ class Intake:
         with self.lock:
             last = self._sn.get(key, -1) if self._source.get(key) == publisher else -1
             self._lost.lose(publisher, key, last)
+
+    def meet(self, publisher: Publisher, key: str) -> bool:
+        """``publisher``'s token on ``key`` appeared (not one lost): unless its samples are being
+        written already, hold them until the recorder has fetched its cache (:meth:`fetched`);
+        a lost publisher on ``key`` is replaced by it. True if held."""
+        with self.lock:
+            if self._source.get(key) == publisher or self._lost.is_lost(publisher):
+                return False
+            replaced = self._lost.keys.get(key)
+            if replaced is not None:
+                self._lost.forget(replaced)
+            self._lost.lose(publisher, key, -1, met=True)
+            written = self._write_all(self._lost.ready())
+        self._report(written)
+        return True
 
     def is_lost(self, publisher: Publisher) -> bool:
         with self.lock:

@@ -13,14 +13,22 @@ the streams back in order:
 - a token lost: that publisher's samples are held from now on;
 - its token back: the recorder asks its cache for its newest sample (``_max=1``); the
   publisher has caught up once the recorder has that one;
-- held samples are written in put order as far as every publisher still catching up has come
-  (a watermark: no sample of it can come before its latest one), and all of them once every
-  publisher has caught up: memory holds the skew between the streams' catching up, not the
-  outage;
+- held samples are written in put order as far as the publishers still catching up have come
+  (a watermark over the zenoh timestamps: no sample of a stream can come before its latest
+  one): a sample of the streams that steer the files (events, SceneInfo) once every stream has
+  come that far, any other once the steering streams have (files follow the steering samples;
+  the other streams need no order among themselves); all of them once every publisher has
+  caught up. Memory holds the skew between the streams' catching up, not the outage;
 - a publisher still not caught up :data:`CATCH_UP_S` after its token came back (zenoh-ext did
   not bring it all) is fetched from its cache by the recorder itself, from the first sample it
   lacks; one whose token did not come back within :data:`SETTLE_S` of its rig's others (it
   was undeclared, not cut off) is waited for no longer.
+
+A publisher met for the first time after the recorder started (a rig started later, or one the
+recorder meets only once its link comes up) is held the same way while the recorder fetches
+what its cache holds already: zenoh-ext's late-publisher history drops those samples when a
+live one comes first (docs/hosts.md), so a recorder that met a rig in mid-episode got only a
+leading gap record for them.
 
 Held samples are in memory (the crash bound grows by the time they wait there, while they are
 also in the rig's cache), at most :data:`HOLD_BYTES` of payload: beyond it the earliest are
@@ -82,6 +90,7 @@ class _Lost:
     last_ns: int | None = None  # the put time of the newest one held (None: none held yet)
     newest_sn: int | None = None  # its cache's newest sn when its token came back (None: not back)
     back_at: float | None = None  # when its token came back (time.monotonic())
+    met: bool = False  # met after the start: none of its samples goes out before its cache is fetched
 
     @property
     def caught_up(self) -> bool:
@@ -114,10 +123,11 @@ class HeldSamples:
     def is_lost(self, publisher: Publisher) -> bool:
         return publisher in self._lost
 
-    def lose(self, publisher: Publisher, key: str, last_sn: int) -> None:
-        """Hold ``publisher``'s samples on ``key`` from now; ``last_sn``: the newest one written."""
+    def lose(self, publisher: Publisher, key: str, last_sn: int, *, met: bool = False) -> None:
+        """Hold ``publisher``'s samples on ``key`` from now; ``last_sn``: the newest one written;
+        ``met``: a publisher met after the start, whose samples wait for its cache."""
         if publisher not in self._lost:
-            self._lost[publisher] = _Lost(key, last_sn)
+            self._lost[publisher] = _Lost(key, last_sn, met=met)
             self.keys[key] = publisher
 
     def add(self, publisher: Publisher, sn: int, entry: tuple) -> None:
@@ -169,16 +179,18 @@ class HeldSamples:
         publisher has caught up (then nothing is held any more); else, from the earliest on,
         a sample that steers the files once every publisher still catching up has come as far,
         and any other once every steering publisher still catching up has (files follow the
-        steering samples: the other streams need no order among themselves)."""
+        steering samples: the other streams need no order among themselves); none of a
+        publisher met after the start before its cache is fetched."""
         pending = [lost for lost in self._lost.values() if not lost.caught_up]
         if not pending:
             return self.release_all()
         every = _mark(pending)
         steering = _mark([lost for lost in pending if lost.key.endswith(self._steering)])
+        waiting = {lost.key for lost in pending if lost.met}  # their history comes before what they hold
         out = []
         while self._heap:
             order, _, entry = self._heap[0]
-            if order[0] > (every if entry[1].endswith(self._steering) else steering):
+            if entry[1] in waiting or order[0] > (every if entry[1].endswith(self._steering) else steering):
                 if self.bytes <= self._limit:
                     break
                 self.early += 1
@@ -221,6 +233,9 @@ class PublisherWatch:
             self._intake.lose(publisher, key)
         elif self._intake.is_lost(publisher):  # back: ask its cache for its newest sample, off zenoh's thread
             self._start(self._probe, publisher, key)
+        elif self._intake.meet(publisher, key):  # new: what its cache holds already, fetched by the recorder
+            self._fetching.add(publisher)
+            self._start(self._fetch, publisher, key, 0)
 
     def _probe(self, publisher: Publisher, key: str) -> None:
         newest = fetch_history(self._session, key, publisher=publisher, parameters="_max=1")

@@ -566,6 +566,30 @@ def test_a_recorder_that_joins_8_s_late_gets_the_history(lab, certs, tmp_path):
         assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
 
 
+@pytest.mark.slow  # the lease to wait out, 16 s of data, the reconnection
+def test_a_recorder_that_meets_a_rig_only_after_it_has_published_gets_its_history(lab, certs, tmp_path):
+    """rec2 running, but its link down from before the rig starts until about 7 s into the
+    episode: it meets the rig's publishers only then, and fetches what their caches hold (the
+    samples zenoh-ext's late-publisher history would drop): both recorders hold every message
+    the rig sent, once, and no gap; the rig exits 0."""
+    site = Site(lab, certs)
+    sent = _live_episodes(tmp_path / "src.mcap", [16])
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    site.links["rec2"].down()
+    try:
+        time.sleep(LEASE_S + 2)  # rec2's session to the router closed: it knows nothing of what comes
+        rig = site.rig(tmp_path / "src.mcap")
+        netns.wait_for(lambda: _recording_started(tmp_path / "rec1"), TIMEOUT_S, "rec1 writing")
+        time.sleep(6)
+    finally:
+        site.links["rec2"].up()
+    assert _finish(site, rig, *recorders) == 0, site.logs()
+    for leaf in ("rec1", "rec2"):
+        assert _unaccounted(tmp_path / leaf, sent) == [], site.logs()
+        assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
+
+
 def test_an_outage_over_the_end_of_the_data_loses_nothing(lab, certs, tmp_path):
     """The rig's link down from mid-episode until after the rig sent its last message (past the
     lease, within the cache): the rig waits for the recorders it was delivering to, they fetch

@@ -219,3 +219,40 @@ def test_beyond_the_hold_limit_the_earliest_are_written_and_counted():
     assert held.early == 1 and held.bytes == 20
     held.back(B, 0, now=0.0)
     assert [e[0][0] for e in held.ready()] == [20, 30] and held.early == 1 and held.bytes == 0
+
+
+def test_a_publisher_met_after_the_start_is_held_until_its_cache_is_fetched(tmp_path):
+    """A rig that published before the recorder met it (its first 20 poses only in its cache):
+    what comes live is held until the recorder has fetched the cache, then the file holds all
+    30 in order, each once (zenoh-ext's own late-publisher history can drop the 20)."""
+    endpoint = loopback_endpoint(free_port())
+    rig = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+    near = open_session(ZenohOptions(connect=(endpoint,), listen=(loopback_endpoint(free_port()),)), listen_default=False)
+    recorder = Recorder(RecordOptions(out_dir=tmp_path / "rec", min_free_mb=0))
+    intake = Intake(recorder)
+    payloads = [pose_payload(i, T0_NS + i) for i in range(30)]
+    try:
+        with Publishers(rig, [POSE], cache=CacheBudget(10)) as publishers:
+            for payload in payloads[:20]:  # nobody listens yet: only into the cache
+                publishers.put(POSE, payload)
+            live = []
+            subscriber = near.declare_subscriber(POSE, live.append)
+            publishers.wait_matched(TIMEOUT, threading.Event())
+            for payload in payloads[20:]:
+                publishers.put(POSE, payload)
+            wait_until(lambda: len(live) == 10, TIMEOUT, "the live samples")
+            publisher = publisher_of_sample(live[0])
+            assert intake.meet(publisher, POSE)
+            for sample in live:
+                intake.callback(sample)
+            assert recorder.received == {}  # held until the cache is fetched
+            intake.fetched(publisher, fetch_history(near, POSE, publisher=publisher, parameters="_sn=0.."))
+            assert not intake.meet(publisher, POSE)  # written from now on: met once
+            subscriber.undeclare()
+    finally:
+        near.close()
+        rig.close()
+    result = intake.close()
+    (path,) = sorted((tmp_path / "rec").glob("*.mcap"))
+    assert [m.data for m in read_messages(path)] == payloads
+    assert result.duplicates == 10 and result.history == 30
