@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import heapq
 import threading
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 

@@ -5,7 +5,6 @@ tests/recorder/test_hosts.py runs it end to end."""
 from __future__ import annotations
 
 import threading
-import time
 
 from conftest import wait_until
 from helpers_mcap import T0_NS, event_payload, pose_payload
@@ -27,17 +26,6 @@ def test_a_token_key_names_its_data_key_and_publisher():
     for other in ("teleop/rig0/head/pose", "teleop/rig0/head/pose/@adv/pub/zid", "/@adv/pub/zid/6/_",
                   "teleop/x/@adv/pub/zid/eid/_"):
         assert publisher_of_token(other) is None
-
-
-def _two_episodes() -> list[tuple[str, bytes]]:
-    """Episode 0 then 1, as a rig puts them: 30 poses each, the events between."""
-    dt = 10_000_000
-    out = [(EVENTS, event_payload(0, T0_NS, "episode_start", episode=0))]
-    out += [(POSE, pose_payload(i, T0_NS + i * dt)) for i in range(30)]
-    out += [(EVENTS, event_payload(1, T0_NS + 30 * dt, "episode_end", episode=0)),
-            (EVENTS, event_payload(2, T0_NS + 31 * dt, "episode_start", episode=1))]
-    out += [(POSE, pose_payload(i, T0_NS + (i + 2) * dt)) for i in range(30, 60)]
-    return out
 
 
 def _held(ns: int, sn: int, key: str = "k") -> tuple:
