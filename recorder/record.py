@@ -171,7 +171,7 @@ class Intake:
         with self.lock:
             held, self._held = self._held or [], None
             self._recorder.result.history += len(fetched)
-            written = self._write_all(sorted(fetched + held, key=lambda e: e[0]))
+            written = self._write_all(sorted(fetched + held, key=lambda e: e[0]), arrival_ns) + self._write_ready()
         self._report(written)
 
     # -- publishers met again (recorder.rejoin.PublisherWatch calls these) ----------------------
@@ -183,16 +183,17 @@ class Intake:
 
     def meet(self, publisher: Publisher, key: str) -> bool:
         """``publisher``'s token on ``key`` appeared (not one lost): unless its samples are being
-        written already, hold them until the recorder has fetched its cache (:meth:`fetched`);
-        a lost publisher on ``key`` is replaced by it. True if held."""
+        written already, or the recorder is still fetching the history it starts with, hold
+        them until the recorder has fetched its cache (:meth:`fetched`); a lost publisher on
+        ``key`` is replaced by it. True if held."""
         with self.lock:
-            if self._source.get(key) == publisher or self._lost.is_lost(publisher):
-                return False
+            if self._held is not None or self._source.get(key) == publisher or self._lost.is_lost(publisher):
+                return False  # during the start, the start's own history fetch has it
             replaced = self._lost.keys.get(key)
             if replaced is not None:
                 self._lost.forget(replaced)
             self._lost.lose(publisher, key, -1, met=True)
-            written = self._write_all(self._lost.ready())
+            written = self._write_ready()
         self._report(written)
         return True
 
@@ -204,7 +205,7 @@ class Intake:
         """``publisher``'s token is back and its cache's newest sample is ``newest_sn``."""
         with self.lock:
             self._recorder.result.rejoins += self._lost.back(publisher, newest_sn, time.monotonic())
-            written = self._write_all(self._lost.ready())
+            written = self._write_ready()
         self._report(written)
 
     def fetched(self, publisher: Publisher, samples: list) -> None:
@@ -219,7 +220,7 @@ class Intake:
                 if info is not None and publisher_of(info) == publisher:
                     self._lost.add(publisher, info.source_sn, _entry(sample, arrival_ns))
             self._lost.give_up(publisher)
-            written = self._write_all(self._lost.ready())
+            written = self._write_ready()
         self._report(written)
 
     def overdue(self):
@@ -231,13 +232,21 @@ class Intake:
         """``publisher`` stays away (undeclared): wait for it no longer."""
         with self.lock:
             self._lost.forget(publisher)
-            written = self._write_all(self._lost.ready())
+            written = self._write_ready()
         self._report(written)
 
-    def _write_all(self, entries: list) -> list:
-        """Write held ``entries`` in the order given, under the lock, with the log time of now;
-        what was written (a write error is kept for the session loop, as in :meth:`callback`)."""
-        arrival_ns = time.time_ns()
+    def _write_ready(self) -> list:
+        """Write what the held samples of lost or met publishers allow (under the lock); nothing
+        while the start's history is fetched: those go out merged with it (:meth:`release`)."""
+        return [] if self._held is not None else self._write_all(self._lost.ready())
+
+    def _write_all(self, entries: list, arrival_ns: int | None = None) -> list:
+        """Write held ``entries`` in the order given, under the lock, with the log time
+        ``arrival_ns`` (default now); what was written (a write error is kept for the session
+        loop, as in :meth:`callback`). The start's history takes the time its release began: a
+        live sample whose callback waited for the lock meanwhile is stamped later than that, so
+        a reader in log-time order sees it after the history, as it was written."""
+        arrival_ns = time.time_ns() if arrival_ns is None else arrival_ns
         written = []
         try:  # logged when written, so a reader in log-time order sees each stream in put order
             for _, key, data, _, info in entries:
@@ -296,10 +305,10 @@ class Intake:
                     info = sample.source_info
                     if info is not None and publisher_of(info) == lost:
                         self._lost.add(lost, info.source_sn, _entry(sample, arrival_ns, key, data))
-                        ready = self._write_all(self._lost.ready())
+                        ready = self._write_ready()
                     else:  # another publisher on the key: the lost one was replaced (a restarted rig)
                         self._lost.forget(lost)
-                        ready = self._write_all(self._lost.ready()) + self._write_all([_entry(sample, arrival_ns, key, data)])
+                        ready = self._write_ready() + self._write_all([_entry(sample, arrival_ns, key, data)])
                     self._report(ready)
                     return
                 written = self._write(key, data, arrival_ns, sample.source_info)

@@ -45,8 +45,9 @@ from dataclasses import dataclass
 
 from teleop_aog.recorder.delivery import fetch_history
 
-#: How long after a rig's first token came back its other lost publishers are waited for, s.
-SETTLE_S = 1.0
+#: How long after a rig's first token came back its other lost publishers are waited for, s
+#: (on a loaded machine a rig's tokens can come back more than a second apart).
+SETTLE_S = 5.0
 #: How long a publisher back may take to catch up through zenoh-ext before the recorder fetches
 #: the rest from its cache itself, s.
 CATCH_UP_S = 5.0

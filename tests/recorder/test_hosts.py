@@ -250,13 +250,11 @@ def _finish(site: Site, rig: netns.Process, *recorders: netns.Process) -> int:
 
 
 def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_the_same(lab, certs, tmp_path):
-    """The rig's link down 15 s from early in a 6 s episode into the next one (past the 10 s
-    lease, within the 60 s cache): both recorders' files hold every message the rig sent,
-    once, and no gap, each episode's file exactly that episode's messages (what the recorders
-    fetch back comes key by key: recorder.rejoin puts it back in put order); the rig exits 0."""
+    """The rig's link down 15 s mid-episode (past the 10 s lease, within the 60 s cache): both
+    recorders' files hold every message the rig sent, once, and no gap; the rig exits 0."""
     outage_s = LEASE_S + 5
     site = Site(lab, certs)
-    sent = _live_episodes(tmp_path / "src.mcap", [6, outage_s + 3])
+    sent = _episode(tmp_path / "src.mcap", seconds=outage_s + 9)
     recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
     site.wait_recorders_up(2)
     rig = site.rig(tmp_path / "src.mcap")
@@ -268,6 +266,26 @@ def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_t
         assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"  # everything, nothing twice
         for path in (tmp_path / leaf).glob("*.mcap"):
             assert info(path).gaps == [] and info(path).drops == 0
+        assert "gaps" not in recorders[0].stdout()
+
+
+@pytest.mark.slow  # 24.5 s of data, the outage, the reconnection
+def test_through_the_router_an_outage_over_an_episode_boundary_files_each_sample_with_its_episode(lab, certs, tmp_path):
+    """The rig's link down 15 s from early in a 6 s episode into the next one: both recorders'
+    files hold every message once, no gap, each episode's file exactly that episode's
+    messages (what they fetch back comes key by key: recorder.rejoin puts it back in put
+    order); the rig exits 0."""
+    outage_s = LEASE_S + 5
+    site = Site(lab, certs)
+    sent = _live_episodes(tmp_path / "src.mcap", [6, outage_s + 3])
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
+    _outage(site.links["rig"], outage_s)
+    assert _finish(site, rig, *recorders) == 0, site.logs()
+    for leaf in ("rec1", "rec2"):
+        assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
         assert _misfiled(tmp_path / leaf, sent) == [], site.logs()
     for recorder in recorders:
         assert "gaps" not in recorder.stdout() and "met again after an outage" in recorder.stdout(), site.logs()
