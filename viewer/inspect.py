@@ -259,7 +259,7 @@ def inspect_recording(path: Path, log: ReplayLog) -> InspectSummary:
         if kept:
             log.log_images(f"cameras/{rig}/{camera}", [(t - t0) / 1e9 for t, _, _ in kept], [data for _, data, _ in kept],
                            media_types=[IMAGE_MEDIA_TYPES[f] for _, _, f in kept])
-        shown[camera] = len(kept)
+        shown[(rig, camera)] = len(kept)
         if len(kept) < len(pictures):
             log.log_action(0.0, f"camera {rig}/{camera}: {len(pictures) - len(kept)} picture(s) in a format rerun "
                                 f"is not given here (not jpeg or png), not shown", level="WARN", entity="events")
