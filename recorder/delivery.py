@@ -618,10 +618,13 @@ def subscribe(session, key: str, callback, on_miss):
 HISTORY_TIMEOUT_S = 10.0
 
 
-def fetch_history(session, key: str, timeout_s: float = HISTORY_TIMEOUT_S) -> list:
+def fetch_history(session, key: str, timeout_s: float = HISTORY_TIMEOUT_S, *, publisher: tuple[str, int] | None = None,
+                  parameters: str = "") -> list:
     """Every sample on ``key`` the advanced publishers' caches hold (zenoh samples, each with
     its publisher's ``source_info`` and timestamp): the query zenoh-ext's own history makes
     (``<key>/@adv/**``), answered by every cache, unconsolidated, replies on the data keys.
+    ``publisher`` ``(zid, eid)``: that publisher's cache only; ``parameters``: the cache's
+    selection, ``_sn=N..`` (from source sn N on) or ``_max=1`` (the newest sample).
 
     zenoh-ext's history (``HistoryConfig``) drops cached samples when a live one comes first
     while a per-publisher query of its recovery or of late-publisher detection is still under
@@ -630,7 +633,8 @@ def fetch_history(session, key: str, timeout_s: float = HISTORY_TIMEOUT_S) -> li
     import zenoh
 
     wanted = zenoh.KeyExpr(key)
-    replies = session.get(f"{key}/@adv/**", target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+    selector = f"{key}/@adv/**" if publisher is None else f"{key}/@adv/pub/{publisher[0]}/{publisher[1]}/**"
+    replies = session.get(f"{selector}?{parameters}" if parameters else selector, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
                           accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout_s)
     return [reply.ok for reply in replies if reply.ok is not None and wanted.intersects(reply.ok.key_expr)]
 

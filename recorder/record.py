@@ -7,10 +7,11 @@ Data path: each sample is written in the zenoh delivery thread that brought it
 (:meth:`recorder.writer.EpisodeWriter.flush_if_due`: a crash loses at most what arrived in the
 last ``flush_interval_s + TICK_S``, about 0.55 s). No queue of our own: a writer that falls
 behind holds zenoh's delivery back, which pushes back through zenoh to BLOCK publishers instead
-of losing data (docs/ARCHITECTURE.md says why not a writer thread). The one exception is the
-start: live samples wait in memory while the recorder fetches the publishers' caches
+of losing data (docs/ARCHITECTURE.md says why not a writer thread). Two exceptions: at the
+start, live samples wait in memory while the recorder fetches the publishers' caches
 (:meth:`Intake.hold`), so that a recorder that joins late writes each stream from its history
-on, in order.
+on, in order; and a rig met again after an outage has its samples wait until its streams have
+caught up, so that they are written in the order it put them (:mod:`recorder.rejoin`).
 
 Files: ``<out_dir>/<scene>_<episode:03d>.mcap`` (scene from SceneInfo, ``X`` while unknown).
 A file's name is settled when it is closed (the scene or the episode number may arrive after
@@ -45,6 +46,7 @@ from teleop_aog.recorder.defaults import DEFAULT_MIN_FREE_MB
 from teleop_aog.recorder.delivery import RECORDER_CONTROL_PREFIX, RecorderPresence, fetch_history, subscribe
 from teleop_aog.recorder.errors import RecorderError
 from teleop_aog.recorder.messages import Event, InvalidMessage, Time, decode, encode
+from teleop_aog.recorder.rejoin import HeldSamples, Publisher, PublisherWatch, publisher_of
 from teleop_aog.recorder.session import ZenohOptions, open_session
 from teleop_aog.recorder.writer import EpisodeWriter, StreamMemory, WriterConfig, WriterStats
 
@@ -135,6 +137,12 @@ class Intake:
     ``RecordResult.duplicates`` and not written. A lower number from another
     publisher is a restarted one: written. (Duplicates are told apart on one publisher per key
     at a time, a rig's case.)
+
+    Publishers met again (:mod:`recorder.rejoin`): from a publisher's liveliness token lost
+    (:meth:`lose`) until it and every other publisher lost with it have caught up (:meth:`back`,
+    :meth:`fetched`), their samples are held in :class:`recorder.rejoin.HeldSamples` and written
+    in put order as far as each publisher still catching up has come; so are a publisher's met
+    after the start (:meth:`meet`) until its cache is fetched.
     """
 
     def __init__(self, recorder: Recorder, on_written: Callable[[Sample, int], None] | None = None):
@@ -144,9 +152,10 @@ class Intake:
         self._recorder = recorder
         self._on_written = on_written
         self._closed = False
-        self._held: list | None = None  # while history is fetched: (order, key, data, arrival_ns, sample)
+        self._held: list | None = None  # while history is fetched: (order, key, data, arrival_ns, source_info)
+        self._lost = HeldSamples(STEERING)  # the samples of publishers lost, until they have caught up
         self._sn: dict[str, int] = {}  # key -> the source_sn of the last sample written on it
-        self._source: dict[str, str] = {}  # key -> the publisher (source_id) of that sample
+        self._source: dict[str, Publisher] = {}  # key -> the publisher of that sample
 
     def hold(self) -> None:
         """Hold live samples back from now until :meth:`release`."""
@@ -158,18 +167,96 @@ class Intake:
         :meth:`hold`, merged in put order, each once, all with the log time of now; write live
         samples straight on from now."""
         arrival_ns = time.time_ns()
-        fetched = [(_put_order(sample), str(sample.key_expr), sample.payload.to_bytes(), arrival_ns, sample)
-                   for sample in history]
-        written = []
+        fetched = [_entry(sample, arrival_ns) for sample in history]
         with self.lock:
             held, self._held = self._held or [], None
             self._recorder.result.history += len(fetched)
-            try:  # logged when written, so a reader in log-time order sees each stream in put order
-                for _, key, data, _, sample in sorted(fetched + held, key=lambda e: e[0]):
-                    if self._write(key, data, arrival_ns, sample):
-                        written.append((key, data, arrival_ns))
-            except BaseException as exc:  # as in callback: the session loop raises it
-                self.error = self.error or exc
+            written = self._write_all(sorted(fetched + held, key=lambda e: e[0]), arrival_ns) + self._write_ready()
+        self._report(written)
+
+    # -- publishers met again (recorder.rejoin.PublisherWatch calls these) ----------------------
+    def lose(self, publisher: Publisher, key: str) -> None:
+        """``publisher``'s token on ``key`` is gone: hold its samples from now."""
+        with self.lock:
+            last = self._sn.get(key, -1) if self._source.get(key) == publisher else -1
+            self._lost.lose(publisher, key, last)
+
+    def meet(self, publisher: Publisher, key: str) -> bool:
+        """``publisher``'s token on ``key`` appeared (not one lost): unless its samples are being
+        written already, or the recorder is still fetching the history it starts with, hold
+        them until the recorder has fetched its cache (:meth:`fetched`); a lost publisher on
+        ``key`` is replaced by it. True if held."""
+        with self.lock:
+            if self._held is not None or self._source.get(key) == publisher or self._lost.is_lost(publisher):
+                return False  # during the start, the start's own history fetch has it
+            replaced = self._lost.keys.get(key)
+            if replaced is not None:
+                self._lost.forget(replaced)
+            self._lost.lose(publisher, key, -1, met=True)
+            written = self._write_ready()
+        self._report(written)
+        return True
+
+    def is_lost(self, publisher: Publisher) -> bool:
+        with self.lock:
+            return self._lost.is_lost(publisher)
+
+    def back(self, publisher: Publisher, newest_sn: int | None) -> None:
+        """``publisher``'s token is back and its cache's newest sample is ``newest_sn``."""
+        with self.lock:
+            self._recorder.result.rejoins += self._lost.back(publisher, newest_sn, time.monotonic())
+            written = self._write_ready()
+        self._report(written)
+
+    def fetched(self, publisher: Publisher, samples: list) -> None:
+        """What the recorder fetched itself of a publisher that did not catch up in time: held
+        with the rest; the publisher is waited for no longer (what its cache no longer had is
+        written down as a gap when the stream goes on)."""
+        arrival_ns = time.time_ns()
+        with self.lock:
+            self._recorder.result.history += len(samples)
+            for sample in samples:
+                info = sample.source_info
+                if info is not None and publisher_of(info) == publisher:
+                    self._lost.add(publisher, info.source_sn, _entry(sample, arrival_ns))
+            self._lost.give_up(publisher)
+            written = self._write_ready()
+        self._report(written)
+
+    def overdue(self):
+        """:meth:`recorder.rejoin.HeldSamples.overdue`, now."""
+        with self.lock:
+            return self._lost.overdue(time.monotonic())
+
+    def forget(self, publisher: Publisher) -> None:
+        """``publisher`` stays away (undeclared): wait for it no longer."""
+        with self.lock:
+            self._lost.forget(publisher)
+            written = self._write_ready()
+        self._report(written)
+
+    def _write_ready(self) -> list:
+        """Write what the held samples of lost or met publishers allow (under the lock); nothing
+        while the start's history is fetched: those go out merged with it (:meth:`release`)."""
+        return [] if self._held is not None else self._write_all(self._lost.ready())
+
+    def _write_all(self, entries: list, arrival_ns: int | None = None) -> list:
+        """Write held ``entries`` in the order given, under the lock, with the log time
+        ``arrival_ns`` (default now); what was written (a write error is kept for the session
+        loop, as in :meth:`callback`). The start's history takes the time its release began: a
+        live sample whose callback waited for the lock meanwhile is stamped later than that, so
+        a reader in log-time order sees it after the history, as it was written."""
+        arrival_ns = time.time_ns() if arrival_ns is None else arrival_ns
+        written = []
+        try:  # logged when written, so a reader in log-time order sees each stream in put order
+            for _, key, data, _, info in entries:
+                if self._write(key, data, arrival_ns, info):
+                    written.append((key, data, arrival_ns))
+        except BaseException as exc:
+            self.error = self.error or exc
+        return written
+
+    def _report(self, written: list) -> None:
         if self._on_written is not None:
             for entry in written:
                 self._on_written(entry, time.time_ns())
@@ -193,10 +280,15 @@ class Intake:
             self.lock.release()
 
     def close(self) -> RecordResult:
-        """Close the recorder's files; from now on samples are counted, not written."""
+        """Close the recorder's files (what is still held of lost publishers written first, in
+        put order); from now on samples are counted, not written."""
         with self.lock:
+            written = self._write_all(self._lost.release_all())
             self._closed = True
-            return self._recorder.close()
+            result = self._recorder.close()
+            result.early = self._lost.early
+        self._report(written)
+        return result
 
     def callback(self, sample) -> None:
         """Called by zenoh for every sample."""
@@ -205,16 +297,28 @@ class Intake:
             key, data = str(sample.key_expr), sample.payload.to_bytes()
             with self.lock:
                 if self._held is not None:
-                    self._held.append((_put_order(sample), key, data, arrival_ns, sample))
+                    self._held.append(_entry(sample, arrival_ns, key, data))
                     return
-                written = self._write(key, data, arrival_ns, sample)
+                lost_keys = self._lost.keys
+                if lost_keys and key in lost_keys:
+                    lost = lost_keys[key]
+                    info = sample.source_info
+                    if info is not None and publisher_of(info) == lost:
+                        self._lost.add(lost, info.source_sn, _entry(sample, arrival_ns, key, data))
+                        ready = self._write_ready()
+                    else:  # another publisher on the key: the lost one was replaced (a restarted rig)
+                        self._lost.forget(lost)
+                        ready = self._write_ready() + self._write_all([_entry(sample, arrival_ns, key, data)])
+                    self._report(ready)
+                    return
+                written = self._write(key, data, arrival_ns, sample.source_info)
             if written and self._on_written is not None:
                 self._on_written((key, data, arrival_ns), time.time_ns())
         except BaseException as exc:  # disk full, a bug: stop the session, say why
             if self.error is None:
                 self.error = exc
 
-    def _write(self, key: str, data: bytes, arrival_ns: int, sample) -> bool:
+    def _write(self, key: str, data: bytes, arrival_ns: int, info) -> bool:
         """One sample, under the lock, unless it is delivered again; True if written."""
         recorder = self._recorder
         if self._closed:
@@ -222,11 +326,10 @@ class Intake:
             return False
         if self.error is not None:
             return False
-        info = sample.source_info
-        if info is not None:
+        if info is not None:  # the sample's zenoh source_info
             sn, last = info.source_sn, self._sn.get(key)
             if last is None or sn != last + 1:  # the next one of the same publisher needs no look at who sent it
-                source = str(info.source_id)
+                source = publisher_of(info)
                 if last is not None and sn <= last and source == self._source.get(key):
                     recorder.result.duplicates += 1
                     return False
@@ -235,6 +338,13 @@ class Intake:
         recorder.write(key, data, arrival_ns)
         self.last_arrival_ns = arrival_ns
         return True
+
+
+def _entry(sample, arrival_ns: int, key: str | None = None, data: bytes | None = None) -> tuple:
+    """A held sample: ``(put order, key, payload, arrival_ns, source_info)``; not the zenoh
+    sample itself, which would keep a second copy of the payload."""
+    return (_put_order(sample), str(sample.key_expr) if key is None else key,
+            sample.payload.to_bytes() if data is None else data, arrival_ns, sample.source_info)
 
 
 def _put_order(sample) -> tuple:
@@ -272,6 +382,8 @@ class RecordResult:
     control: int = 0  # other recorders' control messages received (teleop/_recorder/...), not written
     history: int = 0  # samples the publishers' caches answered the recorder's history query with
     duplicates: int = 0  # samples delivered a second time (history and recovery overlapping), not written
+    rejoins: int = 0  # publishers met again after their liveliness token was lost (recorder.rejoin)
+    early: int = 0  # of their samples, those written before it was known to be their turn (over the hold limit)
 
     def _sum(self, attr: str) -> dict[str, int]:
         total: dict[str, int] = {}
@@ -310,7 +422,7 @@ class RecordResult:
 
 
 #: Keys whose messages steer the files (episode events, SceneInfo).
-_STEERING = ("/events", "/scene")
+STEERING = ("/events", "/scene")
 #: A size/duration split is looked at after this many samples (and at every session tick):
 #: a stat() per sample would cost more than the write.
 SPLIT_CHECK_EVERY = 64
@@ -347,7 +459,7 @@ class Recorder:
             return
         received = self.received
         received[key] = received.get(key, 0) + 1
-        if not key.endswith(_STEERING):  # the 90 Hz streams: straight to the open file
+        if not key.endswith(STEERING):  # the 90 Hz streams: straight to the open file
             current = self._file
             writer = current.writer if current is not None else self._writer(arrival_ns)
             writer.write(key, data, arrival_ns)
@@ -630,7 +742,7 @@ def record(
         session = open_session(options.zenoh, listen_default=True)
     recorder = Recorder(options)
     intake = Intake(recorder, on_written)
-    declared, presence = [], None  # subscribers, miss listeners, the recorder's presence
+    declared, presence, watch = [], None, None  # subscribers, miss listeners, the recorder's presence, rejoins
     try:
         intake.hold()  # until the publishers' caches have answered: history first, then live
         history: list = []
@@ -638,17 +750,20 @@ def record(
             for key in options.keys:
                 declared.extend(subscribe(session, key, intake.callback, intake.on_miss))
             presence = RecorderPresence(session, options.keys, intake.lacking)
+            watch = PublisherWatch(session, options.keys, intake)
             for key in options.keys:
                 history.extend(fetch_history(session, key))
         finally:
             intake.release(history)
         with intake.lock:
             controls.start(recorder)
-        recorder.result.stopped_by = _loop(recorder, intake, controls, stop)
+        recorder.result.stopped_by = _loop(recorder, intake, controls, stop, watch)
     finally:
         try:
             for entity in declared:  # no new callback starts after this
                 entity.undeclare()
+            if watch is not None:
+                watch.undeclare()
             result = intake.close()
             if intake.error is not None and _is_disk_full(intake.error):
                 result.failure = result.failure or f"{options.out_dir}: no space left on device: recording stopped"
@@ -703,10 +818,11 @@ def _drain(intake: Intake) -> None:
         time.sleep(TICK_S)
 
 
-def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threading.Event) -> str:
+def _loop(recorder: Recorder, intake: Intake, controls: Controls, stop: threading.Event, watch: PublisherWatch) -> str:
     while not stop.wait(TICK_S):
         if intake.error is not None:
             return "error"
+        watch.poll()
         with intake.lock:
             reason = recorder.done()
             if not reason:

@@ -202,6 +202,11 @@ def format_summary(result: RecordResult) -> str:
         lines.append(f"  (discarded and re-recorded: {path.name})")
     if result.after_close:
         lines.append(f"  {result.after_close} samples were delivered after the files were closed (not written)")
+    if result.rejoins:
+        lines.append(f"  {result.rejoins} publisher(s) met again after an outage: what they sent meanwhile was written "
+                     "in the order they sent it" + (f", but for {result.early} samples written before their turn was "
+                                                      "known (too much to hold: an episode's start or end in the outage "
+                                                      "may have put them in the file beside theirs)" if result.early else ""))
     counts, drops, invalid = result.counts, result.drops, result.invalid
     keys = sorted(set(result.received) | {k for k in counts if key_of_invalid(k) is None})
     if keys:

@@ -136,14 +136,30 @@ def _episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, b
 def _live_episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, bytes]]:
     """:func:`_episode` as a live rig sends it: SceneInfo once a second, each announcing the
     episode's start and every stream's first seq in it (``episode_start``); its messages."""
-    messages = [m for m in small_episode(seconds, rig=rig) if not m[0].endswith("/scene")]
-    t0 = min(t for _, _, t in messages)
-    keys = sorted({k for k, _, _ in messages} | {f"teleop/{rig}/scene"})
-    start = {"timestamp": {"sec": t0 // 10**9, "nsec": t0 % 10**9}, "first_seq": dict.fromkeys(keys, 0)}
-    for i in range(int(seconds) + 1):
-        scene = json.loads(scene_payload(i, t0 + i * 10**9, rig=rig))
-        messages.append((f"teleop/{rig}/scene", encode({**scene, "episode_start": start}), t0 + i * 10**9))
-    messages.sort(key=lambda m: m[2])
+    return _live_episodes(path, [seconds], rig=rig)
+
+
+def _live_episodes(path: Path, lengths: list[float], rig: str = "rig0", pause_s: float = 0.5) -> list[tuple[str, bytes]]:
+    """Episodes of ``lengths`` seconds one after the other (``pause_s`` between an episode's end
+    and the next one's start), as a live rig sends them: each stream's seq goes on across
+    episodes, SceneInfo once a second announces the episode in progress (``episode_start``);
+    written to ``path``, its messages."""
+    messages, seq, t0 = [], {}, 1_700_000_000_000_000_000
+    for episode, seconds in enumerate(lengths):
+        body = [m for m in small_episode(seconds, rig=rig, t0_ns=t0, episode=episode) if not m[0].endswith("/scene")]
+        keys = sorted({k for k, _, _ in body} | {f"teleop/{rig}/scene"})
+        first = {k: seq.get(k, 0) for k in keys}
+        start = {"timestamp": {"sec": t0 // 10**9, "nsec": t0 % 10**9}, "first_seq": first}
+        for i in range(int(seconds) + 1):
+            scene = json.loads(scene_payload(0, t0 + i * 10**9, rig=rig, episode=episode))
+            body.append((f"teleop/{rig}/scene", encode({**scene, "episode_start": start}), t0 + i * 10**9))
+        body.sort(key=lambda m: m[2])
+        for key, data, log_ns in body:
+            obj = json.loads(data)
+            obj["seq"] = seq.setdefault(key, 0)
+            seq[key] += 1
+            messages.append((key, encode(obj), log_ns))
+        t0 = max(t for _, _, t in body) + int(pause_s * 1e9)
     write_recording(path, messages)
     return [(m.topic, m.data) for m in read_messages(path)]
 
@@ -167,6 +183,31 @@ def _unaccounted(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
         if set(gaps) != missing or len(gaps) != len(set(gaps)):
             problems.append(f"{directory.name} {topic}: {len(missing)} missing (from seq {min(missing, default=None)}), "
                             f"{len(gaps)} in gap records")
+    return problems
+
+
+def _stamp_ns(data: bytes) -> int:
+    stamp = json.loads(data)["timestamp"]
+    return stamp["sec"] * 10**9 + stamp["nsec"]
+
+
+def _misfiled(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
+    """What a recorder's episode files hold of other episodes, or lack of their own: file k
+    (``<scene>_<k>.mcap``) must hold exactly the rig's messages stamped from episode k's
+    ``episode_start`` event until episode k+1's. Empty when each file is its episode's."""
+    starts = sorted(_stamp_ns(d) for t, d in sent if t.endswith("/events") and json.loads(d)["kind"] == "episode_start")
+    files = sorted(directory.glob("*.mcap"))
+    if len(files) != len(starts):
+        return [f"{directory.name}: {len(files)} files for {len(starts)} episodes: {[p.name for p in files]}"]
+    problems = []
+    for k, path in enumerate(files):
+        end = starts[k + 1] if k + 1 < len(starts) else float("inf")
+        wanted = Counter(m for m in sent if (k == 0 or _stamp_ns(m[1]) >= starts[k]) and _stamp_ns(m[1]) < end)
+        got = Counter((m.topic, m.data) for m in read_messages(path) if not m.topic.startswith(RECORDER_TOPICS))
+        if got != wanted:
+            keys = sorted({t for t, _ in (got - wanted) + (wanted - got)})
+            problems.append(f"{directory.name}/{path.name}: {sum((got - wanted).values())} messages not of its episode, "
+                            f"{sum((wanted - got).values())} of its episode elsewhere, on {', '.join(keys)}")
     return problems
 
 
@@ -226,6 +267,28 @@ def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_t
         for path in (tmp_path / leaf).glob("*.mcap"):
             assert info(path).gaps == [] and info(path).drops == 0
         assert "gaps" not in recorders[0].stdout()
+
+
+@pytest.mark.slow  # 24.5 s of data, the outage, the reconnection
+def test_through_the_router_an_outage_over_an_episode_boundary_files_each_sample_with_its_episode(lab, certs, tmp_path):
+    """The rig's link down 15 s from early in a 6 s episode into the next one: both recorders'
+    files hold every message once, no gap, each episode's file exactly that episode's
+    messages (what they fetch back comes key by key: recorder.rejoin puts it back in put
+    order); the rig exits 0."""
+    outage_s = LEASE_S + 5
+    site = Site(lab, certs)
+    sent = _live_episodes(tmp_path / "src.mcap", [6, outage_s + 3])
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    rig = site.rig(tmp_path / "src.mcap")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
+    _outage(site.links["rig"], outage_s)
+    assert _finish(site, rig, *recorders) == 0, site.logs()
+    for leaf in ("rec1", "rec2"):
+        assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
+        assert _misfiled(tmp_path / leaf, sent) == [], site.logs()
+    for recorder in recorders:
+        assert "gaps" not in recorder.stdout() and "met again after an outage" in recorder.stdout(), site.logs()
 
 
 def _rss_mb(pid: int) -> float | None:
@@ -477,6 +540,32 @@ def test_peer_to_peer_an_outage_longer_than_the_lease_loses_nothing(lab, tmp_pat
     assert rc == 0, logs
 
 
+@pytest.mark.slow  # 25 s of data, the outage, the reconnection
+def test_peer_to_peer_an_outage_over_an_episode_boundary_files_each_sample_with_its_episode(lab, tmp_path):
+    """Peer to peer, the link down 15 s from 6 s into a 10 s episode until 10 s into the next:
+    what the recorder fetches back comes key by key, not in the order the rig put it, yet each
+    episode's file holds exactly that episode's messages (those stamped from its
+    ``episode_start`` until the next one's), nothing lost, nothing twice."""
+    outage_s = LEASE_S + 5
+    rig_host, rec_host = lab.host("rig"), lab.host("rec")
+    link = lab.link(rec_host, rig_host)
+    endpoint = f"tcp/{link.address(rec_host)}:{PORT}"
+    sent = _live_episodes(tmp_path / "src.mcap", [10, 14])
+    recorder = rec_host.teleop("record", "--out", str(tmp_path / "rec"), "--listen", endpoint, "--insecure")
+    rig = rig_host.teleop("stream", str(tmp_path / "src.mcap"), "--rate", "1", "--wait", str(TIMEOUT_S), "--connect", endpoint,
+                          "--insecure")
+    netns.wait_for(lambda: _recording_started(tmp_path / "rec"), TIMEOUT_S, "the recorder writing")
+    time.sleep(5)
+    _outage(link, outage_s)
+    rc = rig.wait(TIMEOUT_S * 3)
+    assert recorder.stop(TIMEOUT_S) == 0, recorder.stderr()
+    logs = f"rig (rc {rc}): {rig.stderr()[-1500:]}\nrecorder: {recorder.stderr()[-1500:]}"
+    assert Counter(_recorded(tmp_path / "rec")) == Counter(sent), logs
+    assert "met again after an outage" in recorder.stdout(), logs  # the rig's session was lost and caught up
+    assert _misfiled(tmp_path / "rec", sent) == [], logs
+    assert rc == 0, logs
+
+
 def test_a_recorder_that_joins_8_s_late_gets_the_history(lab, certs, tmp_path):
     """Through the router over TLS, rec2 started 8 s into a live episode: both recorders hold
     every message the rig sent, once, and no gap (rec2's first 8 s from the rig's cache); the
@@ -489,6 +578,30 @@ def test_a_recorder_that_joins_8_s_late_gets_the_history(lab, certs, tmp_path):
     netns.wait_for(lambda: _recording_started(tmp_path / "rec1"), TIMEOUT_S, "rec1 writing")
     time.sleep(7)  # about 8 s into the episode
     recorders.append(site.recorder("rec2", tmp_path / "rec2"))
+    assert _finish(site, rig, *recorders) == 0, site.logs()
+    for leaf in ("rec1", "rec2"):
+        assert _unaccounted(tmp_path / leaf, sent) == [], site.logs()
+        assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
+
+
+@pytest.mark.slow  # the lease to wait out, 16 s of data, the reconnection
+def test_a_recorder_that_meets_a_rig_only_after_it_has_published_gets_its_history(lab, certs, tmp_path):
+    """rec2 running, but its link down from before the rig starts until about 7 s into the
+    episode: it meets the rig's publishers only then, and fetches what their caches hold (the
+    samples zenoh-ext's late-publisher history would drop): both recorders hold every message
+    the rig sent, once, and no gap; the rig exits 0."""
+    site = Site(lab, certs)
+    sent = _live_episodes(tmp_path / "src.mcap", [16])
+    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
+    site.wait_recorders_up(2)
+    site.links["rec2"].down()
+    try:
+        time.sleep(LEASE_S + 2)  # rec2's session to the router closed: it knows nothing of what comes
+        rig = site.rig(tmp_path / "src.mcap")
+        netns.wait_for(lambda: _recording_started(tmp_path / "rec1"), TIMEOUT_S, "rec1 writing")
+        time.sleep(6)
+    finally:
+        site.links["rec2"].up()
     assert _finish(site, rig, *recorders) == 0, site.logs()
     for leaf in ("rec1", "rec2"):
         assert _unaccounted(tmp_path / leaf, sent) == [], site.logs()
