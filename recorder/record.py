@@ -141,8 +141,8 @@ class Intake:
     Publishers met again (:mod:`recorder.rejoin`): from a publisher's liveliness token lost
     (:meth:`lose`) until it and every other publisher lost with it have caught up (:meth:`back`,
     :meth:`fetched`), their samples are held in :class:`recorder.rejoin.HeldSamples` and written
-    in put order as far as each publisher still catching up has come; so are a publisher's met
-    after the start (:meth:`meet`) until its cache is fetched.
+    in put order as far as each publisher still catching up has come; and every live sample
+    is held while the cache of a publisher met after the start (:meth:`meet`) is fetched.
     """
 
     def __init__(self, recorder: Recorder, on_written: Callable[[Sample, int], None] | None = None):
@@ -242,13 +242,12 @@ class Intake:
 
     def _write_all(self, entries: list, arrival_ns: int | None = None) -> list:
         """Write held ``entries`` in the order given, under the lock, with the log time
-        ``arrival_ns`` (default now); what was written (a write error is kept for the session
-        loop, as in :meth:`callback`). The start's history takes the time its release began: a
-        live sample whose callback waited for the lock meanwhile is stamped later than that, so
-        a reader in log-time order sees it after the history, as it was written."""
+        ``arrival_ns`` (default now: logged when written, and no earlier than the last write,
+        :meth:`Recorder.write`, so a reader in log-time order sees each stream in put order);
+        what was written (a write error is kept for the session loop, as in :meth:`callback`)."""
         arrival_ns = time.time_ns() if arrival_ns is None else arrival_ns
         written = []
-        try:  # logged when written, so a reader in log-time order sees each stream in put order
+        try:
             for _, key, data, _, info in entries:
                 if self._write(key, data, arrival_ns, info):
                     written.append((key, data, arrival_ns))
@@ -299,17 +298,9 @@ class Intake:
                 if self._held is not None:
                     self._held.append(_entry(sample, arrival_ns, key, data))
                     return
-                lost_keys = self._lost.keys
-                if lost_keys and key in lost_keys:
-                    lost = lost_keys[key]
-                    info = sample.source_info
-                    if info is not None and publisher_of(info) == lost:
-                        self._lost.add(lost, info.source_sn, _entry(sample, arrival_ns, key, data))
-                        ready = self._write_ready()
-                    else:  # another publisher on the key: the lost one was replaced (a restarted rig)
-                        self._lost.forget(lost)
-                        ready = self._write_ready() + self._write_all([_entry(sample, arrival_ns, key, data)])
-                    self._report(ready)
+                if self._lost.keys or self._lost.per_key:  # publishers lost or met, or samples held
+                    written = self._through_hold(sample, key, data, arrival_ns)
+                    self._report(written)  # in the lock: rare, and the order reported is the written one
                     return
                 written = self._write(key, data, arrival_ns, sample.source_info)
             if written and self._on_written is not None:
@@ -317,6 +308,24 @@ class Intake:
         except BaseException as exc:  # disk full, a bug: stop the session, say why
             if self.error is None:
                 self.error = exc
+
+    def _through_hold(self, sample, key: str, data: bytes, arrival_ns: int) -> list:
+        """A live sample while publishers are lost or samples held (under the lock): held if
+        its publisher is lost, its key has samples held (never written ahead of them) or a
+        publisher met after the start has its cache fetched, else written; what this let
+        out, in the order written."""
+        held, info = self._lost, sample.source_info
+        publisher = publisher_of(info)
+        lost = held.keys.get(key)
+        if lost is not None and info is not None and publisher != lost:
+            held.forget(lost)  # another publisher on the key: the lost one was replaced (a restarted rig)
+            lost = None
+        written = self._write_ready()
+        entry = _entry(sample, arrival_ns, key, data)
+        if (lost is not None and lost == publisher) or held.holds(key) or held.gathering:
+            held.add(publisher, -1 if info is None else info.source_sn, entry)
+            return written + self._write_ready()
+        return written + self._write_all([entry])
 
     def _write(self, key: str, data: bytes, arrival_ns: int, info) -> bool:
         """One sample, under the lock, unless it is delivered again; True if written."""
@@ -448,6 +457,11 @@ class Recorder:
         self._disk_checked = self.started
         self._limited = options.split.mode in ("size", "duration")
         self._unchecked = 0  # samples written since the last look at the size/duration limit
+        #: The log time of the last write. Each write is logged no earlier: a sample stamped on
+        #: arrival can reach the lock after later arrivals (another delivery thread, or a batch
+        #: of held samples written first), and a reader in log-time order must see each stream
+        #: in the order it was written.
+        self._last_log_ns = 0
 
     # -- data ---------------------------------------------------------------------------
     def write(self, key: str, data: bytes, arrival_ns: int) -> None:
@@ -459,6 +473,9 @@ class Recorder:
             return
         received = self.received
         received[key] = received.get(key, 0) + 1
+        if arrival_ns < self._last_log_ns:  # log times follow the write order (see _last_log_ns)
+            arrival_ns = self._last_log_ns
+        self._last_log_ns = arrival_ns
         if not key.endswith(STEERING):  # the 90 Hz streams: straight to the open file
             current = self._file
             writer = current.writer if current is not None else self._writer(arrival_ns)
@@ -550,6 +567,7 @@ class Recorder:
         return self.in_episode and self._file is not None and self.options.split.mode == "episode"
 
     def _write_own_event(self, kind: str, episode: int, now_ns: int) -> None:
+        now_ns = self._last_log_ns = max(now_ns, self._last_log_ns)
         payload = encode(Event(timestamp=Time.from_ns(now_ns), kind=kind, episode=episode, hand=None,
                                data={"source": "recorder"}, seq=self._own_seq))
         self._own_seq += 1

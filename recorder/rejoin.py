@@ -25,10 +25,12 @@ the streams back in order:
   was undeclared, not cut off) is waited for no longer.
 
 A publisher met for the first time after the recorder started (a rig started later, or one the
-recorder meets only once its link comes up) is held the same way while the recorder fetches
-what its cache holds already: zenoh-ext's late-publisher history drops those samples when a
-live one comes first (docs/hosts.md), so a recorder that met a rig in mid-episode got only a
-leading gap record for them.
+recorder meets only once its link comes up) is held while the recorder fetches what its cache
+holds already: zenoh-ext's late-publisher history drops those samples when a live one comes
+first (docs/hosts.md), so a recorder that met a rig in mid-episode got only a leading gap record
+for them. Meanwhile *every* live sample is held, not only that publisher's (its cache may hold
+an ``episode_start`` older than any of them, and a rig's publishers are met one token at a
+time), and all go out merged in put order once the cache has answered, as at the start.
 
 Held samples are in memory (the crash bound grows by the time they wait there, while they are
 also in the rig's cache), at most :data:`HOLD_BYTES` of payload: beyond it the earliest are
@@ -119,6 +121,7 @@ class HeldSamples:
         self.early = 0  # samples written before it was known to be their turn (over limit_bytes)
         self._lost: dict[Publisher, _Lost] = {}
         self.keys: dict[str, Publisher] = {}  # key -> the lost publisher on it
+        self.per_key: dict[str, int] = {}  # key -> how many of its samples are held
 
     def is_lost(self, publisher: Publisher) -> bool:
         return publisher in self._lost
@@ -130,13 +133,27 @@ class HeldSamples:
             self._lost[publisher] = _Lost(key, last_sn, met=met)
             self.keys[key] = publisher
 
-    def add(self, publisher: Publisher, sn: int, entry: tuple) -> None:
-        """Hold one sample of a lost ``publisher`` (its source ``sn``)."""
-        lost = self._lost[publisher]
+    @property
+    def gathering(self) -> bool:
+        """Whether a publisher met after the start still has its cache fetched: every live
+        sample is held meanwhile (module docstring)."""
+        return any(lost.met and not lost.caught_up for lost in self._lost.values())
+
+    def holds(self, key: str) -> bool:
+        """Whether samples of ``key`` are held: a later one of the key, whoever sent it, must
+        wait behind them (each stream is written in its own order)."""
+        return key in self.per_key
+
+    def add(self, publisher: Publisher | None, sn: int, entry: tuple) -> None:
+        """Hold one sample (its source ``sn``) of a lost ``publisher``, or of any other behind
+        the held samples of its key (:meth:`holds`)."""
         heapq.heappush(self._heap, (entry[0], self._pushed, entry))
         self._pushed += 1
         self.bytes += len(entry[2])
-        if sn > lost.last_sn:
+        key = entry[1]
+        self.per_key[key] = self.per_key.get(key, 0) + 1
+        lost = self._lost.get(publisher)
+        if lost is not None and sn > lost.last_sn:
             lost.last_sn, lost.last_ns = sn, entry[0][0]
 
     def back(self, publisher: Publisher, newest_sn: int | None, now: float) -> bool:
@@ -179,18 +196,20 @@ class HeldSamples:
         publisher has caught up (then nothing is held any more); else, from the earliest on,
         a sample that steers the files once every publisher still catching up has come as far,
         and any other once every steering publisher still catching up has (files follow the
-        steering samples: the other streams need no order among themselves); none of a
-        publisher met after the start before its cache is fetched."""
+        steering samples: the other streams need no order among themselves); none while a
+        publisher met after the start has its cache fetched (:attr:`gathering`)."""
         pending = [lost for lost in self._lost.values() if not lost.caught_up]
         if not pending:
             return self.release_all()
-        every = _mark(pending)
-        steering = _mark([lost for lost in pending if lost.key.endswith(self._steering)])
-        waiting = {lost.key for lost in pending if lost.met}  # their history comes before what they hold
+        if any(lost.met for lost in pending):  # its history may come before anything held
+            every = steering = float("-inf")
+        else:
+            every = _mark(pending)
+            steering = _mark([lost for lost in pending if lost.key.endswith(self._steering)])
         out = []
         while self._heap:
             order, _, entry = self._heap[0]
-            if entry[1] in waiting or order[0] > (every if entry[1].endswith(self._steering) else steering):
+            if order[0] > (every if entry[1].endswith(self._steering) else steering):
                 if self.bytes <= self._limit:
                     break
                 self.early += 1
@@ -200,12 +219,19 @@ class HeldSamples:
     def _pop(self) -> tuple:
         entry = heapq.heappop(self._heap)[2]
         self.bytes -= len(entry[2])
+        key = entry[1]
+        left = self.per_key[key] - 1
+        if left:
+            self.per_key[key] = left
+        else:
+            del self.per_key[key]
         return entry
 
     def release_all(self) -> list:
         """Everything held, in put order; nothing is held or waited for afterwards."""
         self._lost.clear()
         self.keys.clear()
+        self.per_key.clear()
         out, self._heap, self.bytes = [e for _, _, e in sorted(self._heap, key=lambda h: h[:2])], [], 0
         return out
 

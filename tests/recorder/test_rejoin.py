@@ -210,37 +210,111 @@ def test_beyond_the_hold_limit_the_earliest_are_written_and_counted():
 
 
 def test_a_publisher_met_after_the_start_is_held_until_its_cache_is_fetched(tmp_path):
-    """A rig that published before the recorder met it (its first 20 poses only in its cache):
-    what comes live is held until the recorder has fetched the cache, then the file holds all
-    30 in order, each once (zenoh-ext's own late-publisher history can drop the 20)."""
+    """A rig that published before the recorder met it (its first 20 poses only in its cache),
+    then an episode_start and 10 poses live: every live sample, of either key, is held until
+    the recorder has fetched the pose publisher's cache, then the file holds all in the order
+    put, each once (zenoh-ext's own late-publisher history can drop the 20)."""
     endpoint = loopback_endpoint(free_port())
     rig = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
     near = open_session(ZenohOptions(connect=(endpoint,), listen=(loopback_endpoint(free_port()),)), listen_default=False)
     recorder = Recorder(RecordOptions(out_dir=tmp_path / "rec", min_free_mb=0))
     intake = Intake(recorder)
-    payloads = [pose_payload(i, T0_NS + i) for i in range(30)]
+    put = [(POSE, pose_payload(i, T0_NS + i)) for i in range(20)] + [(EVENTS, event_payload(0, T0_NS + 20, "episode_start"))]
+    put += [(POSE, pose_payload(i, T0_NS + i + 1)) for i in range(20, 30)]
     try:
-        with Publishers(rig, [POSE], cache=CacheBudget(10)) as publishers:
-            for payload in payloads[:20]:  # nobody listens yet: only into the cache
-                publishers.put(POSE, payload)
+        with Publishers(rig, [POSE, EVENTS], cache=CacheBudget(10)) as publishers:
+            for key, payload in put[:20]:  # nobody listens yet: only into the cache
+                publishers.put(key, payload)
             live = []
-            subscriber = near.declare_subscriber(POSE, live.append)
+            subscribers = [near.declare_subscriber(k, live.append) for k in (POSE, EVENTS)]
             publishers.wait_matched(TIMEOUT, threading.Event())
-            for payload in payloads[20:]:
-                publishers.put(POSE, payload)
-            wait_until(lambda: len(live) == 10, TIMEOUT, "the live samples")
-            publisher = publisher_of_sample(live[0])
+            for key, payload in put[20:]:
+                publishers.put(key, payload)
+            wait_until(lambda: len(live) == 11, TIMEOUT, "the live samples")
+            publisher = publisher_of_sample(next(s for s in live if str(s.key_expr) == POSE))
             assert intake.meet(publisher, POSE)
             for sample in live:
                 intake.callback(sample)
-            assert recorder.received == {}  # held until the cache is fetched
+            assert recorder.received == {}  # all held until the cache is fetched, the event too
             intake.fetched(publisher, fetch_history(near, POSE, publisher=publisher, parameters="_sn=0.."))
             assert not intake.meet(publisher, POSE)  # written from now on: met once
-            subscriber.undeclare()
+            for subscriber in subscribers:
+                subscriber.undeclare()
     finally:
         near.close()
         rig.close()
     result = intake.close()
     (path,) = sorted((tmp_path / "rec").glob("*.mcap"))
-    assert [m.data for m in read_messages(path)] == payloads
+    assert [(m.topic, m.data) for m in read_messages(path)] == put
     assert result.duplicates == 10 and result.history == 30
+
+
+def test_a_forgotten_publishers_held_samples_keep_their_keys_later_samples_behind_them():
+    """A publisher waited for no longer still has samples held: its key stays held, so that a
+    later sample of the key (another publisher's) cannot be written ahead of them."""
+    held = HeldSamples(STEERING)
+    held.lose(A, "rig0/head/pose", last_sn=0)
+    held.lose(B, "rig0/events", last_sn=0)
+    held.add(A, 1, _held(10, 1, "rig0/head/pose"))
+    held.forget(A)
+    assert held.keys == {"rig0/events": B} and held.holds("rig0/head/pose") and held.ready() == []
+    held.add(None, -1, _held(20, 1, "rig0/head/pose"))  # behind it, whoever sent it
+    held.back(B, 0, now=0.0)
+    assert [e[0][0] for e in held.ready()] == [10, 20] and not held.holds("rig0/head/pose")
+
+
+def _samples_of(rigs: int, key: str, n: int) -> list[list]:
+    """``n`` real zenoh samples on ``key`` from each of ``rigs`` rig sessions (advanced
+    publishers, each its own source_info), as a recorder's subscriber receives them."""
+    out = []
+    for r in range(rigs):
+        endpoint = loopback_endpoint(free_port())
+        rig = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+        near = open_session(ZenohOptions(connect=(endpoint,)), listen_default=False)
+        try:
+            samples: list = []
+            subscriber = near.declare_subscriber(key, samples.append)
+            with Publishers(rig, [key], cache=CacheBudget(10)) as publishers:
+                publishers.wait_matched(TIMEOUT, threading.Event())
+                for i in range(n):
+                    publishers.put(key, pose_payload(r * n + i, T0_NS + (r * n + i) * 1_000_000))
+                wait_until(lambda: len(samples) == n, TIMEOUT, f"rig {r}'s samples")
+            subscriber.undeclare()
+            out.append(samples)
+        finally:
+            near.close()
+            rig.close()
+    return out
+
+
+def test_a_replaced_publishers_held_samples_are_written_before_its_successors(tmp_path):
+    """A rig lost with samples held, then another publisher on its key (the rig restarted):
+    the new samples wait behind the held ones; the file holds the key in the order put, and a
+    reader in log-time order reads it in that order (no drop counted)."""
+    first, second = _samples_of(2, POSE, 5)
+    recorder = Recorder(RecordOptions(out_dir=tmp_path / "rec", min_free_mb=0))
+    intake = Intake(recorder)
+    intake.lose(publisher_of_sample(first[0]), POSE)
+    intake.lose(("z-events", 1), EVENTS)  # its events catching up: the poses wait for them
+    for sample in first + second:
+        intake.callback(sample)
+    assert recorder.received == {}  # the first rig's poses held; the second's wait behind them
+    intake.forget(("z-events", 1))
+    result = intake.close()
+    (path,) = sorted((tmp_path / "rec").glob("*.mcap"))
+    messages = list(read_messages(path))
+    assert [m.data for m in messages] == [s.payload.to_bytes() for s in first + second]
+    assert [m.log_time_ns for m in messages] == sorted(m.log_time_ns for m in messages)
+    assert sum(result.drops.values()) == 0
+
+
+def test_log_times_follow_the_write_order(tmp_path):
+    """A sample stamped on arrival that reaches the lock after a later arrival was written is
+    logged no earlier than it: a reader in log-time order sees the stream as it was written."""
+    recorder = Recorder(RecordOptions(out_dir=tmp_path / "rec", min_free_mb=0))
+    for seq, arrival_ns in ((0, T0_NS + 200), (1, T0_NS + 100), (2, T0_NS + 300)):
+        recorder.write(POSE, pose_payload(seq, T0_NS + seq), arrival_ns)
+    result = recorder.close()
+    (path,) = sorted((tmp_path / "rec").glob("*.mcap"))
+    assert [m.log_time_ns for m in read_messages(path)] == [T0_NS + 200, T0_NS + 200, T0_NS + 300]
+    assert result.drops == {}
