@@ -209,17 +209,20 @@ class Intake:
         self._report(written)
 
     def fetched(self, publisher: Publisher, samples: list) -> None:
-        """What the recorder fetched itself of a publisher that did not catch up in time: held
-        with the rest; the publisher is waited for no longer (what its cache no longer had is
-        written down as a gap when the stream goes on)."""
+        """What the recorder fetched of ``publisher``'s cache
+        (:meth:`recorder.rejoin.HeldSamples.fetched`)."""
         arrival_ns = time.time_ns()
         with self.lock:
             self._recorder.result.history += len(samples)
-            for sample in samples:
-                info = sample.source_info
-                if info is not None and publisher_of(info) == publisher:
-                    self._lost.add(publisher, info.source_sn, _entry(sample, arrival_ns))
-            self._lost.give_up(publisher)
+            mine = [(sample.source_info.source_sn, _entry(sample, arrival_ns)) for sample in samples
+                    if sample.source_info is not None and publisher_of(sample.source_info) == publisher]
+            self._lost.fetched(publisher, mine, time.monotonic())
+            written = self._write_ready()
+        self._report(written)
+
+    def settle(self) -> None:
+        """Write what time has let out of the held samples (the session loop's every tick)."""
+        with self.lock:
             written = self._write_ready()
         self._report(written)
 

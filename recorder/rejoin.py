@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import heapq
 import threading
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -93,6 +94,9 @@ class _Lost:
     newest_sn: int | None = None  # its cache's newest sn when its token came back (None: not back)
     back_at: float | None = None  # when its token came back (time.monotonic())
     met: bool = False  # met after the start: none of its samples goes out before its cache is fetched
+    first_live_sn: int | None = None  # the first sample held that came live (not from its cache)
+    fetched: list | None = None  # a met publisher's cache, fetched and not settled yet: (sn, entry)
+    fetched_at: float = 0.0  # when (time.monotonic())
 
     @property
     def caught_up(self) -> bool:
@@ -122,6 +126,7 @@ class HeldSamples:
         self._lost: dict[Publisher, _Lost] = {}
         self.keys: dict[str, Publisher] = {}  # key -> the lost publisher on it
         self.per_key: dict[str, int] = {}  # key -> how many of its samples are held
+        self._live_ns: dict[str, int] = {}  # zenoh session id -> the put time of its newest live sample held
 
     def is_lost(self, publisher: Publisher) -> bool:
         return publisher in self._lost
@@ -144,17 +149,58 @@ class HeldSamples:
         wait behind them (each stream is written in its own order)."""
         return key in self.per_key
 
-    def add(self, publisher: Publisher | None, sn: int, entry: tuple) -> None:
+    def add(self, publisher: Publisher | None, sn: int, entry: tuple, *, live: bool = True) -> None:
         """Hold one sample (its source ``sn``) of a lost ``publisher``, or of any other behind
-        the held samples of its key (:meth:`holds`)."""
+        the held samples of its key (:meth:`holds`); ``live``: it came live, not from a cache."""
         heapq.heappush(self._heap, (entry[0], self._pushed, entry))
         self._pushed += 1
         self.bytes += len(entry[2])
         key = entry[1]
         self.per_key[key] = self.per_key.get(key, 0) + 1
         lost = self._lost.get(publisher)
+        if live and publisher is not None:
+            zid = publisher[0]
+            self._live_ns[zid] = max(self._live_ns.get(zid, entry[0][0]), entry[0][0])
+            if lost is not None and lost.first_live_sn is None:
+                lost.first_live_sn = sn
         if lost is not None and sn > lost.last_sn:
             lost.last_sn, lost.last_ns = sn, entry[0][0]
+
+    def fetched(self, publisher: Publisher, fetched: list[tuple[int, tuple]], now: float) -> None:
+        """What the recorder fetched of ``publisher``'s cache (``(sn, entry)`` each). A
+        publisher met after the start: held apart until it is known which of them come live
+        too (:meth:`_settle`). One lost that did not catch up in time: held with the rest, and
+        it is waited for no longer (what its cache no longer had is written down as a gap when
+        the stream goes on)."""
+        lost = self._lost.get(publisher)
+        if lost is None:
+            return
+        if lost.met and lost.newest_sn is None:
+            lost.fetched, lost.fetched_at = fetched, now
+            return
+        for sn, entry in fetched:
+            self.add(publisher, sn, entry, live=False)
+        self.give_up(publisher)
+
+    def _settle(self, lost: _Lost, publisher: Publisher, now: float) -> None:
+        """Take from a met publisher's fetched cache the samples that only the cache has: the
+        ones before its first live sample (one publisher's samples come in order, so every
+        later one comes live too; written from the cache they could overtake samples of other
+        keys still on their way). With no live sample of it yet, all of them once its
+        session's live samples have come past them (any put later would be on the way), or
+        once :data:`CATCH_UP_S` has passed. Then it has caught up."""
+        fetched = lost.fetched
+        if lost.first_live_sn is not None:
+            keep = [(sn, entry) for sn, entry in fetched if sn < lost.first_live_sn]
+        elif (max((entry[0][0] for _, entry in fetched), default=float("-inf")) <= self._live_ns.get(publisher[0], float("-inf"))
+              or now - lost.fetched_at >= CATCH_UP_S):
+            keep = fetched
+        else:
+            return
+        lost.fetched = None
+        for sn, entry in keep:
+            self.add(publisher, sn, entry, live=False)
+        lost.newest_sn = lost.last_sn
 
     def back(self, publisher: Publisher, newest_sn: int | None, now: float) -> bool:
         """``publisher``'s token is back; its cache's newest sn (None: it holds none). True the
@@ -191,13 +237,17 @@ class HeldSamples:
                   if lost.back_at is None and p[0] in first_back and now - first_back[p[0]] >= SETTLE_S]
         return fetch, forget
 
-    def ready(self) -> list:
+    def ready(self, now: float | None = None) -> list:
         """Pop the entries that can be written now, in put order: all of them once every lost
         publisher has caught up (then nothing is held any more); else, from the earliest on,
         a sample that steers the files once every publisher still catching up has come as far,
         and any other once every steering publisher still catching up has (files follow the
         steering samples: the other streams need no order among themselves); none while a
         publisher met after the start has its cache fetched (:attr:`gathering`)."""
+        now = time.monotonic() if now is None else now
+        for publisher, lost in list(self._lost.items()):
+            if lost.fetched is not None:
+                self._settle(lost, publisher, now)
         pending = [lost for lost in self._lost.values() if not lost.caught_up]
         if not pending:
             return self.release_all()
@@ -229,9 +279,13 @@ class HeldSamples:
 
     def release_all(self) -> list:
         """Everything held, in put order; nothing is held or waited for afterwards."""
+        for publisher, lost in list(self._lost.items()):  # a cache not settled yet: its samples too
+            if lost.fetched is not None:
+                self._settle(lost, publisher, float("inf"))
         self._lost.clear()
         self.keys.clear()
         self.per_key.clear()
+        self._live_ns.clear()
         out, self._heap, self.bytes = [e for _, _, e in sorted(self._heap, key=lambda h: h[:2])], [], 0
         return out
 
@@ -280,7 +334,9 @@ class PublisherWatch:
         self._threads = [t for t in self._threads if t.is_alive()] + [thread]
 
     def poll(self) -> None:
-        """Fetch what publishers back too long have not brought; forget those that stay away."""
+        """Fetch what publishers back too long have not brought; forget those that stay away;
+        write what time has let out (a met publisher's cache settled by :data:`CATCH_UP_S`)."""
+        self._intake.settle()
         fetch, forget = self._intake.overdue()
         for publisher in forget:
             self._intake.forget(publisher)

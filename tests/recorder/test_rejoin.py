@@ -246,7 +246,7 @@ def test_a_publisher_met_after_the_start_is_held_until_its_cache_is_fetched(tmp_
     result = intake.close()
     (path,) = sorted((tmp_path / "rec").glob("*.mcap"))
     assert [(m.topic, m.data) for m in read_messages(path)] == put
-    assert result.duplicates == 10 and result.history == 30
+    assert result.duplicates == 0 and result.history == 30  # the cache's 20-29 came live: not taken from it
 
 
 def test_a_forgotten_publishers_held_samples_keep_their_keys_later_samples_behind_them():
@@ -318,3 +318,35 @@ def test_log_times_follow_the_write_order(tmp_path):
     (path,) = sorted((tmp_path / "rec").glob("*.mcap"))
     assert [m.log_time_ns for m in read_messages(path)] == [T0_NS + 200, T0_NS + 200, T0_NS + 300]
     assert result.drops == {}
+
+
+def test_a_met_publishers_cache_gives_only_what_did_not_come_live():
+    """Met after the start: the cache's samples before its first live one are taken (only the
+    cache has them); from that one on they come live, in order with the other keys, and the
+    cache's copies, which could overtake samples still on their way, are left."""
+    held = HeldSamples(STEERING)
+    held.lose(A, "rig0/head/pose", last_sn=-1, met=True)
+    for sn in (5, 6):
+        held.add(A, sn, _held(sn * 10, sn, "rig0/head/pose"))
+    assert held.gathering and held.ready(now=0.0) == []
+    held.fetched(A, [(sn, _held(sn * 10, sn, "rig0/head/pose")) for sn in range(8)], now=0.0)
+    assert [e[0][0] for e in held.ready(now=0.0)] == [0, 10, 20, 30, 40, 50, 60]  # not the cache's 70
+    assert not held.gathering
+
+
+def test_a_met_publisher_with_nothing_live_yet_waits_for_its_session_or_the_deadline():
+    """Nothing of the met publisher came live yet: its cache is taken once its session's live
+    samples have come past it (anything put later is on its way), else after CATCH_UP_S."""
+    pose, tf = ("z1", 1), ("z1", 2)
+    for passed_by in ("its session", "the deadline"):
+        held = HeldSamples(STEERING)
+        held.lose(tf, "rig0/tf", last_sn=-1, met=True)
+        held.add(pose, 1, _held(10, 1, "rig0/head/pose"))  # another key of the rig, held meanwhile
+        held.fetched(tf, [(0, _held(5, 0, "rig0/tf")), (1, _held(15, 1, "rig0/tf"))], now=100.0)
+        assert held.ready(now=100.0) == []  # the cache's tf 1 (15) is newer than anything live: on its way?
+        if passed_by == "its session":
+            held.add(pose, 2, _held(20, 2, "rig0/head/pose"))
+            out = held.ready(now=100.0)
+        else:
+            out = held.ready(now=100.0 + CATCH_UP_S)
+        assert [e[0][0] for e in out] == ([5, 10, 15, 20] if passed_by == "its session" else [5, 10, 15]), passed_by
