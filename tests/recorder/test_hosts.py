@@ -249,24 +249,31 @@ def _finish(site: Site, rig: netns.Process, *recorders: netns.Process) -> int:
 # -- delivery ---------------------------------------------------------------------------------
 
 
-def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_the_same(lab, certs, tmp_path):
-    """The rig's link down 15 s mid-episode (past the 10 s lease, within the 60 s cache): both
-    recorders' files hold every message the rig sent, once, and no gap; the rig exits 0."""
-    outage_s = LEASE_S + 5
-    site = Site(lab, certs)
-    sent = _episode(tmp_path / "src.mcap", seconds=outage_s + 9)
+def _two_recorders_through_an_outage(site: Site, tmp_path: Path, outage_s: float) -> tuple[netns.Process, list]:
+    """rec1 and rec2 recording ``tmp_path/src.mcap`` streamed by the rig, the rig's link down
+    ``outage_s`` once both write; the rig done (exit 0) and the recorders stopped."""
     recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
     site.wait_recorders_up(2)
     rig = site.rig(tmp_path / "src.mcap")
     netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
     _outage(site.links["rig"], outage_s)
     assert _finish(site, rig, *recorders) == 0, site.logs()
+    return rig, recorders
+
+
+def test_an_outage_longer_than_the_lease_loses_nothing_and_two_recorders_write_the_same(lab, certs, tmp_path):
+    """The rig's link down 15 s mid-episode (past the 10 s lease, within the 60 s cache): both
+    recorders' files hold every message the rig sent, once, and no gap; the rig exits 0."""
+    outage_s = LEASE_S + 5
+    site = Site(lab, certs)
+    sent = _episode(tmp_path / "src.mcap", seconds=outage_s + 9)
+    rig, recorders = _two_recorders_through_an_outage(site, tmp_path, outage_s)
     assert "all received by 2 recorder(s)" in rig.stdout()
-    for leaf in ("rec1", "rec2"):
+    for leaf, recorder in zip(("rec1", "rec2"), recorders):
         assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"  # everything, nothing twice
         for path in (tmp_path / leaf).glob("*.mcap"):
             assert info(path).gaps == [] and info(path).drops == 0
-        assert "gaps" not in recorders[0].stdout()
+        assert "gaps" not in recorder.stdout()
 
 
 @pytest.mark.slow  # 24.5 s of data, the outage, the reconnection
@@ -278,12 +285,7 @@ def test_through_the_router_an_outage_over_an_episode_boundary_files_each_sample
     outage_s = LEASE_S + 5
     site = Site(lab, certs)
     sent = _live_episodes(tmp_path / "src.mcap", [6, outage_s + 3])
-    recorders = [site.recorder(leaf, tmp_path / leaf) for leaf in ("rec1", "rec2")]
-    site.wait_recorders_up(2)
-    rig = site.rig(tmp_path / "src.mcap")
-    netns.wait_for(lambda: _recording_started(tmp_path / "rec1", tmp_path / "rec2"), TIMEOUT_S, "both recorders writing")
-    _outage(site.links["rig"], outage_s)
-    assert _finish(site, rig, *recorders) == 0, site.logs()
+    _, recorders = _two_recorders_through_an_outage(site, tmp_path, outage_s)
     for leaf in ("rec1", "rec2"):
         assert Counter(_recorded(tmp_path / leaf)) == Counter(sent), f"{leaf}: {site.logs()}"
         assert _misfiled(tmp_path / leaf, sent) == [], site.logs()
