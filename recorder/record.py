@@ -11,7 +11,8 @@ of losing data (docs/ARCHITECTURE.md says why not a writer thread). Two exceptio
 start, live samples wait in memory while the recorder fetches the publishers' caches
 (:meth:`Intake.hold`), so that a recorder that joins late writes each stream from its history
 on, in order; and a rig met again after an outage has its samples wait until its streams have
-caught up, so that they are written in the order it put them (:mod:`recorder.rejoin`).
+caught up, so that they are written in the order it put them, as do all live samples while the
+cache of a publisher met after the start is fetched (:mod:`recorder.rejoin`).
 
 Files: ``<out_dir>/<scene>_<episode:03d>.mcap`` (scene from SceneInfo, ``X`` while unknown).
 A file's name is settled when it is closed (the scene or the episode number may arrive after
@@ -184,8 +185,8 @@ class Intake:
     def meet(self, publisher: Publisher, key: str) -> bool:
         """``publisher``'s token on ``key`` appeared (not one lost): unless its samples are being
         written already, or the recorder is still fetching the history it starts with, hold
-        them until the recorder has fetched its cache (:meth:`fetched`); a lost publisher on
-        ``key`` is replaced by it. True if held."""
+        every live sample until the recorder has fetched its cache (:meth:`fetched`); a lost
+        publisher on ``key`` is replaced by it. True if held."""
         with self.lock:
             if self._held is not None or self._source.get(key) == publisher or self._lost.is_lost(publisher):
                 return False  # during the start, the start's own history fetch has it
