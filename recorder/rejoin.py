@@ -30,7 +30,14 @@ holds already: zenoh-ext's late-publisher history drops those samples when a liv
 first (docs/hosts.md), so a recorder that met a rig in mid-episode got only a leading gap record
 for them. Meanwhile *every* live sample is held, not only that publisher's (its cache may hold
 an ``episode_start`` older than any of them, and a rig's publishers are met one token at a
-time), and all go out merged in put order once the cache has answered, as at the start.
+time), and all go out merged in put order once the cache has answered, as at the start. Of
+the answer only what did not come live is taken (``HeldSamples._settle``): the cache answers
+with all the rig put until the query, while other keys' samples put before that may still be
+on their way.
+
+Also: no sample of a key is written while older ones of it are held, whoever sent it (a
+replaced publisher's successor waits behind what is held of it), so each stream is written in
+its own order.
 
 Held samples are in memory (the crash bound grows by the time they wait there, while they are
 also in the rig's cache), at most :data:`HOLD_BYTES` of payload: beyond it the earliest are
