@@ -172,7 +172,7 @@ class Intake:
         with self.lock:
             held, self._held = self._held or [], None
             self._recorder.result.history += len(fetched)
-            written = self._write_all(sorted(fetched + held, key=lambda e: e[0]), arrival_ns) + self._write_ready()
+            written = self._write_all(sorted(fetched + held, key=lambda e: e[0])) + self._write_ready()
         self._report(written)
 
     # -- publishers met again (recorder.rejoin.PublisherWatch calls these) ----------------------
@@ -224,7 +224,7 @@ class Intake:
     def settle(self) -> None:
         """Write what time has let out of the held samples (the session loop's every tick)."""
         with self.lock:
-            written = self._write_ready()
+            written = self._write_ready() if self._lost.keys or self._lost.per_key else []
         self._report(written)
 
     def overdue(self):
@@ -244,12 +244,12 @@ class Intake:
         while the start's history is fetched: those go out merged with it (:meth:`release`)."""
         return [] if self._held is not None else self._write_all(self._lost.ready())
 
-    def _write_all(self, entries: list, arrival_ns: int | None = None) -> list:
-        """Write held ``entries`` in the order given, under the lock, with the log time
-        ``arrival_ns`` (default now: logged when written, and no earlier than the last write,
-        :meth:`Recorder.write`, so a reader in log-time order sees each stream in put order);
-        what was written (a write error is kept for the session loop, as in :meth:`callback`)."""
-        arrival_ns = time.time_ns() if arrival_ns is None else arrival_ns
+    def _write_all(self, entries: list) -> list:
+        """Write held ``entries`` in the order given, under the lock, with the log time of now
+        (logged when written, and no earlier than the last write, :meth:`Recorder.write`, so a
+        reader in log-time order sees each stream in put order); what was written (a write
+        error is kept for the session loop, as in :meth:`callback`)."""
+        arrival_ns = time.time_ns()
         written = []
         try:
             for _, key, data, _, info in entries:
@@ -324,12 +324,11 @@ class Intake:
         if lost is not None and info is not None and publisher != lost:
             held.forget(lost)  # another publisher on the key: the lost one was replaced (a restarted rig)
             lost = None
-        written = self._write_ready()
         entry = _entry(sample, arrival_ns, key, data)
         if (lost is not None and lost == publisher) or held.holds(key) or held.gathering:
             held.add(publisher, -1 if info is None else info.source_sn, entry)
-            return written + self._write_ready()
-        return written + self._write_all([entry])
+            return self._write_ready()  # in put order with what it was added behind
+        return self._write_ready() + self._write_all([entry])
 
     def _write(self, key: str, data: bytes, arrival_ns: int, info) -> bool:
         """One sample, under the lock, unless it is delivered again; True if written."""

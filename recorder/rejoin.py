@@ -258,7 +258,7 @@ class HeldSamples:
         pending = [lost for lost in self._lost.values() if not lost.caught_up]
         if not pending:
             return self.release_all()
-        if any(lost.met for lost in pending):  # its history may come before anything held
+        if self.gathering:  # a met publisher's history may come before anything held
             every = steering = float("-inf")
         else:
             every = _mark(pending)
