@@ -40,13 +40,17 @@ class FoldConfig:
     """Fold motion settings (m, s, m/s).
 
     ``approach_height`` fingertip height above the table before descending and after
-    lifting; ``grasp_height`` fingertip height at grasp and lay-down; ``arc_height_ratio``
+    lifting; ``grasp_height`` fingertip height at lay-down and the lowest at a grasp;
+    ``grasp_clearance`` how far over the highest cloth it perceives near the grasp point the
+    fingertip closes, when that is above ``grasp_height`` (:func:`grasp_height`);
+    ``arc_height_ratio``
     carry height / fold radius; ``arc_points`` waypoints of a scripted carry; ``speed`` peak
     fingertip speed; ``settle_s`` wait after release; ``home_after`` send used arms home.
     """
 
     approach_height: float = 0.08
     grasp_height: float = 0.012
+    grasp_clearance: float = 0.009
     arc_height_ratio: float = 0.5
     arc_points: int = 40
     speed: float = 0.25
@@ -195,14 +199,32 @@ def _snap(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius: float
     return stroke.shifted(cloth[int(np.argmin(d))] - np.asarray(stroke.grasp))
 
 
+def grasp_height(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius: float, config: FoldConfig) -> float:
+    """The fingertip height above the table at which ``stroke``'s grasp closes: ``config``'s
+    ``grasp_clearance`` over the highest cloth node within ``radius`` (xy) of the grasp point,
+    as perceived (``vertices``, world), and at least ``grasp_height`` (m).
+
+    A fold can leave cloth standing where the next grasp goes (the t-shirt's body bunched up to
+    8 cm by both sleeve folds): a fingertip closing at ``grasp_height`` there holds a node or
+    none from under the stack and carries the hem without its layers. On flat cloth (2-3 mm
+    over the table) the grasp stays at ``grasp_height``."""
+    cloth = driver.workspace.world_from_garment.inv().apply(vertices)
+    near = np.linalg.norm(cloth[:, :2] - np.asarray(stroke.grasp), axis=1) <= radius
+    top = float(cloth[near, 2].max()) if near.any() else 0.0
+    return max(config.grasp_height, top + config.grasp_clearance)
+
+
 def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig()) -> ActionResult:
     """Run one fold action on ``driver`` and measure it (see the module docstring)."""
     sim0, wall0 = driver.state(links=False).time_s, time.perf_counter()
     before = driver.state(links=False)
     tri = before.cloth_triangles
-    strokes = [_snap(driver, s, before.cloth_vertices, driver.grasp_radius * 0.75) for s in action.strokes]
+    reach = driver.grasp_radius * 0.75  # a grasp point with no cloth this near snaps onto the nearest
+    strokes = [_snap(driver, s, before.cloth_vertices, reach) for s in action.strokes]
     world_from_garment = driver.workspace.world_from_garment
     h0, h1 = config.grasp_height, config.approach_height
+    hg = {s.arm: grasp_height(driver, s, before.cloth_vertices, reach, config) for s in strokes}
+    ha = {arm: max(h1, h + 0.02) for arm, h in hg.items()}
 
     def at(xy, h):
         return world_from_garment.apply([xy[0], xy[1], h])
@@ -214,10 +236,10 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
         report = driver.move({arm: CartesianPath(np.array(p), config.speed) for arm, p in paths.items()})
         deviation = max([deviation] + [m.deviation() for m in report.arms.values()])
 
-    move({s.arm: [at(s.grasp, h1)] for s in strokes})
-    move({s.arm: [at(s.grasp, h1), at(s.grasp, h0)] for s in strokes})
+    move({s.arm: [at(s.grasp, ha[s.arm])] for s in strokes})
+    move({s.arm: [at(s.grasp, ha[s.arm]), at(s.grasp, hg[s.arm])] for s in strokes})
     grasped = {s.arm: len(driver.grasp(s.arm)) for s in strokes}
-    move({s.arm: [at(s.grasp, h0)] + list(world_from_garment.apply(np.asarray(s.waypoints).reshape(-1, 3)))
+    move({s.arm: [at(s.grasp, hg[s.arm])] + list(world_from_garment.apply(np.asarray(s.waypoints).reshape(-1, 3)))
           + [at(s.release, h0)] for s in strokes})
     for s in strokes:
         driver.release(s.arm)
