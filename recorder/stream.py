@@ -2,7 +2,10 @@
 
 Every message of the recording is published on its key (the MCAP topic is the key, docs/design.md)
 with its payload bytes unchanged, at its original timing: the gaps between log times, divided
-by ``rate`` (``rate=0`` sends as fast as the link takes them). Topics under ``_invalid/`` (what
+by ``rate`` (``rate=0`` sends as fast as the link takes them). One exception: a SceneInfo
+without ``episode_start`` (a file written offline: a fixture, another tool's) gets one, as a
+live rig's has, so that a recorder meeting the stream mid-episode, later than the caches span,
+writes down in a gap record what it lacks from the episode's start (:class:`EpisodeStarts`). Topics under ``_invalid/`` (what
 the recorder kept of malformed messages) and ``teleop/_recorder/`` (the recorder's own episode
 marks) are not the rig's streams and are never published. A directory plays its ``.mcap``
 files in name order, back to back (the pause between two files is not replayed).
@@ -20,15 +23,28 @@ confirm it has everything (``StreamResult.delivery``).
 
 from __future__ import annotations
 
+import bisect
 import re
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
+from msgspec import UNSET
+
 from teleop_aog.recorder.delivery import RECORDER_CONTROL_PREFIX, CacheBudget, Delivery, Publishers, StreamSize
 from teleop_aog.recorder.errors import RecorderError
-from teleop_aog.recorder.messages import INVALID_PREFIX
+from teleop_aog.recorder.messages import (
+    INVALID_PREFIX,
+    EpisodeStart,
+    Event,
+    InvalidMessage,
+    decode,
+    encode,
+    schema_name_for_key,
+    seq_of,
+)
 from teleop_aog.recorder.session import ZenohOptions, open_session
 from teleop_aog.utils.pacing import Pacer
 
@@ -147,17 +163,99 @@ def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sen
     from teleop_aog.recorder.reader import read_messages
 
     offset_ns = int(options.start_offset_s * 1e9)
+    starts = EpisodeStarts.of(read_messages(path), lambda m, first_ns: _sent(m, first_ns, offset_ns, topic_filter))
     first_ns, pacer = None, None
     for message in read_messages(path):
         if first_ns is None:  # the file's start, whatever the topic filter keeps
             first_ns = message.log_time_ns
             pacer = Pacer(first_ns + offset_ns, options.rate)
-        if message.log_time_ns - first_ns < offset_ns or not _wanted(message.topic, topic_filter):
+        if not _sent(message, first_ns, offset_ns, topic_filter):
             continue
         if pacer.wait_for(message.log_time_ns, stop):
             return
-        publishers.put(message.topic, message.data)
+        data = message.data
+        if schema_name_for_key(message.topic) == "teleop.SceneInfo":
+            data = with_episode_start(data, starts.at(message.log_time_ns))
+        publishers.put(message.topic, data)
         sent[message.topic] += 1
+
+
+def _sent(message, first_ns: int, offset_ns: int, topic_filter) -> bool:
+    """Whether :func:`_send_file` publishes ``message`` (past the offset, a wanted topic)."""
+    return message.log_time_ns - first_ns >= offset_ns and _wanted(message.topic, topic_filter)
+
+
+def _episode_start_event(message) -> Event | None:
+    """``message`` as a valid ``episode_start`` event of a rig (not a recorder's own), else None."""
+    if message.topic.startswith(SKIPPED_PREFIXES) or schema_name_for_key(message.topic) != "teleop.Event":
+        return None
+    try:
+        event = decode("teleop.Event", message.data, explain=False)
+    except InvalidMessage:
+        return None
+    return event if event.kind == "episode_start" else None
+
+
+@dataclass(frozen=True)
+class EpisodeStarts:
+    """The ``episode_start`` of each episode of a file as the stream sends it.
+
+    An episode runs from the log time of its ``episode_start`` event to the next one's (a
+    message logged at the event's own time is in it, whichever of the two the file holds
+    first). Its :class:`recorder.messages.EpisodeStart` is the event's timestamp and the
+    ``seq`` of each key's first sent message in it (a key whose first message has no integer
+    ``seq`` is left out). ``times_ns`` the events' log times, ascending; ``starts`` theirs.
+    """
+
+    times_ns: tuple[int, ...]
+    starts: tuple[EpisodeStart, ...]
+
+    @classmethod
+    def of(cls, messages, sent) -> EpisodeStarts:
+        """From a file's ``messages`` in log-time order; ``sent(message, first_log_time_ns)``
+        says whether the stream publishes one (the offset and the topic filter)."""
+        events: list[tuple[int, Event]] = []
+        firsts: list[tuple[int, str, int | None]] = []  # each key's first message after each event so far
+        seen: set[str] = set()
+        first_ns = None
+        for message in messages:
+            if first_ns is None:
+                first_ns = message.log_time_ns
+            event = _episode_start_event(message)
+            if event is not None:
+                events.append((message.log_time_ns, event))
+                seen = set()
+            if sent(message, first_ns) and message.topic not in seen:
+                seen.add(message.topic)
+                firsts.append((message.log_time_ns, message.topic, seq_of(message.data)))
+        times = [t for t, _ in events]
+        starts = [EpisodeStart(timestamp=event.timestamp, first_seq={}) for _, event in events]
+        for t, topic, seq in firsts:  # a key's first in the span, also one logged just before the event at its time
+            k = bisect.bisect_right(times, t) - 1
+            if k >= 0 and seq is not None:
+                starts[k].first_seq.setdefault(topic, seq)
+        return cls(tuple(times), tuple(starts))
+
+    def at(self, log_time_ns: int) -> EpisodeStart | None:
+        """The start of the episode a message logged at ``log_time_ns`` is in (None before the
+        file's first ``episode_start`` event: where that episode began is not in the file)."""
+        k = bisect.bisect_right(self.times_ns, log_time_ns) - 1
+        return self.starts[k] if k >= 0 else None
+
+
+def with_episode_start(payload: bytes, start: EpisodeStart | None) -> bytes:
+    """A SceneInfo ``payload`` with ``start`` as its ``episode_start`` if it has none; else,
+    with no ``start``, or when it is not a valid SceneInfo, the payload unchanged (the
+    recorder judges it)."""
+    if start is None:
+        return payload
+    try:
+        scene = decode("teleop.SceneInfo", payload, explain=False)
+    except InvalidMessage:
+        return payload
+    if scene.episode_start is not UNSET:
+        return payload
+    return encode(msgspec.structs.replace(scene, episode_start=start))
 
 
 def _wanted(topic: str, topic_filter: re.Pattern | None) -> bool:

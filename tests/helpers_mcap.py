@@ -125,6 +125,16 @@ def small_episode(seconds: float = 1.0, *, rate_hz: float = 90.0, t0_ns: int = T
     return msgs
 
 
+def as_streamed(topic: str, data: bytes) -> tuple[str, bytes]:
+    """``(topic, data)`` as compared across ``teleop stream``: a SceneInfo without the
+    ``episode_start`` the stream adds to one of a file written offline (keys sorted)."""
+    if not topic.endswith("/scene"):
+        return topic, data
+    obj = json.loads(data)
+    obj.pop("episode_start", None)
+    return topic, json.dumps(obj, sort_keys=True).encode()
+
+
 def write_recording(path: str | Path, messages: Iterable[tuple[str, bytes | dict, int]], *,
                     metadata: dict | None = None, config: WriterConfig = WriterConfig(flush_interval_s=0)) -> WriterStats:
     """Write ``messages`` to ``path`` through the real EpisodeWriter; return its stats."""

@@ -5,7 +5,8 @@
     teleop stream sessions/20260101-120000/ --rate 0   # a directory, as fast as possible
     teleop stream fixtures/recordings/t-shirt --loop --topics 'head|right' --start-offset 2.5
 
-Each message goes out on its MCAP topic (the zenoh key), payload bytes unchanged. Nothing is
+Each message goes out on its MCAP topic (the zenoh key), payload bytes unchanged (a SceneInfo
+without ``episode_start``, of a file written offline, gets the one a live rig sends). Nothing is
 sent until a subscriber matches (``--wait`` seconds at most). Ctrl-C, SIGTERM or SIGHUP stop
 it (a ``--loop`` runs until then): exit code 0, or 128 + the signal's number when a signal cut a
 single pass short.

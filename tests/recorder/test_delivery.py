@@ -11,7 +11,7 @@ import threading
 
 import pytest
 from conftest import wait_until
-from helpers_mcap import T0_NS, camera_payload, camera_stream, pose_payload, small_episode, write_recording
+from helpers_mcap import T0_NS, as_streamed, camera_payload, camera_stream, pose_payload, small_episode, write_recording
 
 from teleop_aog.recorder.delivery import (
     SAMPLE_OVERHEAD_BYTES,
@@ -275,6 +275,49 @@ def test_a_recorder_that_joins_late_has_every_sample_or_a_gap_record_for_it(tmp_
     assert file.gaps == gaps and sum(g.count for g in gaps) == sum(file.drops.values())
 
 
+def test_a_recorder_that_meets_a_stream_of_an_offline_file_past_its_cache_has_a_gap_record_for_the_start(tmp_path):
+    """``teleop stream`` of a file written offline (SceneInfo without ``episode_start``), with
+    caches of one sample a key, and a recorder that joins 1.5 s into the episode: every seq
+    of every stream from the episode's start is in its file or in exactly one gap record."""
+    from helpers_mcap import scene_payload
+
+    from teleop_aog.recorder.stream import StreamOptions, stream
+    from teleop_aog.recorder.writer import GAPS_KEY
+
+    msgs = small_episode(3.0)
+    msgs += [("teleop/rig0/scene", scene_payload(s, T0_NS + s * 10**9), T0_NS + s * 10**9) for s in (1, 2)]
+    src = tmp_path / "offline.mcap"
+    write_recording(src, sorted(msgs, key=lambda m: m[2]))
+    endpoint = loopback_endpoint(free_port())
+    session = open_session(ZenohOptions(listen=(endpoint,)), listen_default=False)
+    sent = {}
+    try:
+        with BackgroundRecorder(_recorder_options(tmp_path / "first", endpoint)) as first:
+            streaming = threading.Thread(target=lambda: sent.update(stream(
+                StreamOptions(paths=(src,), cache=CacheBudget(0), match_timeout_s=20), session=session).sent))
+            streaming.start()
+            try:
+                threading.Event().wait(1.5)
+                with BackgroundRecorder(_recorder_options(tmp_path / "late", endpoint)) as late:
+                    streaming.join(TIMEOUT)
+                    result = late.finish(TIMEOUT)
+            finally:
+                streaming.join(TIMEOUT)
+            first.finish(TIMEOUT)
+    finally:
+        session.close()
+    (file,) = result.files
+    messages = list(read_messages(file.path))
+    gaps = [m.decode() for m in messages if m.topic == GAPS_KEY]
+    assert sum(sent.values()) == len(msgs)
+    for key, count in sent.items():
+        have = [m.decode().seq for m in messages if m.topic == key]
+        in_gaps = [s for g in gaps if g.stream == key for s in range(g.first_seq, g.last_seq + 1)]
+        assert sorted(have + in_gaps) == list(range(count)), (key, have[:3], in_gaps[-3:])
+    head = [m.decode().seq for m in messages if m.topic == "teleop/rig0/head/pose"]
+    assert head[0] > 90, "the test needs a recorder that met the stream later than its caches span"
+
+
 def test_a_recorder_that_joins_a_live_rig_gets_its_whole_history(tmp_path):
     """Five streams published without pause while a recorder starts (live samples arrive
     during its history fetch, which is what made zenoh-ext's own history drop the cached
@@ -419,7 +462,7 @@ def test_teleop_stream_sizes_each_cache_from_the_recording_and_says_what_does_no
     assert line.startswith("teleop stream: teleop/rig0/camera/head: 100 kB at 30 Hz needs 30.2 MB for 10 s; --cache-mb 5 "
                            "holds ") and line.endswith(" s of it"), line
     (file,) = result.files
-    assert sorted((m.topic, m.data) for m in read_messages(file.path)) == sorted(sent)
+    assert sorted(as_streamed(m.topic, m.data) for m in read_messages(file.path)) == sorted(as_streamed(*m) for m in sent)
 
 
 def _record_what_is_put(tmp_path, streams, put, *, keys=("teleop/**",), held=None, **finish):

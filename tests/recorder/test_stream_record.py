@@ -9,17 +9,21 @@ import json
 import re
 import threading
 import time
+from types import SimpleNamespace
 
 import pytest
 from conftest import wait_until
-from helpers_mcap import T0_NS, pose_payload, scene_payload, small_episode, write_recording
+import msgspec
+from helpers_mcap import T0_NS, as_streamed, event_payload, pose_payload, scene_payload, small_episode, write_recording
+from msgspec import UNSET
 
 from teleop_aog.recorder.errors import RecorderError
+from teleop_aog.recorder.messages import EpisodeStart
 from teleop_aog.recorder.reader import find_recordings, info, read_messages
 from teleop_aog.recorder.record import RECORDER_EVENTS_KEY, BackgroundRecorder, Controls, Recorder, RecordOptions, SplitPolicy
 from teleop_aog.recorder.session import ZenohOptions, loopback_endpoint
 from teleop_aog.recorder.status import LogControls, format_summary
-from teleop_aog.recorder.stream import StreamOptions, stream
+from teleop_aog.recorder.stream import EpisodeStarts, StreamOptions, stream, with_episode_start
 from teleop_aog.recorder.writer import WriterConfig
 from teleop_aog.utils.ports import free_port
 
@@ -87,7 +91,7 @@ class InProcess(BackgroundRecorder):
                                     match_timeout_s=20, **kw))
 
 
-def test_stream_to_record_in_two_processes_is_byte_identical(tmp_path, zenoh_endpoint, teleop):
+def test_stream_to_record_in_two_processes_keeps_every_payload_and_its_order(tmp_path, zenoh_endpoint, teleop):
     src = tmp_path / "src.mcap"
     msgs = small_episode(2.0)
     write_recording(src, msgs)
@@ -116,7 +120,8 @@ def test_stream_to_record_in_two_processes_is_byte_identical(tmp_path, zenoh_end
     assert recorded.keys() == original.keys()
     for topic, sent in original.items():
         got = recorded[topic]
-        assert [m.data for m in got] == [m.data for m in sent], topic  # same bytes, same order
+        # same bytes, same order (the SceneInfo of this offline file gets an episode_start)
+        assert [as_streamed(topic, m.data) for m in got] == [as_streamed(topic, m.data) for m in sent], topic
         assert [m.publish_time_ns for m in got] == [m.publish_time_ns for m in sent], topic
         in_order = sorted(got, key=lambda m: m.sequence)
         logs = [m.log_time_ns for m in in_order]
@@ -425,7 +430,8 @@ def test_writer_behind_holds_zenoh_back_and_loses_nothing(tmp_path):
         done = rec.finish()
     assert streamed_s >= 0.002 * len(msgs) / 50 * 0.8  # the publisher was held back, not buffered past
     assert done.messages == len(msgs) and done.drops == {}
-    assert [m.data for m in read_messages(done.files[0].path)] == [m.data for m in read_messages(src)]
+    assert [as_streamed(m.topic, m.data) for m in read_messages(done.files[0].path)] == [
+        as_streamed(m.topic, m.data) for m in read_messages(src)]
     lines = log.getvalue().splitlines()
     assert lines and all(re.match(r"\[record\] \d\d:\d\d\.\d  \d+ messages \(\d+/s\) on \d+ keys, ", x) for x in lines)
 
@@ -479,8 +485,50 @@ def test_committed_fixture_streams_through_the_recorder_unchanged(tmp_path):
     drops_in_source = {t.topic: t.drops for t in info(src).topics if t.drops}  # the demonstrator simulates some
     assert result.total == len(original) and done.drops == drops_in_source and done.invalid == {}
     got = _by_topic(read_messages(done.files[0].path))
+    scene_key = next(t for t in got if t.endswith("/scene"))
     for topic, sent in _by_topic(original).items():
-        assert [m.data for m in got[topic]] == [m.data for m in sent], topic
+        if topic != scene_key:
+            assert [m.data for m in got[topic]] == [m.data for m in sent], topic
+    # the file was written offline: its SceneInfo gets the episode_start a live rig's has, and is
+    # otherwise the same message
+    start = next(m.decode() for m in original if m.topic.endswith("/events") and m.decode().kind == "episode_start")
+    first = {topic: sent[0].decode().seq for topic, sent in _by_topic(original).items()}
+    scenes = [m.decode() for m in got[scene_key]]
+    assert [s.episode_start for s in scenes] == [EpisodeStart(timestamp=start.timestamp, first_seq=first)] * len(scenes)
+    assert [msgspec.structs.replace(s, episode_start=UNSET) for s in scenes] == [m.decode() for m in original if m.topic == scene_key]
+
+
+def test_a_stream_gives_each_episodes_scene_info_its_start_and_keeps_one_that_has_it():
+    """EpisodeStarts: an episode from its episode_start event on (a message logged at the
+    event's time is in it, before or after it in the file), each key's first sent seq; none
+    before the file's first event; a recorder's own episode marks and unsent messages do not
+    count; a SceneInfo that has an episode_start keeps its bytes."""
+    msgs = _episodes(2)
+    own_mark = (RECORDER_EVENTS_KEY, event_payload(0, T0_NS + 10**8, "episode_start", episode=7), T0_NS + 10**8)
+    lead = ("teleop/rig0/head/pose", pose_payload(0, T0_NS - 10**9), T0_NS - 10**9)  # before the first event
+    rows = sorted([lead, own_mark] + [(k, p, t) for k, p, t in msgs], key=lambda m: m[2])
+    decoded = [(k, msgspec.json.decode(p), t) for k, p, t in rows]
+    messages = [SimpleNamespace(topic=k, data=p, log_time_ns=t) for k, p, t in rows]  # what read_messages yields
+    def sent(m, _first_ns):  # as the stream's: no recorder topics; here also a topic filter without tf
+        return not m.topic.endswith("/tf") and not m.topic.startswith("teleop/_recorder/")
+
+    starts = EpisodeStarts.of(messages, sent)
+    events = [(t, o) for k, o, t in decoded if k == "teleop/rig0/events" and o["kind"] == "episode_start"]
+    assert starts.times_ns == tuple(t for t, _ in events) and len(events) == 2
+    for (t, event), start, (t_next, _) in zip(events, starts.starts, events[1:] + [(2**63, None)]):
+        assert start.timestamp.ns == event["timestamp"]["sec"] * 10**9 + event["timestamp"]["nsec"]
+        want = {}
+        for k, o, tt in decoded:
+            if t <= tt < t_next and sent(SimpleNamespace(topic=k), 0):
+                want.setdefault(k, o["seq"])
+        assert start.first_seq == want
+        assert start.first_seq["teleop/rig0/scene"] == want["teleop/rig0/scene"]  # logged at the event's time, first
+    assert starts.at(T0_NS - 1) is None and starts.at(events[1][0]) is starts.starts[1]
+    scene = next(p for k, p, _ in msgs if k.endswith("/scene"))
+    with_start = with_episode_start(scene, starts.starts[0])
+    assert msgspec.json.decode(with_start)["episode_start"]["first_seq"] == starts.starts[0].first_seq
+    assert with_episode_start(with_start, starts.starts[1]) == with_start  # a live rig's own is kept
+    assert with_episode_start(scene, None) == scene and with_episode_start(b"{", starts.starts[0]) == b"{"
 
 
 def test_two_recorders_write_the_same_data_and_none_of_each_others_control_traffic(tmp_path):
@@ -515,7 +563,7 @@ def test_two_recorders_write_the_same_data_and_none_of_each_others_control_traff
     assert not any(t.startswith("teleop/_recorder/done") for t in topics), topics  # ... and was not written
 
     def data(result):
-        return sorted((m.topic, m.data) for f in result.files for m in read_messages(f.path)
+        return sorted(as_streamed(m.topic, m.data) for f in result.files for m in read_messages(f.path)
                       if not m.topic.startswith("teleop/_recorder/"))
 
-    assert data(first_result) == data(second_result) == sorted((k, p) for k, p, _ in msgs)
+    assert data(first_result) == data(second_result) == sorted(as_streamed(k, p) for k, p, _ in msgs)
