@@ -16,6 +16,7 @@ from teleop_aog.robot.fold import (
     carry_arc,
     execute,
     fold_garment,
+    grasp_height,
     scripted_action,
 )
 from teleop_aog.robot.garments import GARMENTS
@@ -63,6 +64,29 @@ def test_fold_report_json_rounds_and_derives_r_and_the_real_time_factor():
     assert out["reduction"] == 0.5 and out["real_time_factor"] == 1.5 and out["wall_seconds"] == 4.123
     assert out["actions"] == [action.to_json()]
     assert FoldReport("towel", "deformable", 252, 0.2).to_json()["real_time_factor"] is None
+
+
+def test_a_grasp_closes_over_the_highest_cloth_near_its_point_and_at_the_grasp_height_on_flat_cloth():
+    """robot.fold.grasp_height, on the perceived cloth (world frame) of a driver's workspace:
+    flat cloth 2 mm over the table -> FoldConfig.grasp_height; a node standing 6 cm up within
+    the radius -> 6 cm + the clearance; the same node just outside the radius -> no change."""
+    driver = PybulletBaxter(SimConfig())  # not connected: only its workspace is read
+    config = FoldConfig()
+    stroke = ArmStroke("left", (0.1, 0.05), np.zeros((0, 3)), (0.1, -0.05))
+    xy = np.array([[0.1, 0.05], [0.12, 0.05], [0.1, 0.08], [0.3, 0.3]])
+    heights = np.full(len(xy), 0.002)
+
+    def world(h):
+        return driver.workspace.world_from_garment.apply(np.column_stack([xy, h]))
+
+    assert grasp_height(driver, stroke, world(heights), 0.03, config) == config.grasp_height
+    standing = heights.copy()
+    standing[1] = 0.06  # 2 cm from the grasp point
+    assert grasp_height(driver, stroke, world(standing), 0.03, config) == pytest.approx(0.06 + config.grasp_clearance)
+    assert grasp_height(driver, stroke, world(standing), 0.015, config) == config.grasp_height
+    far = heights.copy()
+    far[3] = 0.2
+    assert grasp_height(driver, stroke, world(far), 0.03, config) == config.grasp_height
 
 
 def test_carry_arc_is_a_flat_half_ellipse():
