@@ -128,9 +128,33 @@ class Site:
 
 
 def _episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, bytes]]:
-    """Write a recording of one episode (5 streams at 90 Hz, events, scene, tf); its messages."""
+    """Write a recording of one episode (5 streams at 90 Hz, events, scene, tf); its messages
+    as ``teleop stream`` sends them (:func:`_streamed`)."""
     write_recording(path, small_episode(seconds, rig=rig))
-    return [(m.topic, m.data) for m in read_messages(path)]
+    return _streamed(path)
+
+
+def _streamed(path: Path) -> list[tuple[str, bytes]]:
+    """The messages of a one-episode file written offline as ``teleop stream`` sends them: its
+    SceneInfo with the ``episode_start`` of a live rig (the episode_start event's timestamp,
+    each key's first seq in the file); SceneInfo payloads :func:`_canonical`."""
+    messages = [(m.topic, m.data) for m in read_messages(path)]
+    first: dict[str, int] = {}
+    for topic, data in messages:
+        first.setdefault(topic, json.loads(data)["seq"])
+    (start,) = [json.loads(d)["timestamp"] for t, d in messages if t.endswith("/events") and json.loads(d)["kind"] == "episode_start"]
+    out = []
+    for topic, data in messages:
+        if topic.endswith("/scene"):
+            data = json.dumps({**json.loads(data), "episode_start": {"timestamp": start, "first_seq": first}}).encode()
+        out.append(_canonical(topic, data))
+    return out
+
+
+def _canonical(topic: str, data: bytes) -> tuple[str, bytes]:
+    """``(topic, data)`` with a SceneInfo's JSON members sorted: the stream re-encodes the
+    SceneInfo it adds an ``episode_start`` to, so its bytes compare as JSON."""
+    return (topic, json.dumps(json.loads(data), sort_keys=True).encode()) if topic.endswith("/scene") else (topic, data)
 
 
 def _live_episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, bytes]]:
@@ -161,7 +185,7 @@ def _live_episodes(path: Path, lengths: list[float], rig: str = "rig0", pause_s:
             messages.append((key, encode(obj), log_ns))
         t0 = max(t for _, _, t in body) + int(pause_s * 1e9)
     write_recording(path, messages)
-    return [(m.topic, m.data) for m in read_messages(path)]
+    return [_canonical(m.topic, m.data) for m in read_messages(path)]
 
 
 def _unaccounted(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
@@ -203,7 +227,7 @@ def _misfiled(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
     for k, path in enumerate(files):
         end = starts[k + 1] if k + 1 < len(starts) else float("inf")
         wanted = Counter(m for m in sent if (k == 0 or _stamp_ns(m[1]) >= starts[k]) and _stamp_ns(m[1]) < end)
-        got = Counter((m.topic, m.data) for m in read_messages(path) if not m.topic.startswith(RECORDER_TOPICS))
+        got = Counter(_canonical(m.topic, m.data) for m in read_messages(path) if not m.topic.startswith(RECORDER_TOPICS))
         if got != wanted:
             keys = sorted({t for t, _ in (got - wanted) + (wanted - got)})
             problems.append(f"{directory.name}/{path.name}: {sum((got - wanted).values())} messages not of its episode, "
@@ -213,7 +237,7 @@ def _misfiled(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
 
 def _recorded(directory: Path) -> list[tuple[str, bytes]]:
     """The rig's messages in every file of a recorder's directory (not the recorder's own records)."""
-    return [(m.topic, m.data) for path in sorted(directory.glob("*.mcap")) for m in read_messages(path)
+    return [_canonical(m.topic, m.data) for path in sorted(directory.glob("*.mcap")) for m in read_messages(path)
             if not m.topic.startswith(RECORDER_TOPICS)]
 
 
@@ -350,7 +374,7 @@ def test_a_camera_stream_beside_the_poses_survives_a_15_s_outage_and_the_recorde
     site = Site(lab, certs, leaves=("rig", "rec1"))
     source = tmp_path / "src.mcap"
     write_recording(source, sorted(small_episode(seconds) + camera_stream(seconds), key=lambda m: m[2]))
-    sent = [(m.topic, m.data) for m in read_messages(source)]
+    sent = _streamed(source)
     camera_mb = sum(len(d) for t, d in sent if t.endswith("/camera/head")) / 1e6
     recorder = site.recorder("rec1", tmp_path / "rec1")
     site.wait_recorders_up(1)
