@@ -5,9 +5,10 @@ with its payload bytes unchanged, at its original timing: the gaps between log t
 by ``rate`` (``rate=0`` sends as fast as the link takes them). One exception: a SceneInfo
 without ``episode_start`` (a file written offline: a fixture, another tool's) gets one, as a
 live rig's has, so that a recorder meeting the stream mid-episode, later than the caches span,
-writes down in a gap record what it lacks from the episode's start (:class:`EpisodeStarts`). Topics under ``_invalid/`` (what
-the recorder kept of malformed messages) and ``teleop/_recorder/`` (the recorder's own episode
-marks) are not the rig's streams and are never published. A directory plays its ``.mcap``
+writes down in a gap record what it lacks from the episode's start (:class:`EpisodeStarts`).
+Topics under ``_invalid/`` (what the recorder kept of malformed messages) and
+``teleop/_recorder/`` (the recorder's own episode marks) are not the rig's streams and are
+never published. A directory plays its ``.mcap``
 files in name order, back to back (the pause between two files is not replayed).
 
 Publishing goes through :class:`recorder.delivery.Publishers` (advanced publishers with a

@@ -206,8 +206,9 @@ def grasp_height(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius
 
     A fold can leave cloth standing where the next grasp goes (the t-shirt's body bunched up to
     8 cm by both sleeve folds): a fingertip closing at ``grasp_height`` there holds a node or
-    none from under the stack and carries the hem without its layers. On flat cloth (2-3 mm
-    over the table) the grasp stays at ``grasp_height``."""
+    none from under it. Closing over it takes the standing cloth instead, which is not always
+    the part the grasp means (docs/study.md "The default run": it fixed four trials and broke
+    two). On flat cloth (2-3 mm over the table) the grasp stays at ``grasp_height``."""
     cloth = driver.workspace.world_from_garment.inv().apply(vertices)
     near = np.linalg.norm(cloth[:, :2] - np.asarray(stroke.grasp), axis=1) <= radius
     top = float(cloth[near, 2].max()) if near.any() else 0.0
@@ -224,7 +225,7 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     world_from_garment = driver.workspace.world_from_garment
     h0, h1 = config.grasp_height, config.approach_height
     hg = {s.arm: grasp_height(driver, s, before.cloth_vertices, reach, config) for s in strokes}
-    ha = {arm: max(h1, h + 0.02) for arm, h in hg.items()}
+    ha = {arm: max(h1, h + 0.02) for arm, h in hg.items()}  # the approach stays 2 cm over a raised grasp
 
     def at(xy, h):
         return world_from_garment.apply([xy[0], xy[1], h])
