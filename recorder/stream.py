@@ -25,6 +25,7 @@ confirm it has everything (``StreamResult.delivery``).
 from __future__ import annotations
 
 import bisect
+import functools
 import re
 import threading
 import time
@@ -127,6 +128,7 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
     topic_filter = compile_topic_filter(options.topics)
     topics = _topics(options.paths, topic_filter)
     sizes = stream_sizes(options.paths, topics, options.rate)
+    starts = {path: _episode_starts(path, options, topic_filter) for path in options.paths}  # once, not per --loop pass
     own_session = session is None
     if own_session:
         session = open_session(options.zenoh, listen_default=False)
@@ -136,7 +138,7 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
             result.unmatched = publishers.wait_matched(options.match_timeout_s, stop)
             started = time.monotonic()
             try:
-                _send_passes(options, topic_filter, publishers, result, stop)
+                _send_passes(options, topic_filter, starts, publishers, result, stop)
             finally:
                 result.duration_s = time.monotonic() - started
                 result.interrupted = stop.is_set()
@@ -147,10 +149,10 @@ def stream(options: StreamOptions, *, session=None, stop: threading.Event | None
             session.close()
 
 
-def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: threading.Event) -> None:
+def _send_passes(options, topic_filter, starts: dict, publishers, result: StreamResult, stop: threading.Event) -> None:
     while not stop.is_set():
         for path in options.paths:
-            _send_file(path, options, topic_filter, publishers, result.sent, stop)
+            _send_file(path, options, topic_filter, starts[path], publishers, result.sent, stop)
             if stop.is_set():
                 return
         result.passes += 1
@@ -158,13 +160,14 @@ def _send_passes(options, topic_filter, publishers, result: StreamResult, stop: 
             return
 
 
-def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sent: dict, stop) -> None:
+def _send_file(path: Path, options: StreamOptions, topic_filter, starts: EpisodeStarts, publishers, sent: dict,
+               stop) -> None:
     """One file at its original timing (:class:`utils.pacing.Pacer`): message i goes out at
-    t0 + (log_i - log_0 - offset) / rate, log_0 being the file's first message."""
+    t0 + (log_i - log_0 - offset) / rate, log_0 being the file's first message; its SceneInfo
+    with the ``episode_start`` of ``starts`` where it has none."""
     from teleop_aog.recorder.reader import read_messages
 
     offset_ns = int(options.start_offset_s * 1e9)
-    starts = EpisodeStarts.of(read_messages(path), lambda m, first_ns: _sent(m, first_ns, offset_ns, topic_filter))
     first_ns, pacer = None, None
     for message in read_messages(path):
         if first_ns is None:  # the file's start, whatever the topic filter keeps
@@ -175,7 +178,7 @@ def _send_file(path: Path, options: StreamOptions, topic_filter, publishers, sen
         if pacer.wait_for(message.log_time_ns, stop):
             return
         data = message.data
-        if schema_name_for_key(message.topic) == "teleop.SceneInfo":
+        if _schema(message.topic) == "teleop.SceneInfo":
             data = with_episode_start(data, starts.at(message.log_time_ns))
         publishers.put(message.topic, data)
         sent[message.topic] += 1
@@ -186,9 +189,23 @@ def _sent(message, first_ns: int, offset_ns: int, topic_filter) -> bool:
     return message.log_time_ns - first_ns >= offset_ns and _wanted(message.topic, topic_filter)
 
 
+@functools.lru_cache(maxsize=1024)
+def _schema(topic: str) -> str | None:
+    """:func:`recorder.messages.schema_name_for_key`, once per topic (it is asked per message)."""
+    return schema_name_for_key(topic)
+
+
+def _episode_starts(path: Path, options: StreamOptions, topic_filter) -> EpisodeStarts:
+    """:class:`EpisodeStarts` of the file at ``path`` as :func:`_send_file` sends it."""
+    from teleop_aog.recorder.reader import read_messages
+
+    offset_ns = int(options.start_offset_s * 1e9)
+    return EpisodeStarts.of(read_messages(path), lambda m, first_ns: _sent(m, first_ns, offset_ns, topic_filter))
+
+
 def _episode_start_event(message) -> Event | None:
     """``message`` as a valid ``episode_start`` event of a rig (not a recorder's own), else None."""
-    if message.topic.startswith(SKIPPED_PREFIXES) or schema_name_for_key(message.topic) != "teleop.Event":
+    if message.topic.startswith(SKIPPED_PREFIXES) or _schema(message.topic) != "teleop.Event":
         return None
     try:
         event = decode("teleop.Event", message.data, explain=False)
@@ -215,26 +232,35 @@ class EpisodeStarts:
     def of(cls, messages, sent) -> EpisodeStarts:
         """From a file's ``messages`` in log-time order; ``sent(message, first_log_time_ns)``
         says whether the stream publishes one (the offset and the topic filter)."""
-        events: list[tuple[int, Event]] = []
-        firsts: list[tuple[int, str, int | None]] = []  # each key's first message after each event so far
-        seen: set[str] = set()
+        times: list[int] = []
+        starts: list[EpisodeStart] = []
+        seen: set[str] = set()  # the keys whose first message in the episode in progress was taken
+        latest: dict[str, tuple[int, bytes]] = {}  # each key's first sent message at its latest log time
         first_ns = None
+
+        def take(topic: str, data: bytes) -> None:
+            if starts and topic not in seen:
+                seen.add(topic)
+                seq = seq_of(data)
+                if seq is not None:
+                    starts[-1].first_seq[topic] = seq
+
         for message in messages:
+            t = message.log_time_ns
             if first_ns is None:
-                first_ns = message.log_time_ns
+                first_ns = t
             event = _episode_start_event(message)
             if event is not None:
-                events.append((message.log_time_ns, event))
+                times.append(t)
+                starts.append(EpisodeStart(timestamp=event.timestamp, first_seq={}))
                 seen = set()
-            if sent(message, first_ns) and message.topic not in seen:
-                seen.add(message.topic)
-                firsts.append((message.log_time_ns, message.topic, seq_of(message.data)))
-        times = [t for t, _ in events]
-        starts = [EpisodeStart(timestamp=event.timestamp, first_seq={}) for _, event in events]
-        for t, topic, seq in firsts:  # a key's first in the span, also one logged just before the event at its time
-            k = bisect.bisect_right(times, t) - 1
-            if k >= 0 and seq is not None:
-                starts[k].first_seq.setdefault(topic, seq)
+                for topic, (t_topic, data) in latest.items():  # logged at the event's time, before it in the file
+                    if t_topic == t:
+                        take(topic, data)
+            if sent(message, first_ns):
+                if latest.get(message.topic, (None,))[0] != t:
+                    latest[message.topic] = (t, message.data)
+                take(message.topic, message.data)
         return cls(tuple(times), tuple(starts))
 
     def at(self, log_time_ns: int) -> EpisodeStart | None:

@@ -506,7 +506,8 @@ def test_a_stream_gives_each_episodes_scene_info_its_start_and_keeps_one_that_ha
     msgs = _episodes(2)
     own_mark = (RECORDER_EVENTS_KEY, event_payload(0, T0_NS + 10**8, "episode_start", episode=7), T0_NS + 10**8)
     lead = ("teleop/rig0/head/pose", pose_payload(0, T0_NS - 10**9), T0_NS - 10**9)  # before the first event
-    rows = sorted([lead, own_mark] + [(k, p, t) for k, p, t in msgs], key=lambda m: m[2])
+    again = ("teleop/rig0/scene", scene_payload(99, T0_NS + 2 * 10**8), T0_NS + 2 * 10**8)  # a second in episode 0
+    rows = sorted([lead, own_mark, again] + [(k, p, t) for k, p, t in msgs], key=lambda m: m[2])
     decoded = [(k, msgspec.json.decode(p), t) for k, p, t in rows]
     messages = [SimpleNamespace(topic=k, data=p, log_time_ns=t) for k, p, t in rows]  # what read_messages yields
     def sent(m, _first_ns):  # as the stream's: no recorder topics; here also a topic filter without tf
