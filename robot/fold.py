@@ -189,27 +189,27 @@ def scripted_action(driver: Driver, garment: Garment, fold: Fold, config: FoldCo
     return FoldAction(fold.label, tuple(strokes), fold)
 
 
-def _snap(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius: float) -> ArmStroke:
-    """Move the stroke onto the cloth when no node lies within ``radius`` of its grasp point
-    (the keypoint was folded away): shift it to the nearest node, garment frame."""
-    cloth = driver.workspace.world_from_garment.inv().apply(vertices)[:, :2]
-    d = np.linalg.norm(cloth - np.asarray(stroke.grasp), axis=1)
+def _snap(stroke: ArmStroke, cloth: np.ndarray, radius: float) -> ArmStroke:
+    """Move the stroke onto the cloth (``cloth`` (N, 3) its nodes, garment frame) when no node
+    lies within ``radius`` of its grasp point (the keypoint was folded away): shift it to the
+    nearest node."""
+    d = np.linalg.norm(cloth[:, :2] - np.asarray(stroke.grasp), axis=1)
     if d.min() <= radius:
         return stroke
-    return stroke.shifted(cloth[int(np.argmin(d))] - np.asarray(stroke.grasp))
+    return stroke.shifted(cloth[int(np.argmin(d)), :2] - np.asarray(stroke.grasp))
 
 
-def grasp_height(driver: Driver, stroke: ArmStroke, vertices: np.ndarray, radius: float, config: FoldConfig) -> float:
+def grasp_height(stroke: ArmStroke, cloth: np.ndarray, radius: float, config: FoldConfig) -> float:
     """The fingertip height above the table at which ``stroke``'s grasp closes: ``config``'s
     ``grasp_clearance`` over the highest cloth node within ``radius`` (xy) of the grasp point,
-    as perceived (``vertices``, world), and at least ``grasp_height`` (m).
+    as perceived (``cloth`` (N, 3), garment frame: x, y, height), and at least
+    ``grasp_height`` (m).
 
     A fold can leave cloth standing where the next grasp goes (the t-shirt's body bunched up to
     8 cm by both sleeve folds): a fingertip closing at ``grasp_height`` there holds a node or
     none from under it. Closing over it takes the standing cloth instead, which is not always
     the part the grasp means (docs/study.md "The default run": it fixed four trials and broke
     two). On flat cloth (2-3 mm over the table) the grasp stays at ``grasp_height``."""
-    cloth = driver.workspace.world_from_garment.inv().apply(vertices)
     near = np.linalg.norm(cloth[:, :2] - np.asarray(stroke.grasp), axis=1) <= radius
     top = float(cloth[near, 2].max()) if near.any() else 0.0
     return max(config.grasp_height, top + config.grasp_clearance)
@@ -220,11 +220,12 @@ def execute(driver: Driver, action: FoldAction, config: FoldConfig = FoldConfig(
     sim0, wall0 = driver.state(links=False).time_s, time.perf_counter()
     before = driver.state(links=False)
     tri = before.cloth_triangles
-    reach = driver.grasp_radius * 0.75  # a grasp point with no cloth this near snaps onto the nearest
-    strokes = [_snap(driver, s, before.cloth_vertices, reach) for s in action.strokes]
     world_from_garment = driver.workspace.world_from_garment
+    cloth = world_from_garment.inv().apply(before.cloth_vertices)  # the cloth as perceived, garment frame
+    reach = driver.grasp_radius * 0.75  # a grasp point with no cloth this near snaps onto the nearest
+    strokes = [_snap(s, cloth, reach) for s in action.strokes]
     h0, h1 = config.grasp_height, config.approach_height
-    hg = {s.arm: grasp_height(driver, s, before.cloth_vertices, reach, config) for s in strokes}
+    hg = {s.arm: grasp_height(s, cloth, reach, config) for s in strokes}
     ha = {arm: max(h1, h + 0.02) for arm, h in hg.items()}  # the approach stays 2 cm over a raised grasp
 
     def at(xy, h):

@@ -125,14 +125,20 @@ def small_episode(seconds: float = 1.0, *, rate_hz: float = 90.0, t0_ns: int = T
     return msgs
 
 
+def canonical(topic: str, data: bytes) -> tuple[str, bytes]:
+    """``(topic, data)`` with a SceneInfo's JSON members sorted: ``teleop stream`` re-encodes
+    the SceneInfo it adds an ``episode_start`` to, so its bytes compare as JSON."""
+    return (topic, json.dumps(json.loads(data), sort_keys=True).encode()) if topic.endswith("/scene") else (topic, data)
+
+
 def as_streamed(topic: str, data: bytes) -> tuple[str, bytes]:
     """``(topic, data)`` as compared across ``teleop stream``: a SceneInfo without the
-    ``episode_start`` the stream adds to one of a file written offline (keys sorted)."""
+    ``episode_start`` the stream adds to one of a file written offline (:func:`canonical`)."""
     if not topic.endswith("/scene"):
         return topic, data
     obj = json.loads(data)
     obj.pop("episode_start", None)
-    return topic, json.dumps(obj, sort_keys=True).encode()
+    return canonical(topic, json.dumps(obj).encode())
 
 
 def write_recording(path: str | Path, messages: Iterable[tuple[str, bytes | dict, int]], *,

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import netns
 import pytest
-from helpers_mcap import camera_stream, encode, scene_payload, small_episode, write_recording
+from helpers_mcap import camera_stream, canonical, encode, scene_payload, small_episode, write_recording
 
 from teleop_aog.recorder.reader import info, read_messages
 
@@ -137,7 +137,7 @@ def _episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, b
 def _streamed(path: Path) -> list[tuple[str, bytes]]:
     """The messages of a one-episode file written offline as ``teleop stream`` sends them: its
     SceneInfo with the ``episode_start`` of a live rig (the episode_start event's timestamp,
-    each key's first seq in the file); SceneInfo payloads :func:`_canonical`."""
+    each key's first seq in the file); SceneInfo payloads :func:`helpers_mcap.canonical`."""
     messages = [(m.topic, m.data) for m in read_messages(path)]
     first: dict[str, int] = {}
     for topic, data in messages:
@@ -147,14 +147,8 @@ def _streamed(path: Path) -> list[tuple[str, bytes]]:
     for topic, data in messages:
         if topic.endswith("/scene"):
             data = json.dumps({**json.loads(data), "episode_start": {"timestamp": start, "first_seq": first}}).encode()
-        out.append(_canonical(topic, data))
+        out.append(canonical(topic, data))
     return out
-
-
-def _canonical(topic: str, data: bytes) -> tuple[str, bytes]:
-    """``(topic, data)`` with a SceneInfo's JSON members sorted: the stream re-encodes the
-    SceneInfo it adds an ``episode_start`` to, so its bytes compare as JSON."""
-    return (topic, json.dumps(json.loads(data), sort_keys=True).encode()) if topic.endswith("/scene") else (topic, data)
 
 
 def _live_episode(path: Path, seconds: float, rig: str = "rig0") -> list[tuple[str, bytes]]:
@@ -185,7 +179,7 @@ def _live_episodes(path: Path, lengths: list[float], rig: str = "rig0", pause_s:
             messages.append((key, encode(obj), log_ns))
         t0 = max(t for _, _, t in body) + int(pause_s * 1e9)
     write_recording(path, messages)
-    return [_canonical(m.topic, m.data) for m in read_messages(path)]
+    return [canonical(m.topic, m.data) for m in read_messages(path)]
 
 
 def _unaccounted(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
@@ -227,7 +221,7 @@ def _misfiled(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
     for k, path in enumerate(files):
         end = starts[k + 1] if k + 1 < len(starts) else float("inf")
         wanted = Counter(m for m in sent if (k == 0 or _stamp_ns(m[1]) >= starts[k]) and _stamp_ns(m[1]) < end)
-        got = Counter(_canonical(m.topic, m.data) for m in read_messages(path) if not m.topic.startswith(RECORDER_TOPICS))
+        got = Counter(canonical(m.topic, m.data) for m in read_messages(path) if not m.topic.startswith(RECORDER_TOPICS))
         if got != wanted:
             keys = sorted({t for t, _ in (got - wanted) + (wanted - got)})
             problems.append(f"{directory.name}/{path.name}: {sum((got - wanted).values())} messages not of its episode, "
@@ -237,7 +231,7 @@ def _misfiled(directory: Path, sent: list[tuple[str, bytes]]) -> list[str]:
 
 def _recorded(directory: Path) -> list[tuple[str, bytes]]:
     """The rig's messages in every file of a recorder's directory (not the recorder's own records)."""
-    return [_canonical(m.topic, m.data) for path in sorted(directory.glob("*.mcap")) for m in read_messages(path)
+    return [canonical(m.topic, m.data) for path in sorted(directory.glob("*.mcap")) for m in read_messages(path)
             if not m.topic.startswith(RECORDER_TOPICS)]
 
 

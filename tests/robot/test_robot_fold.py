@@ -67,26 +67,25 @@ def test_fold_report_json_rounds_and_derives_r_and_the_real_time_factor():
 
 
 def test_a_grasp_closes_over_the_highest_cloth_near_its_point_and_at_the_grasp_height_on_flat_cloth():
-    """robot.fold.grasp_height, on the perceived cloth (world frame) of a driver's workspace:
-    flat cloth 2 mm over the table -> FoldConfig.grasp_height; a node standing 6 cm up within
-    the radius -> 6 cm + the clearance; the same node just outside the radius -> no change."""
-    driver = PybulletBaxter(SimConfig())  # not connected: only its workspace is read
+    """robot.fold.grasp_height, on the perceived cloth (garment frame): flat cloth 2 mm over
+    the table -> FoldConfig.grasp_height; a node standing 6 cm up within the radius -> 6 cm +
+    the clearance; the same node just outside the radius -> no change."""
     config = FoldConfig()
     stroke = ArmStroke("left", (0.1, 0.05), np.zeros((0, 3)), (0.1, -0.05))
     xy = np.array([[0.1, 0.05], [0.12, 0.05], [0.1, 0.08], [0.3, 0.3]])
     heights = np.full(len(xy), 0.002)
 
-    def world(h):
-        return driver.workspace.world_from_garment.apply(np.column_stack([xy, h]))
+    def cloth(h):  # the nodes (x, y, height above the table)
+        return np.column_stack([xy, h])
 
-    assert grasp_height(driver, stroke, world(heights), 0.03, config) == config.grasp_height
+    assert grasp_height(stroke, cloth(heights), 0.03, config) == config.grasp_height
     standing = heights.copy()
     standing[1] = 0.06  # 2 cm from the grasp point
-    assert grasp_height(driver, stroke, world(standing), 0.03, config) == pytest.approx(0.06 + config.grasp_clearance)
-    assert grasp_height(driver, stroke, world(standing), 0.015, config) == config.grasp_height
+    assert grasp_height(stroke, cloth(standing), 0.03, config) == pytest.approx(0.06 + config.grasp_clearance)
+    assert grasp_height(stroke, cloth(standing), 0.015, config) == config.grasp_height
     far = heights.copy()
     far[3] = 0.2
-    assert grasp_height(driver, stroke, world(far), 0.03, config) == config.grasp_height
+    assert grasp_height(stroke, cloth(far), 0.03, config) == config.grasp_height
 
 
 def test_carry_arc_is_a_flat_half_ellipse():
